@@ -1,0 +1,79 @@
+"""Images and masks: reading, letterboxing, roof-label masks and the masked Sobel map."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .camera import IMAGE_SIZE, Letterbox
+from .errors import EngineError
+
+
+def read_image(path) -> np.ndarray:
+    """An RGB uint8 image (H, W, 3), or an EngineError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise EngineError(f"image not found: {path} (give the path of an existing JPEG or PNG)")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None or image.size == 0:
+        raise EngineError(f"cannot read image {path}: not a readable JPEG or PNG (re-export it)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path, shape=None) -> np.ndarray:
+    """A boolean building mask (H, W) from an image file where the building is bright."""
+    path = Path(path)
+    if not path.is_file():
+        raise EngineError(f"mask not found: {path} (give a black-and-white image of the building's footprint)")
+    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if mask is None or mask.size == 0:
+        raise EngineError(f"cannot read mask {path}: not a readable image (re-export it as PNG)")
+    mask = mask > 127
+    check_mask(mask, path, shape)
+    return mask
+
+
+def check_mask(mask: np.ndarray, name, shape=None) -> None:
+    if shape is not None and mask.shape != tuple(shape):
+        raise EngineError(f"mask {name} is {mask.shape[1]}x{mask.shape[0]} but the image is "
+                          f"{shape[1]}x{shape[0]}: give the mask of this image, at its size")
+    if mask.sum() < 16:
+        raise EngineError(f"mask {name} is empty (fewer than 16 building pixels): mark the building white on black")
+
+
+def letterbox_image(image: np.ndarray, size: int = IMAGE_SIZE, interpolation=cv2.INTER_AREA):
+    """Scale an image to fit ``size`` x ``size`` and pad it (no stretching); returns it and its Letterbox."""
+    box = Letterbox(width=image.shape[1], height=image.shape[0], size=size)
+    w, h = box.inner_size
+    if interpolation == cv2.INTER_AREA and box.scale > 1.0:
+        interpolation = cv2.INTER_LINEAR
+    inner = cv2.resize(image, (w, h), interpolation=interpolation)
+    out = np.zeros((size, size) + image.shape[2:], dtype=image.dtype)
+    out[box.offset_y:box.offset_y + h, box.offset_x:box.offset_x + w] = inner
+    return out, box
+
+
+def letterbox_mask(mask: np.ndarray, size: int = IMAGE_SIZE) -> np.ndarray:
+    square, _ = letterbox_image(mask.astype(np.float32), size, cv2.INTER_AREA)
+    return square >= 0.5
+
+
+def polygon_mask(vertices: np.ndarray, faces, shape) -> np.ndarray:
+    """The filled union of roof-face polygons (vertex rows are x, y in pixels)."""
+    mask = np.zeros(shape, dtype=np.uint8)
+    polygons = [np.round(vertices[np.asarray(face)] * 16).astype(np.int32) for face in faces if len(face) >= 3]
+    if polygons:
+        cv2.fillPoly(mask, polygons, 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
+
+
+def masked_sobel(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Sobel gradient magnitude of the mask-isolated grey image, scaled to [0, 1] (AIM2PC's edge map)."""
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    grey = grey * mask.astype(np.float32)
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    magnitude = np.sqrt(gx * gx + gy * gy)
+    peak = float(magnitude.max())
+    return magnitude / peak if peak > 0 else magnitude

@@ -1,0 +1,117 @@
+"""Buildings made from a footprint mask alone: the flat-roof baseline and the hip-roof prior.
+
+Both extrude the mask's outline into walls and put a roof height field on
+top, then sample points uniformly by area over ground, walls and roof, in the
+building frame (x = column, y = -row, z = height; source pixels).
+
+- ``flat``: walls and roof at mid-roof height (the baseline every evaluation reports);
+- ``hip``: walls at eave height and a roof rising with the distance from the
+  outline to the ridge height, the shape of a hip roof on a rectangle. The
+  reverse diffusion starts from this cloud, noised, instead of pure noise.
+
+Heights default to the RoofGraphDataset's construction (walls 75, roof tops
+145 source-pixel units, CONVENTIONS.md).
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .errors import EngineError
+
+EAVE_HEIGHT = 75.0
+RIDGE_HEIGHT = 145.0
+ROOF_KINDS = ("flat", "hip")
+
+
+def roof_height_field(mask: np.ndarray, kind: str, eave: float = EAVE_HEIGHT, ridge: float = RIDGE_HEIGHT):
+    """Roof height per mask pixel and the height of the walls that carry it."""
+    if kind == "flat":
+        middle = (eave + ridge) / 2.0
+        return np.where(mask, middle, 0.0), middle
+    if kind == "hip":
+        distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
+        peak = max(float(distance.max()), 1e-6)
+        return np.where(mask, eave + (ridge - eave) * distance / peak, 0.0), eave
+    raise ValueError(f"unknown roof kind {kind!r}; use one of {ROOF_KINDS}")
+
+
+def outline_edges(mask: np.ndarray) -> np.ndarray:
+    """Closed outline segments (E, 2, 2) of the mask, holes included, in pixel-centre coordinates."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    segments = []
+    for contour in contours:
+        loop = contour[:, 0, :].astype(np.float64) + 0.5
+        if len(loop) >= 2:
+            segments.append(np.stack([loop, np.roll(loop, -1, axis=0)], axis=1))
+    return np.concatenate(segments) if segments else np.zeros((0, 2, 2))
+
+
+def sample_extrusion(mask: np.ndarray, count: int, kind: str = "hip", seed: int = 0,
+                     eave: float = EAVE_HEIGHT, ridge: float = RIDGE_HEIGHT) -> np.ndarray:
+    """``count`` points (count, 3) sampled uniformly by area over the extruded building of ``mask``."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.sum() < 16:
+        raise EngineError("the building mask is empty (fewer than 16 pixels): nothing to extrude")
+    rng = np.random.default_rng(seed)
+    heights, wall_height = roof_height_field(mask, kind, eave, ridge)
+    rows, cols = np.nonzero(mask)
+    gy, gx = np.gradient(heights)
+    roof_area = np.sqrt(1.0 + gx[rows, cols] ** 2 + gy[rows, cols] ** 2)
+    edges = outline_edges(mask)
+    edge_length = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
+    areas = np.concatenate([np.ones(len(rows)), roof_area, edge_length * wall_height])
+    choice = rng.choice(len(areas), size=count, p=areas / areas.sum())
+    jitter = rng.random((count, 2))
+    points = np.empty((count, 3))
+
+    ground = choice < len(rows)
+    roof = (choice >= len(rows)) & (choice < 2 * len(rows))
+    wall = choice >= 2 * len(rows)
+    for selected, offset in ((ground, 0), (roof, len(rows))):
+        pixel = choice[selected] - offset
+        points[selected, 0] = cols[pixel] + jitter[selected, 0]
+        points[selected, 1] = -(rows[pixel] + jitter[selected, 1])
+        points[selected, 2] = 0.0 if offset == 0 else heights[rows[pixel], cols[pixel]]
+    edge = edges[choice[wall] - 2 * len(rows)]
+    along = jitter[wall, 0:1]
+    position = edge[:, 0] + along * (edge[:, 1] - edge[:, 0])
+    points[wall, 0] = position[:, 0]
+    points[wall, 1] = -position[:, 1]
+    points[wall, 2] = jitter[wall, 1] * wall_height
+    return points
+
+
+def normalise(points: np.ndarray):
+    """Centroid, radius and the cloud moved into its unit sphere (CONVENTIONS.md's normalised frame)."""
+    centroid = points.mean(axis=0)
+    radius = float(np.linalg.norm(points - centroid, axis=1).max())
+    if not np.isfinite(radius) or radius <= 0:
+        raise EngineError("degenerate cloud: all points coincide, so it cannot be normalised")
+    return centroid, radius, (points - centroid) / radius
+
+
+PRIOR_SEED = 0
+
+
+class BuildingPrior:
+    """What inference knows from a mask alone: the hip-roof cloud, its normalised frame and camera.
+
+    Training computes the same from the same mask (dataset preparation stores
+    it), so the network sees in training exactly the frame and camera it sees
+    in use (CONVENTIONS.md, "Inference has no ground truth").
+    """
+
+    def __init__(self, mask: np.ndarray, count: int = 10000, seed: int = PRIOR_SEED):
+        from .camera import Letterbox, frame_camera
+
+        self.points = sample_extrusion(mask, count, "hip", seed)  # building frame, source pixels
+        self.centroid, self.radius, self.normalised = normalise(self.points)
+        self.letterbox = Letterbox(width=mask.shape[1], height=mask.shape[0])
+        self.camera = frame_camera(self.letterbox, self.centroid, self.radius)
+
+    def to_building(self, normalised: np.ndarray) -> np.ndarray:
+        return np.asarray(normalised) * self.radius + self.centroid
+
+    def to_normalised(self, building: np.ndarray) -> np.ndarray:
+        return (np.asarray(building) - self.centroid) / self.radius
