@@ -1,0 +1,81 @@
+"""Reading a prepared dataset (the output of ``python -m engine prepare``).
+
+    data = PreparedDataset("data/roofgraph", split="train")
+    sample = data[0]  # dict of numpy arrays: the building's npz plus "name"
+
+Keys of a sample: image uint8 (S, S, 3), mask bool (S, S), sobel float16
+(S, S), points float32 (N, 3) in the ground truth's normalised frame,
+centroid (3,), radius (source pixels per normalised unit), letterbox
+[width, height], prior_centroid, prior_radius, camera_rule (the camera to
+train with), camera_orthographic and camera_perspective (fitted to the ground
+truth; for diagnostics), and name (str). ``entry(i)`` gives the building's
+index entry (split, size, fitted-camera IoUs).
+"""
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EngineError
+
+SPLITS = ("train", "val")
+
+
+class PreparedDataset:
+    """The buildings of a prepared dataset folder, optionally one split and the first ``limit`` of them."""
+
+    def __init__(self, root, split: str | None = "train", limit: int | None = None):
+        self.root = Path(root)
+        index_path = self.root / "index.json"
+        if not index_path.is_file():
+            raise EngineError(f"{self.root} is not a prepared dataset (no index.json): "
+                              f"run `python -m engine prepare --source DATASET --out {self.root}` first")
+        try:
+            index = json.loads(index_path.read_text())
+            buildings = index["buildings"]
+        except (ValueError, KeyError, TypeError):
+            raise EngineError(f"{index_path} is not a prepared-dataset index: prepare the dataset again") from None
+        if index.get("version") != 1:
+            raise EngineError(f"{index_path} has version {index.get('version')!r}, this engine reads version 1: "
+                              f"prepare the dataset again")
+        if split not in SPLITS + (None,):
+            raise ValueError(f"unknown split {split!r}; use one of {SPLITS} or None")
+        self.points = int(index.get("points", 0))
+        self.size = int(index.get("size", 0))
+        entries = [e for e in buildings if split is None or e.get("split") == split]
+        if limit is not None:
+            entries = entries[:max(0, int(limit))]
+        self._entries = entries
+        self.split = split
+
+    @property
+    def names(self) -> list[str]:
+        return [e["name"] for e in self._entries]
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def entry(self, i: int) -> dict:
+        return self._entries[i]
+
+    def path(self, i: int) -> Path:
+        return self.root / "buildings" / f"{self._entries[i]['name']}.npz"
+
+    def __getitem__(self, i: int) -> dict:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"building {i} out of range for {len(self)} buildings")
+        path = self.path(i)
+        try:
+            with np.load(path) as data:
+                sample = {key: data[key] for key in data.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            raise EngineError(f"cannot read prepared building {path}: {error} (prepare the dataset again)") from None
+        sample["name"] = self._entries[i]["name"]
+        return sample
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
