@@ -48,13 +48,13 @@ __all__ = ["CameraFit", "fit_camera", "frame_camera", "mask_bbox", "projected_bb
 PASS_IOU = 0.93  # a fit "passes" when its bounding-box IoU reaches this
 
 # Faithful silhouettes from a sampled cloud: splat radius 0 (each point marks
-# exactly its own pixel, so the outline does not grow), then a morphological
-# closing with a SILHOUETTE_CLOSING x SILHOUETTE_CLOSING square to fill the
-# gaps between samples. A closing neither grows a convex outline nor moves its
-# edges, unlike radius 1 (one pixel of growth all round). 7 fills the gaps of
-# 10,000 points (about a quarter of the footprint's pixels get a point at 224 px):
-# measured against the label masks, IoU rises with the kernel up to 7 and is
-# flat beyond (no concavities filled), while 5 leaves holes in large footprints.
+# exactly its own pixel, so the outline does not grow, unlike radius 1 which
+# adds a pixel all round), then a morphological closing with a
+# SILHOUETTE_CLOSING x SILHOUETTE_CLOSING square, which fills the gaps between
+# samples without moving the outline. With 10,000 points radius 0 alone marks
+# only about a quarter of a footprint's pixels at 224 px; on 30 real buildings
+# the IoU with the label mask is 0.70 / 0.94 / 0.95 / 0.95 for closings of
+# 3 / 5 / 7 / 9, so 7 is where it stops rising.
 SILHOUETTE_CLOSING = 7
 
 _PERSPECTIVE_MARGIN = 1e-3  # tz must stay this far above the highest point (positive depth)

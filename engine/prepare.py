@@ -228,7 +228,8 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
         "letterbox": np.array([box.width, box.height], dtype=np.int64),
         "prior_centroid": np.asarray(prior.centroid, dtype=np.float64),
         "prior_radius": np.float64(prior.radius),
-        "camera_rule": np.asarray(prior.camera, dtype=np.float64),
+        # prior.camera itself when size == IMAGE_SIZE; otherwise the same frame in the camera's own image.
+        "camera_rule": frame_camera(camera_box, prior.centroid, prior.radius),
     }
     for model in CAMERA_MODELS:
         arrays[f"camera_{model}"] = np.asarray(fits[model].translation, dtype=np.float64)

@@ -1,4 +1,7 @@
 """Camera fitting (Algorithm 1) and the letterbox geometry the fits rely on."""
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,7 +11,9 @@ from engine.fitting import (bbox_iou, cloud_silhouette, fit_camera, mask_bbox, m
 from engine.imaging import letterbox_image, letterbox_mask
 from engine.prepare import label_mask, prepare_building
 from engine.prior import normalise
-from test_prepare import house_mesh, make_building
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # pytest imports test modules by path (pytest.ini)
+from test_prepare import house_mesh, make_building  # noqa: E402
 
 
 def make_house(roof, width=400, height=300, box=(50.0, 350.0, 60.0, 240.0), count=6000):

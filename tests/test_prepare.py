@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from engine.camera import IMAGE_SIZE
+from engine.camera import IMAGE_SIZE, Letterbox
 from engine.dataset import PreparedDataset
 from engine.errors import EngineError
+from engine.fitting import bbox_iou, mask_bbox, projected_bbox
 from engine.prepare import label_mask, main, prepare_dataset, read_label, split_of
+from engine.prior import BuildingPrior
 
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
 NPZ_KEYS = {"image", "mask", "sobel", "points", "centroid", "radius", "letterbox", "prior_centroid",
@@ -99,8 +101,27 @@ def test_synthetic_buildings_are_prepared(synthetic_source, tmp_path):
         assert building[:, 0].min() == pytest.approx(40.0, abs=0.5) and building[:, 0].max() == pytest.approx(230, abs=0.5)
         assert -building[:, 1].max() == pytest.approx(60.0, abs=0.5) and -building[:, 1].min() == pytest.approx(380, abs=0.5)
         assert building[:, 2].min() == pytest.approx(0.0, abs=1e-3) and building[:, 2].max() == pytest.approx(145, abs=3.0)
-        # The inference frame comes from the mask alone and lands close to the truth's.
+        # The inference frame comes from the mask alone and lands close to the truth's; through the
+        # camera rule, the truth moved into that frame falls on the mask.
         assert data["prior_radius"] == pytest.approx(float(data["radius"]), rel=0.1)
+        in_prior = (building - data["prior_centroid"]) / data["prior_radius"]
+        rule_box = projected_bbox(in_prior, data["camera_rule"])
+        assert bbox_iou(rule_box, mask_bbox(data["mask"])) > 0.95
+        # ... and the prior is rebuilt exactly from what the sample keeps (the letterboxed mask and crop size).
+        prior = BuildingPrior(data["mask"], Letterbox(*data["letterbox"].tolist()), count=POINTS)
+        assert np.allclose(prior.camera, data["camera_rule"]) and np.allclose(prior.centroid, data["prior_centroid"])
+
+
+def test_other_sizes_keep_cameras_in_the_camera_image(synthetic_source, tmp_path):
+    out = tmp_path / "out"
+    summary = prepare_dataset(synthetic_source, out, points=POINTS, size=112, workers=1, limit=2, progress=False)
+    assert summary["cameras"]["orthographic"]["passed"] == 2
+    with np.load(out / "buildings" / "HOUSE_B.npz") as data:
+        assert data["image"].shape == (112, 112, 3) and data["mask"].shape == (112, 112)
+        building = data["points"] * data["radius"] + data["centroid"]
+        in_prior = (building - data["prior_centroid"]) / data["prior_radius"]
+        rule_box = projected_bbox(in_prior, data["camera_rule"]) * (112 / IMAGE_SIZE)  # camera image -> 112 px
+        assert bbox_iou(rule_box, mask_bbox(data["mask"])) > 0.93
 
 
 def test_split_is_deterministic_by_name():
