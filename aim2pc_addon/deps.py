@@ -1,0 +1,181 @@
+"""The engine's Python packages: what is missing, where to look, how to install them.
+
+torch is too large to bundle as extension wheels, so the user gets it one of
+two ways (preferences): a button that runs Blender's own Python
+``-m pip install --target <extension user folder>/site-packages`` with the
+engine's requirements, or a field that points at an existing Python
+environment's site-packages. Both folders are *appended* to ``sys.path``, so
+the numpy that Blender ships stays the one the engine runs with (a numpy that
+pip pulls in as a dependency is removed after the install).
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+
+import bpy
+
+from . import bridge
+
+# What the engine imports at run time beyond Blender's Python and its numpy:
+# import name -> pip requirement (pinned like the repository's requirements.txt).
+REQUIREMENTS = {
+    "torch": "torch==2.13.0",
+    "cv2": "opencv-python-headless==4.10.0.84",
+    "plyfile": "plyfile==1.1",
+}
+PROVIDED_BY_BLENDER = ("numpy",)
+TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"
+# Extra pip arguments, e.g. ["--no-index", "--find-links", "/wheels"] for an offline mirror (and the tests).
+PIP_EXTRA_ARGS: list[str] = []
+TORCH_BUILDS = (
+    ("CPU", "CPU only (smaller download)", "torch's CPU build from download.pytorch.org"),
+    ("DEFAULT", "Default (CUDA on Linux and Windows)", "torch from PyPI; on Linux and Windows it includes CUDA"),
+)
+
+_added_paths: list[str] = []
+_import_error: str = ""
+
+
+def user_site_packages(create: bool = False) -> str | None:
+    """The extension's own site-packages under Blender's extension user folder (None outside an extension)."""
+    if not bridge.IS_EXTENSION:
+        return None
+    try:
+        return bpy.utils.extension_path_user(bridge.ADDON_ID, path="site-packages", create=create)
+    except Exception:  # noqa: BLE001 - an unusual install must not break the add-on
+        return None
+
+
+def preferences():
+    addon = bpy.context.preferences.addons.get(bridge.ADDON_ID)
+    return addon.preferences if addon is not None else None
+
+
+def search_paths() -> list[str]:
+    """The folders the add-on puts on sys.path: its own site-packages and the user's environment."""
+    paths = []
+    own = user_site_packages()
+    if own:
+        paths.append(own)
+    prefs = preferences()
+    if prefs is not None and prefs.python_path.strip():
+        paths.append(bpy.path.abspath(prefs.python_path.strip()))
+    return [os.path.normpath(path) for path in paths]
+
+
+def apply_paths() -> None:
+    """Append the search paths that exist to sys.path (after Blender's own, so its numpy wins)."""
+    for path in list(_added_paths):
+        if path not in search_paths() and path in sys.path:
+            sys.path.remove(path)
+            _added_paths.remove(path)
+    for path in search_paths():
+        if os.path.isdir(path) and path not in sys.path:
+            sys.path.append(path)
+            _added_paths.append(path)
+    importlib.invalidate_caches()
+
+
+def remove_paths() -> None:
+    for path in _added_paths:
+        if path in sys.path:
+            sys.path.remove(path)
+    _added_paths.clear()
+
+
+def missing() -> list[str]:
+    """Requirements whose module cannot be found (cheap: nothing is imported)."""
+    return [requirement for name, requirement in REQUIREMENTS.items() if importlib.util.find_spec(name) is None]
+
+
+def import_error() -> str:
+    """Why the engine failed to import the last time it was tried ('' when it did or was not tried)."""
+    return _import_error
+
+
+def load_engine():
+    """Import the engine's pipeline (and so torch); raises ImportError with one line for the panel."""
+    global _import_error
+    try:
+        pipeline = bridge.engine("pipeline")
+    except ImportError as error:
+        _import_error = f"the engine cannot import {getattr(error, 'name', None) or error}: {error}"
+        raise ImportError(_import_error) from error
+    _import_error = ""
+    return pipeline
+
+
+def problem() -> str:
+    """One line saying what is missing, or '' when the engine's packages are there."""
+    absent = missing()
+    if absent:
+        names = ", ".join(requirement.split("==")[0] for requirement in absent)
+        return (f"Missing Python packages: {names}. Install them in Edit > Preferences > Add-ons > AIM2PC, "
+                f"or point it at a Python environment that has them.")
+    return _import_error
+
+
+def python_command() -> list[str]:
+    """Blender's own Python, with the arguments Blender itself uses for subprocesses."""
+    return [sys.executable, *getattr(bpy.app, "python_args", ())]
+
+
+def install_command(target: str, torch_build: str = "CPU", requirements=None) -> list[str]:
+    requirements = list(REQUIREMENTS.values()) if requirements is None else list(requirements)
+    command = [*python_command(), "-m", "pip", "install", "--disable-pip-version-check", "--no-input",
+               "--upgrade", "--target", target]
+    if torch_build == "CPU":
+        command += ["--extra-index-url", TORCH_CPU_INDEX]
+    return command + list(PIP_EXTRA_ARGS) + requirements
+
+
+def remove_shadowing(target: str) -> list[str]:
+    """Remove packages Blender provides (numpy) from the target, so Blender's copy is the one used."""
+    removed = []
+    if not os.path.isdir(target):
+        return removed
+    for entry in os.listdir(target):
+        base = entry.split("-")[0].split(".")[0].lower()
+        if base in PROVIDED_BY_BLENDER:
+            path = os.path.join(target, entry)
+            shutil.rmtree(path, ignore_errors=True) if os.path.isdir(path) else os.remove(path)
+            removed.append(entry)
+    return removed
+
+
+def run_pip(job, command: list[str]) -> None:
+    """Run pip in a subprocess for a job on the worker thread; its output lines become the job's detail."""
+    from .jobs import Cancelled
+
+    try:
+        has_pip = subprocess.run([*python_command(), "-m", "pip", "--version"], capture_output=True).returncode == 0
+        if not has_pip:
+            job.detail("Setting up pip (ensurepip)")
+            subprocess.run([*python_command(), "-m", "ensurepip", "--upgrade"], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as error:
+        raise RuntimeError(f"Blender's Python has no pip and ensurepip failed ({error})") from None
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    tail: list[str] = []
+    try:
+        for line in process.stdout:
+            line = line.rstrip()
+            if line:
+                tail = (tail + [line])[-20:]
+                print("AIM2PC pip:", line)
+                job.detail(line[:120])
+            if job.cancel_event.is_set():
+                process.terminate()
+                process.wait(30)
+                raise Cancelled()
+        code = process.wait()
+    finally:
+        if process.poll() is None:
+            process.kill()
+    if code != 0:
+        last = next((line for line in reversed(tail) if "error" in line.lower()), tail[-1] if tail else "")
+        raise RuntimeError(f"pip failed (exit {code}): {last}")

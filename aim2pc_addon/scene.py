@@ -1,0 +1,380 @@
+"""Build a reconstruction into the scene: cloud, optional mesh, fitted camera, photo on the ground.
+
+Everything goes in one new collection named after the image. The building
+frame of the engine (CONVENTIONS.md) is used as Blender's world frame as it
+is: x = pixel column, y = minus pixel row, z = height, the origin at the
+image's top-left corner on the ground, in source pixels or, with a ground
+sampling distance, in metres. So the photo is a plane from (0, 0) to
+(W, -H) (times the units per pixel) and the cloud stands on it.
+
+``build`` either creates everything or, when anything fails, removes what it
+created and re-raises, so the scene is left as it was.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import bpy
+import numpy as np
+
+IMAGE_SIZE = 224.0  # the engine's letterbox square (engine.camera.IMAGE_SIZE)
+FOCAL = 224.0  # engine.camera.FOCAL: orthographic gain F / tz pixels per normalised unit
+HEIGHT_ATTRIBUTE = "height"
+
+# A perceptual ramp (viridis, sRGB) for the height material.
+RAMP = ((0.0, (0.267, 0.005, 0.329)), (0.25, (0.229, 0.322, 0.546)), (0.5, (0.128, 0.567, 0.551)),
+        (0.75, (0.369, 0.789, 0.383)), (1.0, (0.993, 0.906, 0.144)))
+
+
+def srgb_to_linear(c: float) -> float:
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+
+def camera_pose(result):
+    """Blender camera (centre x, centre y, ortho_scale) in the building frame from the engine's camera.
+
+    The engine's orthographic camera t (normalised frame) looks at building
+    point centroid + radius * t[:2], magnifying F / t_z letterbox pixels per
+    normalised unit; the 224-pixel letterbox square spans max(W, H) source
+    pixels, so Blender's ortho_scale (the larger side) is 224 * t_z * radius / F.
+    Falls back to the image-centred camera when the result has no usable camera.
+    """
+    width, height = result.image_size
+    units = float(result.units_per_pixel)
+    fallback = (width / 2.0 * units, -height / 2.0 * units, max(width, height) * units)
+    camera = getattr(result, "camera", None)
+    if camera is None:
+        return fallback
+    t = np.asarray(camera, dtype=np.float64).reshape(-1)
+    centroid = np.asarray(result.centroid, dtype=np.float64).reshape(-1)
+    radius = float(result.radius)
+    if t.size != 3 or not np.all(np.isfinite(t)) or t[2] <= 0 or not radius > 0:
+        return fallback
+    x, y = centroid[0] + radius * t[0], centroid[1] + radius * t[1]
+    return x, y, IMAGE_SIZE * t[2] * radius / FOCAL
+
+
+def point_radius(points: np.ndarray) -> float:
+    """A display radius from the mean spacing of points over the cloud's bounding box surface."""
+    extent = np.ptp(points, axis=0) if len(points) else np.ones(3)
+    ex, ey, ez = (max(float(v), 1e-6) for v in extent)
+    area = 2.0 * ex * ey + 2.0 * (ex + ey) * ez
+    return 0.5 * math.sqrt(area / max(len(points), 1))
+
+
+class Builder:
+    """Creates datablocks and remembers them, so a failure can remove exactly what it made."""
+
+    def __init__(self):
+        self.created: list = []
+
+    def keep(self, datablock):
+        self.created.append(datablock)
+        return datablock
+
+    def discard(self) -> None:
+        alive = []
+        for datablock in self.created:
+            try:
+                datablock.name
+            except ReferenceError:
+                continue
+            alive.append(datablock)
+        if alive:
+            bpy.data.batch_remove(alive)
+        self.created.clear()
+
+
+def find_image(path: str):
+    wanted = os.path.normcase(os.path.abspath(path))
+    for image in bpy.data.images:
+        if image.filepath and os.path.normcase(os.path.abspath(bpy.path.abspath(image.filepath))) == wanted:
+            return image
+    return None
+
+
+def load_image(builder: Builder, path: str):
+    image = find_image(path)
+    if image is None:
+        image = builder.keep(bpy.data.images.load(path, check_existing=False))
+    return image
+
+
+def enable_nodes(material) -> None:
+    if not getattr(material, "use_nodes", True) or bpy.app.version < (5, 0, 0):
+        material.use_nodes = True  # always on (and deprecated) from Blender 5.0
+
+
+def height_material(builder: Builder, name: str, low: float, high: float):
+    material = builder.keep(bpy.data.materials.new(name))
+    enable_nodes(material)
+    tree = material.node_tree
+    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
+    attribute = tree.nodes.new("ShaderNodeAttribute")
+    attribute.attribute_type = "GEOMETRY"
+    attribute.attribute_name = HEIGHT_ATTRIBUTE
+    attribute.location = (-900, 300)
+    remap = tree.nodes.new("ShaderNodeMapRange")
+    remap.location = (-700, 300)
+    remap.inputs["From Min"].default_value = low
+    remap.inputs["From Max"].default_value = high if high > low else low + 1.0
+    remap.label = "Height range"
+    ramp = tree.nodes.new("ShaderNodeValToRGB")
+    ramp.location = (-500, 300)
+    elements = ramp.color_ramp.elements
+    while len(elements) < len(RAMP):
+        elements.new(0.5)
+    for element, (position, colour) in zip(elements, RAMP):
+        element.position = position
+        element.color = (*[srgb_to_linear(c) for c in colour], 1.0)
+    tree.links.new(attribute.outputs["Fac"], remap.inputs["Value"])
+    tree.links.new(remap.outputs["Result"], ramp.inputs["Fac"])
+    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
+    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Emission Color"])
+    bsdf.inputs["Emission Strength"].default_value = 0.35
+    bsdf.inputs["Roughness"].default_value = 0.6
+    material.diffuse_color = (*[srgb_to_linear(c) for c in RAMP[2][1]], 1.0)  # Solid mode
+    return material
+
+
+def photo_material(builder: Builder, name: str, image):
+    material = builder.keep(bpy.data.materials.new(name))
+    enable_nodes(material)
+    tree = material.node_tree
+    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
+    texture = tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    texture.extension = "EXTEND"
+    texture.location = (-500, 300)
+    tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
+    tree.links.new(texture.outputs["Color"], bsdf.inputs["Emission Color"])
+    bsdf.inputs["Emission Strength"].default_value = 0.5
+    bsdf.inputs["Roughness"].default_value = 1.0
+    return material
+
+
+def _interface_input(tree, name: str, socket_type: str, default=None, minimum=None):
+    socket = tree.interface.new_socket(name, in_out="INPUT", socket_type=socket_type)
+    if default is not None:
+        socket.default_value = default
+    if minimum is not None:
+        socket.min_value = minimum
+    return socket
+
+
+def _set_resolution_mode(node, menu_value: str, enum_value: str) -> None:
+    """Voxel size mode: a menu socket from Blender 4.5/5.0, a node property before."""
+    socket = node.inputs.get("Resolution Mode")
+    if socket is not None:
+        socket.default_value = menu_value
+    else:
+        node.resolution_mode = enum_value
+
+
+def points_node_group(builder: Builder, name: str, radius: float):
+    """Mesh vertices -> points of a set radius with a material (inputs: Radius, Material)."""
+    tree = builder.keep(bpy.data.node_groups.new(name, "GeometryNodeTree"))
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    _interface_input(tree, "Radius", "NodeSocketFloat", radius, 0.0)
+    _interface_input(tree, "Material", "NodeSocketMaterial")
+    nodes, links = tree.nodes, tree.links
+    group_in = nodes.new("NodeGroupInput")
+    group_in.location = (-500, 0)
+    to_points = nodes.new("GeometryNodeMeshToPoints")
+    to_points.mode = "VERTICES"
+    to_points.location = (-250, 0)
+    set_material = nodes.new("GeometryNodeSetMaterial")
+    set_material.location = (0, 0)
+    group_out = nodes.new("NodeGroupOutput")
+    group_out.location = (250, 0)
+    links.new(group_in.outputs["Geometry"], to_points.inputs["Mesh"])
+    links.new(group_in.outputs["Radius"], to_points.inputs["Radius"])
+    links.new(to_points.outputs["Points"], set_material.inputs["Geometry"])
+    links.new(group_in.outputs["Material"], set_material.inputs["Material"])
+    links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
+    return tree
+
+
+def surface_node_group(builder: Builder, name: str, voxel: float, radius: float):
+    """Mesh vertices -> points -> volume -> mesh, with the height stored again (inputs to tweak)."""
+    tree = builder.keep(bpy.data.node_groups.new(name, "GeometryNodeTree"))
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    _interface_input(tree, "Voxel Size", "NodeSocketFloat", voxel, 1e-6)
+    _interface_input(tree, "Radius", "NodeSocketFloat", radius, 0.0)
+    _interface_input(tree, "Threshold", "NodeSocketFloat", 0.3, 0.0)
+    _interface_input(tree, "Adaptivity", "NodeSocketFloat", 0.0, 0.0)
+    _interface_input(tree, "Material", "NodeSocketMaterial")
+    nodes, links = tree.nodes, tree.links
+    group_in = nodes.new("NodeGroupInput")
+    group_in.location = (-900, 0)
+    to_points = nodes.new("GeometryNodeMeshToPoints")
+    to_points.location = (-700, 0)
+    to_volume = nodes.new("GeometryNodePointsToVolume")
+    to_volume.location = (-500, 0)
+    _set_resolution_mode(to_volume, "Size", "VOXEL_SIZE")
+    to_volume.inputs["Density"].default_value = 1.0
+    to_mesh = nodes.new("GeometryNodeVolumeToMesh")
+    to_mesh.location = (-300, 0)
+    _set_resolution_mode(to_mesh, "Grid", "GRID")
+    position = nodes.new("GeometryNodeInputPosition")
+    position.location = (-300, -250)
+    separate = nodes.new("ShaderNodeSeparateXYZ")
+    separate.location = (-100, -250)
+    store = nodes.new("GeometryNodeStoreNamedAttribute")
+    store.data_type = "FLOAT"
+    store.domain = "POINT"
+    store.inputs["Name"].default_value = HEIGHT_ATTRIBUTE
+    store.location = (-100, 0)
+    smooth = nodes.new("GeometryNodeSetShadeSmooth")
+    smooth.location = (100, 0)
+    set_material = nodes.new("GeometryNodeSetMaterial")
+    set_material.location = (300, 0)
+    group_out = nodes.new("NodeGroupOutput")
+    group_out.location = (500, 0)
+    links.new(group_in.outputs["Geometry"], to_points.inputs["Mesh"])
+    links.new(to_points.outputs["Points"], to_volume.inputs["Points"])
+    links.new(group_in.outputs["Voxel Size"], to_volume.inputs["Voxel Size"])
+    links.new(group_in.outputs["Radius"], to_volume.inputs["Radius"])
+    links.new(to_volume.outputs["Volume"], to_mesh.inputs["Volume"])
+    links.new(group_in.outputs["Threshold"], to_mesh.inputs["Threshold"])
+    links.new(group_in.outputs["Adaptivity"], to_mesh.inputs["Adaptivity"])
+    links.new(to_mesh.outputs["Mesh"], store.inputs["Geometry"])
+    links.new(position.outputs["Position"], separate.inputs["Vector"])
+    links.new(separate.outputs["Z"], store.inputs["Value"])
+    links.new(store.outputs["Geometry"], smooth.inputs["Mesh"])
+    links.new(smooth.outputs["Mesh"], set_material.inputs["Geometry"])
+    links.new(group_in.outputs["Material"], set_material.inputs["Material"])
+    links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
+    return tree
+
+
+def set_modifier_input(modifier, tree, name: str, value) -> None:
+    for item in tree.interface.items_tree:
+        if getattr(item, "in_out", None) == "INPUT" and item.name == name:
+            modifier[item.identifier] = value
+            return
+    raise KeyError(name)
+
+
+def cloud_mesh(builder: Builder, name: str, points: np.ndarray):
+    mesh = builder.keep(bpy.data.meshes.new(name))
+    mesh.vertices.add(len(points))
+    mesh.vertices.foreach_set("co", np.ascontiguousarray(points, dtype=np.float32).ravel())
+    attribute = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
+    attribute.data.foreach_set("value", np.ascontiguousarray(points[:, 2], dtype=np.float32))
+    mesh.update()
+    return mesh
+
+
+def ground_plane(builder: Builder, name: str, width: float, height: float, material):
+    """The photo as a W x H plane, top-left corner at the origin, image rows running down -y."""
+    mesh = builder.keep(bpy.data.meshes.new(name))
+    mesh.from_pydata([(0.0, 0.0, 0.0), (width, 0.0, 0.0), (width, -height, 0.0), (0.0, -height, 0.0)],
+                     [], [(3, 2, 1, 0)])
+    uv = mesh.uv_layers.new(name="UVMap")
+    corner_uv = {0: (0.0, 1.0), 1: (1.0, 1.0), 2: (1.0, 0.0), 3: (0.0, 0.0)}  # image top-left is uv (0, 1)
+    for loop in mesh.loops:
+        uv.data[loop.index].uv = corner_uv[loop.vertex_index]
+    mesh.materials.append(material)
+    mesh.update()
+    return mesh
+
+
+def unique_name(base: str) -> str:
+    if base not in bpy.data.collections:
+        return base
+    index = 1
+    while f"{base}.{index:03d}" in bpy.data.collections:
+        index += 1
+    return f"{base}.{index:03d}"
+
+
+def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,
+          set_scene_camera: bool = True) -> dict:
+    """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role."""
+    builder = Builder()
+    name = unique_name(name or os.path.splitext(os.path.basename(image_path))[0] or "AIM2PC")
+    points = np.asarray(result.points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or not np.all(np.isfinite(points)):
+        raise ValueError("the reconstruction has no finite points to build")
+    width, height = (int(v) for v in result.image_size)
+    units = float(result.units_per_pixel)
+    try:
+        collection = builder.keep(bpy.data.collections.new(name))
+        image = load_image(builder, image_path)
+
+        heights = points[:, 2]
+        low, high = min(0.0, float(heights.min())), float(heights.max())
+        radius = point_radius(points)
+        height_mat = height_material(builder, f"{name} height", low, high)
+
+        mesh = cloud_mesh(builder, f"{name} cloud", points)
+        cloud = builder.keep(bpy.data.objects.new(f"{name} cloud", mesh))
+        group = points_node_group(builder, f"{name} points", radius)
+        modifier = cloud.modifiers.new("AIM2PC Points", "NODES")
+        modifier.node_group = group
+        set_modifier_input(modifier, group, "Radius", radius)
+        set_modifier_input(modifier, group, "Material", height_mat)
+        cloud.data.materials.append(height_mat)
+        cloud["aim2pc_units_per_pixel"] = units
+        cloud["aim2pc_image"] = image_path
+        for key, value in (getattr(result, "settings", None) or {}).items():
+            if isinstance(value, (int, float, str)) and not isinstance(value, bool):
+                cloud[f"aim2pc_{key}"] = value
+        collection.objects.link(cloud)
+        objects = {"collection": collection, "cloud": cloud, "image": image}
+
+        if make_mesh:
+            extent = float(np.ptp(points, axis=0).max()) or 1.0
+            voxel = extent / 120.0
+            surface = builder.keep(bpy.data.objects.new(f"{name} mesh", mesh))
+            surface_group = surface_node_group(builder, f"{name} surface", voxel, max(2.5 * radius, 1.5 * voxel))
+            surface_modifier = surface.modifiers.new("AIM2PC Surface", "NODES")
+            surface_modifier.node_group = surface_group
+            set_modifier_input(surface_modifier, surface_group, "Material", height_mat)
+            collection.objects.link(surface)
+            objects["mesh"] = surface
+
+        plane_mat = photo_material(builder, f"{name} photo", image)
+        plane = builder.keep(bpy.data.objects.new(f"{name} photo",
+                                                  ground_plane(builder, f"{name} photo", width * units,
+                                                               height * units, plane_mat)))
+        collection.objects.link(plane)
+        objects["plane"] = plane
+
+        centre_x, centre_y, ortho_scale = camera_pose(result)
+        camera_data = builder.keep(bpy.data.cameras.new(f"{name} camera"))
+        camera_data.type = "ORTHO"
+        camera_data.ortho_scale = ortho_scale
+        camera_data.sensor_fit = "AUTO"
+        top = max(float(heights.max()), 0.0)
+        lift = max(width, height) * units
+        camera_data.clip_start = max(lift * 1e-4, 1e-4)
+        camera_data.clip_end = top + 3.0 * lift
+        camera_data.show_background_images = True
+        background = camera_data.background_images.new()
+        background.image = image
+        background.alpha = 1.0
+        background.frame_method = "FIT"
+        background.display_depth = "BACK"
+        camera = builder.keep(bpy.data.objects.new(f"{name} camera", camera_data))
+        camera.location = (centre_x, centre_y, top + lift)
+        camera.rotation_euler = (0.0, 0.0, 0.0)  # looking down -z, image up is +y
+        collection.objects.link(camera)
+        objects["camera"] = camera
+
+        scene.collection.children.link(collection)
+    except BaseException:
+        builder.discard()
+        raise
+
+    # Nothing below can fail: the scene now looks through the fitted camera at the image's resolution.
+    if set_scene_camera:
+        scene.camera = camera
+        scene.render.resolution_x = width
+        scene.render.resolution_y = height
+        scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+    return objects

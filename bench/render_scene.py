@@ -1,0 +1,154 @@
+"""Render what the Blender add-on builds, headless with Cycles on the CPU, to a PNG.
+
+    python bench/render_scene.py --image house.jpg --mask house_mask.png --out docs/scene.png
+
+It registers the add-on from this repository with the bpy module, runs
+Reconstruct exactly as the panel does (synchronously: there is no event loop),
+then adds a sun, a sky and a viewing camera of its own and renders. ``--view
+fitted`` renders through the add-on's fitted camera instead (a top view that
+should show the cloud exactly on its building). ``--roofgraph NAME`` takes the
+image and its roof-label mask from ../shared/datasets/RoofGraphDataset.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ROOFGRAPH = REPO.parent / "shared" / "datasets" / "RoofGraphDataset"
+
+
+def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
+    """The dataset's image and a footprint mask drawn from its roof label (written to ``folder``)."""
+    import cv2
+
+    sys.path.insert(0, str(REPO))
+    from engine.prepare import label_mask, read_label
+
+    image = ROOFGRAPH / "dt_roof_image" / f"{name}.jpg"
+    vertices, faces = read_label(ROOFGRAPH / "dt_roof_label" / f"{name}.verts",
+                                 ROOFGRAPH / "dt_roof_label" / f"{name}.faces")
+    shape = cv2.imread(str(image)).shape[:2]
+    mask_path = folder / f"{name}_mask.png"
+    cv2.imwrite(str(mask_path), label_mask(vertices, faces, shape).astype("uint8") * 255)
+    return str(image), str(mask_path)
+
+
+def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: float) -> None:
+    from mathutils import Vector
+
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    offset = Vector((math.cos(el) * math.sin(az), -math.cos(el) * math.cos(az), math.sin(el))) * distance
+    camera.location = Vector(target) + offset
+    camera.rotation_euler = (-offset).to_track_quat("-Z", "Y").to_euler()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--image")
+    parser.add_argument("--mask")
+    parser.add_argument("--roofgraph", metavar="NAME", help="a RoofGraphDataset building instead of --image/--mask")
+    parser.add_argument("--checkpoint", help="default: the bundled engine/models checkpoint")
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--steps", type=int, default=0, help="0: the model's default")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gsd", type=float, help="metres per pixel: build at true size")
+    parser.add_argument("--mesh", action="store_true", help="also build the points-to-volume mesh")
+    parser.add_argument("--view", choices=("oblique", "fitted"), default="oblique")
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--height", type=int, default=240)
+    parser.add_argument("--out", default="scene.png")
+    parser.add_argument("--blend", help="also save the scene as this .blend")
+    args = parser.parse_args(argv)
+
+    scratch = Path(tempfile.mkdtemp(prefix="aim2pc_render_"))
+    if args.roofgraph:
+        args.image, args.mask = roofgraph_inputs(args.roofgraph, scratch)
+    if not args.image:
+        parser.error("give --image and --mask, or --roofgraph NAME")
+
+    sys.path.insert(0, str(REPO))
+    import bpy
+
+    import aim2pc_addon
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    aim2pc_addon.register()
+    try:
+        scene = bpy.context.scene
+        settings = scene.aim2pc
+        settings.image = str(Path(args.image).resolve())
+        settings.mask = str(Path(args.mask).resolve()) if args.mask else ""
+        settings.checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
+        settings.points, settings.steps, settings.seed = args.points, args.steps, args.seed
+        settings.use_gsd = args.gsd is not None
+        settings.gsd = args.gsd or 0.1
+        settings.make_mesh = args.mesh
+        started = time.monotonic()
+        bpy.ops.aim2pc.reconstruct()
+        print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.jobs.status.text}")
+
+        collection = next(c for c in scene.collection.children if c.name.startswith(Path(args.image).stem))
+        cloud = next(o for o in collection.objects if o.name.endswith(" cloud"))
+        plane = next(o for o in collection.objects if o.name.endswith(" photo"))
+        fitted = next(o for o in collection.objects if o.type == "CAMERA")
+        if args.mesh:
+            cloud.hide_render = True  # show the mesh on its own
+
+        world = bpy.data.worlds.new("AIM2PC bench sky")
+        if bpy.app.version < (5, 0, 0):
+            world.use_nodes = True
+        background = world.node_tree.nodes["Background"]
+        background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
+        background.inputs["Strength"].default_value = 0.8
+        scene.world = world
+        sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
+        sun.data.energy = 3.0
+        sun.data.angle = math.radians(5.0)
+        sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
+        scene.collection.objects.link(sun)
+
+        if args.view == "fitted":
+            scene.camera = fitted
+            aspect = scene.render.resolution_x / scene.render.resolution_y
+            width = args.width
+            scene.render.resolution_x, scene.render.resolution_y = width, max(1, round(width / aspect))
+        else:
+            width_units, height_units = plane.dimensions.x, plane.dimensions.y
+            points = [cloud.matrix_world @ v.co for v in cloud.data.vertices]
+            top = max(p.z for p in points)
+            target = (sum(p.x for p in points) / len(points), sum(p.y for p in points) / len(points), top * 0.3)
+            view = bpy.data.objects.new("AIM2PC bench camera", bpy.data.cameras.new("AIM2PC bench camera"))
+            view.data.lens = 40.0
+            view.data.clip_end = 100.0 * max(width_units, height_units)
+            look_at(view, target, azimuth_deg=30.0, elevation_deg=38.0,
+                    distance=1.15 * max(width_units, height_units, top))
+            scene.collection.objects.link(view)
+            scene.camera = view
+            scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
+
+        scene.render.engine = "CYCLES"
+        scene.cycles.device = "CPU"
+        scene.cycles.samples = args.samples
+        scene.cycles.use_denoising = True
+        scene.render.resolution_percentage = 100
+        scene.render.image_settings.file_format = "PNG"
+        scene.render.filepath = str(Path(args.out).resolve())
+        scene.view_settings.view_transform = "Standard"
+        started = time.monotonic()
+        bpy.ops.render.render(write_still=True)
+        print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+        if args.blend:
+            bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.blend).resolve()))
+    finally:
+        aim2pc_addon.unregister()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

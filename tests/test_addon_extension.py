@@ -1,0 +1,555 @@
+"""The Blender extension end to end, with Blender's own builder and the real bpy module (no mocks).
+
+The zip is built and validated with ``blender_ext.py`` from the bpy wheel.
+Then one subprocess (BLENDER_USER_RESOURCES must be set before bpy is
+imported) installs and enables it in a temporary user folder, runs every
+scenario the issue names and writes what it found as JSON; the tests below
+assert on that. The subprocess is this file run as a script (``driver``).
+Runs take a few seconds each: a tiny untrained checkpoint, 1,500 points and
+3 sampler steps, unless the trained default checkpoint is bundled, in which
+case the reconstructed cloud itself must also land on the mask.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+EXTENSION_ID = "aim2pc"
+MODULE = f"bl_ext.user_default.{EXTENSION_ID}"
+WIDTH, HEIGHT = 160, 120
+POINTS, STEPS = 1500, 3
+
+
+def blender_ext_path() -> Path:
+    spec = importlib.util.find_spec("bpy")
+    root = Path(spec.submodule_search_locations[0])
+    found = sorted(root.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+    if not found:
+        raise FileNotFoundError(f"blender_ext.py not found under {root}")
+    return found[-1]
+
+
+def run_blender_ext(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(blender_ext_path()), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=120)
+
+
+def write_inputs(folder: Path) -> dict:
+    """A small synthetic aerial photo of an L-shaped building, its mask, an empty mask, a probe wheel."""
+    import cv2
+    import numpy as np
+
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    mask[25:95, 30:90] = 255
+    mask[60:95, 90:135] = 255
+    image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    image[:] = (70, 110, 60)  # grass (BGR)
+    image[mask > 0] = (60, 70, 160)  # red roof
+    cv2.line(image, (45, 60), (75, 60), (200, 210, 220), 2)  # a ridge
+    cv2.line(image, (75, 60), (125, 78), (200, 210, 220), 2)
+    paths = {"image": folder / "house.png", "mask": folder / "house_mask.png", "empty": folder / "empty_mask.png"}
+    cv2.imwrite(str(paths["image"]), image)
+    cv2.imwrite(str(paths["mask"]), mask)
+    cv2.imwrite(str(paths["empty"]), np.zeros_like(mask))
+    paths["wheels"] = folder / "wheels"
+    write_probe_wheel(paths["wheels"])
+    return {key: str(value) for key, value in paths.items()}
+
+
+def write_probe_wheel(folder: Path) -> None:
+    """A minimal pure-Python wheel, so the installer can run pip for real without a network."""
+    import base64
+    import hashlib
+
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {
+        "aim2pc_probe/__init__.py": "VALUE = 42\n",
+        "aim2pc_probe-1.0.dist-info/METADATA": "Metadata-Version: 2.1\nName: aim2pc-probe\nVersion: 1.0\n",
+        "aim2pc_probe-1.0.dist-info/WHEEL": "Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\n"
+                                             "Tag: py3-none-any\n",
+    }
+    record = []
+    for name, text in files.items():
+        digest = base64.urlsafe_b64encode(hashlib.sha256(text.encode()).digest()).rstrip(b"=").decode()
+        record.append(f"{name},sha256={digest},{len(text.encode())}")
+    record.append("aim2pc_probe-1.0.dist-info/RECORD,,")
+    files["aim2pc_probe-1.0.dist-info/RECORD"] = "\n".join(record) + "\n"
+    with zipfile.ZipFile(folder / "aim2pc_probe-1.0-py3-none-any.whl", "w") as wheel:
+        for name, text in files.items():
+            wheel.writestr(name, text)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tests (pytest process: no bpy import here).
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def extension_zip(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("build") / "aim2pc.zip"
+    result = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(out))
+    assert result.returncode == 0, result.stdout + result.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def scenario(extension_zip, tmp_path_factory) -> dict:
+    work = tmp_path_factory.mktemp("scenario")
+    inputs = write_inputs(work)
+    user = work / "user"
+    user.mkdir()
+    report = work / "report.json"
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, __file__, "--zip", str(extension_zip), "--inputs",
+                             json.dumps(inputs), "--work", str(work), "--report", str(report)],
+                            cwd=str(work), env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0 and report.is_file(), (result.stdout[-4000:] + result.stderr[-4000:])
+    data = json.loads(report.read_text())
+    data["wall_s"] = time.monotonic() - started
+    return data
+
+
+def test_zip_holds_only_the_addon_the_engine_and_the_default_checkpoint(extension_zip):
+    names = zipfile.ZipFile(extension_zip).namelist()
+    assert "__init__.py" in names and "blender_manifest.toml" in names
+    assert "aim2pc_addon/__init__.py" in names and "engine/pipeline.py" in names
+    for name in names:
+        assert name in ("__init__.py", "blender_manifest.toml") or name.startswith(("aim2pc_addon/", "engine/")), name
+        assert "__pycache__" not in name and not name.endswith(".pyc"), name
+        if name.startswith("engine/models/"):
+            assert name == "engine/models/aim2pc_default.pt", name
+    default = REPO / "engine" / "models" / "aim2pc_default.pt"
+    if default.is_file():
+        assert "engine/models/aim2pc_default.pt" in names
+
+
+def test_zip_validates(extension_zip):
+    result = run_blender_ext("validate", str(extension_zip))
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_manifest_excludes_everything_else():
+    spec = importlib.util.spec_from_file_location("blender_ext_for_test", blender_ext_path())
+    blender_ext = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(blender_ext)
+    import tomllib
+
+    manifest = tomllib.loads((REPO / "blender_manifest.toml").read_text())
+    assert manifest["blender_version_min"] == "4.2.0"
+    match = blender_ext.PathPatternMatch(manifest["build"]["paths_exclude_pattern"])
+    excluded = ["tests/", "bench/", "docs/", "data/", "runs/", "README.md", "requirements.txt", ".git/",
+                "engine/__pycache__/", "aim2pc_addon/__pycache__/", "engine/models/notes.txt",
+                "engine/models/run.log", "engine/models/other_run.pt", "aim2pc_addon/x.pyc", "pytest.ini",
+                "engine/__pycache__/camera.cpython-311.pyc"]
+    included = ["__init__.py", "aim2pc_addon/", "aim2pc_addon/scene.py", "engine/", "engine/pipeline.py",
+                "engine/models/", "engine/models/aim2pc_default.pt"]
+    assert [p for p in excluded if not match.test_path(p)] == []
+    assert [p for p in included if match.test_path(p)] == []
+
+
+def test_installs_and_enables(scenario):
+    assert scenario["install"]["enabled"], scenario["install"]
+    assert sorted(scenario["install"]["files"]) == ["__init__.py", "aim2pc_addon", "blender_manifest.toml", "engine"]
+    assert scenario["install"]["panel_category"] == "AIM2PC"
+    assert scenario["install"]["engine_package"] == f"{MODULE}.engine"
+    # The engine comes from the installed extension, not from this checkout.
+    assert scenario["install"]["engine_file"].startswith(scenario["install"]["extension_dir"])
+
+
+def test_reconstruct_builds_the_collection(scenario):
+    built = scenario["built"]
+    assert built["result"] == ["FINISHED"]
+    assert built["collection"] == "house"
+    assert built["in_scene"]
+    assert sorted(built["roles"]) == ["camera", "cloud", "mesh", "photo"]
+    assert built["point_count"] == POINTS
+    assert built["height_attribute"] == {"domain": "POINT", "type": "FLOAT"}
+    assert built["height_is_z"] < 1e-4
+    assert built["evaluated_points"] in (None, POINTS)
+    assert built["material_uses_height"]
+    assert built["mesh_polygons"] > 0
+
+
+def test_fitted_camera_reprojects_onto_the_mask(scenario):
+    built = scenario["built"]
+    assert built["camera"]["type"] == "ORTHO"
+    assert built["resolution"] == [WIDTH, HEIGHT]
+    assert built["scene_camera"] == built["camera"]["name"]
+    assert built["camera"]["background_image"] == "house.png"
+    # Through the Blender camera, a building-frame point (x, y, z) lands on pixel (x, -y), whatever its height.
+    assert built["reprojection_error_px"] < 0.75
+    # A cloud standing on the footprint projects onto the mask.
+    assert built["footprint_iou"] > 0.9
+    if built["trained"]:
+        assert built["cloud_iou"] > 0.9
+
+
+def test_photo_plane_matches_the_image_and_footprint(scenario):
+    built = scenario["built"]
+    assert built["plane_bounds"] == pytest.approx([0.0, -HEIGHT, 0.0, WIDTH, 0.0, 0.0], abs=1e-4)
+    assert built["plane_uv_top_left"] == pytest.approx([0.0, 1.0])
+
+
+def test_true_size_with_a_ground_sampling_distance(scenario):
+    metric = scenario["metric"]
+    assert metric["collection"] == "house.001"
+    assert metric["plane_bounds"] == pytest.approx([0.0, -HEIGHT * 0.5, 0.0, WIDTH * 0.5, 0.0, 0.0], abs=1e-4)
+    assert metric["scale_to_pixels"] == pytest.approx(0.5, rel=1e-3)
+    assert metric["reprojection_error_px"] < 0.75
+
+
+def test_cancel_mid_run_leaves_the_scene_unchanged(scenario):
+    cancelled = scenario["cancel_sync"]
+    assert cancelled["result"] == ["CANCELLED"]
+    assert cancelled["unchanged"]
+    assert cancelled["steps_seen"] == 1
+    assert cancelled["status"][0] == "WARNING" and "cancelled at step 1" in cancelled["status"][1]
+
+
+def test_missing_image_and_empty_mask_are_reported(scenario):
+    for key, words in (("missing_image", "not found"), ("empty_mask", "empty")):
+        case = scenario[key]
+        assert case["unchanged"], key
+        assert case["raised"] and words in case["raised"], case
+        assert case["status"][0] == "ERROR" and words in case["status"][1], case
+
+
+def test_background_thread_path(scenario):
+    threaded = scenario["threaded"]
+    assert threaded["returned"] == ["CANCELLED"]  # started; nothing built yet
+    assert threaded["busy_after_start"] and threaded["timer_registered"]
+    assert threaded["unchanged_while_running"]
+    assert threaded["worker_thread"] != threaded["main_thread"]
+    assert threaded["listener_threads"] == [threaded["main_thread"]]
+    assert threaded["second_job_refused"]
+    assert threaded["collection"] == "house.002" and threaded["point_count"] == POINTS
+    cancelled = scenario["threaded_cancel"]
+    assert cancelled["unchanged"] and cancelled["status"][0] == "WARNING"
+
+
+def test_dependency_installer_and_existing_environment(scenario):
+    deps = scenario["deps"]
+    assert deps["missing_with_torch_present"] == []
+    command = deps["command"]
+    assert command[0] == deps["python"]
+    assert command[command.index("-m"):command.index("-m") + 3] == ["-m", "pip", "install"]
+    assert command[command.index("--target") + 1] == deps["target"]
+    assert deps["target"].endswith(os.path.join(".user", "user_default", EXTENSION_ID, "site-packages"))
+    assert "torch==2.13.0" in command and not any(part.startswith("numpy") for part in command)
+    assert deps["install_result"] == ["FINISHED"], deps
+    assert deps["probe_value"] == 42 and deps["probe_file"].startswith(deps["target"])
+    assert deps["shadowing_numpy_removed"]
+    assert deps["numpy_is_blenders"]
+    assert deps["missing_message"].startswith("Missing Python packages: aim2pc_probe")
+    assert deps["python_path_added"]
+
+
+def test_unregister_leaves_nothing_behind(scenario):
+    gone = scenario["unregistered"]
+    assert gone["disabled"]
+    assert gone["classes"] == []
+    assert not gone["scene_property"]
+    assert not gone["timer"]
+    assert gone["handlers"] == []
+    assert gone["added_paths"] == []
+
+
+# ----------------------------------------------------------------------------------------------
+# The driver: runs inside a fresh Python where bpy is imported after BLENDER_USER_RESOURCES is set.
+
+def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
+    import argparse
+    import importlib
+    import threading
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--zip")
+    parser.add_argument("--inputs")
+    parser.add_argument("--work")
+    parser.add_argument("--report")
+    args = parser.parse_args(argv)
+    inputs = json.loads(args.inputs)
+    work = Path(args.work)
+
+    import bpy
+    import numpy as np
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    report: dict = {}
+    main_thread = threading.get_ident()
+
+    result = bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default",
+                                                      enable_on_install=True)
+    addon = importlib.import_module(f"{MODULE}.aim2pc_addon")
+    jobs, deps, bridge = addon.jobs, addon.deps, addon.bridge
+    extension_dir = str(Path(importlib.import_module(MODULE).__file__).parent)
+    engine_pipeline = importlib.import_module(f"{MODULE}.engine.pipeline")
+    report["install"] = {
+        "result": sorted(result),
+        "enabled": MODULE in bpy.context.preferences.addons,
+        "files": sorted(os.listdir(extension_dir)),
+        "extension_dir": extension_dir,
+        "panel_category": bpy.types.AIM2PC_PT_reconstruct.bl_category,
+        "engine_package": bridge.ENGINE_PACKAGE,
+        "engine_file": engine_pipeline.__file__,
+    }
+
+    default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
+    trained = default_checkpoint.is_file()
+    if trained:
+        checkpoint = ""
+    else:
+        import torch
+
+        config = importlib.import_module(f"{MODULE}.engine.config")
+        model = importlib.import_module(f"{MODULE}.engine.model")
+        io = importlib.import_module(f"{MODULE}.engine.io")
+        torch.manual_seed(0)
+        cfg = config.get_config("aim2pc")
+        checkpoint = str(work / "tiny.pt")
+        io.save_checkpoint(checkpoint, model.build_model(cfg), cfg)
+
+    scene = bpy.context.scene
+    settings = scene.aim2pc
+
+    def snapshot() -> dict:
+        data = {name: sorted(item.name for item in getattr(bpy.data, name))
+                for name in ("objects", "meshes", "materials", "node_groups", "images", "cameras", "collections",
+                             "lights", "worlds", "scenes")}
+        data["children"] = sorted(c.name for c in scene.collection.children)
+        data["camera"] = scene.camera.name if scene.camera else None
+        data["resolution"] = [scene.render.resolution_x, scene.render.resolution_y]
+        return data
+
+    def configure(image=inputs["image"], mask=inputs["mask"], gsd=None, make_mesh=False):
+        settings.image, settings.mask, settings.checkpoint = image, mask or "", checkpoint
+        settings.points, settings.steps, settings.seed = POINTS, STEPS, 0
+        settings.use_gsd, settings.gsd = gsd is not None, gsd or 0.1
+        settings.make_mesh = make_mesh
+
+    def call(op):
+        try:
+            return sorted(op()), None
+        except RuntimeError as error:
+            return None, str(error)
+
+    def status():
+        return [jobs.status.level, jobs.status.text]
+
+    mask = np.asarray(__import__("cv2").imread(inputs["mask"], 0) > 127)
+
+    def project(camera, points):
+        pixels = []
+        for x, y, z in points:
+            ndc = world_to_camera_view(scene, camera, Vector((x, y, z)))
+            pixels.append((ndc.x * scene.render.resolution_x, (1.0 - ndc.y) * scene.render.resolution_y))
+        return np.array(pixels)
+
+    def silhouette_iou(pixels):
+        import cv2
+
+        hits = np.zeros(mask.shape, np.uint8)
+        cols = np.floor(pixels[:, 0]).astype(int)
+        rows = np.floor(pixels[:, 1]).astype(int)
+        inside = (cols >= 0) & (cols < mask.shape[1]) & (rows >= 0) & (rows < mask.shape[0])
+        hits[rows[inside], cols[inside]] = 1
+        hits = cv2.morphologyEx(hits, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)).astype(bool)
+        return float((hits & mask).sum() / max((hits | mask).sum(), 1))
+
+    def describe(collection, units):
+        objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
+        cloud, camera, plane = objects["cloud"], objects["camera"], objects["photo"]
+        points = np.array([tuple(v.co) for v in cloud.data.vertices])
+        height = cloud.data.attributes.get("height")
+        heights = np.array([d.value for d in height.data]) if height else np.zeros(0)
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        evaluated = cloud.evaluated_get(depsgraph)
+        evaluated_points = None
+        if hasattr(evaluated, "evaluated_geometry"):
+            geometry = evaluated.evaluated_geometry()
+            if geometry.pointcloud is not None:
+                evaluated_points = len(geometry.pointcloud.points)
+        # Pixel-exact check: the building frame point (x, y, z) is pixel (x, -y) / units at any height.
+        rng = np.random.default_rng(1)
+        probe = np.column_stack([rng.uniform(0, WIDTH, 200), -rng.uniform(0, HEIGHT, 200),
+                                 rng.uniform(0, 150, 200)]) * units
+        error = float(np.abs(project(camera, probe) - np.column_stack([probe[:, 0], -probe[:, 1]]) / units).max())
+        rows, cols = np.nonzero(mask)
+        footprint = np.column_stack([cols + rng.random(len(cols)), -(rows + rng.random(len(rows))),
+                                     rng.uniform(0, 145, len(rows))]) * units
+        corners = np.array([tuple(plane.matrix_world @ v.co) for v in plane.data.vertices])
+        uv_layer = plane.data.uv_layers.active.data
+        top_left = next(uv_layer[loop.index].uv for loop in plane.data.loops
+                        if np.allclose(plane.data.vertices[loop.vertex_index].co[:2], (0.0, 0.0)))
+        material = cloud.modifiers["AIM2PC Points"].node_group
+        radius_ok = any(item.name == "Radius" for item in material.interface.items_tree)
+        height_material = cloud.data.materials[0]
+        uses_height = any(n.bl_idname == "ShaderNodeAttribute" and n.attribute_name == "height"
+                          for n in height_material.node_tree.nodes)
+        info = {
+            "collection": collection.name,
+            "in_scene": collection.name in scene.collection.children,
+            "roles": sorted(objects),
+            "point_count": len(cloud.data.vertices),
+            "height_attribute": {"domain": height.domain, "type": height.data_type} if height else None,
+            "height_is_z": float(np.abs(heights - points[:, 2]).max()) if len(heights) else 1e9,
+            "evaluated_points": evaluated_points,
+            "material_uses_height": uses_height and radius_ok,
+            "camera": {"name": camera.name, "type": camera.data.type,
+                       "background_image": camera.data.background_images[0].image.name
+                       if camera.data.background_images else None},
+            "scene_camera": scene.camera.name if scene.camera else None,
+            "resolution": [scene.render.resolution_x, scene.render.resolution_y],
+            "reprojection_error_px": error,
+            "footprint_iou": silhouette_iou(project(camera, footprint[::2]) / 1.0),
+            "cloud_iou": silhouette_iou(project(camera, points)),
+            "trained": trained,
+            "plane_bounds": [*corners.min(axis=0).tolist(), *corners.max(axis=0).tolist()],
+            "plane_uv_top_left": list(top_left),
+        }
+        if "mesh" in objects:
+            mesh_eval = objects["mesh"].evaluated_get(depsgraph)
+            info["mesh_polygons"] = len(mesh_eval.to_mesh().polygons)
+            mesh_eval.to_mesh_clear()
+        return info, points
+
+    # A missing image: reported, nothing changes.
+    before = snapshot()
+    configure(image=str(work / "no_such_photo.png"))
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    report["missing_image"] = {"returned": returned, "raised": raised, "status": status(),
+                               "unchanged": snapshot() == before}
+
+    # An empty mask: the engine refuses it on the worker path; nothing changes.
+    configure(mask=inputs["empty"])
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    report["empty_mask"] = {"returned": returned, "raised": raised, "status": status(),
+                            "unchanged": snapshot() == before}
+
+    # Cancel from the progress callback after the first step.
+    seen = []
+
+    def cancel_after_first(job):
+        seen.append(job.step)
+        if job.step >= 1:
+            jobs.cancel()
+
+    jobs.listeners.append(cancel_after_first)
+    configure()
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    jobs.listeners.remove(cancel_after_first)
+    report["cancel_sync"] = {"result": returned, "raised": raised, "status": status(), "steps_seen": len(seen),
+                             "unchanged": snapshot() == before}
+
+    # A full reconstruction (with the mesh), synchronously as under --background.
+    configure(make_mesh=True)
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    assert raised is None, raised
+    info, pixel_points = describe(bpy.data.collections["house"], 1.0)
+    report["built"] = {"result": returned, "status": status(), **info}
+
+    # True size: 0.5 m per pixel.
+    configure(gsd=0.5)
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    assert raised is None, raised
+    info, metric_points = describe(bpy.data.collections["house.001"], 0.5)
+    info["scale_to_pixels"] = float(np.median(metric_points[:, 0] / np.where(pixel_points[:, 0] == 0, 1,
+                                                                               pixel_points[:, 0])))
+    report["metric"] = info
+
+    # The background-thread path, with the timer's poll driven by hand (no event loop here).
+    jobs.FORCE_ASYNC = True
+    configure()
+    threads = []
+    jobs.listeners.append(lambda job: threads.append(threading.get_ident()))
+    before = snapshot()
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    job = jobs.current()
+    threaded = {"returned": returned, "raised": raised, "busy_after_start": jobs.busy(),
+                "timer_registered": bpy.app.timers.is_registered(jobs.poll),
+                "unchanged_while_running": snapshot() == before,
+                "worker_thread": job.thread.ident if job and job.thread else None, "main_thread": main_thread}
+    threaded["second_job_refused"] = call(bpy.ops.aim2pc.reconstruct)[1] is not None
+    deadline = time.monotonic() + 300
+    while jobs.busy() and time.monotonic() < deadline:
+        jobs.poll()
+        time.sleep(0.02)
+    jobs.listeners.clear()
+    threaded["listener_threads"] = sorted(set(threads))
+    threaded["status"] = status()
+    threaded["collection"] = "house.002" if "house.002" in bpy.data.collections else None
+    if threaded["collection"]:
+        threaded["point_count"] = len(bpy.data.collections["house.002"].objects["house.002 cloud"].data.vertices)
+    report["threaded"] = threaded
+
+    before = snapshot()
+    call(bpy.ops.aim2pc.reconstruct)
+    deadline = time.monotonic() + 300
+    while jobs.busy() and time.monotonic() < deadline:
+        jobs.poll()
+        job = jobs.current()
+        if job is not None and job.step >= 1 and not job.cancelling:
+            bpy.ops.aim2pc.cancel()
+        time.sleep(0.02)
+    report["threaded_cancel"] = {"status": status(), "unchanged": snapshot() == before}
+    jobs.FORCE_ASYNC = False
+
+    # Dependencies: the installer runs Blender's Python's pip into the extension's user folder.
+    prefs = bpy.context.preferences.addons[MODULE].preferences
+    target = deps.user_site_packages(create=True)
+    deps_report = {"missing_with_torch_present": deps.missing(), "python": sys.executable, "target": target,
+                   "command": deps.install_command(target)}
+    os.makedirs(os.path.join(target, "numpy"), exist_ok=True)  # a numpy pip might pull in: must not shadow
+    saved = dict(deps.REQUIREMENTS)
+    deps.REQUIREMENTS.clear()
+    deps.REQUIREMENTS["aim2pc_probe"] = "aim2pc_probe==1.0"
+    deps_report["missing_message"] = deps.problem()
+    deps.PIP_EXTRA_ARGS[:] = ["--no-index", "--find-links", inputs["wheels"]]
+    returned, raised = call(bpy.ops.aim2pc.install_dependencies)
+    deps_report.update(install_result=returned, install_raised=raised, install_status=status())
+    if returned == ["FINISHED"]:
+        probe = importlib.import_module("aim2pc_probe")
+        deps_report.update(probe_value=probe.VALUE, probe_file=probe.__file__)
+    deps_report["shadowing_numpy_removed"] = not os.path.exists(os.path.join(target, "numpy"))
+    deps_report["numpy_is_blenders"] = not np.__file__.startswith(target)
+    deps.REQUIREMENTS.clear()
+    deps.REQUIREMENTS.update(saved)
+    deps.PIP_EXTRA_ARGS.clear()
+    environment = str(work / "environment_site_packages")
+    os.makedirs(environment, exist_ok=True)
+    prefs.python_path = environment
+    deps_report["python_path_added"] = os.path.normpath(environment) in sys.path
+    report["deps"] = deps_report
+
+    # Unregister: nothing of the add-on may stay behind.
+    added = list(deps._added_paths)
+    poll = jobs.poll
+    handler_names = {h.__name__ for h in bpy.app.handlers.load_pre}
+    bpy.ops.preferences.addon_disable(module=MODULE)
+    report["unregistered"] = {
+        "disabled": MODULE not in bpy.context.preferences.addons,
+        "classes": [name for name in dir(bpy.types) if name.startswith("AIM2PC")]
+        + [op for op in dir(bpy.ops.aim2pc) if not op.startswith("_")],
+        "scene_property": hasattr(bpy.types.Scene, "aim2pc"),
+        "timer": bpy.app.timers.is_registered(poll),
+        "handlers": [h.__name__ for h in bpy.app.handlers.load_pre if h.__name__ == "_cancel_on_load"],
+        "handler_was_there": "_cancel_on_load" in handler_names,
+        "added_paths": [path for path in added if path in sys.path],
+        "had_paths": added,
+    }
+    Path(args.report).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(driver(sys.argv[1:]))
