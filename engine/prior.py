@@ -94,21 +94,45 @@ def normalise(points: np.ndarray):
 PRIOR_SEED = 0
 
 
+def extrusion_in_source(square_mask: np.ndarray, letterbox, count: int, kind: str, seed: int = PRIOR_SEED):
+    """:func:`sample_extrusion` of a letterboxed mask, returned in the source image's building frame."""
+    square = sample_extrusion(square_mask, count, kind, seed, eave=EAVE_HEIGHT * letterbox.scale,
+                              ridge=RIDGE_HEIGHT * letterbox.scale)
+    col, row = letterbox.to_source(square[:, 0], -square[:, 1])
+    return np.stack([col, -row, square[:, 2] / letterbox.scale], axis=1)
+
+
 class BuildingPrior:
     """What inference knows from a mask alone: the hip-roof cloud, its normalised frame and camera.
 
-    Training computes the same from the same mask (dataset preparation stores
-    it), so the network sees in training exactly the frame and camera it sees
-    in use (CONVENTIONS.md, "Inference has no ground truth").
+    The cloud is built on the letterboxed mask (the resolution the network
+    sees) and mapped back to source pixels, so a prepared dataset, which keeps
+    that mask, rebuilds exactly the frame that inference uses. Training uses
+    the same frame and camera, so the network sees in training what it sees in
+    use (CONVENTIONS.md, "Inference has no ground truth").
     """
 
-    def __init__(self, mask: np.ndarray, count: int = 10000, seed: int = PRIOR_SEED):
-        from .camera import Letterbox, frame_camera
+    def __init__(self, square_mask: np.ndarray, letterbox, count: int = 10000, seed: int = PRIOR_SEED):
+        from .camera import frame_camera
 
-        self.points = sample_extrusion(mask, count, "hip", seed)  # building frame, source pixels
+        self.square_mask = np.asarray(square_mask, dtype=bool)
+        self.points = extrusion_in_source(square_mask, letterbox, count, "hip", seed)
         self.centroid, self.radius, self.normalised = normalise(self.points)
-        self.letterbox = Letterbox(width=mask.shape[1], height=mask.shape[0])
-        self.camera = frame_camera(self.letterbox, self.centroid, self.radius)
+        self.letterbox = letterbox
+        self.camera = frame_camera(letterbox, self.centroid, self.radius)
+
+    @classmethod
+    def from_source_mask(cls, mask: np.ndarray, count: int = 10000, seed: int = PRIOR_SEED) -> "BuildingPrior":
+        from .camera import Letterbox
+        from .imaging import letterbox_mask
+
+        return cls(letterbox_mask(mask), Letterbox(width=mask.shape[1], height=mask.shape[0]), count, seed)
+
+    def height_map(self) -> np.ndarray:
+        """The hip roof's height per letterboxed pixel in the normalised frame (ground level off the building)."""
+        scale = self.letterbox.scale
+        heights, _ = roof_height_field(self.square_mask, "hip", EAVE_HEIGHT * scale, RIDGE_HEIGHT * scale)
+        return ((heights / scale - self.centroid[2]) / self.radius).astype(np.float32)
 
     def to_building(self, normalised: np.ndarray) -> np.ndarray:
         return np.asarray(normalised) * self.radius + self.centroid

@@ -1,0 +1,80 @@
+"""``python -m engine reconstruct | prepare | train | evaluate``.
+
+Bad input ends with one line on stderr naming the input and the fix, exit
+status 2, and nothing written.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+from .errors import EngineError
+
+COMMANDS = {
+    "reconstruct": (__name__, "reconstruct an image (and its mask) into a building point cloud (PLY)"),
+    "prepare": ("engine.prepare", "build the training set from a RoofGraphDataset-layout folder"),
+    "train": ("engine.train", "train a model on a prepared dataset"),
+    "evaluate": ("engine.evaluate", "score a checkpoint on a prepared dataset"),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("image", help="the aerial image (JPEG or PNG)")
+    parser.add_argument("--mask", help="the building's footprint mask, white on black, same size as the image")
+    parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--sampler", choices=["ddpm", "ddim"], help="default: the checkpoint's")
+    parser.add_argument("--steps", type=int, help="DDIM steps (default: the checkpoint's)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--gsd", type=float, help="ground sampling distance in metres per pixel: output in metres")
+    parser.add_argument("--out", required=True, help="the PLY file to write")
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    from .io import write_ply
+    from .pipeline import reconstruct
+
+    bar = tqdm(desc="reverse diffusion", unit="step")
+
+    def progress(step, total):
+        bar.total = total
+        bar.update(step - bar.n)
+
+    try:
+        result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
+                             args.seed, args.device, args.gsd, progress)
+    finally:
+        bar.close()
+    write_ply(args.out, result.points, {"height": result.heights})
+    units = "metres" if args.gsd else "source pixels"
+    print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
+          f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m engine", description="AIM2PC: aerial image to building point cloud")
+    commands = parser.add_subparsers(dest="command", required=True)
+    modules = {}
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = sys.modules[__name__] if module_name == __name__ else importlib.import_module(module_name)
+        modules[name] = module
+        module.add_arguments(commands.add_parser(name, help=help_text, description=help_text))
+    args = parser.parse_args(argv)
+    try:
+        return modules[args.command].run(args)
+    except EngineError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Model configurations, named after the systems they reproduce.
+
+A checkpoint stores its configuration as a plain dict, so loading never needs
+flags to match what was trained.
+
+- ``pc2``: plain DDPM, image features projected onto the points (PC²);
+- ``ccd3dr``: centred DDPM (CDPM), image features (CCD-3DR);
+- ``aim2pc``: CDPM with image features, the building mask and the masked
+  Sobel map (AIM2PC). Our default differs from the paper in two measured
+  ways (README, "Training"): it predicts x0 rather than the noise, and its
+  reverse process starts from the noised hip-roof extrusion of the mask at
+  ``start_t`` instead of pure noise at T; and it also projects that hip
+  roof's height map onto the points (``prior_height``), so every roof point
+  knows where the prior puts it.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+from .errors import EngineError
+
+CONDITIONING_CHANNELS = ("features", "mask", "sobel", "rgb", "prior_height")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    name: str
+    diffusion: str = "cdpm"  # "ddpm" | "cdpm" (centred)
+    conditioning: tuple = ("features",)
+    prediction: str = "epsilon"  # "epsilon" | "x0"
+    start: str = "noise"  # "noise" (at T) | "prior" (noised hip-roof extrusion at start_t)
+    start_t: int = 1000  # prior start: training covers timesteps below this, sampling starts here by default
+    start_noise: float = 1.0  # prior start: how much of the forward noise at start_t is added to the prior
+    timesteps: int = 1000
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    # Network: chosen by measurement on 2 CPU cores (bench/network_speed.py), not copied from GPU papers.
+    width: int = 32
+    voxel_resolution: int = 16
+    blocks: int = 3
+    feature_channels: int = 16
+    condition_size: int = 112
+    camera: str = "orthographic"
+    splat_radius: int = 1
+    depth_tolerance: float = 0.05
+    train_points: int = 2048
+    sampler: str = "ddim"
+    sampler_steps: int = 50
+
+    def __post_init__(self):
+        if self.diffusion not in ("ddpm", "cdpm"):
+            raise EngineError(f"config {self.name}: diffusion must be ddpm or cdpm, not {self.diffusion!r}")
+        if self.prediction not in ("epsilon", "x0"):
+            raise EngineError(f"config {self.name}: prediction must be epsilon or x0, not {self.prediction!r}")
+        if self.start not in ("noise", "prior"):
+            raise EngineError(f"config {self.name}: start must be noise or prior, not {self.start!r}")
+        unknown = set(self.conditioning) - set(CONDITIONING_CHANNELS)
+        if unknown:
+            raise EngineError(f"config {self.name}: unknown conditioning {sorted(unknown)}")
+        if not 1 <= self.start_t <= self.timesteps:
+            raise EngineError(f"config {self.name}: start_t must lie in 1..{self.timesteps}")
+
+    @property
+    def centred(self) -> bool:
+        return self.diffusion == "cdpm"
+
+    @property
+    def uses_mask(self) -> bool:
+        return "mask" in self.conditioning or "sobel" in self.conditioning or self.start == "prior"
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["conditioning"] = list(self.conditioning)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        values = {key: value for key, value in data.items() if key in known}
+        values["conditioning"] = tuple(values.get("conditioning", ("features",)))
+        return cls(**values)
+
+
+CONFIGS = {
+    "pc2": ModelConfig(name="pc2", diffusion="ddpm", conditioning=("features",)),
+    "ccd3dr": ModelConfig(name="ccd3dr", diffusion="cdpm", conditioning=("features",)),
+    "aim2pc": ModelConfig(name="aim2pc", diffusion="cdpm", conditioning=("features", "mask", "sobel", "prior_height"),
+                          prediction="x0", start="prior", start_t=50, start_noise=0.0, sampler_steps=20),
+}
+
+
+def get_config(name: str, **overrides) -> ModelConfig:
+    if name not in CONFIGS:
+        raise EngineError(f"unknown configuration {name!r}: choose one of {', '.join(CONFIGS)}")
+    return replace(CONFIGS[name], **overrides) if overrides else CONFIGS[name]

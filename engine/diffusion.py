@@ -1,0 +1,149 @@
+"""Noise schedules and samplers (DDPM ancestral and DDIM), plain and centred.
+
+Schedulers are kept apart from the model, as diffusers does: a scheduler only
+knows the noise schedule, how to noise a clean cloud, and how to take one
+reverse step from a model output. ``centred=True`` is CCD-3DR's CDPM: noise
+is centred (its mean over the points subtracted) in the forward process, the
+predicted noise is centred, and every x_{t-1} is re-centred, so the cloud's
+centre never drifts from the origin.
+"""
+from __future__ import annotations
+
+import torch
+
+from .errors import EngineError
+
+
+def centre(x: torch.Tensor) -> torch.Tensor:
+    """Subtract the mean over points (dim 1) of a batch of clouds (B, N, 3)."""
+    return x - x.mean(dim=1, keepdim=True)
+
+
+class NoiseSchedule:
+    """Linear betas as in DDPM; cumulative products kept in float64 for accuracy."""
+
+    def __init__(self, timesteps: int = 1000, beta_start: float = 1e-4, beta_end: float = 0.02):
+        self.timesteps = timesteps
+        self.betas = torch.linspace(beta_start, beta_end, timesteps, dtype=torch.float64)
+        self.alphas = 1.0 - self.betas
+        self.alpha_bars = torch.cumprod(self.alphas, dim=0)
+
+    def alpha_bar(self, t: torch.Tensor | int) -> torch.Tensor:
+        """alpha_bar at t, with alpha_bar(-1) = 1 (the clean cloud)."""
+        t = torch.as_tensor(t)
+        padded = torch.cat([torch.ones(1, dtype=torch.float64), self.alpha_bars])
+        return padded[t + 1]
+
+
+class Scheduler:
+    """What DDPM and DDIM share: noising, and turning a model output into (x0, epsilon)."""
+
+    def __init__(self, schedule: NoiseSchedule, centred: bool, prediction: str = "epsilon"):
+        self.schedule = schedule
+        self.centred = centred
+        self.prediction = prediction
+        self.timesteps: list[int] = []
+
+    def noise_like(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device="cpu").to(x.device)
+        return centre(noise) if self.centred else noise
+
+    def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """q(x_t | x0) for a batch of timesteps t (B,)."""
+        ab = self.schedule.alpha_bar(t.cpu()).to(x0.device, x0.dtype)[:, None, None]
+        return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
+
+    def split(self, model_output: torch.Tensor, x_t: torch.Tensor, t: int):
+        """The clean cloud and the noise that the model output implies at step t."""
+        ab = float(self.schedule.alpha_bar(t))
+        if self.prediction == "x0":
+            x0 = centre(model_output) if self.centred else model_output
+            eps = (x_t - ab ** 0.5 * x0) / (1 - ab) ** 0.5
+        else:
+            eps = centre(model_output) if self.centred else model_output
+            x0 = (x_t - (1 - ab) ** 0.5 * eps) / ab ** 0.5
+        return x0, eps
+
+    def first_sample(self, shape, generator=None, start: torch.Tensor | None = None, dtype=torch.float32,
+                     start_noise: float = 1.0):
+        """Where the reverse process begins: pure noise at T, or ``start`` noised to the first timestep.
+
+        ``start_noise`` below 1 adds only that share of the forward noise to
+        ``start``: at 0 the clean start cloud is taken for x_t, its own
+        errors playing the part of the noise (SDEdit without the noise).
+        """
+        noise = self.noise_like(torch.empty(shape, dtype=dtype), generator)
+        if start is None:
+            return noise
+        t = torch.full((shape[0],), self.timesteps[0], dtype=torch.long)
+        return self.add_noise(centre(start) if self.centred else start, start_noise * noise.to(start.device), t)
+
+    def _finish(self, x: torch.Tensor) -> torch.Tensor:
+        return centre(x) if self.centred else x
+
+
+class DDPMScheduler(Scheduler):
+    """Ancestral sampling over every timestep from ``start_t - 1`` down to 0."""
+
+    def set_timesteps(self, steps: int | None = None, start_t: int | None = None):
+        start_t = self.schedule.timesteps if start_t is None else start_t
+        self.timesteps = list(range(start_t - 1, -1, -1))
+        return self
+
+    def step(self, model_output, index: int, x_t, generator=None):
+        t = self.timesteps[index]
+        x0, _ = self.split(model_output, x_t, t)
+        beta = float(self.schedule.betas[t])
+        ab = float(self.schedule.alpha_bar(t))
+        ab_prev = float(self.schedule.alpha_bar(t - 1))
+        mean = (beta * ab_prev ** 0.5 / (1 - ab)) * x0 + ((1 - ab_prev) * (1 - beta) ** 0.5 / (1 - ab)) * x_t
+        if t > 0:
+            variance = beta * (1 - ab_prev) / (1 - ab)
+            mean = mean + variance ** 0.5 * self.noise_like(x_t, generator)
+        return self._finish(mean)
+
+
+class DDIMScheduler(Scheduler):
+    """DDIM with any number of steps; ``eta=1`` over every timestep is ancestral DDPM."""
+
+    def __init__(self, schedule, centred, prediction="epsilon", eta: float = 0.0):
+        super().__init__(schedule, centred, prediction)
+        self.eta = eta
+
+    def set_timesteps(self, steps: int, start_t: int | None = None):
+        start_t = self.schedule.timesteps if start_t is None else start_t
+        steps = max(1, min(steps, start_t))
+        spaced = torch.linspace(start_t - 1, 0, steps).round().long().tolist()
+        self.timesteps = sorted(set(spaced), reverse=True)
+        return self
+
+    def step(self, model_output, index: int, x_t, generator=None):
+        t = self.timesteps[index]
+        t_prev = self.timesteps[index + 1] if index + 1 < len(self.timesteps) else -1
+        x0, eps = self.split(model_output, x_t, t)
+        ab = float(self.schedule.alpha_bar(t))
+        ab_prev = float(self.schedule.alpha_bar(t_prev))
+        sigma = self.eta * ((1 - ab_prev) / (1 - ab) * (1 - ab / ab_prev)) ** 0.5
+        x_prev = ab_prev ** 0.5 * x0 + max(1 - ab_prev - sigma ** 2, 0.0) ** 0.5 * eps
+        if sigma > 0:
+            x_prev = x_prev + sigma * self.noise_like(x_t, generator)
+        return self._finish(x_prev)
+
+
+SAMPLERS = ("ddpm", "ddim")
+
+
+def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 0.0,
+                   start_t: int | None = None) -> Scheduler:
+    """A scheduler for a model configuration, its timesteps set for sampling (from ``start_t``, default the config's)."""
+    schedule = NoiseSchedule(config.timesteps, config.beta_start, config.beta_end)
+    if start_t is None:
+        start_t = config.start_t if config.start == "prior" else config.timesteps
+    if not 1 <= start_t <= config.timesteps:
+        raise EngineError(f"start timestep must lie in 1..{config.timesteps}, not {start_t}")
+    if sampler == "ddpm":
+        return DDPMScheduler(schedule, config.centred, config.prediction).set_timesteps(start_t=start_t)
+    if sampler == "ddim":
+        steps = config.sampler_steps if steps is None else steps
+        return DDIMScheduler(schedule, config.centred, config.prediction, eta).set_timesteps(steps, start_t)
+    raise ValueError(f"unknown sampler {sampler!r}; use one of {SAMPLERS}")

@@ -1,0 +1,101 @@
+"""Point clouds as PLY (plyfile) and checkpoints, each written atomically.
+
+A checkpoint is data, never code: it is a dict of tensors and plain values,
+loaded with ``torch.load(..., weights_only=True)``, and it carries its model
+configuration so loading needs no flags.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import torch
+from plyfile import PlyData, PlyElement
+
+from .config import ModelConfig
+from .errors import EngineError
+
+CHECKPOINT_FORMAT = "aim2pc-checkpoint"
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "aim2pc_default.pt"
+
+
+@contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; move it into place only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(handle)
+    try:
+        yield Path(temporary)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+
+
+def write_ply(path, points: np.ndarray, attributes: dict | None = None) -> None:
+    """Binary PLY with float x, y, z and one float property per extra attribute (N,)."""
+    points = np.asarray(points, dtype=np.float32)
+    columns = [("x", "f4"), ("y", "f4"), ("z", "f4")] + [(name, "f4") for name in (attributes or {})]
+    vertices = np.empty(len(points), dtype=columns)
+    vertices["x"], vertices["y"], vertices["z"] = points[:, 0], points[:, 1], points[:, 2]
+    for name, values in (attributes or {}).items():
+        vertices[name] = np.asarray(values, dtype=np.float32)
+    with atomic_path(path) as temporary:
+        PlyData([PlyElement.describe(vertices, "vertex")], text=False).write(str(temporary))
+
+
+def read_ply(path):
+    """Points (N, 3) and a dict of the other vertex properties."""
+    try:
+        vertex = PlyData.read(str(path))["vertex"].data
+    except Exception as error:
+        raise EngineError(f"cannot read point cloud {path}: {error}") from None
+    points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float32)
+    extra = {name: np.asarray(vertex[name]) for name in vertex.dtype.names if name not in ("x", "y", "z")}
+    return points, extra
+
+
+def save_checkpoint(path, model: torch.nn.Module, config: ModelConfig, extra: dict | None = None) -> None:
+    payload = {"format": CHECKPOINT_FORMAT, "version": 1, "config": config.to_dict(),
+               "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
+               "extra": extra or {}}
+    with atomic_path(path) as temporary:
+        torch.save(payload, temporary)
+
+
+def read_checkpoint(path) -> dict:
+    """The raw checkpoint dict, or one clear EngineError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise EngineError(f"checkpoint not found: {path} (train one with `python -m engine train` or omit it "
+                          f"for the bundled default)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise EngineError(f"checkpoint {path} is corrupt or not a checkpoint ({type(error).__name__}); "
+                          f"re-download or re-train it") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise EngineError(f"{path} is not an AIM2PC checkpoint (no '{CHECKPOINT_FORMAT}' header)")
+    return payload
+
+
+def load_model(path=None, device="cpu"):
+    """The model of a checkpoint (the bundled default when ``path`` is None), in eval mode, and its payload."""
+    from .model import build_model
+
+    path = DEFAULT_CHECKPOINT if path is None else Path(path)
+    payload = read_checkpoint(path)
+    config = ModelConfig.from_dict(payload["config"])
+    model = build_model(config)
+    try:
+        model.load_state_dict(payload["model"])
+    except RuntimeError as error:
+        first = str(error).strip().splitlines()[0]
+        raise EngineError(f"checkpoint {path} does not fit the network of its configuration "
+                          f"'{config.name}' ({first}); it was saved by another version: re-train it") from None
+    return model.to(device).eval(), payload

@@ -1,0 +1,135 @@
+"""The reconstruction pipeline: image and mask in, building point cloud out.
+
+It composes the pieces the way a diffusers pipeline does: inputs are read and
+letterboxed, the mask gives the inference frame and camera (engine.prior),
+the model's per-pixel conditioning is computed once, and a scheduler runs the
+reverse process. ``progress`` and ``cancel`` let a caller on another thread
+(the Blender add-on) follow and stop the work between diffusion steps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .camera import Letterbox
+from .diffusion import make_scheduler
+from .errors import EngineError
+from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image, read_mask
+from .io import load_model
+from .model import image_tensors
+from .prior import PRIOR_SEED, BuildingPrior
+
+
+class Cancelled(Exception):
+    """The caller cancelled the reconstruction between two diffusion steps."""
+
+
+@dataclass
+class Reconstruction:
+    points: np.ndarray  # (N, 3) building frame: x = column, y = -row, z = height; source pixels or metres
+    normalised: np.ndarray  # (N, 3) in the model's normalised frame
+    centroid: np.ndarray  # the normalised frame inside the building frame (building units)
+    radius: float
+    camera: np.ndarray  # orthographic camera translation in the normalised frame (engine.camera)
+    image_size: tuple  # (width, height) of the source image
+    letterbox: Letterbox
+    mask: np.ndarray  # (H, W) source-resolution building mask
+    units_per_pixel: float
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def heights(self) -> np.ndarray:
+        return self.points[:, 2]
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "cuda" and not torch.cuda.is_available():
+        raise EngineError("device 'cuda' was asked for but torch sees no CUDA GPU: use --device cpu")
+    if device not in ("cpu", "cuda"):
+        raise EngineError(f"unknown device {device!r}: use cpu or cuda")
+    return torch.device(device)
+
+
+def sample_cloud(model, scheduler, maps, camera, source_scale, count: int, generator,
+                 start: torch.Tensor | None = None, progress=None, cancel=None, start_noise: float = 1.0):
+    """Run the reverse process for a batch (B = len(camera)); returns clouds (B, count, 3)."""
+    device = camera.device
+    x = scheduler.first_sample((len(camera), count, 3), generator, start, start_noise=start_noise).to(device)
+    total = len(scheduler.timesteps)
+    for index, t in enumerate(scheduler.timesteps):
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("reconstruction cancelled")
+        with torch.no_grad():
+            output = model(x, torch.full((len(camera),), t, dtype=torch.long, device=device), maps, camera, source_scale)
+        x = scheduler.step(output, index, x, generator)
+        if progress is not None:
+            progress(index + 1, total)
+    return x
+
+
+def check_settings(points: int, gsd: float | None) -> None:
+    if points < 16:
+        raise EngineError(f"points must be at least 16, not {points}")
+    if gsd is not None and not gsd > 0:
+        raise EngineError(f"ground sampling distance must be positive metres per pixel, not {gsd}")
+
+
+def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, sampler: str | None = None,
+                        steps: int | None = None, seed: int = 0, device="cpu", progress=None, cancel=None,
+                        start_t: int | None = None, start_noise: float | None = None):
+    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks; returns the priors and clouds.
+
+    The clouds (B, points, 3) are in each prior's normalised frame.
+    """
+    config = model.config
+    device = resolve_device(str(device))
+    priors = [BuildingPrior(mask, box, count=points, seed=PRIOR_SEED) for mask, box in zip(masks, letterboxes)]
+    tensors = [image_tensors(image, mask, masked_sobel(image, mask), prior.height_map(), device=device)
+               for image, mask, prior in zip(images, masks, priors)]
+    image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
+    scheduler = make_scheduler(config, sampler or config.sampler, steps, start_t=start_t)
+    start_noise = config.start_noise if start_noise is None else start_noise
+    generator = torch.Generator().manual_seed(seed)
+    camera = torch.tensor(np.stack([prior.camera for prior in priors]), dtype=torch.float32, device=device)
+    source_scale = torch.tensor([prior.radius for prior in priors], dtype=torch.float32, device=device)
+    start = None
+    if config.start == "prior":
+        start = torch.tensor(np.stack([prior.normalised for prior in priors]), dtype=torch.float32)
+    with torch.no_grad():
+        maps = model.condition_maps(image_t, mask_t, sobel_t, height_t)
+    clouds = sample_cloud(model, scheduler, maps, camera, source_scale, points, generator, start, progress, cancel,
+                          start_noise)
+    return priors, clouds.cpu().numpy().astype(np.float64), scheduler
+
+
+def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int = 10000, sampler: str | None = None,
+                       steps: int | None = None, seed: int = 0, device="cpu", gsd: float | None = None,
+                       progress=None, cancel=None) -> Reconstruction:
+    """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W) with a loaded model."""
+    check_settings(points, gsd)
+    square, letterbox = letterbox_image(image)
+    (prior,), (normalised,), scheduler = reconstruct_squares(
+        model, [square], [letterbox_mask(mask)], [letterbox], points, sampler, steps, seed, device, progress, cancel)
+    units = 1.0 if gsd is None else float(gsd)
+    building = prior.to_building(normalised) * units
+    return Reconstruction(
+        points=building.astype(np.float32), normalised=normalised.astype(np.float32),
+        centroid=prior.centroid * units, radius=prior.radius * units, camera=prior.camera,
+        image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
+        settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
+                  "steps": len(scheduler.timesteps), "seed": seed, "device": str(device), "gsd": gsd})
+
+
+def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
+                steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
+                progress=None, cancel=None) -> Reconstruction:
+    """Reconstruct the building in an image file (with its mask file) using a checkpoint (default: bundled)."""
+    rgb = read_image(image)
+    if mask is None:
+        raise EngineError("no mask given: pass the building's footprint mask (white on black, same size as the image)")
+    building_mask = read_mask(mask, rgb.shape[:2]) if not isinstance(mask, np.ndarray) else mask.astype(bool)
+    check_mask(building_mask, mask if not isinstance(mask, np.ndarray) else "array", rgb.shape[:2])
+    model, _ = load_model(checkpoint, resolve_device(device))
+    return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel)

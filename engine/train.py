@@ -1,0 +1,288 @@
+"""Training: AdamW with warm-up and cosine decay, EMA weights, gradient clipping, atomic checkpoints.
+
+Every random choice of a step (which buildings, which points, timesteps,
+noise, augmentation) is drawn from a generator seeded by (seed, step), so a
+run resumed from its checkpoint continues bit for bit where it stopped.
+``torchrun --nproc_per_node K -m engine train ...`` trains with K processes
+(gloo on the CPU, nccl on GPUs); each takes its share of every batch.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from .camera import Letterbox
+from .config import CONFIGS, ModelConfig, get_config
+from .dataset import PreparedDataset
+from .diffusion import NoiseSchedule, Scheduler, centre
+from .errors import EngineError
+from .io import atomic_path, save_checkpoint
+from .model import build_model
+from .pipeline import resolve_device
+from .prior import BuildingPrior
+
+STATE_FILE = "state.pt"
+MODEL_FILE = "model.pt"
+METRICS_FILE = "metrics.jsonl"
+IMAGE_KEYS = ("image", "mask", "sobel", "prior_height")  # per-pixel inputs, in condition_maps' order
+
+
+class TrainingSet:
+    """Prepared buildings as training tensors, in the inference frame of their masks (cached in memory)."""
+
+    def __init__(self, dataset: PreparedDataset, points: int):
+        self.dataset = dataset
+        self.points = points
+        self.cache: dict[int, dict] = {}
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def building(self, index: int) -> dict:
+        if index not in self.cache:
+            item = self.dataset[index]
+            mask = item["mask"].astype(bool)
+            letterbox = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
+            prior = BuildingPrior(mask, letterbox)
+            truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
+            self.cache[index] = {
+                "image": torch.from_numpy(item["image"]).permute(2, 0, 1).contiguous(),
+                "mask": torch.from_numpy(mask.astype(np.float32))[None],
+                "sobel": torch.from_numpy(item["sobel"].astype(np.float32))[None],
+                "prior_height": torch.from_numpy(prior.height_map())[None],
+                "target": torch.from_numpy(prior.to_normalised(truth).astype(np.float32)),
+                "camera": torch.tensor(prior.camera, dtype=torch.float32),
+                "scale": torch.tensor(prior.radius, dtype=torch.float32),
+            }
+        return self.cache[index]
+
+    def batch(self, indices, generator: torch.Generator, augment: bool) -> dict:
+        rows = []
+        for index in indices:
+            item = self.building(int(index))
+            choice = torch.randperm(len(item["target"]), generator=generator)[: self.points]
+            row = {key: value for key, value in item.items()}
+            row["target"] = item["target"][choice]
+            rows.append(dihedral(row, generator) if augment else row)
+        batch = {key: torch.stack([row[key] for row in rows]) for key in rows[0]}
+        batch["image"] = batch["image"].float() / 255.0
+        return batch
+
+
+def dihedral(row: dict, generator: torch.Generator) -> dict:
+    """One of the 8 flips and quarter turns, applied to images, cloud and camera together.
+
+    A horizontal image flip is x -> -x with tx -> -tx; a vertical one y -> -y
+    with ty -> -ty; a transpose swaps the roles: x' = -y, y' = -x with
+    tx' = -ty, ty' = -tx (engine/camera.py's projection). Heights are untouched.
+    """
+    transpose, flip_x, flip_y = (torch.rand(3, generator=generator) < 0.5).tolist()
+    row = dict(row)
+    target, camera = row["target"].clone(), row["camera"].clone()
+    images = {key: row[key] for key in IMAGE_KEYS}
+    if transpose:
+        images = {key: value.transpose(1, 2) for key, value in images.items()}
+        target[:, [0, 1]] = -target[:, [1, 0]]
+        camera[[0, 1]] = -camera[[1, 0]]
+    if flip_x:
+        images = {key: value.flip(2) for key, value in images.items()}
+        target[:, 0], camera[0] = -target[:, 0], -camera[0]
+    if flip_y:
+        images = {key: value.flip(1) for key, value in images.items()}
+        target[:, 1], camera[1] = -target[:, 1], -camera[1]
+    row.update(images, target=target, camera=camera)
+    return row
+
+
+def validation_curve_point(model, data, count: int, points: int = 2048, steps: int | None = None) -> dict:
+    """Mean metrics of the model on the first ``count`` validation buildings, fixed seed (the learning curve)."""
+    from .evaluate import evaluate_model
+
+    report = evaluate_model(model, PreparedDataset(data, split="val", limit=count), points=points, steps=steps,
+                            seed=0, batch=count, progress=False)
+    return {"val_" + name: report[name] for name in ("model", "prior")}
+
+
+def learning_rate(step: int, total: int, peak: float, warmup: int) -> float:
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return peak * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Generator, device) -> torch.Tensor:
+    config: ModelConfig = model.module.config if hasattr(model, "module") else model.config
+    x0 = batch["target"].to(device)
+    if config.centred:
+        x0 = centre(x0)
+    high = config.start_t if config.start == "prior" else config.timesteps
+    t = torch.randint(0, high, (len(x0),), generator=generator)
+    noise = scheduler.noise_like(x0, generator)
+    x_t = scheduler.add_noise(x0, noise, t)
+    core = model.module if hasattr(model, "module") else model
+    maps = core.condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
+    output = model(x_t, t.to(device), maps, batch["camera"].to(device), batch["scale"].to(device))
+    if config.centred:
+        output = centre(output)
+    if config.prediction == "epsilon":
+        return (output - noise).pow(2).mean()
+    _, _, c_out = core.preconditioning(t.to(device))
+    # EDM's weighting 1 / c_out^2: every noise level contributes alike, the smallest ones included.
+    return ((output - x0) / c_out).pow(2).mean()
+
+
+def run_training(data, config_name: str, out, steps: int = 20000, batch_size: int = 8, lr: float = 2e-3,
+                 warmup: int = 200, ema_decay: float = 0.999, clip: float = 1.0, seed: int = 0,
+                 device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
+                 augment: bool = True, overrides: dict | None = None, progress: bool = True,
+                 stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8) -> dict:
+    """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
+    out = Path(out)
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    device = resolve_device(device)
+    if device.type == "cuda" and distributed:
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    state_path = out / STATE_FILE
+    if resume and state_path.exists():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        config = ModelConfig.from_dict(state["config"])
+    elif resume:
+        raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
+    elif state_path.exists():
+        raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
+    else:
+        state = None
+        config = get_config(config_name, **(overrides or {}))
+
+    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points)
+    if len(dataset) == 0:
+        raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
+    torch.manual_seed(seed)
+    model = build_model(config).to(device)
+    ema = copy.deepcopy(model).eval()
+    optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    step = 0
+    if state is not None:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimiser.load_state_dict(state["optimiser"])
+        step = state["step"]
+        steps, batch_size, lr, seed = state["steps"], state["batch_size"], state["lr"], state["seed"]
+    trained = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+    scheduler = Scheduler(NoiseSchedule(config.timesteps, config.beta_start, config.beta_end),
+                          config.centred, config.prediction)
+
+    def save_state():
+        if rank != 0:
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_path(state_path) as temporary:
+            torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
+                        "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
+                        "batch_size": batch_size, "lr": lr, "seed": seed}, temporary)
+        save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
+
+    interrupted = {"flag": False}
+
+    def on_signal(signum, frame):
+        interrupted["flag"] = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} \
+        if threading_main() else {}
+    last_save = last_validation = time.monotonic()
+    started = time.monotonic()
+    logged: dict = {}
+    bar = tqdm(total=steps, initial=step, disable=not progress or rank != 0, desc=f"train {config.name}")
+    try:
+        while step < steps and not interrupted["flag"]:
+            generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
+            indices = torch.randint(0, len(dataset), (batch_size,), generator=generator)
+            batch = dataset.batch(indices[rank::world], generator, augment)
+            for group in optimiser.param_groups:
+                group["lr"] = learning_rate(step, steps, lr, warmup)
+            loss = diffusion_loss(trained, scheduler, batch, generator, device)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+            optimiser.step()
+            with torch.no_grad():
+                decay = min(ema_decay, (1 + step) / (10 + step))  # warm-up: early averages forget the init
+                for averaged, current in zip(ema.parameters(), model.parameters()):
+                    averaged.lerp_(current, 1 - decay)
+                for averaged, current in zip(ema.buffers(), model.buffers()):
+                    averaged.copy_(current)
+            step += 1
+            elapsed = time.monotonic() - started
+            logged = {"step": step, "loss": loss.item(), "lr": optimiser.param_groups[0]["lr"],
+                      "seconds": round(elapsed, 2)}
+            bar.update(1)
+            bar.set_postfix(loss=f"{logged['loss']:.4f}", it_s=f"{bar.format_dict.get('rate') or 0:.2f}")
+            if rank == 0 and (step % 50 == 0 or step == steps):
+                append_json_line(out / METRICS_FILE, logged)
+            if rank == 0 and validate_buildings and time.monotonic() - last_validation > validate_minutes * 60:
+                append_json_line(out / METRICS_FILE, {"step": step, "seconds": round(elapsed, 2),
+                                                      **validation_curve_point(ema, data, validate_buildings)})
+                last_validation = time.monotonic()
+            if time.monotonic() - last_save > checkpoint_minutes * 60:
+                save_state()
+                last_save = time.monotonic()
+            if stop_after is not None and step >= stop_after:
+                break
+        save_state()
+    finally:
+        bar.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return logged
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def append_json_line(path: Path, row: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        handle.write(json.dumps(row) + "\n")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="a prepared dataset (python -m engine prepare)")
+    parser.add_argument("--config", default="aim2pc", choices=sorted(CONFIGS))
+    parser.add_argument("--out", required=True, help="the run folder (checkpoints, metrics log)")
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
+    parser.add_argument("--no-augment", action="store_true")
+    parser.add_argument("--validate-minutes", type=float, default=10.0,
+                        help="how often to score the EMA model on a fixed handful of validation buildings")
+    parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
+
+
+def run(args) -> int:
+    run_training(args.data, args.config, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr,
+                 seed=args.seed, device=args.device, resume=args.resume,
+                 checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
+                 validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings)
+    print(f"model written to {Path(args.out) / MODEL_FILE}")
+    return 0
