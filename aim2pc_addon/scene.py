@@ -60,7 +60,7 @@ def point_radius(points: np.ndarray) -> float:
     extent = np.ptp(points, axis=0) if len(points) else np.ones(3)
     ex, ey, ez = (max(float(v), 1e-6) for v in extent)
     area = 2.0 * ex * ey + 2.0 * (ex + ey) * ez
-    return 0.5 * math.sqrt(area / max(len(points), 1))
+    return 0.3 * math.sqrt(area / max(len(points), 1))
 
 
 class Builder:

@@ -38,6 +38,23 @@ def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
     return str(image), str(mask_path)
 
 
+def prior_result(image: str, mask: str, points: int, gsd: float | None):
+    """A Reconstruction-shaped result from the hip-roof prior alone (engine.prior), no network."""
+    from types import SimpleNamespace
+
+    from engine.imaging import read_image, read_mask
+    from engine.prior import BuildingPrior
+
+    rgb = read_image(image)
+    building_mask = read_mask(mask, rgb.shape[:2])
+    prior = BuildingPrior.from_source_mask(building_mask, count=points)
+    units = 1.0 if gsd is None else gsd
+    return SimpleNamespace(points=prior.points * units, centroid=prior.centroid * units,
+                           radius=prior.radius * units, camera=prior.camera,
+                           image_size=(rgb.shape[1], rgb.shape[0]), units_per_pixel=units,
+                           mask=building_mask, settings={"source": "hip-roof prior"})
+
+
 def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: float) -> None:
     from mathutils import Vector
 
@@ -58,6 +75,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--gsd", type=float, help="metres per pixel: build at true size")
     parser.add_argument("--mesh", action="store_true", help="also build the points-to-volume mesh")
+    parser.add_argument("--prior", action="store_true",
+                        help="build the engine's hip-roof prior of the mask instead of running the network "
+                             "(to check the scene without a trained model; goes through scene.build directly)")
     parser.add_argument("--view", choices=("oblique", "fitted"), default="oblique")
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--width", type=int, default=320)
@@ -90,7 +110,11 @@ def main(argv=None) -> int:
         settings.gsd = args.gsd or 0.1
         settings.make_mesh = args.mesh
         started = time.monotonic()
-        bpy.ops.aim2pc.reconstruct()
+        if args.prior:
+            aim2pc_addon.scene.build(scene, prior_result(settings.image, settings.mask, args.points, args.gsd),
+                                     settings.image, make_mesh=args.mesh)
+        else:
+            bpy.ops.aim2pc.reconstruct()
         print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.jobs.status.text}")
 
         collection = next(c for c in scene.collection.children if c.name.startswith(Path(args.image).stem))
@@ -127,7 +151,7 @@ def main(argv=None) -> int:
             view.data.lens = 40.0
             view.data.clip_end = 100.0 * max(width_units, height_units)
             look_at(view, target, azimuth_deg=30.0, elevation_deg=38.0,
-                    distance=1.15 * max(width_units, height_units, top))
+                    distance=1.7 * max(width_units, height_units, top))
             scene.collection.objects.link(view)
             scene.camera = view
             scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
