@@ -27,14 +27,15 @@ def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
     import cv2
 
     sys.path.insert(0, str(REPO))
-    from engine.prepare import label_mask, read_label
+    from engine.imaging import polygon_mask
+    from engine.prepare import read_label
 
     image = ROOFGRAPH / "dt_roof_image" / f"{name}.jpg"
     vertices, faces = read_label(ROOFGRAPH / "dt_roof_label" / f"{name}.verts",
                                  ROOFGRAPH / "dt_roof_label" / f"{name}.faces")
     shape = cv2.imread(str(image)).shape[:2]
     mask_path = folder / f"{name}_mask.png"
-    cv2.imwrite(str(mask_path), label_mask(vertices, faces, shape).astype("uint8") * 255)
+    cv2.imwrite(str(mask_path), polygon_mask(vertices, faces, shape).astype("uint8") * 255)
     return str(image), str(mask_path)
 
 

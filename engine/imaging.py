@@ -60,11 +60,19 @@ def letterbox_mask(mask: np.ndarray, size: int = IMAGE_SIZE) -> np.ndarray:
 
 
 def polygon_mask(vertices: np.ndarray, faces, shape) -> np.ndarray:
-    """The filled union of roof-face polygons (vertex rows are x, y in pixels)."""
+    """The filled union of roof-face polygons (vertex rows are x, y in pixels).
+
+    Faces are filled one at a time and OR-ed: cv2.fillPoly fills several
+    polygons with the even-odd rule, so a duplicated or overlapping face would
+    cut a hole. Vertices are shifted by half a pixel so that pixel (c, r) is
+    set when its centre (c + 0.5, r + 0.5) is inside, the convention of the
+    camera and rasteriser (pixel edges at integers).
+    """
     mask = np.zeros(shape, dtype=np.uint8)
-    polygons = [np.round(vertices[np.asarray(face)] * 16).astype(np.int32) for face in faces if len(face) >= 3]
-    if polygons:
-        cv2.fillPoly(mask, polygons, 1, lineType=cv2.LINE_8, shift=4)
+    for face in faces:
+        if len(face) >= 3:
+            polygon = np.round((vertices[np.asarray(face)] - 0.5) * 16).astype(np.int32)
+            cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
     return mask.astype(bool)
 
 

@@ -138,25 +138,6 @@ def read_label(verts_path: Path, faces_path: Path):
     return vertices, faces
 
 
-def label_mask(vertices: np.ndarray, faces, shape) -> np.ndarray:
-    """The union of the roof faces at source resolution.
-
-    Faces are filled one at a time and OR-ed: cv2.fillPoly, under
-    engine.imaging.polygon_mask, fills several polygons with the even-odd rule,
-    so a duplicated or overlapping face given in one call would cut a hole.
-    Vertices are shifted by half a pixel so that pixel (c, r) is set when its
-    centre (c + 0.5, r + 0.5) is inside, the convention of the camera and
-    rasteriser (pixel edges at integers), the one the meshes sit in.
-    """
-    from .imaging import polygon_mask
-
-    shifted = vertices - 0.5
-    mask = np.zeros(shape, dtype=bool)
-    for face in faces:
-        mask |= polygon_mask(shifted, [face], shape)
-    return mask
-
-
 def sample_mesh(path: Path, count: int, seed: int) -> np.ndarray:
     """``count`` points sampled uniformly by area from the OBJ, in the building frame (X, Z, Y)."""
     import trimesh
@@ -189,7 +170,7 @@ def sample_mesh(path: Path, count: int, seed: int) -> np.ndarray:
 def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size: int = IMAGE_SIZE):
     """Arrays and index entry of one building; raises EngineError (or anything) when it cannot be used."""
     from .fitting import fit_camera
-    from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image
+    from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, polygon_mask, read_image
     from .prior import BuildingPrior, normalise
 
     source = Path(source)
@@ -197,7 +178,7 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
     height, width = image.shape[:2]
     vertices, faces = read_label(source / "dt_roof_label" / f"{name}.verts",
                                  source / "dt_roof_label" / f"{name}.faces")
-    mask = label_mask(vertices, faces, (height, width))
+    mask = polygon_mask(vertices, faces, (height, width))
     check_mask(mask, f"of label {name}")
     square, box = letterbox_image(image, size)
     square_mask = letterbox_mask(mask, size)

@@ -9,7 +9,8 @@ from engine.camera import IMAGE_SIZE, Letterbox, frame_camera
 from engine.errors import EngineError
 from engine.fitting import (bbox_iou, cloud_silhouette, fit_camera, mask_bbox, mask_iou, projected_bbox)
 from engine.imaging import letterbox_image, letterbox_mask
-from engine.prepare import label_mask, prepare_building
+from engine.imaging import polygon_mask
+from engine.prepare import prepare_building
 from engine.prior import normalise
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # pytest imports test modules by path (pytest.ini)
@@ -24,7 +25,7 @@ def make_house(roof, width=400, height=300, box=(50.0, 350.0, 60.0, 240.0), coun
     frame = np.stack([vertices[:, 0], -vertices[:, 1], vertices[:, 2]], axis=1)  # x = col, y = -row, z
     sampled, _ = trimesh.sample.sample_surface(trimesh.Trimesh(frame, faces, process=False), count, seed=0)
     centroid, radius, points = normalise(np.asarray(sampled))
-    mask = letterbox_mask(label_mask(label, label_faces, (height, width)))
+    mask = letterbox_mask(polygon_mask(label, label_faces, (height, width)))
     return points, mask, frame_camera(Letterbox(width, height), centroid, radius)
 
 

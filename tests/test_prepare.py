@@ -12,7 +12,8 @@ from engine.camera import IMAGE_SIZE, Letterbox
 from engine.dataset import PreparedDataset
 from engine.errors import EngineError
 from engine.fitting import bbox_iou, mask_bbox, projected_bbox
-from engine.prepare import label_mask, main, prepare_dataset, read_label, split_of
+from engine.imaging import polygon_mask
+from engine.prepare import main, prepare_dataset, read_label, split_of
 from engine.prior import BuildingPrior
 
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
@@ -133,8 +134,8 @@ def test_split_is_deterministic_by_name():
 
 def test_duplicated_face_does_not_cut_a_hole():
     vertices, faces = np.array([[10.0, 10.0], [50.0, 10.0], [50.0, 40.0], [10.0, 40.0]]), [[0, 1, 2, 3], [0, 1, 2, 3]]
-    mask = label_mask(vertices, faces, (60, 60))
-    assert mask.sum() == label_mask(vertices, faces[:1], (60, 60)).sum() >= 40 * 30
+    mask = polygon_mask(vertices, faces, (60, 60))
+    assert mask.sum() == polygon_mask(vertices, faces[:1], (60, 60)).sum() >= 40 * 30
     assert mask[10:40, 10:50].all()
 
 
