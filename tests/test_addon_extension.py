@@ -205,6 +205,7 @@ def test_true_size_with_a_ground_sampling_distance(scenario):
     assert metric["plane_bounds"] == pytest.approx([0.0, -HEIGHT * 0.5, 0.0, WIDTH * 0.5, 0.0, 0.0], abs=1e-4)
     assert metric["scale_to_pixels"] == pytest.approx(0.5, rel=1e-3)
     assert metric["reprojection_error_px"] < 0.75
+    assert metric["undo"] == {"removed": True, "restored": True}
 
 
 def test_cancel_mid_run_leaves_the_scene_unchanged(scenario):
@@ -232,6 +233,7 @@ def test_background_thread_path(scenario):
     assert threaded["listener_threads"] == [threaded["main_thread"]]
     assert threaded["second_job_refused"]
     assert threaded["collection"] == "house.002" and threaded["point_count"] == POINTS
+    assert threaded["undo"] == {"removed": True, "restored": True}  # built as one undo step from the timer
     cancelled = scenario["threaded_cancel"]
     assert cancelled["unchanged"] and cancelled["status"][0] == "WARNING"
 
@@ -319,10 +321,11 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         checkpoint = str(work / "tiny.pt")
         io.save_checkpoint(checkpoint, model.build_model(cfg), cfg)
 
-    scene = bpy.context.scene
-    settings = scene.aim2pc
+    bpy.ops.ed.undo_push(message="driver start")  # background mode starts with the undo system off
+    # Undo replaces bpy data: never keep a scene or its settings across an undo, fetch them each time.
 
     def snapshot() -> dict:
+        scene = bpy.context.scene
         data = {name: sorted(item.name for item in getattr(bpy.data, name))
                 for name in ("objects", "meshes", "materials", "node_groups", "images", "cameras", "collections",
                              "lights", "worlds", "scenes")}
@@ -332,6 +335,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         return data
 
     def configure(image=inputs["image"], mask=inputs["mask"], gsd=None, make_mesh=False):
+        settings = bpy.context.scene.aim2pc
         settings.image, settings.mask, settings.checkpoint = image, mask or "", checkpoint
         settings.points, settings.steps, settings.seed = POINTS, STEPS, 0
         settings.use_gsd, settings.gsd = gsd is not None, gsd or 0.1
@@ -349,6 +353,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     mask = np.asarray(__import__("cv2").imread(inputs["mask"], 0) > 127)
 
     def project(camera, points):
+        scene = bpy.context.scene
         pixels = []
         for x, y, z in points:
             ndc = world_to_camera_view(scene, camera, Vector((x, y, z)))
@@ -367,6 +372,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         return float((hits & mask).sum() / max((hits | mask).sum(), 1))
 
     def describe(collection, units):
+        scene = bpy.context.scene
         objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
         cloud, camera, plane = objects["cloud"], objects["camera"], objects["photo"]
         points = np.array([tuple(v.co) for v in cloud.data.vertices])
@@ -460,14 +466,30 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
 
     # True size: 0.5 m per pixel.
     configure(gsd=0.5)
-    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    # As a button press does, ask for the undo push (scripts' operator calls skip it by default).
+    returned, raised = call(lambda: bpy.ops.aim2pc.reconstruct("EXEC_DEFAULT", True))
     assert raised is None, raised
     info, metric_points = describe(bpy.data.collections["house.001"], 0.5)
     info["scale_to_pixels"] = float(np.median(metric_points[:, 0] / np.where(pixel_points[:, 0] == 0, 1,
                                                                                pixel_points[:, 0])))
     report["metric"] = info
 
+    # The synchronous run was one undo step: undo removes its collection, redo brings it back.
+    def undo_check(name):
+        removed = restored = False
+        try:
+            bpy.ops.ed.undo()
+            removed = name not in bpy.data.collections
+            bpy.ops.ed.redo()
+            restored = name in bpy.data.collections
+        except RuntimeError as error:
+            return {"error": str(error)}
+        return {"removed": removed, "restored": restored}
+
+    report["metric"]["undo"] = undo_check("house.001")
+
     # The background-thread path, with the timer's poll driven by hand (no event loop here).
+    bpy.ops.ed.undo_push(message="before the threaded run")
     jobs.FORCE_ASYNC = True
     configure()
     threads = []
@@ -490,6 +512,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     threaded["collection"] = "house.002" if "house.002" in bpy.data.collections else None
     if threaded["collection"]:
         threaded["point_count"] = len(bpy.data.collections["house.002"].objects["house.002 cloud"].data.vertices)
+    threaded["undo"] = undo_check("house.002")
     report["threaded"] = threaded
 
     before = snapshot()
