@@ -103,8 +103,9 @@ def load_engine():
     global _import_error
     try:
         pipeline = bridge.engine("pipeline")
-    except ImportError as error:
-        _import_error = f"the engine cannot import {getattr(error, 'name', None) or error}: {error}"
+    except Exception as error:  # noqa: BLE001 - a broken torch raises OSError and friends, not only ImportError
+        name = getattr(error, "name", None)
+        _import_error = f"the engine cannot import {name}: {error}" if name else f"the engine cannot start: {error}"
         raise ImportError(_import_error) from error
     _import_error = ""
     return pipeline
