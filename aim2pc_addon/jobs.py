@@ -201,15 +201,23 @@ def _drain(job: Job) -> bool:
 
 def poll():
     """The timer callback: handle what the worker said; None unregisters the timer when no job is left."""
+    global _last_redraw
     job = _current
     if job is None:
         return None
     _drain(job)
+    if _current is not None and time.monotonic() - _last_redraw > 1.0:
+        redraw()  # keep the elapsed and remaining time ticking between steps
     return POLL_INTERVAL if _current is not None else None
+
+
+_last_redraw = 0.0
 
 
 def redraw() -> None:
     """Redraw the areas that show the job (3D Viewport sidebar, preferences)."""
+    global _last_redraw
+    _last_redraw = time.monotonic()
     wm = getattr(bpy.context, "window_manager", None)
     if wm is None:
         return
