@@ -11,7 +11,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bridge, deps, jobs, operators, panels, preferences, properties, scene  # noqa: F401
+from . import bridge, dataset, deps, jobs, operators, panels, preferences, properties, scene  # noqa: F401
 
 CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *panels.CLASSES)
 

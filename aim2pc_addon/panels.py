@@ -77,4 +77,25 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
                 col.label(text=line, icon=STATUS_ICONS.get(jobs.status.level, "INFO") if index == 0 else "BLANK1")
 
 
-CLASSES = (AIM2PC_PT_reconstruct,)
+class AIM2PC_PT_training_data(bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_training_data"
+    bl_label = "Training Data"
+    bl_parent_id = "AIM2PC_PT_reconstruct"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "AIM2PC"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.aim2pc
+        layout.label(text="Selected building meshes, rendered from above:")
+        layout.prop(settings, "export_folder")
+        layout.prop(settings, "export_gsd")
+        layout.prop(settings, "export_margin")
+        layout.prop(settings, "export_samples")
+        layout.operator("aim2pc.export_dataset", icon="RENDER_STILL")
+        layout.label(text="Then: python -m engine prepare --source <folder>")
+
+
+CLASSES = (AIM2PC_PT_reconstruct, AIM2PC_PT_training_data)

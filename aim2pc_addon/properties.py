@@ -30,6 +30,15 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                             description="Also add a mesh of the cloud (Geometry Nodes points to volume to mesh)")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="A trained engine checkpoint (.pt); empty: the bundled default")
+    # Training data export (dataset.py)
+    export_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_dataset/",
+                                  description="Where to write the RoofGraphDataset-layout training data")
+    export_gsd: FloatProperty(name="Metres per Pixel", default=0.05, min=1e-4, soft_max=1.0, precision=4,
+                              description="Ground sampling distance of the rendered aerial images")
+    export_margin: IntProperty(name="Margin", default=16, min=0, soft_max=200, subtype="PIXEL",
+                               description="Pixels of surroundings around the footprint")
+    export_samples: IntProperty(name="Samples", default=16, min=1, soft_max=1024,
+                                description="Cycles samples of each rendered aerial image")
 
 
 CLASSES = (AIM2PCSettings,)

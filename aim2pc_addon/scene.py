@@ -244,8 +244,9 @@ def surface_node_group(builder: Builder, name: str, voxel: float, radius: float)
     links.new(to_mesh.outputs["Mesh"], store.inputs["Geometry"])
     links.new(position.outputs["Position"], separate.inputs["Vector"])
     links.new(separate.outputs["Z"], store.inputs["Value"])
-    links.new(store.outputs["Geometry"], smooth.inputs["Mesh"])
-    links.new(smooth.outputs["Mesh"], set_material.inputs["Geometry"])
+    # Set Shade Smooth's sockets are "Geometry" in 4.2 and "Mesh" in 5.0: use their positions.
+    links.new(store.outputs["Geometry"], smooth.inputs[0])
+    links.new(smooth.outputs[0], set_material.inputs["Geometry"])
     links.new(group_in.outputs["Material"], set_material.inputs["Material"])
     links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
     return tree

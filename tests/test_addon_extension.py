@@ -255,6 +255,22 @@ def test_dependency_installer_and_existing_environment(scenario):
     assert deps["python_path_added"]
 
 
+def test_exported_training_data_is_what_the_engine_prepares(scenario):
+    export = scenario["export"]
+    assert export["returned"] == ["FINISHED"] and export["unchanged"], export
+    assert export["files"] == ["dt_roof_image/Modelled_House.jpg", "dt_roof_label/Modelled_House.faces",
+                               "dt_roof_label/Modelled_House.verts", "res_obj/Modelled_House.obj"]
+    from engine.prepare import prepare_building
+
+    arrays, entry = prepare_building(Path(export["folder"]), "Modelled_House", points=2000)
+    # 8 x 5 m at 0.05 m per pixel, plus the 16-pixel margin on each side.
+    assert (entry["width"], entry["height"]) == (160 + 32, 100 + 32)
+    assert entry["cameras"]["orthographic"]["passed"]
+    assert arrays["mask"].sum() > 0
+    # The mesh stands 5 m = 100 px tall in the dataset's pixel units.
+    assert arrays["points"][:, 2].ptp() * entry["radius"] == pytest.approx(100.0, rel=0.02)
+
+
 def test_unregister_leaves_nothing_behind(scenario):
     gone = scenario["unregistered"]
     assert gone["disabled"]
@@ -553,6 +569,26 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     prefs.python_path = environment
     deps_report["python_path_added"] = os.path.normpath(environment) in sys.path
     report["deps"] = deps_report
+
+    # Training data: a modelled hip-roof house, exported in the RoofGraphDataset layout.
+    verts = [(2, 1, 0), (10, 1, 0), (10, 6, 0), (2, 6, 0), (2, 1, 3), (10, 1, 3), (10, 6, 3), (2, 6, 3),
+             (4.5, 3.5, 5), (7.5, 3.5, 5)]
+    faces = [(3, 2, 1, 0), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 9, 8), (6, 7, 8, 9),
+             (5, 6, 9), (7, 4, 8)]
+    mesh = bpy.data.meshes.new("Modelled House")
+    mesh.from_pydata(verts, [], faces)
+    house = bpy.data.objects.new("Modelled House", mesh)
+    bpy.context.scene.collection.objects.link(house)
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(obj == house)
+    settings = bpy.context.scene.aim2pc
+    settings.export_folder, settings.export_gsd, settings.export_samples = str(work / "export"), 0.05, 2
+    before = snapshot()
+    returned, raised = call(bpy.ops.aim2pc.export_dataset)
+    report["export"] = {"returned": returned, "raised": raised, "status": status(), "unchanged": snapshot() == before,
+                        "folder": str(work / "export"),
+                        "files": sorted(str(p.relative_to(work / "export")) for p in (work / "export").rglob("*")
+                                        if p.is_file())}
 
     # Unregister: nothing of the add-on may stay behind.
     added = list(deps._added_paths)
