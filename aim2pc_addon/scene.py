@@ -98,6 +98,8 @@ def load_image(builder: Builder, path: str):
     image = find_image(path)
     if image is None:
         image = builder.keep(bpy.data.images.load(path, check_existing=False))
+    if tuple(image.size) == (0, 0):
+        raise ValueError(f"Blender cannot read the image {path}")
     return image
 
 

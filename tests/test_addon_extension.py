@@ -224,6 +224,12 @@ def test_missing_image_and_empty_mask_are_reported(scenario):
         assert case["status"][0] == "ERROR" and words in case["status"][1], case
 
 
+def test_a_build_failing_midway_removes_what_it_made(scenario):
+    failure = scenario["build_failure"]
+    assert failure["raised"] and "cannot read" in failure["raised"]
+    assert failure["unchanged"]
+
+
 def test_background_thread_path(scenario):
     threaded = scenario["threaded"]
     assert threaded["returned"] == ["CANCELLED"]  # started; nothing built yet
@@ -569,6 +575,21 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     prefs.python_path = environment
     deps_report["python_path_added"] = os.path.normpath(environment) in sys.path
     report["deps"] = deps_report
+
+    # A build that fails midway (Blender cannot read the photo) removes what it had made.
+    from types import SimpleNamespace
+
+    unreadable = work / "unreadable.png"
+    unreadable.write_text("not a picture")
+    fake = SimpleNamespace(points=np.random.default_rng(0).random((100, 3)) * 50, image_size=(WIDTH, HEIGHT),
+                           units_per_pixel=1.0, centroid=np.zeros(3), radius=1.0, camera=None, settings={})
+    before = snapshot()
+    try:
+        addon.scene.build(bpy.context.scene, fake, str(unreadable))
+        raised = None
+    except Exception as error:  # noqa: BLE001
+        raised = str(error)
+    report["build_failure"] = {"raised": raised, "unchanged": snapshot() == before}
 
     # Training data: a modelled hip-roof house, exported in the RoofGraphDataset layout.
     verts = [(2, 1, 0), (10, 1, 0), (10, 6, 0), (2, 6, 0), (2, 1, 3), (10, 1, 3), (10, 6, 3), (2, 6, 3),
