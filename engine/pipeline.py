@@ -106,12 +106,14 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
 
 def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int = 10000, sampler: str | None = None,
                        steps: int | None = None, seed: int = 0, device="cpu", gsd: float | None = None,
-                       progress=None, cancel=None) -> Reconstruction:
+                       progress=None, cancel=None, start_t: int | None = None,
+                       start_noise: float | None = None) -> Reconstruction:
     """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W) with a loaded model."""
     check_settings(points, gsd)
     square, letterbox = letterbox_image(image)
     (prior,), (normalised,), scheduler = reconstruct_squares(
-        model, [square], [letterbox_mask(mask)], [letterbox], points, sampler, steps, seed, device, progress, cancel)
+        model, [square], [letterbox_mask(mask)], [letterbox], points, sampler, steps, seed, device, progress, cancel,
+        start_t, start_noise)
     units = 1.0 if gsd is None else float(gsd)
     building = prior.to_building(normalised) * units
     return Reconstruction(
@@ -119,12 +121,14 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int =
         centroid=prior.centroid * units, radius=prior.radius * units, camera=prior.camera,
         image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
         settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
-                  "steps": len(scheduler.timesteps), "seed": seed, "device": str(device), "gsd": gsd})
+                  "steps": len(scheduler.timesteps), "start_t": scheduler.timesteps[0] + 1, "seed": seed,
+                  "device": str(device), "gsd": gsd})
 
 
 def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
-                progress=None, cancel=None) -> Reconstruction:
+                progress=None, cancel=None, start_t: int | None = None,
+                start_noise: float | None = None) -> Reconstruction:
     """Reconstruct the building in an image file (with its mask file) using a checkpoint (default: bundled)."""
     rgb = read_image(image)
     if mask is None:
@@ -132,4 +136,5 @@ def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler:
     building_mask = read_mask(mask, rgb.shape[:2]) if not isinstance(mask, np.ndarray) else mask.astype(bool)
     check_mask(building_mask, mask if not isinstance(mask, np.ndarray) else "array", rgb.shape[:2])
     model, _ = load_model(checkpoint, resolve_device(device))
-    return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel)
+    return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel,
+                              start_t, start_noise)

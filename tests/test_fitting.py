@@ -1,6 +1,4 @@
 """Camera fitting (Algorithm 1) and the letterbox geometry the fits rely on."""
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,13 +6,11 @@ import pytest
 from engine.camera import IMAGE_SIZE, Letterbox, frame_camera
 from engine.errors import EngineError
 from engine.fitting import (bbox_iou, cloud_silhouette, fit_camera, mask_bbox, mask_iou, projected_bbox)
-from engine.imaging import letterbox_image, letterbox_mask
-from engine.imaging import polygon_mask
+from engine.imaging import letterbox_image, letterbox_mask, polygon_mask
 from engine.prepare import prepare_building
 from engine.prior import normalise
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # pytest imports test modules by path (pytest.ini)
-from test_prepare import house_mesh, make_building  # noqa: E402
+from conftest import house_mesh, make_building
 
 
 def make_house(roof, width=400, height=300, box=(50.0, 350.0, 60.0, 240.0), count=6000):

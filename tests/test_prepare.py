@@ -16,54 +16,12 @@ from engine.imaging import polygon_mask
 from engine.prepare import main, prepare_dataset, read_label, split_of
 from engine.prior import BuildingPrior
 
+from conftest import make_building
+
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
 NPZ_KEYS = {"image", "mask", "sobel", "points", "centroid", "radius", "letterbox", "prior_centroid",
             "prior_radius", "camera_rule", "camera_orthographic", "camera_perspective"}
 POINTS = 2000  # enough for the synthetic boxes, and fast
-
-
-def house_mesh(x0, x1, r0, r1, roof="gable", eave=75.0, ridge=145.0):
-    """A box with a gable (ridge along x, to the walls) or hip roof, in the building frame.
-
-    Returns (col, row, height) vertices, triangles, and the label: 2D (col, row)
-    vertices and roof faces, as the dataset's annotations draw them.
-    """
-    rm = (r0 + r1) / 2
-    inset = 0.0 if roof == "gable" else min((r1 - r0) / 2, (x1 - x0) / 2 - 1.0)
-    k0, k1 = x0 + inset, x1 - inset
-    v = np.array([
-        [x0, r0, 0], [x1, r0, 0], [x1, r1, 0], [x0, r1, 0],            # 0-3 ground
-        [x0, r0, eave], [x1, r0, eave], [x1, r1, eave], [x0, r1, eave],  # 4-7 eaves
-        [k0, rm, ridge], [k1, rm, ridge],                                # 8-9 ridge
-    ], dtype=np.float64)
-    f = [[0, 1, 2], [0, 2, 3],                       # ground
-         [0, 1, 5], [0, 5, 4], [3, 2, 6], [3, 6, 7],  # long walls
-         [0, 3, 7], [0, 7, 4], [1, 2, 6], [1, 6, 5],  # short walls
-         [4, 7, 8], [5, 6, 9],                        # gable ends or hips
-         [4, 5, 9], [4, 9, 8], [7, 6, 9], [7, 9, 8]]  # roof slopes
-    label = [(x0, r0), (x1, r0), (x1, r1), (x0, r1), (k0, rm), (k1, rm)]
-    if roof == "gable":
-        label_faces = [[0, 1, 5, 4], [4, 5, 2, 3]]
-    else:
-        label_faces = [[0, 1, 5, 4], [3, 2, 5, 4], [0, 4, 3], [1, 2, 5]]
-    return v, np.array(f), np.array(label), label_faces
-
-
-def make_building(source: Path, name: str, width=260, height=180, box=(60.0, 200.0, 50.0, 130.0), roof="gable"):
-    """Write one synthetic building in the RoofGraphDataset layout (OBJ Y up: vertex (col, height, -row))."""
-    for part in ("dt_roof_image", "dt_roof_label", "res_obj"):
-        (source / part).mkdir(parents=True, exist_ok=True)
-    x0, x1, r0, r1 = box
-    vertices, faces, label, label_faces = house_mesh(x0, x1, r0, r1, roof)
-    obj = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
-    trimesh.Trimesh(obj, faces, process=False).export(source / "res_obj" / f"{name}.obj")
-    image = np.full((height, width, 3), (70, 110, 60), np.uint8)  # BGR grass
-    for face, colour in zip(label_faces, [(90, 90, 200), (60, 60, 150), (80, 80, 180), (70, 70, 160)]):
-        cv2.fillPoly(image, [np.round(label[face]).astype(np.int32)], colour)
-    cv2.imwrite(str(source / "dt_roof_image" / f"{name}.jpg"), image)
-    (source / "dt_roof_label" / f"{name}.verts").write_text("".join(f"{x},{y}\n" for x, y in label))
-    (source / "dt_roof_label" / f"{name}.faces").write_text(
-        "".join(",".join(str(i) for i in face + face[:1]) + "\n" for face in label_faces))
 
 
 @pytest.fixture

@@ -1,0 +1,89 @@
+import subprocess
+import sys
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
+from engine.io import read_ply
+from engine.pipeline import Cancelled, reconstruct
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "engine", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_reconstruct_command_writes_the_cloud_in_the_building_frame(tmp_path, tiny_checkpoint):
+    out = tmp_path / "house.ply"
+    done = run_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
+                   "--points", 3000, "--steps", 4, "--out", out)
+    assert done.returncode == 0, done.stderr
+    points, extra = read_ply(out)
+    assert points.shape == (3000, 3)
+    np.testing.assert_array_equal(extra["height"], points[:, 2])
+    mask = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
+    rows, cols = np.nonzero(mask)
+    # x = column, y = -row, z = height: the cloud stands on its footprint.
+    assert cols.min() - 15 < np.percentile(points[:, 0], 1) and np.percentile(points[:, 0], 99) < cols.max() + 15
+    assert -rows.max() - 15 < np.percentile(points[:, 1], 1) and np.percentile(points[:, 1], 99) < -rows.min() + 15
+    assert "4/4" in done.stderr  # the progress bar reached the last diffusion step
+
+
+def test_same_seed_same_cloud_other_seed_other_cloud(tiny_checkpoint):
+    def cloud(seed):
+        return reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=3, seed=seed,
+                           start_noise=1.0).points
+
+    np.testing.assert_array_equal(cloud(1), cloud(1))
+    assert np.abs(cloud(1) - cloud(2)).max() > 1e-3
+
+
+def test_ground_sampling_distance_gives_metres(tiny_checkpoint):
+    pixels = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=2)
+    metres = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=2, gsd=0.1)
+    np.testing.assert_allclose(metres.points, pixels.points * 0.1, rtol=1e-5, atol=1e-4)
+
+
+def test_cancel_stops_at_the_next_step(tiny_checkpoint):
+    cancel, seen = threading.Event(), []
+
+    def progress(step, total):
+        seen.append(step)
+        cancel.set()
+
+    with pytest.raises(Cancelled):
+        reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=5, progress=progress, cancel=cancel)
+    assert seen == [1]
+
+
+@pytest.mark.parametrize("case", ["missing image", "corrupt image", "empty mask", "mask of another size",
+                                  "no mask", "corrupt checkpoint"])
+def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_checkpoint):
+    image, mask, checkpoint = EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint
+    if case == "missing image":
+        image = tmp_path / "nowhere.jpg"
+    elif case == "corrupt image":
+        image = tmp_path / "corrupt.jpg"
+        image.write_bytes(b"\xff\xd8 this is not a jpeg")
+    elif case == "empty mask":
+        mask = tmp_path / "empty.png"
+        cv2.imwrite(str(mask), np.zeros((340, 420), np.uint8))
+    elif case == "mask of another size":
+        mask = tmp_path / "small.png"
+        cv2.imwrite(str(mask), np.full((100, 100), 255, np.uint8))
+    elif case == "corrupt checkpoint":
+        checkpoint = tmp_path / "broken.pt"
+        checkpoint.write_bytes(b"garbage")
+    out = tmp_path / "out.ply"
+    args = ["reconstruct", image, "--checkpoint", checkpoint, "--points", 100, "--steps", 1, "--out", out]
+    if case != "no mask":
+        args[2:2] = ["--mask", mask]
+    done = run_cli(*args)
+    assert done.returncode == 2
+    lines = [line for line in done.stderr.splitlines() if line.strip() and "reverse diffusion" not in line]
+    assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
+    assert "Traceback" not in done.stderr
+    assert not out.exists()

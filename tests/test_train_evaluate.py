@@ -1,0 +1,107 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO, TINY
+from engine.config import get_config
+from engine.dataset import PreparedDataset
+from engine.diffusion import NoiseSchedule, Scheduler
+from engine.errors import EngineError
+from engine.evaluate import evaluate_model
+from engine.model import build_model
+from engine.train import STATE_FILE, TrainingSet, diffusion_loss, dihedral, run_training
+
+TRAIN = dict(batch_size=2, warmup=2, checkpoint_minutes=60, progress=False, validate_buildings=0, overrides=TINY)
+
+
+def test_resumed_run_matches_an_uninterrupted_one(synthetic_prepared, tmp_path):
+    straight = run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
+    run_training(synthetic_prepared, "aim2pc", tmp_path / "resumed", steps=4, stop_after=2, **TRAIN)
+    resumed = run_training(synthetic_prepared, "aim2pc", tmp_path / "resumed", resume=True, **TRAIN)
+    assert resumed["step"] == straight["step"] == 4
+    assert resumed["loss"] == straight["loss"]
+    a = torch.load(tmp_path / "straight" / STATE_FILE, weights_only=True)
+    b = torch.load(tmp_path / "resumed" / STATE_FILE, weights_only=True)
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    with pytest.raises(EngineError, match="already holds a run"):
+        run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
+
+
+def test_dihedral_augmentation_keeps_the_cloud_on_its_image(synthetic_prepared):
+    from engine.camera import project
+
+    def on_mask(row):
+        uv, _ = project(row["target"][None].double(), row["camera"][None].double(), "orthographic")
+        col, line = uv[0, :, 0].long().clamp(0, 223), uv[0, :, 1].long().clamp(0, 223)
+        return row["mask"][0][line, col].float().mean().item()
+
+    item = TrainingSet(PreparedDataset(synthetic_prepared, split="train"), 2000).building(0)
+    untouched = on_mask(item)  # wall points on the outline fall just outside half the time
+    assert untouched > 0.85
+    for seed in range(8):
+        assert on_mask(dihedral(item, torch.Generator().manual_seed(seed))) == pytest.approx(untouched, abs=0.01)
+    turned = dict(item, target=item["target"][:, [1, 0, 2]])  # the cloud alone transposed: off its oblong mask
+    assert on_mask(turned) < untouched - 0.1
+
+
+def test_a_tiny_model_overfits_one_building(synthetic_prepared):
+    """Trained on one house, the denoiser turns that house's noised prior into a cloud much nearer the truth."""
+    torch.manual_seed(0)
+    config = get_config("aim2pc", **{**TINY, "width": 16, "voxel_resolution": 8, "train_points": 512,
+                                     "start_noise": 1.0})
+    dataset = PreparedDataset(synthetic_prepared, split="train", limit=1)
+    data = TrainingSet(dataset, config.train_points)
+    model = build_model(config)
+    scheduler = Scheduler(NoiseSchedule(), config.centred, config.prediction)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3)
+
+    def chamfer_of_a_sample():
+        report = evaluate_model(model.eval(), dataset, points=1000, steps=8, batch=1, progress=False)
+        model.train()
+        return report["model"]["cd"]
+
+    before = chamfer_of_a_sample()
+    for step in range(120):
+        generator = torch.Generator().manual_seed(step)
+        loss = diffusion_loss(model, scheduler, data.batch([0, 0], generator, augment=False), generator, "cpu")
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    after = chamfer_of_a_sample()
+    assert after < 0.5 * before, (before, after)
+
+
+def test_evaluation_on_two_buildings_writes_the_documented_json(synthetic_prepared, tiny_checkpoint, tmp_path):
+    out = tmp_path / "metrics.json"
+    done = subprocess.run([sys.executable, "-m", "engine", "evaluate", "--data", str(synthetic_prepared),
+                           "--checkpoint", str(tiny_checkpoint), "--split", "train", "--limit", "2",
+                           "--points", "1000", "--steps", "2", "--out", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(out.read_text())
+    assert report["buildings"] == 2 and len(report["per_building"]) == 2
+    for row in ("model", "flat_roof", "prior"):
+        assert set(report[row]) == {"cd", "f_0.001", "f_0.02"}
+    assert report["settings"]["points"] == 1000 and report["settings"]["steps"] == 2
+    assert {"name", "model", "flat_roof"} <= set(report["per_building"][0])
+    # The hip-roof prior of a hip or gable house beats the flat roof; scores are in their ranges.
+    assert report["prior"]["f_0.001"] > report["flat_roof"]["f_0.001"]
+    assert 0 <= report["model"]["f_0.001"] <= 1 and report["model"]["cd"] > 0
+
+
+def test_two_process_training_with_torchrun(synthetic_prepared, tmp_path):
+    out = tmp_path / "ddp"
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                           "--master_port", "29533", "-m", "engine", "train", "--data", str(synthetic_prepared),
+                           "--out", str(out), "--steps", "2", "--batch", "4", "--validate-buildings", "0",
+                           "--config", "ccd3dr"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    state = torch.load(out / STATE_FILE, weights_only=True)
+    assert state["step"] == 2
