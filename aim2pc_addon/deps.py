@@ -27,6 +27,7 @@ REQUIREMENTS = {
     "torch": "torch==2.13.0",
     "cv2": "opencv-python-headless==4.10.0.84",
     "plyfile": "plyfile==1.1",
+    "scipy": "scipy==1.14.1",  # the camera fit (Powell's method)
 }
 PROVIDED_BY_BLENDER = ("numpy",)
 TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"

@@ -32,9 +32,11 @@ def srgb_to_linear(c: float) -> float:
 
 
 def camera_pose(result):
-    """Blender camera (centre x, centre y, ortho_scale) in the building frame from the engine's camera.
+    """Blender camera (centre x, centre y, ortho_scale) in the building frame from the engine's fitted camera.
 
-    The engine's orthographic camera t (normalised frame) looks at building
+    The pose is AIM2PC's Algorithm 1 fitted to the reconstructed cloud and the
+    mask (``result.fitted_camera``). The engine's orthographic camera t
+    (normalised frame) looks at building
     point centroid + radius * t[:2], magnifying F / t_z letterbox pixels per
     normalised unit; the 224-pixel letterbox square spans max(W, H) source
     pixels, so Blender's ortho_scale (the larger side) is 224 * t_z * radius / F.
@@ -43,7 +45,7 @@ def camera_pose(result):
     width, height = result.image_size
     units = float(result.units_per_pixel)
     fallback = (width / 2.0 * units, -height / 2.0 * units, max(width, height) * units)
-    camera = getattr(result, "camera", None)
+    camera = getattr(result, "fitted_camera", None)
     if camera is None:
         return fallback
     t = np.asarray(camera, dtype=np.float64).reshape(-1)
@@ -366,6 +368,14 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         camera = builder.keep(bpy.data.objects.new(f"{name} camera", camera_data))
         camera.location = (centre_x, centre_y, top + lift)
         camera.rotation_euler = (0.0, 0.0, 0.0)  # looking down -z, image up is +y
+        fitted = getattr(result, "fitted_camera", None)
+        if fitted is not None:
+            # The engine's fit, kept on the object: what the pose came from and how well it fits the mask.
+            camera["aim2pc_translation"] = [float(v) for v in np.asarray(fitted).reshape(-1)]
+            camera["aim2pc_centroid"] = [float(v) for v in np.asarray(result.centroid).reshape(-1)]
+            camera["aim2pc_radius"] = float(result.radius)
+            for key, value in (getattr(result, "camera_fit", None) or {}).items():
+                camera[f"aim2pc_fit_{key}"] = float(value)
         collection.objects.link(camera)
         objects["camera"] = camera
 

@@ -48,7 +48,7 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
         items = [dataset[i] for i in range(first, min(first + batch, len(dataset)))]
         boxes = [Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1])) for item in items]
         masks = [item["mask"].astype(bool) for item in items]
-        priors, clouds, scheduler = reconstruct_squares(model, [item["image"] for item in items], masks, boxes,
+        priors, _, clouds, scheduler = reconstruct_squares(model, [item["image"] for item in items], masks, boxes,
                                                         points, sampler, steps, seed, device,
                                                         start_t=start_t, start_noise=start_noise)
         used_steps = len(scheduler.timesteps)

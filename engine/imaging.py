@@ -10,26 +10,27 @@ from .camera import IMAGE_SIZE, Letterbox
 from .errors import EngineError
 
 
-def read_image(path) -> np.ndarray:
-    """An RGB uint8 image (H, W, 3), or an EngineError naming the file."""
+def _read(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
-        raise EngineError(f"image not found: {path} (give the path of an existing JPEG or PNG)")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None or image.size == 0:
-        raise EngineError(f"cannot read image {path}: not a readable JPEG or PNG (re-export it)")
+        raise EngineError(f"{what} not found: {path} ({missing_fix})")
+    pixels = cv2.imread(str(path), flags)
+    if pixels is None or pixels.size == 0:
+        raise EngineError(f"cannot read {what} {path}: {unreadable_fix}")
+    return pixels
+
+
+def read_image(path) -> np.ndarray:
+    """An RGB uint8 image (H, W, 3), or an EngineError naming the file."""
+    image = _read(path, cv2.IMREAD_COLOR, "image", "give the path of an existing JPEG or PNG",
+                  "not a readable JPEG or PNG (re-export it)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def read_mask(path, shape=None) -> np.ndarray:
     """A boolean building mask (H, W) from an image file where the building is bright."""
-    path = Path(path)
-    if not path.is_file():
-        raise EngineError(f"mask not found: {path} (give a black-and-white image of the building's footprint)")
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if mask is None or mask.size == 0:
-        raise EngineError(f"cannot read mask {path}: not a readable image (re-export it as PNG)")
-    mask = mask > 127
+    mask = _read(path, cv2.IMREAD_GRAYSCALE, "mask", "give a black-and-white image of the building's footprint",
+                 "not a readable image (re-export it as PNG)") > 127
     check_mask(mask, path, shape)
     return mask
 

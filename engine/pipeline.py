@@ -32,7 +32,10 @@ class Reconstruction:
     normalised: np.ndarray  # (N, 3) in the model's normalised frame
     centroid: np.ndarray  # the normalised frame inside the building frame (building units)
     radius: float
-    camera: np.ndarray  # orthographic camera translation in the normalised frame (engine.camera)
+    camera: np.ndarray  # the inference camera: translation in the normalised frame (engine.camera)
+    camera_model: str
+    fitted_camera: np.ndarray  # AIM2PC's Algorithm 1 fitted to the reconstructed cloud and the mask
+    camera_fit: dict  # its bounding-box and mask IoU
     image_size: tuple  # (width, height) of the source image
     letterbox: Letterbox
     mask: np.ndarray  # (H, W) source-resolution building mask
@@ -92,7 +95,8 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
     scheduler = make_scheduler(config, sampler or config.sampler, steps, start_t=start_t)
     start_noise = config.start_noise if start_noise is None else start_noise
     generator = torch.Generator().manual_seed(seed)
-    camera = torch.tensor(np.stack([prior.camera for prior in priors]), dtype=torch.float32, device=device)
+    cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
+    camera = torch.tensor(cameras, dtype=torch.float32, device=device)
     source_scale = torch.tensor([prior.radius for prior in priors], dtype=torch.float32, device=device)
     start = None
     if config.start == "prior":
@@ -101,7 +105,7 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
         maps = model.condition_maps(image_t, mask_t, sobel_t, height_t)
     clouds = sample_cloud(model, scheduler, maps, camera, source_scale, points, generator, start, progress, cancel,
                           start_noise)
-    return priors, clouds.cpu().numpy().astype(np.float64), scheduler
+    return priors, cameras, clouds.cpu().numpy().astype(np.float64), scheduler
 
 
 def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int = 10000, sampler: str | None = None,
@@ -111,15 +115,20 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int =
     """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W) with a loaded model."""
     check_settings(points, gsd)
     square, letterbox = letterbox_image(image)
-    (prior,), (normalised,), scheduler = reconstruct_squares(
-        model, [square], [letterbox_mask(mask)], [letterbox], points, sampler, steps, seed, device, progress, cancel,
+    from .fitting import fit_camera  # scipy: Powell's method
+
+    square_mask = letterbox_mask(mask)
+    (prior,), (camera,), (normalised,), scheduler = reconstruct_squares(
+        model, [square], [square_mask], [letterbox], points, sampler, steps, seed, device, progress, cancel,
         start_t, start_noise)
+    fit = fit_camera(normalised, square_mask, model.config.camera, initial=camera)
     units = 1.0 if gsd is None else float(gsd)
     building = prior.to_building(normalised) * units
     return Reconstruction(
         points=building.astype(np.float32), normalised=normalised.astype(np.float32),
-        centroid=prior.centroid * units, radius=prior.radius * units, camera=prior.camera,
-        image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
+        centroid=prior.centroid * units, radius=prior.radius * units, camera=camera,
+        camera_model=model.config.camera, fitted_camera=fit.translation,
+        camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou}, image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
         settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
                   "steps": len(scheduler.timesteps), "start_t": scheduler.timesteps[0] + 1, "seed": seed,
                   "device": str(device), "gsd": gsd})

@@ -128,6 +128,15 @@ class BuildingPrior:
 
         return cls(letterbox_mask(mask), Letterbox(width=mask.shape[1], height=mask.shape[0]), count, seed)
 
+    def camera_for(self, model: str) -> np.ndarray:
+        """The camera of this frame for a camera model: exact when orthographic, AIM2PC's fit when perspective."""
+        if model == "orthographic":
+            return self.camera
+        from .fitting import fit_camera  # scipy, needed for the perspective camera only
+
+        start = self.camera + np.array([0.0, 0.0, max(float(self.normalised[:, 2].max()), 0.0)])
+        return fit_camera(self.normalised, self.square_mask, model, initial=start).translation
+
     def height_map(self) -> np.ndarray:
         """The hip roof's height per letterboxed pixel in the normalised frame (ground level off the building)."""
         scale = self.letterbox.scale

@@ -41,9 +41,10 @@ IMAGE_KEYS = ("image", "mask", "sobel", "prior_height")  # per-pixel inputs, in 
 class TrainingSet:
     """Prepared buildings as training tensors, in the inference frame of their masks (cached in memory)."""
 
-    def __init__(self, dataset: PreparedDataset, points: int):
+    def __init__(self, dataset: PreparedDataset, points: int, camera_model: str = "orthographic"):
         self.dataset = dataset
         self.points = points
+        self.camera_model = camera_model
         self.cache: dict[int, dict] = {}
 
     def __len__(self):
@@ -62,7 +63,7 @@ class TrainingSet:
                 "sobel": torch.from_numpy(item["sobel"].astype(np.float32))[None],
                 "prior_height": torch.from_numpy(prior.height_map())[None],
                 "target": torch.from_numpy(prior.to_normalised(truth).astype(np.float32)),
-                "camera": torch.tensor(prior.camera, dtype=torch.float32),
+                "camera": torch.tensor(prior.camera_for(self.camera_model), dtype=torch.float32),
                 "scale": torch.tensor(prior.radius, dtype=torch.float32),
             }
         return self.cache[index]
@@ -168,7 +169,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         state = None
         config = get_config(config_name, **(overrides or {}))
 
-    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points)
+    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera)
     if len(dataset) == 0:
         raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
     torch.manual_seed(seed)

@@ -185,8 +185,10 @@ def test_fitted_camera_reprojects_onto_the_mask(scenario):
     assert built["resolution"] == [WIDTH, HEIGHT]
     assert built["scene_camera"] == built["camera"]["name"]
     assert built["camera"]["background_image"] == "house.png"
-    # Through the Blender camera, a building-frame point (x, y, z) lands on pixel (x, -y), whatever its height.
-    assert built["reprojection_error_px"] < 0.75
+    # Through the Blender camera, a building-frame point lands where the engine's fitted camera puts it.
+    assert built["reprojection_error_px"] < 1e-3
+    # Algorithm 1 fitted the reconstructed cloud's box to the mask's.
+    assert built["fit_bbox_iou"] > 0.93
     # A cloud standing on the footprint projects onto the mask.
     assert built["footprint_iou"] > 0.9
     if built["trained"]:
@@ -341,7 +343,9 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         model = importlib.import_module(f"{MODULE}.engine.model")
         io = importlib.import_module(f"{MODULE}.engine.io")
         torch.manual_seed(0)
-        cfg = config.get_config("aim2pc")
+        # Untrained, the network's output is zero and x0 = c_skip * x: starting the reverse process at
+        # t = 1, where c_skip is 0.9992, the cloud is the mask's hip-roof prior, a known building to check.
+        cfg = config.get_config("aim2pc", start_t=1)
         checkpoint = str(work / "tiny.pt")
         io.save_checkpoint(checkpoint, model.build_model(cfg), cfg)
 
@@ -413,11 +417,19 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
             geometry = evaluated.evaluated_geometry()
             if geometry.pointcloud is not None:
                 evaluated_points = len(geometry.pointcloud.points)
-        # Pixel-exact check: the building frame point (x, y, z) is pixel (x, -y) / units at any height.
+        # Pixel-exact check: through the Blender camera a building-frame point lands where the engine's
+        # fitted camera (kept on the object) puts it, at any height.
+        engine_camera = importlib.import_module(f"{MODULE}.engine.camera")
+        Letterbox, project_numpy = engine_camera.Letterbox, engine_camera.project_numpy
+
         rng = np.random.default_rng(1)
         probe = np.column_stack([rng.uniform(0, WIDTH, 200), -rng.uniform(0, HEIGHT, 200),
                                  rng.uniform(0, 150, 200)]) * units
-        error = float(np.abs(project(camera, probe) - np.column_stack([probe[:, 0], -probe[:, 1]]) / units).max())
+        centroid, radius = np.array(camera["aim2pc_centroid"]), camera["aim2pc_radius"]
+        uv, _ = project_numpy((probe - centroid) / radius, np.array(camera["aim2pc_translation"]))
+        expected = np.column_stack(Letterbox(width=WIDTH, height=HEIGHT).to_source(uv[:, 0], uv[:, 1]))
+        error = float(np.abs(project(camera, probe) - expected).max())
+        fit_bbox_iou = camera.get("aim2pc_fit_bbox_iou", 0.0)
         rows, cols = np.nonzero(mask)
         footprint = np.column_stack([cols + rng.random(len(cols)), -(rows + rng.random(len(rows))),
                                      rng.uniform(0, 145, len(rows))]) * units
@@ -445,6 +457,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
             "scene_camera": scene.camera.name if scene.camera else None,
             "resolution": [scene.render.resolution_x, scene.render.resolution_y],
             "reprojection_error_px": error,
+            "fit_bbox_iou": fit_bbox_iou,
             "footprint_iou": silhouette_iou(project(camera, footprint[::2]) / 1.0),
             "cloud_iou": silhouette_iou(project(camera, points)),
             "trained": trained,
@@ -588,7 +601,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     unreadable = work / "unreadable.png"
     unreadable.write_text("not a picture")
     fake = SimpleNamespace(points=np.random.default_rng(0).random((100, 3)) * 50, image_size=(WIDTH, HEIGHT),
-                           units_per_pixel=1.0, centroid=np.zeros(3), radius=1.0, camera=None, settings={})
+                           units_per_pixel=1.0, centroid=np.zeros(3), radius=1.0, fitted_camera=None, settings={})
     before = snapshot()
     try:
         addon.scene.build(bpy.context.scene, fake, str(unreadable))

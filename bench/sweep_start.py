@@ -1,0 +1,60 @@
+"""Where the reverse process should start: a sweep of start timestep and start noise for a checkpoint.
+
+    python bench/sweep_start.py --data data/roofgraph --checkpoint runs/aim2pc/model.pt --limit 16 \
+        --start-t 5 10 25 50 --start-noise 0 1
+
+Prints F-Score@0.001, CD and F-Score@0.02 of each setting on the first --limit
+validation buildings (fixed seed), beside the hip-roof prior and the flat roof.
+With --write-best OUT, writes a copy of the checkpoint whose configuration
+samples with the setting of the best F-Score@0.001.
+"""
+import argparse
+import itertools
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from engine.dataset import PreparedDataset  # noqa: E402
+from engine.evaluate import evaluate_model  # noqa: E402
+from engine.config import ModelConfig  # noqa: E402
+from engine.io import load_model, save_checkpoint  # noqa: E402
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--data", default="data/roofgraph")
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--limit", type=int, default=16)
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--steps", type=int, default=None)
+    parser.add_argument("--start-t", type=int, nargs="+", default=[5, 10, 25, 50])
+    parser.add_argument("--start-noise", type=float, nargs="+", default=[0.0, 1.0])
+    parser.add_argument("--write-best", help="checkpoint to write with the best setting as its default")
+    args = parser.parse_args()
+    model, payload = load_model(args.checkpoint)
+    dataset = PreparedDataset(args.data, split="val", limit=args.limit)
+    print(f"{args.checkpoint} (step {payload['extra'].get('step')}), {len(dataset)} val buildings, "
+          f"{args.points} points")
+    print("start_t  noise  steps  F@0.001     CD e-3  F@0.02")
+    report, best = None, None
+    for start_t, noise in itertools.product(args.start_t, args.start_noise):
+        report = evaluate_model(model, dataset, args.points, steps=args.steps, batch=8, progress=False,
+                                start_t=start_t, start_noise=noise)
+        m = report["model"]
+        print(f"{start_t:7d}  {noise:5.2f}  {report['settings']['steps']:5d}  {m['f_0.001']:7.3f}  "
+              f"{m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}", flush=True)
+        if best is None or m["f_0.001"] > best[0]:
+            best = (m["f_0.001"], start_t, noise)
+    for name in ("prior", "flat_roof"):
+        m = report[name]
+        print(f"{name:>20}  {m['f_0.001']:7.3f}  {m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}")
+    if args.write_best:
+        config = ModelConfig.from_dict({**model.config.to_dict(), "start_t": best[1], "start_noise": best[2]})
+        model.config = config
+        save_checkpoint(args.write_best, model, config, {**payload["extra"], "sampling_sweep": {
+            "start_t": best[1], "start_noise": best[2], "f_0.001": best[0], "val_buildings": len(dataset)}})
+        print(f"wrote {args.write_best}: start_t {best[1]}, start_noise {best[2]}")
+
+
+if __name__ == "__main__":
+    main()

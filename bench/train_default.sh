@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# Trains the shipped default model on the training split and copies its EMA weights into
+# engine/models/aim2pc_default.pt. Resumable: run it again after any interruption.
+#   bash bench/train_default.sh [PREPARED_DATA] [RUN_DIR]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+data=${1:-data/roofgraph}
+run=${2:-runs/aim2pc}
+[ -f "$data/index.json" ] || python3 -m engine prepare --source ../shared/datasets/RoofGraphDataset --out "$data"
+resume=(); [ -f "$run/state.pt" ] && resume=(--resume)
+python3 -m engine train --data "$data" --out "$run" --config aim2pc --steps 5500 --batch 8 "${resume[@]}"
+python3 -m engine evaluate --data "$data" --checkpoint "$run/model.pt" --split val --out "$run/val_metrics.json"
+cp "$run/model.pt" engine/models/aim2pc_default.pt
