@@ -1,0 +1,14 @@
+"""AIM2PC's torch engine: aerial image + building mask -> building point cloud. No bpy here.
+
+Public entry points (each module's own docstring says more):
+
+- ``engine.pipeline.reconstruct(image, mask, checkpoint=None, ...)`` -> ``Reconstruction``
+- ``engine.prepare.prepare_dataset(source, out, ...)`` -> summary dict
+- ``engine.train.run_training(data, config_name, out, ...)``
+- ``engine.evaluate.evaluate(data, checkpoint, ...)`` -> metrics dict
+- ``engine.metrics.cloud_metrics(predicted, truth)``; ``engine.io.write_ply`` / ``read_ply`` / ``load_model``
+- ``python -m engine reconstruct | prepare | train | evaluate`` (``engine.cli``)
+
+Modules import each other relatively, so the package also works as
+``<extension>.engine`` inside the installed Blender extension.
+"""

@@ -117,3 +117,17 @@ class ImageEncoder(nn.Module):
 
     def forward(self, image):
         return F.interpolate(self.layers(image), size=(self.size, self.size), mode="bilinear", align_corners=False)
+
+    def load_local_weights(self, path) -> None:
+        """Start from a user's own encoder weights (a state dict file; nothing is downloaded)."""
+        from .errors import EngineError
+
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            self.load_state_dict(state.get("encoder", state) if isinstance(state, dict) else state)
+        except FileNotFoundError:
+            raise EngineError(f"encoder weights not found: {path}") from None
+        except Exception as error:
+            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise EngineError(f"encoder weights {path} do not fit this encoder ({first}): "
+                              f"give a state dict saved from engine.network.ImageEncoder") from None

@@ -147,7 +147,8 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                  warmup: int = 200, ema_decay: float = 0.999, clip: float = 1.0, seed: int = 0,
                  device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
                  augment: bool = True, overrides: dict | None = None, progress: bool = True,
-                 stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8) -> dict:
+                 stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8,
+                 encoder_weights=None) -> dict:
     """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
     out = Path(out)
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -173,7 +174,12 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
     if len(dataset) == 0:
         raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
     torch.manual_seed(seed)
-    model = build_model(config).to(device)
+    model = build_model(config)
+    if encoder_weights is not None and state is None:
+        if model.encoder is None:
+            raise EngineError(f"configuration {config.name} has no image encoder to load weights into")
+        model.encoder.load_local_weights(encoder_weights)
+    model = model.to(device)
     ema = copy.deepcopy(model).eval()
     optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     step = 0
@@ -275,6 +281,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     parser.add_argument("--no-augment", action="store_true")
+    parser.add_argument("--encoder-weights", help="start the image encoder from a local state dict file")
     parser.add_argument("--validate-minutes", type=float, default=10.0,
                         help="how often to score the EMA model on a fixed handful of validation buildings")
     parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
@@ -284,6 +291,7 @@ def run(args) -> int:
     run_training(args.data, args.config, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr,
                  seed=args.seed, device=args.device, resume=args.resume,
                  checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
-                 validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings)
+                 validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
+                 encoder_weights=args.encoder_weights)
     print(f"model written to {Path(args.out) / MODEL_FILE}")
     return 0

@@ -36,3 +36,19 @@ def test_gradients_reach_the_encoder_through_the_projection():
     maps = model.condition_maps(image, mask, mask, mask)
     model(points, torch.tensor([3, 30]), maps, camera, torch.tensor([150.0, 250.0])).pow(2).sum().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.encoder.parameters())
+
+
+def test_encoder_loads_local_weights_and_refuses_a_wrong_file(tmp_path):
+    import pytest
+
+    from engine.errors import EngineError
+    from engine.network import ImageEncoder
+
+    source, target = ImageEncoder(4, 56), ImageEncoder(4, 56)
+    torch.save(source.state_dict(), tmp_path / "encoder.pt")
+    target.load_local_weights(tmp_path / "encoder.pt")
+    for key, value in source.state_dict().items():
+        assert torch.equal(target.state_dict()[key], value)
+    torch.save(ImageEncoder(8, 56).state_dict(), tmp_path / "other.pt")
+    with pytest.raises(EngineError, match="do not fit"):
+        target.load_local_weights(tmp_path / "other.pt")
