@@ -201,7 +201,6 @@ def _drain(job: Job) -> bool:
 
 def poll():
     """The timer callback: handle what the worker said; None unregisters the timer when no job is left."""
-    global _last_redraw
     job = _current
     if job is None:
         return None

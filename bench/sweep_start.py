@@ -1,10 +1,10 @@
 """Where the reverse process should start: a sweep of start timestep and start noise for a checkpoint.
 
     python bench/sweep_start.py --data data/roofgraph --checkpoint runs/aim2pc/model.pt --limit 16 \
-        --start-t 5 10 25 50 --start-noise 0 1
+        --start-t 1 2 3 5 10 --start-noise 0 1 --write-best engine/models/aim2pc_default.pt
 
 Prints F-Score@0.001, CD and F-Score@0.02 of each setting on the first --limit
-validation buildings (fixed seed), beside the hip-roof prior and the flat roof.
+buildings of --split (training buildings by default, fixed seed), beside the hip-roof prior and the flat roof.
 With --write-best OUT, writes a copy of the checkpoint whose configuration
 samples with the setting of the best F-Score@0.001.
 """
@@ -24,6 +24,8 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--data", default="data/roofgraph")
     parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--split", default="train", choices=["train", "val"],
+                        help="where to choose (train by default, so the validation split stays unseen)")
     parser.add_argument("--limit", type=int, default=16)
     parser.add_argument("--points", type=int, default=10000)
     parser.add_argument("--steps", type=int, default=None)
@@ -32,8 +34,8 @@ def main():
     parser.add_argument("--write-best", help="checkpoint to write with the best setting as its default")
     args = parser.parse_args()
     model, payload = load_model(args.checkpoint)
-    dataset = PreparedDataset(args.data, split="val", limit=args.limit)
-    print(f"{args.checkpoint} (step {payload['extra'].get('step')}), {len(dataset)} val buildings, "
+    dataset = PreparedDataset(args.data, split=args.split, limit=args.limit)
+    print(f"{args.checkpoint} (step {payload['extra'].get('step')}), {len(dataset)} {args.split} buildings, "
           f"{args.points} points")
     print("start_t  noise  steps  F@0.001     CD e-3  F@0.02")
     report, best = None, None
@@ -52,7 +54,7 @@ def main():
         config = ModelConfig.from_dict({**model.config.to_dict(), "start_t": best[1], "start_noise": best[2]})
         model.config = config
         save_checkpoint(args.write_best, model, config, {**payload["extra"], "sampling_sweep": {
-            "start_t": best[1], "start_noise": best[2], "f_0.001": best[0], "val_buildings": len(dataset)}})
+            "start_t": best[1], "start_noise": best[2], "f_0.001": best[0], "split": args.split, "buildings": len(dataset)}})
         print(f"wrote {args.write_best}: start_t {best[1]}, start_noise {best[2]}")
 
 

@@ -22,13 +22,24 @@ CHECKPOINT_FORMAT = "aim2pc-checkpoint"
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "aim2pc_default.pt"
 
 
+def _umask() -> int:
+    current = os.umask(0)
+    os.umask(current)
+    return current
+
+
+FILE_MODE = 0o666 & ~_umask()  # what an ordinary open() would give, not mkstemp's 0600
+
+
 @contextmanager
 def atomic_path(path):
-    """Yield a temporary path beside ``path``; move it into place only if the block succeeds."""
+    """Yield a temporary path beside ``path`` (same folder, so os.replace is atomic); move it into place
+    only if the block succeeds, and remove it otherwise."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     os.close(handle)
+    os.chmod(temporary, FILE_MODE)
     try:
         yield Path(temporary)
         os.replace(temporary, path)

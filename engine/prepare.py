@@ -35,7 +35,6 @@ import json
 import multiprocessing
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -43,6 +42,7 @@ import numpy as np
 
 from .camera import CAMERA_MODELS, IMAGE_SIZE, Letterbox, frame_camera
 from .errors import EngineError
+from .io import atomic_path
 
 INDEX_VERSION = 1
 DEFAULT_POINTS = 10000
@@ -62,44 +62,14 @@ def seed_of(name: str) -> int:
     return int(hashlib.sha1(name.encode()).hexdigest()[8:16], 16)
 
 
-def _umask() -> int:
-    current = os.umask(0)
-    os.umask(current)
-    return current
-
-
-_FILE_MODE = 0o666 & ~_umask()
-
-
-def _atomic_path(path: Path):
-    """An open temporary file beside ``path`` (same folder, so os.replace is atomic), with normal permissions."""
-    handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
-    os.chmod(handle.name, _FILE_MODE)
-    return handle
-
-
 def write_json_atomic(path, data) -> None:
-    path = Path(path)
-    handle = _atomic_path(path)
-    try:
-        with handle:
-            handle.write(json.dumps(data, indent=1).encode())
-        os.replace(handle.name, path)
-    except BaseException:
-        Path(handle.name).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=1))
 
 
 def savez_atomic(path, **arrays) -> None:
-    path = Path(path)
-    handle = _atomic_path(path)
-    try:
-        with handle:
-            np.savez_compressed(handle, **arrays)
-        os.replace(handle.name, path)
-    except BaseException:
-        Path(handle.name).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as temporary, open(temporary, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
 
 
 def _one_line(error: BaseException) -> str:

@@ -1,12 +1,9 @@
 """Dataset preparation end to end: synthetic buildings made here, and two real ones where ../shared is present."""
 import json
 import shutil
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-import trimesh
 
 from engine.camera import IMAGE_SIZE, Letterbox
 from engine.dataset import PreparedDataset
