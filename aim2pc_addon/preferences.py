@@ -1,4 +1,4 @@
-"""Add-on preferences: get the engine's Python packages (torch, OpenCV, plyfile).
+"""Add-on preferences: get the engine's Python packages (torch, OpenCV, plyfile, SciPy).
 
 Either press Install, which runs Blender's own Python ``-m pip install
 --target <extension user folder>/site-packages ...`` on a background thread,
@@ -22,7 +22,7 @@ class AIM2PCPreferences(bpy.types.AddonPreferences):
 
     python_path: StringProperty(
         name="Existing Python Packages", subtype="DIR_PATH", update=_paths_changed,
-        description="The site-packages folder of a Python 3.11 environment that has torch, OpenCV and plyfile "
+        description="The site-packages folder of a Python 3.11 environment that has torch, OpenCV, plyfile and SciPy "
                     "(added to Blender's module search path after its own packages)")
     torch_build: EnumProperty(name="torch Build", items=deps.TORCH_BUILDS, default="CPU")
 
@@ -50,7 +50,7 @@ def draw_dependency_status(layout) -> bool:
     """Say plainly what is missing; True when the engine's packages are all there."""
     text = deps.problem()
     if not text:
-        layout.label(text="Engine packages found: torch, OpenCV, plyfile (numpy from Blender)", icon="CHECKMARK")
+        layout.label(text="Engine packages found: torch, OpenCV, plyfile, SciPy (numpy from Blender)", icon="CHECKMARK")
         return True
     col = layout.column(align=True)
     col.alert = True
@@ -74,7 +74,7 @@ INSTALL_LABEL = "Installing packages"
 
 
 class AIM2PC_OT_install_dependencies(bpy.types.Operator):
-    """Install torch, OpenCV and plyfile with Blender's Python into the extension's user folder (downloads ~200 MB+)"""
+    """Install torch, OpenCV, plyfile and SciPy with Blender's Python into the extension's user folder (downloads ~200 MB+)"""
 
     bl_idname = "aim2pc.install_dependencies"
     bl_label = "Install Engine Packages"
