@@ -38,10 +38,12 @@ class NoiseSchedule:
 class Scheduler:
     """What DDPM and DDIM share: noising, and turning a model output into (x0, epsilon)."""
 
-    def __init__(self, schedule: NoiseSchedule, centred: bool, prediction: str = "epsilon"):
+    def __init__(self, schedule: NoiseSchedule, centred: bool, prediction: str = "epsilon",
+                 clip: float | None = None):
         self.schedule = schedule
         self.centred = centred
         self.prediction = prediction
+        self.clip = clip  # sampling only: bound the implied x0 (clouds live in the unit sphere)
         self.timesteps: list[int] = []
 
     def noise_like(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -62,6 +64,12 @@ class Scheduler:
         else:
             eps = centre(model_output) if self.centred else model_output
             x0 = (x_t - (1 - ab) ** 0.5 * eps) / ab ** 0.5
+            if self.clip is not None:
+                # Early in sampling a noise prediction implies an x0 far outside the unit sphere; clip it
+                # (as DDPM codebases do) and take the noise that the clipped x0 implies.
+                x0 = x0.clamp(-self.clip, self.clip)
+                x0 = centre(x0) if self.centred else x0
+                eps = (x_t - ab ** 0.5 * x0) / (1 - ab) ** 0.5
         return x0, eps
 
     def first_sample(self, shape, generator=None, start: torch.Tensor | None = None, dtype=torch.float32,
@@ -106,8 +114,8 @@ class DDPMScheduler(Scheduler):
 class DDIMScheduler(Scheduler):
     """DDIM with any number of steps; ``eta=1`` over every timestep is ancestral DDPM."""
 
-    def __init__(self, schedule, centred, prediction="epsilon", eta: float = 0.0):
-        super().__init__(schedule, centred, prediction)
+    def __init__(self, schedule, centred, prediction="epsilon", eta: float = 0.0, clip: float | None = None):
+        super().__init__(schedule, centred, prediction, clip)
         self.eta = eta
 
     def set_timesteps(self, steps: int, start_t: int | None = None):
@@ -141,9 +149,10 @@ def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 
         start_t = config.start_t if config.start == "prior" else config.timesteps
     if not 1 <= start_t <= config.timesteps:
         raise EngineError(f"start timestep must lie in 1..{config.timesteps}, not {start_t}")
+    clip = 1.0 if config.prediction == "epsilon" else None
     if sampler == "ddpm":
-        return DDPMScheduler(schedule, config.centred, config.prediction).set_timesteps(start_t=start_t)
+        return DDPMScheduler(schedule, config.centred, config.prediction, clip).set_timesteps(start_t=start_t)
     if sampler == "ddim":
         steps = config.sampler_steps if steps is None else steps
-        return DDIMScheduler(schedule, config.centred, config.prediction, eta).set_timesteps(steps, start_t)
+        return DDIMScheduler(schedule, config.centred, config.prediction, eta, clip).set_timesteps(steps, start_t)
     raise ValueError(f"unknown sampler {sampler!r}; use one of {SAMPLERS}")

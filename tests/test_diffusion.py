@@ -42,6 +42,19 @@ def test_ddim_with_eta_one_over_every_step_is_ancestral_ddpm():
             torch.testing.assert_close(ddim, ddpm, rtol=1e-4, atol=1e-4)
 
 
+def test_clipped_sampling_stays_in_the_unit_cube_and_still_matches_ddpm():
+    schedule = NoiseSchedule(timesteps=60)
+    ddpm, _ = run(DDPMScheduler(schedule, True, "epsilon", clip=1.0).set_timesteps())
+    ddim, _ = run(DDIMScheduler(schedule, True, "epsilon", eta=1.0, clip=1.0).set_timesteps(60))
+    torch.testing.assert_close(ddim, ddpm, rtol=1e-4, atol=1e-4)
+    scheduler = DDPMScheduler(NoiseSchedule(), True, "epsilon", clip=1.0)
+    x_t = torch.randn(1, 50, 3)
+    x0, _ = scheduler.split(torch.randn(1, 50, 3) * 5, x_t, 999)
+    assert x0.abs().max() <= 2.0  # clipped to the unit cube, then re-centred
+    unclipped, _ = DDPMScheduler(NoiseSchedule(), True, "epsilon").split(torch.randn(1, 50, 3) * 5, x_t, 999)
+    assert unclipped.abs().max() > 10
+
+
 def test_ddim_eta_zero_is_deterministic_and_differs_from_ancestral():
     schedule = NoiseSchedule(timesteps=60)
     a, _ = run(DDIMScheduler(schedule, True).set_timesteps(10), seed=3)
