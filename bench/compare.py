@@ -1,6 +1,8 @@
 """The comparison: pc2, ccd3dr and aim2pc trained with the same budget, scored on the same validation buildings.
 
-    python bench/compare.py --data data/roofgraph --out runs/compare --steps 1000 --limit 40
+    python bench/compare.py --data data/roofgraph --out runs/compare --steps 1000 --limit 24 \
+        --extra "aim2pc, start t=1=runs/compare/aim2pc/model.pt:1000:8:1:1" \
+                "default model=engine/models/aim2pc_default.pt:5500:49"
 
 Each configuration trains for --steps steps at --batch (resumable: a re-run
 continues unfinished runs and skips finished evaluations), then is evaluated
@@ -10,6 +12,7 @@ OUT/comparison.json.
 """
 import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,7 +33,8 @@ def main():
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--limit", type=int, default=40)
     parser.add_argument("--configs", nargs="+", default=["pc2", "ccd3dr", "aim2pc"])
-    parser.add_argument("--extra", nargs="*", default=[], help="more rows: NAME=CHECKPOINT[:STEPS:MINUTES]")
+    parser.add_argument("--extra", nargs="*", default=[],
+                        help="more rows: NAME=CHECKPOINT[:STEPS:MINUTES[:START_T:START_NOISE]]")
     args = parser.parse_args()
     out = Path(args.out)
     rows = []
@@ -46,18 +50,20 @@ def main():
         log = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
         rows.append((name, json.loads(metrics.read_text()), log[-1]["step"], log[-1]["seconds"]))
     for spec in args.extra:
-        name, rest = spec.split("=", 1)
-        checkpoint, steps, minutes = (rest.split(":") + ["", ""])[:3]
-        metrics = out / f"{name}_val_metrics.json"
+        name, rest = spec.rsplit("=", 1)
+        checkpoint, steps, minutes, start_t, start_noise = (rest.split(":") + [""] * 4)[:5]
+        start = (["--start-t", start_t] if start_t else []) + (["--start-noise", start_noise] if start_noise else [])
+        metrics = out / (re.sub(r"\W+", "_", name).strip("_") + "_val_metrics.json")
         if not metrics.exists():
-            engine("evaluate", "--data", args.data, "--checkpoint", checkpoint, "--limit", args.limit, "--out", metrics)
+            engine("evaluate", "--data", args.data, "--checkpoint", checkpoint, "--limit", args.limit, "--out", metrics,
+                   *start)
         rows.append((name, json.loads(metrics.read_text()), steps, float(minutes or 0) * 60))
 
     lines = ["| method | F-Score@0.001 | CD x 10^-3 | F-Score@0.02 | sampler, steps | training steps | wall time |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for name, report, steps, seconds in rows:
         model, settings = report["model"], report["settings"]
-        lines.append(f"| {name} (ours) | {model['f_0.001']:.3f} | {model['cd'] * 1e3:.3f} | {model['f_0.02']:.3f} | "
+        lines.append(f"| {name} | {model['f_0.001']:.3f} | {model['cd'] * 1e3:.3f} | {model['f_0.02']:.3f} | "
                      f"{settings['sampler']} {settings['steps']} | {steps} | {float(seconds) / 60:.0f} min |")
     first = rows[0][1]
     for key, label in (("prior", "hip-roof prior of the mask (no network)"), ("flat_roof", "flat-roof extrusion of the mask")):
