@@ -14,6 +14,7 @@ import json
 import math
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -208,8 +209,9 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
     def on_signal(signum, frame):
         interrupted["flag"] = True
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} \
-        if threading_main() else {}
+    # Signal handlers can only be installed from the main thread (a library caller may train on another).
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if on_main_thread else {}
     last_save = last_validation = time.monotonic()
     started = time.monotonic()
     logged: dict = {}
@@ -255,12 +257,6 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return logged
-
-
-def threading_main() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
 
 
 def append_json_line(path: Path, row: dict) -> None:
