@@ -31,6 +31,9 @@ class ModelConfig:
     start: str = "noise"  # "noise" (at T) | "prior" (noised hip-roof extrusion at start_t)
     start_t: int = 1000  # prior start: training covers timesteps below this, sampling starts here by default
     start_noise: float = 1.0  # prior start: how much of the forward noise at start_t is added to the prior
+    # "denoise": x_t is the noised ground truth (DDPM). "prior_projection": x_t is the noised prior cloud
+    # and x0 the ground-truth point nearest to each prior point: the network learns the correction it is used for.
+    objective: str = "denoise"
     timesteps: int = 1000
     beta_start: float = 1e-4
     beta_end: float = 0.02
@@ -52,6 +55,10 @@ class ModelConfig:
             raise EngineError(f"config {self.name}: diffusion must be ddpm or cdpm, not {self.diffusion!r}")
         if self.prediction not in ("epsilon", "x0"):
             raise EngineError(f"config {self.name}: prediction must be epsilon or x0, not {self.prediction!r}")
+        if self.objective not in ("denoise", "prior_projection"):
+            raise EngineError(f"config {self.name}: objective must be denoise or prior_projection")
+        if self.objective == "prior_projection" and self.start != "prior":
+            raise EngineError(f"config {self.name}: the prior_projection objective needs start = prior")
         if self.start not in ("noise", "prior"):
             raise EngineError(f"config {self.name}: start must be noise or prior, not {self.start!r}")
         unknown = set(self.conditioning) - set(CONDITIONING_CHANNELS)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from .camera import Letterbox
@@ -42,11 +43,14 @@ IMAGE_KEYS = ("image", "mask", "sobel", "prior_height")  # per-pixel inputs, in 
 class TrainingSet:
     """Prepared buildings as training tensors, in the inference frame of their masks (cached in memory)."""
 
-    def __init__(self, dataset: PreparedDataset, points: int, camera_model: str = "orthographic"):
+    def __init__(self, dataset: PreparedDataset, points: int, camera_model: str = "orthographic",
+                 objective: str = "denoise"):
         self.dataset = dataset
         self.points = points
         self.camera_model = camera_model
+        self.objective = objective
         self.cache: dict[int, dict] = {}
+        self.trees: dict[int, cKDTree] = {}
 
     def __len__(self):
         return len(self.dataset)
@@ -67,15 +71,24 @@ class TrainingSet:
                 "camera": torch.tensor(prior.camera_for(self.camera_model), dtype=torch.float32),
                 "scale": torch.tensor(prior.radius, dtype=torch.float32),
             }
+            if self.objective == "prior_projection":
+                self.cache[index]["source"] = torch.from_numpy(prior.normalised.astype(np.float32))
+                self.trees[index] = cKDTree(self.cache[index]["target"].numpy())
         return self.cache[index]
 
     def batch(self, indices, generator: torch.Generator, augment: bool) -> dict:
         rows = []
         for index in indices:
             item = self.building(int(index))
-            choice = torch.randperm(len(item["target"]), generator=generator)[: self.points]
-            row = {key: value for key, value in item.items()}
-            row["target"] = item["target"][choice]
+            row = dict(item)
+            if self.objective == "prior_projection":
+                choice = torch.randperm(len(item["source"]), generator=generator)[: self.points]
+                row["source"] = item["source"][choice]
+                _, nearest = self.trees[int(index)].query(row["source"].numpy())
+                row["target"] = item["target"][torch.from_numpy(nearest)]
+            else:
+                choice = torch.randperm(len(item["target"]), generator=generator)[: self.points]
+                row["target"] = item["target"][choice]
             rows.append(dihedral(row, generator) if augment else row)
         batch = {key: torch.stack([row[key] for row in rows]) for key in rows[0]}
         batch["image"] = batch["image"].float() / 255.0
@@ -91,19 +104,21 @@ def dihedral(row: dict, generator: torch.Generator) -> dict:
     """
     transpose, flip_x, flip_y = (torch.rand(3, generator=generator) < 0.5).tolist()
     row = dict(row)
-    target, camera = row["target"].clone(), row["camera"].clone()
+    vectors = {key: row[key].clone() for key in ("target", "source", "camera") if key in row}  # (..., 3)
     images = {key: row[key] for key in IMAGE_KEYS}
     if transpose:
         images = {key: value.transpose(1, 2) for key, value in images.items()}
-        target[:, [0, 1]] = -target[:, [1, 0]]
-        camera[[0, 1]] = -camera[[1, 0]]
+        for value in vectors.values():
+            value[..., [0, 1]] = -value[..., [1, 0]]
     if flip_x:
         images = {key: value.flip(2) for key, value in images.items()}
-        target[:, 0], camera[0] = -target[:, 0], -camera[0]
+        for value in vectors.values():
+            value[..., 0] = -value[..., 0]
     if flip_y:
         images = {key: value.flip(1) for key, value in images.items()}
-        target[:, 1], camera[1] = -target[:, 1], -camera[1]
-    row.update(images, target=target, camera=camera)
+        for value in vectors.values():
+            value[..., 1] = -value[..., 1]
+    row.update(images, **vectors)
     return row
 
 
@@ -126,12 +141,15 @@ def learning_rate(step: int, total: int, peak: float, warmup: int) -> float:
 def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Generator, device) -> torch.Tensor:
     config: ModelConfig = model.module.config if hasattr(model, "module") else model.config
     x0 = batch["target"].to(device)
+    # Denoising starts from the truth itself; prior projection from the prior's points, moved with the truth.
+    start = batch["source"].to(device) if config.objective == "prior_projection" else x0
     if config.centred:
-        x0 = centre(x0)
+        shift = x0.mean(dim=1, keepdim=True)
+        x0, start = x0 - shift, start - shift
     high = config.start_t if config.start == "prior" else config.timesteps
     t = torch.randint(0, high, (len(x0),), generator=generator)
     noise = scheduler.noise_like(x0, generator)
-    x_t = scheduler.add_noise(x0, noise, t)
+    x_t = scheduler.add_noise(start, noise, t)
     core = model.module if hasattr(model, "module") else model
     maps = core.condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
     output = model(x_t, t.to(device), maps, batch["camera"].to(device), batch["scale"].to(device))
@@ -149,7 +167,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                  device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
                  augment: bool = True, overrides: dict | None = None, progress: bool = True,
                  stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8,
-                 encoder_weights=None) -> dict:
+                 encoder_weights=None, init=None) -> dict:
     """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
     out = Path(out)
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -171,11 +189,15 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         state = None
         config = get_config(config_name, **(overrides or {}))
 
-    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera)
+    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera, config.objective)
     if len(dataset) == 0:
         raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
     torch.manual_seed(seed)
     model = build_model(config)
+    if init is not None and state is None:
+        from .io import read_checkpoint
+
+        model.load_state_dict(read_checkpoint(init)["model"])  # fine-tune: same network, maybe another objective
     if encoder_weights is not None and state is None:
         if model.encoder is None:
             raise EngineError(f"configuration {config.name} has no image encoder to load weights into")
@@ -278,6 +300,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
     parser.add_argument("--no-augment", action="store_true")
     parser.add_argument("--encoder-weights", help="start the image encoder from a local state dict file")
+    parser.add_argument("--init", help="start all weights from a checkpoint of the same network (fine-tuning)")
+    parser.add_argument("--objective", choices=["denoise", "prior_projection"], help="override the configuration's")
     parser.add_argument("--validate-minutes", type=float, default=10.0,
                         help="how often to score the EMA model on a fixed handful of validation buildings")
     parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
@@ -288,6 +312,7 @@ def run(args) -> int:
                  seed=args.seed, device=args.device, resume=args.resume,
                  checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                 encoder_weights=args.encoder_weights)
+                 encoder_weights=args.encoder_weights, init=args.init,
+                 overrides={"objective": args.objective} if args.objective else None)
     print(f"model written to {Path(args.out) / MODEL_FILE}")
     return 0

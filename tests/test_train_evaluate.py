@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -104,3 +105,24 @@ def test_two_process_training_with_torchrun(synthetic_prepared, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     state = torch.load(out / STATE_FILE, weights_only=True)
     assert state["step"] == 2
+
+
+def test_prior_projection_pairs_each_prior_point_with_its_nearest_true_point(synthetic_prepared):
+    from scipy.spatial import cKDTree
+
+    data = TrainingSet(PreparedDataset(synthetic_prepared, split="train"), 300, objective="prior_projection")
+    for augment in (False, True):
+        batch = data.batch([0, 1], torch.Generator().manual_seed(4), augment=augment)
+        assert batch["source"].shape == batch["target"].shape == (2, 300, 3)
+        for b in range(2):
+            source, target = batch["source"][b].numpy(), batch["target"][b].numpy()
+            if not augment:  # every target is the truth's point nearest its source
+                truth = data.building(b)["target"].numpy()
+                _, nearest = cKDTree(truth).query(source)
+                assert (truth[nearest] == target).all()
+            # Augmented or not, pairs stay pairs: a prior point and the true point beside it.
+            gap = ((source - target) ** 2).sum(-1) ** 0.5
+            assert np.median(gap) < 0.05 and gap.max() < 0.6
+    loss = diffusion_loss(build_model(get_config("aim2pc", objective="prior_projection", **TINY)),
+                          Scheduler(NoiseSchedule(), True, "x0"), batch, torch.Generator().manual_seed(0), "cpu")
+    assert torch.isfinite(loss)
