@@ -82,9 +82,10 @@ def check_settings(points: int, gsd: float | None) -> None:
 def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, sampler: str | None = None,
                         steps: int | None = None, seed: int = 0, device="cpu", progress=None, cancel=None,
                         start_t: int | None = None, start_noise: float | None = None):
-    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks; returns the priors and clouds.
+    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks.
 
-    The clouds (B, points, 3) are in each prior's normalised frame.
+    Returns the priors, the cameras used (B, 3), the clouds (B, points, 3) in
+    each prior's normalised frame, and the scheduler.
     """
     config = model.config
     device = resolve_device(str(device))
@@ -113,10 +114,10 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int =
                        progress=None, cancel=None, start_t: int | None = None,
                        start_noise: float | None = None) -> Reconstruction:
     """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W) with a loaded model."""
-    check_settings(points, gsd)
-    square, letterbox = letterbox_image(image)
     from .fitting import fit_camera  # scipy: Powell's method
 
+    check_settings(points, gsd)
+    square, letterbox = letterbox_image(image)
     square_mask = letterbox_mask(mask)
     (prior,), (camera,), (normalised,), scheduler = reconstruct_squares(
         model, [square], [square_mask], [letterbox], points, sampler, steps, seed, device, progress, cancel,
@@ -128,7 +129,8 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int =
         points=building.astype(np.float32), normalised=normalised.astype(np.float32),
         centroid=prior.centroid * units, radius=prior.radius * units, camera=camera,
         camera_model=model.config.camera, fitted_camera=fit.translation,
-        camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou}, image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
+        camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou},
+        image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
         settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
                   "steps": len(scheduler.timesteps), "start_t": scheduler.timesteps[0] + 1, "seed": seed,
                   "device": str(device), "gsd": gsd})
@@ -142,8 +144,11 @@ def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler:
     rgb = read_image(image)
     if mask is None:
         raise EngineError("no mask given: pass the building's footprint mask (white on black, same size as the image)")
-    building_mask = read_mask(mask, rgb.shape[:2]) if not isinstance(mask, np.ndarray) else mask.astype(bool)
-    check_mask(building_mask, mask if not isinstance(mask, np.ndarray) else "array", rgb.shape[:2])
+    if isinstance(mask, np.ndarray):
+        building_mask = mask.astype(bool)
+        check_mask(building_mask, "array", rgb.shape[:2])
+    else:
+        building_mask = read_mask(mask, rgb.shape[:2])  # read_mask checks size and emptiness
     model, _ = load_model(checkpoint, resolve_device(device))
     return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel,
                               start_t, start_noise)
