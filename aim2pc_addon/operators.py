@@ -7,6 +7,7 @@ import traceback
 from dataclasses import dataclass
 
 import bpy
+import numpy as np
 from bpy.props import EnumProperty, StringProperty
 
 from . import dataset, deps, jobs, scene as scene_builder
@@ -20,7 +21,8 @@ class Request:
 
     scene_name: str
     image: str
-    mask: str | None
+    mask: "str | np.ndarray | None"  # a file, pixels (H, W) bool from a Blender image, or None: automatic
+    outline: "tuple | None"  # (vertices (V, 2) in image pixels, faces) of a drawn outline object
     checkpoint: str | None
     points: int
     steps: int | None
@@ -43,20 +45,61 @@ class Request:
             return None, f"Building mask not found: {mask}"
         if checkpoint is not None and not os.path.isfile(checkpoint):
             return None, f"Checkpoint not found: {checkpoint}"
+        outline = None
+        if settings.mask_object is not None:
+            outline, problem = outline_polygons(settings.mask_object, gsd=settings.gsd if settings.use_gsd else 1.0)
+            if outline is None:
+                return None, problem
+            mask = None
+        elif settings.mask_image is not None:
+            mask = image_mask(settings.mask_image)
         return cls(scene_name=scene.name, image=os.path.normpath(image),
-                   mask=os.path.normpath(mask) if mask else None,
+                   mask=os.path.normpath(mask) if isinstance(mask, str) else mask, outline=outline,
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
                    points=int(settings.points), steps=int(settings.steps) or None, seed=int(settings.seed),
                    device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
                    make_mesh=bool(settings.make_mesh)), ""
 
 
+def image_mask(image) -> np.ndarray:
+    """A Blender image as a boolean mask (H, W), rows from the top like the engine's images (main thread)."""
+    width, height = image.size
+    pixels = np.empty(width * height * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    rgba = pixels.reshape(height, width, 4)[::-1]  # Blender's rows start at the bottom
+    return rgba[..., :3].mean(axis=2) > 0.5
+
+
+def outline_polygons(obj, gsd: float = 1.0):
+    """The outline of a mesh or curve object over the photo plane, in image pixels: ((V, 2), faces) (main thread).
+
+    The photo plane lies in the building frame (x = column, y = -row, in pixels or metres), so a world
+    point (x, y) is pixel (x / gsd, -y / gsd). Faces give the footprint; a face-less outline (an
+    unfilled curve, an edge loop) is taken in its vertex order as one polygon.
+    """
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        world = np.array([tuple(obj.matrix_world @ v.co) for v in mesh.vertices], dtype=np.float64).reshape(-1, 3)
+        faces = [list(polygon.vertices) for polygon in mesh.polygons]
+    finally:
+        evaluated.to_mesh_clear()
+    if len(world) < 3:
+        return None, f"Outline object '{obj.name}' has fewer than 3 points: draw the footprint over the photo"
+    pixels = np.column_stack([world[:, 0] / gsd, -world[:, 1] / gsd])
+    return (pixels, faces or [list(range(len(pixels)))]), ""
+
+
 def run_engine(request: Request, job: jobs.Job):
     """The worker thread's part: import the engine (torch) and reconstruct; no bpy here."""
     job.detail("Loading the engine")
     pipeline = deps.load_engine()
+    mask = request.mask
+    if request.outline is not None:
+        mask = pipeline.outline_mask(request.image, *request.outline)
     try:
-        return pipeline.reconstruct(request.image, mask=request.mask, checkpoint=request.checkpoint,
+        return pipeline.reconstruct(request.image, mask=mask, checkpoint=request.checkpoint,
                                     points=request.points, steps=request.steps, seed=request.seed,
                                     device=request.device, gsd=request.gsd, progress=job.progress,
                                     cancel=job.cancel_event)

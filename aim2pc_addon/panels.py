@@ -38,8 +38,10 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
         inputs.enabled = job is None
         inputs.prop(settings, "image")
         inputs.prop(settings, "mask")
-        if not settings.mask.strip():
-            inputs.label(text="No mask: the engine needs one for now", icon="INFO")
+        inputs.prop(settings, "mask_image")
+        inputs.prop(settings, "mask_object")
+        if not (settings.mask.strip() or settings.mask_image or settings.mask_object):
+            inputs.label(text="No mask: the roof network finds the building", icon="INFO")
         row = inputs.row(align=True)
         row.prop(settings, "use_gsd")
         sub = row.row(align=True)

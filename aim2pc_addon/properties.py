@@ -15,7 +15,15 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                           description="Top-down aerial photo of the building (JPEG or PNG)")
     mask: StringProperty(name="Building Mask", subtype="FILE_PATH",
                          description="The building's footprint, white on black, at the image's size "
-                                     "(empty: automatic, once the engine offers it)")
+                                     "(empty: found by the roof network)")
+    mask_image: PointerProperty(name="Mask Image", type=bpy.types.Image,
+                                description="A mask image in Blender (for example the one a reconstruction made, "
+                                            "edited in the Image Editor), white on black at the photo's size; "
+                                            "used instead of the mask file")
+    mask_object: PointerProperty(name="Outline Object", type=bpy.types.Object,
+                                 poll=lambda self, obj: obj.type in {"MESH", "CURVE"},
+                                 description="A mesh or curve drawn over the photo plane: its outline, seen from "
+                                             "above, is the mask (used instead of the mask image and file)")
     use_gsd: BoolProperty(name="True Size", default=False,
                           description="Build at true size in metres from the ground sampling distance")
     gsd: FloatProperty(name="Metres per Pixel", default=0.1, min=1e-4, soft_max=5.0, precision=4,

@@ -288,6 +288,20 @@ def ground_plane(builder: Builder, name: str, width: float, height: float, mater
     return mesh
 
 
+MASK_LIFT = 0.002  # the mask plane's height above the photo, as a share of the photo's longer side
+
+
+def mask_image(builder: Builder, name: str, mask: np.ndarray):
+    """The mask the engine used as a packed Blender image (white on black), saved with the .blend."""
+    height, width = mask.shape
+    image = builder.keep(bpy.data.images.new(name, width, height, alpha=False))
+    grey = np.where(mask[::-1], 1.0, 0.0).astype(np.float32)  # Blender's rows start at the bottom
+    rgba = np.concatenate([np.repeat(grey[..., None], 3, axis=2), np.ones((height, width, 1), np.float32)], axis=2)
+    image.pixels.foreach_set(rgba.ravel())
+    image.pack()
+    return image
+
+
 def unique_name(base: str) -> str:
     if base not in bpy.data.collections:
         return base
@@ -349,6 +363,19 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
                                                                height * units, plane_mat)))
         collection.objects.link(plane)
         objects["plane"] = plane
+
+        if getattr(result, "mask", None) is not None:
+            # What the engine took as the building, hidden just above the photo: show it to check,
+            # edit it in the Image Editor and give it back as the panel's Mask Image.
+            used = mask_image(builder, f"{name} mask", np.asarray(result.mask, dtype=bool))
+            mask_plane = builder.keep(bpy.data.objects.new(
+                f"{name} mask", ground_plane(builder, f"{name} mask", width * units, height * units,
+                                             photo_material(builder, f"{name} mask", used))))
+            mask_plane.location.z = MASK_LIFT * max(width, height) * units
+            mask_plane.hide_viewport = mask_plane.hide_render = True
+            mask_plane["aim2pc_mask_source"] = (getattr(result, "settings", None) or {}).get("mask", "given")
+            collection.objects.link(mask_plane)
+            objects["mask"] = mask_plane
 
         centre_x, centre_y, ortho_scale = camera_pose(result)
         camera_data = builder.keep(bpy.data.cameras.new(f"{name} camera"))

@@ -4,7 +4,8 @@
         --start-t 1 2 3 5 10 --start-noise 0 1 --write-best engine/models/aim2pc_default.pt
 
 Prints F-Score@0.001, CD and F-Score@0.02 of each setting on the first --limit
-buildings of --split (training buildings by default, fixed seed), beside the hip-roof prior and the flat roof.
+buildings of --split (training buildings by default, fixed seed), beside the start it refines (the roof
+network's field, or the hip rule with --roof hip), the hip-roof prior and the flat roof.
 With --write-best OUT, writes a copy of the checkpoint whose configuration
 samples with the setting of the best F-Score@0.001.
 """
@@ -18,6 +19,7 @@ from engine.dataset import PreparedDataset  # noqa: E402
 from engine.evaluate import evaluate_model  # noqa: E402
 from engine.config import ModelConfig  # noqa: E402
 from engine.io import load_model, save_checkpoint  # noqa: E402
+from engine.roof.weights import load_roofnet  # noqa: E402
 
 
 def main():
@@ -32,8 +34,12 @@ def main():
     parser.add_argument("--start-t", type=int, nargs="+", default=[5, 10, 25, 50])
     parser.add_argument("--start-noise", type=float, nargs="+", default=[0.0, 1.0])
     parser.add_argument("--write-best", help="checkpoint to write with the best setting as its default")
+    parser.add_argument("--roof", choices=["network", "hip"], default="network",
+                        help="the start's roof: the roof network's field (default) or the hip rule")
+    parser.add_argument("--roofnet", help="roof-network checkpoint (default: the bundled one)")
     args = parser.parse_args()
     model, payload = load_model(args.checkpoint)
+    roofnet = load_roofnet(args.roofnet) if args.roof == "network" else None
     dataset = PreparedDataset(args.data, split=args.split, limit=args.limit)
     print(f"{args.checkpoint} (step {payload['extra'].get('step')}), {len(dataset)} {args.split} buildings, "
           f"{args.points} points")
@@ -41,13 +47,13 @@ def main():
     report, best = None, None
     for start_t, noise in itertools.product(args.start_t, args.start_noise):
         report = evaluate_model(model, dataset, args.points, steps=args.steps, batch=8, progress=False,
-                                start_t=start_t, start_noise=noise)
+                                start_t=start_t, start_noise=noise, roofnet=roofnet, roof=args.roof)
         m = report["model"]
         print(f"{start_t:7d}  {noise:5.2f}  {report['settings']['steps']:5d}  {m['f_0.001']:7.3f}  "
               f"{m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}", flush=True)
         if best is None or m["f_0.001"] > best[0]:
             best = (m["f_0.001"], start_t, noise)
-    for name in ("prior", "flat_roof"):
+    for name in ("start", "hip", "flat_roof"):
         m = report[name]
         print(f"{name:>20}  {m['f_0.001']:7.3f}  {m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}")
     if args.write_best:

@@ -16,13 +16,19 @@ COMMANDS = {
     "prepare": ("engine.prepare", "build the training set from a RoofGraphDataset-layout folder"),
     "train": ("engine.train", "train a model on a prepared dataset"),
     "evaluate": ("engine.evaluate", "score a checkpoint on a prepared dataset"),
+    "train-roof": ("engine.roof.train", "train the roof network (mask and roof field from the image)"),
+    "segment": ("engine.roof.segment", "write the automatic mask of the building at the centre of an image"),
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("image", help="the aerial image (JPEG or PNG)")
-    parser.add_argument("--mask", help="the building's footprint mask, white on black, same size as the image")
+    parser.add_argument("--mask", help="the building's footprint mask, white on black, same size as the image "
+                                       "(default: found by the roof network)")
     parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
+    parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
+    parser.add_argument("--roof", choices=["network", "hip"], default="network",
+                        help="where the start's roof comes from: read from the image (default) or the mask's hip rule")
     parser.add_argument("--points", type=int, default=10000)
     parser.add_argument("--sampler", choices=["ddpm", "ddim"], help="default: the checkpoint's")
     parser.add_argument("--steps", type=int, help="DDIM steps (default: the checkpoint's)")
@@ -46,7 +52,8 @@ def run(args) -> int:
 
     try:
         result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
-                             args.seed, args.device, args.gsd, progress)
+                             args.seed, args.device, args.gsd, progress, roof_checkpoint=args.roof_checkpoint,
+                             roof=args.roof)
     finally:
         bar.close()
     write_ply(args.out, result.points, {"height": result.heights})

@@ -8,7 +8,8 @@ Keys of a sample: image uint8 (S, S, 3), mask bool (S, S), sobel float16
 centroid (3,), radius (source pixels per normalised unit), letterbox
 [width, height], prior_centroid, prior_radius, camera_rule (the camera to
 train with), camera_orthographic and camera_perspective (fitted to the ground
-truth; for diagnostics), and name (str). ``entry(i)`` gives the building's
+truth; for diagnostics), roof_height float16 (S, S) and roof_downhill float16
+(S, S, 2) (the true roof field, engine.roof.truth), and name (str). ``entry(i)`` gives the building's
 index entry (split, size, fitted-camera IoUs).
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from .errors import EngineError
 
 SPLITS = ("train", "val")
+from .prepare import INDEX_VERSION as LAYOUT_VERSION
 
 
 class PreparedDataset:
@@ -38,9 +40,11 @@ class PreparedDataset:
             buildings = index["buildings"]
         except (ValueError, KeyError, TypeError):
             raise EngineError(f"{index_path} is not a prepared-dataset index: prepare the dataset again") from None
-        if index.get("version") != 1:
-            raise EngineError(f"{index_path} has version {index.get('version')!r}, this engine reads version 1: "
-                              f"prepare the dataset again")
+        if index.get("version") != LAYOUT_VERSION:
+            source = index.get("source", "DATASET")
+            raise EngineError(f"{self.root} was prepared with layout version {index.get('version')!r}, this engine "
+                              f"reads version {LAYOUT_VERSION}: run `python -m engine prepare --source {source} "
+                              f"--out {self.root}` again, which upgrades it in place")
         if split not in SPLITS + (None,):
             raise ValueError(f"unknown split {split!r}; use one of {SPLITS} or None")
         self.points = int(index.get("points", 0))

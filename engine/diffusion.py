@@ -150,6 +150,12 @@ def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 
     if not 1 <= start_t <= config.timesteps:
         raise EngineError(f"start timestep must lie in 1..{config.timesteps}, not {start_t}")
     clip = 1.0 if config.prediction == "epsilon" else None
+    if steps is not None and not 1 <= steps <= start_t:
+        raise EngineError(f"--steps {steps} cannot be honoured: this model's reverse process starts at timestep "
+                          f"{start_t}, so it takes 1 to {start_t} steps (or give --start-t)")
+    if sampler == "ddpm" and steps is not None and steps != start_t:
+        raise EngineError(f"--steps {steps} cannot be honoured with the ddpm sampler, which takes every timestep "
+                          f"from {start_t}: omit --steps, give --steps {start_t}, or use --sampler ddim")
     if sampler == "ddpm":
         return DDPMScheduler(schedule, config.centred, config.prediction, clip).set_timesteps(start_t=start_t)
     if sampler == "ddim":

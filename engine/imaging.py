@@ -35,6 +35,20 @@ def read_mask(path, shape=None) -> np.ndarray:
     return mask
 
 
+def write_mask(path, mask: np.ndarray) -> None:
+    """Write a boolean mask as a white-on-black PNG, atomically."""
+    from .io import atomic_path
+
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise EngineError(f"mask output {path} must be a .png file (a lossless white-on-black image)")
+    ok, encoded = cv2.imencode(".png", np.where(mask, 255, 0).astype(np.uint8))
+    if not ok:
+        raise EngineError(f"cannot encode the mask for {path}")
+    with atomic_path(path) as temporary:
+        temporary.write_bytes(encoded.tobytes())
+
+
 def check_mask(mask: np.ndarray, name, shape=None) -> None:
     if shape is not None and mask.shape != tuple(shape):
         raise EngineError(f"mask {name} is {mask.shape[1]}x{mask.shape[0]} but the image is "

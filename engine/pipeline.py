@@ -1,7 +1,9 @@
 """The reconstruction pipeline: image and mask in, building point cloud out.
 
 It composes the pieces the way a diffusers pipeline does: inputs are read and
-letterboxed, the mask gives the inference frame and camera (engine.prior),
+letterboxed, the roof network reads the roof (and, when none is given, the
+mask) from the photo (engine.roof), their extrusion gives the start of the
+reverse process and the inference frame and camera (engine.prior),
 the model's per-pixel conditioning is computed once, and a scheduler runs the
 reverse process. ``progress`` and ``cancel`` let a caller on another thread
 (the Blender add-on) follow and stop the work between diffusion steps.
@@ -19,7 +21,7 @@ from .errors import EngineError
 from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image, read_mask
 from .io import load_model
 from .model import image_tensors
-from .prior import PRIOR_SEED, BuildingPrior
+from .prior import EAVE_HEIGHT, PRIOR_SEED, RIDGE_HEIGHT, BuildingPrior
 
 
 class Cancelled(Exception):
@@ -40,6 +42,7 @@ class Reconstruction:
     letterbox: Letterbox
     mask: np.ndarray  # (H, W) source-resolution building mask
     units_per_pixel: float
+    roof_heights: np.ndarray | None = None  # (H, W) roof height per source pixel, output units (0 off the mask)
     settings: dict = field(default_factory=dict)
 
     @property
@@ -81,15 +84,17 @@ def check_settings(points: int, gsd: float | None) -> None:
 
 def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, sampler: str | None = None,
                         steps: int | None = None, seed: int = 0, device="cpu", progress=None, cancel=None,
-                        start_t: int | None = None, start_noise: float | None = None):
-    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks.
+                        start_t: int | None = None, start_noise: float | None = None, roofs=None):
+    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks and roof fields (None: hip rule).
 
     Returns the priors, the cameras used (B, 3), the clouds (B, points, 3) in
     each prior's normalised frame, and the scheduler.
     """
     config = model.config
     device = resolve_device(str(device))
-    priors = [BuildingPrior(mask, box, count=points, seed=PRIOR_SEED) for mask, box in zip(masks, letterboxes)]
+    roofs = [None] * len(masks) if roofs is None else roofs
+    priors = [BuildingPrior(mask, box, count=points, seed=PRIOR_SEED, roof=roof)
+              for mask, box, roof in zip(masks, letterboxes, roofs)]
     tensors = [image_tensors(image, mask, masked_sobel(image, mask), prior.height_map(), device=device)
                for image, mask, prior in zip(images, masks, priors)]
     image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
@@ -109,46 +114,98 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
     return priors, cameras, clouds.cpu().numpy().astype(np.float64), scheduler
 
 
-def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int = 10000, sampler: str | None = None,
-                       steps: int | None = None, seed: int = 0, device="cpu", gsd: float | None = None,
-                       progress=None, cancel=None, start_t: int | None = None,
-                       start_noise: float | None = None) -> Reconstruction:
-    """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W) with a loaded model."""
+ROOF_SOURCES = ("network", "hip")
+
+
+def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:
+    """A letterboxed relative roof field as heights (source pixels) per source pixel, 0 off ``mask``."""
+    import cv2
+
+    w, h = letterbox.inner_size
+    inner = relative[letterbox.offset_y:letterbox.offset_y + h, letterbox.offset_x:letterbox.offset_x + w]
+    resized = cv2.resize(inner.astype(np.float32), (letterbox.width, letterbox.height), interpolation=cv2.INTER_LINEAR)
+    return np.where(mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * resized, 0.0).astype(np.float32)
+
+
+def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray | None, points: int = 10000,
+                       sampler: str | None = None, steps: int | None = None, seed: int = 0, device="cpu",
+                       gsd: float | None = None, progress=None, cancel=None, start_t: int | None = None,
+                       start_noise: float | None = None, roofnet=None, roof: str = "network",
+                       name: str = "the image") -> Reconstruction:
+    """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W), or None to find it, with loaded models.
+
+    ``roof`` says where the start's roof comes from: "network" (``roofnet``
+    reads it from the photo) or "hip" (the hip rule of the mask alone).
+    """
     from .fitting import fit_camera  # scipy: Powell's method
+    from .roof.segment import read_roofs, source_mask
 
     check_settings(points, gsd)
+    if roof not in ROOF_SOURCES:
+        raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
     square, letterbox = letterbox_image(image)
-    square_mask = letterbox_mask(mask)
+    mask_source = "network" if mask is None else "given"
+    square_mask = None if mask is None else letterbox_mask(mask)
+    relative = None
+    if roof == "network" or mask is None:
+        if roofnet is None:
+            raise EngineError("reading the roof (or finding the mask) needs the roof network: pass roofnet")
+        (reading,) = read_roofs(roofnet, [square], [square_mask], [name], device)
+        if mask is None:
+            mask, square_mask = source_mask(reading, letterbox), reading.square_mask
+        relative = reading.relative if roof == "network" else None
     (prior,), (camera,), (normalised,), scheduler = reconstruct_squares(
         model, [square], [square_mask], [letterbox], points, sampler, steps, seed, device, progress, cancel,
-        start_t, start_noise)
+        start_t, start_noise, [relative])
     fit = fit_camera(normalised, square_mask, model.config.camera, initial=camera)
     units = 1.0 if gsd is None else float(gsd)
     building = prior.to_building(normalised) * units
+    field_heights = None if relative is None else source_roof_heights(relative, mask, letterbox) * units
     return Reconstruction(
         points=building.astype(np.float32), normalised=normalised.astype(np.float32),
         centroid=prior.centroid * units, radius=prior.radius * units, camera=camera,
         camera_model=model.config.camera, fitted_camera=fit.translation,
         camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou},
         image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
+        roof_heights=field_heights,
         settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
                   "steps": len(scheduler.timesteps), "start_t": scheduler.timesteps[0] + 1, "seed": seed,
-                  "device": str(device), "gsd": gsd})
+                  "device": str(device), "gsd": gsd, "roof": roof, "mask": mask_source})
+
+
+def building_mask(mask, shape) -> np.ndarray | None:
+    """The one place a given mask becomes the pipeline's: a file, a boolean array, or None (the roof network finds it)."""
+    if mask is None:
+        return None
+    if isinstance(mask, np.ndarray):
+        array = mask.astype(bool)
+        check_mask(array, "array", shape)
+        return array
+    return read_mask(mask, shape)  # read_mask checks size and emptiness
+
+
+def outline_mask(image, vertices: np.ndarray, faces) -> np.ndarray:
+    """A drawn outline (vertices (V, 2) in the image's pixels, polygons as vertex lists) as the image's mask."""
+    from .imaging import polygon_mask
+
+    height, width = read_image(image).shape[:2]
+    mask = polygon_mask(np.asarray(vertices, dtype=np.float64), faces, (height, width))
+    check_mask(mask, "of the drawn outline", (height, width))
+    return mask
 
 
 def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
                 progress=None, cancel=None, start_t: int | None = None,
-                start_noise: float | None = None) -> Reconstruction:
-    """Reconstruct the building in an image file (with its mask file) using a checkpoint (default: bundled)."""
+                start_noise: float | None = None, roof_checkpoint=None, roof: str = "network") -> Reconstruction:
+    """Reconstruct the building in an image file (with its mask file, or None to find it) using a checkpoint
+    (default: bundled) and the roof network (``roof_checkpoint``, default: bundled)."""
+    from .roof.weights import load_roofnet
+
     rgb = read_image(image)
-    if mask is None:
-        raise EngineError("no mask given: pass the building's footprint mask (white on black, same size as the image)")
-    if isinstance(mask, np.ndarray):
-        building_mask = mask.astype(bool)
-        check_mask(building_mask, "array", rgb.shape[:2])
-    else:
-        building_mask = read_mask(mask, rgb.shape[:2])  # read_mask checks size and emptiness
-    model, _ = load_model(checkpoint, resolve_device(device))
-    return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel,
-                              start_t, start_noise)
+    given = building_mask(mask, rgb.shape[:2])
+    torch_device = resolve_device(device)
+    model, _ = load_model(checkpoint, torch_device)
+    roofnet = load_roofnet(roof_checkpoint, torch_device) if roof == "network" or given is None else None
+    return reconstruct_arrays(model, rgb, given, points, sampler, steps, seed, device, gsd, progress, cancel,
+                              start_t, start_noise, roofnet, roof, name=str(image))

@@ -17,10 +17,16 @@ OUT/buildings/NAME.npz with
 - ``camera_orthographic``, ``camera_perspective``: the cameras fitted to the
   ground truth by engine.fitting (Algorithm 1), kept to measure the camera
   model, not to train on;
+- ``roof_height`` float16 (S, S): the true height per letterboxed pixel, in
+  source pixels (0 off the building), from a top-down z-buffer of the mesh
+  that keeps the highest face (engine.roof.truth), and ``roof_downhill``
+  float16 (S, S, 2): that face's downhill direction (d column, d row), zero
+  where flat: the roof network's targets (layout version 2);
 
 plus a small OUT/buildings/NAME.json of the same building's index entry, and
 OUT/index.json, OUT/split.json and OUT/summary.json. Every file is written
-atomically. A re-run skips buildings whose npz exists (resume). A building
+atomically. A re-run skips buildings whose npz exists (resume), and upgrades
+an npz of layout version 1 in place by adding the version-2 rasters. A building
 that cannot be used is skipped with a one-line reason; --strict makes any
 skip fail the run.
 
@@ -44,7 +50,9 @@ from .camera import CAMERA_MODELS, IMAGE_SIZE, Letterbox, frame_camera
 from .errors import EngineError
 from .io import atomic_path
 
-INDEX_VERSION = 1
+INDEX_VERSION = 2
+# Keys each version added; an npz that lacks a later version's keys is upgraded in place by a re-run.
+VERSION_KEYS = {2: ("roof_height", "roof_downhill")}
 DEFAULT_POINTS = 10000
 HISTOGRAM_EDGES = [0.0, 0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 1.0]
 LAYOUT = ("dt_roof_image", "dt_roof_label", "res_obj")
@@ -184,6 +192,7 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
     }
     for model in CAMERA_MODELS:
         arrays[f"camera_{model}"] = np.asarray(fits[model].translation, dtype=np.float64)
+    arrays.update(roof_rasters(source, name, box))
     entry = {
         "name": name,
         "split": split_of(name),
@@ -199,6 +208,24 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
                     for model in CAMERA_MODELS},
     }
     return arrays, entry
+
+
+def roof_rasters(source: Path, name: str, letterbox) -> dict:
+    """The version-2 arrays of a building: its true roof height and downhill direction per letterboxed pixel."""
+    from .roof.truth import mesh_roof_field
+
+    height, downhill = mesh_roof_field(Path(source) / "res_obj" / f"{name}.obj", letterbox)
+    return {"roof_height": height.astype(np.float16), "roof_downhill": downhill.astype(np.float16)}
+
+
+def upgrade_building(source: Path, npz: Path, name: str) -> None:
+    """Add the arrays of later layout versions to an existing npz (atomically), keeping all it has."""
+    with np.load(npz) as data:
+        arrays = {key: data[key] for key in data.files}
+    box = Letterbox(width=int(arrays["letterbox"][0]), height=int(arrays["letterbox"][1]),
+                    size=arrays["image"].shape[0])
+    arrays.update(roof_rasters(source, name, box))
+    savez_atomic(npz, **arrays)
 
 
 # ---------------------------------------------------------------- the run
@@ -220,10 +247,13 @@ def find_buildings(source: Path) -> list[str]:
 
 
 def _work(task):
-    """Worker: prepare and write one building. Returns ("done"|"skipped", name, entry or reason)."""
-    source, out, name, points, size = task
+    """Worker: prepare (or upgrade) and write one building. Returns ("done"|"skipped", name, entry or reason)."""
+    source, out, name, points, size, resumed = task
     npz = Path(out) / "buildings" / f"{name}.npz"
     try:
+        if resumed is not None:
+            upgrade_building(Path(source), npz, name)
+            return "done", name, resumed
         arrays, entry = prepare_building(Path(source), name, points, size)
         # The json first, the npz last: an existing npz always has its json.
         write_json_atomic(npz.with_suffix(".json"), entry)
@@ -240,18 +270,20 @@ def _init_worker():
 
 
 def _resumed_entry(npz: Path, name: str, points: int, size: int):
-    """The index entry of an already written building, or None when it must be redone."""
+    """The index entry of an already written building (None when it must be redone) and whether its
+    npz has the current layout (False: upgrade it)."""
     sidecar = npz.with_suffix(".json")
     try:
         entry = json.loads(sidecar.read_text())
         with np.load(npz) as data:
             if data["points"].shape != (points, 3) or data["image"].shape[:2] != (size, size):
-                return None
+                return None, False
+            current = all(key in data.files for keys in VERSION_KEYS.values() for key in keys)
         if entry.get("name") == name:
-            return entry
+            return entry, current
     except (OSError, ValueError, KeyError):
         pass
-    return None
+    return None, False
 
 
 def _camera_summary(entries: list[dict], model: str) -> dict:
@@ -306,11 +338,11 @@ def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE
     tasks = []
     for name in names:
         npz = buildings / f"{name}.npz"
-        entry = _resumed_entry(npz, name, points, size) if npz.is_file() else None
-        if entry is not None:
+        entry, current = _resumed_entry(npz, name, points, size) if npz.is_file() else (None, False)
+        if entry is not None and current:
             entries[name] = entry
         else:
-            tasks.append((str(source), str(out), name, points, size))
+            tasks.append((str(source), str(out), name, points, size, entry))
     resumed = len(entries)
 
     from tqdm import tqdm

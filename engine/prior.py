@@ -36,9 +36,13 @@ def roof_height_field(mask: np.ndarray, kind: str, eave: float = EAVE_HEIGHT, ri
     raise ValueError(f"unknown roof kind {kind!r}; use one of {ROOF_KINDS}")
 
 
-def outline_edges(mask: np.ndarray) -> np.ndarray:
-    """Closed outline segments (E, 2, 2) of the mask, holes included, in pixel-centre coordinates."""
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+def outline_edges(mask: np.ndarray, dense: bool = False) -> np.ndarray:
+    """Closed outline segments (E, 2, 2) of the mask, holes included, in pixel-centre coordinates.
+
+    ``dense`` gives one segment per outline pixel step instead of one per straight run.
+    """
+    approximation = cv2.CHAIN_APPROX_NONE if dense else cv2.CHAIN_APPROX_SIMPLE
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, approximation)
     segments = []
     for contour in contours:
         loop = contour[:, 0, :].astype(np.float64) + 0.5
@@ -53,14 +57,32 @@ def sample_extrusion(mask: np.ndarray, count: int, kind: str = "hip", seed: int 
     mask = np.asarray(mask, dtype=bool)
     if mask.sum() < 16:
         raise EngineError("the building mask is empty (fewer than 16 pixels): nothing to extrude")
-    rng = np.random.default_rng(seed)
     heights, wall_height = roof_height_field(mask, kind, eave, ridge)
+    return sample_building(mask, heights, count, seed, wall_height)
+
+
+def sample_building(mask: np.ndarray, heights: np.ndarray, count: int, seed: int = 0,
+                    wall_height: float | None = None) -> np.ndarray:
+    """``count`` points sampled by area over ground, walls and the roof height field ``heights`` on ``mask``.
+
+    Walls stand on the outline at ``wall_height``, or, when it is None, rise to
+    the roof's own height at each outline pixel, so gable walls reach the ridge.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.sum() < 16:
+        raise EngineError("the building mask is empty (fewer than 16 pixels): nothing to extrude")
+    rng = np.random.default_rng(seed)
     rows, cols = np.nonzero(mask)
     gy, gx = np.gradient(heights)
     roof_area = np.sqrt(1.0 + gx[rows, cols] ** 2 + gy[rows, cols] ** 2)
-    edges = outline_edges(mask)
+    edges = outline_edges(mask, dense=wall_height is None)
+    if wall_height is None:
+        ends = np.clip(np.floor(edges).astype(np.int64), 0, np.array(mask.shape[::-1]) - 1)  # (E, 2, [col, row])
+        edge_height = 0.5 * (heights[ends[:, 0, 1], ends[:, 0, 0]] + heights[ends[:, 1, 1], ends[:, 1, 0]])
+    else:
+        edge_height = np.full(len(edges), float(wall_height))
     edge_length = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
-    areas = np.concatenate([np.ones(len(rows)), roof_area, edge_length * wall_height])
+    areas = np.concatenate([np.ones(len(rows)), roof_area, edge_length * edge_height])
     choice = rng.choice(len(areas), size=count, p=areas / areas.sum())
     jitter = rng.random((count, 2))
     points = np.empty((count, 3))
@@ -78,7 +100,7 @@ def sample_extrusion(mask: np.ndarray, count: int, kind: str = "hip", seed: int 
     position = edge[:, 0] + along * (edge[:, 1] - edge[:, 0])
     points[wall, 0] = position[:, 0]
     points[wall, 1] = -position[:, 1]
-    points[wall, 2] = jitter[wall, 1] * wall_height
+    points[wall, 2] = jitter[wall, 1] * edge_height[choice[wall] - 2 * len(rows)]
     return points
 
 
@@ -94,16 +116,30 @@ def normalise(points: np.ndarray):
 PRIOR_SEED = 0
 
 
-def extrusion_in_source(square_mask: np.ndarray, letterbox, count: int, kind: str, seed: int = PRIOR_SEED):
-    """:func:`sample_extrusion` of a letterboxed mask, returned in the source image's building frame."""
-    square = sample_extrusion(square_mask, count, kind, seed, eave=EAVE_HEIGHT * letterbox.scale,
-                              ridge=RIDGE_HEIGHT * letterbox.scale)
+def extrusion_in_source(square_mask: np.ndarray, letterbox, count: int, kind: str, seed: int = PRIOR_SEED,
+                        roof: np.ndarray | None = None):
+    """The extruded building of a letterboxed mask, returned in the source image's building frame.
+
+    ``kind`` is "flat" or "hip" (:func:`sample_extrusion`), or "field": the
+    relative roof height ``roof`` (S, S) (0 at the eaves, 1 at the ridge) with
+    walls up to the roof at the outline (:func:`sample_building`).
+    """
+    eave, ridge = EAVE_HEIGHT * letterbox.scale, RIDGE_HEIGHT * letterbox.scale
+    if kind == "field":
+        heights = np.where(square_mask, eave + (ridge - eave) * np.clip(roof, 0.0, 1.0), 0.0)
+        square = sample_building(square_mask, heights, count, seed)
+    else:
+        square = sample_extrusion(square_mask, count, kind, seed, eave=eave, ridge=ridge)
     col, row = letterbox.to_source(square[:, 0], -square[:, 1])
     return np.stack([col, -row, square[:, 2] / letterbox.scale], axis=1)
 
 
 class BuildingPrior:
-    """What inference knows from a mask alone: the hip-roof cloud, its normalised frame and camera.
+    """Where the reverse process starts: the building extruded from its mask and roof, its frame and camera.
+
+    The roof is the hip rule of the mask, or a relative roof height field
+    ``roof`` (S, S) read from the image (engine.roof), extruded with walls up
+    to the roof at the outline.
 
     The cloud is built on the letterboxed mask (the resolution the network
     sees) and mapped back to source pixels, so a prepared dataset, which keeps
@@ -112,11 +148,14 @@ class BuildingPrior:
     use (CONVENTIONS.md, "Inference has no ground truth").
     """
 
-    def __init__(self, square_mask: np.ndarray, letterbox, count: int = 10000, seed: int = PRIOR_SEED):
+    def __init__(self, square_mask: np.ndarray, letterbox, count: int = 10000, seed: int = PRIOR_SEED,
+                 roof: np.ndarray | None = None):
         from .camera import frame_camera
 
         self.square_mask = np.asarray(square_mask, dtype=bool)
-        self.points = extrusion_in_source(square_mask, letterbox, count, "hip", seed)
+        self.roof = None if roof is None else np.asarray(roof, dtype=np.float64)
+        self.kind = "hip" if roof is None else "field"
+        self.points = extrusion_in_source(square_mask, letterbox, count, self.kind, seed, self.roof)
         self.centroid, self.radius, self.normalised = normalise(self.points)
         self.letterbox = letterbox
         self.camera = frame_camera(letterbox, self.centroid, self.radius)
@@ -138,10 +177,12 @@ class BuildingPrior:
         return fit_camera(self.normalised, self.square_mask, model, initial=start).translation
 
     def height_map(self) -> np.ndarray:
-        """The hip roof's height per letterboxed pixel in the normalised frame (ground level off the building)."""
-        scale = self.letterbox.scale
-        heights, _ = roof_height_field(self.square_mask, "hip", EAVE_HEIGHT * scale, RIDGE_HEIGHT * scale)
-        return ((heights / scale - self.centroid[2]) / self.radius).astype(np.float32)
+        """The roof's height per letterboxed pixel in the normalised frame (ground level off the building)."""
+        if self.roof is None:
+            heights, _ = roof_height_field(self.square_mask, "hip", EAVE_HEIGHT, RIDGE_HEIGHT)
+        else:
+            heights = np.where(self.square_mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * self.roof, 0.0)
+        return ((heights - self.centroid[2]) / self.radius).astype(np.float32)
 
     def to_building(self, normalised: np.ndarray) -> np.ndarray:
         return np.asarray(normalised) * self.radius + self.centroid

@@ -44,13 +44,15 @@ class TrainingSet:
     """Prepared buildings as training tensors, in the inference frame of their masks (cached in memory)."""
 
     def __init__(self, dataset: PreparedDataset, points: int, camera_model: str = "orthographic",
-                 objective: str = "denoise"):
+                 objective: str = "denoise", roofnet=None):
         self.dataset = dataset
         self.points = points
         self.camera_model = camera_model
         self.objective = objective
         self.cache: dict[int, dict] = {}
         self.trees: dict[int, cKDTree] = {}
+        # With a roof network the start is the extrusion of the roof it reads, as in use; else the hip rule.
+        self.roofs = roof_fields(roofnet, dataset) if roofnet is not None else None
 
     def __len__(self):
         return len(self.dataset)
@@ -60,7 +62,8 @@ class TrainingSet:
             item = self.dataset[index]
             mask = item["mask"].astype(bool)
             letterbox = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
-            prior = BuildingPrior(mask, letterbox)
+            roof = None if self.roofs is None else self.roofs[index].astype(np.float64)
+            prior = BuildingPrior(mask, letterbox, roof=roof)
             truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
             self.cache[index] = {
                 "image": torch.from_numpy(item["image"]).permute(2, 0, 1).contiguous(),
@@ -95,6 +98,18 @@ class TrainingSet:
         return batch
 
 
+def roof_fields(roofnet, dataset: PreparedDataset, batch: int = 16) -> list[np.ndarray]:
+    """The roof network's field (float16 (S, S)) of every building of a dataset, read with its label mask."""
+    from .roof.segment import read_roofs
+
+    fields = []
+    for first in range(0, len(dataset), batch):
+        items = [dataset[i] for i in range(first, min(first + batch, len(dataset)))]
+        readings = read_roofs(roofnet, [item["image"] for item in items], [item["mask"].astype(bool) for item in items])
+        fields.extend(reading.relative.astype(np.float16) for reading in readings)
+    return fields
+
+
 def dihedral(row: dict, generator: torch.Generator) -> dict:
     """One of the 8 flips and quarter turns, applied to images, cloud and camera together.
 
@@ -122,13 +137,15 @@ def dihedral(row: dict, generator: torch.Generator) -> dict:
     return row
 
 
-def validation_curve_point(model, data, count: int, points: int = 2048, steps: int | None = None) -> dict:
+def validation_curve_point(model, data, count: int, points: int = 2048, steps: int | None = None,
+                           roofnet=None) -> dict:
     """Mean metrics of the model on the first ``count`` validation buildings, fixed seed (the learning curve)."""
     from .evaluate import evaluate_model
 
     report = evaluate_model(model, PreparedDataset(data, split="val", limit=count), points=points, steps=steps,
-                            seed=0, batch=count, progress=False)
-    return {"val_" + name: report[name] for name in ("model", "prior")}
+                            seed=0, batch=count, progress=False, roofnet=roofnet,
+                            roof="hip" if roofnet is None else "network")
+    return {"val_" + name: report[name] for name in ("model", "start")}
 
 
 def learning_rate(step: int, total: int, peak: float, warmup: int) -> float:
@@ -167,7 +184,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                  device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
                  augment: bool = True, overrides: dict | None = None, progress: bool = True,
                  stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8,
-                 encoder_weights=None, init=None) -> dict:
+                 encoder_weights=None, init=None, roofnet_path=None) -> dict:
     """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
     out = Path(out)
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -181,6 +198,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
     if resume and state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=True)
         config = ModelConfig.from_dict(state["config"])
+        roofnet_path = state.get("roofnet") or roofnet_path
     elif resume:
         raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
     elif state_path.exists():
@@ -189,7 +207,13 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         state = None
         config = get_config(config_name, **(overrides or {}))
 
-    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera, config.objective)
+    roofnet = None
+    if roofnet_path is not None:
+        from .roof.weights import load_roofnet
+
+        roofnet = load_roofnet(roofnet_path)
+    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera, config.objective,
+                          roofnet)
     if len(dataset) == 0:
         raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
     torch.manual_seed(seed)
@@ -223,7 +247,8 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         with atomic_path(state_path) as temporary:
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
-                        "batch_size": batch_size, "lr": lr, "seed": seed}, temporary)
+                        "batch_size": batch_size, "lr": lr, "seed": seed,
+                        "roofnet": None if roofnet_path is None else str(roofnet_path)}, temporary)
         save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
 
     interrupted = {"flag": False}
@@ -266,7 +291,8 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                 append_json_line(out / METRICS_FILE, logged)
             if rank == 0 and validate_buildings and time.monotonic() - last_validation > validate_minutes * 60:
                 append_json_line(out / METRICS_FILE, {"step": step, "seconds": round(elapsed, 2),
-                                                      **validation_curve_point(ema, data, validate_buildings)})
+                                                      **validation_curve_point(ema, data, validate_buildings,
+                                                                               roofnet=roofnet)})
                 last_validation = time.monotonic()
             if time.monotonic() - last_save > checkpoint_minutes * 60:
                 save_state()
@@ -305,6 +331,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--validate-minutes", type=float, default=10.0,
                         help="how often to score the EMA model on a fixed handful of validation buildings")
     parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
+    parser.add_argument("--roofnet", help="start from the extrusion of this roof network's field (default: the "
+                                          "hip rule of the mask)")
 
 
 def run(args) -> int:
@@ -312,7 +340,7 @@ def run(args) -> int:
                  seed=args.seed, device=args.device, resume=args.resume,
                  checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                 encoder_weights=args.encoder_weights, init=args.init,
+                 encoder_weights=args.encoder_weights, init=args.init, roofnet_path=args.roofnet,
                  overrides={"objective": args.objective} if args.objective else None)
     print(f"model written to {Path(args.out) / MODEL_FILE}")
     return 0

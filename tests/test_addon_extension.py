@@ -60,6 +60,8 @@ def write_inputs(folder: Path) -> dict:
     cv2.imwrite(str(paths["empty"]), np.zeros_like(mask))
     paths["wheels"] = folder / "wheels"
     write_probe_wheel(paths["wheels"])
+    paths["example"] = REPO / "examples" / "l_house.jpg"  # a photo the roof network reads (automatic mask)
+    paths["example_mask"] = REPO / "examples" / "l_house_mask.png"
     return {key: str(value) for key, value in paths.items()}
 
 
@@ -126,7 +128,7 @@ def test_zip_holds_only_the_addon_the_engine_and_the_default_checkpoint(extensio
         assert name in ("__init__.py", "blender_manifest.toml") or name.startswith(("aim2pc_addon/", "engine/")), name
         assert "__pycache__" not in name and not name.endswith(".pyc"), name
         if name.startswith("engine/models/"):
-            assert name == "engine/models/aim2pc_default.pt", name
+            assert name in ("engine/models/aim2pc_default.pt", "engine/models/roofnet_default.pt"), name
     default = REPO / "engine" / "models" / "aim2pc_default.pt"
     if default.is_file():
         assert "engine/models/aim2pc_default.pt" in names
@@ -151,7 +153,7 @@ def test_manifest_excludes_everything_else():
                 "engine/models/run.log", "engine/models/other_run.pt", "aim2pc_addon/x.pyc", "pytest.ini",
                 "engine/__pycache__/camera.cpython-311.pyc"]
     included = ["__init__.py", "aim2pc_addon/", "aim2pc_addon/scene.py", "engine/", "engine/pipeline.py",
-                "engine/models/", "engine/models/aim2pc_default.pt"]
+                "engine/models/", "engine/models/aim2pc_default.pt", "engine/models/roofnet_default.pt"]
     assert [p for p in excluded if not match.test_path(p)] == []
     assert [p for p in included if match.test_path(p)] == []
 
@@ -170,13 +172,26 @@ def test_reconstruct_builds_the_collection(scenario):
     assert built["result"] == ["FINISHED"]
     assert built["collection"] == "house"
     assert built["in_scene"]
-    assert sorted(built["roles"]) == ["camera", "cloud", "mesh", "photo"]
+    assert sorted(built["roles"]) == ["camera", "cloud", "mask", "mesh", "photo"]
+    assert built["mask_plane"] == {"hidden": True, "source": "given", "iou_with_input": 1.0}
     assert built["point_count"] == POINTS
     assert built["height_attribute"] == {"domain": "POINT", "type": "FLOAT"}
     assert built["height_is_z"] < 1e-4
     assert built["evaluated_points"] in (None, POINTS)
     assert built["material_uses_height"]
     assert built["mesh_polygons"] > 0
+
+
+def test_automatic_mask_a_mask_passed_back_and_a_drawn_outline(scenario):
+    automatic = scenario["automatic"]
+    for case in ("automatic", "passed_back", "outline"):
+        assert automatic[case]["raised"] is None and automatic[case]["collections"] == 1, automatic[case]
+        assert automatic[case]["hidden"]
+    # The roof network's mask of the example photo, kept in the collection, is the building.
+    assert automatic["automatic"]["source"] == "network" and automatic["automatic"]["iou_with_truth"] >= 0.9
+    # Given back as the Mask Image, it is used unchanged; a drawn L outline becomes the footprint.
+    assert automatic["passed_back"]["source"] == "given" and automatic["passed_back"]["iou_with_passed_mask"] == 1.0
+    assert automatic["outline"]["source"] == "given" and automatic["outline"]["iou_with_truth"] > 0.98
 
 
 def test_fitted_camera_reprojects_onto_the_mask(scenario):
@@ -403,6 +418,16 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         hits = cv2.morphologyEx(hits, cv2.MORPH_CLOSE, np.ones((size, size), np.uint8)).astype(bool)
         return float((hits & mask).sum() / max((hits | mask).sum(), 1))
 
+    def used_mask(collection):
+        """The mask plane of a built collection: its image as a boolean array, and how it is shown."""
+        plane = collection.objects[f"{collection.name} mask"]
+        texture = next(n for n in plane.data.materials[0].node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+        used = addon.operators.image_mask(texture.image)
+        return used, {"hidden": plane.hide_viewport and plane.hide_render, "source": plane["aim2pc_mask_source"]}
+
+    def iou(a, b):
+        return round(float((a & b).sum() / max((a | b).sum(), 1)), 4)
+
     def describe(collection, units):
         scene = bpy.context.scene
         objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
@@ -503,7 +528,43 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     returned, raised = call(bpy.ops.aim2pc.reconstruct)
     assert raised is None, raised
     info, pixel_points = describe(bpy.data.collections["house"], 1.0)
-    report["built"] = {"result": returned, "status": status(), **info}
+    used, shown = used_mask(bpy.data.collections["house"])
+    report["built"] = {"result": returned, "status": status(), **info,
+                       "mask_plane": {**shown, "iou_with_input": iou(used, mask)}}
+
+    # No mask: the roof network finds the building of the bundled example photo, and the mask it used
+    # is in the collection; given back as the panel's Mask Image, it is used as it is.
+    example_truth = np.asarray(__import__("cv2").imread(inputs["example_mask"], 0) > 127)
+    automatic = {}
+    for case in ("automatic", "passed_back", "outline"):
+        configure(image=inputs["example"] if case != "outline" else inputs["image"], mask=None)
+        settings = bpy.context.scene.aim2pc
+        if case == "passed_back":
+            settings.mask_image = found_image
+        if case == "outline":  # an L drawn over the synthetic photo's plane, in its pixels (x = column, y = -row)
+            outline = bpy.data.meshes.new("drawn outline")
+            outline.from_pydata([(30, -25, 0.5), (90, -25, 0.5), (90, -60, 0.5), (135, -60, 0.5), (135, -95, 0.5),
+                                 (30, -95, 0.5)], [], [(0, 1, 2, 3, 4, 5)])
+            drawn = bpy.data.objects.new("drawn outline", outline)
+            bpy.context.scene.collection.objects.link(drawn)
+            settings.mask_object = drawn
+        names = set(bpy.data.collections.keys())
+        returned, raised = call(bpy.ops.aim2pc.reconstruct)
+        made = [bpy.data.collections[n] for n in set(bpy.data.collections.keys()) - names]
+        row = {"result": returned, "raised": raised, "collections": len(made)}
+        if made:
+            used, shown = used_mask(made[0])
+            row.update(shown, iou_with_truth=iou(used, mask if case == "outline" else example_truth))
+            if case == "automatic":
+                plane = made[0].objects[f"{made[0].name} mask"]
+                found_image = next(n for n in plane.data.materials[0].node_tree.nodes
+                                   if n.bl_idname == "ShaderNodeTexImage").image
+                found_mask = used
+            if case == "passed_back":
+                row["iou_with_passed_mask"] = iou(used, found_mask)
+        settings.mask_image, settings.mask_object = None, None
+        automatic[case] = row
+    report["automatic"] = automatic
 
     # True size: 0.5 m per pixel.
     configure(gsd=0.5)

@@ -17,7 +17,7 @@ from conftest import make_building
 
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
 NPZ_KEYS = {"image", "mask", "sobel", "points", "centroid", "radius", "letterbox", "prior_centroid",
-            "prior_radius", "camera_rule", "camera_orthographic", "camera_perspective"}
+            "prior_radius", "camera_rule", "camera_orthographic", "camera_perspective", "roof_height", "roof_downhill"}
 POINTS = 2000  # enough for the synthetic boxes, and fast
 
 
@@ -40,7 +40,7 @@ def test_synthetic_buildings_are_prepared(synthetic_source, tmp_path):
     for model in ("orthographic", "perspective"):
         assert sum(summary["cameras"][model]["histogram"]["bbox_iou"]) == 3
     index = json.loads((out / "index.json").read_text())
-    assert index["version"] == 1 and index["points"] == POINTS and index["size"] == IMAGE_SIZE
+    assert index["version"] == 2 and index["points"] == POINTS and index["size"] == IMAGE_SIZE
     assert [e["name"] for e in index["buildings"]] == ["HOUSE_A", "HOUSE_B", "HOUSE_C"]
     split = json.loads((out / "split.json").read_text())
     assert sorted(split["train"] + split["val"]) == ["HOUSE_A", "HOUSE_B", "HOUSE_C"]

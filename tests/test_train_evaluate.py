@@ -90,7 +90,7 @@ def test_evaluation_on_two_buildings_writes_the_documented_json(synthetic_prepar
     assert report["settings"]["points"] == 1000 and report["settings"]["steps"] == 2
     assert {"name", "model", "flat_roof"} <= set(report["per_building"][0])
     # The hip-roof prior of a hip or gable house beats the flat roof; scores are in their ranges.
-    assert report["prior"]["f_0.001"] > report["flat_roof"]["f_0.001"]
+    assert report["start"]["f_0.001"] > report["flat_roof"]["f_0.001"]
     assert 0 <= report["model"]["f_0.001"] <= 1 and report["model"]["cd"] > 0
 
 

@@ -1,0 +1,118 @@
+"""What the roof network reads from a photo: the building's mask and its planar roof field.
+
+``read_roofs`` runs the network on letterboxed photos. Without a mask it
+first finds the building at the centre of the crop (the component of the
+predicted mask under the centre, or the nearest one close to it), then reads
+the roof again with that mask given, as it does when the user gives one.
+``python -m engine segment IMAGE --out mask.png`` writes the automatic mask.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from ..camera import Letterbox
+from ..errors import EngineError
+from .unet import image_batch, network_inputs
+
+# A building whose nearest pixel is farther than this share of the crop from its centre is not "at the centre".
+CENTRE_TOLERANCE = 0.12
+# Fewer letterboxed pixels than this is no building.
+MIN_BUILDING_PIXELS = 16
+
+
+@dataclass
+class RoofReading:
+    square_mask: np.ndarray  # (S, S) bool: the building in the letterbox (given or found)
+    relative: np.ndarray  # (S, S) relative roof height (0 eaves, 1 ridge), 0 off the mask
+    probability: np.ndarray | None  # (S, S) the network's building probability when it found the mask
+
+
+def centre_component(probability: np.ndarray, name: str = "the image", strict: bool = True) -> np.ndarray:
+    """The connected building under (or nearest to) the centre of a letterboxed probability map.
+
+    ``strict`` refuses a building farther than CENTRE_TOLERANCE from the centre; without it the
+    nearest building is taken (evaluation, where every crop has one).
+    """
+    found = (probability > 0.5).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(found, connectivity=4)
+    size = probability.shape[0]
+    centre = size // 2
+    best, best_distance = 0, np.inf
+    for label in range(1, count):
+        if stats[label, cv2.CC_STAT_AREA] < MIN_BUILDING_PIXELS:
+            continue
+        rows, cols = np.nonzero(labels == label)
+        distance = float(np.min(np.hypot(rows + 0.5 - centre, cols + 0.5 - centre)))
+        if distance < best_distance:
+            best, best_distance = label, distance
+    if best == 0 or (strict and best_distance > CENTRE_TOLERANCE * size):
+        raise EngineError(f"no building found at the centre of {name}: crop the image around the building or "
+                          f"give its footprint mask (--mask, white on black at the image's size)")
+    return labels == best
+
+
+def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
+               names: list[str] | None = None, device="cpu", strict: bool = True) -> list[RoofReading]:
+    """Masks and planar roof fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found."""
+    square_masks = list(square_masks) if square_masks is not None else [None] * len(squares)
+    names = names or ["the image"] * len(squares)
+    images = image_batch(squares).to(device)
+    probabilities = [None] * len(squares)
+    missing = [i for i, mask in enumerate(square_masks) if mask is None]
+    resolution = roofnet.config.resolution
+    with torch.no_grad():
+        if missing:
+            found = torch.sigmoid(roofnet(network_inputs(images[missing], None, resolution))["mask"])[:, 0]
+            for i, probability in zip(missing, found.cpu().numpy()):
+                probabilities[i] = probability
+                square_masks[i] = centre_component(probability, names[i], strict)
+        masks = torch.from_numpy(np.stack(square_masks).astype(np.float32))[:, None].to(device)
+        outputs = roofnet(network_inputs(images, masks, resolution))
+    downhill = outputs["downhill"].cpu().numpy()
+    relative = outputs["relative_height"][:, 0].cpu().numpy()
+    return [RoofReading(mask, roof_field(mask, d, r), p)
+            for mask, d, r, p in zip(square_masks, downhill, relative, probabilities)]
+
+
+def roof_field(mask: np.ndarray, downhill: np.ndarray, relative: np.ndarray) -> np.ndarray:
+    """The relative roof field the start is extruded from: the network's height on the mask."""
+    return np.where(mask, np.clip(relative, 0.0, 1.0), 0.0)
+
+
+def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:
+    """The reading's building mask at the source image's resolution (H, W)."""
+    w, h = letterbox.inner_size
+    x, y = letterbox.offset_x, letterbox.offset_y
+    inner = reading.square_mask[y:y + h, x:x + w].astype(np.float32)
+    if reading.probability is not None:  # the soft map resamples to a cleaner outline than the binary one
+        inner = np.where(reading.square_mask, reading.probability, 0.0)[y:y + h, x:x + w].astype(np.float32)
+    return cv2.resize(inner, (letterbox.width, letterbox.height), interpolation=cv2.INTER_LINEAR) > 0.5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("image", help="the aerial image, the building at its centre")
+    parser.add_argument("--checkpoint", help="a roof-network checkpoint (default: the bundled one)")
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--out", required=True, help="the mask PNG to write (white on black, the image's size)")
+
+
+def run(args) -> int:
+    from ..imaging import letterbox_image, read_image, write_mask
+    from ..pipeline import resolve_device
+    from .weights import load_roofnet
+
+    device = resolve_device(args.device)
+    image = read_image(args.image)
+    roofnet = load_roofnet(args.checkpoint, device)
+    square, letterbox = letterbox_image(image)
+    (reading,) = read_roofs(roofnet, [square], None, [str(args.image)], device)
+    mask = source_mask(reading, letterbox)
+    write_mask(args.out, mask)
+    print(f"wrote the mask of the building at the centre of {args.image} to {args.out} "
+          f"({int(mask.sum())} of {mask.size} pixels)")
+    return 0

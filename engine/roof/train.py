@@ -1,0 +1,257 @@
+"""Training the roof network on a prepared dataset (``python -m engine train-roof``).
+
+Dense targets per letterboxed pixel, from the prepared layout's version-2
+rasters: the building mask (BCE + Dice), the relative roof height
+(h - eave) / (ridge - eave) and the downhill direction (L1 each, on the roof).
+The eave and ridge are the RoofGraphDataset's construction constants
+(engine.prior), so the relative height is what is left of the roof's shape.
+Every random choice of a step is drawn from a generator seeded by
+(seed, step): a resumed run continues where it stopped. The learning curve
+(validation mask IoU without a mask, roof height error and direction accuracy
+with the label mask, on a fixed set of validation buildings) is logged
+against CPU minutes every few minutes.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from ..dataset import PreparedDataset
+from ..errors import EngineError
+from ..io import atomic_path
+from ..pipeline import resolve_device
+from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
+from ..train import append_json_line, learning_rate
+from .unet import RoofNet, RoofNetConfig, network_inputs
+from .weights import save_roofnet
+
+STATE_FILE = "state.pt"
+MODEL_FILE = "roofnet.pt"
+METRICS_FILE = "metrics.jsonl"
+# Angle within which a predicted downhill direction counts as right: half the 45-degree bins of a roof's faces.
+DIRECTION_TOLERANCE_DEGREES = 22.5
+
+
+def load_split(data, split: str, limit: int | None = None) -> dict:
+    """The roof network's tensors of a split, in memory: image uint8, mask, relative height, downhill, roof."""
+    dataset = PreparedDataset(data, split=split, limit=limit)
+    if len(dataset) == 0:
+        raise EngineError(f"no {split} buildings in {data}: prepare the dataset first (python -m engine prepare)")
+    columns = {"image": [], "mask": [], "relative": [], "downhill": [], "roof": []}
+    for item in dataset:
+        if "roof_height" not in item:
+            raise EngineError(f"{data} has no roof height rasters: run `python -m engine prepare` on it again")
+        mask = item["mask"].astype(bool)
+        height = item["roof_height"].astype(np.float32)
+        columns["image"].append(torch.from_numpy(item["image"]).permute(2, 0, 1))
+        columns["mask"].append(torch.from_numpy(mask)[None])
+        columns["relative"].append(torch.from_numpy(
+            np.clip((height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0.0, 1.0))[None])
+        columns["downhill"].append(torch.from_numpy(item["roof_downhill"].astype(np.float32)).permute(2, 0, 1))
+        columns["roof"].append(torch.from_numpy(mask & (height > 0))[None])
+    return {key: torch.stack(value) for key, value in columns.items()}
+
+
+def augment(batch: dict, generator: torch.Generator) -> dict:
+    """Per sample, one of the 8 flips and quarter turns (directions turned with the pixels) and a colour change.
+
+    Colour: brightness and contrast, per-band gain, and one sample in six
+    turned grey, since real inputs can be single-band images stretched to RGB.
+    """
+    batch = {key: value.clone() for key, value in batch.items()}
+    for i in range(len(batch["image"])):
+        transpose, flip_col, flip_row = (torch.rand(3, generator=generator) < 0.5).tolist()
+        for key in ("image", "mask", "relative", "downhill", "roof"):
+            value = batch[key][i]
+            if transpose:
+                value = value.transpose(1, 2)
+            if flip_col:
+                value = value.flip(2)
+            if flip_row:
+                value = value.flip(1)
+            batch[key][i] = value.clone()
+        direction = batch["downhill"][i]
+        if transpose:
+            direction = direction[[1, 0]]
+        if flip_col:
+            direction = direction * torch.tensor([-1.0, 1.0])[:, None, None]
+        if flip_row:
+            direction = direction * torch.tensor([1.0, -1.0])[:, None, None]
+        batch["downhill"][i] = direction
+    image = batch["image"].float() / 255.0
+    count = len(image)
+    brightness = 0.75 + 0.5 * torch.rand(count, 1, 1, 1, generator=generator)
+    contrast = 0.75 + 0.5 * torch.rand(count, 1, 1, 1, generator=generator)
+    gain = 0.9 + 0.2 * torch.rand(count, 3, 1, 1, generator=generator)
+    mean = image.mean(dim=(1, 2, 3), keepdim=True)
+    image = ((image - mean) * contrast + mean) * brightness * gain
+    grey = torch.rand(count, generator=generator) < 1 / 6
+    image[grey] = image[grey].mean(dim=1, keepdim=True).expand(-1, 3, -1, -1)
+    batch["image"] = image.clamp(0.0, 1.0)
+    return batch
+
+
+def roof_losses(outputs: dict, batch: dict) -> dict:
+    mask = batch["mask"].float()
+    logits = outputs["mask"]
+    probability = torch.sigmoid(logits)
+    dice = 1 - (2 * (probability * mask).sum((1, 2, 3)) + 1) / (probability.sum((1, 2, 3)) + mask.sum((1, 2, 3)) + 1)
+    roof = batch["roof"].float()
+    area = roof.sum().clamp_min(1.0)
+    return {
+        "mask": F.binary_cross_entropy_with_logits(logits, mask) + dice.mean(),
+        "height": ((outputs["relative_height"] - batch["relative"]).abs() * roof).sum() / area,
+        "downhill": ((outputs["downhill"] - batch["downhill"]).abs().sum(1, keepdim=True) * roof).sum() / area,
+    }
+
+
+def predict(model: RoofNet, images: torch.Tensor, masks: torch.Tensor | None, batch_size: int = 16) -> dict:
+    """The network's outputs for letterboxed float images (B, 3, S, S) (masks or None), in batches, no grad."""
+    rows = []
+    with torch.no_grad():
+        for start in range(0, len(images), batch_size):
+            part = None if masks is None else masks[start:start + batch_size]
+            rows.append(model(network_inputs(images[start:start + batch_size], part, model.config.resolution)))
+    return {key: torch.cat([row[key] for row in rows]) for key in rows[0]}
+
+
+def validation_point(model: RoofNet, val: dict) -> dict:
+    """Learning-curve figures on a fixed set of validation buildings."""
+    images = val["image"].float() / 255.0
+    found = predict(model, images, None)["mask"] > 0
+    truth = val["mask"]
+    iou = ((found & truth).sum((1, 2, 3)).float() / (found | truth).sum((1, 2, 3)).clamp_min(1).float())
+    given = predict(model, images, val["mask"])
+    roof = val["roof"]
+    height_error = ((given["relative_height"] - val["relative"]).abs() * (RIDGE_HEIGHT - EAVE_HEIGHT))[roof]
+    sloped = roof[:, 0] & (val["downhill"].norm(dim=1) > 0.5)
+    cosine = (F.normalize(given["downhill"], dim=1) * val["downhill"]).sum(1)[sloped]
+    return {"val_mask_iou": float(iou.mean()), "val_mask_iou_p10": float(torch.quantile(iou, 0.1)),
+            "val_height_mae_px": float(height_error.mean()),
+            "val_direction_accuracy": float((cosine > np.cos(np.radians(DIRECTION_TOLERANCE_DEGREES))).float().mean())}
+
+
+def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float = 2e-3, warmup: int = 100,
+                  ema_decay: float = 0.998, mask_given: float = 0.5, seed: int = 0, device: str = "cpu",
+                  resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
+                  validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
+                  stop_after: int | None = None) -> dict:
+    """Train (or resume) the roof network in ``out``; returns the last logged figures."""
+    out = Path(out)
+    device = resolve_device(device)
+    state_path = out / STATE_FILE
+    if resume and not state_path.exists():
+        raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
+    if not resume and state_path.exists():
+        raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
+    state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
+    config = RoofNetConfig.from_dict(state["config"]) if state else (config or RoofNetConfig())
+    train = load_split(data, "train")
+    val = load_split(data, "val", validate_buildings) if validate_buildings else None
+    torch.manual_seed(seed)
+    model = RoofNet(config).to(device)
+    ema = copy.deepcopy(model).eval()
+    optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    step, cpu_before = 0, 0.0
+    if state:
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        optimiser.load_state_dict(state["optimiser"])
+        step, steps, batch_size, lr, seed = state["step"], state["steps"], state["batch_size"], state["lr"], state["seed"]
+        cpu_before = state["cpu_seconds"]
+    cpu_started = time.process_time()
+
+    def cpu_seconds():
+        return cpu_before + time.process_time() - cpu_started
+
+    def save_state():
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_path(state_path) as temporary:
+            torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
+                        "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
+                        "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds()}, temporary)
+        save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds()})
+
+    interrupted = {"flag": False}
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.signal(sig, lambda *_: interrupted.update(flag=True))
+                for sig in (signal.SIGINT, signal.SIGTERM)} if on_main_thread else {}
+    last_save = last_validation = time.monotonic()
+    logged: dict = {}
+    bar = tqdm(total=steps, initial=step, disable=not progress, desc="train roof network")
+    try:
+        while step < steps and not interrupted["flag"]:
+            generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
+            indices = torch.randint(0, len(train["image"]), (batch_size,), generator=generator)
+            batch = augment({key: value[indices] for key, value in train.items()}, generator)
+            given = torch.rand(batch_size, generator=generator) < mask_given
+            inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
+            for group in optimiser.param_groups:
+                group["lr"] = learning_rate(step, steps, lr, warmup)
+            outputs = model(inputs.to(device))
+            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()})
+            loss = sum(losses.values())
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimiser.step()
+            with torch.no_grad():
+                decay = min(ema_decay, (1 + step) / (10 + step))
+                for averaged, current in zip(ema.parameters(), model.parameters()):
+                    averaged.lerp_(current, 1 - decay)
+            step += 1
+            bar.update(1)
+            logged = {"step": step, "loss": loss.item(), **{k: v.item() for k, v in losses.items()},
+                      "lr": optimiser.param_groups[0]["lr"], "cpu_minutes": round(cpu_seconds() / 60, 4)}
+            if step % 50 == 0:
+                append_json_line(out / METRICS_FILE, logged)
+            if val is not None and (time.monotonic() - last_validation > validate_minutes * 60 or step == steps):
+                ema.eval()
+                append_json_line(out / METRICS_FILE, {"step": step, "cpu_minutes": round(cpu_seconds() / 60, 4),
+                                                      **validation_point(ema.cpu(), val)})
+                ema.to(device)
+                last_validation = time.monotonic()
+            if time.monotonic() - last_save > checkpoint_minutes * 60:
+                save_state()
+                last_save = time.monotonic()
+            if stop_after is not None and step >= stop_after:
+                break
+        save_state()
+    finally:
+        bar.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return logged
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="a prepared dataset of layout version 2 (python -m engine prepare)")
+    parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
+    parser.add_argument("--steps", type=int, default=3600)
+    parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--resolution", type=int, default=RoofNetConfig.resolution, help="the network's working size")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
+    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    parser.add_argument("--validate-minutes", type=float, default=5.0)
+    parser.add_argument("--validate-buildings", type=int, default=48, help="0 turns the learning curve off")
+
+
+def run(args) -> int:
+    train_roofnet(args.data, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed,
+                  device=args.device, resume=args.resume, checkpoint_minutes=args.checkpoint_minutes,
+                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
+                  config=RoofNetConfig(resolution=args.resolution))
+    print(f"roof network written to {Path(args.out) / MODEL_FILE}")
+    return 0

@@ -1,0 +1,98 @@
+"""The roof network: a small U-Net from the letterboxed photo to the building's mask and roof field.
+
+Input, at ``resolution`` pixels (the 224-pixel letterbox resampled): RGB, a
+building mask and a channel that says whether that mask was given (1) or is
+left for the network to find (0, the mask channel then zero). Training drops
+the given mask half of the time, so one network serves both uses. Output, at
+the letterbox's full size (bilinear from the network's resolution):
+
+- ``mask``: logit of the building at the centre of the crop;
+- ``downhill``: the roof's downhill direction per pixel (d column, d row),
+  near zero where the roof is flat or on a ridge;
+- ``relative_height``: the roof's height between the eaves (0) and the ridge (1).
+
+Plain torch, GroupNorm (batch statistics are poor at the small batches of a
+CPU), nothing pretrained.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+OUTPUT_CHANNELS = {"mask": 1, "downhill": 2, "relative_height": 1}
+IMAGE_MEAN, IMAGE_STD = 0.45, 0.25
+
+
+@dataclass(frozen=True)
+class RoofNetConfig:
+    resolution: int = 112  # the network's working size; the outputs come at the letterbox's size
+    widths: tuple = (24, 48, 96, 192)
+    groups: int = 8
+    output_size: int = 224
+
+    def to_dict(self) -> dict:
+        return {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RoofNetConfig":
+        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+def conv_block(c_in: int, c_out: int, groups: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.GroupNorm(min(groups, c_out), c_out), nn.SiLU(),
+        nn.Conv2d(c_out, c_out, 3, padding=1, bias=False), nn.GroupNorm(min(groups, c_out), c_out), nn.SiLU())
+
+
+class RoofNet(nn.Module):
+    def __init__(self, config: RoofNetConfig = RoofNetConfig()):
+        super().__init__()
+        self.config = config
+        widths = config.widths
+        self.down = nn.ModuleList()
+        c_in = 5
+        for width in widths:
+            self.down.append(conv_block(c_in, width, config.groups))
+            c_in = width
+        self.up = nn.ModuleList(conv_block(widths[i + 1] + widths[i], widths[i], config.groups)
+                                for i in reversed(range(len(widths) - 1)))
+        self.head = nn.Conv2d(widths[0], sum(OUTPUT_CHANNELS.values()), 1)
+
+    def forward(self, inputs: torch.Tensor) -> dict:
+        """``inputs`` (B, 5, R, R) from :func:`network_inputs`; returns the outputs at ``output_size``."""
+        skips = []
+        x = inputs
+        for index, block in enumerate(self.down):
+            x = block(x if index == 0 else F.max_pool2d(x, 2))
+            skips.append(x)
+        for block, skip in zip(self.up, reversed(skips[:-1])):
+            x = block(torch.cat([F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False), skip], 1))
+        out = F.interpolate(self.head(x), size=(self.config.output_size,) * 2, mode="bilinear", align_corners=False)
+        channels = torch.split(out, list(OUTPUT_CHANNELS.values()), dim=1)
+        return dict(zip(OUTPUT_CHANNELS, channels))
+
+
+def network_inputs(images: torch.Tensor, masks: torch.Tensor | None, resolution: int,
+                   given: torch.Tensor | None = None) -> torch.Tensor:
+    """Network input (B, 5, R, R) from letterboxed images (B, 3, S, S) in [0, 1] and masks (B, 1, S, S) or None.
+
+    ``given`` (B,) marks which samples' masks the network is told (default: all when masks are passed).
+    """
+    size = (resolution, resolution)
+    rgb = (F.interpolate(images, size=size, mode="area") - IMAGE_MEAN) / IMAGE_STD
+    if masks is None:
+        return torch.cat([rgb, torch.zeros_like(rgb[:, :2])], dim=1)
+    flag = torch.ones(len(images)) if given is None else given.float()
+    flag = flag.to(rgb)[:, None, None, None].expand_as(rgb[:, :1])
+    mask = F.interpolate(masks.float(), size=size, mode="area") * flag
+    return torch.cat([rgb, mask, flag], dim=1)
+
+
+def image_batch(images: list[np.ndarray]) -> torch.Tensor:
+    """Letterboxed uint8 RGB images (S, S, 3) as a float batch (B, 3, S, S) in [0, 1]."""
+    return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0

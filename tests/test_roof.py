@@ -1,0 +1,179 @@
+"""The roof network's pieces: the true height field, the planar decoding, the field's extrusion, the
+layout upgrade, training and resume, the automatic mask, and the flags a checkpoint cannot honour."""
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building
+from engine.camera import Letterbox
+from engine.dataset import PreparedDataset
+from engine.errors import EngineError
+from engine.prepare import prepare_dataset
+from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, roof_height_field, sample_building
+from engine.roof.field import planar_roof
+from engine.roof.truth import mesh_roof_field, rasterise_roof
+
+GABLE_BOX = (60.0, 200.0, 50.0, 130.0)  # columns 60..200, rows 50..130: ridge along x at row 90, to the walls
+
+
+def gable_polygons(box=GABLE_BOX, roof="gable"):
+    vertices, faces, _, _ = house_mesh(*box, roof=roof)
+    building = np.stack([vertices[:, 0], -vertices[:, 1], vertices[:, 2]], axis=1)  # (col, -row, height)
+    return [building[face] for face in faces]
+
+
+def test_true_height_field_of_a_gable_house_is_right_at_known_pixels():
+    box = Letterbox(width=260, height=180, size=260)  # scale 1, so square pixels are source pixels (+ offset)
+    height, downhill = rasterise_roof(gable_polygons(), box)
+    oy = box.offset_y
+    # Pixel centres are sampled; a pixel that only touches a face's edge takes that face's value there.
+    assert height[oy + 87, 130] == pytest.approx(RIDGE_HEIGHT - 70 * 2.5 / 40, abs=0.05)  # beside the ridge
+    assert height[oy + 90, 130] == pytest.approx(RIDGE_HEIGHT, abs=0.05)  # on the ridge
+    assert height[oy + 50, 130] == pytest.approx(EAVE_HEIGHT + 70 * 0.5 / 40, abs=0.05)  # at the north eave
+    assert height[oy + 87, 60] == pytest.approx(RIDGE_HEIGHT - 70 * 2.5 / 40, abs=0.05)  # the gable end keeps it
+    assert height[oy + 70, 100] == pytest.approx(EAVE_HEIGHT + 70 * 20.5 / 40, abs=0.05)  # halfway up
+    assert height[oy + 40, 130] == 0 and height[oy + 90, 40] == 0  # off the building
+    # Downhill runs to the nearer eave: up the image (row decreasing) north of the ridge, down it south.
+    np.testing.assert_allclose(downhill[oy + 70, 100], [0.0, -1.0], atol=1e-6)
+    np.testing.assert_allclose(downhill[oy + 110, 100], [0.0, 1.0], atol=1e-6)
+
+
+def test_true_height_field_of_a_written_obj_and_a_letterbox(tmp_path):
+    make_building(tmp_path, "GABLE")
+    box = Letterbox(width=260, height=180)  # 224 px: scale 224/260
+    height, _ = mesh_roof_field(tmp_path / "res_obj" / "GABLE.obj", box)
+    u, v = box.to_square(130.0, 90.0)
+    assert height[int(v), int(u)] == pytest.approx(RIDGE_HEIGHT, abs=2.5)
+    assert height.max() <= RIDGE_HEIGHT + 1e-3 and (height > 0).sum() == pytest.approx(140 * 80 * box.scale ** 2, rel=0.05)
+
+
+def test_planar_decoding_recovers_gable_and_hip_roofs_from_their_directions():
+    box = Letterbox(width=260, height=180, size=260)
+    for roof in ("gable", "hip"):
+        height, downhill = rasterise_roof(gable_polygons(roof=roof), box)
+        mask = height > 0
+        truth = np.clip((height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0, 1)
+        decoded = planar_roof(mask, downhill.transpose(2, 0, 1), np.full(mask.shape, 0.5))
+        assert np.abs(decoded - truth)[mask].mean() < 0.03, roof
+    # The hip rule gets the gable wrong at its ends; the decoding does not.
+    hip_rule, _ = roof_height_field(mask, "hip", 0.0, 1.0)
+    gable_height, gable_downhill = rasterise_roof(gable_polygons(), box)
+    gable_mask = gable_height > 0
+    gable_truth = np.clip((gable_height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0, 1)
+    gable_decoded = planar_roof(gable_mask, gable_downhill.transpose(2, 0, 1), np.full(gable_mask.shape, 0.5))
+    end = (slice(box.offset_y + 80, box.offset_y + 100), slice(60, 70))
+    assert np.abs(gable_decoded[end] - gable_truth[end]).max() < 0.05
+    assert np.abs(hip_rule[end] - gable_truth[end]).max() > 0.5
+
+
+def test_extruded_gable_field_has_vertical_gable_walls_up_to_the_roof():
+    mask = np.zeros((100, 160), dtype=bool)
+    mask[20:80, 20:140] = True
+    rows = np.arange(100)[:, None].repeat(160, axis=1)
+    gable = np.where(mask, 75.0 + 70.0 * (1 - np.abs(rows + 0.5 - 50.0) / 30.0), 0.0)
+    points = sample_building(mask, gable, 20000, seed=1)
+    end_wall = np.abs(points[:, 0] - 20.5) < 1e-9  # the west gable wall, exactly on the outline's pixel centres
+    assert end_wall.sum() > 100
+    # The wall's top follows the roof: near the ridge it reaches far above the eaves, at the corners it does not.
+    near_ridge = end_wall & (np.abs(-points[:, 1] - 50) < 3)
+    near_corner = end_wall & (np.abs(-points[:, 1] - 21) < 3)
+    assert points[near_ridge, 2].max() > 135 and points[near_corner, 2].max() < 85
+    hip = sample_building(mask, gable, 20000, seed=1, wall_height=75.0)  # the old rule: walls at the eaves
+    assert hip[np.abs(hip[:, 0] - 20.5) < 1e-9, 2].max() <= 75.0
+
+
+def test_an_older_prepared_folder_gets_its_message_and_prepare_upgrades_it(tmp_path):
+    source, out = tmp_path / "source", tmp_path / "out"
+    make_building(source, "HOUSE_A")
+    prepare_dataset(source, out, points=500, workers=1, progress=False)
+    npz = out / "buildings" / "HOUSE_A.npz"
+    with np.load(npz) as data:
+        before = {key: data[key] for key in data.files}
+    # Make it a version-1 folder: no roof rasters, index version 1.
+    np.savez_compressed(npz, **{k: v for k, v in before.items() if not k.startswith("roof_")})
+    index = json.loads((out / "index.json").read_text())
+    (out / "index.json").write_text(json.dumps({**index, "version": 1}))
+    with pytest.raises(EngineError, match="layout version 1.*python -m engine prepare.*upgrades it in place"):
+        PreparedDataset(out)
+    summary = prepare_dataset(source, out, points=500, workers=1, progress=False)
+    assert summary["written"] == 1
+    after = PreparedDataset(out, split=None)[0]
+    for key, value in before.items():  # everything kept, the rasters added back identically
+        np.testing.assert_array_equal(after[key], value)
+
+
+def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_path):
+    from engine.roof.train import train_roofnet
+    from engine.roof.unet import RoofNetConfig
+    from engine.roof.weights import load_roofnet
+
+    tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
+    out = tmp_path / "run"
+    train_roofnet(synthetic_prepared, out, steps=4, batch_size=2, config=tiny, validate_buildings=1,
+                  progress=False, stop_after=2)
+    state = torch.load(out / "state.pt", weights_only=True)
+    assert state["step"] == 2
+    with pytest.raises(EngineError, match="--resume"):
+        train_roofnet(synthetic_prepared, out, steps=4, batch_size=2, config=tiny, progress=False)
+    train_roofnet(synthetic_prepared, out, resume=True, validate_buildings=1, progress=False)
+    assert torch.load(out / "state.pt", weights_only=True)["step"] == 4
+    curve = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    last = [row for row in curve if "val_mask_iou" in row][-1]
+    assert last["step"] == 4 and 0 <= last["val_mask_iou"] <= 1 and last["cpu_minutes"] > 0
+    model = load_roofnet(out / "roofnet.pt")
+    assert model.config == tiny
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "engine", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_shipped_roof_network_finds_the_example_mask(tmp_path):
+    out = tmp_path / "mask.png"
+    done = run_cli("segment", EXAMPLE_IMAGE, "--out", out)
+    assert done.returncode == 0, done.stderr
+    found = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE) > 127
+    truth = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
+    assert found.shape == truth.shape
+    assert (found & truth).sum() / (found | truth).sum() >= 0.9
+
+
+def test_reconstruct_without_a_mask_runs_end_to_end(tmp_path):
+    from engine.io import read_ply
+
+    out = tmp_path / "house.ply"
+    done = run_cli("reconstruct", EXAMPLE_IMAGE, "--points", 2000, "--out", out)
+    assert done.returncode == 0, done.stderr
+    points, _ = read_ply(out)
+    truth = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
+    rows, cols = np.nonzero(truth)
+    assert points.shape == (2000, 3)
+    assert cols.min() - 10 < np.percentile(points[:, 0], 1) and np.percentile(points[:, 0], 99) < cols.max() + 10
+    assert points[:, 2].max() > 0.8 * RIDGE_HEIGHT
+
+
+@pytest.mark.parametrize("kind", ["blank", "uniform"])
+def test_an_image_without_a_building_exits_2_with_one_line_and_writes_nothing(tmp_path, kind):
+    image = np.zeros((200, 240, 3), np.uint8) if kind == "blank" else np.full((200, 240, 3), (90, 140, 90), np.uint8)
+    path = tmp_path / f"{kind}.png"
+    cv2.imwrite(str(path), image)
+    for command in (("reconstruct", path, "--points", 500, "--out", tmp_path / "out.ply"),
+                    ("segment", path, "--out", tmp_path / "mask.png")):
+        done = run_cli(*command)
+        assert done.returncode == 2
+        assert len(done.stderr.strip().splitlines()) == 1 and "no building found" in done.stderr and "--mask" in done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_flags_the_default_checkpoint_cannot_honour_exit_2_with_what_it_supports(tmp_path):
+    done = run_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--sampler", "ddpm", "--steps", 1000,
+                   "--out", tmp_path / "out.ply")
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert "cannot be honoured" in done.stderr and "1 to 1 steps" in done.stderr
+    assert not (tmp_path / "out.ply").exists()
