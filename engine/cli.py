@@ -44,18 +44,20 @@ def run(args) -> int:
     from .io import write_ply
     from .pipeline import reconstruct
 
-    bar = tqdm(desc="reverse diffusion", unit="step")
+    bars = []  # made at the first step, so that an input refused before it leaves one error line alone
 
     def progress(step, total):
-        bar.total = total
-        bar.update(step - bar.n)
+        if not bars:
+            bars.append(tqdm(desc="reverse diffusion", unit="step", total=total))
+        bars[0].update(step - bars[0].n)
 
     try:
         result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
                              args.seed, args.device, args.gsd, progress, roof_checkpoint=args.roof_checkpoint,
                              roof=args.roof)
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     write_ply(args.out, result.points, {"height": result.heights})
     units = "metres" if args.gsd else "source pixels"
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "

@@ -1,7 +1,7 @@
 """Evaluation on a prepared dataset: the model, the start it refines, and the baselines.
 
 Rows: ``model`` (the reverse process from the start), ``start`` (the
-extrusion it starts from: the roof network's planar field, or the hip rule
+extrusion it starts from: the roof network's height field, or the hip rule
 with ``roof="hip"``), ``hip`` (the hip rule of the same mask), ``flat_roof``
 (the flat extrusion of the mask), and with the label masks ``oracle_field``
 (the true roof height field extruded the same way: an upper bound of the

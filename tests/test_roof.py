@@ -1,5 +1,5 @@
-"""The roof network's pieces: the true height field, the planar decoding, the field's extrusion, the
-layout upgrade, training and resume, the automatic mask, and the flags a checkpoint cannot honour."""
+"""The roof network's pieces: the true height field, the field's extrusion, the layout upgrade, training
+and resume, the automatic mask, and the flags a checkpoint cannot honour."""
 import json
 import subprocess
 import sys
@@ -14,8 +14,7 @@ from engine.camera import Letterbox
 from engine.dataset import PreparedDataset
 from engine.errors import EngineError
 from engine.prepare import prepare_dataset
-from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, roof_height_field, sample_building
-from engine.roof.field import planar_roof
+from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, sample_building
 from engine.roof.truth import mesh_roof_field, rasterise_roof
 
 GABLE_BOX = (60.0, 200.0, 50.0, 130.0)  # columns 60..200, rows 50..130: ridge along x at row 90, to the walls
@@ -50,25 +49,6 @@ def test_true_height_field_of_a_written_obj_and_a_letterbox(tmp_path):
     u, v = box.to_square(130.0, 90.0)
     assert height[int(v), int(u)] == pytest.approx(RIDGE_HEIGHT, abs=2.5)
     assert height.max() <= RIDGE_HEIGHT + 1e-3 and (height > 0).sum() == pytest.approx(140 * 80 * box.scale ** 2, rel=0.05)
-
-
-def test_planar_decoding_recovers_gable_and_hip_roofs_from_their_directions():
-    box = Letterbox(width=260, height=180, size=260)
-    for roof in ("gable", "hip"):
-        height, downhill = rasterise_roof(gable_polygons(roof=roof), box)
-        mask = height > 0
-        truth = np.clip((height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0, 1)
-        decoded = planar_roof(mask, downhill.transpose(2, 0, 1), np.full(mask.shape, 0.5))
-        assert np.abs(decoded - truth)[mask].mean() < 0.03, roof
-    # The hip rule gets the gable wrong at its ends; the decoding does not.
-    hip_rule, _ = roof_height_field(mask, "hip", 0.0, 1.0)
-    gable_height, gable_downhill = rasterise_roof(gable_polygons(), box)
-    gable_mask = gable_height > 0
-    gable_truth = np.clip((gable_height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0, 1)
-    gable_decoded = planar_roof(gable_mask, gable_downhill.transpose(2, 0, 1), np.full(gable_mask.shape, 0.5))
-    end = (slice(box.offset_y + 80, box.offset_y + 100), slice(60, 70))
-    assert np.abs(gable_decoded[end] - gable_truth[end]).max() < 0.05
-    assert np.abs(hip_rule[end] - gable_truth[end]).max() > 0.5
 
 
 def test_extruded_gable_field_has_vertical_gable_walls_up_to_the_roof():

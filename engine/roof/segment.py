@@ -1,4 +1,4 @@
-"""What the roof network reads from a photo: the building's mask and its planar roof field.
+"""What the roof network reads from a photo: the building's mask and its roof height field.
 
 ``read_roofs`` runs the network on letterboxed photos. Without a mask it
 first finds the building at the centre of the crop (the component of the
@@ -23,6 +23,16 @@ from .unet import image_batch, network_inputs
 CENTRE_TOLERANCE = 0.12
 # Fewer letterboxed pixels than this is no building.
 MIN_BUILDING_PIXELS = 16
+# A photo whose grey levels vary less than this (standard deviation, of 255) shows nothing: blank or uniform.
+# The network has only seen crops with a building at the centre, so it is not asked about such an image.
+UNIFORM_STD = 2.0
+
+
+def shows_nothing(square: np.ndarray) -> bool:
+    """A letterboxed photo that is blank or one colour (its black letterbox padding left out)."""
+    grey = square.astype(np.float32).mean(axis=2)
+    content = grey[square.max(axis=2) > 0]
+    return len(content) < MIN_BUILDING_PIXELS or float(content.std()) < UNIFORM_STD
 
 
 @dataclass
@@ -30,6 +40,11 @@ class RoofReading:
     square_mask: np.ndarray  # (S, S) bool: the building in the letterbox (given or found)
     relative: np.ndarray  # (S, S) relative roof height (0 eaves, 1 ridge), 0 off the mask
     probability: np.ndarray | None  # (S, S) the network's building probability when it found the mask
+
+
+def no_building(name: str, why: str = "") -> EngineError:
+    return EngineError(f"no building found at the centre of {name}{why}: crop the image around the building or "
+                       f"give its footprint mask (--mask, white on black at the image's size)")
 
 
 def centre_component(probability: np.ndarray, name: str = "the image", strict: bool = True) -> np.ndarray:
@@ -51,19 +66,21 @@ def centre_component(probability: np.ndarray, name: str = "the image", strict: b
         if distance < best_distance:
             best, best_distance = label, distance
     if best == 0 or (strict and best_distance > CENTRE_TOLERANCE * size):
-        raise EngineError(f"no building found at the centre of {name}: crop the image around the building or "
-                          f"give its footprint mask (--mask, white on black at the image's size)")
+        raise no_building(name)
     return labels == best
 
 
 def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
                names: list[str] | None = None, device="cpu", strict: bool = True) -> list[RoofReading]:
-    """Masks and planar roof fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found."""
+    """Masks and roof height fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found."""
     square_masks = list(square_masks) if square_masks is not None else [None] * len(squares)
     names = names or ["the image"] * len(squares)
     images = image_batch(squares).to(device)
     probabilities = [None] * len(squares)
     missing = [i for i, mask in enumerate(square_masks) if mask is None]
+    for i in missing:
+        if shows_nothing(squares[i]):
+            raise no_building(names[i], " (the image is blank or a single colour)")
     resolution = roofnet.config.resolution
     with torch.no_grad():
         if missing:
@@ -73,15 +90,11 @@ def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray
                 square_masks[i] = centre_component(probability, names[i], strict)
         masks = torch.from_numpy(np.stack(square_masks).astype(np.float32))[:, None].to(device)
         outputs = roofnet(network_inputs(images, masks, resolution))
-    downhill = outputs["downhill"].cpu().numpy()
     relative = outputs["relative_height"][:, 0].cpu().numpy()
-    return [RoofReading(mask, roof_field(mask, d, r), p)
-            for mask, d, r, p in zip(square_masks, downhill, relative, probabilities)]
-
-
-def roof_field(mask: np.ndarray, downhill: np.ndarray, relative: np.ndarray) -> np.ndarray:
-    """The relative roof field the start is extruded from: the network's height on the mask."""
-    return np.where(mask, np.clip(relative, 0.0, 1.0), 0.0)
+    # The network's own height is the field: on 48 validation buildings it is off by 3.4 source pixels on
+    # average where planes fitted to its downhill directions were off by 4.7 and the hip rule by 5.4.
+    return [RoofReading(mask, np.where(mask, np.clip(r, 0.0, 1.0), 0.0), p)
+            for mask, r, p in zip(square_masks, relative, probabilities)]
 
 
 def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:

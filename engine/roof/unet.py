@@ -8,7 +8,9 @@ the letterbox's full size (bilinear from the network's resolution):
 
 - ``mask``: logit of the building at the centre of the crop;
 - ``downhill``: the roof's downhill direction per pixel (d column, d row),
-  near zero where the roof is flat or on a ridge;
+  near zero where the roof is flat or on a ridge. It is a training target
+  that teaches the faces (the shading shows which way they slope); the
+  field the engine extrudes is the height;
 - ``relative_height``: the roof's height between the eaves (0) and the ridge (1).
 
 Plain torch, GroupNorm (batch statistics are poor at the small batches of a

@@ -1,0 +1,96 @@
+"""The roof network's tables (README, "Reading the roof from the image"), on a split of a prepared dataset.
+
+    python bench/roof_tables.py --data data/roofgraph --split val --out runs/roof_tables
+
+Runs ``engine evaluate`` twice, with the label masks and with the roof
+network's automatic masks (10,000 points, seed 0, the bundled models unless
+given), writes both reports (metrics_label.json, metrics_network.json) and
+prints the markdown tables, the automatic masks' IoU against the labels, and
+the speed figures: the roof network's CPU time per image (batch of one, both
+passes of an automatic mask) and a whole in-process ``reconstruct`` of the
+bundled example without a mask.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior", "start": "predicted height field alone",
+             "model": "predicted field + refinement (the default)", "oracle_field": "oracle height field (true field)"}
+
+
+def table(report: dict) -> str:
+    lines = ["| rows | F@0.001 | CD x 10^-3 | F@0.02 |", "| --- | --- | --- | --- |"]
+    for key in ("flat_roof", "hip", "start", "model", "oracle_field"):
+        if key in report:
+            m = report[key]
+            lines.append(f"| {ROW_NAMES[key]} | {m['f_0.001']:.3f} | {m['cd'] * 1e3:.3f} | {m['f_0.02']:.3f} |")
+    return "\n".join(lines)
+
+
+def speed() -> dict:
+    import numpy as np
+    import torch
+
+    from engine.imaging import letterbox_image, read_image
+    from engine.pipeline import reconstruct
+    from engine.roof.segment import read_roofs
+    from engine.roof.weights import load_roofnet
+
+    roofnet = load_roofnet(None)
+    square, _ = letterbox_image(read_image(REPO / "examples" / "l_house.jpg"))
+    read_roofs(roofnet, [square])  # warm-up
+    timings = {}
+    for label, masks in (("roof_network_given_mask_s", [np.zeros(square.shape[:2], bool) | True]),
+                         ("roof_network_automatic_mask_s", None)):
+        started = time.process_time(), time.perf_counter()
+        for _ in range(5):
+            read_roofs(roofnet, [square], masks, strict=False)
+        timings[label] = {"cpu": (time.process_time() - started[0]) / 5, "wall": (time.perf_counter() - started[1]) / 5}
+    reconstruct(REPO / "examples" / "l_house.jpg")  # warm-up
+    started = time.perf_counter()
+    reconstruct(REPO / "examples" / "l_house.jpg")
+    timings["reconstruct_without_mask_wall_s"] = time.perf_counter() - started
+    timings["torch_threads"] = torch.get_num_threads()
+    return timings
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/roofgraph")
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--limit", type=int)
+    parser.add_argument("--checkpoint", help="the refinement (default: the bundled model)")
+    parser.add_argument("--roof-checkpoint", help="the roof network (default: the bundled one)")
+    parser.add_argument("--out", default="runs/roof_tables")
+    args = parser.parse_args(argv)
+
+    from engine.evaluate import evaluate
+    from engine.io import atomic_path
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for masks in ("label", "network"):
+        report = evaluate(args.data, args.checkpoint, args.split, args.limit, roof_checkpoint=args.roof_checkpoint,
+                          masks=masks, progress=False)
+        with atomic_path(out / f"metrics_{masks}.json") as temporary:
+            temporary.write_text(json.dumps(report, indent=1))
+        s = report["settings"]
+        print(f"\n{masks} masks: {report['buildings']} {args.split} buildings, {s['points']} points, "
+              f"{s['sampler']} {s['steps']} steps, seed {s['seed']}, {s['seconds']} s")
+        print(table(report))
+        if "mask_iou" in report:
+            print(f"mask IoU against the labels (letterboxed): mean {report['mask_iou']['mean']:.3f}, "
+                  f"10th percentile {report['mask_iou']['p10']:.3f}")
+    print("\nspeed:", json.dumps(speed(), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
