@@ -4,7 +4,8 @@
 
 Runs ``engine evaluate`` twice, with the label masks and with the roof
 network's automatic masks (10,000 points, seed 0, the bundled models unless
-given), writes both reports (metrics_label.json, metrics_network.json) and
+given, one refinement step so that both the start and its refinement are
+scored), writes both reports (metrics_label.json, metrics_network.json) and
 prints the markdown tables, the automatic masks' IoU against the labels, and
 the speed figures: the roof network's CPU time per image (batch of one, both
 passes of an automatic mask) and a whole in-process ``reconstruct`` of the
@@ -21,8 +22,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior", "start": "predicted height field alone",
-             "model": "predicted field + refinement (the default)", "oracle_field": "oracle height field (true field)"}
+ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior",
+             "start": "predicted height field alone (**the shipped default**)",
+             "model": "predicted field + refinement (`--steps 1`)", "oracle_field": "oracle height field (the true field)"}
 
 
 def table(report: dict) -> str:
@@ -77,8 +79,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for masks in ("label", "network"):
-        report = evaluate(args.data, args.checkpoint, args.split, args.limit, roof_checkpoint=args.roof_checkpoint,
-                          masks=masks, progress=False)
+        report = evaluate(args.data, args.checkpoint, args.split, args.limit, steps=1,
+                          roof_checkpoint=args.roof_checkpoint, masks=masks, progress=False)
         with atomic_path(out / f"metrics_{masks}.json") as temporary:
             temporary.write_text(json.dumps(report, indent=1))
         s = report["settings"]

@@ -152,7 +152,7 @@ def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 
     clip = 1.0 if config.prediction == "epsilon" else None
     if steps is not None and not 1 <= steps <= start_t:
         raise EngineError(f"--steps {steps} cannot be honoured: this model's reverse process starts at timestep "
-                          f"{start_t}, so it takes 1 to {start_t} steps (or give --start-t)")
+                          f"{start_t}, so it takes 1 to {start_t} steps, or 0 for its start alone (or give --start-t)")
     if sampler == "ddpm" and steps is not None and steps != start_t:
         raise EngineError(f"--steps {steps} cannot be honoured with the ddpm sampler, which takes every timestep "
                           f"from {start_t}: omit --steps, give --steps {start_t}, or use --sampler ddim")

@@ -83,7 +83,7 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
         starts, _, clouds, scheduler = reconstruct_squares(model, squares, building_masks, boxes, points, sampler,
                                                            steps, seed, device, start_t=start_t,
                                                            start_noise=start_noise, roofs=roofs)
-        used_steps = len(scheduler.timesteps)
+        used_steps = len(scheduler.timesteps) if scheduler else 0
         for item, start, cloud, mask, label, box in zip(items, starts, clouds, building_masks, labels, boxes):
             truth = item["points"].astype(np.float64)
 

@@ -88,7 +88,8 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
     """Reconstruct a batch of letterboxed images (S, S, 3) with their masks and roof fields (None: hip rule).
 
     Returns the priors, the cameras used (B, 3), the clouds (B, points, 3) in
-    each prior's normalised frame, and the scheduler.
+    each prior's normalised frame, and the scheduler (None when no reverse step
+    is taken: ``steps`` 0, or a configuration that samples 0 steps by default).
     """
     config = model.config
     device = resolve_device(str(device))
@@ -98,7 +99,12 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
     tensors = [image_tensors(image, mask, masked_sobel(image, mask), prior.height_map(), device=device)
                for image, mask, prior in zip(images, masks, priors)]
     image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
-    scheduler = make_scheduler(config, sampler or config.sampler, steps, start_t=start_t)
+    sampler = sampler or config.sampler
+    if config.start == "prior" and sampler == "ddim" and (config.sampler_steps if steps is None else steps) == 0:
+        # No reverse step: the start is the result (the shipped default, whose refinement measured worse).
+        cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
+        return priors, cameras, np.stack([prior.normalised for prior in priors]).astype(np.float64), None
+    scheduler = make_scheduler(config, sampler, steps, start_t=start_t)
     start_noise = config.start_noise if start_noise is None else start_noise
     generator = torch.Generator().manual_seed(seed)
     cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
@@ -169,7 +175,8 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray | None, points
         image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
         roof_heights=field_heights,
         settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
-                  "steps": len(scheduler.timesteps), "start_t": scheduler.timesteps[0] + 1, "seed": seed,
+                  "steps": len(scheduler.timesteps) if scheduler else 0,
+                  "start_t": scheduler.timesteps[0] + 1 if scheduler else None, "seed": seed,
                   "device": str(device), "gsd": gsd, "roof": roof, "mask": mask_source})
 
 

@@ -349,14 +349,19 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
 
     default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
     trained = default_checkpoint.is_file()
+    config = importlib.import_module(f"{MODULE}.engine.config")
+    io = importlib.import_module(f"{MODULE}.engine.io")
     if trained:
-        checkpoint = ""
+        # The bundled model starts at t = 1 and takes one step; cancelling mid-run needs several, so the
+        # scenarios run its weights from t = STEPS (a start bench/sweep_start.py scores close to t = 1).
+        trained_model, payload = io.load_model(default_checkpoint)
+        cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS})
+        checkpoint = str(work / "default_from_t3.pt")
+        io.save_checkpoint(checkpoint, trained_model, cfg)
     else:
         import torch
 
-        config = importlib.import_module(f"{MODULE}.engine.config")
         model = importlib.import_module(f"{MODULE}.engine.model")
-        io = importlib.import_module(f"{MODULE}.engine.io")
         torch.manual_seed(0)
         # Untrained, the network's output is zero and x0 = c_skip * x: starting the reverse process at
         # t = 1, where c_skip is 0.9992, the cloud is the mask's hip-roof prior, a known building to check.
@@ -532,39 +537,6 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     report["built"] = {"result": returned, "status": status(), **info,
                        "mask_plane": {**shown, "iou_with_input": iou(used, mask)}}
 
-    # No mask: the roof network finds the building of the bundled example photo, and the mask it used
-    # is in the collection; given back as the panel's Mask Image, it is used as it is.
-    example_truth = np.asarray(__import__("cv2").imread(inputs["example_mask"], 0) > 127)
-    automatic = {}
-    for case in ("automatic", "passed_back", "outline"):
-        configure(image=inputs["example"] if case != "outline" else inputs["image"], mask=None)
-        settings = bpy.context.scene.aim2pc
-        if case == "passed_back":
-            settings.mask_image = found_image
-        if case == "outline":  # an L drawn over the synthetic photo's plane, in its pixels (x = column, y = -row)
-            outline = bpy.data.meshes.new("drawn outline")
-            outline.from_pydata([(30, -25, 0.5), (90, -25, 0.5), (90, -60, 0.5), (135, -60, 0.5), (135, -95, 0.5),
-                                 (30, -95, 0.5)], [], [(0, 1, 2, 3, 4, 5)])
-            drawn = bpy.data.objects.new("drawn outline", outline)
-            bpy.context.scene.collection.objects.link(drawn)
-            settings.mask_object = drawn
-        names = set(bpy.data.collections.keys())
-        returned, raised = call(bpy.ops.aim2pc.reconstruct)
-        made = [bpy.data.collections[n] for n in set(bpy.data.collections.keys()) - names]
-        row = {"result": returned, "raised": raised, "collections": len(made)}
-        if made:
-            used, shown = used_mask(made[0])
-            row.update(shown, iou_with_truth=iou(used, mask if case == "outline" else example_truth))
-            if case == "automatic":
-                plane = made[0].objects[f"{made[0].name} mask"]
-                found_image = next(n for n in plane.data.materials[0].node_tree.nodes
-                                   if n.bl_idname == "ShaderNodeTexImage").image
-                found_mask = used
-            if case == "passed_back":
-                row["iou_with_passed_mask"] = iou(used, found_mask)
-        settings.mask_image, settings.mask_object = None, None
-        automatic[case] = row
-    report["automatic"] = automatic
 
     # True size: 0.5 m per pixel.
     configure(gsd=0.5)
@@ -628,6 +600,40 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         time.sleep(0.02)
     report["threaded_cancel"] = {"status": status(), "unchanged": snapshot() == before}
     jobs.FORCE_ASYNC = False
+
+    # No mask: the roof network finds the building of the bundled example photo, and the mask it used
+    # is in the collection; given back as the panel's Mask Image, it is used as it is.
+    example_truth = np.asarray(__import__("cv2").imread(inputs["example_mask"], 0) > 127)
+    automatic = {}
+    for case in ("automatic", "passed_back", "outline"):
+        configure(image=inputs["example"] if case != "outline" else inputs["image"], mask=None)
+        settings = bpy.context.scene.aim2pc
+        if case == "passed_back":
+            settings.mask_image = found_image
+        if case == "outline":  # an L drawn over the synthetic photo's plane, in its pixels (x = column, y = -row)
+            outline = bpy.data.meshes.new("drawn outline")
+            outline.from_pydata([(30, -25, 0.5), (90, -25, 0.5), (90, -60, 0.5), (135, -60, 0.5), (135, -95, 0.5),
+                                 (30, -95, 0.5)], [], [(0, 1, 2, 3, 4, 5)])
+            drawn = bpy.data.objects.new("drawn outline", outline)
+            bpy.context.scene.collection.objects.link(drawn)
+            settings.mask_object = drawn
+        names = set(bpy.data.collections.keys())
+        returned, raised = call(bpy.ops.aim2pc.reconstruct)
+        made = [bpy.data.collections[n] for n in set(bpy.data.collections.keys()) - names]
+        row = {"result": returned, "raised": raised, "collections": len(made)}
+        if made:
+            used, shown = used_mask(made[0])
+            row.update(shown, iou_with_truth=iou(used, mask if case == "outline" else example_truth))
+            if case == "automatic":
+                plane = made[0].objects[f"{made[0].name} mask"]
+                found_image = next(n for n in plane.data.materials[0].node_tree.nodes
+                                   if n.bl_idname == "ShaderNodeTexImage").image
+                found_mask = used
+            if case == "passed_back":
+                row["iou_with_passed_mask"] = iou(used, found_mask)
+        settings.mask_image, settings.mask_object = None, None
+        automatic[case] = row
+    report["automatic"] = automatic
 
     # Dependencies: the installer runs Blender's Python's pip into the extension's user folder.
     prefs = bpy.context.preferences.addons[MODULE].preferences
