@@ -29,7 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--gsd", type=float, help="ground sampling distance in metres per pixel: output in metres")
+    add_height_arguments(parser)
     parser.add_argument("--out", required=True, help="the PLY file to write")
+
+
+def add_height_arguments(parser: argparse.ArgumentParser) -> None:
+    """The user's heights in metres (engine.geo.heights.building_heights: these win over all else)."""
+    parser.add_argument("--eave-height", type=float, metavar="M", help="eave height in metres (needs a GSD)")
+    parser.add_argument("--ridge-height", type=float, metavar="M", help="ridge (roof top) height in metres")
+    parser.add_argument("--storeys", type=float, help="number of storeys (eave at 3 m per storey)")
 
 
 def run(args) -> int:
@@ -46,14 +54,26 @@ def run(args) -> int:
 
     try:
         result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
-                             args.seed, args.device, args.gsd, progress)
+                             args.seed, args.device, args.gsd, progress, eave_height=args.eave_height,
+                             ridge_height=args.ridge_height, storeys=args.storeys)
     finally:
         bar.close()
-    write_ply(args.out, result.points, {"height": result.heights})
+    write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
     units = "metres" if args.gsd else "source pixels"
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
     return 0
+
+
+def ply_comments(settings: dict) -> list[str]:
+    """What a PLY's numbers mean: its units and, in metres, the heights used and where they came from."""
+    from .geo.heights import PIXEL_UNITS_NOTE
+
+    if settings.get("gsd") is None:
+        return [PIXEL_UNITS_NOTE]
+    return [f"units: metres (ground sampling distance {settings['gsd']:g} m per pixel)",
+            f"heights: base {settings['base_height']:.3f} m, eave {settings['eave_height']:.3f} m, "
+            f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
 
 
 def main(argv=None) -> int:

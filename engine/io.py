@@ -48,16 +48,20 @@ def atomic_path(path):
             os.unlink(temporary)
 
 
-def write_ply(path, points: np.ndarray, attributes: dict | None = None) -> None:
-    """Binary PLY with float x, y, z and one float property per extra attribute (N,)."""
+def write_ply(path, points: np.ndarray, attributes: dict | None = None, comments=()) -> None:
+    """Binary PLY with float x, y, z, one property per extra attribute (N,; float unless integer) and
+    header comments (units, CRS, heights: one line each)."""
     points = np.asarray(points, dtype=np.float32)
-    columns = [("x", "f4"), ("y", "f4"), ("z", "f4")] + [(name, "f4") for name in (attributes or {})]
+    attributes = {name: np.asarray(values) for name, values in (attributes or {}).items()}
+    columns = [("x", "f4"), ("y", "f4"), ("z", "f4")] + [
+        (name, "i4" if np.issubdtype(values.dtype, np.integer) else "f4") for name, values in attributes.items()]
     vertices = np.empty(len(points), dtype=columns)
     vertices["x"], vertices["y"], vertices["z"] = points[:, 0], points[:, 1], points[:, 2]
-    for name, values in (attributes or {}).items():
-        vertices[name] = np.asarray(values, dtype=np.float32)
+    for name, values in attributes.items():
+        vertices[name] = values
     with atomic_path(path) as temporary:
-        PlyData([PlyElement.describe(vertices, "vertex")], text=False).write(str(temporary))
+        PlyData([PlyElement.describe(vertices, "vertex")], text=False,
+                comments=[" ".join(str(line).split()) for line in comments]).write(str(temporary))
 
 
 def read_ply(path):

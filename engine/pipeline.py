@@ -138,9 +138,14 @@ def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray, points: int =
 
 def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
-                progress=None, cancel=None, start_t: int | None = None,
-                start_noise: float | None = None) -> Reconstruction:
-    """Reconstruct the building in an image file (with its mask file) using a checkpoint (default: bundled)."""
+                progress=None, cancel=None, start_t: int | None = None, start_noise: float | None = None,
+                eave_height: float | None = None, ridge_height: float | None = None,
+                storeys: float | None = None) -> Reconstruction:
+    """Reconstruct the building in an image file (with its mask file) using a checkpoint (default: bundled).
+
+    With ``gsd`` the cloud is in metres, its heights from ``engine.geo.heights.building_heights`` (the
+    eave and ridge or storeys given here, else the default); without, in source pixels.
+    """
     rgb = read_image(image)
     if mask is None:
         raise EngineError("no mask given: pass the building's footprint mask (white on black, same size as the image)")
@@ -149,6 +154,17 @@ def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler:
         check_mask(building_mask, "array", rgb.shape[:2])
     else:
         building_mask = read_mask(mask, rgb.shape[:2])  # read_mask checks size and emptiness
+    asked = {"eave height": eave_height, "ridge height": ridge_height, "storeys": storeys}
+    if gsd is None and any(value is not None for value in asked.values()):
+        raise EngineError("heights in metres need the image's ground sampling distance: give --gsd "
+                          "(metres per pixel) or a georeferenced image")
+    check_settings(points, gsd)
     model, _ = load_model(checkpoint, resolve_device(device))
-    return reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, gsd, progress, cancel,
-                              start_t, start_noise)
+    result = reconstruct_arrays(model, rgb, building_mask, points, sampler, steps, seed, device, None, progress,
+                                cancel, start_t, start_noise)
+    if gsd is None:
+        return result
+    from .geo.heights import building_heights, metric_reconstruction, roof_half_span
+
+    heights = building_heights(roof_half_span(building_mask, gsd), eave_height, ridge_height, storeys)
+    return metric_reconstruction(result, gsd, heights)

@@ -120,3 +120,12 @@ def tiny_checkpoint(tmp_path_factory):
     path = tmp_path_factory.mktemp("checkpoint") / "tiny.pt"
     save_checkpoint(path, model, config)
     return path
+
+
+def run_engine_cli(*args, timeout=300):
+    """``python -m engine ARGS`` in a subprocess from the repository root."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "engine", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)

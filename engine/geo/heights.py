@@ -1,0 +1,146 @@
+"""Metric heights: which eave and ridge a building gets, and the cloud mapped onto them.
+
+The model gives the building's *shape* in the training data's pixel heights
+(walls 0 to ``engine.prior.EAVE_HEIGHT``, roof up to about
+``engine.prior.RIDGE_HEIGHT`` source pixels, whatever the building's size or
+the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
+:func:`building_heights` alone, in this order:
+
+1. the user: eave and ridge heights in metres, or a number of storeys;
+2. a footprint's attributes, as OpenStreetMap uses them: ``height`` (top of
+   the roof), ``min_height`` (where the building part starts above the
+   ground), ``roof:height`` and ``building:levels`` (field names configurable);
+3. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
+   roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
+   farthest inside the footprint (the hip-roof prior's rule), capped at
+   ``MAX_ROOF_RISE`` so that wide buildings do not get towering roofs.
+
+:func:`metric_points` then maps a pixel-height cloud piecewise: heights up to
+the eave level are scaled onto base..eave, heights from the eave level to the
+cloud's top onto eave..ridge (so the roof keeps its form and its highest point
+is the ridge), and x and y are multiplied by the ground sampling distance.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from ..errors import EngineError
+from ..prior import EAVE_HEIGHT
+
+STOREY_HEIGHT = 3.0  # metres per storey, floor to floor
+DEFAULT_STOREYS = 2
+DEFAULT_PITCH_DEGREES = 30.0
+MAX_ROOF_RISE = 5.0  # metres: the default roof of a wide building (a hall, a block) stops rising here
+
+# OpenStreetMap's keys; batch's --height-field and friends rename them.
+DEFAULT_FIELDS = {"height": "height", "min_height": "min_height", "roof_height": "roof:height",
+                  "levels": "building:levels"}
+
+
+@dataclass(frozen=True)
+class Heights:
+    """Metres above the ground: where the walls start (base), end (eave) and the roof's top (ridge)."""
+
+    eave: float
+    ridge: float
+    base: float = 0.0
+    source: str = "default"  # which rule decided the eave and ridge: user, attributes or default
+
+    def as_dict(self) -> dict:
+        return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
+                "height_source": self.source}
+
+
+def roof_half_span(mask: np.ndarray, gsd: float) -> float:
+    """Metres from the outline to the point farthest inside the footprint (half a gable's span)."""
+    distance = cv2.distanceTransform(np.pad(mask.astype(np.uint8), 1), cv2.DIST_L2, 5)
+    return float(distance.max()) * gsd
+
+
+def default_roof_rise(half_span: float) -> float:
+    return min(math.tan(math.radians(DEFAULT_PITCH_DEGREES)) * half_span, MAX_ROOF_RISE)
+
+
+def attribute_number(value) -> float | None:
+    """An OSM-style number ("12", "12.5", "12 m", 7); None when absent or unreadable (feet, text)."""
+    if value is None or isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value) if math.isfinite(value) else None
+    match = re.fullmatch(r"\s*([0-9]+(?:\.[0-9]+)?)\s*(m|metres|meters)?\s*", str(value))
+    return float(match.group(1)) if match else None
+
+
+def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
+                     storeys: float | None = None, attributes: dict | None = None,
+                     fields: dict | None = None) -> Heights:
+    """The one rule for a building's heights in metres (module docstring); ``half_span`` from
+    :func:`roof_half_span`. User values (eave, ridge, storeys) win over attributes, which win over the
+    default; an unreadable attribute is ignored."""
+    for name, value in (("eave height", eave), ("ridge height", ridge), ("storeys", storeys)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise EngineError(f"{name} must be a positive number of metres (storeys: a count), not {value}")
+    if eave is not None and ridge is not None and ridge < eave:
+        raise EngineError(f"ridge height {ridge} m is below the eave height {eave} m: give ridge >= eave")
+    names = {**DEFAULT_FIELDS, **(fields or {})}
+    found = {key: attribute_number((attributes or {}).get(name)) for key, name in names.items()}
+    base = found["min_height"] or 0.0
+    rise = default_roof_rise(half_span)
+    source = "default"
+    if found["height"] is not None or found["levels"] is not None or found["roof_height"] is not None:
+        source = "attributes"
+    if eave is not None or ridge is not None or storeys is not None:
+        source = "user"
+
+    if storeys is not None and eave is None:
+        eave = base + storeys * STOREY_HEIGHT
+    if eave is None and ridge is None:
+        top, roof, levels = found["height"], found["roof_height"], found["levels"]
+        if top is not None and top > base:
+            roof = roof if roof is not None and roof <= top - base else min(rise, (top - base) / 2.0)
+            eave, ridge = top - roof, top
+        elif levels is not None and levels > 0:
+            eave = base + levels * STOREY_HEIGHT
+            ridge = eave + (roof if roof is not None else rise)
+        else:
+            eave = base + DEFAULT_STOREYS * STOREY_HEIGHT
+            ridge = eave + (roof if roof is not None else rise)
+    elif ridge is None:
+        ridge = eave + rise
+    elif eave is None:
+        eave = max(ridge - rise, base + (ridge - base) / 2.0)
+    if not eave > base:
+        raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
+    return Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source)
+
+
+def metric_points(points: np.ndarray, gsd: float, heights: Heights, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
+    """A cloud in source pixels (x = column, y = -row, z = model height) in metres on ``heights``."""
+    points = np.asarray(points, dtype=np.float64)
+    z = points[:, 2]
+    top_level = max(float(z.max()), eave_level + 1e-6)
+    wall = heights.base + z / eave_level * (heights.eave - heights.base)
+    roof = heights.eave + (z - eave_level) / (top_level - eave_level) * (heights.ridge - heights.eave)
+    out = np.empty_like(points)
+    out[:, :2] = points[:, :2] * gsd
+    out[:, 2] = np.where(z <= eave_level, wall, roof)
+    return out
+
+
+def metric_reconstruction(result, gsd: float, heights: Heights):
+    """A pixel-unit ``engine.pipeline.Reconstruction`` at true size (x, y times the GSD, z on ``heights``)."""
+    if result.units_per_pixel != 1.0:
+        raise ValueError("metric_reconstruction takes a reconstruction in source pixels (gsd=None)")
+    points = metric_points(result.points, gsd, heights)
+    centroid = np.asarray(result.centroid, dtype=np.float64) * gsd  # the camera's frame: x and y are what count
+    return replace(result, points=points.astype(np.float32), centroid=centroid, radius=result.radius * gsd,
+                   units_per_pixel=float(gsd), settings={**result.settings, "gsd": gsd, **heights.as_dict()})
+
+
+PIXEL_UNITS_NOTE = (f"units: source pixels; no ground sampling distance was given, so heights are the training "
+                    f"data's (walls {EAVE_HEIGHT:g} px, roof tops about 145 px), not metres")

@@ -1,0 +1,84 @@
+"""Metric heights: the one rule (user, attributes, default) and the cloud mapped onto it."""
+import cv2
+import numpy as np
+import pytest
+
+from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
+from engine.errors import EngineError
+from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
+                                metric_points)
+from engine.io import read_ply
+from engine.pipeline import reconstruct
+from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, sample_extrusion
+
+
+def test_user_values_win_over_attributes_which_win_over_the_default():
+    attributes = {"height": "12.5 m", "roof:height": 3.5, "building:levels": 9}
+    assert building_heights(4.0, eave=5.0, ridge=9.0, attributes=attributes) == Heights(5.0, 9.0, 0.0, "user")
+    assert building_heights(4.0, attributes=attributes) == Heights(9.0, 12.5, 0.0, "attributes")
+    levels = building_heights(4.0, attributes={"building:levels": "4"})
+    assert levels.eave == pytest.approx(4 * STOREY_HEIGHT) and levels.source == "attributes"
+    default = building_heights(4.0, attributes={"height": "tall"})  # unreadable: ignored
+    assert default.source == "default" and default.eave == pytest.approx(DEFAULT_STOREYS * STOREY_HEIGHT)
+    assert default.ridge - default.eave == pytest.approx(4.0 * np.tan(np.radians(30.0)))
+    assert building_heights(40.0).ridge - building_heights(40.0).eave == pytest.approx(MAX_ROOF_RISE)
+    assert building_heights(4.0, storeys=3).eave == pytest.approx(3 * STOREY_HEIGHT)
+    renamed = building_heights(4.0, attributes={"H": 20, "min_height": 4}, fields={"height": "H"})
+    assert (renamed.base, renamed.ridge) == (4.0, 20.0) and renamed.eave > renamed.base
+    with pytest.raises(EngineError, match="ridge height"):
+        building_heights(4.0, eave=8.0, ridge=6.0)
+    with pytest.raises(EngineError, match="positive"):
+        building_heights(4.0, storeys=-1)
+
+
+def test_a_pixel_cloud_is_mapped_piecewise_onto_the_heights():
+    mask = np.zeros((80, 120), bool)
+    mask[10:70, 10:110] = True
+    cloud = sample_extrusion(mask, 4000, "hip")  # walls 0..75, roof 75..145 px
+    metric = metric_points(cloud, 0.25, Heights(eave=4.0, ridge=9.0, base=1.0))
+    np.testing.assert_allclose(metric[:, :2], cloud[:, :2] * 0.25)
+    wall = cloud[:, 2] <= EAVE_HEIGHT
+    np.testing.assert_allclose(metric[wall, 2], 1.0 + cloud[wall, 2] / EAVE_HEIGHT * 3.0)
+    assert metric[:, 2].max() == pytest.approx(9.0)
+    assert cloud[:, 2].max() == pytest.approx(RIDGE_HEIGHT, rel=0.02)
+    ground = cloud[:, 2] == 0
+    assert np.all(metric[ground, 2] == 1.0)
+
+
+def test_asked_heights_are_met_and_the_ply_says_its_units(tmp_path, tiny_checkpoint):
+    out = tmp_path / "house.ply"
+    done = run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
+                          "--points", 2000, "--steps", 2, "--gsd", 0.05, "--eave-height", 4.5, "--ridge-height", 8,
+                          "--out", out)
+    assert done.returncode == 0, done.stderr
+    points, _ = read_ply(out)
+    assert points[:, 2].max() == pytest.approx(8.0, rel=0.02)
+    header = out.read_bytes()[:600].decode("latin-1")
+    assert "units: metres" in header and "eave 4.500 m, top 8.000 m (from user)" in header
+    pixels = tmp_path / "pixels.ply"
+    assert run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
+                          "--points", 500, "--steps", 1, "--out", pixels).returncode == 0
+    assert "units: source pixels" in pixels.read_bytes()[:600].decode("latin-1")
+    refused = run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
+                             "--eave-height", 4, "--out", tmp_path / "no.ply")
+    assert refused.returncode == 2 and refused.stderr.strip().splitlines() == [refused.stderr.strip()]
+    assert "--gsd" in refused.stderr and not (tmp_path / "no.ply").exists()
+
+
+def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_path):
+    """The bundled L-house and the default model, at full, half and quarter resolution, each with its GSD."""
+    image, mask = cv2.imread(str(EXAMPLE_IMAGE)), cv2.imread(str(EXAMPLE_MASK), 0)
+    clouds = []
+    for factor in (1, 2, 4):
+        size = (image.shape[1] // factor, image.shape[0] // factor)
+        cv2.imwrite(str(tmp_path / f"{factor}.png"), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
+        cv2.imwrite(str(tmp_path / f"{factor}_mask.png"), cv2.resize(mask, size, interpolation=cv2.INTER_AREA))
+        clouds.append(reconstruct(tmp_path / f"{factor}.png", tmp_path / f"{factor}_mask.png", points=4000,
+                                  gsd=0.05 * factor).points)
+    full = clouds[0]
+    for other in clouds[1:]:
+        np.testing.assert_allclose(np.ptp(other, axis=0), np.ptp(full, axis=0), rtol=0.05)
+        for q in (90, 99, 100):
+            assert np.percentile(other[:, 2], q) == pytest.approx(np.percentile(full[:, 2], q), rel=0.05)
+    # A real-sized house (15 x 11 m at 0.05 m/px): a plausible height, not the 145 px ridge times the GSD.
+    assert 3.0 < full[:, 2].max() < 20.0
