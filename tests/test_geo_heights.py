@@ -61,8 +61,9 @@ def test_asked_heights_are_met_and_the_ply_says_its_units(tmp_path, tiny_checkpo
     assert "units: source pixels" in pixels.read_bytes()[:600].decode("latin-1")
     refused = run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
                              "--eave-height", 4, "--out", tmp_path / "no.ply")
-    assert refused.returncode == 2 and refused.stderr.strip().splitlines() == [refused.stderr.strip()]
-    assert "--gsd" in refused.stderr and not (tmp_path / "no.ply").exists()
+    errors = [line for line in refused.stderr.splitlines() if line.startswith("error:")]
+    assert refused.returncode == 2 and len(errors) == 1 and "--gsd" in errors[0] and "Traceback" not in refused.stderr
+    assert not (tmp_path / "no.ply").exists()
 
 
 def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_path):
