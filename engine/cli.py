@@ -16,6 +16,7 @@ COMMANDS = {
     "prepare": ("engine.prepare", "build the training set from a RoofGraphDataset-layout folder"),
     "train": ("engine.train", "train a model on a prepared dataset"),
     "evaluate": ("engine.evaluate", "score a checkpoint on a prepared dataset"),
+    "batch": ("engine.batch", "reconstruct every footprint over a georeferenced orthophoto (a city block)"),
 }
 
 

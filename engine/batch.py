@@ -1,0 +1,435 @@
+"""City blocks: every footprint over a georeferenced orthophoto reconstructed in metres, in one run.
+
+``run_batch(image, footprints, out, ...)`` cuts each footprint's crop with a
+margin (as the training crops have), rasterises the footprint as its mask,
+reconstructs the crops several at a time (``engine.pipeline.reconstruct_squares``)
+in worker processes, maps each cloud onto its metric heights
+(``engine.geo.heights``) and writes, atomically:
+
+- ``OUT/buildings/ID.ply``: x, y in the image's CRS minus the block's origin, z above the ground (metres);
+- ``OUT/buildings/ID.json``: the building's record (what resume reads);
+- ``OUT/block.ply`` (local coordinates, a ``building`` index per point) and ``OUT/block.las`` (CRS
+  coordinates, the CRS in its header, a ``building`` extra dimension);
+- ``OUT/orthophoto.png``: the 8-bit RGB the network saw, for the Blender import;
+- ``OUT/manifest.json``: the run (README, "True size and city blocks").
+
+A re-run skips buildings whose record says done with the same settings, so an
+interrupted run loses only the buildings in flight. Under ``torchrun`` each
+rank takes every WORLD-th batch of the same deterministic list and rank 0
+merges; batches, seeds and so results are those of a single process.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import EngineError
+from .geo.footprints import clean_polygon, rasterise, read_footprints
+from .geo.heights import Heights, building_heights, metric_points, roof_half_span
+from .geo.orthophoto import read_orthophoto
+from .io import atomic_path, read_ply, write_ply
+
+MARGIN_SHARE = 0.05  # the training crops' margin: about 17 px around a 340 px building on every side
+MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
+BATCH_SIZE = 8  # buildings through the network in one call (about 2x faster per building than one at a time)
+MANIFEST_VERSION = 1
+
+
+@dataclass
+class Settings:
+    """What a building's result depends on; resume redoes a building whose record has other settings."""
+
+    points: int = 10000
+    seed: int = 0
+    checkpoint: str | None = None
+    margin: float | None = None  # pixels around the footprint; None: MARGIN_SHARE of its larger side
+    eave_height: float | None = None
+    ridge_height: float | None = None
+    storeys: float | None = None
+    fields: dict = field(default_factory=dict)
+    batch_size: int = BATCH_SIZE
+
+
+@dataclass
+class Task:
+    """One footprint ready for the network: its crop, mask and heights."""
+
+    id: str
+    index: int
+    crop: np.ndarray
+    mask: np.ndarray
+    origin: tuple  # (col, row) of the crop's top-left pixel in the orthophoto
+    heights: Heights
+    centroid: tuple
+    reason: str | None
+
+
+def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None) -> dict:
+    return {"id": building_id, "status": status, "reason": reason, "ply": ply,
+            "centroid": list(centroid) if centroid is not None else None,
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None}
+
+
+def prepare(footprint, index: int, photo, settings: Settings):
+    """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why."""
+    from shapely.geometry import box
+
+    polygon, notes = clean_polygon(footprint.geometry)
+    if polygon is None:
+        return record(footprint.id, "failed", notes)
+    centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
+    image_box = box(*photo.bounds)
+    inside = polygon.intersection(image_box).area / polygon.area if polygon.area > 0 else 0.0
+    if inside <= 0:
+        return record(footprint.id, "skipped", "outside the image", centroid=centroid)
+    if inside < 0.999:
+        return record(footprint.id, "skipped", f"partly outside the image ({inside:.0%} inside): its crop would cut "
+                      f"the building", centroid=centroid)
+    pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
+    low, high = pixels.min(axis=0), pixels.max(axis=0)
+    margin = settings.margin if settings.margin is not None else MARGIN_SHARE * float((high - low).max())
+    height, width = photo.rgb.shape[:2]
+    col0, row0 = (max(int(math.floor(v - margin)), 0) for v in low)
+    col1, row1 = min(int(math.ceil(high[0] + margin)), width), min(int(math.ceil(high[1] + margin)), height)
+    mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
+    if mask.sum() < MIN_PIXELS:
+        return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
+                      f"{MIN_PIXELS})", centroid=centroid)
+    try:
+        heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
+                                   settings.storeys, footprint.attributes, settings.fields)
+    except EngineError as error:
+        return record(footprint.id, "failed", str(error), centroid=centroid)
+    crop = photo.rgb[row0:row1, col0:col1]
+    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes)
+
+
+# Worker side: the model is loaded once per process.
+_model = None
+
+
+def _load(checkpoint, device, threads):
+    global _model
+    import torch
+
+    from .io import load_model
+
+    if threads:
+        torch.set_num_threads(threads)
+    if _model is None:
+        _model, _ = load_model(checkpoint, device)
+    return _model
+
+
+def to_block_frame(task: Task, pixel_points: np.ndarray, transform, origin) -> np.ndarray:
+    """A crop's pixel-height cloud (x = col, y = -row) -> metres: CRS x, y minus the block origin, z on heights."""
+    a, _, c, _, e, f = transform
+    metric = metric_points(pixel_points, abs(a), task.heights)
+    metric[:, 0] = c + a * (task.origin[0] + pixel_points[:, 0]) - origin[0]
+    metric[:, 1] = f + e * (task.origin[1] - pixel_points[:, 1]) - origin[1]
+    return metric
+
+
+def reconstruct_tasks(tasks: list[Task], settings: Settings, seed: int, device: str = "cpu"):
+    """Clouds (pixel units, building frame of each crop) for tasks, several through the network at once."""
+    from .camera import Letterbox
+    from .imaging import letterbox_image, letterbox_mask
+    from .pipeline import reconstruct_squares
+
+    model = _load(settings.checkpoint, device, None)
+    squares = [letterbox_image(task.crop)[0] for task in tasks]
+    masks = [letterbox_mask(task.mask) for task in tasks]
+    boxes = [Letterbox(width=task.mask.shape[1], height=task.mask.shape[0]) for task in tasks]
+    priors, _, clouds, _ = reconstruct_squares(model, squares, masks, boxes, settings.points, seed=seed,
+                                               device=device)
+    return [prior.to_building(cloud) for prior, cloud in zip(priors, clouds)]
+
+
+def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings) -> dict:
+    name = f"buildings/{task.id}.ply"
+    write_ply(out / name, points, {"height": points[:, 2]},
+              comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
+                        f"z: above the ground", f"crs: {crs_name(crs)}",
+                        f"heights: base {task.heights.base:.3f} m, eave {task.heights.eave:.3f} m, "
+                        f"top {task.heights.ridge:.3f} m (from {task.heights.source})"])
+    entry = record(task.id, "done", task.reason, name, task.centroid, task.heights)
+    write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
+    return entry
+
+
+def run_tasks(job) -> list[dict]:
+    """One batch (in a worker process or inline): reconstruct, write each building, return its records."""
+    tasks, settings, seed, out, transform, crs, origin, device, threads = job
+    _load(settings.checkpoint, device, threads)
+    out = Path(out)
+    try:
+        clouds = reconstruct_tasks(tasks, settings, seed, device)
+        pairs = list(zip(tasks, clouds))
+    except Exception:  # noqa: BLE001 - retry one at a time, so one bad building fails alone
+        pairs = []
+        for task in tasks:
+            try:
+                pairs.append((task, reconstruct_tasks([task], settings, seed, device)[0]))
+            except Exception as error:  # noqa: BLE001
+                entry = record(task.id, "failed", f"reconstruction failed: {error}", None, task.centroid,
+                               task.heights)
+                write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
+                pairs.append((task, entry))
+    entries = []
+    for task, cloud in pairs:
+        if isinstance(cloud, dict):
+            entries.append(cloud)
+            continue
+        entries.append(write_building(out, task, to_block_frame(task, cloud, transform, origin), crs, origin,
+                                      settings))
+    return entries
+
+
+def write_json(path: Path, data) -> None:
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=1))
+
+
+def crs_name(crs) -> str:
+    if crs is None:
+        return "unknown (the orthophoto's, from a world file without .prj)"
+    from pyproj import CRS
+
+    parsed = CRS.from_user_input(crs)
+    authority = parsed.to_authority()
+    return ":".join(authority) if authority else parsed.name
+
+
+def resumed_entry(out: Path, task: Task, settings: Settings) -> dict | None:
+    path = out / f"buildings/{task.id}.json"
+    try:
+        entry = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if entry.get("status") != "done" or entry.get("settings") != asdict(settings):
+        return None
+    if not (out / entry["ply"]).is_file():
+        return None
+    entry.pop("settings")
+    return entry
+
+
+def distributed() -> tuple[int, int]:
+    """(rank, world size) under torchrun (RANK, WORLD_SIZE in the environment), else (0, 1)."""
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+
+
+def run_batch(image, footprints, out, *, id_field: str | None = None, settings: Settings | None = None,
+              workers: int | None = None, limit: int | None = None, device: str = "cpu", progress=None,
+              cancel=None) -> dict:
+    """Reconstruct every footprint (module docstring); returns the manifest (written only by rank 0)."""
+    from .io import read_checkpoint
+    from .pipeline import Cancelled, check_settings, resolve_device
+
+    settings = settings or Settings()
+    started = time.monotonic()
+    out = Path(out)
+    # Everything that can stop the whole run is checked before any work or any file.
+    check_settings(settings.points, None)
+    resolve_device(device)
+    if settings.checkpoint is not None:
+        read_checkpoint(settings.checkpoint)
+    photo = read_orthophoto(image)
+    found = read_footprints(footprints, photo.crs, id_field)
+    if limit is not None:
+        found = found[:limit]
+    from shapely.geometry import box
+
+    image_box = box(*photo.bounds)
+    touching = [f for f in found if f.geometry is not None and not f.geometry.is_empty
+                and f.geometry.intersects(image_box)]
+    if not touching:
+        raise EngineError(f"no footprint of {footprints} intersects the orthophoto {image} "
+                          f"(bounds {tuple(round(v, 1) for v in photo.bounds)} in its CRS): check both cover the "
+                          f"same place and the footprints' CRS")
+    left, bottom, right, top = np.array([f.geometry.bounds for f in touching]).T
+    origin = (float(round((left.min() + right.max()) / 2.0)), float(round((bottom.min() + top.max()) / 2.0)))
+
+    rank, world = distributed()
+    entries: dict[str, dict] = {}
+    tasks: list[Task] = []
+    for index, footprint in enumerate(found):
+        prepared = prepare(footprint, index, photo, settings)
+        if isinstance(prepared, Task):
+            tasks.append(prepared)
+        else:
+            entries[footprint.id] = prepared
+    (out / "buildings").mkdir(parents=True, exist_ok=True)
+    for leftover in (out / "buildings").glob(".*.part"):  # from workers stopped mid-write
+        leftover.unlink(missing_ok=True)
+    resumed = 0
+    for task in tasks:
+        entry = resumed_entry(out, task, settings)
+        if entry is not None:
+            entries[task.id] = entry
+            resumed += 1
+    batches = [tasks[i:i + settings.batch_size] for i in range(0, len(tasks), settings.batch_size)]
+    jobs = []
+    for number, batch in enumerate(batches):
+        todo = [task for task in batch if task.id not in entries]
+        if number % world == rank and todo:
+            jobs.append((todo, settings, settings.seed + number, str(out), photo.transform, photo.crs, origin,
+                         device, 1))
+    total, finished = len(tasks), len([t for t in tasks if t.id in entries])
+    if progress is not None:
+        progress(finished, total)
+    workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
+    if world > 1:
+        workers = 1  # torchrun already runs one process per share of the machine
+    if workers <= 1:
+        results = (run_tasks(job[:-1] + (None,)) for job in jobs)
+        pool = None
+    else:
+        import multiprocessing
+
+        pool = multiprocessing.get_context("spawn").Pool(workers)
+        results = pool.imap_unordered(run_tasks, jobs)
+    try:
+        for batch_entries in results:
+            for entry in batch_entries:
+                entries[entry["id"]] = entry
+            finished += len(batch_entries)
+            if progress is not None:
+                progress(finished, total)
+            if cancel is not None and cancel.is_set():
+                raise Cancelled("batch cancelled; a re-run resumes from the buildings already written")
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        if rank != 0:
+            return {}
+        for task in tasks:  # the other ranks' buildings, from their records
+            entry = json.loads((out / f"buildings/{task.id}.json").read_text())
+            entry.pop("settings", None)
+            entries[task.id] = entry
+    return write_block(out, photo, footprints, found, entries, origin, settings, resumed,
+                       time.monotonic() - started)
+
+
+def write_block(out: Path, photo, footprints, found, entries: dict, origin, settings: Settings, resumed: int,
+                seconds: float) -> dict:
+    """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest."""
+    import cv2
+
+    buildings = [entries[f.id] for f in found if f.id in entries]
+    clouds, indices = [], []
+    for number, entry in enumerate(buildings):
+        if entry["status"] == "done":
+            points, _ = read_ply(out / entry["ply"])
+            clouds.append(points)
+            indices.append(np.full(len(points), number, np.int32))
+    points = np.concatenate(clouds) if clouds else np.zeros((0, 3), np.float32)
+    index = np.concatenate(indices) if indices else np.zeros(0, np.int32)
+    comments = [f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
+                f"z: above the ground", f"crs: {crs_name(photo.crs)}",
+                "building: index into manifest.json's buildings"]
+    write_ply(out / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
+    write_las(out / "block.las", points, index, origin, photo.crs)
+    encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
+    with atomic_path(out / "orthophoto.png") as temporary:
+        temporary.write_bytes(png.tobytes())
+    counts = {status: sum(1 for b in buildings if b["status"] == status) for status in ("done", "skipped", "failed")}
+    manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
+                "crs_wkt": photo.crs, "origin": list(origin), "gsd": photo.gsd, **counts, "resumed": resumed,
+                "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
+                "footprints": str(Path(footprints).resolve()),
+                "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
+                "settings": asdict(settings), "buildings": buildings}
+    write_json(out / "manifest.json", manifest)
+    return manifest
+
+
+def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) -> None:
+    """LAS 1.4 in CRS coordinates (millimetre steps), the CRS in the header, building index per point."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.add_extra_dim(laspy.ExtraBytesParams(name="building", type=np.int32,
+                                                description="index into manifest buildings"))
+    header.offsets = np.array([origin[0], origin[1], 0.0])
+    header.scales = np.array([0.001, 0.001, 0.001])
+    if crs is not None:
+        from pyproj import CRS
+
+        header.add_crs(CRS.from_user_input(crs))
+    las = laspy.LasData(header)
+    las.x = points[:, 0].astype(np.float64) + origin[0]
+    las.y = points[:, 1].astype(np.float64) + origin[1]
+    las.z = points[:, 2].astype(np.float64)
+    las.building = index
+    with atomic_path(path) as temporary:
+        las.write(str(temporary))
+
+
+def add_arguments(parser) -> None:
+    from .cli import add_height_arguments
+
+    parser.add_argument("--image", required=True, help="the orthophoto: a GeoTIFF, or a PNG/JPEG with a world file")
+    parser.add_argument("--footprints", required=True, help="building footprints (GeoJSON)")
+    parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")
+    parser.add_argument("--id-field", help="the footprint property that names a building (default: the feature id)")
+    parser.add_argument("--height-field", default="height", help="total height in metres (OSM: height)")
+    parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
+    parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
+    parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
+    add_height_arguments(parser)
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--margin", type=float, metavar="PX",
+                        help=f"pixels around each footprint (default: {MARGIN_SHARE:.0%} of its larger side)")
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE, help="buildings per network call")
+    parser.add_argument("--limit", type=int, help="the first K footprints only")
+    parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    settings = Settings(points=args.points, seed=args.seed, checkpoint=args.checkpoint, margin=args.margin,
+                        eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
+                        fields={"height": args.height_field, "min_height": args.min_height_field,
+                                "roof_height": args.roof_height_field, "levels": args.levels_field},
+                        batch_size=max(int(args.batch_size), 1))
+    rank, world = distributed()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
+    bar = tqdm(desc="buildings", unit="building", disable=args.quiet or rank != 0)
+
+    def progress(done, total):
+        bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
+                             workers=args.workers, limit=args.limit, device=args.device, progress=progress)
+    finally:
+        bar.close()
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+    if rank == 0 and not args.quiet:
+        print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
+              f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
+    return 0

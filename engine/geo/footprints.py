@@ -1,0 +1,167 @@
+"""Building footprints from GeoJSON, reprojected to the orthophoto's CRS, and drawn as masks.
+
+GeoJSON is read as RFC 7946 says (WGS 84 longitude, latitude) unless the file
+carries a ``crs`` member, as files written before RFC 7946 do
+(``{"type": "name", "properties": {"name": "EPSG:25832"}}`` or the
+``urn:ogc:def:crs:EPSG::25832`` form). When the orthophoto's CRS is unknown
+(a world file without .prj), footprints must carry a ``crs`` member and are
+taken to be in the orthophoto's CRS.
+
+A footprint is kept as it comes; :func:`clean_polygon` decides what batch
+does with one: an invalid polygon is repaired with shapely's ``make_valid``,
+of a multipolygon the largest part is kept (said in the building's reason),
+and holes stay holes (courtyards stay courtyards in the mask).
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import EngineError
+
+WGS84 = "EPSG:4326"
+
+
+@dataclass
+class Footprint:
+    id: str
+    geometry: object  # shapely geometry in the orthophoto's CRS (None when the feature had none)
+    attributes: dict = field(default_factory=dict)
+
+
+def safe_id(value, index: int, taken: set) -> str:
+    """A file-name-safe, unique building id (the id field's value, else the feature's index)."""
+    text = re.sub(r"[^A-Za-z0-9._-]+", "_", str(value)).strip("._") if value not in (None, "") else ""
+    text = text or f"building_{index:05d}"
+    unique, suffix = text, 1
+    while unique in taken:
+        suffix += 1
+        unique = f"{text}_{suffix}"
+    taken.add(unique)
+    return unique
+
+
+def geojson_crs(document: dict, path) -> str | None:
+    member = document.get("crs")
+    if member is None:
+        return None
+    name = (member.get("properties") or {}).get("name") if isinstance(member, dict) else None
+    if not name:
+        raise EngineError(f"footprints {path} have a 'crs' member without a name: give {{'type': 'name', "
+                          f"'properties': {{'name': 'EPSG:XXXX'}}}} or drop it for WGS 84")
+    match = re.search(r"EPSG:+(?:[0-9.]*:)?(\d+)$", name) or re.search(r"CRS(84)$", name)
+    if match and match.group(1) == "84":
+        return WGS84
+    return f"EPSG:{match.group(1)}" if match else name
+
+
+def read_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
+    """Every feature of a GeoJSON file, its geometry in ``target_crs``; one EngineError for a file that
+    cannot be used at all (missing, not GeoJSON, a CRS that cannot be reprojected)."""
+    import shapely
+    from shapely.geometry import shape
+
+    path = Path(path)
+    if not path.is_file():
+        raise EngineError(f"footprints not found: {path} (give a GeoJSON file of building polygons)")
+    try:
+        document = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as error:
+        raise EngineError(f"footprints {path} are not GeoJSON ({error})") from None
+    if not isinstance(document, dict) or document.get("type") not in ("FeatureCollection", "Feature"):
+        raise EngineError(f"footprints {path} are not a GeoJSON FeatureCollection")
+    features = document.get("features", []) if document["type"] == "FeatureCollection" else [document]
+    source_crs = geojson_crs(document, path)
+    transform = reprojection(source_crs, target_crs, path)
+    taken: set = set()
+    footprints = []
+    for index, feature in enumerate(features):
+        properties = dict((feature or {}).get("properties") or {})
+        raw_id = properties.get(id_field) if id_field else (feature or {}).get("id", properties.get("id"))
+        geometry = None
+        try:
+            if (feature or {}).get("geometry"):
+                geometry = shape(feature["geometry"])
+                if transform is not None:
+                    geometry = shapely.transform(geometry, transform)
+        except (ValueError, TypeError, AttributeError, shapely.errors.GEOSException):
+            geometry = None  # recorded by batch as "not a polygon"
+        footprints.append(Footprint(id=safe_id(raw_id, index, taken), geometry=geometry, attributes=properties))
+    return footprints
+
+
+def reprojection(source_crs: str | None, target_crs: str | None, path):
+    """A vectorised (N, 2) -> (N, 2) function from the footprints' CRS to the image's, or None for none."""
+    from pyproj import CRS, Transformer
+    from pyproj.exceptions import CRSError
+
+    if target_crs is None:
+        if source_crs is None:
+            raise EngineError(f"the orthophoto has no CRS (a world file without .prj) and footprints {path} are in "
+                              f"WGS 84: put the image's .prj beside it, or give footprints with a 'crs' member")
+        return None  # taken to be in the orthophoto's CRS (module docstring)
+    try:
+        source = CRS.from_user_input(source_crs or WGS84)
+        target = CRS.from_user_input(target_crs)
+    except CRSError as error:
+        raise EngineError(f"footprints {path}: unknown CRS {source_crs!r} ({error})") from None
+    if source == target:
+        return None
+    try:
+        transformer = Transformer.from_crs(source, target, always_xy=True)
+    except Exception as error:  # noqa: BLE001 - PROJ raises its own types
+        raise EngineError(f"footprints {path} cannot be reprojected from {source.name} to {target.name}: "
+                          f"{error}") from None
+
+    def transform(xy):  # shapely.transform's (N, 2) coordinates
+        x, y = transformer.transform(xy[:, 0], xy[:, 1])
+        return np.column_stack([x, y])
+
+    return transform
+
+
+def clean_polygon(geometry):
+    """(polygon, notes) for a footprint geometry, or (None, reason) when there is no area to reconstruct."""
+    import shapely
+    from shapely.geometry import MultiPolygon, Polygon
+
+    if geometry is None or geometry.is_empty:
+        return None, "no geometry"
+    notes = []
+    if not geometry.is_valid:
+        repaired = shapely.make_valid(geometry)
+        polygons = [g for g in getattr(repaired, "geoms", [repaired]) if isinstance(g, (Polygon, MultiPolygon))]
+        parts = [p for g in polygons for p in getattr(g, "geoms", [g]) if p.area > 0]
+        if not parts:
+            return None, f"invalid polygon ({shapely.is_valid_reason(geometry)}) that make_valid cannot repair"
+        geometry = MultiPolygon(parts) if len(parts) > 1 else parts[0]
+        notes.append(f"invalid polygon repaired with make_valid ({shapely.is_valid_reason(geometry) or 'ok'})")
+    if isinstance(geometry, MultiPolygon):
+        parts = sorted(geometry.geoms, key=lambda p: p.area, reverse=True)
+        notes.append(f"multipolygon: kept the largest of its {len(parts)} parts")
+        geometry = parts[0]
+    if not isinstance(geometry, Polygon):
+        return None, f"not a polygon but a {geometry.geom_type}"
+    if geometry.interiors:
+        notes.append(f"{len(geometry.interiors)} courtyard(s) kept as holes")
+    return geometry, "; ".join(notes) or None
+
+
+def rasterise(polygon, to_pixels, origin, shape) -> np.ndarray:
+    """A polygon (CRS coordinates) as a boolean mask of ``shape`` whose top-left pixel is ``origin``
+    (col, row) of the orthophoto; a pixel is set when its centre is inside, holes cleared."""
+    mask = np.zeros(shape, np.uint8)
+
+    def ring(coordinates):
+        pixels = to_pixels(np.asarray(coordinates)[:, :2]) - np.asarray(origin, dtype=np.float64)
+        return np.round((pixels - 0.5) * 16).astype(np.int32)
+
+    cv2.fillPoly(mask, [ring(polygon.exterior.coords)], 1, lineType=cv2.LINE_8, shift=4)
+    for interior in polygon.interiors:
+        cv2.fillPoly(mask, [ring(interior.coords)], 0, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)

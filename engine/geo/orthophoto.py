@@ -1,0 +1,188 @@
+"""Georeferenced orthophotos: a GeoTIFF (rasterio), or a PNG/JPEG with a world file and an optional .prj.
+
+Images come as satellite and aerial products do: 8- or 16-bit, 1, 3 or 4
+bands. :func:`to_rgb8` turns them into the 8-bit RGB the network takes by one
+rule: 8-bit bands are kept; wider ones are stretched per band from their 2nd
+to their 98th percentile (over valid pixels) onto 0..255, as GIS viewers do by
+default; one band is repeated into grey RGB; of four bands the first three are
+taken as red, green and blue (the fourth is alpha or near-infrared).
+
+The transform is GDAL's affine ``(a, b, c, d, e, f)``: x = c + a * col + b * row,
+y = f + d * col + e * row, with (col, row) at the top-left corner of a pixel.
+A world file gives the centre of the top-left pixel instead, so it is moved by
+half a pixel when read. Only north-up images (b = d = 0) are taken.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import EngineError
+
+WORLD_FILE_SUFFIXES = {".png": (".pgw", ".pngw"), ".jpg": (".jgw", ".jpgw"), ".jpeg": (".jgw", ".jpegw"),
+                       ".tif": (".tfw", ".tifw"), ".tiff": (".tfw", ".tiffw")}
+STRETCH_PERCENTILES = (2.0, 98.0)
+
+
+@dataclass
+class Orthophoto:
+    rgb: np.ndarray  # (H, W, 3) uint8
+    transform: tuple  # GDAL affine (a, b, c, d, e, f), pixel corners
+    crs: str | None  # WKT, or None when a world file came without a .prj
+    path: str
+
+    @property
+    def gsd(self) -> float:
+        """Metres per pixel (the CRS's units are checked to be metres by :func:`read_orthophoto`)."""
+        return float(abs(self.transform[0]))
+
+    @property
+    def bounds(self) -> tuple:
+        """(left, bottom, right, top) in CRS coordinates."""
+        a, _, c, _, e, f = self.transform
+        height, width = self.rgb.shape[:2]
+        xs, ys = (c, c + a * width), (f, f + e * height)
+        return min(xs), min(ys), max(xs), max(ys)
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """CRS coordinates (N, 2) -> continuous (col, row), pixel edges at integers."""
+        a, _, c, _, e, f = self.transform
+        xy = np.asarray(xy, dtype=np.float64)
+        return np.column_stack([(xy[:, 0] - c) / a, (xy[:, 1] - f) / e])
+
+
+def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Bands (B, H, W) of any integer or float type -> (H, W, 3) uint8 by the module's rule."""
+    if bands.ndim != 3 or bands.shape[0] not in (1, 2, 3, 4):
+        raise EngineError(f"an orthophoto needs 1, 3 or 4 bands, not {bands.shape[0] if bands.ndim == 3 else '?'}")
+    chosen = bands[:1].repeat(3, axis=0) if bands.shape[0] < 3 else bands[:3]
+    if chosen.dtype == np.uint8:
+        return np.ascontiguousarray(np.moveaxis(chosen, 0, -1))
+    out = np.empty(chosen.shape[1:] + (3,), np.uint8)
+    for index, band in enumerate(chosen.astype(np.float64)):
+        sample = band[valid] if valid is not None and valid.any() else band.ravel()
+        low, high = np.percentile(sample, STRETCH_PERCENTILES)
+        scale = 255.0 / (high - low) if high > low else 0.0
+        out[..., index] = np.clip((band - low) * scale, 0, 255).round().astype(np.uint8)
+    return out
+
+
+def check_crs(crs: str | None, path) -> None:
+    if crs is None:
+        return
+    from pyproj import CRS
+
+    parsed = CRS.from_user_input(crs)
+    if parsed.is_geographic:
+        raise EngineError(f"orthophoto {path} is in geographic coordinates ({parsed.name}): warp it to a projected "
+                          f"CRS in metres (e.g. its UTM zone: gdalwarp -t_srs EPSG:326xx)")
+    unit = parsed.axis_info[0].unit_name if parsed.axis_info else "metre"
+    if unit not in ("metre", "meter"):
+        raise EngineError(f"orthophoto {path} is in a CRS measured in {unit} ({parsed.name}): warp it to one in "
+                          f"metres")
+
+
+def check_north_up(transform, path) -> None:
+    a, b, _, d, e, _ = transform
+    if b != 0 or d != 0:
+        raise EngineError(f"orthophoto {path} is rotated in its georeference: warp it north-up first (gdalwarp)")
+    if not (a > 0 and e < 0):
+        raise EngineError(f"orthophoto {path} has an unusual pixel size ({a}, {e}): expected x growing right and "
+                          f"y growing up")
+
+
+def world_file(path: Path) -> Path | None:
+    candidates = [*WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ()), ".wld"]
+    for suffix in candidates:
+        for name in (path.with_suffix(suffix), path.with_suffix(suffix.upper())):
+            if name.is_file():
+                return name
+    return None
+
+
+def read_world_file(path: Path) -> tuple:
+    try:
+        a, d, b, e, c, f = (float(line) for line in path.read_text().split())
+    except ValueError:
+        raise EngineError(f"world file {path} is not six numbers, one a line") from None
+    # The world file names the centre of the top-left pixel; the transform its corner.
+    return a, b, c - a / 2.0 - b / 2.0, d, e, f - d / 2.0 - e / 2.0
+
+
+def read_orthophoto(path) -> Orthophoto:
+    """The image as 8-bit RGB with its transform and CRS, or one EngineError naming the file and the fix."""
+    path = Path(path)
+    if not path.is_file():
+        raise EngineError(f"orthophoto not found: {path} (give a GeoTIFF, or a PNG/JPEG with its world file)")
+    if path.suffix.lower() in (".tif", ".tiff") and world_file(path) is None:
+        return read_geotiff(path)
+    world = world_file(path)
+    if world is None:
+        raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF, or put a world file "
+                          f"({'/'.join(WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ('.wld',)))} or .wld) beside it")
+    pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if pixels is None:
+        raise EngineError(f"cannot read orthophoto {path}: not a readable PNG, JPEG or TIFF")
+    if pixels.ndim == 2:
+        bands = pixels[None]
+    else:
+        order = [2, 1, 0, 3][:pixels.shape[2]] if pixels.shape[2] >= 3 else list(range(pixels.shape[2]))
+        bands = np.moveaxis(pixels[..., order], -1, 0)  # OpenCV's BGR(A) -> RGB(A)
+    valid = bands[3] > 0 if bands.shape[0] == 4 else None
+    transform = read_world_file(world)
+    prj = next((p for p in (path.with_suffix(".prj"), path.with_suffix(".PRJ")) if p.is_file()), None)
+    crs = None
+    if prj is not None:
+        from pyproj import CRS
+        from pyproj.exceptions import CRSError
+
+        try:
+            crs = CRS.from_user_input(prj.read_text().strip()).to_wkt()
+        except CRSError as error:
+            raise EngineError(f"cannot read the CRS in {prj}: {error}") from None
+    check_north_up(transform, path)
+    check_crs(crs, path)
+    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path))
+
+
+def read_geotiff(path: Path) -> Orthophoto:
+    import rasterio
+    from rasterio.errors import RasterioError
+
+    try:
+        with rasterio.open(path) as source:
+            bands = source.read()
+            transform = tuple(source.transform)[:6]
+            crs = source.crs.to_wkt() if source.crs else None
+            georeferenced = source.crs is not None or not source.transform.is_identity
+            valid = None
+            if source.nodata is not None:
+                valid = np.all(bands != source.nodata, axis=0)
+            elif source.count == 4:
+                valid = bands[3] > 0
+    except RasterioError as error:
+        raise EngineError(f"cannot read orthophoto {path}: {error}") from None
+    if not georeferenced:
+        raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF with its transform and CRS, or a "
+                          f"world file (.tfw) beside it")
+    check_north_up(transform, path)
+    check_crs(crs, path)
+    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path))
+
+
+def write_geotiff(path, rgb: np.ndarray, transform, crs) -> None:
+    """An RGB (or (H, W) / (B, H, W)) array as a GeoTIFF, atomically (examples and tests make inputs with it)."""
+    import rasterio
+    from affine import Affine
+
+    from ..io import atomic_path
+
+    bands = rgb[None] if rgb.ndim == 2 else (np.moveaxis(rgb, -1, 0) if rgb.shape[-1] in (3, 4) else rgb)
+    with atomic_path(path) as temporary:
+        with rasterio.open(temporary, "w", driver="GTiff", width=bands.shape[2], height=bands.shape[1],
+                           count=bands.shape[0], dtype=bands.dtype, crs=crs, transform=Affine(*transform),
+                           compress="deflate") as target:
+            target.write(bands)

@@ -1,0 +1,207 @@
+"""City blocks through ``python -m engine batch``: real GeoTIFFs, world files, GeoJSON, the default model."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import REPO, run_engine_cli
+from engine.batch import Settings, run_batch
+from engine.errors import EngineError
+from engine.io import read_ply
+from engine.pipeline import Cancelled
+
+sys.path.insert(0, str(REPO / "examples"))
+from make_block import CRS, GSD, ORIGIN, make_block  # noqa: E402
+
+POINTS = 2000
+
+
+@pytest.fixture(scope="module")
+def block(tmp_path_factory):
+    return make_block(tmp_path_factory.mktemp("block"), count=6, world_file=True)
+
+
+@pytest.fixture(scope="module")
+def tif_run(block, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tif_run")
+    done = run_engine_cli("batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", out,
+                          "--points", POINTS, "--workers", 2, "--batch-size", 4, "--quiet")
+    assert done.returncode == 0, done.stderr
+    return out, json.loads((out / "manifest.json").read_text())
+
+
+def silhouette_centroid(points: np.ndarray, cell: float = 0.2) -> np.ndarray:
+    """The area centroid of the cloud's top view (independent of how densely each part is sampled)."""
+    low = points[:, :2].min(axis=0)
+    cells = ((points[:, :2] - low) / cell).astype(int)
+    grid = np.zeros(cells.max(axis=0) + 1, np.uint8)
+    grid[cells[:, 0], cells[:, 1]] = 1
+    grid = cv2.morphologyEx(grid, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    return low + (np.column_stack(np.nonzero(grid)).mean(axis=0) + 0.5) * cell
+
+
+def test_buildings_stand_on_their_footprints_at_the_heights_of_their_attributes(block, tif_run):
+    from shapely.geometry import Polygon
+
+    out, manifest = tif_run
+    assert manifest["crs"] == CRS and manifest["gsd"] == pytest.approx(GSD)
+    assert (manifest["done"], manifest["skipped"], manifest["failed"]) == (6, 0, 0)
+    origin = np.array(manifest["origin"])
+    houses = {house["id"]: house for house in block["houses"]}
+    for entry in manifest["buildings"]:
+        house = houses[entry["id"]]
+        true_centroid = np.array(Polygon(house["outline"]).centroid.coords[0])
+        assert np.abs(np.array(entry["centroid"]) - true_centroid).max() < 0.05  # the reprojected footprint
+        points, extra = read_ply(out / entry["ply"])
+        assert points.shape == (POINTS, 3)
+        assert np.abs(silhouette_centroid(points) + origin - true_centroid).max() < 0.5
+        attributes = house["attributes"]
+        if "height" in attributes:
+            assert points[:, 2].max() == pytest.approx(attributes["height"], rel=0.02)
+            assert entry["eave_height"] == pytest.approx(attributes["height"] - attributes["roof:height"])
+        if "building:levels" in attributes:
+            assert entry["eave_height"] == pytest.approx(3.0 * attributes["building:levels"])
+        assert 3.0 < entry["top_height"] < 20.0
+    merged, extra = read_ply(out / "block.ply")
+    assert len(merged) == 6 * POINTS and sorted(set(extra["building"].tolist())) == list(range(6))
+    import laspy
+
+    las = laspy.read(out / "block.las")
+    assert las.header.parse_crs().to_epsg() == 32633
+    np.testing.assert_allclose(las.x, merged[:, 0] + origin[0], atol=2e-3)
+    np.testing.assert_array_equal(np.asarray(las.building), extra["building"])
+
+
+def test_a_png_with_a_world_file_gives_what_the_geotiff_gives(block, tif_run, tmp_path):
+    out, manifest = tif_run
+    png = run_batch(block["png"], block["geojson"], tmp_path, settings=Settings(points=POINTS, batch_size=4),
+                    workers=1)
+    assert png["origin"] == manifest["origin"] and png["crs"] == manifest["crs"]
+    for ours, theirs in zip(png["buildings"], manifest["buildings"]):
+        assert ours["centroid"] == pytest.approx(theirs["centroid"])
+        np.testing.assert_allclose(read_ply(tmp_path / ours["ply"])[0], read_ply(out / theirs["ply"])[0], atol=1e-4)
+
+
+def write_geojson(path, features, crs=None):
+    document = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "id": name, "properties": {}, "geometry": geometry} for name, geometry in features]}
+    if crs:
+        document["crs"] = {"type": "name", "properties": {"name": crs}}
+    path.write_text(json.dumps(document))
+    return path
+
+
+def square(x, y, size):
+    return [[x, y], [x + size, y], [x + size, y + size], [x, y + size], [x, y]]
+
+
+def test_each_bad_footprint_is_recorded_and_the_run_goes_on(block, tmp_path):
+    x0, y0 = ORIGIN[0] + 6, ORIGIN[1] - 16  # inside the first house's cell, in the image's CRS
+    courtyard = {"type": "Polygon", "coordinates": [square(x0, y0, 10), square(x0 + 3.5, y0 + 3.5, 3)]}
+    features = [
+        ("good", {"type": "Polygon", "coordinates": [square(x0 + 22, y0, 9)]}),
+        ("bowtie", {"type": "Polygon", "coordinates": [[[x0 + 44, y0], [x0 + 52, y0 + 8], [x0 + 52, y0],
+                                                        [x0 + 44, y0 + 8], [x0 + 44, y0]]]}),
+        ("edge", {"type": "Polygon", "coordinates": [square(ORIGIN[0] - 4, y0, 9)]}),
+        ("away", {"type": "Polygon", "coordinates": [square(ORIGIN[0] - 500, y0, 9)]}),
+        ("tiny", {"type": "Polygon", "coordinates": [square(x0 + 22, y0 - 20, 0.5)]}),
+        ("two", {"type": "MultiPolygon", "coordinates": [[square(x0 + 44, y0 - 20, 9)], [square(x0 + 60, y0 - 20, 2)]]}),
+        ("yard", courtyard),
+        ("point", {"type": "Point", "coordinates": [x0, y0]}),
+    ]
+    path = write_geojson(tmp_path / "bad.geojson", features, crs="urn:ogc:def:crs:EPSG::32633")
+    manifest = run_batch(block["tif"], path, tmp_path / "out", settings=Settings(points=POINTS), workers=1)
+    entries = {entry["id"]: entry for entry in manifest["buildings"]}
+    assert entries["good"]["status"] == "done" and entries["good"]["reason"] is None
+    assert entries["bowtie"]["status"] == "done" and "make_valid" in entries["bowtie"]["reason"]
+    assert entries["edge"]["status"] == "skipped" and "partly outside" in entries["edge"]["reason"]
+    assert entries["away"]["status"] == "skipped" and entries["away"]["reason"] == "outside the image"
+    assert entries["tiny"]["status"] == "skipped" and "too small" in entries["tiny"]["reason"]
+    assert entries["two"]["status"] == "done" and "largest of its 2 parts" in entries["two"]["reason"]
+    assert entries["yard"]["status"] == "done" and "courtyard" in entries["yard"]["reason"]
+    assert entries["point"]["status"] == "failed" and "Point" in entries["point"]["reason"]
+    assert (manifest["done"], manifest["skipped"], manifest["failed"]) == (4, 3, 1)
+    # The courtyard stays open: no roof over it.
+    yard, _ = read_ply(tmp_path / "out" / entries["yard"]["ply"])
+    local = yard[:, :2] + np.array(manifest["origin"]) - np.array([x0, y0])
+    over_yard = np.all((local > 4.0) & (local < 6.0), axis=1)
+    assert over_yard.sum() < 0.002 * len(yard)
+    assert np.ptp(read_ply(tmp_path / "out" / entries["two"]["ply"])[0][:, 0]) < 10.5  # the 9 m part only
+
+
+def test_inputs_that_make_the_run_impossible_exit_2_with_one_line_and_write_nothing(block, tmp_path):
+    bare = tmp_path / "bare.png"
+    shutil.copy(block["png"], bare)
+    elsewhere = write_geojson(tmp_path / "elsewhere.geojson", [("far", {"type": "Polygon",
+                                                                        "coordinates": [square(2.0, 40.0, 0.001)]})])
+    unknown = write_geojson(tmp_path / "unknown.geojson", [("a", {"type": "Polygon",
+                                                                   "coordinates": [square(0, 0, 1)]})],
+                            crs="EPSG:999999")
+    cases = {"no georeference": (bare, block["geojson"], "no georeference"),
+             "unknown CRS": (block["tif"], unknown, "unknown CRS"),
+             "nothing intersects": (block["tif"], elsewhere, "no footprint")}
+    for name, (image, footprints, words) in cases.items():
+        out = tmp_path / name.replace(" ", "_")
+        done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", out, "--quiet")
+        lines = [line for line in done.stderr.splitlines() if line.strip()]
+        assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), (name, done.stderr)
+        assert words in lines[0], (name, lines[0])
+        assert not out.exists(), name
+
+
+def test_an_interrupted_run_resumes_without_redoing_finished_buildings(block, tmp_path):
+    settings = Settings(points=POINTS, batch_size=2)
+    cancel = threading.Event()
+
+    def stop_after_first_batch(done, total):
+        if done >= 2:
+            cancel.set()
+
+    with pytest.raises(Cancelled):
+        run_batch(block["tif"], block["geojson"], tmp_path, settings=settings, workers=1,
+                  progress=stop_after_first_batch, cancel=cancel)
+    written = sorted(tmp_path.glob("buildings/*.ply"))
+    assert len(written) == 2 and not (tmp_path / "manifest.json").exists()
+    stamps = {path.name: path.stat().st_mtime_ns for path in written}
+    manifest = run_batch(block["tif"], block["geojson"], tmp_path, settings=settings, workers=1)
+    assert (manifest["done"], manifest["resumed"]) == (6, 2)
+    assert {path.name: path.stat().st_mtime_ns for path in written} == stamps
+    # Other settings are other results: nothing is taken from the earlier run.
+    again = run_batch(block["tif"], block["geojson"], tmp_path, settings=Settings(points=POINTS + 8, batch_size=2),
+                      workers=1)
+    assert again["resumed"] == 0 and len(read_ply(tmp_path / again["buildings"][0]["ply"])[0]) == POINTS + 8
+
+
+def test_two_torchrun_processes_give_what_one_process_gives(block, tif_run, tmp_path):
+    out, manifest = tif_run
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                           "-m", "engine", "batch", "--image", block["tif"], "--footprints", block["geojson"],
+                           "--out", str(tmp_path), "--points", str(POINTS), "--batch-size", "4", "--quiet"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    merged = json.loads((tmp_path / "manifest.json").read_text())
+    assert [b["id"] for b in merged["buildings"]] == [b["id"] for b in manifest["buildings"]]
+    assert merged["done"] == manifest["done"] == 6
+    for ours, theirs in zip(merged["buildings"], manifest["buildings"]):
+        np.testing.assert_allclose(read_ply(tmp_path / ours["ply"])[0], read_ply(out / theirs["ply"])[0], atol=1e-5)
+    np.testing.assert_allclose(read_ply(tmp_path / "block.ply")[0], read_ply(out / "block.ply")[0], atol=1e-5)
+
+
+def test_rgb8_rule_for_16_bit_single_band_and_four_band_images():
+    from engine.geo.orthophoto import to_rgb8
+
+    ramp = np.linspace(1000, 5000, 100 * 50).reshape(1, 100, 50).astype(np.uint16)
+    grey = to_rgb8(ramp)
+    assert grey.dtype == np.uint8 and grey.shape == (100, 50, 3)
+    assert np.all(grey[..., 0] == grey[..., 2]) and grey.min() == 0 and grey.max() == 255
+    rgba = np.stack([np.full((4, 4), v, np.uint8) for v in (10, 20, 30, 255)])
+    assert to_rgb8(rgba)[0, 0].tolist() == [10, 20, 30]
+    with pytest.raises(EngineError, match="bands"):
+        to_rgb8(np.zeros((5, 4, 4), np.uint8))
