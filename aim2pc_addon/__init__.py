@@ -11,9 +11,9 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import bridge, dataset, deps, jobs, operators, panels, preferences, properties, scene  # noqa: F401
+from . import block, bridge, dataset, deps, jobs, operators, panels, preferences, properties, scene  # noqa: F401
 
-CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *panels.CLASSES)
+CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *panels.CLASSES, *block.CLASSES)
 
 
 @persistent
@@ -28,6 +28,7 @@ def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     properties.register()
+    block.register()
     deps.apply_paths()
     bpy.app.handlers.load_pre.append(_cancel_on_load)
 
@@ -38,6 +39,7 @@ def unregister() -> None:
     if _cancel_on_load in bpy.app.handlers.load_pre:
         bpy.app.handlers.load_pre.remove(_cancel_on_load)
     deps.remove_paths()
+    block.unregister()
     properties.unregister()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -28,6 +28,11 @@ REQUIREMENTS = {
     "cv2": "opencv-python-headless==4.10.0.84",
     "plyfile": "plyfile==1.1",
     "scipy": "scipy==1.14.1",  # the camera fit (Powell's method)
+    # True size and place (engine.geo, engine.batch): GeoTIFFs, footprints, CRS, LAS.
+    "rasterio": "rasterio==1.4.3",
+    "shapely": "shapely==2.0.6",
+    "pyproj": "pyproj==3.7.0",
+    "laspy": "laspy==2.5.4",
 }
 PROVIDED_BY_BLENDER = ("numpy",)
 TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"

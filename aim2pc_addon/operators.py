@@ -28,6 +28,9 @@ class Request:
     device: str
     gsd: float | None
     make_mesh: bool
+    eave_height: float | None = None
+    ridge_height: float | None = None
+    storeys: float | None = None
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -48,7 +51,14 @@ class Request:
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
                    points=int(settings.points), steps=int(settings.steps) or None, seed=int(settings.seed),
                    device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
-                   make_mesh=bool(settings.make_mesh)), ""
+                   make_mesh=bool(settings.make_mesh), **metric_heights(settings)), ""
+
+
+def metric_heights(settings) -> dict:
+    """The panel's heights in metres; 0 (or no True Size) leaves each to the engine's rule."""
+    if not settings.use_gsd:
+        return {}
+    return {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
 
 
 def run_engine(request: Request, job: jobs.Job):
@@ -59,7 +69,8 @@ def run_engine(request: Request, job: jobs.Job):
         return pipeline.reconstruct(request.image, mask=request.mask, checkpoint=request.checkpoint,
                                     points=request.points, steps=request.steps, seed=request.seed,
                                     device=request.device, gsd=request.gsd, progress=job.progress,
-                                    cancel=job.cancel_event)
+                                    cancel=job.cancel_event, eave_height=request.eave_height,
+                                    ridge_height=request.ridge_height, storeys=request.storeys)
     except pipeline.Cancelled:
         raise jobs.Cancelled() from None
 

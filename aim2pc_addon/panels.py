@@ -45,6 +45,11 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
         sub = row.row(align=True)
         sub.enabled = settings.use_gsd
         sub.prop(settings, "gsd", text="m/px")
+        if settings.use_gsd:
+            heights = inputs.column(align=True)
+            heights.prop(settings, "eave_height")
+            heights.prop(settings, "ridge_height")
+            heights.prop(settings, "storeys")
         inputs.prop(settings, "points")
         inputs.prop(settings, "steps")
         inputs.prop(settings, "seed")

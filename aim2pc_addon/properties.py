@@ -20,6 +20,13 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                           description="Build at true size in metres from the ground sampling distance")
     gsd: FloatProperty(name="Metres per Pixel", default=0.1, min=1e-4, soft_max=5.0, precision=4,
                        description="Ground sampling distance of the image, metres per pixel")
+    # Metric heights with True Size (engine.geo.heights.building_heights; 0: the engine's default).
+    eave_height: FloatProperty(name="Eave Height", default=0.0, min=0.0, soft_max=100.0, unit="LENGTH",
+                               description="Eave height in metres (0: from the storeys, or the default: two storeys)")
+    ridge_height: FloatProperty(name="Ridge Height", default=0.0, min=0.0, soft_max=150.0, unit="LENGTH",
+                                description="Roof top height in metres (0: the eave plus a typical roof)")
+    storeys: IntProperty(name="Storeys", default=0, min=0, soft_max=40,
+                         description="Number of storeys, 3 m each (0: the eave height, or the default)")
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
     steps: IntProperty(name="Sampler Steps", default=0, min=0, soft_max=1000,

@@ -63,14 +63,17 @@ def make_block(out, count: int = 12, seed: int = 0, gsd: float = GSD, world_file
                   ORIGIN[1] - 5 - CELL * (r + 0.5) + rng.uniform(-2, 2))
         outline = house_outline(rng, centre)
         pixels = np.column_stack([(outline[:, 0] - ORIGIN[0]) / gsd, (ORIGIN[1] - outline[:, 1]) / gsd])
-        mask = np.zeros((height, width), np.uint8)
-        cv2.fillPoly(mask, [np.round((pixels - 0.5) * 16).astype(np.int32)], 1, shift=4)
+        # Drawn in the house's own window of the image (a whole-image pass per house is slow at 500 houses).
+        c0, r0 = np.floor(pixels.min(axis=0)).astype(int) - 4
+        c1, r1 = np.ceil(pixels.max(axis=0)).astype(int) + 4
+        mask = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        cv2.fillPoly(mask, [np.round((pixels - [c0, r0] - 0.5) * 16).astype(np.int32)], 1, shift=4)
         distance = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
         gy, gx = np.gradient(cv2.GaussianBlur(distance, (5, 5), 0))
         facing = -(gx * -0.6 + gy * -0.8) / (np.hypot(gx, gy) + 1e-6)
         tiles = np.array([150, 80, 70], np.float32) * (0.72 + 0.25 * facing)[..., None]
         inside = mask.astype(bool)
-        image[inside] = tiles[inside]
+        image[r0:r1, c0:c1][inside] = tiles[inside]
         attributes = {"name": f"house {number}"}
         if number % 2 == 0:
             attributes.update({"height": round(float(rng.uniform(7, 14)), 2), "roof:height": 3.0})

@@ -19,7 +19,7 @@ from engine.pipeline import Cancelled
 sys.path.insert(0, str(REPO / "examples"))
 from make_block import CRS, GSD, ORIGIN, make_block  # noqa: E402
 
-POINTS = 2000
+POINTS = 1000
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,9 @@ def test_each_bad_footprint_is_recorded_and_the_run_goes_on(block, tmp_path):
     assert np.ptp(read_ply(tmp_path / "out" / entries["two"]["ply"])[0][:, 0]) < 10.5  # the 9 m part only
 
 
-def test_inputs_that_make_the_run_impossible_exit_2_with_one_line_and_write_nothing(block, tmp_path):
+def test_inputs_that_make_the_run_impossible_exit_2_with_one_line_and_write_nothing(block, tmp_path, capsys):
+    from engine.cli import main
+
     bare = tmp_path / "bare.png"
     shutil.copy(block["png"], bare)
     elsewhere = write_geojson(tmp_path / "elsewhere.geojson", [("far", {"type": "Polygon",
@@ -148,9 +150,9 @@ def test_inputs_that_make_the_run_impossible_exit_2_with_one_line_and_write_noth
              "nothing intersects": (block["tif"], elsewhere, "no footprint")}
     for name, (image, footprints, words) in cases.items():
         out = tmp_path / name.replace(" ", "_")
-        done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", out, "--quiet")
-        lines = [line for line in done.stderr.splitlines() if line.strip()]
-        assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), (name, done.stderr)
+        code = main(["batch", "--image", str(image), "--footprints", str(footprints), "--out", str(out), "--quiet"])
+        lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (name, lines)
         assert words in lines[0], (name, lines[0])
         assert not out.exists(), name
 

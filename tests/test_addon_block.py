@@ -1,0 +1,191 @@
+"""Import City Block through the installed extension and the real bpy module (no mocks).
+
+As in test_addon_extension.py, the extension zip is built with Blender's own
+builder and installed in a temporary user folder by a subprocess (this file
+run as a script), which imports a small synthetic block and reports JSON.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from test_addon_extension import MODULE, REPO, run_blender_ext
+
+POINTS = 800
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory) -> dict:
+    work = tmp_path_factory.mktemp("block_addon")
+    extension = work / "aim2pc.zip"
+    built = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(extension))
+    assert built.returncode == 0, built.stdout + built.stderr
+    sys.path.insert(0, str(REPO / "examples"))
+    from make_block import make_block
+
+    block = make_block(work / "block", count=4)
+    (work / "user").mkdir()
+    out = work / "report.json"
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(work / "user"), PYTHONPATH="")
+    done = subprocess.run([sys.executable, __file__, str(extension), block["tif"], block["geojson"], str(work),
+                           str(out)], cwd=str(work), env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0 and out.is_file(), done.stdout[-4000:] + done.stderr[-4000:]
+    return json.loads(out.read_text())
+
+
+def test_the_block_is_georeferenced_as_blendergis_reads_it(report):
+    imported = report["imported"]
+    assert imported["result"] == ["FINISHED"], imported
+    assert imported["srid"] == "EPSG:32633"
+    assert imported["crs"] == pytest.approx(imported["manifest_origin"])
+
+
+def test_buildings_stand_where_the_manifest_says(report):
+    imported = report["imported"]
+    assert sorted(imported["objects"]) == ["H0000", "H0001", "H0002", "H0003"]
+    for name, placed in imported["objects"].items():
+        assert placed["location"] == pytest.approx(placed["expected"], abs=1e-3), name
+        assert placed["points"] == POINTS
+        # The scene's origin is the block's, so world coordinates are the batch's PLY as written.
+        assert placed["world_error"] < 1e-3, name
+        assert placed["top"] == pytest.approx(placed["top_height"], rel=0.02), name
+    plane = imported["plane"]
+    assert plane["bounds"] == pytest.approx(plane["expected"], abs=1e-3)
+
+
+def test_the_import_is_one_undo_step(report):
+    assert report["imported"]["undo"] == {"removed": True, "keys_gone": True, "restored": True}
+
+
+def test_merged_block_is_one_object_in_the_same_place(report):
+    merged = report["merged"]
+    assert merged["result"] == ["FINISHED"]
+    assert merged["objects"] == 1 and merged["points"] == 4 * POINTS
+    assert merged["building_attribute"] and merged["same_points_as_separate"] < 1e-3
+
+
+def test_cancelled_and_failed_imports_leave_the_scene_as_it_was(report):
+    assert report["cancelled"]["unchanged"] and report["cancelled"]["status"][0] == "WARNING"
+    assert report["failed"]["unchanged"] and report["failed"]["status"][0] == "ERROR"
+    assert "not found" in report["failed"]["status"][1]
+    assert report["far"]["unchanged"] and "no footprint" in report["far"]["status"][1]
+    assert report["foreign_crs"]["unchanged"] and "EPSG:25832" in report["foreign_crs"]["status"][1]
+
+
+def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear script of scenarios
+    import bpy
+    import numpy as np
+
+    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+    addon = importlib.import_module(f"{MODULE}.aim2pc_addon")
+    jobs = addon.jobs
+    bpy.ops.ed.undo_push(message="driver start")
+    result: dict = {}
+
+    def snapshot():
+        scene = bpy.context.scene
+        data = {name: sorted(item.name for item in getattr(bpy.data, name))
+                for name in ("objects", "meshes", "materials", "node_groups", "images", "collections")}
+        data["keys"] = {key: scene.get(key) for key in ("SRID", "crs x", "crs y")}
+        return data
+
+    def status():
+        return [jobs.status.level, jobs.status.text]
+
+    def call(footprints=geojson, **kwargs):
+        try:
+            return sorted(bpy.ops.aim2pc.import_block("EXEC_DEFAULT", True, image=tif, footprints=footprints,
+                                                      points=POINTS, **kwargs))
+        except RuntimeError as error:  # an ERROR report raises in scripts
+            return [f"raised: {error}"]
+
+    # A missing footprints file (the operator sees it) and footprints nowhere near the image (the engine
+    # does, on the worker's path): reported, nothing changes.
+    before = snapshot()
+    returned = call(footprints=str(Path(work) / "nope.geojson"), directory=str(Path(work) / "out_missing"))
+    result["failed"] = {"returned": returned, "status": status(), "unchanged": snapshot() == before}
+    far = Path(work) / "far.geojson"
+    far.write_text(json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {},
+                               "geometry": {"type": "Polygon", "coordinates": [[[2, 40], [2.001, 40], [2.001, 40.001],
+                                                                                [2, 40]]]}}]}))
+    returned = call(footprints=str(far), directory=str(Path(work) / "out_far"))
+    result["far"] = {"returned": returned, "status": status(), "unchanged": snapshot() == before}
+
+    # Cancelled from the progress listener after the first batch.
+    def cancel_soon(job):
+        if job.step >= 1:
+            jobs.cancel()
+
+    jobs.listeners.append(cancel_soon)
+    before = snapshot()
+    returned = call(directory=str(Path(work) / "out_cancel"))
+    jobs.listeners.remove(cancel_soon)
+    result["cancelled"] = {"returned": returned, "status": status(), "unchanged": snapshot() == before}
+
+    # The import, synchronously as under --background.
+    directory = str(Path(work) / "out")
+    returned = call(directory=directory)
+    manifest = json.loads((Path(directory) / "manifest.json").read_text())
+    scene = bpy.context.scene
+    imported = {"result": returned, "status": status(), "srid": scene.get("SRID"),
+                "crs": [scene.get("crs x"), scene.get("crs y")], "manifest_origin": manifest["origin"]}
+    collection = next(c for c in bpy.data.collections if c.name.startswith("Block"))
+    origin = np.array(manifest["origin"])
+    read_ply = importlib.import_module(f"{MODULE}.engine.io").read_ply
+    objects = {}
+    for entry in manifest["buildings"]:
+        obj = collection.objects[entry["id"]]
+        world = np.array([tuple(obj.matrix_world @ v.co) for v in obj.data.vertices])
+        objects[entry["id"]] = {"location": list(obj.location), "points": len(world),
+                                "expected": [entry["centroid"][0] - origin[0], entry["centroid"][1] - origin[1], 0.0],
+                                "world_error": float(np.abs(world - read_ply(Path(directory) / entry["ply"])[0]).max()),
+                                "centroid": entry["centroid"], "top": float(world[:, 2].max()),
+                                "top_height": entry["top_height"]}
+    imported["objects"] = objects
+    plane = next(o for o in collection.objects if o.name.endswith("orthophoto"))
+    corners = np.array([tuple(plane.matrix_world @ v.co) for v in plane.data.vertices])
+    left, bottom, right, top = manifest["orthophoto"]["bounds"]
+    imported["plane"] = {"bounds": [*corners.min(0)[:2].tolist(), *corners.max(0)[:2].tolist()],
+                         "expected": [left - origin[0], bottom - origin[1], right - origin[0], top - origin[1]]}
+    separate = np.concatenate([np.array([tuple(o.matrix_world @ v.co) for v in o.data.vertices])
+                               for o in sorted(collection.objects, key=lambda o: o.name) if o.type == "MESH"
+                               and o != plane])
+    name = collection.name
+    removed = keys_gone = restored = False
+    bpy.ops.ed.undo()
+    removed = name not in bpy.data.collections
+    keys_gone = "SRID" not in bpy.context.scene
+    bpy.ops.ed.redo()
+    restored = name in bpy.data.collections and bpy.context.scene.get("SRID") == "EPSG:32633"
+    imported["undo"] = {"removed": removed, "keys_gone": keys_gone, "restored": restored}
+    result["imported"] = imported
+
+    # Merged: the same block again (resumed from the folder) as one object.
+    returned = call(directory=directory, merge="MERGED")
+    merged_collection = sorted((c for c in bpy.data.collections if c.name.startswith("Block")), key=lambda c: c.name)[-1]
+    meshes = [o for o in merged_collection.objects if not o.name.endswith("orthophoto")]
+    points = np.array([tuple(meshes[0].matrix_world @ v.co) for v in meshes[0].data.vertices])
+    result["merged"] = {"result": returned, "objects": len(meshes), "points": len(points),
+                        "building_attribute": "building" in meshes[0].data.attributes,
+                        "same_points_as_separate": float(np.abs(np.sort(points, axis=0)
+                                                                - np.sort(separate, axis=0)).max())}
+
+    # A scene georeferenced in another CRS refuses the block and stays as it was.
+    bpy.context.scene["SRID"] = "EPSG:25832"
+    before = snapshot()
+    returned = call(directory=directory)
+    result["foreign_crs"] = {"returned": returned, "status": status(), "unchanged": snapshot() == before}
+    Path(out).write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    started = time.monotonic()
+    sys.exit(driver(*sys.argv[1:6]))
