@@ -1,0 +1,88 @@
+"""Batch speed on a synthetic city block: buildings per second in one process and under 2-process torchrun,
+and the time to import a block into Blender (the bpy module, headless).
+
+    nice -n 19 python bench/block_speed.py --count 100 --points 10000 --blender-count 500
+
+Each figure is printed with its setting. On a machine that other work shares, the figures are lower
+bounds. The blocks are drawn by examples/make_block.py in a scratch folder.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "examples"))
+
+
+def batch(block: dict, out: Path, points: int, torchrun: bool) -> dict:
+    command = ["-m", "engine", "batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", str(out),
+               "--points", str(points), "--quiet"]
+    if torchrun:
+        command = ["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"] + command
+    env = dict(os.environ, OMP_NUM_THREADS="1") if torchrun else dict(os.environ)
+    started = time.monotonic()
+    subprocess.run([sys.executable, *command], cwd=REPO, env=env, check=True)
+    wall = time.monotonic() - started
+    manifest = json.loads((out / "manifest.json").read_text())
+    return {"wall_s": wall, "done": manifest["done"], "engine_s": manifest["seconds"]}
+
+
+BLENDER_IMPORT = """
+import sys, time, json
+sys.path.insert(0, {repo!r})
+import bpy
+import aim2pc_addon
+bpy.ops.wm.read_factory_settings(use_empty=True)
+aim2pc_addon.register()
+started = time.monotonic()
+result = bpy.ops.aim2pc.import_block(image={tif!r}, footprints={geojson!r}, directory={out!r}, points={points})
+seconds = time.monotonic() - started
+objects = len(bpy.data.objects)
+print(json.dumps({{"result": sorted(result), "seconds": seconds, "objects": objects,
+                  "status": aim2pc_addon.jobs.status.text}}))
+"""
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=100, help="buildings in the batch block")
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--blender-count", type=int, default=500, help="buildings in the Blender import (0: skip)")
+    parser.add_argument("--skip-torchrun", action="store_true")
+    args = parser.parse_args()
+    from make_block import make_block
+
+    scratch = Path(tempfile.mkdtemp(prefix="aim2pc_block_bench_"))
+    block = make_block(scratch / "block", count=args.count)
+    one = batch(block, scratch / "one", args.points, torchrun=False)
+    print(f"batch, 1 process ({os.cpu_count()} workers): {one['done']} buildings at {args.points} points in "
+          f"{one['wall_s']:.1f} s wall ({one['done'] / one['wall_s']:.2f} buildings/s; "
+          f"{one['done'] / one['engine_s']:.2f} buildings/s after start-up)")
+    if not args.skip_torchrun:
+        two = batch(block, scratch / "two", args.points, torchrun=True)
+        print(f"batch, torchrun 2 processes: {two['done']} buildings in {two['wall_s']:.1f} s wall "
+              f"({two['done'] / two['wall_s']:.2f} buildings/s; {two['done'] / two['engine_s']:.2f} after start-up)")
+    if args.blender_count:
+        big = make_block(scratch / "big", count=args.blender_count)
+        script = BLENDER_IMPORT.format(repo=str(REPO), tif=big["tif"], geojson=big["geojson"],
+                                       out=str(scratch / "blender"), points=args.points)
+        started = time.monotonic()
+        done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+        wall = time.monotonic() - started
+        report = json.loads(done.stdout.strip().splitlines()[-1])
+        print(f"Blender import of {args.blender_count} buildings at {args.points} points: {report['seconds']:.1f} s "
+              f"in the operator, {wall:.1f} s with Blender's start ({report['result']}, {report['objects']} objects: "
+              f"{report['status']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
