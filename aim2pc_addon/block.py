@@ -22,7 +22,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from . import bridge, deps, jobs, scene as scene_builder
-from .operators import error_text, window_context
+from .operators import error_text, start_job
 
 IMPORT_LABEL = "Importing city block"
 MERGE_ABOVE = 300  # buildings: above this, one merged object keeps the viewport fast
@@ -187,22 +187,6 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     return True
 
 
-_pending: list = []
-
-
-def finish_async(request: BlockRequest, job: jobs.Job, kind: str, payload) -> None:
-    """on_finish of the threaded import (timer, main thread): one internal operator call, one undo step."""
-    _pending.append((request, job, kind, payload))
-    try:
-        with window_context():
-            bpy.ops.aim2pc.finish_block("EXEC_DEFAULT", True)
-    except RuntimeError:
-        pass  # an ERROR report raises here; it is already in the Info log and the panel
-    finally:
-        if _pending:
-            finish_block(*_pending.pop(), report=lambda level, text: print("AIM2PC:", text))
-
-
 def absolute(path: str) -> str:
     return os.path.normpath(bpy.path.abspath(path.strip())) if path.strip() else ""
 
@@ -256,42 +240,8 @@ size and place (on a background thread)"""
                             checkpoint), ""
 
     def execute(self, context):
-        if jobs.busy():
-            return self.fail("Another AIM2PC job is running: wait for it or cancel it")
-        request, problem = self.request(context)
-        if request is None:
-            return self.fail(problem)
-        if deps.missing():
-            return self.fail(deps.problem())
-        jobs.set_status("INFO", "")
-
-        def work(job):
-            return run_block(request, job)
-
-        if jobs.synchronous():
-            outcome = {}
-
-            def on_finish(job, kind, payload):
-                outcome["built"] = finish_block(request, job, kind, payload, self.report)
-
-            jobs.start(IMPORT_LABEL, work, on_finish, sync=True)
-            return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
-        jobs.start(IMPORT_LABEL, work, lambda job, kind, payload: finish_async(request, job, kind, payload))
-        self.report({"INFO"}, f"Importing {os.path.basename(request.footprints)} in the background")
-        return {"CANCELLED"}  # the block is built, as its own undo step, when it arrives
-
-
-class AIM2PC_OT_finish_block(bpy.types.Operator):
-    """Build a finished city block into the scene (called by the add-on when the import ends)"""
-
-    bl_idname = "aim2pc.finish_block"
-    bl_label = "AIM2PC City Block"
-    bl_options = {"REGISTER", "UNDO", "INTERNAL"}
-
-    def execute(self, context):
-        if not _pending:
-            return {"CANCELLED"}
-        return {"FINISHED"} if finish_block(*_pending.pop(), report=self.report) else {"CANCELLED"}
+        return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,
+                         lambda request: f"Importing {os.path.basename(request.footprints)} in the background")
 
 
 class AIM2PCBlockSettings(bpy.types.PropertyGroup):
@@ -332,7 +282,7 @@ class AIM2PC_PT_city_block(bpy.types.Panel):
             setattr(operator, name, getattr(settings, name))
 
 
-CLASSES = (AIM2PCBlockSettings, AIM2PC_OT_import_block, AIM2PC_OT_finish_block, AIM2PC_PT_city_block)
+CLASSES = (AIM2PCBlockSettings, AIM2PC_OT_import_block, AIM2PC_PT_city_block)
 
 
 def register() -> None:

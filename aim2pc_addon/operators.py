@@ -117,7 +117,7 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     return True
 
 
-_pending: list = []  # (request, job, kind, payload) for AIM2PC_OT_finish_job
+_pending: list = []  # (finisher, request, job, kind, payload) for AIM2PC_OT_finish_job
 
 
 def window_context():
@@ -128,9 +128,11 @@ def window_context():
     return contextlib.nullcontext()
 
 
-def finish_async(request: Request, job: jobs.Job, kind: str, payload) -> None:
-    """on_finish of a threaded job (timer, main thread): one internal operator call, one undo step."""
-    _pending.append((request, job, kind, payload))
+def finish_async(request, job: jobs.Job, kind: str, payload, finisher=None) -> None:
+    """on_finish of a threaded job (timer, main thread): one internal operator call, one undo step.
+
+    ``finisher(request, job, kind, payload, report)`` builds the result (default: :func:`finish`)."""
+    _pending.append((finisher or finish, request, job, kind, payload))
     try:
         with window_context():
             bpy.ops.aim2pc.finish_job("EXEC_DEFAULT", True)
@@ -138,8 +140,38 @@ def finish_async(request: Request, job: jobs.Job, kind: str, payload) -> None:
         pass  # an ERROR report raises here; it is already in the Info log and the panel
     finally:
         if _pending:  # the operator did not run (no context): finish without undo/report
-            item = _pending.pop()
-            finish(*item, report=lambda level, text: print("AIM2PC:", text))
+            finisher, *item = _pending.pop()
+            finisher(*item, report=lambda level, text: print("AIM2PC:", text))
+
+
+def start_job(operator, label: str, make_request, run, finisher, started):
+    """An operator's execute: ``make_request()`` -> (request, problem) on the main thread, then
+    ``run(request, job)`` in place under --background (the operator's own undo step), else on the worker
+    thread with ``finisher`` called from the timer as its own undo step. Returns the operator's result."""
+    if jobs.busy():
+        return operator.fail("Another AIM2PC job is running: wait for it or cancel it")
+    request, problem = make_request()
+    if request is None:
+        return operator.fail(problem)
+    if deps.missing():
+        return operator.fail(deps.problem())
+    jobs.set_status("INFO", "")
+
+    def work(job):
+        return run(request, job)
+
+    if jobs.synchronous():
+        outcome = {}
+
+        def on_finish(job, kind, payload):
+            outcome["built"] = finisher(request, job, kind, payload, operator.report)
+
+        jobs.start(label, work, on_finish, sync=True)
+        return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
+    jobs.start(label, work, lambda job, kind, payload: finish_async(request, job, kind, payload, finisher))
+    operator.report({"INFO"}, started(request))
+    # Nothing has changed yet: the result is built, as its own undo step, when it arrives.
+    return {"CANCELLED"}
 
 
 class AIM2PC_OT_reconstruct(bpy.types.Operator):
@@ -159,45 +191,22 @@ class AIM2PC_OT_reconstruct(bpy.types.Operator):
         return {"CANCELLED"}
 
     def execute(self, context):
-        if jobs.busy():
-            return self.fail("Another AIM2PC job is running: wait for it or cancel it")
-        request, problem = Request.from_scene(context.scene)
-        if request is None:
-            return self.fail(problem)
-        if deps.missing():
-            return self.fail(deps.problem())
-        jobs.set_status("INFO", "")
-
-        def work(job):
-            return run_engine(request, job)
-
-        if jobs.synchronous():
-            outcome = {}
-
-            def on_finish(job, kind, payload):
-                outcome["built"] = finish(request, job, kind, payload, self.report)
-
-            jobs.start(RECONSTRUCT_LABEL, work, on_finish, sync=True)
-            return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
-
-        jobs.start(RECONSTRUCT_LABEL, work, lambda job, kind, payload: finish_async(request, job, kind, payload))
-        self.report({"INFO"}, f"Reconstructing {os.path.basename(request.image)} in the background")
-        # Nothing has changed yet: the result is built, as its own undo step, when it arrives.
-        return {"CANCELLED"}
+        return start_job(self, RECONSTRUCT_LABEL, lambda: Request.from_scene(context.scene), run_engine, finish,
+                         lambda request: f"Reconstructing {os.path.basename(request.image)} in the background")
 
 
 class AIM2PC_OT_finish_job(bpy.types.Operator):
-    """Build a finished reconstruction into the scene (called by the add-on when the job ends)"""
+    """Build a finished job's result (a reconstruction, a city block) into the scene (called by the add-on when the job ends)"""
 
     bl_idname = "aim2pc.finish_job"
-    bl_label = "AIM2PC Reconstruction"
+    bl_label = "AIM2PC Result"
     bl_options = {"REGISTER", "UNDO", "INTERNAL"}
 
     def execute(self, context):
         if not _pending:
             return {"CANCELLED"}
-        request, job, kind, payload = _pending.pop()
-        return {"FINISHED"} if finish(request, job, kind, payload, self.report) else {"CANCELLED"}
+        finisher, request, job, kind, payload = _pending.pop()
+        return {"FINISHED"} if finisher(request, job, kind, payload, self.report) else {"CANCELLED"}
 
 
 class AIM2PC_OT_report(bpy.types.Operator):

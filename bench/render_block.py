@@ -11,7 +11,6 @@ would, adds a sun, a sky and an oblique camera over the block and renders.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_scene import look_at  # noqa: E402
+from render_scene import add_sky_and_sun, look_at, render_cycles  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -55,17 +54,7 @@ def main(argv=None) -> int:
         collection = next(c for c in scene.collection.children if c.name.startswith("Block"))
         plane = next(o for o in collection.objects if o.name.endswith("orthophoto"))
 
-        world = bpy.data.worlds.new("AIM2PC bench sky")
-        if bpy.app.version < (5, 0, 0):
-            world.use_nodes = True
-        background = world.node_tree.nodes["Background"]
-        background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
-        background.inputs["Strength"].default_value = 0.8
-        scene.world = world
-        sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
-        sun.data.energy = 3.0
-        sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
-        scene.collection.objects.link(sun)
+        add_sky_and_sun(scene)
 
         size = max(plane.dimensions.x, plane.dimensions.y)
         centre = plane.matrix_world @ plane.data.vertices[0].co
@@ -77,16 +66,7 @@ def main(argv=None) -> int:
         scene.collection.objects.link(view)
         scene.camera = view
         scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
-        scene.render.engine = "CYCLES"
-        scene.cycles.device = "CPU"
-        scene.cycles.samples = args.samples
-        scene.cycles.use_denoising = True
-        scene.render.image_settings.file_format = "PNG"
-        scene.render.filepath = str(Path(args.out).resolve())
-        scene.view_settings.view_transform = "Standard"
-        started = time.monotonic()
-        bpy.ops.render.render(write_still=True)
-        print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+        render_cycles(scene, args.samples, args.out)
         if args.blend:
             bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.blend).resolve()))
     finally:

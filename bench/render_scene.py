@@ -65,6 +65,40 @@ def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: 
     camera.rotation_euler = (-offset).to_track_quat("-Z", "Y").to_euler()
 
 
+def add_sky_and_sun(scene) -> None:
+    import bpy
+
+    world = bpy.data.worlds.new("AIM2PC bench sky")
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    background = world.node_tree.nodes["Background"]
+    background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
+    background.inputs["Strength"].default_value = 0.8
+    scene.world = world
+    sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.data.angle = math.radians(5.0)
+    sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
+    scene.collection.objects.link(sun)
+
+
+def render_cycles(scene, samples: int, out) -> None:
+    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG."""
+    import bpy
+
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_denoising = True
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(Path(out).resolve())
+    scene.view_settings.view_transform = "Standard"
+    started = time.monotonic()
+    bpy.ops.render.render(write_still=True)
+    print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image")
@@ -125,18 +159,7 @@ def main(argv=None) -> int:
         if args.mesh:
             cloud.hide_render = True  # show the mesh on its own
 
-        world = bpy.data.worlds.new("AIM2PC bench sky")
-        if bpy.app.version < (5, 0, 0):
-            world.use_nodes = True
-        background = world.node_tree.nodes["Background"]
-        background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
-        background.inputs["Strength"].default_value = 0.8
-        scene.world = world
-        sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
-        sun.data.energy = 3.0
-        sun.data.angle = math.radians(5.0)
-        sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
-        scene.collection.objects.link(sun)
+        add_sky_and_sun(scene)
 
         if args.view == "fitted":
             scene.camera = fitted
@@ -157,17 +180,7 @@ def main(argv=None) -> int:
             scene.camera = view
             scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
 
-        scene.render.engine = "CYCLES"
-        scene.cycles.device = "CPU"
-        scene.cycles.samples = args.samples
-        scene.cycles.use_denoising = True
-        scene.render.resolution_percentage = 100
-        scene.render.image_settings.file_format = "PNG"
-        scene.render.filepath = str(Path(args.out).resolve())
-        scene.view_settings.view_transform = "Standard"
-        started = time.monotonic()
-        bpy.ops.render.render(write_still=True)
-        print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+        render_cycles(scene, args.samples, args.out)
         if args.blend:
             bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.blend).resolve()))
     finally:
