@@ -7,7 +7,9 @@ Public entry points (each module's own docstring says more):
 - ``engine.train.run_training(data, config_name, out, ...)``
 - ``engine.evaluate.evaluate(data, checkpoint, ...)`` -> metrics dict
 - ``engine.metrics.cloud_metrics(predicted, truth)``; ``engine.io.write_ply`` / ``read_ply`` / ``load_model``
-- ``python -m engine reconstruct | prepare | train | evaluate`` (``engine.cli``)
+- ``engine.batch.run_batch(image, footprints, out, ...)`` -> manifest dict (a georeferenced city block)
+- ``engine.geo``: metric heights (``heights.building_heights``), orthophotos, footprints and their CRS
+- ``python -m engine reconstruct | prepare | train | evaluate | batch`` (``engine.cli``)
 
 Modules import each other relatively, so the package also works as
 ``<extension>.engine`` inside the installed Blender extension.
