@@ -51,6 +51,26 @@ print(json.dumps({{"result": sorted(result), "seconds": seconds, "objects": obje
 """
 
 
+def network_only(block: dict, points: int, batch_size: int = 8) -> float:
+    """Buildings per second through the network alone (one thread, the block's first crops, one batch)."""
+    import torch
+
+    from engine.batch import Settings, Task, prepare, reconstruct_tasks
+    from engine.geo.footprints import read_footprints
+    from engine.geo.orthophoto import read_orthophoto
+
+    torch.set_num_threads(1)
+    photo = read_orthophoto(block["tif"])
+    settings = Settings(points=points)
+    tasks = [task for task in (prepare(f, i, photo, settings) for i, f in
+                               enumerate(read_footprints(block["geojson"], photo.crs)[:batch_size]))
+             if isinstance(task, Task)]
+    reconstruct_tasks(tasks[:1], settings, 0)  # load the model, warm up
+    started = time.monotonic()
+    reconstruct_tasks(tasks, settings, 0)
+    return len(tasks) / (time.monotonic() - started)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=100, help="buildings in the batch block")
@@ -62,6 +82,8 @@ def main() -> int:
 
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_block_bench_"))
     block = make_block(scratch / "block", count=args.count)
+    print(f"network only, 1 thread, batches of 8 at {args.points} points: "
+          f"{network_only(block, args.points):.2f} buildings/s")
     one = batch(block, scratch / "one", args.points, torchrun=False)
     print(f"batch, 1 process ({os.cpu_count()} workers): {one['done']} buildings at {args.points} points in "
           f"{one['wall_s']:.1f} s wall ({one['done'] / one['wall_s']:.2f} buildings/s; "
