@@ -266,8 +266,13 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         else:
             entries[footprint.id] = prepared
     (out / "buildings").mkdir(parents=True, exist_ok=True)
-    for leftover in (out / "buildings").glob(".*.part"):  # from workers stopped mid-write
-        leftover.unlink(missing_ok=True)
+    if rank == 0:
+        for leftover in (out / "buildings").glob(".*.part"):  # from workers stopped mid-write
+            leftover.unlink(missing_ok=True)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # no rank writes before the leftovers are gone
     resumed = 0
     for task in tasks:
         entry = resumed_entry(out, task, settings)
