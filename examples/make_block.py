@@ -1,6 +1,6 @@
 """Draw a synthetic city block: an orthophoto GeoTIFF of procedural houses and a GeoJSON of their footprints.
 
-    python examples/make_block.py                        # examples/block/block.tif + block.geojson (12 houses)
+    python examples/make_block.py                        # examples/block/block.tif + block.geojson (9 houses)
     python examples/make_block.py --count 500 --out /tmp/big_block
 
 Houses are rectangles and L-shapes with hip roofs shaded by which way each
@@ -105,7 +105,7 @@ def make_block(out, count: int = 12, seed: int = 0, gsd: float = GSD, world_file
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(HERE / "block"))
-    parser.add_argument("--count", type=int, default=12)
+    parser.add_argument("--count", type=int, default=9)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     made = make_block(args.out, args.count, args.seed)
