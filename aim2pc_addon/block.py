@@ -22,7 +22,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from . import bridge, deps, jobs, scene as scene_builder
-from .operators import error_text, start_job
+from .operators import announce, error_text, start_job
 
 IMPORT_LABEL = "Importing city block"
 MERGE_ABOVE = 300  # buildings: above this, one merged object keeps the viewport fast
@@ -158,13 +158,11 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     if kind == "cancelled":
         text = (f"Import of {name} cancelled after {job.step} of {job.total} buildings; the scene is unchanged "
                 f"(importing again resumes from {request.directory})")
-        jobs.set_status("WARNING", text)
-        report({"WARNING"}, text)
+        announce(report, "WARNING", text)
         return False
     if kind == "error":
         text = f"Import of {name} failed: {error_text(payload)}. The scene is unchanged"
-        jobs.set_status("ERROR", text)
-        report({"ERROR"}, text)
+        announce(report, "ERROR", text)
         return False
     target = bpy.data.scenes.get(request.scene_name)
     manifest, clouds = payload
@@ -175,15 +173,13 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the block {name} failed: {error_text(error)}. The scene is unchanged"
-        jobs.set_status("ERROR", text)
-        report({"ERROR"}, text)
+        announce(report, "ERROR", text)
         return False
     text = (f"Imported {manifest['done']} buildings of {name} into '{built['collection'].name}' "
             f"({manifest['skipped']} skipped, {manifest['failed']} failed: see {request.directory}/manifest.json) "
             f"in {job.elapsed:.0f} s")
     level = "WARNING" if manifest["failed"] else "INFO"
-    jobs.set_status(level, text)
-    report({level}, text)
+    announce(report, level, text)
     return True
 
 

@@ -75,6 +75,12 @@ def run_engine(request: Request, job: jobs.Job):
         raise jobs.Cancelled() from None
 
 
+def announce(report, level: str, text: str) -> None:
+    """Say it in the panel's status line and in the Info log."""
+    jobs.set_status(level, text)
+    report({level}, text)
+
+
 def error_text(error: BaseException) -> str:
     if type(error).__name__ == "EngineError" or isinstance(error, ImportError):
         return str(error)
