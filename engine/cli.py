@@ -53,9 +53,11 @@ def run(args) -> int:
         bar.total = total
         bar.update(step - bar.n)
 
+    gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
+    args.gsd = gsd
     try:
         result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
-                             args.seed, args.device, args.gsd, progress, eave_height=args.eave_height,
+                             args.seed, args.device, gsd, progress, eave_height=args.eave_height,
                              ridge_height=args.ridge_height, storeys=args.storeys)
     finally:
         bar.close()
@@ -64,6 +66,21 @@ def run(args) -> int:
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
     return 0
+
+
+def georeferenced_gsd(image) -> float | None:
+    """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None."""
+    from pathlib import Path
+
+    from .geo.orthophoto import read_orthophoto, world_file
+
+    path = Path(image)
+    if world_file(path) is None and path.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    try:
+        return read_orthophoto(path).gsd
+    except EngineError:
+        return None  # not georeferenced after all: pixel units, as without --gsd
 
 
 def ply_comments(settings: dict) -> list[str]:

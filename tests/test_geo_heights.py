@@ -83,3 +83,18 @@ def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_p
             assert np.percentile(other[:, 2], q) == pytest.approx(np.percentile(full[:, 2], q), rel=0.05)
     # A real-sized house (15 x 11 m at 0.05 m/px): a plausible height, not the 145 px ridge times the GSD.
     assert 3.0 < full[:, 2].max() < 20.0
+
+
+def test_reconstruct_takes_the_gsd_from_a_world_file(tmp_path, tiny_checkpoint):
+    import shutil
+
+    image = tmp_path / "house.jpg"
+    shutil.copy(EXAMPLE_IMAGE, image)
+    (tmp_path / "house.jgw").write_text("0.05\n0\n0\n-0.05\n500000.025\n5540000.0\n")
+    out = tmp_path / "house.ply"
+    done = run_engine_cli("reconstruct", image, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
+                          "--points", 500, "--steps", 1, "--out", out)
+    assert done.returncode == 0, done.stderr
+    assert "ground sampling distance 0.05 m per pixel" in out.read_bytes()[:600].decode("latin-1")
+    points, _ = read_ply(out)
+    assert 3.0 < points[:, 2].max() < 20.0
