@@ -30,6 +30,9 @@ class Request:
     device: str
     gsd: float | None
     make_mesh: bool
+    eave_height: float | None = None
+    ridge_height: float | None = None
+    storeys: float | None = None
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -58,7 +61,14 @@ class Request:
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
                    points=int(settings.points), steps=int(settings.steps) or None, seed=int(settings.seed),
                    device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
-                   make_mesh=bool(settings.make_mesh)), ""
+                   make_mesh=bool(settings.make_mesh), **metric_heights(settings)), ""
+
+
+def metric_heights(settings) -> dict:
+    """The panel's heights in metres; 0 (or no True Size) leaves each to the engine's rule."""
+    if not settings.use_gsd:
+        return {}
+    return {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
 
 
 def image_mask(image) -> np.ndarray:
@@ -102,9 +112,16 @@ def run_engine(request: Request, job: jobs.Job):
         return pipeline.reconstruct(request.image, mask=mask, checkpoint=request.checkpoint,
                                     points=request.points, steps=request.steps, seed=request.seed,
                                     device=request.device, gsd=request.gsd, progress=job.progress,
-                                    cancel=job.cancel_event)
+                                    cancel=job.cancel_event, eave_height=request.eave_height,
+                                    ridge_height=request.ridge_height, storeys=request.storeys)
     except pipeline.Cancelled:
         raise jobs.Cancelled() from None
+
+
+def announce(report, level: str, text: str) -> None:
+    """Say it in the panel's status line and in the Info log."""
+    jobs.set_status(level, text)
+    report({level}, text)
 
 
 def error_text(error: BaseException) -> str:
@@ -149,7 +166,7 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     return True
 
 
-_pending: list = []  # (request, job, kind, payload) for AIM2PC_OT_finish_job
+_pending: list = []  # (finisher, request, job, kind, payload) for AIM2PC_OT_finish_job
 
 
 def window_context():
@@ -160,9 +177,11 @@ def window_context():
     return contextlib.nullcontext()
 
 
-def finish_async(request: Request, job: jobs.Job, kind: str, payload) -> None:
-    """on_finish of a threaded job (timer, main thread): one internal operator call, one undo step."""
-    _pending.append((request, job, kind, payload))
+def finish_async(request, job: jobs.Job, kind: str, payload, finisher=None) -> None:
+    """on_finish of a threaded job (timer, main thread): one internal operator call, one undo step.
+
+    ``finisher(request, job, kind, payload, report)`` builds the result (default: :func:`finish`)."""
+    _pending.append((finisher or finish, request, job, kind, payload))
     try:
         with window_context():
             bpy.ops.aim2pc.finish_job("EXEC_DEFAULT", True)
@@ -170,8 +189,38 @@ def finish_async(request: Request, job: jobs.Job, kind: str, payload) -> None:
         pass  # an ERROR report raises here; it is already in the Info log and the panel
     finally:
         if _pending:  # the operator did not run (no context): finish without undo/report
-            item = _pending.pop()
-            finish(*item, report=lambda level, text: print("AIM2PC:", text))
+            finisher, *item = _pending.pop()
+            finisher(*item, report=lambda level, text: print("AIM2PC:", text))
+
+
+def start_job(operator, label: str, make_request, run, finisher, started):
+    """An operator's execute: ``make_request()`` -> (request, problem) on the main thread, then
+    ``run(request, job)`` in place under --background (the operator's own undo step), else on the worker
+    thread with ``finisher`` called from the timer as its own undo step. Returns the operator's result."""
+    if jobs.busy():
+        return operator.fail("Another AIM2PC job is running: wait for it or cancel it")
+    request, problem = make_request()
+    if request is None:
+        return operator.fail(problem)
+    if deps.missing():
+        return operator.fail(deps.problem())
+    jobs.set_status("INFO", "")
+
+    def work(job):
+        return run(request, job)
+
+    if jobs.synchronous():
+        outcome = {}
+
+        def on_finish(job, kind, payload):
+            outcome["built"] = finisher(request, job, kind, payload, operator.report)
+
+        jobs.start(label, work, on_finish, sync=True)
+        return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
+    jobs.start(label, work, lambda job, kind, payload: finish_async(request, job, kind, payload, finisher))
+    operator.report({"INFO"}, started(request))
+    # Nothing has changed yet: the result is built, as its own undo step, when it arrives.
+    return {"CANCELLED"}
 
 
 class AIM2PC_OT_reconstruct(bpy.types.Operator):
@@ -191,45 +240,22 @@ class AIM2PC_OT_reconstruct(bpy.types.Operator):
         return {"CANCELLED"}
 
     def execute(self, context):
-        if jobs.busy():
-            return self.fail("Another AIM2PC job is running: wait for it or cancel it")
-        request, problem = Request.from_scene(context.scene)
-        if request is None:
-            return self.fail(problem)
-        if deps.missing():
-            return self.fail(deps.problem())
-        jobs.set_status("INFO", "")
-
-        def work(job):
-            return run_engine(request, job)
-
-        if jobs.synchronous():
-            outcome = {}
-
-            def on_finish(job, kind, payload):
-                outcome["built"] = finish(request, job, kind, payload, self.report)
-
-            jobs.start(RECONSTRUCT_LABEL, work, on_finish, sync=True)
-            return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
-
-        jobs.start(RECONSTRUCT_LABEL, work, lambda job, kind, payload: finish_async(request, job, kind, payload))
-        self.report({"INFO"}, f"Reconstructing {os.path.basename(request.image)} in the background")
-        # Nothing has changed yet: the result is built, as its own undo step, when it arrives.
-        return {"CANCELLED"}
+        return start_job(self, RECONSTRUCT_LABEL, lambda: Request.from_scene(context.scene), run_engine, finish,
+                         lambda request: f"Reconstructing {os.path.basename(request.image)} in the background")
 
 
 class AIM2PC_OT_finish_job(bpy.types.Operator):
-    """Build a finished reconstruction into the scene (called by the add-on when the job ends)"""
+    """Build a finished job's result (a reconstruction, a city block) into the scene (called by the add-on when the job ends)"""
 
     bl_idname = "aim2pc.finish_job"
-    bl_label = "AIM2PC Reconstruction"
+    bl_label = "AIM2PC Result"
     bl_options = {"REGISTER", "UNDO", "INTERNAL"}
 
     def execute(self, context):
         if not _pending:
             return {"CANCELLED"}
-        request, job, kind, payload = _pending.pop()
-        return {"FINISHED"} if finish(request, job, kind, payload, self.report) else {"CANCELLED"}
+        finisher, request, job, kind, payload = _pending.pop()
+        return {"FINISHED"} if finisher(request, job, kind, payload, self.report) else {"CANCELLED"}
 
 
 class AIM2PC_OT_report(bpy.types.Operator):

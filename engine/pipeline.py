@@ -203,16 +203,32 @@ def outline_mask(image, vertices: np.ndarray, faces) -> np.ndarray:
 
 def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
-                progress=None, cancel=None, start_t: int | None = None,
-                start_noise: float | None = None, roof_checkpoint=None, roof: str = "network") -> Reconstruction:
+                progress=None, cancel=None, start_t: int | None = None, start_noise: float | None = None,
+                roof_checkpoint=None, roof: str = "network", eave_height: float | None = None,
+                ridge_height: float | None = None, storeys: float | None = None) -> Reconstruction:
     """Reconstruct the building in an image file (with its mask file, or None to find it) using a checkpoint
-    (default: bundled) and the roof network (``roof_checkpoint``, default: bundled)."""
+    (default: bundled) and the roof network (``roof_checkpoint``, default: bundled).
+
+    With ``gsd`` the cloud is in metres, its heights from ``engine.geo.heights.building_heights`` (the
+    eave and ridge or storeys given here, else the default); without, in source pixels.
+    """
     from .roof.weights import load_roofnet
 
     rgb = read_image(image)
     given = building_mask(mask, rgb.shape[:2])
+    asked = {"eave height": eave_height, "ridge height": ridge_height, "storeys": storeys}
+    if gsd is None and any(value is not None for value in asked.values()):
+        raise EngineError("heights in metres need the image's ground sampling distance: give --gsd "
+                          "(metres per pixel) or a georeferenced image")
+    check_settings(points, gsd)
     torch_device = resolve_device(device)
     model, _ = load_model(checkpoint, torch_device)
     roofnet = load_roofnet(roof_checkpoint, torch_device) if roof == "network" or given is None else None
-    return reconstruct_arrays(model, rgb, given, points, sampler, steps, seed, device, gsd, progress, cancel,
-                              start_t, start_noise, roofnet, roof, name=str(image))
+    result = reconstruct_arrays(model, rgb, given, points, sampler, steps, seed, device, None, progress, cancel,
+                                start_t, start_noise, roofnet, roof, name=str(image))
+    if gsd is None:
+        return result
+    from .geo.heights import building_heights, metric_reconstruction, roof_half_span
+
+    heights = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys)
+    return metric_reconstruction(result, gsd, heights)
