@@ -352,10 +352,10 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     config = importlib.import_module(f"{MODULE}.engine.config")
     io = importlib.import_module(f"{MODULE}.engine.io")
     if trained:
-        # The bundled model starts at t = 1 and takes one step; cancelling mid-run needs several, so the
+        # The bundled model takes no reverse step (its start alone); cancelling mid-run needs several, so the
         # scenarios run its weights from t = STEPS (a start bench/sweep_start.py scores close to t = 1).
         trained_model, payload = io.load_model(default_checkpoint)
-        cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS})
+        cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS, "sampler_steps": STEPS})
         checkpoint = str(work / "default_from_t3.pt")
         io.save_checkpoint(checkpoint, trained_model, cfg)
     else:
