@@ -1,19 +1,15 @@
-"""Export modelled buildings as training data in the RoofGraphDataset layout.
+"""The RoofGraphDataset layout of a building mesh: its crop, roof label and OBJ.
 
-For each selected mesh object this writes, under the output folder,
+``aim2pc_addon.datagen.layout`` writes every file of a building with these:
 
-- ``dt_roof_image/NAME.jpg``: a straight-down orthographic Cycles render of the
-  scene over the building's footprint (plus a margin), at ``gsd`` metres per
-  pixel: the "aerial photo";
 - ``dt_roof_label/NAME.verts`` and ``NAME.faces``: the upward-facing polygons
   (the roof) in image pixels, x right and y down, pixel edges at integers;
 - ``res_obj/NAME.obj``: the building mesh in the dataset's frame (Y up, an OBJ
   vertex (X, Y, Z) over pixel (X, -Z) at height Y, in pixels),
 
-so that ``python -m engine prepare --source <folder>`` turns them into
-training samples exactly as it does the RoofGraphDataset. Rendering changes
-the scene's camera and render settings only for the moment it runs; they
-are restored, and the temporary camera removed, whatever happens.
+so that ``python -m engine prepare --source <folder>`` reads them exactly as
+it reads the RoofGraphDataset. Each file is written to a temporary name in
+its folder and then renamed.
 """
 from __future__ import annotations
 
@@ -61,6 +57,15 @@ class Frame:
         self.height = int(math.ceil((high[1] - low[1]) / gsd)) + 2 * margin
         self.roof_top = high[2]
 
+    @classmethod
+    def from_crop(cls, left: float, top: float, width: int, height: int, gsd: float, ground: float = 0.0,
+                  roof_top: float = 0.0) -> "Frame":
+        """A frame given by its crop (world metres of the top-left corner, size in pixels)."""
+        frame = cls.__new__(cls)
+        frame.left, frame.top, frame.width, frame.height, frame.gsd = left, top, int(width), int(height), gsd
+        frame.ground, frame.roof_top = ground, roof_top
+        return frame
+
     def pixels(self, world: np.ndarray) -> np.ndarray:
         """(col, row, height) in pixels."""
         return np.column_stack([(world[:, 0] - self.left) / self.gsd, (self.top - world[:, 1]) / self.gsd,
@@ -83,86 +88,31 @@ def roof_polygons(world: np.ndarray, polygons, frame: Frame) -> list[list[int]]:
     return roofs
 
 
+def write_text(path: str, lines) -> None:
+    """Write ``lines`` to a temporary file beside ``path``, then rename it into place."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    temporary = os.path.join(folder, f".{os.path.basename(path)}.{os.getpid()}.part")
+    try:
+        with open(temporary, "w") as handle:
+            handle.writelines(lines)
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+
+
 def write_label(folder: str, name: str, pixels: np.ndarray, roofs: list[list[int]]) -> None:
     used = sorted({v for polygon in roofs for v in polygon})
     index = {v: i for i, v in enumerate(used)}
-    with open(os.path.join(folder, "dt_roof_label", f"{name}.verts"), "w") as handle:
-        handle.writelines(f"{pixels[v, 0]:.4f},{pixels[v, 1]:.4f}\n" for v in used)
-    with open(os.path.join(folder, "dt_roof_label", f"{name}.faces"), "w") as handle:
-        handle.writelines(" ".join(str(index[v]) for v in polygon) + "\n" for polygon in roofs)
+    write_text(os.path.join(folder, "dt_roof_label", f"{name}.verts"),
+               (f"{pixels[v, 0]:.4f},{pixels[v, 1]:.4f}\n" for v in used))
+    write_text(os.path.join(folder, "dt_roof_label", f"{name}.faces"),
+               (" ".join(str(index[v]) for v in polygon) + "\n" for polygon in roofs))
 
 
 def write_obj(path: str, pixels: np.ndarray, polygons) -> None:
-    with open(path, "w") as handle:
-        handle.write("# AIM2PC export: Y up, vertex (X, Y, Z) over image pixel (X, -Z) at height Y\n")
-        handle.writelines(f"v {c:.5f} {h:.5f} {-r:.5f}\n" for c, r, h in pixels)
-        handle.writelines("f " + " ".join(str(v + 1) for v in polygon) + "\n"
-                          for polygon in polygons if len(polygon) >= 3)
-
-
-def render_top_view(scene, frame: Frame, path: str, samples: int) -> None:
-    """Render straight down over the crop to a JPEG; the scene's settings are restored afterwards."""
-    render = scene.render
-    saved = {
-        "camera": scene.camera, "engine": render.engine, "x": render.resolution_x, "y": render.resolution_y,
-        "percentage": render.resolution_percentage, "aspect": (render.pixel_aspect_x, render.pixel_aspect_y),
-        "format": render.image_settings.file_format, "mode": render.image_settings.color_mode,
-        "quality": render.image_settings.quality, "filepath": render.filepath,
-        "samples": scene.cycles.samples if hasattr(scene, "cycles") else None,
-    }
-    camera_data = bpy.data.cameras.new("AIM2PC export camera")
-    camera = bpy.data.objects.new("AIM2PC export camera", camera_data)
-    try:
-        camera_data.type = "ORTHO"
-        camera_data.ortho_scale = max(frame.width, frame.height) * frame.gsd
-        lift = max(frame.width, frame.height) * frame.gsd
-        camera_data.clip_end = (frame.roof_top - frame.ground) + 4.0 * lift
-        camera.location = (frame.left + frame.width * frame.gsd / 2.0, frame.top - frame.height * frame.gsd / 2.0,
-                           frame.roof_top + lift)
-        scene.collection.objects.link(camera)
-        scene.camera = camera
-        render.engine = "CYCLES"
-        if saved["samples"] is not None:
-            scene.cycles.samples = samples
-        render.resolution_x, render.resolution_y = frame.width, frame.height
-        render.resolution_percentage = 100
-        render.pixel_aspect_x = render.pixel_aspect_y = 1.0
-        render.image_settings.file_format = "JPEG"
-        render.image_settings.color_mode = "RGB"
-        render.image_settings.quality = 95
-        render.filepath = path
-        bpy.ops.render.render(write_still=True)
-    finally:
-        scene.camera = saved["camera"]
-        render.engine = saved["engine"]
-        render.resolution_x, render.resolution_y = saved["x"], saved["y"]
-        render.resolution_percentage = saved["percentage"]
-        render.pixel_aspect_x, render.pixel_aspect_y = saved["aspect"]
-        render.image_settings.file_format = saved["format"]
-        render.image_settings.color_mode = saved["mode"]
-        render.image_settings.quality = saved["quality"]
-        render.filepath = saved["filepath"]
-        if saved["samples"] is not None:
-            scene.cycles.samples = saved["samples"]
-        bpy.data.objects.remove(camera)
-        bpy.data.cameras.remove(camera_data)
-
-
-def export_building(scene, obj, folder: str, gsd: float, margin: int = 16, samples: int = 16) -> dict:
-    """Write one building in the RoofGraphDataset layout; returns its name and image size."""
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    world, polygons = world_mesh(obj, depsgraph)
-    if len(world) < 4 or not polygons:
-        raise ValueError(f"{obj.name} has no faces to export")
-    frame = Frame(world, gsd, margin)
-    roofs = roof_polygons(world, polygons, frame)
-    if not roofs:
-        raise ValueError(f"{obj.name} has no upward-facing faces (no roof) to label")
-    name = safe_name(obj.name)
-    for part in LAYOUT:
-        os.makedirs(os.path.join(folder, part), exist_ok=True)
-    pixels = frame.pixels(world)
-    write_label(folder, name, pixels, roofs)
-    write_obj(os.path.join(folder, "res_obj", f"{name}.obj"), pixels, polygons)
-    render_top_view(scene, frame, os.path.join(folder, "dt_roof_image", f"{name}.jpg"), samples)
-    return {"name": name, "width": frame.width, "height": frame.height, "roof_faces": len(roofs)}
+    header = ["# AIM2PC export: Y up, vertex (X, Y, Z) over image pixel (X, -Z) at height Y\n"]
+    vertices = (f"v {c:.5f} {h:.5f} {-r:.5f}\n" for c, r, h in pixels)
+    faces = ("f " + " ".join(str(v + 1) for v in polygon) + "\n" for polygon in polygons if len(polygon) >= 3)
+    write_text(path, [*header, *vertices, *faces])

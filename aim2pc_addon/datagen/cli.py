@@ -1,0 +1,346 @@
+"""``python -m aim2pc_addon.datagen``: generate a training set in headless Blender, or export modelled buildings.
+
+    python -m aim2pc_addon.datagen --count N --out DIR [--seed K] [--workers W] [--roofs gable,hip,...]
+        [--footprints rectangle,L,...] [--gsd MIN MAX] [--eave MIN MAX] [--pitch MIN MAX] [--off-nadir DEG]
+        [--points 10000] [--samples 16] [--threads T] [--jsonl]
+    python -m aim2pc_addon.datagen --from-blend FILE --out DIR [--objects A,B] [--gsd G] [--margin PX] ...
+
+Building i of a run is ``syn_<i>`` drawn from its own seed (run seed, i), so
+the files do not depend on the number of workers or on resuming. The run
+splits the unfinished buildings over ``--workers`` separate processes (this
+same entry in worker mode), each rendering with ``--threads`` Cycles threads.
+A re-run skips finished buildings; a building that fails is recorded in
+``DIR/failures.json`` with its reason and the others go on. ``DIR/run.json``
+keeps the settings (a re-run with other settings is refused), and
+``DIR/summary.json`` the counts and the throughput. ``--jsonl`` prints one JSON
+line per finished building (what the add-on's panel reads) instead of a bar.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ..bridge import engine
+
+REPOSITORY_ROOT = str(Path(__file__).resolve().parents[2])  # holds aim2pc_addon/ and engine/
+RUN_VERSION = 1
+
+
+class UsageError(Exception):
+    """Bad arguments, told in one line."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--out", required=True, help="output folder (RoofGraphDataset layout plus masks/, points/, meta/)")
+    parser.add_argument("--count", type=int, help="how many procedural buildings the folder should hold")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (0)")
+    parser.add_argument("--workers", type=int, default=1, help="separate worker processes (1)")
+    parser.add_argument("--threads", type=int, default=0, help="Cycles threads per worker (0: cores / workers)")
+    parser.add_argument("--roofs", default=",".join(engine("data.synthetic").ROOFS), help="roof types to draw from")
+    parser.add_argument("--footprints", default=",".join(engine("data.synthetic").FOOTPRINTS),
+                        help="footprint shapes to draw from")
+    parser.add_argument("--gsd", type=float, nargs="+", metavar="M_PER_PX",
+                        help="ground sampling distance: MIN MAX to draw from (0.05 0.5), or one value")
+    parser.add_argument("--eave", type=float, nargs=2, metavar=("MIN", "MAX"), help="eave heights in metres (3 20)")
+    parser.add_argument("--pitch", type=float, nargs=2, metavar=("MIN", "MAX"), help="roof pitch in degrees (15 45)")
+    parser.add_argument("--off-nadir", type=float, default=0.0, metavar="DEG",
+                        help="largest tilt of the view from straight down (0: nadir)")
+    parser.add_argument("--points", type=int, default=10000, help="points sampled per building (10000)")
+    parser.add_argument("--samples", type=int, default=16, help="Cycles samples of the view (16, no denoiser)")
+    parser.add_argument("--from-blend", metavar="FILE", help="export mesh objects of this .blend instead of generating")
+    parser.add_argument("--objects", help="with --from-blend: comma-separated object names (default: all meshes)")
+    parser.add_argument("--scene", help="with --from-blend: the scene to render (default: the file's active one)")
+    parser.add_argument("--margin", type=int, default=16, help="with --from-blend: pixels around the footprint (16)")
+    parser.add_argument("--jsonl", action="store_true", help="one JSON line per building on stdout, no progress bar")
+    parser.add_argument("--worker", metavar="INDICES", help=argparse.SUPPRESS)  # internal: this process renders these
+    return parser
+
+
+def _pair(values, default, what):
+    if values is None:
+        return default
+    if len(values) == 1:
+        values = [values[0], values[0]]
+    if len(values) != 2 or not 0 <= values[0] <= values[1]:
+        raise UsageError(f"--{what} takes MIN MAX with 0 <= MIN <= MAX (got {' '.join(map(str, values))})")
+    return (float(values[0]), float(values[1]))
+
+
+def options_of(args):
+    synthetic = engine("data.synthetic")
+    defaults = synthetic.Options()
+    try:
+        return synthetic.Options(
+            roofs=tuple(r.strip() for r in args.roofs.split(",") if r.strip()),
+            footprints=tuple(f.strip() for f in args.footprints.split(",") if f.strip()),
+            gsd_m=_pair(args.gsd, defaults.gsd_m, "gsd"), eave_m=_pair(args.eave, defaults.eave_m, "eave"),
+            pitch_deg=_pair(args.pitch, defaults.pitch_deg, "pitch"), off_nadir_deg=float(args.off_nadir))
+    except engine("errors").EngineError as error:
+        raise UsageError(str(error)) from None
+
+
+def settings_of(args) -> dict:
+    """What a run's files depend on: a resume must use the same."""
+    from dataclasses import asdict
+
+    return {"version": RUN_VERSION, "seed": args.seed, "points": args.points, "samples": args.samples,
+            "options": json.loads(json.dumps(asdict(options_of(args))))}
+
+
+# ---------------------------------------------------------------- one worker process
+
+def emit(record: dict) -> None:
+    sys.stdout.write(json.dumps(record) + "\n")
+    sys.stdout.flush()
+
+
+def one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return f"{type(error).__name__}: {text}"[:300]
+
+
+def generate_one(args, options, index: int) -> dict:
+    import bpy  # noqa: F401 - the worker is a Blender process
+
+    from .. import dataset
+    from . import layout, scene
+
+    synthetic = engine("data.synthetic")
+    name = synthetic.building_name(index)
+    spec = synthetic.sample_spec(synthetic.building_seed(args.seed, index), options, name=name)
+    building = scene.build_scene(spec)
+    frame = dataset.Frame.from_crop(gsd=spec.gsd_m, **spec.crop)
+    return layout.write_building(bpy.context.scene, building, frame, args.out, name,
+                                 synthetic.meta_record(spec, args.points, args.samples), points=args.points,
+                                 samples=args.samples, seed=spec.seed, threads=args.threads,
+                                 tilt_deg=spec.off_nadir_deg, tilt_azimuth_deg=spec.off_nadir_azimuth_deg)
+
+
+def run_worker(args) -> int:
+    options = options_of(args)
+    for index in [int(i) for i in args.worker.split(",") if i]:
+        name = engine("data.synthetic").building_name(index)
+        started = time.monotonic()
+        try:
+            generate_one(args, options, index)
+            emit({"name": name, "status": "done", "seconds": round(time.monotonic() - started, 2)})
+        except Exception as error:  # noqa: BLE001 - one failed building is recorded, the others go on
+            emit({"name": name, "status": "failed", "reason": one_line(error),
+                  "seconds": round(time.monotonic() - started, 2)})
+    return 0
+
+
+# ---------------------------------------------------------------- the run
+
+def worker_command(argv: list[str]) -> list[str]:
+    """How to start this entry again in a new process: the bpy module's Python, or the Blender binary."""
+    import bpy
+
+    binary = bpy.app.binary_path
+    if binary and os.path.basename(binary).lower().startswith("blender"):
+        expression = (f"import sys; sys.path.insert(0, {REPOSITORY_ROOT!r}); "
+                      f"from aim2pc_addon.datagen.cli import main; sys.exit(main({argv!r}))")
+        return [binary, "--background", "--factory-startup", "--python-exit-code", "1", "--python-expr", expression]
+    return [sys.executable, "-m", "aim2pc_addon.datagen", *argv]
+
+
+def worker_environment() -> dict:
+    """The parent's module search path (less Blender's own folders, which Blender adds itself), so a worker
+    finds this repository and the engine's packages wherever the add-on found them."""
+    import bpy
+
+    own = tuple(os.path.join(os.path.abspath(bpy.utils.resource_path(kind)), "") for kind in ("LOCAL", "USER"))
+    environment = dict(os.environ)
+    paths = [REPOSITORY_ROOT] + [p for p in sys.path if p and os.path.isdir(p)
+                                 and not os.path.join(os.path.abspath(p), "").startswith(own)]
+    environment["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
+    return environment
+
+
+def forwarded(args) -> list[str]:
+    """The arguments a worker needs to make the same buildings as this run."""
+    argv = ["--out", args.out, "--seed", str(args.seed), "--roofs", args.roofs, "--footprints", args.footprints,
+            "--points", str(args.points), "--samples", str(args.samples), "--threads", str(args.threads),
+            "--off-nadir", str(args.off_nadir)]
+    for flag, values in (("--gsd", args.gsd), ("--eave", args.eave), ("--pitch", args.pitch)):
+        if values:
+            argv += [flag, *map(str, values)]
+    return argv
+
+
+def check_run_file(out: Path, settings: dict) -> None:
+    path = out / "run.json"
+    if path.is_file():
+        try:
+            earlier = json.loads(path.read_text())
+        except ValueError:
+            earlier = None
+        if earlier != settings:
+            raise UsageError(f"{out} was generated with other settings (see {path}): give the same --seed, "
+                             f"--points, --samples and ranges to resume, or another --out")
+    else:
+        engine("data.synthetic").write_json(path, settings)
+
+
+def remove_stale_parts(out: Path) -> None:
+    from .layout import PARTS
+
+    for part in PARTS:
+        for stale in (out / part).glob(".*.part*"):  # left by an interrupted worker
+            stale.unlink(missing_ok=True)
+
+
+def run_generation(args) -> int:
+    from . import layout
+
+    synthetic = engine("data.synthetic")
+    if args.count is None or args.count < 1:
+        raise UsageError("--count must be at least 1 (how many buildings the folder should hold)")
+    if args.workers < 1 or args.points < 1 or args.samples < 1:
+        raise UsageError("--workers, --points and --samples must be at least 1")
+    settings = settings_of(args)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UsageError(f"cannot create output folder {out}: {one_line(error)}") from None
+    check_run_file(out, settings)
+    remove_stale_parts(out)
+    started = time.monotonic()
+    todo = [i for i in range(args.count) if not layout.is_finished(args.out, synthetic.building_name(i))]
+    resumed = args.count - len(todo)
+    workers = min(args.workers, max(len(todo), 1))
+    if not args.threads:
+        args.threads = max(1, (os.cpu_count() or 1) // workers)
+
+    results: queue.Queue = queue.Queue()
+    processes = []
+    for shard in range(workers):
+        indices = todo[shard::workers]
+        if not indices:
+            continue
+        command = worker_command(forwarded(args) + ["--worker", ",".join(map(str, indices))])
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   env=worker_environment(), cwd=REPOSITORY_ROOT)
+        processes.append((process, indices))
+
+        def read(process=process):
+            for line in process.stdout:
+                if line.startswith("{"):
+                    try:
+                        results.put(json.loads(line))
+                    except ValueError:
+                        pass
+            results.put({"status": "exited", "pid": process.pid})
+
+        threading.Thread(target=read, daemon=True).start()
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(todo), desc="datagen", unit="building", disable=args.jsonl, file=sys.stderr)
+    done, failures, finished_workers, seen = 0, {}, 0, set()
+    if args.jsonl:
+        emit({"status": "started", "total": args.count, "todo": len(todo), "resumed": resumed})
+    try:
+        while finished_workers < len(processes):
+            record = results.get()
+            if record["status"] == "exited":
+                finished_workers += 1
+                continue
+            seen.add(record["name"])
+            if record["status"] == "done":
+                done += 1
+            else:
+                failures[record["name"]] = record["reason"]
+                bar.write(f"failed {record['name']}: {record['reason']}")
+            bar.update(1)
+            if args.jsonl:
+                emit({**record, "finished": done + len(failures), "todo": len(todo)})
+    except KeyboardInterrupt:
+        for process, _ in processes:
+            process.terminate()
+        raise
+    finally:
+        bar.close()
+        for process, indices in processes:
+            process.wait()
+            if process.returncode:
+                reason = f"worker exited with status {process.returncode}: " + \
+                         " ".join(process.stderr.read().split()[-40:])
+                for index in indices:
+                    name = synthetic.building_name(index)
+                    if name not in seen:
+                        failures[name] = reason
+    seconds = time.monotonic() - started
+    synthetic.write_json(out / "failures.json", {name: failures[name] for name in sorted(failures)})
+    summary = {"count": args.count, "generated": done, "resumed": resumed, "failed": len(failures),
+               "workers": workers, "threads": args.threads, "seconds": round(seconds, 2),
+               "buildings_per_minute": round(60.0 * done / seconds, 3) if done else 0.0}
+    synthetic.write_json(out / "summary.json", summary)
+    print(f"generated {done} buildings ({resumed} already there, {len(failures)} failed) in {seconds:.0f} s "
+          f"with {workers} worker(s): {summary['buildings_per_minute']:.2f} per minute -> {out}", file=sys.stderr)
+    for name in sorted(failures)[:10]:
+        print(f"  failed {name}: {failures[name]}", file=sys.stderr)
+    return 0 if not failures else 1
+
+
+def run_export(args) -> int:
+    """Export mesh objects of a saved .blend (what the panel's Export runs, in its own process)."""
+    import bpy
+
+    from . import layout
+
+    if not os.path.isfile(args.from_blend):
+        raise UsageError(f"--from-blend: no such file {args.from_blend}")
+    gsd = _pair(args.gsd, (0.05, 0.05), "gsd")[0]
+    if gsd <= 0:
+        raise UsageError("--gsd must be positive (metres per pixel of the rendered view)")
+    bpy.ops.wm.open_mainfile(filepath=args.from_blend)
+    scene = bpy.data.scenes.get(args.scene) if args.scene else bpy.context.scene
+    if scene is None:
+        raise UsageError(f"--scene: {args.from_blend} has no scene {args.scene!r}")
+    if bpy.context.window is not None and bpy.context.window.scene != scene:
+        bpy.context.window.scene = scene
+    names = [n for n in (args.objects or "").split(",") if n] or [o.name for o in scene.objects if o.type == "MESH"]
+    failures = {}
+    for position, object_name in enumerate(names):
+        obj = scene.objects.get(object_name)
+        try:
+            if obj is None or obj.type != "MESH":
+                raise ValueError(f"{object_name} is not a mesh object of scene {scene.name}")
+            record = layout.export_object(scene, obj, args.out, gsd, args.margin, args.samples, args.points)
+            status = {"name": record["name"], "status": "done"}
+        except Exception as error:  # noqa: BLE001 - one unusable building skips only itself
+            failures[object_name] = one_line(error)
+            status = {"name": object_name, "status": "failed", "reason": failures[object_name]}
+        if args.jsonl:
+            emit({**status, "finished": position + 1, "todo": len(names)})
+    print(f"exported {len(names) - len(failures)} of {len(names)} object(s) to {args.out}", file=sys.stderr)
+    for name, reason in failures.items():
+        print(f"  failed {name}: {reason}", file=sys.stderr)
+    return 0 if not failures else 1
+
+
+def main(argv=None) -> int:
+    parser = add_arguments(argparse.ArgumentParser(prog="python -m aim2pc_addon.datagen",
+                                                   description="Make training buildings in headless Blender."))
+    args = parser.parse_args(argv)
+    try:
+        if args.worker is not None:
+            return run_worker(args)
+        if args.from_blend:
+            return run_export(args)
+        return run_generation(args)
+    except UsageError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished buildings are kept, a re-run resumes", file=sys.stderr)
+        return 130

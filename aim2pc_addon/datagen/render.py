@@ -1,0 +1,157 @@
+"""Headless Cycles renders of one crop: the aerial view, and the mask as a pass of the building alone.
+
+Both use one orthographic camera over the crop (straight down, or tilted by
+the spec's off-nadir angle about the crop's centre). The mask pass hides
+every other object, overrides every material with white emission on a black
+world and takes one sample per pixel with a 0.01-pixel filter, so a pixel is
+white exactly when the building covers its centre: the convention of the
+engine's label masks. Every setting changed is restored afterwards, and
+files are written to a temporary name in their folder, then renamed.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+
+import bpy
+from mathutils import Quaternion, Vector
+
+CAMERA_LIFT_M = 200.0  # how far above the crop's centre the orthographic camera sits
+
+
+@contextlib.contextmanager
+def restored(*pairs):
+    """Save attributes ``(owner, name)``, let the block change them, and put them back whatever happens."""
+    saved = [(owner, name, getattr(owner, name)) for owner, name in pairs]
+    try:
+        yield
+    finally:
+        for owner, name, value in reversed(saved):
+            setattr(owner, name, value)
+
+
+@contextlib.contextmanager
+def crop_camera(scene, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0):
+    """A temporary orthographic camera looking at ``frame`` (a dataset.Frame), made the scene's camera."""
+    data = bpy.data.cameras.new("AIM2PC crop camera")
+    camera = bpy.data.objects.new("AIM2PC crop camera", data)
+    data.type = "ORTHO"
+    data.ortho_scale = max(frame.width, frame.height) * frame.gsd
+    data.clip_start, data.clip_end = 0.1, 2 * CAMERA_LIFT_M + 100.0
+    target = Vector((frame.left + frame.width * frame.gsd / 2, frame.top - frame.height * frame.gsd / 2, frame.ground))
+    # Tilt toward the azimuth (clockwise from north) about a level axis, so the image's up stays north.
+    azimuth = math.radians(tilt_azimuth_deg)
+    rotation = Quaternion(Vector((-math.cos(azimuth), math.sin(azimuth), 0.0)), math.radians(tilt_deg))
+    camera.rotation_mode = "QUATERNION"
+    camera.rotation_quaternion = rotation
+    camera.location = target + rotation @ Vector((0.0, 0.0, CAMERA_LIFT_M))
+    scene.collection.objects.link(camera)
+    render = scene.render
+    with restored((scene, "camera"), (render, "resolution_x"), (render, "resolution_y"),
+                  (render, "resolution_percentage"), (render, "pixel_aspect_x"), (render, "pixel_aspect_y")):
+        scene.camera = camera
+        render.resolution_x, render.resolution_y = frame.width, frame.height
+        render.resolution_percentage = 100
+        render.pixel_aspect_x = render.pixel_aspect_y = 1.0
+        try:
+            yield camera
+        finally:
+            bpy.data.objects.remove(camera)
+            bpy.data.cameras.remove(data)
+
+
+def _saved_cycles(scene):
+    render, cycles = scene.render, scene.cycles
+    return restored((render, "engine"), (cycles, "device"), (cycles, "samples"), (cycles, "seed"),
+                        (cycles, "use_denoising"), (cycles, "use_adaptive_sampling"), (cycles, "use_animated_seed"),
+                        (render, "threads_mode"), (render, "threads"), (render, "filepath"),
+                        # restored last to first: the format before the modes it allows
+                        (render.image_settings, "color_mode"), (render.image_settings, "color_depth"),
+                        (render.image_settings, "quality"), (render.image_settings, "file_format"),
+                        (scene.view_settings, "view_transform"), (scene.view_settings, "look"),
+                        (render, "use_persistent_data"))
+
+
+def _apply_cycles(scene, samples, seed, threads):
+    render, cycles = scene.render, scene.cycles
+    render.engine = "CYCLES"
+    cycles.device = "CPU"
+    cycles.samples = samples
+    cycles.seed = seed
+    cycles.use_animated_seed = False
+    cycles.use_denoising = False
+    cycles.use_adaptive_sampling = False  # a fixed sample count: the same work, hence the same pixels, every run
+    render.threads_mode = "FIXED" if threads else "AUTO"
+    if threads:
+        render.threads = threads
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+
+
+def _render_to(scene, path: str, file_format: str, color_mode: str) -> None:
+    """Render the still and move it into ``path`` atomically."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    extension = {"JPEG": ".jpg", "PNG": ".png"}[file_format]
+    temporary = os.path.join(folder, f".{os.path.basename(path)}.{os.getpid()}.part{extension}")
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode = file_format, color_mode
+    if file_format == "JPEG":
+        settings.quality = 95
+    else:
+        settings.color_depth = "8"
+    scene.render.filepath = temporary
+    try:
+        bpy.ops.render.render(write_still=True)
+        if not os.path.isfile(temporary):
+            raise RuntimeError(f"Cycles wrote no image for {os.path.basename(path)}")
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+
+
+def render_view(scene, frame, path: str, samples: int = 16, seed: int = 0, threads: int = 0,
+                tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0) -> None:
+    """The aerial view of the crop as an RGB JPEG."""
+    with crop_camera(scene, frame, tilt_deg, tilt_azimuth_deg), _saved_cycles(scene):
+        _apply_cycles(scene, samples, seed, threads)
+        _render_to(scene, path, "JPEG", "RGB")
+
+
+def render_mask(scene, building, frame, path: str, threads: int = 0, tilt_deg: float = 0.0,
+                tilt_azimuth_deg: float = 0.0) -> None:
+    """The building alone, white on black, as an 8-bit grey PNG (white where it covers a pixel's centre)."""
+    others = [o for o in scene.objects if o != building and o.type in {"MESH", "CURVE", "SURFACE", "META", "FONT",
+                                                                        "VOLUME", "POINTCLOUD", "CURVES"}]
+    view_layer = bpy.context.view_layer
+    white = bpy.data.materials.new("AIM2PC mask white")
+    white.use_nodes = True
+    nodes = white.node_tree.nodes
+    nodes.clear()
+    emission, output = nodes.new("ShaderNodeEmission"), nodes.new("ShaderNodeOutputMaterial")
+    emission.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    white.node_tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
+    black = bpy.data.worlds.new("AIM2PC mask black")
+    black.use_nodes = True
+    black.node_tree.nodes.get("Background").inputs["Strength"].default_value = 0.0
+    cycles, render = scene.cycles, scene.render
+    try:
+        with crop_camera(scene, frame, tilt_deg, tilt_azimuth_deg), _saved_cycles(scene), \
+                restored((view_layer, "material_override"), (scene, "world"), (cycles, "max_bounces"),
+                         (cycles, "filter_width"), (cycles, "pixel_filter_type"), (render, "film_transparent"),
+                         *[(o, "hide_render") for o in others]):
+            _apply_cycles(scene, 1, 0, threads)
+            for obj in others:
+                obj.hide_render = True
+            view_layer.material_override = white
+            scene.world = black
+            cycles.max_bounces = 0
+            cycles.pixel_filter_type = "BOX"
+            cycles.filter_width = 0.01
+            render.film_transparent = False
+            _render_to(scene, path, "PNG", "BW")
+    finally:
+        bpy.data.materials.remove(white)
+        bpy.data.worlds.remove(black)

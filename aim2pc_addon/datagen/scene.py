@@ -1,0 +1,206 @@
+"""A procedural building and its surroundings built into a Blender scene from an engine ``BuildingSpec``.
+
+The building is the exact-Boolean union of the spec's convex solids (minus a
+flat roof's parapet well), baked into one plain mesh whose coplanar triangles
+are merged back into polygons, with a roof and a wall material. Around it: a
+textured ground, trees, cars, neighbouring buildings at the crop's edge, a
+sun at the spec's azimuth and elevation and a sky.
+"""
+from __future__ import annotations
+
+import math
+
+import bmesh
+import bpy
+import numpy as np
+
+ROOF_NORMAL_Z = 0.2  # a face whose normal points up by more than this is roof (as dataset.py labels it)
+GROUND_SCALES = {"grass": (18.0, 0.6), "asphalt": (60.0, 0.25), "soil": (9.0, 0.5), "paving": (30.0, 0.35)}
+GROUND_BASE = {"grass": (0.13, 0.22, 0.07), "asphalt": (0.12, 0.12, 0.12), "soil": (0.3, 0.22, 0.14),
+               "paving": (0.45, 0.42, 0.38)}
+
+
+def mesh_object(name: str, vertices, faces, collection):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(map(float, v)) for v in vertices], [], [tuple(map(int, f)) for f in faces])
+    mesh.validate()
+    obj = bpy.data.objects.new(name, mesh)
+    collection.objects.link(obj)
+    return obj
+
+
+def noisy_material(name: str, colour, scale: float, contrast: float):
+    """Principled BSDF whose colour varies with a noise texture: tiles, render, grass, asphalt."""
+    material = bpy.data.materials.new(name)
+    material.use_nodes = True
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    shader = nodes.get("Principled BSDF")
+    shader.inputs["Roughness"].default_value = 0.8
+    noise = nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = scale
+    ramp = nodes.new("ShaderNodeValToRGB")
+    colour = np.clip(np.asarray(colour, dtype=float), 0, 1)
+    ramp.color_ramp.elements[0].color = (*np.clip(colour * (1 - contrast), 0, 1), 1.0)
+    ramp.color_ramp.elements[1].color = (*np.clip(colour * (1 + contrast), 0, 1), 1.0)
+    links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], shader.inputs["Base Color"])
+    return material
+
+
+def plain_material(name: str, colour):
+    material = bpy.data.materials.new(name)
+    material.use_nodes = True
+    material.node_tree.nodes.get("Principled BSDF").inputs["Base Color"].default_value = (*colour, 1.0)
+    return material
+
+
+def assign_roof_and_walls(obj, roof, walls) -> None:
+    """Material slot 0 on the walls (and ground face), 1 on upward faces above the ground."""
+    mesh = obj.data
+    mesh.materials.append(walls)
+    mesh.materials.append(roof)
+    for polygon in mesh.polygons:
+        polygon.material_index = int(polygon.normal.z > ROOF_NORMAL_Z and polygon.center.z > 1e-3)
+
+
+def solid_objects(solids, name: str, collection) -> list:
+    return [mesh_object(f"{name} {i}", vertices, triangles, collection) for i, (vertices, triangles) in enumerate(solids)]
+
+
+def bake_booleans(base, union: list, subtract: list, collection) -> None:
+    """Turn ``base`` into base U union - subtract (exact solver), one plain mesh; the operands are removed."""
+    scene = bpy.context.scene
+    for operands, operation in ((union, "UNION"), (subtract, "DIFFERENCE")):
+        if not operands:
+            continue
+        group = bpy.data.collections.new(f"{base.name} {operation.lower()}")
+        scene.collection.children.link(group)
+        for obj in operands:
+            collection.objects.unlink(obj)
+            group.objects.link(obj)
+            obj.hide_render = True
+        modifier = base.modifiers.new(operation.lower(), "BOOLEAN")
+        modifier.operation, modifier.operand_type, modifier.collection = operation, "COLLECTION", group
+        modifier.solver = "EXACT"
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    baked = bpy.data.meshes.new_from_object(base.evaluated_get(depsgraph))
+    old = base.data
+    base.modifiers.clear()
+    base.data = baked
+    bpy.data.meshes.remove(old)
+    for obj in union + subtract:
+        group = obj.users_collection[0]
+        bpy.data.meshes.remove(obj.data)
+        if not group.objects:
+            bpy.data.collections.remove(group)
+    merge_coplanar(baked)
+
+
+def merge_coplanar(mesh) -> None:
+    """Dissolve the edges between coplanar triangles, so roof planes and walls are single polygons."""
+    bm = bmesh.new()
+    bm.from_mesh(mesh)
+    bmesh.ops.remove_doubles(bm, verts=bm.verts, dist=1e-5)
+    bmesh.ops.dissolve_limit(bm, angle_limit=math.radians(0.01), verts=bm.verts, edges=bm.edges)
+    bm.to_mesh(mesh)
+    bm.free()
+    mesh.update()
+
+
+def build_building(spec, collection):
+    """The spec's building as one mesh object, rotated by its yaw, materials assigned."""
+    from ..bridge import engine
+
+    synthetic = engine("data.synthetic")
+    union, subtract = synthetic.building_solids(spec)
+    parts = solid_objects(union, spec.name, collection)
+    base, others = parts[0], parts[1:]
+    cutters = solid_objects(subtract, f"{spec.name} well", collection)
+    bake_booleans(base, others, cutters, collection)
+    base.name = spec.name
+    base.rotation_euler = (0.0, 0.0, math.radians(spec.yaw_deg))
+    assign_roof_and_walls(base, noisy_material(f"{spec.name} roof", spec.roof_colour, 40.0, 0.25),
+                          noisy_material(f"{spec.name} walls", spec.wall_colour, 8.0, 0.1))
+    return base
+
+
+def add_sun_and_sky(scene, azimuth_deg: float, elevation_deg: float, strength: float = 4.0) -> None:
+    """A sun at the azimuth (clockwise from north, +y) and elevation; its light travels along -Z of the lamp."""
+    light = bpy.data.lights.new("Sun", "SUN")
+    light.energy = strength
+    light.angle = math.radians(0.5)
+    sun = bpy.data.objects.new("Sun", light)
+    sun.rotation_euler = (math.radians(90.0 - elevation_deg), 0.0, math.radians(180.0 - azimuth_deg))
+    scene.collection.objects.link(sun)
+    world = scene.world or bpy.data.worlds.new("Sky")
+    scene.world = world
+    world.use_nodes = True
+    background = world.node_tree.nodes.get("Background")
+    background.inputs["Color"].default_value = (0.45, 0.6, 0.9, 1.0)
+    background.inputs["Strength"].default_value = 0.4
+
+
+def build_surroundings(spec, collection) -> list:
+    """Ground, trees, cars and neighbours; returns the objects (none of them is the building)."""
+    from ..bridge import engine
+
+    synthetic = engine("data.synthetic")
+    crop = spec.crop
+    width, height = crop["width"] * spec.gsd_m, crop["height"] * spec.gsd_m
+    cx, cy = crop["left"] + width / 2, crop["top"] - height / 2
+    reach = max(width, height)  # the ground goes well past the crop, for an off-nadir view
+    objects = [mesh_object("Ground", [(cx - reach, cy - reach, 0), (cx + reach, cy - reach, 0),
+                                      (cx + reach, cy + reach, 0), (cx - reach, cy + reach, 0)], [(0, 1, 2, 3)],
+                           collection)]
+    scale, contrast = GROUND_SCALES[spec.ground]
+    base = np.asarray(GROUND_BASE[spec.ground]) * np.asarray(spec.ground_colour)
+    objects[0].data.materials.append(noisy_material("Ground", base, scale / 10.0, contrast))
+
+    leaves = noisy_material("Leaves", (0.06, 0.16, 0.04), 3.0, 0.4)
+    bark = plain_material("Bark", (0.15, 0.1, 0.06))
+    for i, (x, y, radius, tall) in enumerate(spec.trees):
+        bm = bmesh.new()
+        bmesh.ops.create_icosphere(bm, subdivisions=2, radius=radius)
+        bmesh.ops.translate(bm, verts=bm.verts, vec=(x, y, tall - radius))
+        crown = bpy.data.meshes.new(f"Tree {i}")
+        bm.to_mesh(crown)
+        bm.free()
+        crown.materials.append(leaves)
+        objects.append(bpy.data.objects.new(f"Tree {i}", crown))
+        collection.objects.link(objects[-1])
+        trunk = [(x + dx, y + dy, z) for z in (0.0, tall - radius) for dx, dy in
+                 ((-0.15, -0.15), (0.15, -0.15), (0.15, 0.15), (-0.15, 0.15))]
+        objects.append(mesh_object(f"Trunk {i}", trunk, [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)],
+                                   collection))
+        objects[-1].data.materials.append(bark)
+    for i, (x, y, heading, *colour) in enumerate(spec.cars):
+        box = [(sx * 2.25, sy * 0.9, z) for z in (0.2, 1.5) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        car = mesh_object(f"Car {i}", box, [(3, 2, 1, 0), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6),
+                                            (3, 0, 4, 7)], collection)
+        car.location = (x, y, 0.0)
+        car.rotation_euler = (0.0, 0.0, math.radians(heading))
+        material = plain_material(f"Car {i}", colour)
+        material.node_tree.nodes.get("Principled BSDF").inputs["Metallic"].default_value = 0.6
+        car.data.materials.append(material)
+        objects.append(car)
+    for i, neighbour in enumerate(spec.neighbours):
+        vertices, triangles = synthetic.neighbour_solid(neighbour)
+        house = mesh_object(f"Neighbour {i}", vertices, triangles, collection)
+        merge_coplanar(house.data)
+        colour = (0.35 + 0.1 * (i % 3), 0.3, 0.28)
+        assign_roof_and_walls(house, noisy_material(f"Neighbour {i} roof", colour, 40.0, 0.2),
+                              plain_material(f"Neighbour {i} walls", (0.7, 0.68, 0.62)))
+        objects.append(house)
+    return objects
+
+
+def build_scene(spec):
+    """An empty scene with the spec's building, surroundings, sun and sky; returns the building object."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    collection = scene.collection
+    building = build_building(spec, collection)
+    build_surroundings(spec, collection)
+    add_sun_and_sky(scene, spec.sun_azimuth_deg, spec.sun_elevation_deg)
+    bpy.context.view_layer.update()
+    return building

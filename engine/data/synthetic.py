@@ -1,0 +1,375 @@
+"""Synthetic buildings for the Blender generator, without bpy: what to build, and how prepare reads it.
+
+``sample_spec(seed, options)`` draws one building (footprint, roof, heights in
+metres, materials, surroundings, sun and camera) from a seeded generator, so
+the same seed always gives the same building. ``building_solids(spec)`` turns
+it into closed convex solids (vertices in metres, outward triangles) that the
+generator unions (and, for parapets, subtracts) with Blender's exact Boolean.
+``roof_levels(spec)`` says which heights the finished mesh must have.
+
+Layout written per building NAME next to the RoofGraphDataset layout:
+``masks/NAME.png`` (the rendered mask of the building alone), ``points/NAME.npy``
+(float32 (N, 3) points sampled in Blender, building frame in source pixels:
+x = column, y = -row, z = height) and ``meta/NAME.json`` (this spec, the crop and
+the heights). ``generated_inputs`` is what ``engine.prepare`` uses from them.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import EngineError
+
+ROOFS = ("gable", "hip", "flat", "shed", "pyramid", "mansard")
+FOOTPRINTS = ("rectangle", "L", "T", "U", "courtyard")
+GROUNDS = ("grass", "asphalt", "soil", "paving")
+META_VERSION = 1
+FASCIA_M = 0.15  # thickness of a roof's edge where it overhangs the walls
+PARAPET_THICKNESS_M = 0.3
+MANSARD_LOWER_PITCH_DEG = 70.0  # the steep lower slope of a mansard; the drawn pitch is its upper slope
+MANSARD_DEPTH_FRACTION = 0.2  # how far (of the wing's width) the lower slope reaches in from the walls
+
+
+@dataclass(frozen=True)
+class Options:
+    """Ranges the generator draws from; each is a physical quantity with its unit in the name."""
+
+    roofs: tuple = ROOFS
+    footprints: tuple = FOOTPRINTS
+    gsd_m: tuple = (0.05, 0.5)  # metres per pixel of the rendered view
+    wing_width_m: tuple = (6.0, 14.0)
+    length_m: tuple = (8.0, 30.0)  # the main wing's length
+    eave_m: tuple = (3.0, 20.0)  # wall height, ground to the eaves
+    pitch_deg: tuple = (15.0, 45.0)
+    overhang_m: tuple = (0.2, 0.8)  # drawn for half of the pitched roofs; the others have none
+    parapet_m: tuple = (0.3, 1.2)
+    margin_m: tuple = (3.0, 10.0)  # surroundings around the building's outline in the crop
+    sun_elevation_deg: tuple = (20.0, 70.0)
+    off_nadir_deg: float = 0.0  # largest tilt of the view from straight down (0: always nadir)
+    max_trees: int = 8
+    max_cars: int = 4
+    max_neighbours: int = 3
+
+    def __post_init__(self):
+        bad = [r for r in self.roofs if r not in ROOFS]
+        if bad or not self.roofs:
+            raise EngineError(f"unknown roof type(s) {', '.join(bad) or '(none)'}: choose from {', '.join(ROOFS)}")
+        bad = [f for f in self.footprints if f not in FOOTPRINTS]
+        if bad or not self.footprints:
+            raise EngineError(f"unknown footprint(s) {', '.join(bad) or '(none)'}: choose from {', '.join(FOOTPRINTS)}")
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if item.name.endswith(("_m", "_deg")) and isinstance(value, tuple):
+                low, high = value
+                if not (0 < low <= high) and not (item.name == "overhang_m" and 0 <= low <= high):
+                    raise EngineError(f"range {item.name} must be 0 < MIN <= MAX (got {low} {high})")
+        if not 0 <= self.off_nadir_deg < 30:
+            raise EngineError(f"off-nadir tilt must be 0 to 30 degrees (got {self.off_nadir_deg})")
+
+
+@dataclass
+class BuildingSpec:
+    """One building and its scene; every length in metres, every angle in degrees."""
+
+    name: str
+    seed: int
+    footprint: str
+    wings: list  # [x0, y0, x1, y1, ridge axis "x" or "y"] in the building's own frame
+    roof: str
+    eave_m: float
+    pitch_deg: float
+    overhang_m: float
+    parapet_m: float
+    yaw_deg: float  # the building's rotation about its centre
+    gsd_m: float
+    crop: dict  # left, top (world metres), width, height (pixels)
+    off_nadir_deg: float
+    off_nadir_azimuth_deg: float
+    sun_azimuth_deg: float
+    sun_elevation_deg: float
+    roof_colour: list
+    wall_colour: list
+    ground: str
+    ground_colour: list
+    trees: list = field(default_factory=list)  # [x, y, crown radius, height]
+    cars: list = field(default_factory=list)  # [x, y, heading, colour r, g, b]
+    neighbours: list = field(default_factory=list)  # [x0, y0, x1, y1, eave, ridge]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def building_seed(run_seed: int, index: int) -> int:
+    """A building's own seed: independent of how many buildings the run makes or which worker makes it."""
+    return int(hashlib.sha1(f"aim2pc-datagen:{run_seed}:{index}".encode()).hexdigest()[:8], 16)
+
+
+def building_name(index: int) -> str:
+    return f"syn_{index:06d}"
+
+
+def _uniform(rng, bounds) -> float:
+    return float(rng.uniform(bounds[0], bounds[1]))
+
+
+def _footprint_wings(rng, kind: str, options: Options) -> list:
+    width = _uniform(rng, options.wing_width_m)
+    length = max(_uniform(rng, options.length_m), width + 1.0)
+    half_l, half_w = length / 2, width / 2
+    main = [-half_l, -half_w, half_l, half_w, "x"]
+    if kind == "rectangle":
+        return [main]
+    arm_width = float(rng.uniform(options.wing_width_m[0], max(options.wing_width_m[0], min(width, 0.6 * length))))
+    reach = float(rng.uniform(0.5, 1.2)) * width  # how far an arm reaches out of the main wing
+    if kind == "L":
+        return [main, [half_l - arm_width, -half_w, half_l, half_w + reach, "y"]]
+    if kind == "T":
+        return [main, [-arm_width / 2, 0.0, arm_width / 2, half_w + reach, "y"]]
+    if kind == "U":
+        return [main, [-half_l, -half_w, -half_l + arm_width, half_w + reach, "y"],
+                [half_l - arm_width, -half_w, half_l, half_w + reach, "y"]]
+    # courtyard: four wings of one width around an open yard of at least 4 m each way
+    length = max(length, 2 * width + 4.0)
+    depth = max(float(rng.uniform(0.6, 1.0)) * length, 2 * width + 4.0)
+    hl, hd = length / 2, depth / 2
+    return [[-hl, -hd, hl, -hd + width, "x"], [-hl, hd - width, hl, hd, "x"],
+            [-hl, -hd, -hl + width, hd, "y"], [hl - width, -hd, hl, hd, "y"]]
+
+
+def _rotate(points: np.ndarray, yaw_deg: float) -> np.ndarray:
+    angle = math.radians(yaw_deg)
+    c, s = math.cos(angle), math.sin(angle)
+    return points @ np.array([[c, s], [-s, c]])
+
+
+def _outline_corners(wings, reach: float) -> np.ndarray:
+    return np.array([(x, y) for x0, y0, x1, y1, _ in wings
+                     for x in (x0 - reach, x1 + reach) for y in (y0 - reach, y1 + reach)])
+
+
+def _inside_any(point_local, wings, reach: float) -> bool:
+    x, y = point_local
+    return any(x0 - reach <= x <= x1 + reach and y0 - reach <= y <= y1 + reach for x0, y0, x1, y1, _ in wings)
+
+
+def sample_spec(seed: int, options: Options = Options(), name: str | None = None) -> BuildingSpec:
+    """One building drawn from ``options`` by a generator seeded with ``seed``."""
+    rng = np.random.default_rng(seed)
+    footprint = str(rng.choice(options.footprints))
+    roof = str(rng.choice(options.roofs))
+    wings = _footprint_wings(rng, footprint, options)
+    pitched = roof not in ("flat", "mansard")
+    overhang = _uniform(rng, options.overhang_m) if pitched and rng.random() < 0.5 else 0.0
+    yaw = float(rng.uniform(0.0, 360.0))
+    gsd = float(np.exp(rng.uniform(math.log(options.gsd_m[0]), math.log(options.gsd_m[1]))))  # even per octave
+    margin = _uniform(rng, options.margin_m)
+
+    corners = _rotate(_outline_corners(wings, overhang), yaw)
+    low, high = corners.min(axis=0) - margin, corners.max(axis=0) + margin
+    width_px = int(math.ceil((high[0] - low[0]) / gsd))
+    height_px = int(math.ceil((high[1] - low[1]) / gsd))
+    crop = {"left": float(low[0]), "top": float(low[1] + height_px * gsd), "width": width_px, "height": height_px}
+
+    def free_spot(reach):
+        for _ in range(50):
+            x, y = rng.uniform(low, high)
+            if not _inside_any(_rotate(np.array([[x, y]]), -yaw)[0], wings, reach + overhang + 0.5):
+                return float(x), float(y)
+        return None
+
+    trees, cars, neighbours = [], [], []
+    for _ in range(int(rng.integers(0, options.max_trees + 1))):
+        radius = float(rng.uniform(1.0, 3.5))
+        spot = free_spot(radius)
+        if spot:
+            trees.append([*spot, radius, float(rng.uniform(radius * 1.5, radius * 3.5))])
+    for _ in range(int(rng.integers(0, options.max_cars + 1))):
+        spot = free_spot(2.5)
+        if spot:
+            cars.append([*spot, float(rng.uniform(0, 360)), *[float(v) for v in rng.uniform(0.05, 0.9, 3)]])
+    for _ in range(int(rng.integers(0, options.max_neighbours + 1))):
+        # a building beyond one edge of the crop, reaching a few metres into it
+        side = int(rng.integers(0, 4))
+        size = rng.uniform(8.0, 20.0, 2)
+        inset = float(rng.uniform(1.0, min(4.0, margin - 0.5))) if margin > 1.5 else 0.0
+        if side in (0, 1):
+            x0 = low[0] - size[0] + inset if side == 0 else high[0] - inset
+            y0 = float(rng.uniform(low[1], high[1] - size[1]))
+        else:
+            y0 = low[1] - size[1] + inset if side == 2 else high[1] - inset
+            x0 = float(rng.uniform(low[0], high[0] - size[0]))
+        eave = _uniform(rng, options.eave_m)
+        neighbours.append([float(x0), float(y0), float(x0 + size[0]), float(y0 + size[1]), eave,
+                           eave + float(rng.uniform(0.0, 4.0))])
+
+    return BuildingSpec(
+        name=name or f"building_{seed}", seed=int(seed), footprint=footprint, wings=wings, roof=roof,
+        eave_m=_uniform(rng, options.eave_m), pitch_deg=_uniform(rng, options.pitch_deg), overhang_m=overhang,
+        parapet_m=_uniform(rng, options.parapet_m) if roof == "flat" else 0.0, yaw_deg=yaw, gsd_m=gsd, crop=crop,
+        off_nadir_deg=float(rng.uniform(0.0, options.off_nadir_deg)) if options.off_nadir_deg else 0.0,
+        off_nadir_azimuth_deg=float(rng.uniform(0.0, 360.0)),
+        sun_azimuth_deg=float(rng.uniform(0.0, 360.0)), sun_elevation_deg=_uniform(rng, options.sun_elevation_deg),
+        roof_colour=[float(v) for v in rng.uniform([0.05, 0.03, 0.02], [0.6, 0.35, 0.3])],
+        wall_colour=[float(v) for v in rng.uniform(0.3, 0.9, 3)],
+        ground=str(rng.choice(GROUNDS)), ground_colour=[float(v) for v in rng.uniform(0.6, 1.2, 3)],
+        trees=trees, cars=cars, neighbours=neighbours)
+
+
+# ---------------------------------------------------------------- geometry
+
+def _hull(points) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and outward triangles of the convex hull of ``points`` (metres)."""
+    from scipy.spatial import ConvexHull
+
+    points = np.asarray(points, dtype=np.float64)
+    hull = ConvexHull(points)
+    triangles = hull.simplices.copy()
+    centre = points[hull.vertices].mean(axis=0)
+    for i, (a, b, c) in enumerate(triangles):
+        if np.dot(np.cross(points[b] - points[a], points[c] - points[a]), points[a] - centre) < 0:
+            triangles[i] = (a, c, b)
+    used = np.unique(triangles)
+    remap = np.full(len(points), -1)
+    remap[used] = np.arange(len(used))
+    return points[used], remap[triangles]
+
+
+def _roof_points(u_half: float, v_half: float, roof: str, eave: float, pitch_deg: float, reach: float) -> list:
+    """Key points (u, v, z) of a wing's roof solid, ridge along u, walls at |u| = u_half, |v| = v_half.
+
+    ``reach`` is the overhang: the roof planes go on past the walls and down, as real eaves do.
+    """
+    slope = math.tan(math.radians(pitch_deg))
+    ue, ve = u_half + reach, v_half + reach
+    low = eave - reach * slope
+    rise = v_half * slope
+    base = [(su * ue, sv * ve, low - FASCIA_M) for su in (-1, 1) for sv in (-1, 1)]
+    edge = [(su * ue, sv * ve, low) for su in (-1, 1) for sv in (-1, 1)]
+    if roof == "gable":
+        top = [(su * ue, 0.0, eave + rise) for su in (-1, 1)]
+    elif roof == "hip":
+        ridge = max(u_half - v_half, 0.0)
+        top = [(su * ridge, 0.0, eave + rise) for su in (-1, 1)]
+    elif roof == "pyramid":
+        top = [(0.0, 0.0, eave + rise)]
+    elif roof == "shed":  # rises across v from the low wall to the high one; the high side has no overhang
+        edge = [(su * ue, -ve, low) for su in (-1, 1)]
+        base = [(su * ue, -ve, low - FASCIA_M) for su in (-1, 1)] + [(su * ue, v_half, eave - FASCIA_M)
+                                                                      for su in (-1, 1)]
+        top = [(su * ue, v_half, eave + 2 * v_half * slope) for su in (-1, 1)]
+    elif roof == "mansard":
+        depth = MANSARD_DEPTH_FRACTION * 2 * v_half
+        brk = eave + depth * math.tan(math.radians(MANSARD_LOWER_PITCH_DEG))
+        edge = [(su * u_half, sv * v_half, eave) for su in (-1, 1) for sv in (-1, 1)]
+        base = [(su * u_half, sv * v_half, eave - FASCIA_M) for su in (-1, 1) for sv in (-1, 1)]
+        inner_u, inner_v = u_half - depth, v_half - depth
+        ridge = max(inner_u - inner_v, 0.0)
+        top = [(su * inner_u, sv * inner_v, brk) for su in (-1, 1) for sv in (-1, 1)]
+        top += [(su * ridge, 0.0, brk + inner_v * slope) for su in (-1, 1)]
+    else:
+        raise EngineError(f"no roof solid for roof type {roof!r}")
+    return base + edge + top
+
+
+def roof_top_m(spec: BuildingSpec, wing) -> float:
+    """The highest point of one wing's roof above the ground, in metres."""
+    x0, y0, x1, y1, axis = wing
+    v_half = ((y1 - y0) if axis == "x" else (x1 - x0)) / 2
+    slope = math.tan(math.radians(spec.pitch_deg))
+    if spec.roof == "flat":
+        return spec.eave_m + spec.parapet_m
+    if spec.roof == "shed":
+        return spec.eave_m + 2 * v_half * slope
+    if spec.roof == "mansard":
+        depth = MANSARD_DEPTH_FRACTION * 2 * v_half
+        return spec.eave_m + depth * math.tan(math.radians(MANSARD_LOWER_PITCH_DEG)) + (v_half - depth) * slope
+    return spec.eave_m + v_half * slope
+
+
+def roof_levels(spec: BuildingSpec) -> dict:
+    """Heights (metres) the finished building must have: ground 0, eaves, top, and a mansard's break."""
+    levels = {"ground_m": 0.0, "eave_m": spec.eave_m, "top_m": max(roof_top_m(spec, w) for w in spec.wings)}
+    if spec.roof == "mansard":
+        widths = [((y1 - y0) if a == "x" else (x1 - x0)) for x0, y0, x1, y1, a in spec.wings]
+        levels["break_m"] = [spec.eave_m + MANSARD_DEPTH_FRACTION * w * math.tan(math.radians(MANSARD_LOWER_PITCH_DEG))
+                             for w in widths]
+    return levels
+
+
+def building_solids(spec: BuildingSpec) -> tuple[list, list]:
+    """Closed convex solids (vertices (V, 3) metres in the building's own frame, triangles (T, 3)) whose
+    union is the building, and the solids to subtract from it afterwards (a flat roof's parapet)."""
+    union, subtract = [], []
+    for x0, y0, x1, y1, axis in spec.wings:
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        hx, hy = (x1 - x0) / 2, (y1 - y0) / 2
+        if spec.roof == "flat":
+            top = spec.eave_m + spec.parapet_m
+            union.append(_hull([(cx + sx * hx, cy + sy * hy, z) for sx in (-1, 1) for sy in (-1, 1) for z in (0, top)]))
+            t = PARAPET_THICKNESS_M
+            subtract.append(_hull([(cx + sx * (hx - t), cy + sy * (hy - t), z) for sx in (-1, 1) for sy in (-1, 1)
+                                   for z in (spec.eave_m, top + 1.0)]))
+            continue
+        walls = [(cx + sx * hx, cy + sy * hy, z) for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, spec.eave_m)]
+        u_half, v_half = (hx, hy) if axis == "x" else (hy, hx)
+        roof = []
+        for u, v, z in _roof_points(u_half, v_half, spec.roof, spec.eave_m, spec.pitch_deg, spec.overhang_m):
+            roof.append((cx + u, cy + v, z) if axis == "x" else (cx + v, cy + u, z))
+        if spec.overhang_m > 0:
+            union.extend([_hull(walls), _hull(roof)])
+        else:  # the roof stands on the walls: one convex solid
+            union.append(_hull(walls + roof))
+    return union, subtract
+
+
+# ---------------------------------------------------------------- records and prepare's side
+
+def neighbour_solid(neighbour) -> tuple[np.ndarray, np.ndarray]:
+    """A neighbouring building: a box to its eaves under a ridge along its longer side."""
+    x0, y0, x1, y1, eave, ridge = neighbour
+    if x1 - x0 >= y1 - y0:
+        top = [(x, (y0 + y1) / 2, ridge) for x in (x0, x1)]
+    else:
+        top = [((x0 + x1) / 2, y, ridge) for y in (y0, y1)]
+    return _hull([(x, y, z) for x in (x0, x1) for y in (y0, y1) for z in (0.0, eave)] + top)
+
+
+def meta_record(spec: BuildingSpec, points: int, samples: int) -> dict:
+    """What meta/NAME.json holds: the spec, the heights it must have, and how it was rendered."""
+    return {"version": META_VERSION, **spec.to_dict(), "levels": roof_levels(spec),
+            "points": int(points), "samples": int(samples)}
+
+
+def write_json(path, data) -> None:
+    from ..io import atomic_path
+
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=1, sort_keys=True))
+
+
+def generated_inputs(source, name: str, shape, points: int):
+    """The rendered mask (bool (H, W)) and Blender-sampled points (building frame, source pixels) of a
+    generated building, each None where its file is absent, so prepare falls back to the label and mesh."""
+    from ..imaging import read_mask
+
+    source = Path(source)
+    mask_path, points_path = source / "masks" / f"{name}.png", source / "points" / f"{name}.npy"
+    mask = read_mask(mask_path, shape) if mask_path.is_file() else None
+    cloud = None
+    if points_path.is_file():
+        try:
+            cloud = np.load(points_path, allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise EngineError(f"unreadable points file {points_path.name}: {error}; regenerate the building") from None
+        if cloud.ndim != 2 or cloud.shape[1] != 3 or not np.all(np.isfinite(cloud)):
+            raise EngineError(f"points file {points_path.name} is not finite (N, 3) points; regenerate the building")
+        if len(cloud) < points:
+            raise EngineError(f"points file {points_path.name} holds {len(cloud)} points but {points} are asked: "
+                              f"prepare with --points {len(cloud)} or regenerate with --points {points}")
+        cloud = cloud[:points].astype(np.float64)  # stored in random order, so any prefix is a uniform sample
+    return mask, cloud
