@@ -12,8 +12,9 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import bridge, dataset, deps, jobs, operators, panels, preferences, properties, scene  # noqa: F401
+from .datagen import operators as datagen_operators
 
-CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *panels.CLASSES)
+CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *datagen_operators.CLASSES, *panels.CLASSES)
 
 
 @persistent

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from . import dataset, deps, jobs, scene as scene_builder
+from . import deps, jobs, scene as scene_builder
 
 RECONSTRUCT_LABEL = "Reconstructing"
 
@@ -230,43 +230,4 @@ class AIM2PC_OT_cancel(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class AIM2PC_OT_export_dataset(bpy.types.Operator):
-    """Render the selected building meshes from straight above and write them as training data \
-(RoofGraphDataset layout: image, roof label, mesh) for the engine's prepare command"""
-
-    bl_idname = "aim2pc.export_dataset"
-    bl_label = "Export Training Data"
-    bl_options = {"REGISTER"}
-
-    @classmethod
-    def poll(cls, context):
-        return not jobs.busy() and any(o.type == "MESH" for o in context.selected_objects)
-
-    def execute(self, context):
-        settings = context.scene.aim2pc
-        folder = bpy.path.abspath(settings.export_folder.strip() or "//aim2pc_dataset/")
-        if not os.path.isabs(folder):
-            return self._fail("Save the .blend file first, or give an absolute export folder")
-        exported, skipped = [], []
-        for obj in [o for o in context.selected_objects if o.type == "MESH"]:
-            try:
-                exported.append(dataset.export_building(context.scene, obj, folder, settings.export_gsd,
-                                                        settings.export_margin, settings.export_samples))
-            except Exception as error:  # noqa: BLE001 - one unusable building skips only itself
-                skipped.append(f"{obj.name}: {error}")
-        if not exported:
-            return self._fail("Nothing exported: " + "; ".join(skipped))
-        text = f"Exported {len(exported)} building(s) to {folder}"
-        if skipped:
-            text += f"; skipped {len(skipped)}: " + "; ".join(skipped)
-        jobs.set_status("WARNING" if skipped else "INFO", text)
-        self.report({"WARNING" if skipped else "INFO"}, text)
-        return {"FINISHED"}
-
-    def _fail(self, text):
-        jobs.set_status("ERROR", text)
-        self.report({"ERROR"}, text)
-        return {"CANCELLED"}
-
-
-CLASSES = (AIM2PC_OT_reconstruct, AIM2PC_OT_export_dataset, AIM2PC_OT_finish_job, AIM2PC_OT_report, AIM2PC_OT_cancel)
+CLASSES = (AIM2PC_OT_reconstruct, AIM2PC_OT_finish_job, AIM2PC_OT_report, AIM2PC_OT_cancel)

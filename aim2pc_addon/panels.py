@@ -94,8 +94,38 @@ class AIM2PC_PT_training_data(bpy.types.Panel):
         layout.prop(settings, "export_gsd")
         layout.prop(settings, "export_margin")
         layout.prop(settings, "export_samples")
+        layout.prop(settings, "export_points")
         layout.operator("aim2pc.export_dataset", icon="RENDER_STILL")
         layout.label(text="Then: python -m engine prepare --source <folder>")
 
 
-CLASSES = (AIM2PC_PT_reconstruct, AIM2PC_PT_training_data)
+class AIM2PC_PT_generate_dataset(bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_generate_dataset"
+    bl_label = "Generate Dataset"
+    bl_parent_id = "AIM2PC_PT_reconstruct"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "AIM2PC"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.aim2pc
+        column = layout.column()
+        column.enabled = not jobs.busy()
+        column.label(text="Procedural buildings, rendered headless:")
+        column.prop(settings, "generate_folder")
+        column.prop(settings, "generate_count")
+        column.prop(settings, "generate_seed")
+        column.prop(settings, "generate_workers")
+        column.prop(settings, "generate_roofs")
+        row = column.row(align=True)
+        row.prop(settings, "generate_gsd_min")
+        row.prop(settings, "generate_gsd_max")
+        column.prop(settings, "generate_points")
+        column.prop(settings, "generate_samples")
+        column.operator("aim2pc.generate_dataset", icon="MOD_BUILD")
+        layout.label(text="Progress and Cancel show above")
+
+
+CLASSES = (AIM2PC_PT_reconstruct, AIM2PC_PT_training_data, AIM2PC_PT_generate_dataset)

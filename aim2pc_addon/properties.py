@@ -9,6 +9,10 @@ DEVICES = (
     ("cuda", "CUDA GPU", "Run the engine on an NVIDIA GPU (needs torch with CUDA)"),
 )
 
+# The generator's roof types (engine.data.synthetic.ROOFS; the engine is not imported when Blender starts).
+ROOF_ITEMS = tuple((roof, roof.capitalize(), f"{roof.capitalize()} roofs") for roof in
+                   ("gable", "hip", "flat", "shed", "pyramid", "mansard"))
+
 
 class AIM2PCSettings(bpy.types.PropertyGroup):
     image: StringProperty(name="Aerial Image", subtype="FILE_PATH",
@@ -39,6 +43,27 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                                description="Pixels of surroundings around the footprint")
     export_samples: IntProperty(name="Samples", default=16, min=1, soft_max=1024,
                                 description="Cycles samples of each rendered aerial image")
+    export_points: IntProperty(name="Points", default=10000, min=16, soft_max=50000,
+                               description="Points sampled from each exported building's surface")
+    # Generate Dataset (datagen/)
+    generate_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_synthetic/",
+                                    description="Where to write the generated buildings (a re-run resumes)")
+    generate_count: IntProperty(name="Buildings", default=100, min=1, soft_max=10000,
+                                description="How many procedural buildings the folder should hold")
+    generate_seed: IntProperty(name="Seed", default=0, min=0, description="The same seed gives the same buildings")
+    generate_workers: IntProperty(name="Workers", default=1, min=1, soft_max=16,
+                                  description="Separate Blender processes rendering side by side")
+    generate_roofs: EnumProperty(name="Roofs", options={"ENUM_FLAG"}, items=ROOF_ITEMS,
+                                 default={item[0] for item in ROOF_ITEMS},
+                                 description="Roof types to draw from")
+    generate_gsd_min: FloatProperty(name="Min m/px", default=0.05, min=0.005, soft_max=1.0, precision=3,
+                                    description="Smallest ground sampling distance of the rendered views")
+    generate_gsd_max: FloatProperty(name="Max m/px", default=0.5, min=0.005, soft_max=1.0, precision=3,
+                                    description="Largest ground sampling distance of the rendered views")
+    generate_points: IntProperty(name="Points", default=10000, min=16, soft_max=50000,
+                                 description="Points sampled from each building's surface")
+    generate_samples: IntProperty(name="Samples", default=16, min=1, soft_max=1024,
+                                  description="Cycles samples of each rendered view (no denoiser)")
 
 
 CLASSES = (AIM2PCSettings,)

@@ -139,6 +139,7 @@ def sample_mesh(path: Path, count: int, seed: int) -> np.ndarray:
 
 def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size: int = IMAGE_SIZE):
     """Arrays and index entry of one building; raises EngineError (or anything) when it cannot be used."""
+    from .data.synthetic import generated_inputs
     from .fitting import fit_camera
     from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, polygon_mask, read_image
     from .prior import BuildingPrior, normalise
@@ -148,7 +149,9 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
     height, width = image.shape[:2]
     vertices, faces = read_label(source / "dt_roof_label" / f"{name}.verts",
                                  source / "dt_roof_label" / f"{name}.faces")
-    mask = polygon_mask(vertices, faces, (height, width))
+    # A generated building (aim2pc_addon.datagen) brings its rendered mask and Blender-sampled points.
+    rendered_mask, sampled_points = generated_inputs(source, name, (height, width), points)
+    mask = polygon_mask(vertices, faces, (height, width)) if rendered_mask is None else rendered_mask
     check_mask(mask, f"of label {name}")
     square, box = letterbox_image(image, size)
     square_mask = letterbox_mask(mask, size)
@@ -156,7 +159,8 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
         raise EngineError(f"label {name} covers almost nothing once letterboxed to {size} px")
     sobel = masked_sobel(square, square_mask)
 
-    building = sample_mesh(source / "res_obj" / f"{name}.obj", points, seed_of(name))
+    building = sample_mesh(source / "res_obj" / f"{name}.obj", points, seed_of(name)) if sampled_points is None \
+        else sampled_points
     centroid, radius, normalised = normalise(building)
 
     # Built from the letterboxed mask, as inference does (engine.prior.BuildingPrior).

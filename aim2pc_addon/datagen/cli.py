@@ -3,7 +3,7 @@
     python -m aim2pc_addon.datagen --count N --out DIR [--seed K] [--workers W] [--roofs gable,hip,...]
         [--footprints rectangle,L,...] [--gsd MIN MAX] [--eave MIN MAX] [--pitch MIN MAX] [--off-nadir DEG]
         [--points 10000] [--samples 16] [--threads T] [--jsonl]
-    python -m aim2pc_addon.datagen --from-blend FILE --out DIR [--objects A,B] [--gsd G] [--margin PX] ...
+    python -m aim2pc_addon.datagen --from-blend FILE --out DIR [--objects A B] [--gsd G] [--margin PX] ...
 
 Building i of a run is ``syn_<i>`` drawn from its own seed (run seed, i), so
 the files do not depend on the number of workers or on resuming. The run
@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -55,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--points", type=int, default=10000, help="points sampled per building (10000)")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples of the view (16, no denoiser)")
     parser.add_argument("--from-blend", metavar="FILE", help="export mesh objects of this .blend instead of generating")
-    parser.add_argument("--objects", help="with --from-blend: comma-separated object names (default: all meshes)")
+    parser.add_argument("--objects", nargs="+", help="with --from-blend: object names (default: every mesh)")
     parser.add_argument("--scene", help="with --from-blend: the scene to render (default: the file's active one)")
     parser.add_argument("--margin", type=int, default=16, help="with --from-blend: pixels around the footprint (16)")
     parser.add_argument("--jsonl", action="store_true", help="one JSON line per building on stdout, no progress bar")
@@ -123,6 +124,16 @@ def generate_one(args, options, index: int) -> dict:
                                  tilt_deg=spec.off_nadir_deg, tilt_azimuth_deg=spec.off_nadir_azimuth_deg)
 
 
+def remove_partial(out: str, name: str) -> None:
+    """Remove the files a failed building had written, so prepare never sees half a building."""
+    from .layout import PARTS
+
+    for part in PARTS:
+        for path in Path(out, part).glob(f"{name}.*"):
+            if path.is_file():
+                path.unlink()
+
+
 def run_worker(args) -> int:
     options = options_of(args)
     for index in [int(i) for i in args.worker.split(",") if i]:
@@ -132,6 +143,7 @@ def run_worker(args) -> int:
             generate_one(args, options, index)
             emit({"name": name, "status": "done", "seconds": round(time.monotonic() - started, 2)})
         except Exception as error:  # noqa: BLE001 - one failed building is recorded, the others go on
+            remove_partial(args.out, name)
             emit({"name": name, "status": "failed", "reason": one_line(error),
                   "seconds": round(time.monotonic() - started, 2)})
     return 0
@@ -197,6 +209,10 @@ def remove_stale_parts(out: Path) -> None:
             stale.unlink(missing_ok=True)
 
 
+def _interrupt(*_args):
+    raise KeyboardInterrupt
+
+
 def run_generation(args) -> int:
     from . import layout
 
@@ -220,6 +236,8 @@ def run_generation(args) -> int:
     if not args.threads:
         args.threads = max(1, (os.cpu_count() or 1) // workers)
 
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)  # a cancel from the panel stops the workers too
     results: queue.Queue = queue.Queue()
     processes = []
     for shard in range(workers):
@@ -308,7 +326,7 @@ def run_export(args) -> int:
         raise UsageError(f"--scene: {args.from_blend} has no scene {args.scene!r}")
     if bpy.context.window is not None and bpy.context.window.scene != scene:
         bpy.context.window.scene = scene
-    names = [n for n in (args.objects or "").split(",") if n] or [o.name for o in scene.objects if o.type == "MESH"]
+    names = args.objects or [o.name for o in scene.objects if o.type == "MESH"]
     failures = {}
     for position, object_name in enumerate(names):
         obj = scene.objects.get(object_name)

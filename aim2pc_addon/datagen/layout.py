@@ -75,5 +75,7 @@ def export_object(scene, obj, folder: str, gsd: float, margin: int = 16, samples
     name = dataset.safe_name(obj.name)
     meta = {"source": "modelled", "object": obj.name, "gsd_m": gsd, "margin_px": margin, "points": points,
             "samples": samples}
+    from ..bridge import engine
+
     return write_building(scene, obj, frame, folder, name, meta, points=points, samples=samples,
-                          seed=int.from_bytes(name.encode()[:4].ljust(4, b"\0"), "little"))
+                          seed=engine("prepare").seed_of(name))

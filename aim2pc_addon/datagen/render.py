@@ -89,6 +89,42 @@ def _apply_cycles(scene, samples, seed, threads):
     scene.view_settings.look = "None"
 
 
+PNG_TEXT_CHUNKS = (b"tEXt", b"zTXt", b"iTXt")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def strip_metadata(path: str) -> None:
+    """Drop the text Blender and Cycles write into a PNG or JPEG (file name, date, render time), so that the
+    same scene and seed give the same bytes; the pixels are not touched."""
+    data = open(path, "rb").read()
+    kept = []
+    if data.startswith(PNG_SIGNATURE):
+        kept.append(data[:8])
+        at = 8
+        while at < len(data):
+            length = int.from_bytes(data[at:at + 4], "big")
+            chunk = data[at:at + 12 + length]
+            if chunk[4:8] not in PNG_TEXT_CHUNKS:
+                kept.append(chunk)
+            at += 12 + length
+    elif data.startswith(b"\xff\xd8"):
+        kept.append(data[:2])
+        at = 2
+        while at < len(data) and data[at] == 0xFF and data[at + 1] != 0xDA:  # segments up to start-of-scan
+            length = int.from_bytes(data[at + 2:at + 4], "big")
+            segment = data[at:at + 2 + length]
+            marker = data[at + 1]
+            if not (marker == 0xFE or (0xE1 <= marker <= 0xEF and
+                                       (segment[4:10] == b"NeoGeo" or b"Blender:" in segment))):
+                kept.append(segment)
+            at += 2 + length
+        kept.append(data[at:])
+    else:
+        return
+    with open(path, "wb") as handle:
+        handle.write(b"".join(kept))
+
+
 def _render_to(scene, path: str, file_format: str, color_mode: str) -> None:
     """Render the still and move it into ``path`` atomically."""
     folder = os.path.dirname(os.path.abspath(path))
@@ -106,6 +142,7 @@ def _render_to(scene, path: str, file_format: str, color_mode: str) -> None:
         bpy.ops.render.render(write_still=True)
         if not os.path.isfile(temporary):
             raise RuntimeError(f"Cycles wrote no image for {os.path.basename(path)}")
+        strip_metadata(temporary)
         os.replace(temporary, path)
     finally:
         if os.path.exists(temporary):

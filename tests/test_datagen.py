@@ -1,0 +1,169 @@
+"""The training-data generator through the real bpy module: procedural buildings, renders, masks, points.
+
+Runs are tiny (3 buildings at 0.4 to 0.5 m per pixel, 2 Cycles samples, 1,500 points) and go through the
+real entry point, ``python -m aim2pc_addon.datagen``, in subprocesses.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = ["--gsd", "0.4", "0.5", "--points", "1500", "--samples", "2", "--seed", "5", "--threads", "1"]
+PARTS = {"dt_roof_image": ".jpg", "masks": ".png", "points": ".npy", "meta": ".json", "res_obj": ".obj"}
+
+
+def datagen(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "aim2pc_addon.datagen", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def building_files(folder: Path) -> dict:
+    """Every file of the buildings (not the run's own records), by relative path, as bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.parent != folder}
+
+
+@pytest.fixture(scope="session")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("datagen") / "three"
+    result = datagen("--count", "3", "--out", str(out), "--workers", "2", *SMALL)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out
+
+
+def test_three_buildings_write_the_layout_that_prepare_accepts(run, tmp_path):
+    import cv2
+
+    from engine.imaging import letterbox_mask, polygon_mask, read_mask
+    from engine.prepare import prepare_dataset, read_label
+
+    names = [f"syn_{i:06d}" for i in range(3)]
+    for part, suffix in PARTS.items():
+        assert sorted(p.name for p in (run / part).iterdir()) == [n + suffix for n in names], part
+    summary = json.loads((run / "summary.json").read_text())
+    assert (summary["generated"], summary["failed"], summary["workers"]) == (3, 0, 2)
+    assert json.loads((run / "failures.json").read_text()) == {}
+
+    prepared = prepare_dataset(run, tmp_path / "prepared", points=1500, workers=1, progress=False)
+    assert prepared["prepared"] == 3 and not prepared["skipped"]
+    for name in names:
+        meta = json.loads((run / "meta" / f"{name}.json").read_text())
+        assert {"roof", "eave_m", "pitch_deg", "gsd_m", "sun_azimuth_deg", "sun_elevation_deg", "levels"} <= set(meta)
+        assert 0.4 <= meta["gsd_m"] <= 0.5 and 3 <= meta["eave_m"] <= 20
+        with np.load(tmp_path / "prepared" / "buildings" / f"{name}.npz") as arrays:
+            # prepare used the Blender-sampled points and the rendered mask, not its own
+            points = np.load(run / "points" / f"{name}.npy")
+            restored = arrays["points"] * arrays["radius"] + arrays["centroid"]
+            np.testing.assert_allclose(restored, points, atol=1e-3)
+            rendered = read_mask(run / "masks" / f"{name}.png")
+            np.testing.assert_array_equal(arrays["mask"], letterbox_mask(rendered, arrays["mask"].shape[0]))
+        # the points stand on the ground and reach the roof's top, in source pixels
+        assert points[:, 2].min() == pytest.approx(0.0, abs=0.05)
+        assert points[:, 2].max() * meta["gsd_m"] <= meta["levels"]["top_m"] + 1e-3
+        assert points[:, 2].max() * meta["gsd_m"] > meta["levels"]["top_m"] - 0.5
+        # the rendered mask covers the points above the eaves (pixel rows are -y; walls on the outline may
+        # fall a pixel outside)
+        mask = cv2.dilate(read_mask(run / "masks" / f"{name}.png").astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        rows = np.clip((-points[:, 1]).astype(int), 0, mask.shape[0] - 1)
+        cols = np.clip(points[:, 0].astype(int), 0, mask.shape[1] - 1)
+        roof = points[:, 2] > meta["levels"]["eave_m"] / meta["gsd_m"] + 0.5
+        assert mask[rows[roof], cols[roof]].mean() > 0.99
+        # and the label prepare would draw without it agrees with it
+        label = polygon_mask(*read_label(run / "dt_roof_label" / f"{name}.verts",
+                                         run / "dt_roof_label" / f"{name}.faces"), rendered.shape)
+        assert (label & rendered).sum() / (label | rendered).sum() > 0.85
+
+
+def test_the_same_seed_gives_identical_files_whatever_the_workers(run, tmp_path):
+    again = tmp_path / "again"
+    result = datagen("--count", "3", "--out", str(again), "--workers", "1", *SMALL)
+    assert result.returncode == 0, result.stderr[-3000:]
+    first, second = building_files(run), building_files(again)
+    assert sorted(first) == sorted(second)
+    different = [name for name in first if first[name] != second[name]]
+    assert different == []
+
+
+def test_a_rerun_resumes_and_other_settings_are_refused(run):
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("syn_00000[0-2].*")}
+    result = datagen("--count", "4", "--out", str(run), "--workers", "1", *SMALL)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert (summary["resumed"], summary["generated"]) == (3, 1)
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert (run / "meta" / "syn_000003.json").is_file()
+
+    refused = datagen("--count", "4", "--out", str(run), *SMALL[:-4], "--seed", "6")
+    assert refused.returncode == 2 and refused.stderr.startswith("error: ") and "other settings" in refused.stderr
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+
+
+def test_a_failed_building_is_recorded_and_the_others_finish(tmp_path):
+    out = tmp_path / "failing"
+    (out / "dt_roof_image" / "syn_000001.jpg").mkdir(parents=True)  # its view cannot be written there
+    result = datagen("--count", "3", "--out", str(out), "--workers", "1", *SMALL)
+    assert result.returncode == 1
+    failures = json.loads((out / "failures.json").read_text())
+    assert list(failures) == ["syn_000001"] and "syn_000001.jpg" in failures["syn_000001"]
+    assert (out / "meta" / "syn_000000.json").is_file() and (out / "meta" / "syn_000002.json").is_file()
+    # nothing of the failed building is left for prepare to half-read
+    assert [p.name for p in out.rglob("syn_000001.*") if p.is_file()] == []
+    assert "failed syn_000001" in result.stderr
+
+
+def test_bad_arguments_are_one_line_and_write_nothing(tmp_path):
+    result = datagen("--count", "2", "--out", str(tmp_path / "x"), "--roofs", "gable,dome")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "error: unknown roof type(s) dome: choose from gable, hip, flat, shed, pyramid, mansard"]
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("footprint", ["rectangle", "L"])
+def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
+    import bpy
+
+    from aim2pc_addon.datagen import scene
+    from engine.data import synthetic
+
+    options = synthetic.Options(footprints=(footprint,), overhang_m=(0.5, 0.5))
+    for roof in synthetic.ROOFS:
+        spec = synthetic.sample_spec(11, synthetic.Options(**{**options.__dict__, "roofs": (roof,)}), name=roof)
+        assert spec.roof == roof
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        building = scene.build_building(spec, bpy.context.scene.collection)
+        heights = np.array([v.co.z for v in building.data.vertices])
+        levels = synthetic.roof_levels(spec)
+        slope = np.tan(np.radians(spec.pitch_deg))
+        assert heights.min() == pytest.approx(0.0, abs=1e-4)
+        assert heights.max() == pytest.approx(levels["top_m"], abs=1e-3), roof
+        # the roof meets the walls at the eaves: a ring of vertices at exactly the eave height
+        assert np.sum(np.abs(heights - spec.eave_m) < 1e-3) >= 4, roof
+        width = min(x1 - x0 if axis == "y" else y1 - y0 for x0, y0, x1, y1, axis in spec.wings)
+        expected_top = {"gable": spec.eave_m + width / 2 * slope, "hip": spec.eave_m + width / 2 * slope,
+                        "pyramid": spec.eave_m + width / 2 * slope, "shed": spec.eave_m + width * slope,
+                        "flat": spec.eave_m + spec.parapet_m}
+        if footprint == "rectangle" and roof in expected_top:
+            assert heights.max() == pytest.approx(expected_top[roof], abs=1e-3), roof
+        if roof == "mansard":
+            assert any(np.sum(np.abs(heights - b) < 1e-3) >= 4 for b in levels["break_m"])
+        if roof == "flat":  # a parapet stands on the roof, whose own surface is at the eaves
+            assert 0.3 <= spec.parapet_m <= 1.2 and spec.overhang_m == 0.0
+        if roof in ("gable", "hip", "shed", "pyramid"):  # eaves overhang below the wall top, down the slope
+            assert heights[heights > 0.01].min() == pytest.approx(spec.eave_m - spec.overhang_m * slope
+                                                                  - synthetic.FASCIA_M, abs=1e-3), roof
+        bad_up = [p for p in building.data.polygons if p.normal.z > 0.2 and p.center.z < 1e-3]
+        assert not bad_up  # the only face at ground level is the floor, facing down
+
+
+def test_the_panel_lists_the_engines_roof_types():
+    from aim2pc_addon.properties import ROOF_ITEMS
+    from engine.data.synthetic import ROOFS
+
+    assert tuple(item[0] for item in ROOF_ITEMS) == ROOFS
