@@ -77,14 +77,19 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
                 col.label(text=line, icon=STATUS_ICONS.get(jobs.status.level, "INFO") if index == 0 else "BLANK1")
 
 
-class AIM2PC_PT_training_data(bpy.types.Panel):
-    bl_idname = "AIM2PC_PT_training_data"
-    bl_label = "Training Data"
+class _SubPanel:
+    """A closed sub-panel of the AIM2PC panel."""
+
     bl_parent_id = "AIM2PC_PT_reconstruct"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "AIM2PC"
     bl_options = {"DEFAULT_CLOSED"}
+
+
+class AIM2PC_PT_training_data(_SubPanel, bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_training_data"
+    bl_label = "Training Data"
 
     def draw(self, context):
         layout = self.layout
@@ -99,14 +104,9 @@ class AIM2PC_PT_training_data(bpy.types.Panel):
         layout.label(text="Then: python -m engine prepare --source <folder>")
 
 
-class AIM2PC_PT_generate_dataset(bpy.types.Panel):
+class AIM2PC_PT_generate_dataset(_SubPanel, bpy.types.Panel):
     bl_idname = "AIM2PC_PT_generate_dataset"
     bl_label = "Generate Dataset"
-    bl_parent_id = "AIM2PC_PT_reconstruct"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "AIM2PC"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout = self.layout

@@ -269,7 +269,8 @@ def test_exported_training_data_is_what_the_engine_prepares(scenario):
     export = scenario["export"]
     assert export["returned"] == ["FINISHED"] and export["unchanged"], export
     assert export["files"] == ["dt_roof_image/Modelled_House.jpg", "dt_roof_label/Modelled_House.faces",
-                               "dt_roof_label/Modelled_House.verts", "res_obj/Modelled_House.obj"]
+                               "dt_roof_label/Modelled_House.verts", "masks/Modelled_House.png",
+                               "meta/Modelled_House.json", "points/Modelled_House.npy", "res_obj/Modelled_House.obj"]
     from engine.prepare import prepare_building
 
     arrays, entry = prepare_building(Path(export["folder"]), "Modelled_House", points=2000)
@@ -623,6 +624,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         obj.select_set(obj == house)
     settings = bpy.context.scene.aim2pc
     settings.export_folder, settings.export_gsd, settings.export_samples = str(work / "export"), 0.05, 2
+    settings.export_points = 2000
     before = snapshot()
     returned, raised = call(bpy.ops.aim2pc.export_dataset)
     report["export"] = {"returned": returned, "raised": raised, "status": status(), "unchanged": snapshot() == before,

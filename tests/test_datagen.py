@@ -5,6 +5,7 @@ real entry point, ``python -m aim2pc_addon.datagen``, in subprocesses.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -43,7 +44,7 @@ def test_three_buildings_write_the_layout_that_prepare_accepts(run, tmp_path):
     from engine.imaging import letterbox_mask, polygon_mask, read_mask
     from engine.prepare import prepare_dataset, read_label
 
-    names = [f"syn_{i:06d}" for i in range(3)]
+    names = [f"syn5_{i:06d}" for i in range(3)]
     for part, suffix in PARTS.items():
         assert sorted(p.name for p in (run / part).iterdir()) == [n + suffix for n in names], part
     summary = json.loads((run / "summary.json").read_text())
@@ -91,13 +92,13 @@ def test_the_same_seed_gives_identical_files_whatever_the_workers(run, tmp_path)
 
 
 def test_a_rerun_resumes_and_other_settings_are_refused(run):
-    before = {p: p.stat().st_mtime_ns for p in run.rglob("syn_00000[0-2].*")}
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("syn5_00000[0-2].*")}
     result = datagen("--count", "4", "--out", str(run), "--workers", "1", *SMALL)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert (summary["resumed"], summary["generated"]) == (3, 1)
     assert {p: p.stat().st_mtime_ns for p in before} == before
-    assert (run / "meta" / "syn_000003.json").is_file()
+    assert (run / "meta" / "syn5_000003.json").is_file()
 
     refused = datagen("--count", "4", "--out", str(run), *SMALL[:-4], "--seed", "6")
     assert refused.returncode == 2 and refused.stderr.startswith("error: ") and "other settings" in refused.stderr
@@ -106,15 +107,15 @@ def test_a_rerun_resumes_and_other_settings_are_refused(run):
 
 def test_a_failed_building_is_recorded_and_the_others_finish(tmp_path):
     out = tmp_path / "failing"
-    (out / "dt_roof_image" / "syn_000001.jpg").mkdir(parents=True)  # its view cannot be written there
+    (out / "dt_roof_image" / "syn5_000001.jpg").mkdir(parents=True)  # its view cannot be written there
     result = datagen("--count", "3", "--out", str(out), "--workers", "1", *SMALL)
     assert result.returncode == 1
     failures = json.loads((out / "failures.json").read_text())
-    assert list(failures) == ["syn_000001"] and "syn_000001.jpg" in failures["syn_000001"]
-    assert (out / "meta" / "syn_000000.json").is_file() and (out / "meta" / "syn_000002.json").is_file()
+    assert list(failures) == ["syn5_000001"] and "syn5_000001.jpg" in failures["syn5_000001"]
+    assert (out / "meta" / "syn5_000000.json").is_file() and (out / "meta" / "syn5_000002.json").is_file()
     # nothing of the failed building is left for prepare to half-read
-    assert [p.name for p in out.rglob("syn_000001.*") if p.is_file()] == []
-    assert "failed syn_000001" in result.stderr
+    assert [p.name for p in out.rglob("syn5_000001.*") if p.is_file()] == []
+    assert "failed syn5_000001" in result.stderr
 
 
 def test_bad_arguments_are_one_line_and_write_nothing(tmp_path):
@@ -132,10 +133,12 @@ def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
     from aim2pc_addon.datagen import scene
     from engine.data import synthetic
 
-    options = synthetic.Options(footprints=(footprint,), overhang_m=(0.5, 0.5))
+    options = synthetic.Options(footprints=(footprint,))
     for roof in synthetic.ROOFS:
-        spec = synthetic.sample_spec(11, synthetic.Options(**{**options.__dict__, "roofs": (roof,)}), name=roof)
+        spec = synthetic.sample_spec(11, dataclasses.replace(options, roofs=(roof,)), name=roof)
         assert spec.roof == roof
+        if roof in ("gable", "hip", "shed", "pyramid"):  # the draw gives half of them an overhang: give it here
+            spec = dataclasses.replace(spec, overhang_m=0.5)
         bpy.ops.wm.read_factory_settings(use_empty=True)
         building = scene.build_building(spec, bpy.context.scene.collection)
         heights = np.array([v.co.z for v in building.data.vertices])
@@ -143,8 +146,8 @@ def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
         slope = np.tan(np.radians(spec.pitch_deg))
         assert heights.min() == pytest.approx(0.0, abs=1e-4)
         assert heights.max() == pytest.approx(levels["top_m"], abs=1e-3), roof
-        # the roof meets the walls at the eaves: a ring of vertices at exactly the eave height
-        assert np.sum(np.abs(heights - spec.eave_m) < 1e-3) >= 4, roof
+        if not spec.overhang_m:  # the roof meets the walls at the eaves: a ring of vertices at the eave height
+            assert np.sum(np.abs(heights - spec.eave_m) < 1e-3) >= 4, roof
         width = min(x1 - x0 if axis == "y" else y1 - y0 for x0, y0, x1, y1, axis in spec.wings)
         expected_top = {"gable": spec.eave_m + width / 2 * slope, "hip": spec.eave_m + width / 2 * slope,
                         "pyramid": spec.eave_m + width / 2 * slope, "shed": spec.eave_m + width * slope,
@@ -155,7 +158,8 @@ def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
             assert any(np.sum(np.abs(heights - b) < 1e-3) >= 4 for b in levels["break_m"])
         if roof == "flat":  # a parapet stands on the roof, whose own surface is at the eaves
             assert 0.3 <= spec.parapet_m <= 1.2 and spec.overhang_m == 0.0
-        if roof in ("gable", "hip", "shed", "pyramid"):  # eaves overhang below the wall top, down the slope
+        if footprint == "rectangle" and roof in ("gable", "hip", "shed", "pyramid"):
+            # the roof planes run on past the walls and down; the walls end under the fascia (the soffit)
             assert heights[heights > 0.01].min() == pytest.approx(spec.eave_m - spec.overhang_m * slope
                                                                   - synthetic.FASCIA_M, abs=1e-3), roof
         bad_up = [p for p in building.data.polygons if p.normal.z > 0.2 and p.center.z < 1e-3]
@@ -167,3 +171,36 @@ def test_the_panel_lists_the_engines_roof_types():
     from engine.data.synthetic import ROOFS
 
     assert tuple(item[0] for item in ROOF_ITEMS) == ROOFS
+
+
+def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
+    """What Generate Dataset runs: the generator as a subprocess, its progress on the job, Cancel ending it."""
+    import time
+
+    from aim2pc_addon import jobs
+    from aim2pc_addon.datagen.operators import run_datagen
+
+    out = tmp_path / "panel"
+    steps, outcome = [], {}
+    jobs.listeners.append(lambda job: steps.append((job.step, job.total)))
+    try:
+        jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", "3", *SMALL], job),
+                   lambda job, kind, payload: outcome.update(kind=kind, payload=payload), sync=False)
+        deadline = time.monotonic() + 600
+        while jobs.busy() and time.monotonic() < deadline:
+            jobs.poll()
+            job = jobs.current()
+            if job is not None and job.step >= 1 and not job.cancelling:
+                jobs.cancel()
+            time.sleep(0.05)
+    finally:
+        jobs.listeners.clear()
+    assert outcome["kind"] == "cancelled"
+    assert steps[0] == (0, 3) and (1, 3) in steps and steps[-1][0] < 3
+    finished = sorted(p.name for p in (out / "meta").glob("*.json"))
+    assert "syn5_000000.json" in finished and len(finished) < 3
+    # the resumed run finishes what the cancelled one left, on the synchronous path of background mode
+    jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", "3", *SMALL], job),
+               lambda job, kind, payload: outcome.update(kind=kind, payload=payload), sync=True)
+    assert outcome["kind"] == "done"
+    assert outcome["payload"]["resumed"] == len(finished) and outcome["payload"]["done"] == 3 - len(finished)

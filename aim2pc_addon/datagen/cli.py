@@ -5,7 +5,7 @@
         [--points 10000] [--samples 16] [--threads T] [--jsonl]
     python -m aim2pc_addon.datagen --from-blend FILE --out DIR [--objects A B] [--gsd G] [--margin PX] ...
 
-Building i of a run is ``syn_<i>`` drawn from its own seed (run seed, i), so
+Building i of a run with seed K is ``synK_<i>`` drawn from its own seed (run seed, i), so
 the files do not depend on the number of workers or on resuming. The run
 splits the unfinished buildings over ``--workers`` separate processes (this
 same entry in worker mode), each rendering with ``--threads`` Cycles threads.
@@ -114,7 +114,7 @@ def generate_one(args, options, index: int) -> dict:
     from . import layout, scene
 
     synthetic = engine("data.synthetic")
-    name = synthetic.building_name(index)
+    name = synthetic.building_name(args.seed, index)
     spec = synthetic.sample_spec(synthetic.building_seed(args.seed, index), options, name=name)
     building = scene.build_scene(spec)
     frame = dataset.Frame.from_crop(gsd=spec.gsd_m, **spec.crop)
@@ -136,12 +136,16 @@ def remove_partial(out: str, name: str) -> None:
 
 def run_worker(args) -> int:
     options = options_of(args)
+    signal.signal(signal.SIGTERM, _interrupt)  # stopped by the run: clean up the building in progress
     for index in [int(i) for i in args.worker.split(",") if i]:
-        name = engine("data.synthetic").building_name(index)
+        name = engine("data.synthetic").building_name(args.seed, index)
         started = time.monotonic()
         try:
             generate_one(args, options, index)
             emit({"name": name, "status": "done", "seconds": round(time.monotonic() - started, 2)})
+        except KeyboardInterrupt:
+            remove_partial(args.out, name)
+            raise
         except Exception as error:  # noqa: BLE001 - one failed building is recorded, the others go on
             remove_partial(args.out, name)
             emit({"name": name, "status": "failed", "reason": one_line(error),
@@ -230,7 +234,7 @@ def run_generation(args) -> int:
     check_run_file(out, settings)
     remove_stale_parts(out)
     started = time.monotonic()
-    todo = [i for i in range(args.count) if not layout.is_finished(args.out, synthetic.building_name(i))]
+    todo = [i for i in range(args.count) if not layout.is_finished(args.out, synthetic.building_name(args.seed, i))]
     resumed = args.count - len(todo)
     workers = min(args.workers, max(len(todo), 1))
     if not args.threads:
@@ -293,7 +297,7 @@ def run_generation(args) -> int:
                 reason = f"worker exited with status {process.returncode}: " + \
                          " ".join(process.stderr.read().split()[-40:])
                 for index in indices:
-                    name = synthetic.building_name(index)
+                    name = synthetic.building_name(args.seed, index)
                     if name not in seen:
                         failures[name] = reason
     seconds = time.monotonic() - started

@@ -31,13 +31,19 @@ def _distribute_group(density: float, seed: int):
     return group
 
 
-def mesh_area(obj) -> float:
-    return float(sum(polygon.area for polygon in obj.data.polygons))
+def evaluated_area(obj) -> float:
+    """Surface area of the object with its modifiers, in its local units."""
+    evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = evaluated.to_mesh()
+    try:
+        return float(sum(polygon.area for polygon in mesh.polygons))
+    finally:
+        evaluated.to_mesh_clear()
 
 
 def sample_surface(obj, count: int, seed: int) -> np.ndarray:
     """``count`` points (world coordinates, float64) uniform by area over ``obj``'s evaluated surface."""
-    area = mesh_area(obj)
+    area = evaluated_area(obj)
     if area <= 0:
         raise ValueError(f"{obj.name} has no surface area to sample points from")
     seed = int(seed) % (2 ** 31 - 1)

@@ -109,8 +109,9 @@ def building_seed(run_seed: int, index: int) -> int:
     return int(hashlib.sha1(f"aim2pc-datagen:{run_seed}:{index}".encode()).hexdigest()[:8], 16)
 
 
-def building_name(index: int) -> str:
-    return f"syn_{index:06d}"
+def building_name(run_seed: int, index: int) -> str:
+    """Building ``index`` of the run with ``run_seed``: runs with other seeds never share a name."""
+    return f"syn{run_seed}_{index:06d}"
 
 
 def _uniform(rng, bounds) -> float:
