@@ -1,7 +1,7 @@
 """A contact sheet of generated buildings: the rendered view, the rendered mask, and the Blender-sampled points
 seen from an oblique camera (coloured by height), with roof type, eave height and GSD under each.
 
-    python bench/datagen_contact_sheet.py DIR [--count 16] [--out docs/datagen_contact_sheet.png]
+    python bench/datagen_contact_sheet.py DIR [DIR ...] [--count 16] [--out docs/datagen_contact_sheet.png]
 """
 from __future__ import annotations
 
@@ -49,18 +49,18 @@ def oblique(points: np.ndarray, elevation_deg: float = 35.0, azimuth_deg: float 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folder")
+    parser.add_argument("folders", nargs="+", help="generated folders, read in turn")
     parser.add_argument("--count", type=int, default=16)
     parser.add_argument("--columns", type=int, default=2, help="buildings per row")
     parser.add_argument("--out", default="docs/datagen_contact_sheet.png")
     args = parser.parse_args()
-    folder = Path(args.folder)
-    names = sorted(p.stem for p in (folder / "meta").glob("*.json"))[:args.count]
-    if not names:
-        print(f"no generated buildings in {folder}/meta", file=sys.stderr)
+    buildings = [(Path(folder), p.stem) for folder in args.folders
+                 for p in sorted((Path(folder) / "meta").glob("*.json"))][:args.count]
+    if not buildings:
+        print(f"no generated buildings in {', '.join(args.folders)} (no meta/*.json)", file=sys.stderr)
         return 2
     tiles = []
-    for name in names:
+    for folder, name in buildings:
         meta = json.loads((folder / "meta" / f"{name}.json").read_text())
         view = cv2.imread(str(folder / "dt_roof_image" / f"{name}.jpg"))
         mask = cv2.cvtColor(cv2.imread(str(folder / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE), cv2.COLOR_GRAY2BGR)
@@ -77,7 +77,7 @@ def main() -> int:
     sheet = np.vstack([np.hstack(tiles[i:i + args.columns]) for i in range(0, len(tiles), args.columns)])
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(args.out, sheet)
-    print(f"wrote {args.out}: {len(names)} buildings, {sheet.shape[1]} x {sheet.shape[0]} px")
+    print(f"wrote {args.out}: {len(buildings)} buildings, {sheet.shape[1]} x {sheet.shape[0]} px")
     return 0
 
 

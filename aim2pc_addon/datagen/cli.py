@@ -139,10 +139,11 @@ def run_worker(args) -> int:
     signal.signal(signal.SIGTERM, _interrupt)  # stopped by the run: clean up the building in progress
     for index in [int(i) for i in args.worker.split(",") if i]:
         name = engine("data.synthetic").building_name(args.seed, index)
-        started = time.monotonic()
+        started, cpu = time.monotonic(), time.process_time()  # process time counts Cycles' threads too
         try:
             generate_one(args, options, index)
-            emit({"name": name, "status": "done", "seconds": round(time.monotonic() - started, 2)})
+            emit({"name": name, "status": "done", "seconds": round(time.monotonic() - started, 2),
+                  "cpu_seconds": round(time.process_time() - cpu, 2)})
         except KeyboardInterrupt:
             remove_partial(args.out, name)
             raise
@@ -267,7 +268,7 @@ def run_generation(args) -> int:
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc="datagen", unit="building", disable=args.jsonl, file=sys.stderr)
-    done, failures, finished_workers, seen = 0, {}, 0, set()
+    done, failures, finished_workers, seen, cpu_seconds = 0, {}, 0, set(), 0.0
     if args.jsonl:
         emit({"status": "started", "total": args.count, "todo": len(todo), "resumed": resumed})
     try:
@@ -279,6 +280,7 @@ def run_generation(args) -> int:
             seen.add(record["name"])
             if record["status"] == "done":
                 done += 1
+                cpu_seconds += record["cpu_seconds"]
             else:
                 failures[record["name"]] = record["reason"]
                 bar.write(f"failed {record['name']}: {record['reason']}")
@@ -304,7 +306,9 @@ def run_generation(args) -> int:
     synthetic.write_json(out / "failures.json", {name: failures[name] for name in sorted(failures)})
     summary = {"count": args.count, "generated": done, "resumed": resumed, "failed": len(failures),
                "workers": workers, "threads": args.threads, "seconds": round(seconds, 2),
-               "buildings_per_minute": round(60.0 * done / seconds, 3) if done else 0.0}
+               "buildings_per_minute": round(60.0 * done / seconds, 3) if done else 0.0,
+               # what a building costs whatever else the machine runs: CPU seconds of its worker
+               "cpu_seconds_per_building": round(cpu_seconds / done, 2) if done else None}
     synthetic.write_json(out / "summary.json", summary)
     print(f"generated {done} buildings ({resumed} already there, {len(failures)} failed) in {seconds:.0f} s "
           f"with {workers} worker(s): {summary['buildings_per_minute']:.2f} per minute -> {out}", file=sys.stderr)
