@@ -18,6 +18,7 @@ line per finished building (what the add-on's panel reads) instead of a bar.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import queue
@@ -252,7 +253,10 @@ def run_generation(args) -> int:
         command = worker_command(forwarded(args) + ["--worker", ",".join(map(str, indices))])
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                    env=worker_environment(), cwd=REPOSITORY_ROOT)
-        processes.append((process, indices))
+        last_errors = collections.deque(maxlen=20)  # drained as it comes, so a full pipe never blocks a worker
+        errors_reader = threading.Thread(target=last_errors.extend, args=(process.stderr,), daemon=True)
+        errors_reader.start()
+        processes.append((process, indices, (errors_reader, last_errors)))
 
         def read(process=process):
             for line in process.stdout:
@@ -288,16 +292,17 @@ def run_generation(args) -> int:
             if args.jsonl:
                 emit({**record, "finished": done + len(failures), "todo": len(todo)})
     except KeyboardInterrupt:
-        for process, _ in processes:
+        for process, _, _ in processes:
             process.terminate()
         raise
     finally:
         bar.close()
-        for process, indices in processes:
+        for process, indices, (errors_reader, last_errors) in processes:
             process.wait()
+            errors_reader.join(timeout=5)
             if process.returncode:
                 reason = f"worker exited with status {process.returncode}: " + \
-                         " ".join(process.stderr.read().split()[-40:])
+                         " ".join(" ".join(last_errors).split()[-40:])
                 for index in indices:
                     name = synthetic.building_name(args.seed, index)
                     if name not in seen:
