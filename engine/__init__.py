@@ -6,6 +6,7 @@ Public entry points (each module's own docstring says more):
 - ``engine.prepare.prepare_dataset(source, out, ...)`` -> summary dict
 - ``engine.train.run_training(data, config_name, out, ...)``
 - ``engine.evaluate.evaluate(data, checkpoint, ...)`` -> metrics dict
+- ``engine.data.synthetic.sample_spec(seed, options)`` -> ``BuildingSpec`` (the Blender generator's buildings)
 - ``engine.metrics.cloud_metrics(predicted, truth)``; ``engine.io.write_ply`` / ``read_ply`` / ``load_model``
 - ``python -m engine reconstruct | prepare | train | evaluate`` (``engine.cli``)
 

@@ -174,7 +174,9 @@ def worker_environment() -> dict:
     finds this repository and the engine's packages wherever the add-on found them."""
     import bpy
 
-    own = tuple(os.path.join(os.path.abspath(bpy.utils.resource_path(kind)), "") for kind in ("LOCAL", "USER"))
+    # Blender's scripts and bundled Python: the add-on's package folders (under USER/extensions) stay.
+    own = tuple(os.path.join(os.path.abspath(folder), "")
+                for folder in (*bpy.utils.script_paths(), bpy.utils.resource_path("LOCAL")))
     environment = dict(os.environ)
     paths = [REPOSITORY_ROOT] + [p for p in sys.path if p and os.path.isdir(p)
                                  and not os.path.join(os.path.abspath(p), "").startswith(own)]
