@@ -76,7 +76,7 @@ def main() -> int:
         tiles.append(np.full_like(tiles[0], 255))
     sheet = np.vstack([np.hstack(tiles[i:i + args.columns]) for i in range(0, len(tiles), args.columns)])
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(args.out, sheet)
+    cv2.imwrite(args.out, sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"wrote {args.out}: {len(buildings)} buildings, {sheet.shape[1]} x {sheet.shape[0]} px")
     return 0
 
