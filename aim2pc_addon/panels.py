@@ -84,14 +84,19 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
                 col.label(text=line, icon=STATUS_ICONS.get(jobs.status.level, "INFO") if index == 0 else "BLANK1")
 
 
-class AIM2PC_PT_training_data(bpy.types.Panel):
-    bl_idname = "AIM2PC_PT_training_data"
-    bl_label = "Training Data"
+class _SubPanel:
+    """A closed sub-panel of the AIM2PC panel."""
+
     bl_parent_id = "AIM2PC_PT_reconstruct"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "AIM2PC"
     bl_options = {"DEFAULT_CLOSED"}
+
+
+class AIM2PC_PT_training_data(_SubPanel, bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_training_data"
+    bl_label = "Training Data"
 
     def draw(self, context):
         layout = self.layout
@@ -101,8 +106,33 @@ class AIM2PC_PT_training_data(bpy.types.Panel):
         layout.prop(settings, "export_gsd")
         layout.prop(settings, "export_margin")
         layout.prop(settings, "export_samples")
+        layout.prop(settings, "export_points")
         layout.operator("aim2pc.export_dataset", icon="RENDER_STILL")
         layout.label(text="Then: python -m engine prepare --source <folder>")
 
 
-CLASSES = (AIM2PC_PT_reconstruct, AIM2PC_PT_training_data)
+class AIM2PC_PT_generate_dataset(_SubPanel, bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_generate_dataset"
+    bl_label = "Generate Dataset"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.aim2pc
+        column = layout.column()
+        column.enabled = not jobs.busy()
+        column.label(text="Procedural buildings, rendered headless:")
+        column.prop(settings, "generate_folder")
+        column.prop(settings, "generate_count")
+        column.prop(settings, "generate_seed")
+        column.prop(settings, "generate_workers")
+        column.prop(settings, "generate_roofs")
+        row = column.row(align=True)
+        row.prop(settings, "generate_gsd_min")
+        row.prop(settings, "generate_gsd_max")
+        column.prop(settings, "generate_points")
+        column.prop(settings, "generate_samples")
+        column.operator("aim2pc.generate_dataset", icon="MOD_BUILD")
+        layout.label(text="Progress and Cancel show above")
+
+
+CLASSES = (AIM2PC_PT_reconstruct, AIM2PC_PT_training_data, AIM2PC_PT_generate_dataset)
