@@ -1,0 +1,391 @@
+"""Building solids (LoD2): vertical walls on a simplified footprint, planar roof faces, a ground face.
+
+The design is chosen to be watertight by construction:
+
+1. the footprint mask becomes simplified polygons, holes kept (``footprint``);
+2. roof planes are fitted to a roof height raster (``roof``); the raster is
+   given (a roof network's height field) or built from a cloud;
+3. each footprint polygon is cut by the 2-D lines where two neighbouring
+   planes meet (ridges, hips, valleys); each cell takes the plane most of its
+   pixels chose, and cells of one plane merge into a roof face;
+4. every 2-D vertex gets one height, the highest of the planes of the faces
+   meeting there, so the roof is a single-valued surface over the footprint;
+   faces are triangulated with earcut on exactly their boundary vertices,
+   walls are quads from each outline segment down to the ground, and the
+   ground is the footprint at z = 0.
+
+Shared edges therefore have the same vertices on both sides: the solid is
+closed, outward-facing and free of self-intersections (the roof is a graph
+over the footprint, above the ground). Where the planes cannot be fitted (too
+few roof points, a degenerate cloud) or the result fails its check, the solid
+falls back to the footprint with a flat roof at the median roof height, with
+a warning.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mapbox_earcut
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+from shapely.geometry import LineString, Polygon
+from shapely.ops import polygonize, unary_union
+
+from ..errors import EngineError
+from .footprint import as_polygons, outline_polygons
+from .roof import fit_planes, height_raster, label_pixels, pixel_centres, plane_heights
+
+GROUND, WALL, ROOF = 0, 1, 2
+KINDS = ("ground", "wall", "roof")
+PLANE_TOLERANCE_SHARE = 0.02  # default plane tolerance: this share of the footprint's longer side
+MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof height (walls stay upright)
+
+
+@dataclass
+class Surface:
+    """One planar face of the solid: vertex index rings, the first the boundary (counter-clockwise seen from
+    outside), the others holes; ``plane`` is the roof plane's index (-1 for ground and walls)."""
+
+    kind: int
+    rings: list
+    plane: int = -1
+
+
+@dataclass
+class BuildingSolid:
+    vertices: np.ndarray  # (V, 3) building frame, the cloud's units
+    faces: np.ndarray  # (F, 3) triangles, counter-clockwise seen from outside
+    face_kinds: np.ndarray  # (F,) GROUND, WALL or ROOF
+    face_surfaces: np.ndarray  # (F,) index into surfaces
+    surfaces: list
+    planes: np.ndarray  # (K, 3) roof planes z = a x + b y + c
+    warnings: list = field(default_factory=list)
+    flat_fallback: bool = False
+
+    def to_trimesh(self):
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+    def part(self, kind: int):
+        """The triangles (and all vertices) of one kind: ground, wall or roof."""
+        return self.vertices, self.faces[self.face_kinds == kind]
+
+    def roof_plane_distance(self) -> float:
+        """The largest distance of a roof face's vertex from its plane (0 for a perfectly planar roof)."""
+        worst = 0.0
+        for surface in self.surfaces:
+            if surface.kind != ROOF or surface.plane < 0:
+                continue
+            a, b, c = self.planes[surface.plane]
+            corners = self.vertices[np.concatenate(surface.rings)]
+            distance = np.abs(a * corners[:, 0] + b * corners[:, 1] + c - corners[:, 2]) / np.sqrt(a * a + b * b + 1)
+            worst = max(worst, float(distance.max()))
+        return worst
+
+
+def _plane_pairs(labels: np.ndarray, count: int, min_contact_px: int = 3) -> list:
+    """Pairs of planes whose pixels touch along at least ``min_contact_px`` pixel sides."""
+    contacts = np.zeros((count, count), dtype=np.int64)
+    for first, second in ((labels[:, :-1], labels[:, 1:]), (labels[:-1, :], labels[1:, :])):
+        touching = (first >= 0) & (second >= 0) & (first != second)
+        np.add.at(contacts, (first[touching], second[touching]), 1)
+    contacts = contacts + contacts.T
+    return [(i, j) for i in range(count) for j in range(i + 1, count) if contacts[i, j] >= min_contact_px]
+
+
+def _meeting_line(plane_i, plane_j, polygon: Polygon):
+    """The 2-D line where two planes are equal, long enough to cross ``polygon`` (None for parallel planes)."""
+    da, db, dc = np.asarray(plane_i) - np.asarray(plane_j)
+    norm = np.hypot(da, db)
+    if norm < 1e-4:
+        return None
+    normal = np.array([da, db]) / norm
+    centre = np.array(polygon.centroid.coords[0])
+    foot = centre - normal * ((da * centre[0] + db * centre[1] + dc) / norm)
+    minx, miny, maxx, maxy = polygon.bounds
+    reach = 2.0 * np.hypot(maxx - minx, maxy - miny)
+    direction = np.array([-normal[1], normal[0]])
+    return LineString([foot - reach * direction, foot + reach * direction])
+
+
+def _cell_label(cell: Polygon, labels: np.ndarray, pixel_size: float, xs, ys, planes) -> int:
+    minx, miny, maxx, maxy = cell.bounds
+    c0, c1 = max(int(minx / pixel_size), 0), min(int(np.ceil(maxx / pixel_size)), labels.shape[1])
+    r0, r1 = max(int(-maxy / pixel_size), 0), min(int(np.ceil(-miny / pixel_size)), labels.shape[0])
+    if c1 > c0 and r1 > r0:
+        window = labels[r0:r1, c0:c1]
+        inside = shapely.contains_xy(cell, xs[r0:r1, c0:c1], ys[r0:r1, c0:c1]) & (window >= 0)
+        if inside.any():
+            return int(np.bincount(window[inside], minlength=len(planes)).argmax())
+    # A sliver without a pixel centre: the label of the pixel nearest to it.
+    point = cell.representative_point()
+    valid = np.argwhere(labels >= 0)
+    centres = np.column_stack([(valid[:, 1] + 0.5) * pixel_size, -(valid[:, 0] + 0.5) * pixel_size])
+    nearest = np.argmin(np.hypot(centres[:, 0] - point.x, centres[:, 1] - point.y))
+    return int(labels[valid[nearest, 0], valid[nearest, 1]])
+
+
+def roof_faces(polygon: Polygon, planes: np.ndarray, pairs: list, labels, pixel_size: float):
+    """The footprint polygon cut into roof faces: [(plane index, polygon)], the faces tiling the polygon."""
+    if len(planes) == 1 or not pairs:
+        best = 0 if len(planes) == 1 else _cell_label(polygon, labels, pixel_size, *pixel_centres(labels.shape,
+                                                                                                 pixel_size), planes)
+        return [(best, polygon)]
+    lines = [line for i, j in pairs if (line := _meeting_line(planes[i], planes[j], polygon)) is not None]
+    linework = unary_union([polygon.boundary, *[line.intersection(polygon.buffer(pixel_size)) for line in lines]])
+    cells = [cell for cell in polygonize(linework) if polygon.contains(cell.representative_point())]
+    xs, ys = pixel_centres(labels.shape, pixel_size)
+    grouped: dict = {}
+    for cell in cells:
+        grouped.setdefault(_cell_label(cell, labels, pixel_size, xs, ys, planes), []).append(cell)
+    faces = [(plane, part) for plane, group in sorted(grouped.items()) for part in as_polygons(unary_union(group))]
+    return [(plane, part) for plane, part in faces if part.area > 1e-9 * polygon.area]  # no zero-area slivers
+
+
+class _Vertices:
+    """2-D vertices shared by every ring, merged within a tolerance, and rings noded on them."""
+
+    def __init__(self, rings: list, tolerance: float):
+        points = np.concatenate(rings)
+        tree = cKDTree(points)
+        keep = np.ones(len(points), dtype=bool)
+        for i in range(len(points)):
+            if keep[i]:
+                for j in tree.query_ball_point(points[i], tolerance):
+                    keep[j] = j == i
+        self.points = points[keep]
+        self.tolerance = tolerance
+        self.tree = cKDTree(self.points)
+
+    def index(self, point) -> int:
+        return int(self.tree.query(point)[1])
+
+    def node(self, ring: np.ndarray) -> list:
+        """Vertex indices of a closed ring (no repeated end), with every shared vertex on its edges inserted."""
+        indices = [self.index(point) for point in ring]
+        noded = []
+        for start, end in zip(indices, indices[1:] + indices[:1]):
+            noded.append(start)
+            a, b = self.points[start], self.points[end]
+            edge = b - a
+            length = float(np.hypot(*edge))
+            if length <= self.tolerance:
+                continue
+            candidates = self.tree.query_ball_point((a + b) / 2, length / 2 + self.tolerance)
+            between = []
+            for candidate in candidates:
+                if candidate in (start, end):
+                    continue
+                offset = self.points[candidate] - a
+                along = float(np.dot(offset, edge)) / length
+                across = abs(float(edge[0] * offset[1] - edge[1] * offset[0])) / length
+                if self.tolerance < along < length - self.tolerance and across <= self.tolerance:
+                    between.append((along, candidate))
+            noded.extend(candidate for _, candidate in sorted(between))
+        return [v for k, v in enumerate(noded) if v != noded[k - 1]]
+
+
+def _ring_coords(ring) -> np.ndarray:
+    coords = np.asarray(ring.coords)[:, :2]
+    return coords[:-1] if len(coords) > 1 and np.allclose(coords[0], coords[-1]) else coords
+
+
+def _drop_collinear(rings: list, points: np.ndarray, tolerance: float) -> list:
+    """Remove vertices that lie on a straight edge in every ring they belong to (same vertices in all rings)."""
+    needed = set()
+    seen = set()
+    for ring in rings:
+        for k, vertex in enumerate(ring):
+            seen.add(vertex)
+            a, b, c = points[ring[k - 1]], points[vertex], points[ring[(k + 1) % len(ring)]]
+            edge = c - a
+            length = float(np.hypot(*edge))
+            across = abs(float(edge[0] * (b - a)[1] - edge[1] * (b - a)[0])) / max(length, 1e-12)
+            if across > tolerance or float(np.dot(b - a, edge)) <= 0 or float(np.dot(c - b, edge)) <= 0:
+                needed.add(vertex)
+    removable = seen - needed
+    return [[v for v in ring if v not in removable] for ring in rings]
+
+
+def _triangulate(rings: list, coords: np.ndarray) -> np.ndarray:
+    """Earcut triangles (T, 3) of rings of vertex indices (first the boundary) over 2-D coords (V, 2)."""
+    flat = np.concatenate([coords[ring] for ring in rings]).astype(np.float64)
+    ends = np.cumsum([len(ring) for ring in rings]).astype(np.uint32)
+    local = mapbox_earcut.triangulate_float64(flat, ends).reshape(-1, 3)
+    return np.concatenate(rings)[local]
+
+
+def _orient(triangles: np.ndarray, coords: np.ndarray, upward: bool) -> np.ndarray:
+    a, b, c = coords[triangles[:, 0]], coords[triangles[:, 1]], coords[triangles[:, 2]]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    flip = (area < 0) if upward else (area > 0)
+    triangles = triangles.copy()
+    triangles[flip] = triangles[flip][:, ::-1]
+    return triangles
+
+
+def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: float):
+    """One solid from footprint polygons, each with its roof faces [(plane, polygon)]."""
+    tolerance = 1e-6 * scale
+    vertices, faces, kinds, owners, surfaces = [], [], [], [], []
+    offset = 0
+    for polygon, faces_2d in parts:
+        outline = [_ring_coords(polygon.exterior), *[_ring_coords(hole) for hole in polygon.interiors]]
+        roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]] for _, face in faces_2d]
+        shared = _Vertices([*outline, *[ring for rings in roof_rings for ring in rings]], tolerance)
+        noded = [shared.node(ring) for ring in outline] + [shared.node(ring) for rings in roof_rings for ring in rings]
+        noded = _drop_collinear(noded, shared.points, tolerance * 10)
+        outline_rings, rest = noded[:len(outline)], noded[len(outline):]
+        face_rings = []
+        for rings in roof_rings:
+            face_rings.append(rest[:len(rings)])
+            rest = rest[len(rings):]
+        coords = shared.points
+        count = len(coords)
+        # One height per vertex: the highest plane of the faces meeting there.
+        height = np.full(count, -np.inf)
+        for (plane, _), rings in zip(faces_2d, face_rings):
+            members = np.unique(np.concatenate(rings))
+            height[members] = np.maximum(height[members], plane_heights(planes[plane:plane + 1], coords[members, 0],
+                                                                        coords[members, 1])[:, 0])
+        low, high = heights_range
+        height = np.clip(np.where(np.isfinite(height), height, low), low, high)
+        top = np.column_stack([coords, height])
+        bottom = np.column_stack([coords, np.zeros(count)])
+        vertices += [top, bottom]  # roof vertex v is offset + v, its ground vertex offset + count + v
+
+        def add(triangles, kind, surface):
+            faces.append(triangles + offset)
+            kinds.append(np.full(len(triangles), kind, np.uint8))
+            owners.append(np.full(len(triangles), len(surfaces), np.int64))
+            surfaces.append(surface)
+
+        for (plane, _), rings in zip(faces_2d, face_rings):
+            add(_orient(_triangulate(rings, coords), coords, upward=True), ROOF,
+                Surface(ROOF, [np.array(r) + offset for r in rings], int(plane)))
+        ground = _orient(_triangulate(outline_rings, coords), coords, upward=False) + count
+        add(ground, GROUND, Surface(GROUND, [np.array(r[::-1]) + offset + count for r in outline_rings]))
+        for ring in outline_rings:  # counter-clockwise exterior, clockwise holes: outward is to the right
+            for start, end in _straight_runs(ring, coords):
+                run = [ring[k % len(ring)] for k in range(start, end + 1)]
+                pairs = list(zip(run[:-1], run[1:]))  # bottom a, b and top b, a: counter-clockwise from outside
+                triangles = np.array([[a + count, b + count, b] for a, b in pairs] + [[a + count, b, a] for a, b in pairs])
+                ring_3d = [v + count for v in run] + [v for v in run[::-1]]
+                add(triangles, WALL, Surface(WALL, [np.array(ring_3d) + offset]))
+        offset += 2 * count
+    return (np.concatenate(vertices), np.concatenate(faces).astype(np.int64), np.concatenate(kinds),
+            np.concatenate(owners), surfaces)
+
+
+def _straight_runs(ring: list, coords: np.ndarray, degrees: float = 0.5):
+    """(start, end) positions of maximal straight stretches of a closed ring (end may pass len(ring))."""
+    count = len(ring)
+    direction = [np.arctan2(*(coords[ring[(k + 1) % count]] - coords[ring[k]])[::-1]) for k in range(count)]
+    straight = [abs((direction[k] - direction[k - 1] + np.pi) % (2 * np.pi) - np.pi) < np.radians(degrees)
+                for k in range(count)]  # straight[k]: vertex k sits inside a straight stretch
+    first = next((k for k in range(count) if not straight[k]), 0)
+    runs, start = [], first
+    for step in range(1, count + 1):
+        k = (first + step) % count
+        if not straight[k] or step == count:
+            runs.append((start, first + step))
+            start = first + step
+    return runs
+
+
+def check_solid_inputs(mask, pixel_size, roof_heights):
+    mask = np.asarray(mask)
+    if mask.ndim != 2 or mask.sum() < 16:
+        raise EngineError("the footprint mask is empty or not 2-D (fewer than 16 pixels): nothing to mesh")
+    if not pixel_size > 0 or not np.isfinite(pixel_size):
+        raise EngineError(f"pixel size must be a positive length per pixel, not {pixel_size}")
+    if roof_heights is not None:
+        roof_heights = np.asarray(roof_heights)
+        if roof_heights.shape != mask.shape:
+            raise EngineError(f"roof heights {roof_heights.shape} and mask {mask.shape} differ in size: "
+                              f"give one height per mask pixel")
+    return mask.astype(bool)
+
+
+def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, plane_tolerance: float | None = None,
+                outline_tolerance_px: float = 1.5, min_face_share: float = 0.01, seed: int = 0) -> BuildingSolid:
+    """The LoD2 solid of a footprint mask (H, W) and its roof heights.
+
+    ``pixel_size`` is the length of a mask pixel in output units (1: source
+    pixels, the GSD: metres). Roof heights come from ``roof_heights`` (H, W),
+    the roof's height per pixel, or from ``points`` (N, 3), a building-frame
+    cloud. ``plane_tolerance`` (output units) is how far a roof point may lie
+    from its face (default: 2 % of the footprint's longer side);
+    ``outline_tolerance_px`` how far the outline may be simplified (pixels);
+    a roof face must cover ``min_face_share`` of the roof.
+    """
+    mask = check_solid_inputs(mask, pixel_size, roof_heights)
+    warnings = []
+    polygons = outline_polygons(mask, pixel_size, outline_tolerance_px)
+    if not polygons:
+        raise EngineError("the footprint mask has no part large enough to mesh (16 pixels or more)")
+    if roof_heights is None:
+        if points is None:
+            raise EngineError("give the roof heights (a raster) or a point cloud to take them from")
+        roof_heights = height_raster(points, mask, pixel_size)
+    if roof_heights is None or not np.isfinite(np.asarray(roof_heights)[mask]).all():
+        warnings.append("no usable roof heights over the footprint: the roof is flat at height 1")
+        roof_heights = np.where(mask, 1.0, 0.0)
+    heights = np.asarray(roof_heights, dtype=np.float64)
+    on_roof = heights[mask]
+    median = float(np.median(on_roof))
+    if not median > 0:
+        warnings.append(f"the roof's median height {median:g} is not above the ground: the roof is flat at height 1")
+        heights, median = np.where(mask, 1.0, 0.0), 1.0
+    extent = max(np.ptp(np.concatenate([np.asarray(p.exterior.coords) for p in polygons]), axis=0))
+    tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
+    heights_range = (MIN_WALL_SHARE * median, float(on_roof.max()) + tolerance)
+
+    fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
+    if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
+        warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
+    if not len(fit.planes):
+        warnings.append("no roof plane could be fitted")
+    else:
+        try:
+            labels = label_pixels(heights, mask, pixel_size, fit.planes)
+            pairs = _plane_pairs(labels, len(fit.planes))
+            parts = [(polygon, roof_faces(polygon, fit.planes, pairs, labels, pixel_size)) for polygon in polygons]
+            solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent), fit.planes, warnings)
+            problem = solid_problem(solid)
+            if problem is None:
+                return solid
+            warnings.append(f"the planar roof failed its check ({problem})")
+        except (ValueError, IndexError, shapely.errors.ShapelyError) as error:
+            warnings.append(f"the planar roof could not be built ({type(error).__name__}: {error})")
+    warnings.append(f"fell back to a flat roof at the median roof height {median:.4g}")
+    flat = np.array([[0.0, 0.0, median]])
+    parts = [(polygon, [(0, polygon)]) for polygon in polygons]
+    solid = BuildingSolid(*_assemble(parts, flat, (median, median), extent), flat, warnings, flat_fallback=True)
+    problem = solid_problem(solid)
+    if problem is not None:
+        raise EngineError(f"the footprint could not be meshed ({problem}): check the mask")
+    return solid
+
+
+def solid_problem(solid: BuildingSolid) -> str | None:
+    """Why the solid is not a closed, outward-oriented body (None when it is)."""
+    mesh = solid.to_trimesh()
+    if not mesh.is_watertight:
+        return "not watertight"
+    if not mesh.is_winding_consistent:
+        return "inconsistent winding"
+    if not mesh.volume > 0:
+        return "not outward-facing"
+    return None
+
+
+def solid_from_reconstruction(result, roof_heights=None, **options) -> BuildingSolid:
+    """The solid of an engine Reconstruction: its mask and units, and its ``roof_heights`` field when it has one
+    (the roof network's), else the heights of its cloud."""
+    if roof_heights is None:
+        roof_heights = getattr(result, "roof_heights", None)
+    return build_solid(result.mask, float(result.units_per_pixel), roof_heights=roof_heights,
+                       points=None if roof_heights is not None else result.points, **options)
