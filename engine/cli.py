@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--gsd", type=float, help="ground sampling distance in metres per pixel: output in metres")
     parser.add_argument("--out", required=True, help="the PLY file to write")
+    parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
+                                           "ground, wall, roof)")
+    parser.add_argument("--cityjson-out", help="also write the solid as CityJSON 2.0 (LoD2, semantic surfaces)")
 
 
 def run(args) -> int:
@@ -38,6 +41,11 @@ def run(args) -> int:
     from .io import write_ply
     from .pipeline import reconstruct
 
+    if args.mesh_out:
+        from .geometry.export import MESH_FORMATS
+
+        if not args.mesh_out.lower().endswith(MESH_FORMATS):
+            raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
     bar = tqdm(desc="reverse diffusion", unit="step")
 
     def progress(step, total):
@@ -53,7 +61,29 @@ def run(args) -> int:
     units = "metres" if args.gsd else "source pixels"
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
+    if args.mesh_out or args.cityjson_out:
+        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units)
     return 0
+
+
+def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
+    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON; its warnings go to stderr."""
+    from pathlib import Path
+
+    from .geometry.cityjson import write_cityjson
+    from .geometry.export import write_mesh
+    from .geometry.mesh import solid_from_reconstruction
+
+    solid = solid_from_reconstruction(result)
+    for warning in solid.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+    if mesh_out:
+        write_mesh(solid, mesh_out)
+        print(f"wrote the building solid to {mesh_out} ({summary})")
+    if cityjson_out:
+        write_cityjson({Path(cityjson_out).name.split(".")[0]: solid}, cityjson_out, units=units)
+        print(f"wrote CityJSON to {cityjson_out} ({summary})")
 
 
 def main(argv=None) -> int:

@@ -30,6 +30,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Polygon
+from shapely.geometry.polygon import orient
 from shapely.ops import polygonize, unary_union
 
 from ..errors import EngineError
@@ -141,7 +142,8 @@ def roof_faces(polygon: Polygon, planes: np.ndarray, pairs: list, labels, pixel_
     for cell in cells:
         grouped.setdefault(_cell_label(cell, labels, pixel_size, xs, ys, planes), []).append(cell)
     faces = [(plane, part) for plane, group in sorted(grouped.items()) for part in as_polygons(unary_union(group))]
-    return [(plane, part) for plane, part in faces if part.area > 1e-9 * polygon.area]  # no zero-area slivers
+    # Counter-clockwise seen from above (holes clockwise), and no zero-area slivers.
+    return [(plane, orient(part, 1.0)) for plane, part in faces if part.area > 1e-9 * polygon.area]
 
 
 class _Vertices:
@@ -330,36 +332,37 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
         if points is None:
             raise EngineError("give the roof heights (a raster) or a point cloud to take them from")
         roof_heights = height_raster(points, mask, pixel_size)
-    if roof_heights is None or not np.isfinite(np.asarray(roof_heights)[mask]).all():
-        warnings.append("no usable roof heights over the footprint: the roof is flat at height 1")
-        roof_heights = np.where(mask, 1.0, 0.0)
-    heights = np.asarray(roof_heights, dtype=np.float64)
-    on_roof = heights[mask]
-    median = float(np.median(on_roof))
-    if not median > 0:
-        warnings.append(f"the roof's median height {median:g} is not above the ground: the roof is flat at height 1")
-        heights, median = np.where(mask, 1.0, 0.0), 1.0
     extent = max(np.ptp(np.concatenate([np.asarray(p.exterior.coords) for p in polygons]), axis=0))
-    tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
-    heights_range = (MIN_WALL_SHARE * median, float(on_roof.max()) + tolerance)
-
-    fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
-    if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
-        warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
-    if not len(fit.planes):
-        warnings.append("no roof plane could be fitted")
+    usable = roof_heights is not None and np.isfinite(np.asarray(roof_heights)[mask]).all()
+    median = float(np.median(np.asarray(roof_heights)[mask])) if usable else float("nan")
+    if not usable or not median > 0:
+        # Too few roof points, or none above the ground: what the cloud does say is its points' median height.
+        lifted = np.asarray(points, dtype=np.float64)[:, 2] if points is not None else np.zeros(0)
+        lifted = lifted[np.isfinite(lifted) & (lifted > 0)]
+        median = float(np.median(lifted)) if len(lifted) else 1.0
+        warnings.append("too few roof heights over the footprint to fit roof planes")
     else:
-        try:
-            labels = label_pixels(heights, mask, pixel_size, fit.planes)
-            pairs = _plane_pairs(labels, len(fit.planes))
-            parts = [(polygon, roof_faces(polygon, fit.planes, pairs, labels, pixel_size)) for polygon in polygons]
-            solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent), fit.planes, warnings)
-            problem = solid_problem(solid)
-            if problem is None:
-                return solid
-            warnings.append(f"the planar roof failed its check ({problem})")
-        except (ValueError, IndexError, shapely.errors.ShapelyError) as error:
-            warnings.append(f"the planar roof could not be built ({type(error).__name__}: {error})")
+        heights = np.asarray(roof_heights, dtype=np.float64)
+        on_roof = heights[mask]
+        tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
+        heights_range = (MIN_WALL_SHARE * median, float(on_roof.max()) + tolerance)
+        fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
+        if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
+            warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
+        if not len(fit.planes):
+            warnings.append("no roof plane could be fitted")
+        else:
+            try:
+                labels = label_pixels(heights, mask, pixel_size, fit.planes)
+                pairs = _plane_pairs(labels, len(fit.planes))
+                parts = [(polygon, roof_faces(polygon, fit.planes, pairs, labels, pixel_size)) for polygon in polygons]
+                solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent), fit.planes, warnings)
+                problem = solid_problem(solid)
+                if problem is None:
+                    return solid
+                warnings.append(f"the planar roof failed its check ({problem})")
+            except (ValueError, IndexError, shapely.errors.ShapelyError) as error:
+                warnings.append(f"the planar roof could not be built ({type(error).__name__}: {error})")
     warnings.append(f"fell back to a flat roof at the median roof height {median:.4g}")
     flat = np.array([[0.0, 0.0, median]])
     parts = [(polygon, [(0, polygon)]) for polygon in polygons]

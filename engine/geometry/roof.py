@@ -21,7 +21,10 @@ from scipy import ndimage
 
 MAX_SLOPE_DEGREES = 70.0  # steeper than this is a wall, not a roof face
 NORMAL_AGREEMENT_DEGREES = 20.0  # a sample supports a plane only if its local slope is this close
-SAMPLES = 6000  # raster samples the fit works on (a grid thinned to about this many)
+SAMPLES = 6000
+HYPOTHESES = 300  # RANSAC hypotheses per face
+SCORING_SAMPLES = 1500  # samples each hypothesis is scored on
+LOW_CELL_SHARE = 0.5  # a raster cell lower than this share of the median cell saw no roof point  # raster samples the fit works on (a grid thinned to about this many)
 
 
 def pixel_centres(shape, pixel_size: float):
@@ -30,7 +33,7 @@ def pixel_centres(shape, pixel_size: float):
     return (cols + 0.5) * pixel_size, -(rows + 0.5) * pixel_size
 
 
-def height_raster(points: np.ndarray, mask: np.ndarray, pixel_size: float, points_per_cell: float = 2.0):
+def height_raster(points: np.ndarray, mask: np.ndarray, pixel_size: float, points_per_cell: float = 3.0):
     """Roof height per mask pixel (0 off it) from a building-frame cloud; None when no point lies over the mask.
 
     The grid's cell is sized so that about ``points_per_cell`` of the roof's
@@ -52,6 +55,10 @@ def height_raster(points: np.ndarray, mask: np.ndarray, pixel_size: float, point
     top = np.full(shape, -np.inf)
     np.maximum.at(top, (rows // cell, cols // cell), heights)
     empty = ~np.isfinite(top)
+    if empty.all():
+        return None
+    # A cell whose highest point is far below the others' caught only ground or wall points: no roof seen there.
+    empty |= top < LOW_CELL_SHARE * np.median(top[~empty])
     if empty.all():
         return None
     _, (near_rows, near_cols) = ndimage.distance_transform_edt(empty, return_indices=True)
@@ -118,16 +125,26 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
     cos_steep = np.cos(np.radians(MAX_SLOPE_DEGREES))
     planes, support = [], []
 
+    def supports(plane, which):
+        """Whether the samples ``which`` (indices) lie within tolerance of the plane with an agreeing slope."""
+        distance = np.abs(plane[0] * x[which] + plane[1] * y[which] + plane[2] - z[which])
+        return ((distance < tolerance * np.sqrt(plane[0] ** 2 + plane[1] ** 2 + 1))
+                & (normals[which] @ _plane_normal(plane) > cos_agree))
+
     def inliers_of(plane, pool):
-        distance = np.abs(plane[0] * x + plane[1] * y + plane[2] - z) / np.sqrt(plane[0] ** 2 + plane[1] ** 2 + 1)
-        return pool & (distance < tolerance) & (normals @ _plane_normal(plane) > cos_agree)
+        members = np.zeros(count, dtype=bool)
+        candidates = np.flatnonzero(pool)
+        members[candidates[supports(plane, candidates)]] = True
+        return members
 
     for _ in range(2 * max_planes):
         if len(planes) >= max_planes or remaining.sum() < min_support:
             break
         pool = np.flatnonzero(remaining)
+        # Hypotheses are scored on a random subset of the pool; the winner is then refined on all of it.
+        scoring = pool if len(pool) <= SCORING_SAMPLES else rng.choice(pool, SCORING_SAMPLES, replace=False)
         best, best_count = None, 0
-        for _ in range(300):
+        for _ in range(HYPOTHESES):
             first = rng.choice(pool)
             near = pool[np.hypot(x[pool] - x[first], y[pool] - y[first]) < neighbourhood]
             if len(near) < 3:
@@ -139,10 +156,10 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
             plane = np.linalg.solve(design, z[pick])
             if _plane_normal(plane)[2] < cos_steep:
                 continue
-            found = int(inliers_of(plane, remaining).sum())
+            found = int(supports(plane, scoring).sum())
             if found > best_count:
                 best, best_count = plane, found
-        if best is None or best_count < min_support:
+        if best is None or best_count < min_support * len(scoring) / len(pool):
             break
         for _ in range(3):  # refit on the support, then take the support of the refit
             members = inliers_of(best, remaining)

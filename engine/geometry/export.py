@@ -1,0 +1,101 @@
+"""Building solids written as OBJ, PLY or GLB, each keeping the ground / wall / roof label of every face.
+
+- PLY: one mesh with a per-face ``kind`` property (0 ground, 1 wall, 2 roof);
+- OBJ: one object with a group and a material per kind (``usemtl``), plus its ``.mtl``;
+- GLB: one node per kind, each with its own material.
+
+``write_merged_glb`` puts many solids (a city block) into one GLB, a node per
+building and kind. Every file is written atomically.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import EngineError
+from ..io import atomic_path
+from .mesh import KINDS, BuildingSolid
+
+MESH_FORMATS = (".obj", ".ply", ".glb")
+# Display colours (linear RGB) of the three kinds, shared by every format.
+KIND_COLOURS = {"ground": (0.25, 0.25, 0.25), "wall": (0.80, 0.78, 0.72), "roof": (0.62, 0.20, 0.14)}
+
+
+def _format_of(path) -> str:
+    suffix = Path(path).suffix.lower()
+    if suffix not in MESH_FORMATS:
+        raise EngineError(f"cannot write a mesh as {Path(path).name}: use a name ending in .obj, .ply or .glb")
+    return suffix
+
+
+def _kind_meshes(solid: BuildingSolid):
+    """(kind name, trimesh) per kind present, each with only the vertices it uses."""
+    import trimesh
+
+    parts = []
+    for kind, name in enumerate(KINDS):
+        faces = solid.faces[solid.face_kinds == kind]
+        if not len(faces):
+            continue
+        used, local = np.unique(faces, return_inverse=True)
+        mesh = trimesh.Trimesh(solid.vertices[used], local.reshape(-1, 3), process=False)
+        colour = np.array([*KIND_COLOURS[name], 1.0])
+        mesh.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
+            name=name, baseColorFactor=colour, roughnessFactor=0.8, metallicFactor=0.0))
+        parts.append((name, mesh))
+    return parts
+
+
+def _write_obj(solid: BuildingSolid, path: Path, temporary: Path) -> None:
+    library = path.with_suffix(".mtl")
+    lines = [f"mtllib {library.name}", "o building"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in solid.vertices]
+    for kind, name in enumerate(KINDS):
+        lines += [f"g {name}", f"usemtl {name}"]
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in solid.faces[solid.face_kinds == kind]]
+    materials = []
+    for name, colour in KIND_COLOURS.items():
+        materials += [f"newmtl {name}", "Kd {:.3f} {:.3f} {:.3f}".format(*colour), "Ka 0 0 0", "d 1", ""]
+    with atomic_path(library) as library_temporary:
+        library_temporary.write_text("\n".join(materials))
+    temporary.write_text("\n".join(lines) + "\n")
+
+
+def write_mesh(solid: BuildingSolid, path) -> Path:
+    """Write a solid as OBJ (with its .mtl), PLY or GLB, chosen by the file name; returns the path."""
+    import trimesh
+
+    path = Path(path)
+    suffix = _format_of(path)
+    with atomic_path(path) as temporary:
+        if suffix == ".obj":
+            _write_obj(solid, path, temporary)
+        elif suffix == ".ply":
+            mesh = solid.to_trimesh()
+            mesh.face_attributes["kind"] = solid.face_kinds.astype(np.uint8)
+            temporary.write_bytes(mesh.export(file_type="ply", encoding="binary"))
+        else:
+            scene = trimesh.Scene()
+            for name, mesh in _kind_meshes(solid):
+                scene.add_geometry(mesh, node_name=name, geom_name=name)
+            temporary.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+def write_merged_glb(solids: dict, path) -> Path:
+    """One GLB of many solids (name -> BuildingSolid, all in one frame), a node per building and kind."""
+    import trimesh
+
+    path = Path(path)
+    if _format_of(path) != ".glb":
+        raise EngineError(f"a merged block is written as GLB: name it .glb, not {path.name}")
+    if not solids:
+        raise EngineError("no building solids to merge into a block")
+    scene = trimesh.Scene()
+    for building, solid in solids.items():
+        for name, mesh in _kind_meshes(solid):
+            scene.add_geometry(mesh, node_name=f"{building} {name}", geom_name=f"{building} {name}")
+    with atomic_path(path) as temporary:
+        temporary.write_bytes(scene.export(file_type="glb"))
+    return path
