@@ -220,12 +220,11 @@ def _triangulate(rings: list, coords: np.ndarray) -> np.ndarray:
 
 
 def _orient(triangles: np.ndarray, coords: np.ndarray, upward: bool) -> np.ndarray:
+    """Earcut's triangles all turn one way: flip them together (never one by one, which would let a
+    zero-area triangle between collinear vertices turn against its neighbours) to face up or down."""
     a, b, c = coords[triangles[:, 0]], coords[triangles[:, 1]], coords[triangles[:, 2]]
     area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    flip = (area < 0) if upward else (area > 0)
-    triangles = triangles.copy()
-    triangles[flip] = triangles[flip][:, ::-1]
-    return triangles
+    return triangles[:, ::-1].copy() if (area.sum() < 0) == upward else triangles
 
 
 def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: float):
