@@ -28,6 +28,8 @@ REQUIREMENTS = {
     "cv2": "opencv-python-headless==4.10.0.84",
     "plyfile": "plyfile==1.1",
     "scipy": "scipy==1.14.1",  # the camera fit (Powell's method)
+    "shapely": "shapely==2.0.6",  # the LoD2 solid: footprint polygons and roof faces
+    "mapbox_earcut": "mapbox-earcut==1.0.3",  # the LoD2 solid: triangulating its faces
 }
 PROVIDED_BY_BLENDER = ("numpy",)
 TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from . import dataset, deps, jobs, scene as scene_builder
+from . import bridge, dataset, deps, jobs, scene as scene_builder
 
 RECONSTRUCT_LABEL = "Reconstructing"
 
@@ -28,6 +28,7 @@ class Request:
     device: str
     gsd: float | None
     make_mesh: bool
+    mesh_method: str = "SOLID"
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -48,20 +49,26 @@ class Request:
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
                    points=int(settings.points), steps=int(settings.steps) or None, seed=int(settings.seed),
                    device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
-                   make_mesh=bool(settings.make_mesh)), ""
+                   make_mesh=bool(settings.make_mesh), mesh_method=settings.mesh_method), ""
 
 
 def run_engine(request: Request, job: jobs.Job):
-    """The worker thread's part: import the engine (torch) and reconstruct; no bpy here."""
+    """The worker thread's part: import the engine (torch), reconstruct and, when asked, build the LoD2
+    solid; no bpy here. Returns (reconstruction, solid or None)."""
     job.detail("Loading the engine")
     pipeline = deps.load_engine()
     try:
-        return pipeline.reconstruct(request.image, mask=request.mask, checkpoint=request.checkpoint,
-                                    points=request.points, steps=request.steps, seed=request.seed,
-                                    device=request.device, gsd=request.gsd, progress=job.progress,
-                                    cancel=job.cancel_event)
+        result = pipeline.reconstruct(request.image, mask=request.mask, checkpoint=request.checkpoint,
+                                      points=request.points, steps=request.steps, seed=request.seed,
+                                      device=request.device, gsd=request.gsd, progress=job.progress,
+                                      cancel=job.cancel_event)
     except pipeline.Cancelled:
         raise jobs.Cancelled() from None
+    solid = None
+    if request.make_mesh and request.mesh_method == "SOLID":
+        job.detail("Building the LoD2 solid")
+        solid = bridge.engine("geometry.mesh").solid_from_reconstruction(result)
+    return result, solid
 
 
 def error_text(error: BaseException) -> str:
@@ -90,8 +97,9 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
         jobs.set_status("ERROR", text)
         report({"ERROR"}, text)
         return False
+    payload, solid = payload
     try:
-        objects = scene_builder.build(target, payload, request.image, make_mesh=request.make_mesh)
+        objects = scene_builder.build(target, payload, request.image, make_mesh=request.make_mesh, solid=solid)
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the scene for {name} failed: {error_text(error)}. The scene is unchanged"
@@ -101,8 +109,11 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     collection = objects["collection"]
     text = (f"Reconstructed {len(payload.points)} points of {name} into collection '{collection.name}' "
             f"in {job.elapsed:.0f} s")
-    jobs.set_status("INFO", text)
-    report({"INFO"}, text)
+    level = "INFO"
+    if solid is not None and solid.warnings:
+        level, text = "WARNING", f"{text}; the solid: {'; '.join(solid.warnings)}"
+    jobs.set_status(level, text)
+    report({level}, text)
     return True
 
 

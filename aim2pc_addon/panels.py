@@ -50,6 +50,8 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
         inputs.prop(settings, "seed")
         inputs.prop(settings, "device")
         inputs.prop(settings, "make_mesh")
+        if settings.make_mesh:
+            inputs.prop(settings, "mesh_method", text="Method")
         inputs.prop(settings, "checkpoint")
 
         if job is not None:

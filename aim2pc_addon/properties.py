@@ -9,6 +9,12 @@ DEVICES = (
     ("cuda", "CUDA GPU", "Run the engine on an NVIDIA GPU (needs torch with CUDA)"),
 )
 
+MESH_METHODS = (
+    ("SOLID", "LoD2 Solid", "A closed massing model: vertical walls on the simplified footprint, planar roof faces, "
+                            "a ground face; materials ground, wall and roof"),
+    ("VOLUME", "Volume", "Geometry Nodes points to volume to mesh over the cloud: a smooth surface, for organic shapes"),
+)
+
 
 class AIM2PCSettings(bpy.types.PropertyGroup):
     image: StringProperty(name="Aerial Image", subtype="FILE_PATH",
@@ -27,7 +33,8 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the sampler")
     device: EnumProperty(name="Device", items=DEVICES, default="cpu")
     make_mesh: BoolProperty(name="Mesh the Result", default=False,
-                            description="Also add a mesh of the cloud (Geometry Nodes points to volume to mesh)")
+                            description="Also add a mesh of the building (see Mesh Method)")
+    mesh_method: EnumProperty(name="Mesh Method", items=MESH_METHODS, default="SOLID")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="A trained engine checkpoint (.pt); empty: the bundled default")
     # Training data export (dataset.py)

@@ -264,6 +264,45 @@ def set_modifier_input(modifier, tree, name: str, value) -> None:
     raise KeyError(name)
 
 
+SOLID_KINDS = ("ground", "wall", "roof")  # engine.geometry.mesh.KINDS: a face's kind is its material slot
+SOLID_COLOURS = {"ground": (0.25, 0.25, 0.25), "wall": (0.80, 0.78, 0.72)}  # linear RGB
+
+
+def plain_material(builder: Builder, name: str, colour) -> object:
+    material = builder.keep(bpy.data.materials.new(name))
+    enable_nodes(material)
+    bsdf = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
+    bsdf.inputs["Base Color"].default_value = (*colour, 1.0)
+    bsdf.inputs["Roughness"].default_value = 0.8
+    material.diffuse_color = (*colour, 1.0)
+    return material
+
+
+def solid_mesh(builder: Builder, name: str, solid, roof_material):
+    """The engine's LoD2 solid as one mesh: a polygon per planar face (triangles where a face has holes,
+    which Blender's polygons cannot), material slots ground, wall, roof, and the height attribute."""
+    polygons, kinds = [], []
+    for surface in solid.surfaces:
+        if len(surface.rings) == 1:
+            polygons.append([int(v) for v in surface.rings[0]])
+            kinds.append(int(surface.kind))
+    for triangle, kind, owner in zip(solid.faces, solid.face_kinds, solid.face_surfaces):
+        if len(solid.surfaces[owner].rings) > 1:
+            polygons.append([int(v) for v in triangle])
+            kinds.append(int(kind))
+    mesh = builder.keep(bpy.data.meshes.new(name))
+    mesh.from_pydata(np.asarray(solid.vertices, dtype=np.float64).tolist(), [], polygons)
+    for kind in SOLID_KINDS:
+        mesh.materials.append(roof_material if kind == "roof" else
+                              plain_material(builder, f"{name} {kind}", SOLID_COLOURS[kind]))
+    mesh.polygons.foreach_set("material_index", np.asarray(kinds, dtype=np.int32))
+    height = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
+    height.data.foreach_set("value", np.ascontiguousarray(np.asarray(solid.vertices)[:, 2], dtype=np.float32))
+    mesh.update()
+    mesh.validate()
+    return mesh
+
+
 def cloud_mesh(builder: Builder, name: str, points: np.ndarray):
     mesh = builder.keep(bpy.data.meshes.new(name))
     mesh.vertices.add(len(points))
@@ -298,8 +337,11 @@ def unique_name(base: str) -> str:
 
 
 def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,
-          set_scene_camera: bool = True) -> dict:
-    """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role."""
+          set_scene_camera: bool = True, solid=None) -> dict:
+    """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role.
+
+    With ``make_mesh``, the mesh is ``solid`` (the engine's LoD2 BuildingSolid) when given, else the
+    Geometry Nodes volume mesh of the cloud."""
     builder = Builder()
     name = unique_name(name or os.path.splitext(os.path.basename(image_path))[0] or "AIM2PC")
     points = np.asarray(result.points, dtype=np.float64)
@@ -332,7 +374,16 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         collection.objects.link(cloud)
         objects = {"collection": collection, "cloud": cloud, "image": image}
 
-        if make_mesh:
+        if make_mesh and solid is not None:
+            surface = builder.keep(bpy.data.objects.new(f"{name} mesh", solid_mesh(builder, f"{name} mesh", solid,
+                                                                                     height_mat)))
+            surface["aim2pc_roof_planes"] = int(len(solid.planes))
+            surface["aim2pc_flat_fallback"] = bool(solid.flat_fallback)
+            if solid.warnings:
+                surface["aim2pc_warnings"] = "; ".join(solid.warnings)
+            collection.objects.link(surface)
+            objects["mesh"] = surface
+        elif make_mesh:
             extent = float(np.ptp(points, axis=0).max()) or 1.0
             voxel = extent / 120.0
             surface = builder.keep(bpy.data.objects.new(f"{name} mesh", mesh))

@@ -373,13 +373,24 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
 
 
 def solid_problem(solid: BuildingSolid) -> str | None:
-    """Why the solid is not a closed, outward-oriented body (None when it is)."""
-    mesh = solid.to_trimesh()
-    if not mesh.is_watertight:
-        return "not watertight"
-    if not mesh.is_winding_consistent:
+    """Why the triangles are not a closed, consistently outward-oriented body (None when they are).
+
+    Closed and consistent: every directed edge is used once, and its reverse
+    once (each edge joins exactly two triangles that turn opposite ways along
+    it); outward: the enclosed volume is positive.
+    """
+    faces = np.asarray(solid.faces, dtype=np.int64)
+    if not len(faces):
+        return "no faces"
+    count = len(solid.vertices)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    directed = edges[:, 0] * count + edges[:, 1]
+    if len(np.unique(directed)) != len(directed):
         return "inconsistent winding"
-    if not mesh.volume > 0:
+    if not np.isin(edges[:, 1] * count + edges[:, 0], directed).all():
+        return "not watertight"
+    a, b, c = (solid.vertices[faces[:, k]] for k in range(3))
+    if not np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0 > 0:
         return "not outward-facing"
     return None
 

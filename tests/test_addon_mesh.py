@@ -1,0 +1,141 @@
+""""Mesh the Result" in Blender (real bpy): the LoD2 solid by default, the volume mesh as the option.
+
+Like tests/test_addon_extension.py (whose zip fixture and inputs this reuses),
+a subprocess installs the built extension into a temporary user folder, runs
+Reconstruct as a button press would and writes what it found as JSON.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from test_addon_extension import MODULE, POINTS, STEPS, extension_zip, write_inputs  # noqa: F401 (a fixture)
+
+
+@pytest.fixture(scope="module")
+def mesh_scenario(extension_zip, tmp_path_factory) -> dict:  # noqa: F811
+    work = tmp_path_factory.mktemp("mesh_scenario")
+    inputs = write_inputs(work)
+    user = work / "user"
+    user.mkdir()
+    report = work / "report.json"
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
+    result = subprocess.run([sys.executable, __file__, "--zip", str(extension_zip), "--inputs", json.dumps(inputs),
+                             "--report", str(report)], cwd=str(work), env=env, capture_output=True, text=True,
+                            timeout=600)
+    assert result.returncode == 0 and report.is_file(), (result.stdout[-4000:] + result.stderr[-4000:])
+    return json.loads(report.read_text())
+
+
+def test_the_solid_is_one_object_with_ground_wall_and_roof_materials(mesh_scenario):
+    solid = mesh_scenario["solid"]
+    assert solid["result"] == ["FINISHED"]
+    assert sorted(solid["roles"]) == ["camera", "cloud", "mesh", "photo"]
+    assert solid["materials"] == ["house mesh ground", "house mesh wall", "house height"]
+    assert solid["kinds_used"] == [0, 1, 2]  # every slot holds faces
+    assert solid["roof_uses_height"]
+    assert solid["modifiers"] == []  # real geometry, not a node setup
+    assert solid["closed"] and solid["normals_outward"]
+    assert solid["ground_z"] == pytest.approx(0.0, abs=1e-6)
+    assert solid["walls_vertical"]
+    assert solid["roof_planes"] >= 1 and solid["polygons"] <= 100
+
+
+def test_the_solid_is_one_undo_step_with_the_rest(mesh_scenario):
+    undo = mesh_scenario["solid"]["undo"]
+    assert undo == {"removed": True, "materials_removed": True, "restored": True, "mesh_restored": True}
+
+
+def test_the_volume_mesher_stays_an_option(mesh_scenario):
+    volume = mesh_scenario["volume"]
+    assert volume["result"] == ["FINISHED"]
+    assert volume["modifiers"] == ["AIM2PC Surface"] and volume["evaluated_polygons"] > 0
+
+
+# ----------------------------------------------------------------------------------------------
+# The driver, run by the fixture in a fresh Python that imports bpy after BLENDER_USER_RESOURCES is set.
+
+def driver(argv) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--zip")
+    parser.add_argument("--inputs")
+    parser.add_argument("--report")
+    args = parser.parse_args(argv)
+    inputs = json.loads(args.inputs)
+
+    import bpy
+    import bmesh  # only importable once bpy is
+
+    bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default", enable_on_install=True)
+    importlib.import_module(f"{MODULE}.aim2pc_addon")
+    bpy.ops.ed.undo_push(message="driver start")
+    report = {}
+
+    def configure(method):
+        settings = bpy.context.scene.aim2pc
+        settings.image, settings.mask, settings.checkpoint = inputs["image"], inputs["mask"], ""
+        settings.points, settings.steps, settings.seed = POINTS, STEPS, 0
+        settings.make_mesh, settings.mesh_method = True, method
+
+    def press():
+        try:
+            return sorted(bpy.ops.aim2pc.reconstruct("EXEC_DEFAULT", True))
+        except RuntimeError as error:
+            return [str(error)]
+
+    configure("SOLID")
+    assert bpy.context.scene.aim2pc.mesh_method == "SOLID"
+    returned = press()
+    collection = bpy.data.collections["house"]
+    objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
+    mesh_object = objects["mesh"]
+    mesh = mesh_object.data
+    kinds = sorted({p.material_index for p in mesh.polygons})
+    roof = mesh.materials[2]
+    bm = bmesh.new()
+    bm.from_mesh(mesh)
+    closed = all(edge.is_manifold for edge in bm.edges) and all(
+        edge.is_contiguous for edge in bm.edges)  # contiguous: neighbouring faces turn the same way
+    volume = bm.calc_volume(signed=True)
+    ground_z = max(abs(v.co.z) for f in bm.faces if f.material_index == 0 for v in f.verts)
+    walls_vertical = all(abs(f.normal.z) < 1e-5 for f in bm.faces if f.material_index == 1)
+    bm.free()
+    report["solid"] = {
+        "result": returned, "roles": sorted(objects), "materials": [m.name for m in mesh.materials],
+        "kinds_used": kinds, "modifiers": [m.name for m in mesh_object.modifiers],
+        "roof_uses_height": any(n.bl_idname == "ShaderNodeAttribute" and n.attribute_name == "height"
+                                for n in roof.node_tree.nodes),
+        "closed": closed, "normals_outward": volume > 0, "ground_z": ground_z, "walls_vertical": walls_vertical,
+        "roof_planes": mesh_object.get("aim2pc_roof_planes", 0), "polygons": len(mesh.polygons),
+    }
+
+    undo = {}
+    bpy.ops.ed.undo()
+    undo["removed"] = "house" not in bpy.data.collections and "house mesh" not in bpy.data.objects
+    undo["materials_removed"] = "house mesh wall" not in bpy.data.materials
+    bpy.ops.ed.redo()
+    undo["restored"] = "house" in bpy.data.collections
+    undo["mesh_restored"] = "house mesh" in bpy.data.objects and len(bpy.data.objects["house mesh"].data.polygons) > 0
+    report["solid"]["undo"] = undo
+
+    configure("VOLUME")
+    returned = press()
+    volume_object = bpy.data.objects["house.001 mesh"]
+    evaluated = volume_object.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    report["volume"] = {"result": returned, "modifiers": [m.name for m in volume_object.modifiers],
+                        "evaluated_polygons": len(evaluated.to_mesh().polygons)}
+    evaluated.to_mesh_clear()
+    Path(args.report).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(driver(sys.argv[1:]))
