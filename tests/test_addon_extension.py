@@ -100,20 +100,27 @@ def extension_zip(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
-def scenario(extension_zip, tmp_path_factory) -> dict:
-    work = tmp_path_factory.mktemp("scenario")
+def run_driver(script: str, extension_zip: Path, work: Path) -> dict:
+    """Run a test file's driver in a fresh Python with a temporary Blender user folder; its JSON report.
+
+    The driver gets --zip, --inputs (write_inputs in ``work``), --work and --report.
+    """
     inputs = write_inputs(work)
     user = work / "user"
     user.mkdir()
     report = work / "report.json"
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
-    started = time.monotonic()
-    result = subprocess.run([sys.executable, __file__, "--zip", str(extension_zip), "--inputs",
+    result = subprocess.run([sys.executable, script, "--zip", str(extension_zip), "--inputs",
                              json.dumps(inputs), "--work", str(work), "--report", str(report)],
                             cwd=str(work), env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0 and report.is_file(), (result.stdout[-4000:] + result.stderr[-4000:])
-    data = json.loads(report.read_text())
+    return json.loads(report.read_text())
+
+
+@pytest.fixture(scope="module")
+def scenario(extension_zip, tmp_path_factory) -> dict:
+    started = time.monotonic()
+    data = run_driver(__file__, extension_zip, tmp_path_factory.mktemp("scenario"))
     data["wall_s"] = time.monotonic() - started
     return data
 
@@ -294,18 +301,22 @@ def test_unregister_leaves_nothing_behind(scenario):
 # ----------------------------------------------------------------------------------------------
 # The driver: runs inside a fresh Python where bpy is imported after BLENDER_USER_RESOURCES is set.
 
-def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
+def driver_arguments(argv):
+    """The arguments run_driver passes (parsed) and the inputs they name."""
     import argparse
+
+    parser = argparse.ArgumentParser()
+    for name in ("--zip", "--inputs", "--work", "--report"):
+        parser.add_argument(name)
+    args = parser.parse_args(argv)
+    return args, json.loads(args.inputs)
+
+
+def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     import importlib
     import threading
 
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--zip")
-    parser.add_argument("--inputs")
-    parser.add_argument("--work")
-    parser.add_argument("--report")
-    args = parser.parse_args(argv)
-    inputs = json.loads(args.inputs)
+    args, inputs = driver_arguments(argv)
     work = Path(args.work)
 
     import bpy

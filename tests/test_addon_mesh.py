@@ -8,29 +8,17 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from test_addon_extension import MODULE, POINTS, STEPS, extension_zip, write_inputs  # noqa: F401 (a fixture)
+from test_addon_extension import MODULE, POINTS, STEPS, driver_arguments, extension_zip, run_driver  # noqa: F401 (a fixture)
 
 
 @pytest.fixture(scope="module")
 def mesh_scenario(extension_zip, tmp_path_factory) -> dict:  # noqa: F811
-    work = tmp_path_factory.mktemp("mesh_scenario")
-    inputs = write_inputs(work)
-    user = work / "user"
-    user.mkdir()
-    report = work / "report.json"
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
-    result = subprocess.run([sys.executable, __file__, "--zip", str(extension_zip), "--inputs", json.dumps(inputs),
-                             "--report", str(report)], cwd=str(work), env=env, capture_output=True, text=True,
-                            timeout=600)
-    assert result.returncode == 0 and report.is_file(), (result.stdout[-4000:] + result.stderr[-4000:])
-    return json.loads(report.read_text())
+    return run_driver(__file__, extension_zip, tmp_path_factory.mktemp("mesh_scenario"))
 
 
 def test_the_solid_is_one_object_with_ground_wall_and_roof_materials(mesh_scenario):
@@ -62,14 +50,7 @@ def test_the_volume_mesher_stays_an_option(mesh_scenario):
 # The driver, run by the fixture in a fresh Python that imports bpy after BLENDER_USER_RESOURCES is set.
 
 def driver(argv) -> int:
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--zip")
-    parser.add_argument("--inputs")
-    parser.add_argument("--report")
-    args = parser.parse_args(argv)
-    inputs = json.loads(args.inputs)
+    args, inputs = driver_arguments(argv)
 
     import bpy
     import bmesh  # only importable once bpy is

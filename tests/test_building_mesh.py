@@ -65,8 +65,9 @@ def assert_closed(solid):
     assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
     # Walls are vertical, the ground is flat at z = 0, nothing lies below it.
     _, walls = solid.part(WALL)
-    normals = mesh.face_normals[solid.face_kinds == WALL]
-    assert len(walls) and np.abs(normals[:, 2]).max() < 1e-6
+    a, b, c = (solid.vertices[walls[:, k], :2] for k in range(3))
+    across = np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    assert len(walls) and across.max() < 1e-6  # seen from above, a wall triangle is a line: it stands upright
     assert np.allclose(solid.vertices[np.unique(solid.part(GROUND)[1])][:, 2], 0.0)
     assert solid.vertices[:, 2].min() >= 0.0
     return mesh
@@ -134,6 +135,23 @@ def test_exact_height_raster_gives_exactly_planar_faces():
     # True size: the footprint's area in square metres.
     mesh = solid.to_trimesh()
     assert mesh.area_faces[solid.face_kinds == GROUND].sum() == pytest.approx(mask.sum() * 0.25 ** 2, rel=0.01)
+
+
+def test_two_flat_roof_levels_are_joined_by_a_vertical_step():
+    mask = boxes_mask((140, 240), [(20, 120, 20, 220)])
+    rows, cols = np.indices(mask.shape)
+    heights = np.where(mask, np.where(cols < 120, 60.0, 100.0), 0.0)  # west half low, east half high
+    solid = build_solid(mask, 1.0, roof_heights=heights)
+    assert_closed(solid)
+    assert sorted(np.round(solid.planes[:, 2])) == [60.0, 100.0]
+    assert solid.roof_plane_distance() < 1e-6
+    roof = solid.vertices[np.unique(solid.part(ROOF)[1])]
+    assert sorted(np.unique(np.round(roof[:, 2]))) == [60.0, 100.0]
+    # The step: a wall standing at the boundary x = 120 from the low roof (60) up to the high one (100).
+    step = [s for s in solid.surfaces if s.kind == WALL and np.allclose(solid.vertices[s.rings[0], 0], 120.0, atol=1.0)]
+    assert len(step) == 1
+    np.testing.assert_allclose(np.unique(np.round(solid.vertices[step[0].rings[0], 2], 6)), [60.0, 100.0])
+    assert solid.to_trimesh().volume == pytest.approx(100 * 100 * 60 + 100 * 100 * 100, rel=0.01)
 
 
 def test_courtyard_keeps_its_hole():

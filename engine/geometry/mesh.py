@@ -111,6 +111,23 @@ def _meeting_line(plane_i, plane_j, polygon: Polygon):
     return LineString([foot - reach * direction, foot + reach * direction])
 
 
+def _boundary_line(labels: np.ndarray, i: int, j: int, pixel_size: float, polygon: Polygon):
+    """For parallel planes (two flat roofs at two levels), which never meet: the straight line that best
+    follows the pixels where their labels touch, long enough to cross ``polygon`` (None if too few)."""
+    points = []
+    for first, second, shift in ((labels[:, :-1], labels[:, 1:], (0.0, 0.5)), (labels[:-1, :], labels[1:, :], (0.5, 0.0))):
+        rows, cols = np.nonzero(((first == i) & (second == j)) | ((first == j) & (second == i)))
+        points.append(np.column_stack([(cols + 0.5 + shift[1]) * pixel_size, -(rows + 0.5 + shift[0]) * pixel_size]))
+    points = np.concatenate(points)
+    if len(points) < 3:
+        return None
+    centre = points.mean(axis=0)
+    direction = np.linalg.svd(points - centre, full_matrices=False)[2][0]
+    minx, miny, maxx, maxy = polygon.bounds
+    reach = 2.0 * np.hypot(maxx - minx, maxy - miny)
+    return LineString([centre - reach * direction, centre + reach * direction])
+
+
 def _cell_label(cell: Polygon, labels: np.ndarray, pixel_size: float, xs, ys, planes) -> int:
     minx, miny, maxx, maxy = cell.bounds
     c0, c1 = max(int(minx / pixel_size), 0), min(int(np.ceil(maxx / pixel_size)), labels.shape[1])
@@ -134,7 +151,9 @@ def roof_faces(polygon: Polygon, planes: np.ndarray, pairs: list, labels, pixel_
         best = 0 if len(planes) == 1 else _cell_label(polygon, labels, pixel_size, *pixel_centres(labels.shape,
                                                                                                  pixel_size), planes)
         return [(best, polygon)]
-    lines = [line for i, j in pairs if (line := _meeting_line(planes[i], planes[j], polygon)) is not None]
+    lines = [_meeting_line(planes[i], planes[j], polygon) or _boundary_line(labels, i, j, pixel_size, polygon)
+             for i, j in pairs]
+    lines = [line for line in lines if line is not None]
     linework = unary_union([polygon.boundary, *[line.intersection(polygon.buffer(pixel_size)) for line in lines]])
     cells = [cell for cell in polygonize(linework) if polygon.contains(cell.representative_point())]
     xs, ys = pixel_centres(labels.shape, pixel_size)
@@ -227,60 +246,198 @@ def _orient(triangles: np.ndarray, coords: np.ndarray, upward: bool) -> np.ndarr
     return triangles[:, ::-1].copy() if (area.sum() < 0) == upward else triangles
 
 
-def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: float):
-    """One solid from footprint polygons, each with its roof faces [(plane, polygon)]."""
-    tolerance = 1e-6 * scale
-    vertices, faces, kinds, owners, surfaces = [], [], [], [], []
-    offset = 0
+def _plan(polygon: Polygon, faces_2d: list, tolerance: float):
+    """The 2-D subdivision of one footprint polygon: shared vertex coords, outline rings and per face its
+    rings, as vertex indices (noded, so neighbours list the same vertices along a shared edge)."""
+    outline = [_ring_coords(polygon.exterior), *[_ring_coords(hole) for hole in polygon.interiors]]
+    roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]] for _, face in faces_2d]
+    shared = _Vertices([*outline, *[ring for rings in roof_rings for ring in rings]], tolerance)
+    noded = [shared.node(ring) for ring in outline] + [shared.node(ring) for rings in roof_rings for ring in rings]
+    noded = _drop_collinear(noded, shared.points, tolerance * 10)
+    outline_rings, rest = noded[:len(outline)], noded[len(outline):]
+    face_rings = []
+    for rings in roof_rings:
+        face_rings.append(rest[:len(rings)])
+        rest = rest[len(rings):]
+    return shared.points, outline_rings, face_rings
+
+
+class _Mesh:
+    """Vertices, triangles, their kinds and the planar surfaces they belong to, gathered part by part."""
+
+    def __init__(self):
+        self.vertices, self.faces, self.kinds, self.owners, self.surfaces = [], [], [], [], []
+        self.count = 0
+
+    def vertex(self, point) -> int:
+        self.vertices.append(np.asarray(point, dtype=np.float64))
+        self.count += 1
+        return self.count - 1
+
+    def add(self, triangles, kind: int, rings: list, plane: int = -1) -> None:
+        self.faces.append(np.asarray(triangles, dtype=np.int64).reshape(-1, 3))
+        self.kinds.append(np.full(len(self.faces[-1]), kind, np.uint8))
+        self.owners.append(np.full(len(self.faces[-1]), len(self.surfaces), np.int64))
+        self.surfaces.append(Surface(kind, [np.asarray(ring, dtype=np.int64) for ring in rings], plane))
+
+    def add_vertical(self, ring: list, kind: int = WALL) -> None:
+        """A vertical polygon (3-D vertex ids, counter-clockwise seen from outside), triangulated in its plane."""
+        points = np.array([self.vertices[v] for v in ring])
+        direction = points[:, :2].max(axis=0) - points[:, :2].min(axis=0)
+        direction = direction / max(np.linalg.norm(direction), 1e-12)
+        plane = np.column_stack([(points[:, :2] - points[0, :2]) @ direction, points[:, 2]])
+        local = _triangulate([list(range(len(ring)))], plane)
+        ring_area = float(np.sum(plane[:, 0] * np.roll(plane[:, 1], -1) - np.roll(plane[:, 0], -1) * plane[:, 1]))
+        local = _orient(local, plane, upward=ring_area > 0)
+        self.add(np.asarray(ring)[local], kind, [ring])
+
+    def arrays(self):
+        return (np.array(self.vertices), np.concatenate(self.faces).astype(np.int64), np.concatenate(self.kinds),
+                np.concatenate(self.owners), self.surfaces)
+
+
+def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range) -> None:
+    """One height per 2-D vertex, the highest plane of the faces meeting there: a single-valued roof."""
+    height = np.full(len(coords), -np.inf)
+    for plane, rings in zip(face_planes, face_rings):
+        members = np.unique(np.concatenate(rings))
+        height[members] = np.maximum(height[members], plane_heights(planes[plane:plane + 1], coords[members, 0],
+                                                                    coords[members, 1])[:, 0])
+    low, high = heights_range
+    height = np.clip(np.where(np.isfinite(height), height, low), low, high)
+    top = [mesh.vertex((*point, z)) for point, z in zip(coords, height)]
+    bottom = [mesh.vertex((*point, 0.0)) for point in coords]
+    top, bottom = np.array(top), np.array(bottom)
+    for plane, rings in zip(face_planes, face_rings):
+        mesh.add(top[_orient(_triangulate(rings, coords), coords, upward=True)], ROOF, [top[r] for r in rings], plane)
+    mesh.add(bottom[_orient(_triangulate(outline_rings, coords), coords, upward=False)], GROUND,
+             [bottom[r[::-1]] for r in outline_rings])
+    for ring in outline_rings:  # counter-clockwise exterior, clockwise holes: outward is to the right
+        for start, end in _straight_runs(ring, coords):
+            run = [ring[k % len(ring)] for k in range(start, end + 1)]
+            pairs = list(zip(run[:-1], run[1:]))  # bottom a, b and top b, a: counter-clockwise from outside
+            triangles = [[bottom[a], bottom[b], top[b]] for a, b in pairs] + [[bottom[a], top[b], top[a]]
+                                                                             for a, b in pairs]
+            mesh.add(triangles, WALL, [[*bottom[run], *top[run[::-1]]]])
+
+
+def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range,
+                  same_height: float) -> None:
+    """Each roof face at exactly its own plane; where two faces meet at heights more than ``same_height``
+    apart, a vertical step joins them (heights closer than that are merged to the higher)."""
+    coords = [np.asarray(point) for point in coords]
+    low, high = heights_range
+
+    def raw(face, v):
+        plane = planes[face_planes[face]]
+        return float(np.clip(plane[0] * coords[v][0] + plane[1] * coords[v][1] + plane[2], low, high))
+
+    owner = {}  # directed 2-D edge -> face
+    for face, rings in enumerate(face_rings):
+        for ring in rings:
+            for a, b in zip(ring, ring[1:] + ring[:1]):
+                owner[(a, b)] = face
+    # Where two faces' heights cross along their shared edge, the edge gets a vertex at the crossing.
+    crossing = {}
+    for (a, b), face in owner.items():
+        other = owner.get((b, a))
+        if other is None or face > other:
+            continue
+        da, db = raw(face, a) - raw(other, a), raw(face, b) - raw(other, b)
+        if abs(da) > same_height and abs(db) > same_height and da * db < 0:
+            t = da / (da - db)
+            coords.append(coords[a] + t * (coords[b] - coords[a]))
+            crossing[(a, b)] = crossing[(b, a)] = len(coords) - 1
+
+    def split(ring):
+        out = []
+        for a, b in zip(ring, ring[1:] + ring[:1]):
+            out.append(a)
+            if (a, b) in crossing:
+                out.append(crossing[(a, b)])
+        return out
+
+    face_rings = [[split(ring) for ring in rings] for rings in face_rings]
+    coords = np.array(coords)
+    # The distinct heights at each 2-D vertex, one 3-D vertex each; the ground vertex under the outline.
+    heights_at: dict = {}
+    for face, rings in enumerate(face_rings):
+        for v in {v for ring in rings for v in ring}:
+            heights_at.setdefault(v, []).append((raw(face, v), face))
+    lifted, column = {}, {}  # (face, v) -> 3-D id; v -> [(height, id)] bottom to top
+    for v, entries in heights_at.items():
+        entries.sort()
+        groups = [[entries[0]]]
+        for entry in entries[1:]:
+            if entry[0] - groups[-1][-1][0] > same_height:
+                groups.append([])
+            groups[-1].append(entry)
+        column[v] = []
+        for group in groups:
+            z = max(h for h, _ in group)
+            vertex = mesh.vertex((*coords[v], z))
+            column[v].append((z, vertex))
+            for _, face in group:
+                lifted[(face, v)] = vertex
+    outline_vertices = {v for ring in outline_rings for v in ring}
+    ground = {v: mesh.vertex((*coords[v], 0.0)) for v in outline_vertices}
+    for v in outline_vertices:
+        column[v] = [(0.0, ground[v])] + column.get(v, [])
+    where = {vertex: v for v, entries in column.items() for _, vertex in entries}
+    height_of = {vertex: z for entries in column.values() for z, vertex in entries}
+
+    def fill(ring):
+        """Insert, on every vertical edge of a ring, the 3-D vertices standing between its ends."""
+        out = []
+        for p, q in zip(ring, ring[1:] + ring[:1]):
+            out.append(p)
+            if where[p] == where[q]:
+                lo, hi = sorted((height_of[p], height_of[q]))
+                between = [vertex for z, vertex in column[where[p]] if lo < z < hi]
+                out.extend(between if height_of[q] > height_of[p] else between[::-1])
+        return out
+
+    for face, rings in enumerate(face_rings):
+        ids = np.array([lifted.get((face, v), -1) for v in range(len(coords))])
+        mesh.add(ids[_orient(_triangulate(rings, coords), coords, upward=True)], ROOF,
+                 [ids[r] for r in rings], face_planes[face])
+    bottom = np.array([ground.get(v, -1) for v in range(len(coords))])
+    mesh.add(bottom[_orient(_triangulate(outline_rings, coords), coords, upward=False)], GROUND,
+             [bottom[r[::-1]] for r in outline_rings])
+    for ring in outline_rings:
+        for start, end in _straight_runs(ring, coords):
+            run = [ring[k % len(ring)] for k in range(start, end + 1)]
+            top = []
+            for a, b in reversed(list(zip(run[:-1], run[1:]))):
+                face = owner[(a, b)]
+                top += [lifted[(face, b)], lifted[(face, a)]]
+            top = [v for k, v in enumerate(top) if k == 0 or v != top[k - 1]]
+            mesh.add_vertical(fill([ground[v] for v in run] + top))
+    for (a, b), face in owner.items():
+        other = owner.get((b, a))
+        if other is None or face > other:
+            continue
+        ring = [lifted[(face, b)], lifted[(face, a)], lifted[(other, a)], lifted[(other, b)]]
+        ring = [v for k, v in enumerate(ring) if v != ring[k - 1]]
+        if len(ring) >= 3:
+            mesh.add_vertical(fill(ring))
+
+
+def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: float, same_height: float | None = None):
+    """One solid from footprint polygons, each with its roof faces [(plane, polygon)]: continuous (one height
+    per vertex) when ``same_height`` is None, else with steps where faces differ by more (see the lifts)."""
+    mesh = _Mesh()
     for polygon, faces_2d in parts:
-        outline = [_ring_coords(polygon.exterior), *[_ring_coords(hole) for hole in polygon.interiors]]
-        roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]] for _, face in faces_2d]
-        shared = _Vertices([*outline, *[ring for rings in roof_rings for ring in rings]], tolerance)
-        noded = [shared.node(ring) for ring in outline] + [shared.node(ring) for rings in roof_rings for ring in rings]
-        noded = _drop_collinear(noded, shared.points, tolerance * 10)
-        outline_rings, rest = noded[:len(outline)], noded[len(outline):]
-        face_rings = []
-        for rings in roof_rings:
-            face_rings.append(rest[:len(rings)])
-            rest = rest[len(rings):]
-        coords = shared.points
-        count = len(coords)
-        # One height per vertex: the highest plane of the faces meeting there.
-        height = np.full(count, -np.inf)
-        for (plane, _), rings in zip(faces_2d, face_rings):
-            members = np.unique(np.concatenate(rings))
-            height[members] = np.maximum(height[members], plane_heights(planes[plane:plane + 1], coords[members, 0],
-                                                                        coords[members, 1])[:, 0])
-        low, high = heights_range
-        height = np.clip(np.where(np.isfinite(height), height, low), low, high)
-        top = np.column_stack([coords, height])
-        bottom = np.column_stack([coords, np.zeros(count)])
-        vertices += [top, bottom]  # roof vertex v is offset + v, its ground vertex offset + count + v
-
-        def add(triangles, kind, surface):
-            faces.append(triangles + offset)
-            kinds.append(np.full(len(triangles), kind, np.uint8))
-            owners.append(np.full(len(triangles), len(surfaces), np.int64))
-            surfaces.append(surface)
-
-        for (plane, _), rings in zip(faces_2d, face_rings):
-            add(_orient(_triangulate(rings, coords), coords, upward=True), ROOF,
-                Surface(ROOF, [np.array(r) + offset for r in rings], int(plane)))
-        ground = _orient(_triangulate(outline_rings, coords), coords, upward=False) + count
-        add(ground, GROUND, Surface(GROUND, [np.array(r[::-1]) + offset + count for r in outline_rings]))
-        for ring in outline_rings:  # counter-clockwise exterior, clockwise holes: outward is to the right
-            for start, end in _straight_runs(ring, coords):
-                run = [ring[k % len(ring)] for k in range(start, end + 1)]
-                pairs = list(zip(run[:-1], run[1:]))  # bottom a, b and top b, a: counter-clockwise from outside
-                triangles = np.array([[a + count, b + count, b] for a, b in pairs] + [[a + count, b, a] for a, b in pairs])
-                ring_3d = [v + count for v in run] + [v for v in run[::-1]]
-                add(triangles, WALL, Surface(WALL, [np.array(ring_3d) + offset]))
-        offset += 2 * count
-    return (np.concatenate(vertices), np.concatenate(faces).astype(np.int64), np.concatenate(kinds),
-            np.concatenate(owners), surfaces)
+        coords, outline_rings, face_rings = _plan(polygon, faces_2d, 1e-6 * scale)
+        face_planes = [int(plane) for plane, _ in faces_2d]
+        if same_height is None:
+            _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range)
+        else:
+            _lift_stepped(mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range, same_height)
+    return mesh.arrays()
 
 
-def _straight_runs(ring: list, coords: np.ndarray, degrees: float = 0.5):
+def _straight_runs(ring: list, coords: np.ndarray, degrees: float = 1e-4):
     """(start, end) positions of maximal straight stretches of a closed ring (end may pass len(ring))."""
     count = len(ring)
     direction = [np.arctan2(*(coords[ring[(k + 1) % count]] - coords[ring[k]])[::-1]) for k in range(count)]
@@ -311,7 +468,8 @@ def check_solid_inputs(mask, pixel_size, roof_heights):
 
 
 def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, plane_tolerance: float | None = None,
-                outline_tolerance_px: float = 1.5, min_face_share: float = 0.01, seed: int = 0) -> BuildingSolid:
+                outline_tolerance_px: float = 1.5, min_face_share: float = 0.01, roof_steps: bool = True,
+                seed: int = 0) -> BuildingSolid:
     """The LoD2 solid of a footprint mask (H, W) and its roof heights.
 
     ``pixel_size`` is the length of a mask pixel in output units (1: source
@@ -320,7 +478,11 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
     cloud. ``plane_tolerance`` (output units) is how far a roof point may lie
     from its face (default: 2 % of the footprint's longer side);
     ``outline_tolerance_px`` how far the outline may be simplified (pixels);
-    a roof face must cover ``min_face_share`` of the roof.
+    a roof face must cover ``min_face_share`` of the roof. With ``roof_steps``
+    every roof face lies exactly on its plane and faces whose heights differ
+    by more than half the plane tolerance where they meet are joined by a vertical
+    step; without (or where that fails its check), each vertex takes the
+    highest plane meeting there.
     """
     mask = check_solid_inputs(mask, pixel_size, roof_heights)
     warnings = []
@@ -355,10 +517,13 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
                 labels = label_pixels(heights, mask, pixel_size, fit.planes)
                 pairs = _plane_pairs(labels, len(fit.planes))
                 parts = [(polygon, roof_faces(polygon, fit.planes, pairs, labels, pixel_size)) for polygon in polygons]
-                solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent), fit.planes, warnings)
-                problem = solid_problem(solid)
-                if problem is None:
-                    return solid
+                # Exactly planar faces with steps where neighbours disagree, or else one height per vertex.
+                for same_height in ((tolerance / 2,) if roof_steps else ()) + (None,):
+                    solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent, same_height),
+                                          fit.planes, warnings)
+                    problem = solid_problem(solid)
+                    if problem is None:
+                        return solid
                 warnings.append(f"the planar roof failed its check ({problem})")
             except (ValueError, IndexError, shapely.errors.ShapelyError) as error:
                 warnings.append(f"the planar roof could not be built ({type(error).__name__}: {error})")

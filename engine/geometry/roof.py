@@ -177,15 +177,13 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
     return PlaneFit(np.array(planes).reshape(-1, 3), np.array(support, dtype=int), count)
 
 
-def _is_area(rows, cols, shape, stride: int, band_px: float = 3.0) -> bool:
-    """Whether samples cover an area rather than a band: at least half survive an opening ``band_px`` wide."""
-    covered = np.zeros(shape, dtype=bool)
-    covered[rows, cols] = True
-    covered = ndimage.binary_dilation(covered, np.ones((stride, stride), bool)) if stride > 1 else covered
-    radius = int(np.ceil(band_px / 2)) * max(stride, 1)
-    disc = np.hypot(*np.mgrid[-radius:radius + 1, -radius:radius + 1]) <= radius
-    opened = ndimage.binary_opening(covered, disc)
-    return opened[rows, cols].mean() >= 0.5
+def _is_area(rows, cols, shape, stride: int, band_cells: int = 2) -> bool:
+    """Whether samples cover an area rather than a band: at least half of them survive an opening, on the
+    sample grid, by a disc of radius ``band_cells`` grid cells."""
+    grid = np.zeros((shape[0] // stride + 1, shape[1] // stride + 1), dtype=bool)
+    grid[rows // stride, cols // stride] = True
+    disc = np.hypot(*np.mgrid[-band_cells:band_cells + 1, -band_cells:band_cells + 1]) <= band_cells
+    return ndimage.binary_opening(grid, disc)[rows // stride, cols // stride].mean() >= 0.5
 
 
 def plane_heights(planes: np.ndarray, x, y) -> np.ndarray:
