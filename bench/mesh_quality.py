@@ -11,8 +11,8 @@ print: the watertight share, triangles and planar faces per building (median,
 (source pixels; the dataset's roofs rise 70), Chamfer distance and F-scores of
 10,000 points sampled from the solid against the ground truth beside the
 cloud's own and those of a points-to-volume mesh (an occupancy grid of the
-cloud, marching cubes; what the add-on's volume option does), and the time to
-build each. ``--out`` also writes the per-building figures as JSON.
+cloud, marching cubes; what the add-on's volume option does) and of the solid
+built without steps (one height per vertex), and the time to build each. ``--out`` also writes the per-building figures as JSON.
 """
 from __future__ import annotations
 
@@ -136,6 +136,9 @@ def main(argv=None) -> int:
                "volume_watertight": bool(volume.is_watertight),
                "mesh": scored(sample(solid.to_trimesh(), args.points, args.seed)), "cloud": scored(building),
                "volume": scored(sample(volume, args.points, args.seed)), "warnings": solid.warnings}
+        continuous = build_solid(mask, 1.0, points=building, roof_steps=False)
+        row.update(continuous_mesh=scored(sample(continuous.to_trimesh(), args.points, args.seed)),
+                   continuous_triangles=len(continuous.faces), continuous_plane_distance=continuous.roof_plane_distance())
         if "roof_height" in item:  # layout 2: the true roof heights, what a perfect roof network would give
             true_heights = np.where(mask, source_raster(item["roof_height"], box), 0.0)
             from_truth = build_solid(mask, 1.0, roof_heights=true_heights)
@@ -159,12 +162,15 @@ def main(argv=None) -> int:
     print("| | CD x 10^-3 | F-Score@0.001 | F-Score@0.02 |\n| --- | --- | --- | --- |")
     truth = [r for r in rows if "truth_mesh" in r]
     for key, label in (("mesh", "LoD2 solid of the cloud (10,000 samples)"), ("cloud", "the cloud itself"),
+                       ("continuous_mesh", "the same, one height per vertex (no steps)"),
                        ("volume", "volume mesh of the cloud (10,000 samples)"),
                        ("truth_mesh", "LoD2 solid of the true roof heights (10,000 samples)")):
         if not all(key in r for r in rows):
             continue
         mean = mean_metrics([r[key] for r in rows])
         print(f"| {label} | {mean['cd'] * 1e3:.3f} | {mean['f_0.001']:.3f} | {mean['f_0.02']:.3f} |")
+    print(f"without steps: triangles {quantiles([r['continuous_triangles'] for r in rows])}, roof-vertex distance "
+          f"{quantiles([r['continuous_plane_distance'] for r in rows])}")
     if truth:
         print(f"solids of the true roof heights: watertight {sum(r['truth_watertight'] for r in truth)}/{len(truth)}, "
               f"triangles {quantiles([r['truth_triangles'] for r in truth])}, roof-vertex distance "

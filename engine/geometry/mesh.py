@@ -247,19 +247,23 @@ def _orient(triangles: np.ndarray, coords: np.ndarray, upward: bool) -> np.ndarr
 
 
 def _plan(polygon: Polygon, faces_2d: list, tolerance: float):
-    """The 2-D subdivision of one footprint polygon: shared vertex coords, outline rings and per face its
-    rings, as vertex indices (noded, so neighbours list the same vertices along a shared edge)."""
+    """The 2-D subdivision of one footprint polygon: shared vertex coords, outline rings, per face its rings
+    as vertex indices (noded, so neighbours list the same vertices along a shared edge) and which of the
+    faces these are."""
     outline = [_ring_coords(polygon.exterior), *[_ring_coords(hole) for hole in polygon.interiors]]
     roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]] for _, face in faces_2d]
     shared = _Vertices([*outline, *[ring for rings in roof_rings for ring in rings]], tolerance)
     noded = [shared.node(ring) for ring in outline] + [shared.node(ring) for rings in roof_rings for ring in rings]
     noded = _drop_collinear(noded, shared.points, tolerance * 10)
     outline_rings, rest = noded[:len(outline)], noded[len(outline):]
-    face_rings = []
-    for rings in roof_rings:
-        face_rings.append(rest[:len(rings)])
-        rest = rest[len(rings):]
-    return shared.points, outline_rings, face_rings
+    face_rings, kept = [], []
+    for index, rings in enumerate(roof_rings):
+        own, rest = rest[:len(rings)], rest[len(rings):]
+        if len(own[0]) >= 3:  # a face or hole that merging vertices collapsed had no area: drop it
+            face_rings.append([own[0]] + [hole for hole in own[1:] if len(hole) >= 3])
+            kept.append(index)
+    outline_rings = [outline_rings[0]] + [hole for hole in outline_rings[1:] if len(hole) >= 3]
+    return shared.points, outline_rings, face_rings, kept
 
 
 class _Mesh:
@@ -428,8 +432,8 @@ def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: floa
     per vertex) when ``same_height`` is None, else with steps where faces differ by more (see the lifts)."""
     mesh = _Mesh()
     for polygon, faces_2d in parts:
-        coords, outline_rings, face_rings = _plan(polygon, faces_2d, 1e-6 * scale)
-        face_planes = [int(plane) for plane, _ in faces_2d]
+        coords, outline_rings, face_rings, kept = _plan(polygon, faces_2d, 1e-6 * scale)
+        face_planes = [int(faces_2d[index][0]) for index in kept]
         if same_height is None:
             _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range)
         else:
