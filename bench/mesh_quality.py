@@ -12,7 +12,8 @@ print: the watertight share, triangles and planar faces per building (median,
 10,000 points sampled from the solid against the ground truth beside the
 cloud's own and those of a points-to-volume mesh (an occupancy grid of the
 cloud, marching cubes; what the add-on's volume option does) and of the solid
-built without steps (one height per vertex), and the time to build each. ``--out`` also writes the per-building figures as JSON.
+built without steps (one height per vertex), and the time to build each.
+``--out`` also writes the per-building figures as JSON.
 """
 from __future__ import annotations
 
@@ -138,7 +139,8 @@ def main(argv=None) -> int:
                "volume": scored(sample(volume, args.points, args.seed)), "warnings": solid.warnings}
         continuous = build_solid(mask, 1.0, points=building, roof_steps=False)
         row.update(continuous_mesh=scored(sample(continuous.to_trimesh(), args.points, args.seed)),
-                   continuous_triangles=len(continuous.faces), continuous_plane_distance=continuous.roof_plane_distance())
+                   continuous_triangles=len(continuous.faces),
+                   continuous_plane_distance=continuous.roof_plane_distance())
         if "roof_height" in item:  # layout 2: the true roof heights, what a perfect roof network would give
             true_heights = np.where(mask, source_raster(item["roof_height"], box), 0.0)
             from_truth = build_solid(mask, 1.0, roof_heights=true_heights)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from test_addon_extension import MODULE, POINTS, STEPS, driver_arguments, extension_zip, run_driver  # noqa: F401 (a fixture)
+from test_addon_extension import (MODULE, POINTS, STEPS, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
+                                  run_driver)
 
 
 @pytest.fixture(scope="module")

@@ -115,7 +115,8 @@ def _boundary_line(labels: np.ndarray, i: int, j: int, pixel_size: float, polygo
     """For parallel planes (two flat roofs at two levels), which never meet: the straight line that best
     follows the pixels where their labels touch, long enough to cross ``polygon`` (None if too few)."""
     points = []
-    for first, second, shift in ((labels[:, :-1], labels[:, 1:], (0.0, 0.5)), (labels[:-1, :], labels[1:, :], (0.5, 0.0))):
+    sides = ((labels[:, :-1], labels[:, 1:], (0.0, 0.5)), (labels[:-1, :], labels[1:, :], (0.5, 0.0)))
+    for first, second, shift in sides:  # shift: (rows, columns) from a pixel's centre to the side it shares
         rows, cols = np.nonzero(((first == i) & (second == j)) | ((first == j) & (second == i)))
         points.append(np.column_stack([(cols + 0.5 + shift[1]) * pixel_size, -(rows + 0.5 + shift[0]) * pixel_size]))
     points = np.concatenate(points)

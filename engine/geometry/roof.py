@@ -21,10 +21,10 @@ from scipy import ndimage
 
 MAX_SLOPE_DEGREES = 70.0  # steeper than this is a wall, not a roof face
 NORMAL_AGREEMENT_DEGREES = 20.0  # a sample supports a plane only if its local slope is this close
-SAMPLES = 6000
+SAMPLES = 6000  # raster samples the fit works on (a grid thinned to about this many)
 HYPOTHESES = 300  # RANSAC hypotheses per face
 SCORING_SAMPLES = 1500  # samples each hypothesis is scored on
-LOW_CELL_SHARE = 0.5  # a raster cell lower than this share of the median cell saw no roof point  # raster samples the fit works on (a grid thinned to about this many)
+LOW_CELL_SHARE = 0.5  # a raster cell lower than this share of the median cell saw no roof point
 
 
 def pixel_centres(shape, pixel_size: float):
