@@ -8,18 +8,20 @@ The design is chosen to be watertight by construction:
 3. each footprint polygon is cut by the 2-D lines where two neighbouring
    planes meet (ridges, hips, valleys); each cell takes the plane most of its
    pixels chose, and cells of one plane merge into a roof face;
-4. every 2-D vertex gets one height, the highest of the planes of the faces
-   meeting there, so the roof is a single-valued surface over the footprint;
-   faces are triangulated with earcut on exactly their boundary vertices,
-   walls are quads from each outline segment down to the ground, and the
-   ground is the footprint at z = 0.
+4. every roof face lies exactly on its plane; where neighbouring faces meet
+   at different heights a vertical step joins them; faces are triangulated
+   with earcut on exactly their boundary vertices, walls run from each
+   straight stretch of the outline down to the ground, and the ground is the
+   footprint at z = 0.
 
-Shared edges therefore have the same vertices on both sides: the solid is
-closed, outward-facing and free of self-intersections (the roof is a graph
-over the footprint, above the ground). Where the planes cannot be fitted (too
-few roof points, a degenerate cloud) or the result fails its check, the solid
-falls back to the footprint with a flat roof at the median roof height, with
-a warning.
+Shared edges therefore have the same vertices on both sides, and the result
+is checked: closed, consistently oriented, outward-facing. Should the check
+fail, the roof is rebuilt with one height per 2-D vertex (the highest plane
+meeting there), a single-valued surface over the footprint that is closed
+and free of self-intersections by construction, though not exactly planar
+where faces disagree. Where no plane can be fitted (too few roof points, a
+degenerate cloud), the solid is the footprint with a flat roof at the median
+roof height. Each fallback adds a warning.
 """
 from __future__ import annotations
 
@@ -105,10 +107,14 @@ def _meeting_line(plane_i, plane_j, polygon: Polygon):
     normal = np.array([da, db]) / norm
     centre = np.array(polygon.centroid.coords[0])
     foot = centre - normal * ((da * centre[0] + db * centre[1] + dc) / norm)
+    return _line_across(foot, np.array([-normal[1], normal[0]]), polygon)
+
+
+def _line_across(point, direction, polygon: Polygon) -> LineString:
+    """The line through ``point`` along ``direction`` (unit), long enough to cross the whole polygon."""
     minx, miny, maxx, maxy = polygon.bounds
-    reach = 2.0 * np.hypot(maxx - minx, maxy - miny)
-    direction = np.array([-normal[1], normal[0]])
-    return LineString([foot - reach * direction, foot + reach * direction])
+    reach = 2.0 * np.hypot(maxx - minx, maxy - miny) + float(np.hypot(*(point - polygon.centroid.coords[0])))
+    return LineString([point - reach * direction, point + reach * direction])
 
 
 def _boundary_line(labels: np.ndarray, i: int, j: int, pixel_size: float, polygon: Polygon):
@@ -123,10 +129,7 @@ def _boundary_line(labels: np.ndarray, i: int, j: int, pixel_size: float, polygo
     if len(points) < 3:
         return None
     centre = points.mean(axis=0)
-    direction = np.linalg.svd(points - centre, full_matrices=False)[2][0]
-    minx, miny, maxx, maxy = polygon.bounds
-    reach = 2.0 * np.hypot(maxx - minx, maxy - miny)
-    return LineString([centre - reach * direction, centre + reach * direction])
+    return _line_across(centre, np.linalg.svd(points - centre, full_matrices=False)[2][0], polygon)
 
 
 def _cell_label(cell: Polygon, labels: np.ndarray, pixel_size: float, xs, ys, planes) -> int:
@@ -152,9 +155,12 @@ def roof_faces(polygon: Polygon, planes: np.ndarray, pairs: list, labels, pixel_
         best = 0 if len(planes) == 1 else _cell_label(polygon, labels, pixel_size, *pixel_centres(labels.shape,
                                                                                                  pixel_size), planes)
         return [(best, polygon)]
-    lines = [_meeting_line(planes[i], planes[j], polygon) or _boundary_line(labels, i, j, pixel_size, polygon)
-             for i, j in pairs]
-    lines = [line for line in lines if line is not None]
+    lines = []
+    for i, j in pairs:
+        line = _meeting_line(planes[i], planes[j], polygon)
+        line = _boundary_line(labels, i, j, pixel_size, polygon) if line is None else line
+        if line is not None:
+            lines.append(line)
     linework = unary_union([polygon.boundary, *[line.intersection(polygon.buffer(pixel_size)) for line in lines]])
     cells = [cell for cell in polygonize(linework) if polygon.contains(cell.representative_point())]
     xs, ys = pixel_centres(labels.shape, pixel_size)
