@@ -13,7 +13,8 @@ print: the watertight share, triangles and planar faces per building (median,
 cloud's own and those of a points-to-volume mesh (an occupancy grid of the
 cloud, marching cubes; what the add-on's volume option does) and of the solid
 built without steps (one height per vertex), and the time to build each.
-``--out`` also writes the per-building figures as JSON.
+``--out`` also writes the per-building figures as JSON. Needs scikit-image
+(``pip install -r bench/requirements.txt``).
 """
 from __future__ import annotations
 
