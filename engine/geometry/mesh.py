@@ -258,7 +258,8 @@ def _plan(polygon: Polygon, faces_2d: list, tolerance: float):
     as vertex indices (noded, so neighbours list the same vertices along a shared edge) and which of the
     faces these are."""
     outline = [_ring_coords(polygon.exterior), *[_ring_coords(hole) for hole in polygon.interiors]]
-    roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]] for _, face in faces_2d]
+    roof_rings = [[_ring_coords(face.exterior), *[_ring_coords(h) for h in face.interiors]]
+                  for _, face, _ in faces_2d]
     shared = _Vertices([*outline, *[ring for rings in roof_rings for ring in rings]], tolerance)
     noded = [shared.node(ring) for ring in outline] + [shared.node(ring) for rings in roof_rings for ring in rings]
     noded = _drop_collinear(noded, shared.points, tolerance * 10)
@@ -307,15 +308,14 @@ class _Mesh:
                 np.concatenate(self.owners), self.surfaces)
 
 
-def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range) -> None:
+def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges) -> None:
     """One height per 2-D vertex, the highest plane of the faces meeting there: a single-valued roof."""
     height = np.full(len(coords), -np.inf)
-    for plane, rings in zip(face_planes, face_rings):
+    for plane, rings, (low, high) in zip(face_planes, face_rings, face_ranges):
         members = np.unique(np.concatenate(rings))
-        height[members] = np.maximum(height[members], plane_heights(planes[plane:plane + 1], coords[members, 0],
-                                                                    coords[members, 1])[:, 0])
-    low, high = heights_range
-    height = np.clip(np.where(np.isfinite(height), height, low), low, high)
+        own = plane_heights(planes[plane:plane + 1], coords[members, 0], coords[members, 1])[:, 0]
+        height[members] = np.maximum(height[members], np.clip(own, low, high))
+    height = np.where(np.isfinite(height), height, min(low for low, _ in face_ranges))
     top = [mesh.vertex((*point, z)) for point, z in zip(coords, height)]
     bottom = [mesh.vertex((*point, 0.0)) for point in coords]
     top, bottom = np.array(top), np.array(bottom)
@@ -332,16 +332,15 @@ def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes
             mesh.add(triangles, WALL, [[*bottom[run], *top[run[::-1]]]])
 
 
-def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range,
+def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges,
                   same_height: float) -> None:
     """Each roof face at exactly its own plane; where two faces meet at heights more than ``same_height``
     apart, a vertical step joins them (heights closer than that are merged to the higher)."""
     coords = [np.asarray(point) for point in coords]
-    low, high = heights_range
 
     def raw(face, v):
         plane = planes[face_planes[face]]
-        return float(np.clip(plane[0] * coords[v][0] + plane[1] * coords[v][1] + plane[2], low, high))
+        return float(np.clip(plane[0] * coords[v][0] + plane[1] * coords[v][1] + plane[2], *face_ranges[face]))
 
     owner = {}  # directed 2-D edge -> face
     for face, rings in enumerate(face_rings):
@@ -434,17 +433,20 @@ def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, p
             mesh.add_vertical(fill(ring))
 
 
-def _assemble(parts: list, planes: np.ndarray, heights_range: tuple, scale: float, same_height: float | None = None):
-    """One solid from footprint polygons, each with its roof faces [(plane, polygon)]: continuous (one height
-    per vertex) when ``same_height`` is None, else with steps where faces differ by more (see the lifts)."""
+def _assemble(parts: list, planes: np.ndarray, scale: float, same_height: float | None = None):
+    """One solid from footprint polygons, each with its roof faces [(plane, polygon, (lowest, highest))]:
+    continuous (one height per vertex) when ``same_height`` is None, else with steps where faces differ by
+    more (see the lifts). A face's heights stay within its range, so a plane cannot spike far from its
+    pixels."""
     mesh = _Mesh()
     for polygon, faces_2d in parts:
         coords, outline_rings, face_rings, kept = _plan(polygon, faces_2d, 1e-6 * scale)
         face_planes = [int(faces_2d[index][0]) for index in kept]
+        face_ranges = [faces_2d[index][2] for index in kept]
         if same_height is None:
-            _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range)
+            _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges)
         else:
-            _lift_stepped(mesh, coords, outline_rings, face_rings, face_planes, planes, heights_range, same_height)
+            _lift_stepped(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges, same_height)
     return mesh.arrays()
 
 
@@ -462,6 +464,18 @@ def _straight_runs(ring: list, coords: np.ndarray, degrees: float = 1e-4):
             runs.append((start, first + step))
             start = first + step
     return runs
+
+
+def _face_range(face: Polygon, heights, mask, pixel_size: float, tolerance: float, lowest: float) -> tuple:
+    """The heights a roof face may take: those of its pixels widened by the plane tolerance (so a plane
+    cannot spike far above or below where it was seen), and never below ``lowest``."""
+    minx, miny, maxx, maxy = face.bounds
+    c0, c1 = max(int(minx / pixel_size), 0), min(int(np.ceil(maxx / pixel_size)), mask.shape[1])
+    r0, r1 = max(int(-maxy / pixel_size), 0), min(int(np.ceil(-miny / pixel_size)), mask.shape[0])
+    xs, ys = pixel_centres(mask.shape, pixel_size)
+    inside = shapely.contains_xy(face, xs[r0:r1, c0:c1], ys[r0:r1, c0:c1]) & mask[r0:r1, c0:c1]
+    own = heights[r0:r1, c0:c1][inside] if inside.any() else heights[mask]
+    return max(float(own.min()) - tolerance, lowest), max(float(own.max()) + tolerance, lowest)
 
 
 def check_solid_inputs(mask, pixel_size, roof_heights):
@@ -517,7 +531,7 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
         heights = np.asarray(roof_heights, dtype=np.float64)
         on_roof = heights[mask]
         tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
-        heights_range = (MIN_WALL_SHARE * median, float(on_roof.max()) + tolerance)
+        lowest = MIN_WALL_SHARE * median
         fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
         if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
             warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
@@ -527,10 +541,12 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
             try:
                 labels = label_pixels(heights, mask, pixel_size, fit.planes)
                 pairs = _plane_pairs(labels, len(fit.planes))
-                parts = [(polygon, roof_faces(polygon, fit.planes, pairs, labels, pixel_size)) for polygon in polygons]
+                parts = [(polygon, [(plane, face, _face_range(face, heights, mask, pixel_size, tolerance, lowest))
+                                    for plane, face in roof_faces(polygon, fit.planes, pairs, labels, pixel_size)])
+                         for polygon in polygons]
                 # Exactly planar faces with steps where neighbours disagree, or else one height per vertex.
                 for same_height in ((tolerance / 2,) if roof_steps else ()) + (None,):
-                    solid = BuildingSolid(*_assemble(parts, fit.planes, heights_range, extent, same_height),
+                    solid = BuildingSolid(*_assemble(parts, fit.planes, extent, same_height),
                                           fit.planes, warnings)
                     problem = solid_problem(solid)
                     if problem is None:
@@ -540,8 +556,8 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
                 warnings.append(f"the planar roof could not be built ({type(error).__name__}: {error})")
     warnings.append(f"fell back to a flat roof at the median roof height {median:.4g}")
     flat = np.array([[0.0, 0.0, median]])
-    parts = [(polygon, [(0, polygon)]) for polygon in polygons]
-    solid = BuildingSolid(*_assemble(parts, flat, (median, median), extent), flat, warnings, flat_fallback=True)
+    parts = [(polygon, [(0, polygon, (median, median))]) for polygon in polygons]
+    solid = BuildingSolid(*_assemble(parts, flat, extent), flat, warnings, flat_fallback=True)
     problem = solid_problem(solid)
     if problem is not None:
         raise EngineError(f"the footprint could not be meshed ({problem}): check the mask")
