@@ -33,6 +33,7 @@ REQUIREMENTS = {
     "shapely": "shapely==2.0.6",
     "pyproj": "pyproj==3.7.0",
     "laspy": "laspy==2.5.4",
+    "mapbox_earcut": "mapbox-earcut==1.0.3",  # the LoD2 solid: triangulating its faces
 }
 PROVIDED_BY_BLENDER = ("numpy",)
 TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"

@@ -7,6 +7,8 @@ Public entry points (each module's own docstring says more):
 - ``engine.train.run_training(data, config_name, out, ...)``
 - ``engine.evaluate.evaluate(data, checkpoint, ...)`` -> metrics dict
 - ``engine.data.synthetic.sample_spec(seed, options)`` -> ``BuildingSpec`` (the Blender generator's buildings)
+- ``engine.geometry.mesh.build_solid(mask, pixel_size, roof_heights=None, points=None)`` -> LoD2 ``BuildingSolid``;
+  ``engine.geometry.export.write_mesh`` / ``write_merged_glb``, ``engine.geometry.cityjson.write_cityjson``
 - ``engine.metrics.cloud_metrics(predicted, truth)``; ``engine.io.write_ply`` / ``read_ply`` / ``load_model``
 - ``engine.batch.run_batch(image, footprints, out, ...)`` -> manifest dict (a georeferenced city block)
 - ``engine.geo``: metric heights (``heights.building_heights``), orthophotos, footprints and their CRS
