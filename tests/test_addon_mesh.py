@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from test_addon_extension import (MODULE, POINTS, STEPS, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
+from test_addon_extension import (MODULE, POINTS, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
                                   run_driver)
 
 
@@ -64,7 +64,7 @@ def driver(argv) -> int:
     def configure(method):
         settings = bpy.context.scene.aim2pc
         settings.image, settings.mask, settings.checkpoint = inputs["image"], inputs["mask"], ""
-        settings.points, settings.steps, settings.seed = POINTS, STEPS, 0
+        settings.points, settings.steps, settings.seed = POINTS, 0, 0  # 0: the bundled model's own steps
         settings.make_mesh, settings.mesh_method = True, method
 
     def press():

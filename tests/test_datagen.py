@@ -181,10 +181,11 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     from aim2pc_addon.datagen.operators import run_datagen
 
     out = tmp_path / "panel"
+    COUNT = 6  # enough that Cancel after the first building lands before the last, even on a busy machine
     steps, outcome = [], {}
     jobs.listeners.append(lambda job: steps.append((job.step, job.total)))
     try:
-        jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", "3", *SMALL], job),
+        jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", str(COUNT), *SMALL], job),
                    lambda job, kind, payload: outcome.update(kind=kind, payload=payload), sync=False)
         deadline = time.monotonic() + 600
         while jobs.busy() and time.monotonic() < deadline:
@@ -196,11 +197,11 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     finally:
         jobs.listeners.clear()
     assert outcome["kind"] == "cancelled"
-    assert steps[0] == (0, 3) and (1, 3) in steps and steps[-1][0] < 3
+    assert steps[0] == (0, COUNT) and (1, COUNT) in steps and steps[-1][0] < COUNT
     finished = sorted(p.name for p in (out / "meta").glob("*.json"))
-    assert "syn5_000000.json" in finished and len(finished) < 3
+    assert "syn5_000000.json" in finished and len(finished) < COUNT
     # the resumed run finishes what the cancelled one left, on the synchronous path of background mode
-    jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", "3", *SMALL], job),
+    jobs.start("Generating dataset", lambda job: run_datagen(["--out", str(out), "--count", str(COUNT), *SMALL], job),
                lambda job, kind, payload: outcome.update(kind=kind, payload=payload), sync=True)
     assert outcome["kind"] == "done"
-    assert outcome["payload"]["resumed"] == len(finished) and outcome["payload"]["done"] == 3 - len(finished)
+    assert outcome["payload"]["resumed"] == len(finished) and outcome["payload"]["done"] == COUNT - len(finished)

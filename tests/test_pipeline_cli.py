@@ -62,8 +62,9 @@ def test_cancel_stops_at_the_next_step(tiny_checkpoint):
     assert seen == [1]
 
 
+# Without a mask the roof network finds the building (tests/test_roof.py): no longer bad input.
 @pytest.mark.parametrize("case", ["missing image", "corrupt image", "empty mask", "mask of another size",
-                                  "no mask", "corrupt checkpoint"])
+                                  "corrupt checkpoint", "corrupt roof network"])
 def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_checkpoint):
     image, mask, checkpoint = EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint
     if case == "missing image":
@@ -81,9 +82,11 @@ def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_che
         checkpoint = tmp_path / "broken.pt"
         checkpoint.write_bytes(b"garbage")
     out = tmp_path / "out.ply"
-    args = ["reconstruct", image, "--checkpoint", checkpoint, "--points", 100, "--steps", 1, "--out", out]
-    if case != "no mask":
-        args[2:2] = ["--mask", mask]
+    args = ["reconstruct", image, "--mask", mask, "--checkpoint", checkpoint, "--points", 100, "--steps", 1,
+            "--out", out]
+    if case == "corrupt roof network":
+        (tmp_path / "roofnet.pt").write_bytes(b"garbage")
+        args += ["--roof-checkpoint", tmp_path / "roofnet.pt"]
     done = run_cli(*args)
     assert done.returncode == 2
     lines = [line for line in done.stderr.splitlines() if line.strip() and "reverse diffusion" not in line]

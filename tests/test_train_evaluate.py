@@ -61,7 +61,7 @@ def test_a_tiny_model_overfits_one_building(synthetic_prepared):
     optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3)
 
     def chamfer_of_a_sample():
-        report = evaluate_model(model.eval(), dataset, points=1000, steps=8, batch=1, progress=False)
+        report = evaluate_model(model.eval(), dataset, points=1000, steps=8, batch=1, progress=False, roof="hip")
         model.train()
         return report["model"]["cd"]
 
@@ -85,12 +85,15 @@ def test_evaluation_on_two_buildings_writes_the_documented_json(synthetic_prepar
     assert done.returncode == 0, done.stderr
     report = json.loads(out.read_text())
     assert report["buildings"] == 2 and len(report["per_building"]) == 2
-    for row in ("model", "flat_roof", "prior"):
+    for row in ("model", "start", "hip", "flat_roof", "oracle_field"):
         assert set(report[row]) == {"cd", "f_0.001", "f_0.02"}
     assert report["settings"]["points"] == 1000 and report["settings"]["steps"] == 2
     assert {"name", "model", "flat_roof"} <= set(report["per_building"][0])
-    # The hip-roof prior of a hip or gable house beats the flat roof; scores are in their ranges.
+    # The start (the roof network's field) and the hip-roof prior of a hip or gable house beat the flat
+    # roof, and the true field bounds them; scores are in their ranges.
     assert report["start"]["f_0.001"] > report["flat_roof"]["f_0.001"]
+    assert report["hip"]["f_0.001"] > report["flat_roof"]["f_0.001"]
+    assert report["oracle_field"]["f_0.001"] >= report["hip"]["f_0.001"]
     assert 0 <= report["model"]["f_0.001"] <= 1 and report["model"]["cd"] > 0
 
 
