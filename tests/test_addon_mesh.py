@@ -25,7 +25,7 @@ def mesh_scenario(extension_zip, tmp_path_factory) -> dict:  # noqa: F811
 def test_the_solid_is_one_object_with_ground_wall_and_roof_materials(mesh_scenario):
     solid = mesh_scenario["solid"]
     assert solid["result"] == ["FINISHED"]
-    assert sorted(solid["roles"]) == ["camera", "cloud", "mesh", "photo"]
+    assert sorted(solid["roles"]) == ["camera", "cloud", "mask", "mesh", "photo"]
     assert solid["materials"] == ["house mesh ground", "house mesh wall", "house height"]
     assert solid["kinds_used"] == [0, 1, 2]  # every slot holds faces
     assert solid["roof_uses_height"]

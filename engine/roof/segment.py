@@ -70,34 +70,6 @@ def centre_component(probability: np.ndarray, name: str = "the image", strict: b
     return labels == best
 
 
-DIHEDRAL = [(transpose, flip_col, flip_row) for transpose in (False, True) for flip_col in (False, True)
-            for flip_row in (False, True)]
-
-
-def dihedral_mask_probability(roofnet, images: torch.Tensor) -> torch.Tensor:
-    """The building probability (B, S, S) averaged over the 8 flips and quarter turns of the photos.
-
-    The network was trained on all eight; their average is steadier at the outline: on the first 64
-    validation buildings it lifts the automatic mask's IoU from 0.957 to 0.961 (10th percentile 0.895
-    to 0.923).
-    """
-    def turned(x, transpose, flip_col, flip_row):
-        x = x.transpose(-1, -2) if transpose else x
-        x = x.flip(-1) if flip_col else x
-        return x.flip(-2) if flip_row else x
-
-    def back(x, transpose, flip_col, flip_row):
-        x = x.flip(-2) if flip_row else x
-        x = x.flip(-1) if flip_col else x
-        return x.transpose(-1, -2) if transpose else x
-
-    total = torch.zeros(images.shape[0], images.shape[2], images.shape[3], device=images.device)
-    for view in DIHEDRAL:
-        logits = roofnet(network_inputs(turned(images, *view), None, roofnet.config.resolution))["mask"][:, 0]
-        total += back(torch.sigmoid(logits), *view)
-    return total / len(DIHEDRAL)
-
-
 def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
                names: list[str] | None = None, device="cpu", strict: bool = True) -> list[RoofReading]:
     """Masks and roof height fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found."""
@@ -112,7 +84,7 @@ def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray
     resolution = roofnet.config.resolution
     with torch.no_grad():
         if missing:
-            found = dihedral_mask_probability(roofnet, images[missing])
+            found = torch.sigmoid(roofnet(network_inputs(images[missing], None, resolution))["mask"])[:, 0]
             for i, probability in zip(missing, found.cpu().numpy()):
                 probabilities[i] = probability
                 square_masks[i] = centre_component(probability, names[i], strict)
