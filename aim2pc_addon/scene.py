@@ -279,15 +279,19 @@ def plain_material(builder: Builder, name: str, colour) -> object:
 
 
 def solid_mesh(builder: Builder, name: str, solid, roof_material):
-    """The engine's LoD2 solid as one mesh: a polygon per planar face (triangles where a face has holes,
-    which Blender's polygons cannot), material slots ground, wall, roof, and the height attribute."""
+    """The engine's LoD2 solid as one mesh: a polygon per planar face (triangles where a face has holes or
+    a ring that touches itself, which Blender's polygons cannot hold: validate() would drop them), material
+    slots ground, wall, roof, and the height attribute."""
+    def as_polygon(surface) -> bool:
+        return len(surface.rings) == 1 and len(set(surface.rings[0])) == len(surface.rings[0])
+
     polygons, kinds = [], []
     for surface in solid.surfaces:
-        if len(surface.rings) == 1:
+        if as_polygon(surface):
             polygons.append([int(v) for v in surface.rings[0]])
             kinds.append(int(surface.kind))
     for triangle, kind, owner in zip(solid.faces, solid.face_kinds, solid.face_surfaces):
-        if len(solid.surfaces[owner].rings) > 1:
+        if not as_polygon(solid.surfaces[owner]):
             polygons.append([int(v) for v in triangle])
             kinds.append(int(kind))
     mesh = builder.keep(bpy.data.meshes.new(name))
