@@ -3,9 +3,10 @@
     nice -n 19 python bench/mesh_quality.py --data data/roofgraph --limit 40
 
 For each validation building of a prepared dataset: reconstruct the cloud
-with the model (default: the bundled one; 10,000 points, seed 0, as
-``evaluate`` does), build the solid from that cloud and the building's roof
-label mask at source resolution (from the RoofGraphDataset beside it), and
+with the models (default: the bundled ones; 10,000 points, seed 0, as
+``evaluate`` does), build the solid as ``reconstruct`` does, from the roof
+network's height field and the building's roof label mask at source
+resolution (from the RoofGraphDataset beside it), and
 print: the watertight share, triangles and planar faces per building (median,
 90th percentile), the largest distance of a roof face's vertex from its plane
 (source pixels; the dataset's roofs rise 70), Chamfer distance and F-scores of
@@ -94,6 +95,7 @@ def main(argv=None) -> int:
     parser.add_argument("--data", default=str(REPO / "data" / "roofgraph"), help="a prepared dataset")
     parser.add_argument("--source", default=str(ROOFGRAPH), help="the RoofGraphDataset (for the label masks)")
     parser.add_argument("--checkpoint", help="default: the bundled model")
+    parser.add_argument("--roof-checkpoint", help="the roof network (default: the bundled one)")
     parser.add_argument("--split", default="val", choices=["train", "val"])
     parser.add_argument("--limit", type=int, default=40)
     parser.add_argument("--points", type=int, default=10000)
@@ -107,26 +109,32 @@ def main(argv=None) -> int:
     from engine.geometry.mesh import build_solid, solid_problem
     from engine.io import load_model
     from engine.metrics import cloud_metrics, mean_metrics
-    from engine.pipeline import reconstruct_squares
+    from engine.pipeline import reconstruct_squares, source_roof_heights
+    from engine.roof.segment import read_roofs
+    from engine.roof.weights import load_roofnet
 
     torch.set_num_threads(1)
     model, _ = load_model(args.checkpoint)
+    roofnet = load_roofnet(args.roof_checkpoint)
     rows = []
     buildings = list(prepared_buildings(Path(args.data), args.split, args.limit))
     for index, item in enumerate(buildings):
         name = str(item["name"])
         box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
+        (reading,) = read_roofs(roofnet, [item["image"]], [item["mask"].astype(bool)])
         (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [item["mask"].astype(bool)], [box],
-                                                      args.points, seed=args.seed)
+                                                      args.points, seed=args.seed, roofs=[reading.relative])
         building = prior.to_building(cloud)
         mask = label_mask(Path(args.source), name, box.width, box.height)
+        # What reconstruct hands the mesher: the roof network's field at source resolution.
+        roof_heights = source_roof_heights(reading.relative, mask, box)
         truth = item["points"].astype(np.float64)
 
         def scored(points):
             return cloud_metrics((points - item["centroid"]) / float(item["radius"]), truth)
 
         started = time.perf_counter()
-        solid = build_solid(mask, 1.0, points=building)
+        solid = build_solid(mask, 1.0, roof_heights=roof_heights)
         solid_seconds = time.perf_counter() - started
         started = time.perf_counter()
         volume = volume_mesh(building)
@@ -138,7 +146,7 @@ def main(argv=None) -> int:
                "volume_watertight": bool(volume.is_watertight),
                "mesh": scored(sample(solid.to_trimesh(), args.points, args.seed)), "cloud": scored(building),
                "volume": scored(sample(volume, args.points, args.seed)), "warnings": solid.warnings}
-        continuous = build_solid(mask, 1.0, points=building, roof_steps=False)
+        continuous = build_solid(mask, 1.0, roof_heights=roof_heights, roof_steps=False)
         row.update(continuous_mesh=scored(sample(continuous.to_trimesh(), args.points, args.seed)),
                    continuous_triangles=len(continuous.faces),
                    continuous_plane_distance=continuous.roof_plane_distance())
@@ -164,7 +172,7 @@ def main(argv=None) -> int:
     print(f"largest roof-vertex distance from its plane (source px): {quantiles([r['plane_distance'] for r in rows])}")
     print("| | CD x 10^-3 | F-Score@0.001 | F-Score@0.02 |\n| --- | --- | --- | --- |")
     truth = [r for r in rows if "truth_mesh" in r]
-    for key, label in (("mesh", "LoD2 solid of the cloud (10,000 samples)"), ("cloud", "the cloud itself"),
+    for key, label in (("mesh", "LoD2 solid of the roof network's field (10,000 samples)"), ("cloud", "the cloud itself"),
                        ("continuous_mesh", "the same, one height per vertex (no steps)"),
                        ("volume", "volume mesh of the cloud (10,000 samples)"),
                        ("truth_mesh", "LoD2 solid of the true roof heights (10,000 samples)")):

@@ -54,6 +54,7 @@ class Settings:
     storeys: float | None = None
     fields: dict = field(default_factory=dict)
     batch_size: int = BATCH_SIZE
+    mesh: bool = False  # also each building's LoD2 solid (buildings/ID.glb) and the block's (block.glb)
 
 
 @dataclass
@@ -151,14 +152,39 @@ def reconstruct_tasks(tasks: list[Task], settings: Settings, seed: int, device: 
     squares = [letterbox_image(task.crop)[0] for task in tasks]
     masks = [letterbox_mask(task.mask) for task in tasks]
     boxes = [Letterbox(width=task.mask.shape[1], height=task.mask.shape[0]) for task in tasks]
+    from .pipeline import source_roof_heights
+
     roofs = [reading.relative for reading in read_roofs(roofnet, squares, masks, device=device)]
     priors, _, clouds, _ = reconstruct_squares(model, squares, masks, boxes, settings.points, seed=seed,
                                                device=device, roofs=roofs)
-    return [prior.to_building(cloud) for prior, cloud in zip(priors, clouds)]
+    # Each cloud with its roof heights per crop pixel (source pixels), what the LoD2 solid is built from.
+    return [(prior.to_building(cloud), source_roof_heights(roof, task.mask, box))
+            for prior, cloud, roof, box, task in zip(priors, clouds, roofs, boxes, tasks)]
 
 
-def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings) -> dict:
+def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
+    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud."""
+    from dataclasses import replace
+
+    from .geo.heights import metric_z
+    from .geometry.mesh import build_solid
+
+    a, _, c, _, e, f = transform
+    gsd = abs(a)
+    roof = np.where(roof_pixels > 0, metric_z(roof_pixels, task.heights, float(pixel_points[:, 2].max())), 0.0)
+    solid = build_solid(task.mask, gsd, roof_heights=roof)
+    vertices = np.asarray(solid.vertices, dtype=np.float64).copy()  # crop frame: x = col * gsd, y = -row * gsd
+    vertices[:, 0] = c + a * (task.origin[0] + vertices[:, 0] / gsd) - origin[0]
+    vertices[:, 1] = f + e * (task.origin[1] - vertices[:, 1] / gsd) - origin[1]
+    return replace(solid, vertices=vertices)
+
+
+def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, solid=None) -> dict:
     name = f"buildings/{task.id}.ply"
+    if solid is not None:  # before the record: a building with a record is done
+        from .geometry.export import write_mesh
+
+        write_mesh(solid, out / f"buildings/{task.id}.glb")
     write_ply(out / name, points, {"height": points[:, 2]},
               comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                         f"z: above the ground", f"crs: {crs_name(crs)}",
@@ -188,12 +214,22 @@ def run_tasks(job) -> list[dict]:
                 write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
                 pairs.append((task, entry))
     entries = []
-    for task, cloud in pairs:
-        if isinstance(cloud, dict):
-            entries.append(cloud)
+    for task, result in pairs:
+        if isinstance(result, dict):
+            entries.append(result)
             continue
+        cloud, roof = result
+        solid = None
+        if settings.mesh:
+            try:
+                solid = block_solid(task, cloud, roof, transform, origin)
+            except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
+                entry = record(task.id, "failed", f"mesh failed: {error}", None, task.centroid, task.heights)
+                write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
+                entries.append(entry)
+                continue
         entries.append(write_building(out, task, to_block_frame(task, cloud, transform, origin), crs, origin,
-                                      settings))
+                                      settings, solid))
     return entries
 
 
@@ -333,6 +369,19 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                        time.monotonic() - started)
 
 
+def write_block_glb(out: Path, done: list[dict]) -> None:
+    """block.glb: every done building's solid (buildings/ID.glb, block frame), a node per building and kind."""
+    import trimesh
+
+    scene = trimesh.Scene()
+    for entry in done:
+        part = trimesh.load(out / f"buildings/{entry['id']}.glb", force="scene")
+        for name, geometry in part.geometry.items():
+            scene.add_geometry(geometry, node_name=f"{entry['id']} {name}", geom_name=f"{entry['id']} {name}")
+    with atomic_path(out / "block.glb") as temporary:
+        temporary.write_bytes(scene.export(file_type="glb"))
+
+
 def write_block(out: Path, photo, footprints, found, entries: dict, origin, settings: Settings, resumed: int,
                 seconds: float) -> dict:
     """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest."""
@@ -352,6 +401,8 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
                 "building: index into manifest.json's buildings"]
     write_ply(out / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
     write_las(out / "block.las", points, index, origin, photo.crs)
+    if settings.mesh:
+        write_block_glb(out, [b for b in buildings if b["status"] == "done"])
     encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
     with atomic_path(out / "orthophoto.png") as temporary:
         temporary.write_bytes(png.tobytes())
@@ -410,6 +461,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--mesh", action="store_true",
+                        help="also write each building's LoD2 solid (buildings/ID.glb) and the block's (block.glb)")
 
 
 def run(args) -> int:
@@ -419,7 +472,7 @@ def run(args) -> int:
                         eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
                         fields={"height": args.height_field, "min_height": args.min_height_field,
                                 "roof_height": args.roof_height_field, "levels": args.levels_field},
-                        batch_size=max(int(args.batch_size), 1))
+                        batch_size=max(int(args.batch_size), 1), mesh=bool(args.mesh))
     rank, world = distributed()
     if world > 1:
         import torch.distributed as dist

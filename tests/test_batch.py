@@ -207,3 +207,26 @@ def test_rgb8_rule_for_16_bit_single_band_and_four_band_images():
     assert to_rgb8(rgba)[0, 0].tolist() == [10, 20, 30]
     with pytest.raises(EngineError, match="bands"):
         to_rgb8(np.zeros((5, 4, 4), np.uint8))
+
+
+def test_mesh_writes_each_buildings_solid_where_its_cloud_stands_and_one_block_glb(block, tmp_path):
+    import trimesh
+
+    out = tmp_path / "meshed"
+    run_batch(block["tif"], block["geojson"], out, settings=Settings(points=POINTS, mesh=True), workers=1,
+              limit=3)
+    manifest = json.loads((out / "manifest.json").read_text())
+    done = [entry for entry in manifest["buildings"] if entry["status"] == "done"]
+    assert len(done) == 3
+    nodes = 0
+    for entry in done:
+        solid = trimesh.load(out / f"buildings/{entry['id']}.glb", force="mesh")  # a node per surface kind
+        solid.merge_vertices(merge_tex=True, merge_norm=True)
+        assert solid.is_watertight and solid.volume > 0
+        cloud, _ = read_ply(out / entry["ply"])
+        # The solid stands where the cloud stands, in the same block frame and metres.
+        np.testing.assert_allclose(solid.bounds[:, :2], [cloud[:, :2].min(0), cloud[:, :2].max(0)], atol=1.0)
+        assert solid.bounds[0, 2] == pytest.approx(0.0, abs=1e-6)
+        assert solid.bounds[1, 2] == pytest.approx(entry["top_height"], rel=0.05)
+        nodes += len(trimesh.load(out / f"buildings/{entry['id']}.glb", force="scene").geometry)
+    assert len(trimesh.load(out / "block.glb", force="scene").geometry) == nodes
