@@ -22,7 +22,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from . import bridge, deps, jobs, scene as scene_builder
-from .operators import announce, error_text, start_job
+from .operators import JobOperator, announce, error_text, start_job
 
 IMPORT_LABEL = "Importing city block"
 MERGE_ABOVE = 300  # buildings: above this, one merged object keeps the viewport fast
@@ -187,7 +187,7 @@ def absolute(path: str) -> str:
     return os.path.normpath(bpy.path.abspath(path.strip())) if path.strip() else ""
 
 
-class AIM2PC_OT_import_block(bpy.types.Operator):
+class AIM2PC_OT_import_block(JobOperator, bpy.types.Operator):
     """Reconstruct every building footprint over a georeferenced orthophoto and import the block at its true \
 size and place (on a background thread)"""
 
@@ -210,15 +210,6 @@ size and place (on a background thread)"""
     limit: IntProperty(name="Limit", default=0, min=0, description="The first N footprints only (0: all)")
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH", description="Empty: the bundled model")
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and not jobs.busy()
-
-    def fail(self, text: str):
-        jobs.set_status("ERROR", text)
-        self.report({"ERROR"}, text)
-        return {"CANCELLED"}
 
     def request(self, context) -> "tuple[BlockRequest | None, str]":
         image, footprints, directory = absolute(self.image), absolute(self.footprints), absolute(self.directory)

@@ -17,7 +17,6 @@ import math
 import os
 import re
 
-import bpy
 import numpy as np
 
 LAYOUT = ("dt_roof_image", "dt_roof_label", "res_obj")

@@ -235,12 +235,8 @@ def start_job(operator, label: str, make_request, run, finisher, started):
     return {"CANCELLED"}
 
 
-class AIM2PC_OT_reconstruct(bpy.types.Operator):
-    """Reconstruct the building's point cloud from the aerial image and mask (on a background thread)"""
-
-    bl_idname = "aim2pc.reconstruct"
-    bl_label = "Reconstruct"
-    bl_options = {"REGISTER", "UNDO"}
+class JobOperator:
+    """What the operators that start a job share: they wait for no other job, and fail in the panel and log."""
 
     @classmethod
     def poll(cls, context):
@@ -250,6 +246,14 @@ class AIM2PC_OT_reconstruct(bpy.types.Operator):
         jobs.set_status("ERROR", text)
         self.report({"ERROR"}, text)
         return {"CANCELLED"}
+
+
+class AIM2PC_OT_reconstruct(JobOperator, bpy.types.Operator):
+    """Reconstruct the building's point cloud from the aerial image and mask (on a background thread)"""
+
+    bl_idname = "aim2pc.reconstruct"
+    bl_label = "Reconstruct"
+    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
         return start_job(self, RECONSTRUCT_LABEL, lambda: Request.from_scene(context.scene), run_engine, finish,

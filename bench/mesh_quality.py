@@ -50,15 +50,6 @@ def prepared_buildings(root: Path, split: str, limit: int):
             yield {"name": name, **{key: arrays[key] for key in arrays.files}}
 
 
-def source_raster(square: np.ndarray, box) -> np.ndarray:
-    """A letterboxed raster (S, S) back at the source crop's resolution."""
-    import cv2
-
-    w, h = box.inner_size
-    inner = square[box.offset_y:box.offset_y + h, box.offset_x:box.offset_x + w].astype(np.float32)
-    return cv2.resize(inner, (box.width, box.height), interpolation=cv2.INTER_LINEAR)
-
-
 def volume_mesh(points: np.ndarray, voxels: int = VOXELS):
     """Points -> occupancy grid (each point fills a ball of about 2.5 cells) -> marching cubes."""
     import trimesh
@@ -107,6 +98,7 @@ def main(argv=None) -> int:
 
     from engine.camera import Letterbox
     from engine.geometry.mesh import build_solid, solid_problem
+    from engine.imaging import unletterbox
     from engine.io import load_model
     from engine.metrics import cloud_metrics, mean_metrics
     from engine.pipeline import reconstruct_squares, source_roof_heights
@@ -151,7 +143,7 @@ def main(argv=None) -> int:
                    continuous_triangles=len(continuous.faces),
                    continuous_plane_distance=continuous.roof_plane_distance())
         if "roof_height" in item:  # layout 2: the true roof heights, what a perfect roof network would give
-            true_heights = np.where(mask, source_raster(item["roof_height"], box), 0.0)
+            true_heights = np.where(mask, unletterbox(item["roof_height"], box), 0.0)
             from_truth = build_solid(mask, 1.0, roof_heights=true_heights)
             row.update(truth_mesh=scored(sample(from_truth.to_trimesh(), args.points, args.seed)),
                        truth_watertight=solid_problem(from_truth) is None, truth_triangles=len(from_truth.faces),

@@ -69,6 +69,13 @@ def letterbox_image(image: np.ndarray, size: int = IMAGE_SIZE, interpolation=cv2
     return out, box
 
 
+def unletterbox(square: np.ndarray, box: Letterbox) -> np.ndarray:
+    """A letterboxed raster (S, S) back at its source crop's resolution (H, W), float32, bilinear."""
+    w, h = box.inner_size
+    inner = square[box.offset_y:box.offset_y + h, box.offset_x:box.offset_x + w].astype(np.float32)
+    return cv2.resize(inner, (box.width, box.height), interpolation=cv2.INTER_LINEAR)
+
+
 def letterbox_mask(mask: np.ndarray, size: int = IMAGE_SIZE) -> np.ndarray:
     square, _ = letterbox_image(mask.astype(np.float32), size, cv2.INTER_AREA)
     return square >= 0.5

@@ -75,28 +75,42 @@ def read_ply(path):
     return points, extra
 
 
-def save_checkpoint(path, model: torch.nn.Module, config: ModelConfig, extra: dict | None = None) -> None:
-    payload = {"format": CHECKPOINT_FORMAT, "version": 1, "config": config.to_dict(),
+def write_weights(path, file_format: str, model: torch.nn.Module, config: dict, extra: dict | None = None) -> None:
+    """A model's weights, its configuration and ``extra`` as a checkpoint of ``file_format``, atomically."""
+    payload = {"format": file_format, "version": 1, "config": config,
                "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
                "extra": extra or {}}
     with atomic_path(path) as temporary:
         torch.save(payload, temporary)
 
 
-def read_checkpoint(path) -> dict:
-    """The raw checkpoint dict, or one clear EngineError naming the file."""
+def read_weights(path, file_format: str, what: str, kind: str, missing_fix: str, corrupt_fix: str = "") -> dict:
+    """The raw checkpoint dict of ``file_format``, or one clear EngineError naming the file.
+
+    ``what`` names the file in messages ("checkpoint"), ``kind`` what it must be ("an AIM2PC checkpoint").
+    """
     path = Path(path)
     if not path.is_file():
-        raise EngineError(f"checkpoint not found: {path} (train one with `python -m engine train` or omit it "
-                          f"for the bundled default)")
+        raise EngineError(f"{what} not found: {path} ({missing_fix})")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:
-        raise EngineError(f"checkpoint {path} is corrupt or not a checkpoint ({type(error).__name__}); "
-                          f"re-download or re-train it") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise EngineError(f"{path} is not an AIM2PC checkpoint (no '{CHECKPOINT_FORMAT}' header)")
+        raise EngineError(f"{what} {path} is corrupt or not a checkpoint ({type(error).__name__}){corrupt_fix}") \
+            from None
+    if not isinstance(payload, dict) or payload.get("format") != file_format:
+        raise EngineError(f"{path} is not {kind} (no '{file_format}' header)")
     return payload
+
+
+def save_checkpoint(path, model: torch.nn.Module, config: ModelConfig, extra: dict | None = None) -> None:
+    write_weights(path, CHECKPOINT_FORMAT, model, config.to_dict(), extra)
+
+
+def read_checkpoint(path) -> dict:
+    """The raw checkpoint dict, or one clear EngineError naming the file."""
+    return read_weights(path, CHECKPOINT_FORMAT, "checkpoint", "an AIM2PC checkpoint",
+                        "train one with `python -m engine train` or omit it for the bundled default",
+                        "; re-download or re-train it")
 
 
 def load_model(path=None, device="cpu"):

@@ -18,7 +18,7 @@ import torch
 from .camera import Letterbox
 from .diffusion import make_scheduler
 from .errors import EngineError
-from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image, read_mask
+from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image, read_mask, unletterbox
 from .io import load_model
 from .model import image_tensors
 from .prior import EAVE_HEIGHT, PRIOR_SEED, RIDGE_HEIGHT, BuildingPrior
@@ -125,12 +125,8 @@ ROOF_SOURCES = ("network", "hip")
 
 def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:
     """A letterboxed relative roof field as heights (source pixels) per source pixel, 0 off ``mask``."""
-    import cv2
-
-    w, h = letterbox.inner_size
-    inner = relative[letterbox.offset_y:letterbox.offset_y + h, letterbox.offset_x:letterbox.offset_x + w]
-    resized = cv2.resize(inner.astype(np.float32), (letterbox.width, letterbox.height), interpolation=cv2.INTER_LINEAR)
-    return np.where(mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * resized, 0.0).astype(np.float32)
+    relative = unletterbox(relative, letterbox)
+    return np.where(mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * relative, 0.0).astype(np.float32)
 
 
 def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray | None, points: int = 10000,

@@ -251,20 +251,13 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                         "roofnet": None if roofnet_path is None else str(roofnet_path)}, temporary)
         save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
 
-    interrupted = {"flag": False}
-
-    def on_signal(signum, frame):
-        interrupted["flag"] = True
-
-    # Signal handlers can only be installed from the main thread (a library caller may train on another).
-    on_main_thread = threading.current_thread() is threading.main_thread()
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if on_main_thread else {}
+    interrupted, restore_signals = catch_stop_signals()
     last_save = last_validation = time.monotonic()
     started = time.monotonic()
     logged: dict = {}
     bar = tqdm(total=steps, initial=step, disable=not progress or rank != 0, desc=f"train {config.name}")
     try:
-        while step < steps and not interrupted["flag"]:
+        while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             indices = torch.randint(0, len(dataset), (batch_size,), generator=generator)
             batch = dataset.batch(indices[rank::world], generator, augment)
@@ -302,9 +295,24 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         save_state()
     finally:
         bar.close()
+        restore_signals()
+    return logged
+
+
+def catch_stop_signals():
+    """An Event that Ctrl-C or SIGTERM sets instead of killing a training (so it saves and stops), and the
+    function that puts the previous handlers back. Handlers can only be installed from the main thread
+    (a library caller may train on another); elsewhere the Event is never set by a signal."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        return stop, lambda: None
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return logged
+
+    return stop, restore
 
 
 def append_json_line(path: Path, row: dict) -> None:

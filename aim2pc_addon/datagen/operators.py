@@ -16,6 +16,7 @@ import threading
 import bpy
 
 from .. import jobs
+from ..operators import JobOperator
 from ..bridge import engine
 from . import cli
 
@@ -78,11 +79,7 @@ def output_folder(path: str, default: str) -> str | None:
     return os.path.normpath(folder) if os.path.isabs(folder) else None
 
 
-class _DatagenOperator:
-    def fail(self, text: str):
-        jobs.set_status("ERROR", text)
-        self.report({"ERROR"}, text)
-        return {"CANCELLED"}
+class _DatagenOperator(JobOperator):
 
     def launch(self, label: str, argv: list[str], what: str, folder: str, cleanup=None):
         outcome = {}

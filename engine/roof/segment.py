@@ -99,12 +99,12 @@ def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray
 
 def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:
     """The reading's building mask at the source image's resolution (H, W)."""
-    w, h = letterbox.inner_size
-    x, y = letterbox.offset_x, letterbox.offset_y
-    inner = reading.square_mask[y:y + h, x:x + w].astype(np.float32)
+    from ..imaging import unletterbox
+
+    square = reading.square_mask.astype(np.float32)
     if reading.probability is not None:  # the soft map resamples to a cleaner outline than the binary one
-        inner = np.where(reading.square_mask, reading.probability, 0.0)[y:y + h, x:x + w].astype(np.float32)
-    return cv2.resize(inner, (letterbox.width, letterbox.height), interpolation=cv2.INTER_LINEAR) > 0.5
+        square = np.where(reading.square_mask, reading.probability, 0.0)
+    return unletterbox(square, letterbox) > 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

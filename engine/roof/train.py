@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -30,7 +28,7 @@ from ..errors import EngineError
 from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..train import append_json_line, learning_rate
+from ..train import append_json_line, catch_stop_signals, learning_rate
 from .unet import RoofNet, RoofNetConfig, network_inputs
 from .weights import save_roofnet
 
@@ -181,15 +179,12 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds()}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds()})
 
-    interrupted = {"flag": False}
-    on_main_thread = threading.current_thread() is threading.main_thread()
-    previous = {sig: signal.signal(sig, lambda *_: interrupted.update(flag=True))
-                for sig in (signal.SIGINT, signal.SIGTERM)} if on_main_thread else {}
+    interrupted, restore_signals = catch_stop_signals()
     last_save = last_validation = time.monotonic()
     logged: dict = {}
     bar = tqdm(total=steps, initial=step, disable=not progress, desc="train roof network")
     try:
-        while step < steps and not interrupted["flag"]:
+        while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             indices = torch.randint(0, len(train["image"]), (batch_size,), generator=generator)
             batch = augment({key: value[indices] for key, value in train.items()}, generator)
@@ -228,8 +223,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         save_state()
     finally:
         bar.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        restore_signals()
     return logged
 
 

@@ -3,10 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
-
 from ..errors import EngineError
-from ..io import atomic_path
+from ..io import read_weights, write_weights
 from .unet import RoofNet, RoofNetConfig
 
 ROOFNET_FORMAT = "aim2pc-roofnet"
@@ -14,25 +12,14 @@ DEFAULT_ROOFNET = Path(__file__).resolve().parents[1] / "models" / "roofnet_defa
 
 
 def save_roofnet(path, model: RoofNet, extra: dict | None = None) -> None:
-    payload = {"format": ROOFNET_FORMAT, "version": 1, "config": model.config.to_dict(),
-               "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
-               "extra": extra or {}}
-    with atomic_path(path) as temporary:
-        torch.save(payload, temporary)
+    write_weights(path, ROOFNET_FORMAT, model, model.config.to_dict(), extra)
 
 
 def load_roofnet(path=None, device="cpu") -> RoofNet:
     """The roof network of a checkpoint (the bundled one when ``path`` is None), in eval mode."""
     path = DEFAULT_ROOFNET if path is None else Path(path)
-    if not path.is_file():
-        raise EngineError(f"roof network not found: {path} (train one with `python -m engine train-roof` or "
-                          f"omit it for the bundled one)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise EngineError(f"roof network {path} is corrupt or not a checkpoint ({type(error).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != ROOFNET_FORMAT:
-        raise EngineError(f"{path} is not a roof-network checkpoint (no '{ROOFNET_FORMAT}' header)")
+    payload = read_weights(path, ROOFNET_FORMAT, "roof network", "a roof-network checkpoint",
+                           "train one with `python -m engine train-roof` or omit it for the bundled one")
     model = RoofNet(RoofNetConfig.from_dict(payload["config"]))
     try:
         model.load_state_dict(payload["model"])
