@@ -20,11 +20,42 @@ def _read(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.n
     return pixels
 
 
+STRETCH_PERCENTILES = (2.0, 98.0)
+
+
 def read_image(path) -> np.ndarray:
-    """An RGB uint8 image (H, W, 3), or an EngineError naming the file."""
-    image = _read(path, cv2.IMREAD_COLOR, "image", "give the path of an existing JPEG or PNG",
-                  "not a readable JPEG or PNG (re-export it)")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    """An RGB uint8 image (H, W, 3), or an EngineError naming the file.
+
+    8- or 16-bit, 1, 3 or 4 bands, made 8-bit RGB by :func:`to_rgb8`.
+    """
+    image = _read(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR, "image",
+                  "give the path of an existing JPEG or PNG", "not a readable JPEG or PNG (re-export it)")
+    bands = image[None] if image.ndim == 2 else np.moveaxis(image, -1, 0)[[2, 1, 0]]  # OpenCV's BGR
+    return to_rgb8(bands)
+
+
+def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Bands (B, H, W) of any integer or float type -> (H, W, 3) uint8, by one rule.
+
+    8-bit bands are kept; wider ones are stretched per band from their 2nd to
+    their 98th percentile (over ``valid`` pixels) onto 0..255, as GIS viewers do
+    by default; one band is repeated into grey RGB; of four bands the first
+    three are taken as red, green and blue (the fourth is alpha or near-infrared).
+    """
+    if bands.ndim != 3 or bands.shape[0] not in (1, 2, 3, 4):
+        raise EngineError(f"an image needs 1, 3 or 4 bands, not {bands.shape[0] if bands.ndim == 3 else '?'}")
+    chosen = bands[:1].repeat(3, axis=0) if bands.shape[0] < 3 else bands[:3]
+    if chosen.dtype == np.uint8:
+        return np.ascontiguousarray(np.moveaxis(chosen, 0, -1))
+    out = np.empty(chosen.shape[1:] + (3,), np.uint8)
+    for index, band in enumerate(chosen.astype(np.float64)):
+        sample = band[valid] if valid is not None and valid.any() else band.ravel()
+        low, high = np.percentile(sample, STRETCH_PERCENTILES)
+        scale = 255.0 / (high - low) if high > low else 0.0
+        out[..., index] = np.clip((band - low) * scale, 0, 255).round().astype(np.uint8)
+    return out
+
+
 
 
 def read_mask(path, shape=None) -> np.ndarray:

@@ -197,7 +197,7 @@ def test_two_torchrun_processes_give_what_one_process_gives(block, tif_run, tmp_
 
 
 def test_rgb8_rule_for_16_bit_single_band_and_four_band_images():
-    from engine.geo.orthophoto import to_rgb8
+    from engine.imaging import to_rgb8
 
     ramp = np.linspace(1000, 5000, 100 * 50).reshape(1, 100, 50).astype(np.uint16)
     grey = to_rgb8(ramp)

@@ -93,3 +93,18 @@ def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_che
     assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
     assert "Traceback" not in done.stderr
     assert not out.exists()
+
+
+def test_a_16_bit_single_band_image_reads_as_stretched_grey_and_reconstructs_at_true_size(tmp_path):
+    from engine.imaging import read_image
+
+    grey = cv2.cvtColor(cv2.imread(str(EXAMPLE_IMAGE)), cv2.COLOR_BGR2GRAY).astype(np.uint16) * 16  # 12-bit data
+    path = tmp_path / "grey16.png"
+    cv2.imwrite(str(path), grey)
+    rgb = read_image(path)
+    assert rgb.dtype == np.uint8 and rgb.shape == grey.shape + (3,)
+    assert (rgb[..., 0] == rgb[..., 2]).all() and rgb.min() == 0 and rgb.max() == 255  # 2-98 % stretch
+    sixteen = reconstruct(path, EXAMPLE_MASK, points=2000, gsd=0.05).points
+    eight = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, points=2000, gsd=0.05).points
+    np.testing.assert_allclose(np.ptp(sixteen, axis=0), np.ptp(eight, axis=0), rtol=0.05)
+    assert 3.0 < sixteen[:, 2].max() < 20.0  # metres, a house's height

@@ -1,11 +1,8 @@
 """Georeferenced orthophotos: a GeoTIFF (rasterio), or a PNG/JPEG with a world file and an optional .prj.
 
 Images come as satellite and aerial products do: 8- or 16-bit, 1, 3 or 4
-bands. :func:`to_rgb8` turns them into the 8-bit RGB the network takes by one
-rule: 8-bit bands are kept; wider ones are stretched per band from their 2nd
-to their 98th percentile (over valid pixels) onto 0..255, as GIS viewers do by
-default; one band is repeated into grey RGB; of four bands the first three are
-taken as red, green and blue (the fourth is alpha or near-infrared).
+bands; ``engine.imaging.to_rgb8`` turns them into the 8-bit RGB the network
+takes, by the rule every image reader of the engine shares (its docstring).
 
 The transform is GDAL's affine ``(a, b, c, d, e, f)``: x = c + a * col + b * row,
 y = f + d * col + e * row, with (col, row) at the top-left corner of a pixel.
@@ -21,10 +18,10 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
+from ..imaging import to_rgb8
 
 WORLD_FILE_SUFFIXES = {".png": (".pgw", ".pngw"), ".jpg": (".jgw", ".jpgw"), ".jpeg": (".jgw", ".jpegw"),
                        ".tif": (".tfw", ".tifw"), ".tiff": (".tfw", ".tiffw")}
-STRETCH_PERCENTILES = (2.0, 98.0)
 
 
 @dataclass
@@ -52,22 +49,6 @@ class Orthophoto:
         a, _, c, _, e, f = self.transform
         xy = np.asarray(xy, dtype=np.float64)
         return np.column_stack([(xy[:, 0] - c) / a, (xy[:, 1] - f) / e])
-
-
-def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """Bands (B, H, W) of any integer or float type -> (H, W, 3) uint8 by the module's rule."""
-    if bands.ndim != 3 or bands.shape[0] not in (1, 2, 3, 4):
-        raise EngineError(f"an orthophoto needs 1, 3 or 4 bands, not {bands.shape[0] if bands.ndim == 3 else '?'}")
-    chosen = bands[:1].repeat(3, axis=0) if bands.shape[0] < 3 else bands[:3]
-    if chosen.dtype == np.uint8:
-        return np.ascontiguousarray(np.moveaxis(chosen, 0, -1))
-    out = np.empty(chosen.shape[1:] + (3,), np.uint8)
-    for index, band in enumerate(chosen.astype(np.float64)):
-        sample = band[valid] if valid is not None and valid.any() else band.ravel()
-        low, high = np.percentile(sample, STRETCH_PERCENTILES)
-        scale = 255.0 / (high - low) if high > low else 0.0
-        out[..., index] = np.clip((band - low) * scale, 0, 255).round().astype(np.uint8)
-    return out
 
 
 def check_crs(crs: str | None, path) -> None:
