@@ -9,7 +9,8 @@ centroid (3,), radius (source pixels per normalised unit), letterbox
 [width, height], prior_centroid, prior_radius, camera_rule (the camera to
 train with), camera_orthographic and camera_perspective (fitted to the ground
 truth; for diagnostics), roof_height float16 (S, S) and roof_downhill float16
-(S, S, 2) (the true roof field, engine.roof.truth), and name (str). ``entry(i)`` gives the building's
+(S, S, 2) (the true roof field, engine.roof.truth), for a generated building
+roof_levels [eave, top] in source pixels (engine.data.synthetic.generated_levels), and name (str). ``entry(i)`` gives the building's
 index entry (split, size, fitted-camera IoUs).
 """
 from __future__ import annotations

@@ -147,7 +147,7 @@ def sample_mesh(path: Path, count: int, seed: int) -> np.ndarray:
 
 def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size: int = IMAGE_SIZE):
     """Arrays and index entry of one building; raises EngineError (or anything) when it cannot be used."""
-    from .data.synthetic import generated_inputs
+    from .data.synthetic import generated_inputs, generated_levels
     from .fitting import fit_camera
     from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, polygon_mask, read_image
     from .prior import BuildingPrior, normalise
@@ -197,6 +197,9 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
     for model in CAMERA_MODELS:
         arrays[f"camera_{model}"] = np.asarray(fits[model].translation, dtype=np.float64)
     arrays.update(roof_rasters(source, name, box))
+    levels = generated_levels(source, name)
+    if levels is not None:
+        arrays["roof_levels"] = levels
     entry = {
         "name": name,
         "split": split_of(name),

@@ -117,14 +117,15 @@ PRIOR_SEED = 0
 
 
 def extrusion_in_source(square_mask: np.ndarray, letterbox, count: int, kind: str, seed: int = PRIOR_SEED,
-                        roof: np.ndarray | None = None):
+                        roof: np.ndarray | None = None, eave: float = EAVE_HEIGHT, ridge: float = RIDGE_HEIGHT):
     """The extruded building of a letterboxed mask, returned in the source image's building frame.
 
     ``kind`` is "flat" or "hip" (:func:`sample_extrusion`), or "field": the
     relative roof height ``roof`` (S, S) (0 at the eaves, 1 at the ridge) with
-    walls up to the roof at the outline (:func:`sample_building`).
+    walls up to the roof at the outline (:func:`sample_building`). ``eave`` and
+    ``ridge`` are heights in source pixels (default: the RoofGraphDataset's).
     """
-    eave, ridge = EAVE_HEIGHT * letterbox.scale, RIDGE_HEIGHT * letterbox.scale
+    eave, ridge = eave * letterbox.scale, ridge * letterbox.scale
     if kind == "field":
         heights = np.where(square_mask, eave + (ridge - eave) * np.clip(roof, 0.0, 1.0), 0.0)
         square = sample_building(square_mask, heights, count, seed)

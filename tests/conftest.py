@@ -51,12 +51,13 @@ def house_mesh(x0, x1, r0, r1, roof="gable", eave=75.0, ridge=145.0):
     return v, np.array(f), np.array(label), label_faces
 
 
-def make_building(source: Path, name: str, width=260, height=180, box=(60.0, 200.0, 50.0, 130.0), roof="gable"):
+def make_building(source: Path, name: str, width=260, height=180, box=(60.0, 200.0, 50.0, 130.0), roof="gable",
+                  eave=75.0, ridge=145.0):
     """Write one synthetic building in the RoofGraphDataset layout (OBJ Y up: vertex (col, height, -row))."""
     for part in ("dt_roof_image", "dt_roof_label", "res_obj"):
         (source / part).mkdir(parents=True, exist_ok=True)
     x0, x1, r0, r1 = box
-    vertices, faces, label, label_faces = house_mesh(x0, x1, r0, r1, roof)
+    vertices, faces, label, label_faces = house_mesh(x0, x1, r0, r1, roof, eave, ridge)
     obj = np.stack([vertices[:, 0], vertices[:, 2], -vertices[:, 1]], axis=1)
     trimesh.Trimesh(obj, faces, process=False).export(source / "res_obj" / f"{name}.obj")
     image = np.full((height, width, 3), (70, 110, 60), np.uint8)  # BGR grass

@@ -109,6 +109,46 @@ def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_
     assert model.config == tiny
 
 
+def test_a_generated_building_is_taught_with_its_own_eave_and_top(tmp_path):
+    """Its meta/NAME.json levels (metres over the GSD) replace the RoofGraphDataset's 75 and 145 pixels."""
+    from engine.roof.train import load_split
+
+    source, out = tmp_path / "source", tmp_path / "out"
+    make_building(source, "syn1_000000", eave=80.0, ridge=200.0)  # rows 50..130: ridge at row 90
+    (source / "meta").mkdir()
+    (source / "meta" / "syn1_000000.json").write_text(json.dumps(
+        {"roof": "gable", "gsd_m": 0.05, "levels": {"ground_m": 0.0, "eave_m": 4.0, "top_m": 10.0}}))
+    prepare_dataset(source, out, points=500, workers=1, progress=False)
+    item = PreparedDataset(out, split=None)[0]
+    np.testing.assert_allclose(item["roof_levels"], [80.0, 200.0])
+    relative = load_split(out, None)["relative"][0, 0].numpy()
+    box = Letterbox(width=260, height=180)
+    col, ridge_row = (int(v[0]) for v in box.to_square(np.array([130.0]), np.array([90.0])))
+    _, slope_row = (int(v[0]) for v in box.to_square(np.array([130.0]), np.array([70.0])))  # halfway up the slope
+    assert relative[ridge_row, col] > 0.95
+    assert abs(relative[slope_row, col] - 0.5) < 0.06
+    assert (relative >= 0).all() and (relative <= 1).all()
+
+
+def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(synthetic_prepared, tmp_path):
+    from engine.roof.train import load_training_set, train_roofnet
+    from engine.roof.unet import RoofNet, RoofNetConfig
+    from engine.roof.weights import load_roofnet, save_roofnet
+
+    tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
+    torch.manual_seed(3)
+    save_roofnet(tmp_path / "start.pt", RoofNet(tiny))
+    assert len(load_training_set(synthetic_prepared)["image"]) == 3  # the train split
+    # The prepared folder's every building (3 train + 1 val) joins when it is extra data.
+    assert len(load_training_set(synthetic_prepared, [synthetic_prepared])["image"]) == 3 + 4
+    train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, batch_size=2, lr=0.0, validate_buildings=0,
+                  progress=False, extra_data=[synthetic_prepared], init=tmp_path / "start.pt")
+    start, tuned = load_roofnet(tmp_path / "start.pt"), load_roofnet(tmp_path / "run" / "roofnet.pt")
+    assert tuned.config == tiny  # the configuration comes from the checkpoint
+    for key, value in start.state_dict().items():  # at a learning rate of 0 the weights stay the start's
+        torch.testing.assert_close(tuned.state_dict()[key], value)
+
+
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "engine", *map(str, args)], cwd=REPO, capture_output=True,
                           text=True, timeout=300)

@@ -374,3 +374,21 @@ def generated_inputs(source, name: str, shape, points: int):
                               f"prepare with --points {len(cloud)} or regenerate with --points {points}")
         cloud = cloud[:points].astype(np.float64)  # stored in random order, so any prefix is a uniform sample
     return mask, cloud
+
+
+def generated_levels(source, name: str) -> np.ndarray | None:
+    """[eave, top] of a generated building in source pixels (its levels in metres over its GSD), or None.
+
+    The roof network's relative height is (h - eave) / (top - eave); the
+    RoofGraphDataset has one eave and ridge for all, a generated building its own.
+    """
+    path = Path(source) / "meta" / f"{name}.json"
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+        levels, gsd = meta["levels"], float(meta["gsd_m"])
+        eave, top = float(levels["eave_m"]) / gsd, float(levels["top_m"]) / gsd
+    except (ValueError, KeyError, TypeError):
+        return None  # a modelled export (no levels): the dataset's constants apply
+    return np.array([eave, top], dtype=np.float64)

@@ -25,12 +25,13 @@ from tqdm import tqdm
 
 from ..dataset import PreparedDataset
 from ..errors import EngineError
+from ..imaging import STRETCH_PERCENTILES
 from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
 from ..train import append_json_line, catch_stop_signals, learning_rate
 from .unet import RoofNet, RoofNetConfig, network_inputs
-from .weights import save_roofnet
+from .weights import load_roofnet, save_roofnet
 
 STATE_FILE = "state.pt"
 MODEL_FILE = "roofnet.pt"
@@ -39,31 +40,45 @@ METRICS_FILE = "metrics.jsonl"
 DIRECTION_TOLERANCE_DEGREES = 22.5
 
 
-def load_split(data, split: str, limit: int | None = None) -> dict:
-    """The roof network's tensors of a split, in memory: image uint8, mask, relative height, downhill, roof."""
+def load_split(data, split: str | None, limit: int | None = None) -> dict:
+    """The roof network's tensors of a split (None: every building), in memory.
+
+    image uint8, mask, relative height, downhill, roof. The relative height is
+    (h - eave) / (top - eave) with the building's own levels where it has them
+    (a generated building), else the RoofGraphDataset's constants.
+    """
     dataset = PreparedDataset(data, split=split, limit=limit)
     if len(dataset) == 0:
-        raise EngineError(f"no {split} buildings in {data}: prepare the dataset first (python -m engine prepare)")
+        raise EngineError(f"no {split or ''} buildings in {data}: prepare the dataset first (python -m engine prepare)")
     columns = {"image": [], "mask": [], "relative": [], "downhill": [], "roof": []}
     for item in dataset:
         if "roof_height" not in item:
             raise EngineError(f"{data} has no roof height rasters: run `python -m engine prepare` on it again")
         mask = item["mask"].astype(bool)
         height = item["roof_height"].astype(np.float32)
+        eave, top = item["roof_levels"] if "roof_levels" in item else (EAVE_HEIGHT, RIDGE_HEIGHT)
+        rise = max(float(top - eave), 1e-6)  # a flat roof without a parapet has none: relative height 0
         columns["image"].append(torch.from_numpy(item["image"]).permute(2, 0, 1))
         columns["mask"].append(torch.from_numpy(mask)[None])
-        columns["relative"].append(torch.from_numpy(
-            np.clip((height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0.0, 1.0))[None])
+        columns["relative"].append(torch.from_numpy(np.clip((height - eave) / rise, 0.0, 1.0).astype(np.float32))[None])
         columns["downhill"].append(torch.from_numpy(item["roof_downhill"].astype(np.float32)).permute(2, 0, 1))
         columns["roof"].append(torch.from_numpy(mask & (height > 0))[None])
     return {key: torch.stack(value) for key, value in columns.items()}
 
 
+def load_training_set(data, extra_data=()) -> dict:
+    """The train split of ``data`` and every building of each ``extra_data`` folder, concatenated."""
+    parts = [load_split(data, "train")] + [load_split(extra, None) for extra in extra_data]
+    return {key: torch.cat([part[key] for part in parts]) for key in parts[0]}
+
+
 def augment(batch: dict, generator: torch.Generator) -> dict:
     """Per sample, one of the 8 flips and quarter turns (directions turned with the pixels) and a colour change.
 
-    Colour: brightness and contrast, per-band gain, and one sample in six
-    turned grey, since real inputs can be single-band images stretched to RGB.
+    Colour: brightness and contrast, per-band gain, one sample in six turned
+    grey and one in six stretched per band from its 2nd to 98th percentile,
+    since real inputs can be single-band or 16-bit images that
+    engine.imaging.to_rgb8 stretches so.
     """
     batch = {key: value.clone() for key, value in batch.items()}
     for i in range(len(batch["image"])):
@@ -94,6 +109,13 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
     image = ((image - mean) * contrast + mean) * brightness * gain
     grey = torch.rand(count, generator=generator) < 1 / 6
     image[grey] = image[grey].mean(dim=1, keepdim=True).expand(-1, 3, -1, -1)
+    stretched = torch.rand(count, generator=generator) < 1 / 6
+    if stretched.any():
+        bands = image[stretched].clamp(0.0, 1.0)
+        flat = bands.flatten(2)
+        low, high = (torch.quantile(flat, q, dim=2)[..., None, None] for q in (STRETCH_PERCENTILES[0] / 100,
+                                                                                STRETCH_PERCENTILES[1] / 100))
+        image[stretched] = (bands - low) / (high - low).clamp_min(1e-3)
     batch["image"] = image.clamp(0.0, 1.0)
     return batch
 
@@ -142,8 +164,13 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   ema_decay: float = 0.998, mask_given: float = 0.5, seed: int = 0, device: str = "cpu",
                   resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
-                  stop_after: int | None = None) -> dict:
-    """Train (or resume) the roof network in ``out``; returns the last logged figures."""
+                  stop_after: int | None = None, extra_data=(), init=None) -> dict:
+    """Train (or resume) the roof network in ``out``; returns the last logged figures.
+
+    ``extra_data``: more prepared folders whose every building joins the train
+    split of ``data`` (generated sets); validation stays on ``data``. ``init``:
+    a roof-network checkpoint to start from (fine-tuning) instead of random weights.
+    """
     out = Path(out)
     device = resolve_device(device)
     state_path = out / STATE_FILE
@@ -152,11 +179,14 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     if not resume and state_path.exists():
         raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
     state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
-    config = RoofNetConfig.from_dict(state["config"]) if state else (config or RoofNetConfig())
-    train = load_split(data, "train")
+    start = None if state or init is None else load_roofnet(init)
+    config = RoofNetConfig.from_dict(state["config"]) if state else start.config if start else (config or RoofNetConfig())
+    train = load_training_set(data, extra_data)
     val = load_split(data, "val", validate_buildings) if validate_buildings else None
     torch.manual_seed(seed)
     model = RoofNet(config).to(device)
+    if start is not None:
+        model.load_state_dict(start.state_dict())
     ema = copy.deepcopy(model).eval()
     optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     step, cpu_before = 0, 0.0
@@ -177,7 +207,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds()}, temporary)
-        save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds()})
+        save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
+                                             "extra_data": [str(extra) for extra in extra_data],
+                                             "init": None if init is None else str(init)})
 
     interrupted, restore_signals = catch_stop_signals()
     last_save = last_validation = time.monotonic()
@@ -229,6 +261,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="a prepared dataset of layout version 2 (python -m engine prepare)")
+    parser.add_argument("--extra-data", action="append", default=[], metavar="DIR",
+                        help="a prepared generated set whose every building joins the training split (repeatable)")
+    parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
     parser.add_argument("--batch", type=int, default=16)
@@ -246,6 +281,6 @@ def run(args) -> int:
     train_roofnet(args.data, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed,
                   device=args.device, resume=args.resume, checkpoint_minutes=args.checkpoint_minutes,
                   validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                  config=RoofNetConfig(resolution=args.resolution))
+                  config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
