@@ -166,6 +166,19 @@ def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
         assert not bad_up  # the only face at ground level is the floor, facing down
 
 
+def test_neighbours_fit_a_crop_smaller_than_themselves():
+    """Buildings 222 and 270 of seed 2 drew a neighbour longer than their crop's edge (it failed before)."""
+    from engine.data import synthetic
+
+    for index in (222, 270):
+        spec = synthetic.sample_spec(synthetic.building_seed(2, index), name=synthetic.building_name(2, index))
+        left, top = spec.crop["left"], spec.crop["top"]
+        right, bottom = left + spec.crop["width"] * spec.gsd_m, top - spec.crop["height"] * spec.gsd_m
+        for x0, y0, x1, y1, _, _ in spec.neighbours:
+            assert x0 < x1 and y0 < y1
+            assert x1 > left and x0 < right and y1 > bottom and y0 < top  # it reaches into the crop
+
+
 def test_the_panel_lists_the_engines_roof_types():
     from aim2pc_addon.properties import ROOF_ITEMS
     from engine.data.synthetic import ROOFS

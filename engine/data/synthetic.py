@@ -198,6 +198,8 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         side = int(rng.integers(0, 4))
         size = rng.uniform(8.0, 20.0, 2)
         inset = float(rng.uniform(1.0, min(4.0, margin - 0.5))) if margin > 1.5 else 0.0
+        along = 1 if side in (0, 1) else 0
+        size[along] = min(size[along], high[along] - low[along])  # a small crop: the neighbour spans its edge
         if side in (0, 1):
             x0 = low[0] - size[0] + inset if side == 0 else high[0] - inset
             y0 = float(rng.uniform(low[1], high[1] - size[1]))
