@@ -9,7 +9,8 @@
 # that split with every building of the generated training set added (runs/roofnet_ft_synthetic). Both are
 # then scored per roof type on the held-out generated set (bench/synthetic_roofs.py) and on the
 # RoofGraphDataset's validation split (bench/roof_tables.py: label and automatic masks, both tables).
-# Each stage resumes or is skipped when its output exists.
+# Each stage resumes or is skipped when its output exists. PARALLEL=0 runs the two fine-tunes one after the
+# other with all threads (the figures of the README ran side by side, the default).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS="${1:-1000}"
@@ -18,14 +19,21 @@ SYN=data/synthetic_train_prepared
 TEST=data/synthetic_test_prepared
 INIT="${INIT:-runs/roofnet/roofnet.pt}"  # what bench/train_roofnet.sh trains (and ships as the first default)
 common=(--data "$DATA" --init "$INIT" --steps "$STEPS" --batch 16 --lr 5e-4 --seed 0)
-for run in roofgraph synthetic; do
-  out="runs/roofnet_ft_$run"
-  extra=()
-  [ "$run" = synthetic ] && extra=(--extra-data "$SYN")
-  resume=()
+fine_tune() {
+  local out="runs/roofnet_ft_$1" extra=() resume=()
+  [ "$1" = synthetic ] && extra=(--extra-data "$SYN")
   [ -f "$out/state.pt" ] && resume=(--resume)
-  python3 -m engine train-roof "${common[@]}" "${extra[@]}" --out "$out" "${resume[@]}"
-done
+  python3 -m engine train-roof "${common[@]}" "${extra[@]}" --out "$out" "${resume[@]}" > "$out.log" 2>&1
+}
+mkdir -p runs
+if [ "${PARALLEL:-1}" = 1 ]; then  # side by side, one torch thread each: the same machine share for both
+  OMP_NUM_THREADS=1 fine_tune roofgraph & first=$!
+  OMP_NUM_THREADS=1 fine_tune synthetic & second=$!
+  wait "$first" && wait "$second"
+else
+  fine_tune roofgraph
+  fine_tune synthetic
+fi
 python3 bench/synthetic_roofs.py --data "$TEST" --source data/synthetic_test \
   --roofnet "$INIT" --label first_default \
   --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --label roofgraph_only \
@@ -34,4 +42,9 @@ for run in roofgraph synthetic; do
   tables="runs/roofnet_ft_$run/roof_tables"
   [ -f "$tables/metrics_network.json" ] || python3 bench/roof_tables.py --data "$DATA" --split val \
     --roof-checkpoint "runs/roofnet_ft_$run/roofnet.pt" --out "$tables"
+done
+for masks in label network; do  # the RoofGraphDataset's validation split: does the generated data cost anything?
+  echo "RoofGraphDataset val, $masks masks, the field alone: roofgraph_only (A) against with_synthetic (B)"
+  python3 bench/compare_reports.py "runs/roofnet_ft_roofgraph/roof_tables/metrics_$masks.json" \
+    "runs/roofnet_ft_synthetic/roof_tables/metrics_$masks.json" --row start
 done

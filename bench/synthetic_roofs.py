@@ -10,7 +10,9 @@ relative field scaled by the building's own rise, on the roof's pixels); and
 the extrusion of the read field with the building's own eave and top (from
 meta/NAME.json, as a user gives them) scored against the Blender-sampled
 points (F@0.001, CD, F@0.02, normalised frame of CONVENTIONS.md). The hip
-prior and the oracle field, with the same levels, bound the figures. Every
+prior and the oracle field, with the same levels, bound the figures. The
+last two networks are then compared building by building (the second minus
+the first, with a 95 % bootstrap interval; bench/compare_reports.py). Every
 random draw is seeded, so two runs print the same tables.
 """
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from compare_reports import paired  # noqa: E402
 from engine.camera import Letterbox  # noqa: E402
 from engine.dataset import PreparedDataset  # noqa: E402
 from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
@@ -91,6 +94,28 @@ def tables(result: dict, names: list[str]) -> str:
     return "\n".join(lines)
 
 
+def differences(rows: list[dict], a: str, b: str) -> dict:
+    """Per roof type and over all: b minus a, paired over the buildings, with a 95 % bootstrap interval."""
+    out = {}
+    for roof in sorted({row["roof"] for row in rows}) + ["all"]:
+        members = [row for row in rows if roof in ("all", row["roof"])]
+        out[roof] = {metric: paired(np.array([m[a][metric] for m in members]), np.array([m[b][metric] for m in members]))
+                     for metric in ("mask_iou", "height_mae_m", "f_0.001", "cd")}
+    return out
+
+
+def difference_table(result: dict, a: str, b: str) -> str:
+    lines = [f"| roof | {b} - {a}: mask IoU | height error m | F@0.001 | CD x 10^-3 |", "| --- | --- | --- | --- | --- |"]
+    for roof, metrics in result.items():
+        cells = []
+        for metric, value in metrics.items():
+            scale = 1e3 if metric == "cd" else 1.0
+            low, high = (v * scale for v in value["interval_95"])
+            cells.append(f"{value['b_minus_a'] * scale:+.3f} [{low:+.3f}, {high:+.3f}]")
+        lines.append(f"| {roof} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", required=True, help="the prepared generated test set")
@@ -111,8 +136,14 @@ def main(argv=None) -> int:
         rows.append(building_rows(roofnets, item, meta, args.points))
     result = summary(rows, labels)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"by_roof": result, "per_building": rows}, indent=1))
+    report = {"by_roof": result, "per_building": rows}
+    if len(labels) >= 2:  # the last two networks, paired: what the second adds over the first
+        report["differences"] = differences(rows, labels[-2], labels[-1])
+    Path(args.out).write_text(json.dumps(report, indent=1))
     print(tables(result, labels))
+    if "differences" in report:
+        print()
+        print(difference_table(report["differences"], labels[-2], labels[-1]))
     return 0
 
 
