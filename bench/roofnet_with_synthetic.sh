@@ -34,15 +34,20 @@ else
   fine_tune roofgraph
   fine_tune synthetic
 fi
+# The three scorings side by side (each is single-process; together they fill the cores).
 python3 bench/synthetic_roofs.py --data "$TEST" --source data/synthetic_test \
   --roofnet "$INIT" --label first_default \
   --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --label roofgraph_only \
-  --roofnet runs/roofnet_ft_synthetic/roofnet.pt --label with_synthetic --out runs/synthetic_roofs.json
+  --roofnet runs/roofnet_ft_synthetic/roofnet.pt --label with_synthetic --out runs/synthetic_roofs.json \
+  > runs/synthetic_roofs.txt & scoring=($!)
 for run in roofgraph synthetic; do
   tables="runs/roofnet_ft_$run/roof_tables"
   [ -f "$tables/metrics_network.json" ] || python3 bench/roof_tables.py --data "$DATA" --split val \
-    --roof-checkpoint "runs/roofnet_ft_$run/roofnet.pt" --out "$tables"
+    --roof-checkpoint "runs/roofnet_ft_$run/roofnet.pt" --out "$tables" > "$tables.txt" 2>&1 &
+  scoring+=($!)
 done
+for pid in "${scoring[@]}"; do wait "$pid"; done
+cat runs/synthetic_roofs.txt runs/roofnet_ft_roofgraph/roof_tables.txt runs/roofnet_ft_synthetic/roof_tables.txt
 for masks in label network; do  # the RoofGraphDataset's validation split: does the generated data cost anything?
   echo "RoofGraphDataset val, $masks masks, the field alone: roofgraph_only (A) against with_synthetic (B)"
   python3 bench/compare_reports.py "runs/roofnet_ft_roofgraph/roof_tables/metrics_$masks.json" \
