@@ -100,12 +100,13 @@ def differences(rows: list[dict], a: str, b: str) -> dict:
     for roof in sorted({row["roof"] for row in rows}) + ["all"]:
         members = [row for row in rows if roof in ("all", row["roof"])]
         out[roof] = {metric: paired(np.array([m[a][metric] for m in members]), np.array([m[b][metric] for m in members]))
-                     for metric in ("mask_iou", "height_mae_m", "f_0.001", "cd")}
+                     for metric in ("mask_iou", "height_mae_m", "f_0.001", "cd", "f_0.02")}
     return out
 
 
 def difference_table(result: dict, a: str, b: str) -> str:
-    lines = [f"| roof | {b} - {a}: mask IoU | height error m | F@0.001 | CD x 10^-3 |", "| --- | --- | --- | --- | --- |"]
+    lines = [f"| roof | {b} - {a}: mask IoU | height error m | F@0.001 | CD x 10^-3 | F@0.02 |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for roof, metrics in result.items():
         cells = []
         for metric, value in metrics.items():

@@ -161,9 +161,9 @@ def test_shipped_roof_network_finds_the_example_mask(tmp_path):
     found = cv2.imread(str(out), cv2.IMREAD_GRAYSCALE) > 127
     truth = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
     assert found.shape == truth.shape
-    # Issue 8 asks 0.9 here; the shipped network reaches 0.75 on this procedural image (it takes in part
-    # of the driveway beside the house) while scoring 0.968 on the validation photos (README).
-    assert (found & truth).sum() / (found | truth).sum() >= 0.7
+    # The first network (RoofGraphDataset only) reached 0.75 here, taking in the driveway beside the house;
+    # the shipped one, fine-tuned with generated buildings, 0.985 (README, bench/mask_robustness.py).
+    assert (found & truth).sum() / (found | truth).sum() >= 0.9
 
 
 def test_reconstruct_without_a_mask_runs_end_to_end(tmp_path):

@@ -1,0 +1,71 @@
+"""Ways to apply the refinement's one reverse step, scored against its start on training buildings.
+
+    python bench/refinement_probe.py [--split train] [--buildings 16] [--roofnet CKPT]
+
+Per building (label mask, the roof network's field, 10,000 points, seed 0):
+the start alone, the refined cloud, the start with only the refined heights
+(x, y kept), and the start moved by the refinement's displacements averaged
+over each point's k nearest start points (k = 8, 32, 128), which keeps the
+step's systematic part and drops its per-point scatter. Mean F@0.001, CD and
+F@0.02 in the ground truth's normalised frame.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from engine.camera import Letterbox  # noqa: E402
+from engine.dataset import PreparedDataset  # noqa: E402
+from engine.io import load_model  # noqa: E402
+from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
+from engine.pipeline import reconstruct_squares  # noqa: E402
+from engine.roof.segment import read_roofs  # noqa: E402
+from engine.roof.weights import load_roofnet  # noqa: E402
+
+NEIGHBOURS = (8, 32, 128)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/roofgraph")
+    parser.add_argument("--split", default="train")
+    parser.add_argument("--buildings", type=int, default=16)
+    parser.add_argument("--roofnet", help="default: the bundled one")
+    args = parser.parse_args(argv)
+    model, _ = load_model(None, "cpu")
+    roofnet = load_roofnet(args.roofnet)
+    dataset = PreparedDataset(args.data, split=args.split, limit=args.buildings)
+    rows: dict = {}
+    for i in range(len(dataset)):
+        item = dataset[i]
+        box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
+        label = item["mask"].astype(bool)
+        relative = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
+        (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], 10000, steps=1,
+                                                       roofs=[relative])
+        start, truth = prior.normalised, item["points"].astype(np.float64)
+        heights_only = start.copy()
+        heights_only[:, 2] = cloud[:, 2]
+        candidates = {"start": start, "refined": cloud, "refined heights only": heights_only}
+        _, nearest = cKDTree(start).query(start, k=max(NEIGHBOURS))
+        for k in NEIGHBOURS:
+            candidates[f"displacement averaged over {k}"] = start + (cloud - start)[nearest[:, :k]].mean(axis=1)
+        for name, points in candidates.items():
+            building = prior.to_building(points)
+            rows.setdefault(name, []).append(cloud_metrics((building - item["centroid"]) / float(item["radius"]), truth))
+    print(f"{len(dataset)} {args.split} buildings | F@0.001 | CD x 10^-3 | F@0.02")
+    for name, scores in rows.items():
+        m = mean_metrics(scores)
+        print(f"{name} | {m['f_0.001']:.3f} | {m['cd'] * 1e3:.3f} | {m['f_0.02']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
