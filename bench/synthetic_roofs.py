@@ -34,17 +34,16 @@ from engine.dataset import PreparedDataset  # noqa: E402
 from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
 from engine.prior import PRIOR_SEED, extrusion_in_source  # noqa: E402
 from engine.roof.segment import read_roofs  # noqa: E402
+from engine.roof.truth import building_levels, relative_roof  # noqa: E402
 from engine.roof.weights import load_roofnet  # noqa: E402
 
 
 def building_rows(roofnets: dict, item: dict, meta: dict, points: int) -> dict:
     box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
     label = item["mask"].astype(bool)
-    eave, top = (float(v) for v in item["roof_levels"])
-    rise = max(top - eave, 1e-6)
-    truth_height = item["roof_height"].astype(np.float64)
-    roof_pixels = label & (truth_height > 0)
-    relative_truth = np.clip((truth_height - eave) / rise, 0.0, 1.0)
+    eave, top = building_levels(item)
+    roof_pixels = label & (item["roof_height"] > 0)
+    relative_truth = relative_roof(item)
     truth = item["points"].astype(np.float64)
 
     def scored(cloud):
@@ -59,7 +58,7 @@ def building_rows(roofnets: dict, item: dict, meta: dict, points: int) -> dict:
         given = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
         row[name] = {
             "mask_iou": float((found & label).sum() / max(1, (found | label).sum())),
-            "height_mae_m": float(np.abs(given - relative_truth)[roof_pixels].mean() * rise * meta["gsd_m"]),
+            "height_mae_m": float(np.abs(given - relative_truth)[roof_pixels].mean() * (top - eave) * meta["gsd_m"]),
             **scored(extrusion_in_source(label, box, points, "field", PRIOR_SEED, given, eave=eave, ridge=top))}
     return row
 

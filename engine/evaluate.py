@@ -26,7 +26,8 @@ from .dataset import PreparedDataset
 from .io import atomic_path, load_model
 from .metrics import cloud_metrics, mean_metrics
 from .pipeline import reconstruct_squares
-from .prior import EAVE_HEIGHT, PRIOR_SEED, RIDGE_HEIGHT, extrusion_in_source
+from .prior import PRIOR_SEED, extrusion_in_source
+from .roof.truth import relative_roof
 
 ROWS = ("model", "start", "hip", "flat_roof", "oracle_field")
 MASK_SOURCES = ("label", "network")
@@ -48,12 +49,6 @@ def evaluate(data, checkpoint=None, split: str = "val", limit: int | None = None
                               roof_checkpoint=str(roof_checkpoint or "bundled default") if roofnet else None,
                               training_step=payload.get("extra", {}).get("step"))
     return report
-
-
-def true_relative_roof(item: dict) -> np.ndarray:
-    """The prepared building's true roof as a relative height field (0 eaves, 1 ridge)."""
-    height = item["roof_height"].astype(np.float64)
-    return np.clip((height - EAVE_HEIGHT) / (RIDGE_HEIGHT - EAVE_HEIGHT), 0.0, 1.0)
 
 
 def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler: str | None = None,
@@ -97,7 +92,7 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
                    "flat_roof": scored(extrusion_in_source(mask, box, points, "flat"))}
             if masks == "label" and "roof_height" in item:
                 row["oracle_field"] = scored(extrusion_in_source(label, box, points, "field", PRIOR_SEED,
-                                                                 true_relative_roof(item)))
+                                                                 relative_roof(item)))
             if masks == "network":
                 row["mask_iou"] = float((mask & label).sum() / max(1, (mask | label).sum()))
             per_building.append(row)

@@ -30,6 +30,7 @@ from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
 from ..train import append_json_line, catch_stop_signals, learning_rate
+from .truth import relative_roof
 from .unet import RoofNet, RoofNetConfig, network_inputs
 from .weights import load_roofnet, save_roofnet
 
@@ -38,8 +39,6 @@ MODEL_FILE = "roofnet.pt"
 METRICS_FILE = "metrics.jsonl"
 # Angle within which a predicted downhill direction counts as right: half the 45-degree bins of a roof's faces.
 DIRECTION_TOLERANCE_DEGREES = 22.5
-# A rise from eave to top below this (source pixels) is no rise: the float16 height raster cannot resolve it.
-MIN_RISE = 0.05
 
 
 def load_split(data, split: str | None, limit: int | None = None) -> dict:
@@ -58,13 +57,9 @@ def load_split(data, split: str | None, limit: int | None = None) -> dict:
             raise EngineError(f"{data} has no roof height rasters: run `python -m engine prepare` on it again")
         mask = item["mask"].astype(bool)
         height = item["roof_height"].astype(np.float32)
-        eave, top = item["roof_levels"] if "roof_levels" in item else (EAVE_HEIGHT, RIDGE_HEIGHT)
-        rise = float(top - eave)
-        # A roof with no rise (flat, no parapet) is all eave: relative height 0.
-        relative = np.clip((height - eave) / rise, 0.0, 1.0) if rise > MIN_RISE else np.zeros_like(height)
         columns["image"].append(torch.from_numpy(item["image"]).permute(2, 0, 1))
         columns["mask"].append(torch.from_numpy(mask)[None])
-        columns["relative"].append(torch.from_numpy(relative.astype(np.float32))[None])
+        columns["relative"].append(torch.from_numpy(relative_roof(item).astype(np.float32))[None])
         columns["downhill"].append(torch.from_numpy(item["roof_downhill"].astype(np.float32)).permute(2, 0, 1))
         columns["roof"].append(torch.from_numpy(mask & (height > 0))[None])
     return {key: torch.stack(value) for key, value in columns.items()}

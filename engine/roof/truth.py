@@ -16,11 +16,14 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
+from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
 
 # A face whose normal's vertical part is below this is a wall: it has no area seen from above.
 VERTICAL_NORMAL_Z = 1e-3
 # Slopes below this (height per pixel) count as flat: no downhill direction.
 FLAT_SLOPE = 1e-3
+# A rise from eave to top below this (source pixels) is no rise: the float16 height raster cannot resolve it.
+MIN_RISE = 0.05
 
 
 def read_obj_polygons(path: Path) -> list[np.ndarray]:
@@ -101,3 +104,24 @@ def rasterise_roof(polygons: list[np.ndarray], letterbox) -> tuple[np.ndarray, n
 def mesh_roof_field(obj_path, letterbox) -> tuple[np.ndarray, np.ndarray]:
     """:func:`rasterise_roof` of an OBJ file in the RoofGraphDataset's Y-up pixel frame."""
     return rasterise_roof(read_obj_polygons(obj_path), letterbox)
+
+
+def building_levels(item: dict) -> tuple[float, float]:
+    """Eave and top of a prepared building in source pixels: its own (a generated building's
+    ``roof_levels``) or the RoofGraphDataset's construction constants."""
+    if "roof_levels" in item:
+        eave, top = (float(v) for v in item["roof_levels"])
+        return eave, top
+    return EAVE_HEIGHT, RIDGE_HEIGHT
+
+
+def relative_roof(item: dict) -> np.ndarray:
+    """A prepared building's true roof as a relative height field: (h - eave) / (top - eave), in 0..1.
+
+    A roof with no rise (flat, no parapet) is all eave: 0.
+    """
+    eave, top = building_levels(item)
+    height = item["roof_height"].astype(np.float64)
+    if top - eave <= MIN_RISE:
+        return np.zeros_like(height)
+    return np.clip((height - eave) / (top - eave), 0.0, 1.0)
