@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from .errors import EngineError
 
 CONDITIONING_CHANNELS = ("features", "mask", "sobel", "rgb", "prior_height")
+OBJECTIVES = ("denoise", "prior_projection", "chamfer")
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,8 @@ class ModelConfig:
     start_noise: float = 1.0  # prior start: how much of the forward noise at start_t is added to the prior
     # "denoise": x_t is the noised ground truth (DDPM). "prior_projection": x_t is the noised prior cloud
     # and x0 the ground-truth point nearest to each prior point: the network learns the correction it is used for.
+    # "chamfer": x_t is the clean prior cloud at t = 0 (one deterministic step, as the default samples) and the
+    # loss is the two-way Chamfer distance of the output to the truth, so coverage counts as well as closeness.
     objective: str = "denoise"
     timesteps: int = 1000
     beta_start: float = 1e-4
@@ -55,10 +58,10 @@ class ModelConfig:
             raise EngineError(f"config {self.name}: diffusion must be ddpm or cdpm, not {self.diffusion!r}")
         if self.prediction not in ("epsilon", "x0"):
             raise EngineError(f"config {self.name}: prediction must be epsilon or x0, not {self.prediction!r}")
-        if self.objective not in ("denoise", "prior_projection"):
-            raise EngineError(f"config {self.name}: objective must be denoise or prior_projection")
-        if self.objective == "prior_projection" and self.start != "prior":
-            raise EngineError(f"config {self.name}: the prior_projection objective needs start = prior")
+        if self.objective not in OBJECTIVES:
+            raise EngineError(f"config {self.name}: objective must be one of {', '.join(OBJECTIVES)}")
+        if self.objective != "denoise" and self.start != "prior":
+            raise EngineError(f"config {self.name}: the {self.objective} objective needs start = prior")
         if self.start not in ("noise", "prior"):
             raise EngineError(f"config {self.name}: start must be noise or prior, not {self.start!r}")
         unknown = set(self.conditioning) - set(CONDITIONING_CHANNELS)

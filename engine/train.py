@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from .camera import Letterbox
-from .config import CONFIGS, ModelConfig, get_config
+from .config import CONFIGS, OBJECTIVES, ModelConfig, get_config
 from .dataset import PreparedDataset
 from .diffusion import NoiseSchedule, Scheduler, centre
 from .errors import EngineError
@@ -74,8 +74,9 @@ class TrainingSet:
                 "camera": torch.tensor(prior.camera_for(self.camera_model), dtype=torch.float32),
                 "scale": torch.tensor(prior.radius, dtype=torch.float32),
             }
-            if self.objective == "prior_projection":
+            if self.objective != "denoise":
                 self.cache[index]["source"] = torch.from_numpy(prior.normalised.astype(np.float32))
+            if self.objective == "prior_projection":
                 self.trees[index] = cKDTree(self.cache[index]["target"].numpy())
         return self.cache[index]
 
@@ -92,6 +93,8 @@ class TrainingSet:
             else:
                 choice = torch.randperm(len(item["target"]), generator=generator)[: self.points]
                 row["target"] = item["target"][choice]
+            if self.objective == "chamfer":
+                row["source"] = item["source"][torch.randperm(len(item["source"]), generator=generator)[: self.points]]
             rows.append(dihedral(row, generator) if augment else row)
         batch = {key: torch.stack([row[key] for row in rows]) for key in rows[0]}
         batch["image"] = batch["image"].float() / 255.0
@@ -155,8 +158,20 @@ def learning_rate(step: int, total: int, peak: float, warmup: int) -> float:
     return peak * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
+def chamfer_loss(output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Two-way Chamfer distance (squared, mean over the points of each side) of batches of clouds (B, N, 3)."""
+    with torch.no_grad():
+        distances = torch.cdist(output, target)
+        to_target, to_output = distances.argmin(dim=2), distances.argmin(dim=1)
+    nearest_target = target.gather(1, to_target[..., None].expand(-1, -1, 3))
+    nearest_output = output.gather(1, to_output[..., None].expand(-1, -1, 3))
+    return (output - nearest_target).pow(2).sum(-1).mean() + (target - nearest_output).pow(2).sum(-1).mean()
+
+
 def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Generator, device) -> torch.Tensor:
-    config: ModelConfig = model.module.config if hasattr(model, "module") else model.config
+    config = model_config(model)
+    if config.objective == "chamfer":
+        return refinement_chamfer_loss(model, scheduler, batch, device)
     x0 = batch["target"].to(device)
     # Denoising starts from the truth itself; prior projection from the prior's points, moved with the truth.
     start = batch["source"].to(device) if config.objective == "prior_projection" else x0
@@ -177,6 +192,24 @@ def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Ge
     _, _, c_out = core.preconditioning(t.to(device))
     # EDM's weighting 1 / c_out^2: every noise level contributes alike, the smallest ones included.
     return ((output - x0) / c_out).pow(2).mean()
+
+
+def refinement_chamfer_loss(model, scheduler: Scheduler, batch: dict, device) -> torch.Tensor:
+    """The step the default samples (the clean start at t = 0), scored by its Chamfer distance to the truth."""
+    start, truth = batch["source"].to(device), batch["target"].to(device)
+    if model_config(model).centred:
+        shift = start.mean(dim=1, keepdim=True)  # what sampling knows: the start's own centre
+        start, truth = start - shift, truth - shift
+    t = torch.zeros(len(start), dtype=torch.long)
+    x_t = scheduler.add_noise(start, torch.zeros_like(start), t)
+    core = model.module if hasattr(model, "module") else model
+    maps = core.condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
+    output = model(x_t, t.to(device), maps, batch["camera"].to(device), batch["scale"].to(device))
+    return chamfer_loss(centre(output) if model_config(model).centred else output, truth)
+
+
+def model_config(model) -> ModelConfig:
+    return model.module.config if hasattr(model, "module") else model.config
 
 
 def run_training(data, config_name: str, out, steps: int = 20000, batch_size: int = 8, lr: float = 2e-3,
@@ -335,12 +368,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-augment", action="store_true")
     parser.add_argument("--encoder-weights", help="start the image encoder from a local state dict file")
     parser.add_argument("--init", help="start all weights from a checkpoint of the same network (fine-tuning)")
-    parser.add_argument("--objective", choices=["denoise", "prior_projection"], help="override the configuration's")
+    parser.add_argument("--objective", choices=OBJECTIVES, help="override the configuration's (chamfer trains "
+                                                                  "the one deterministic step from the start)")
     parser.add_argument("--validate-minutes", type=float, default=10.0,
                         help="how often to score the EMA model on a fixed handful of validation buildings")
     parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
     parser.add_argument("--roofnet", help="start from the extrusion of this roof network's field (default: the "
                                           "hip rule of the mask)")
+
+
+def objective_overrides(objective: str | None) -> dict | None:
+    """Configuration changes for an --objective: chamfer trains, and so samples, one step from the clean start."""
+    if objective == "chamfer":
+        return {"objective": objective, "start_t": 1, "start_noise": 0.0, "sampler_steps": 1}
+    return {"objective": objective} if objective else None
 
 
 def run(args) -> int:
@@ -349,6 +390,6 @@ def run(args) -> int:
                  checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                  encoder_weights=args.encoder_weights, init=args.init, roofnet_path=args.roofnet,
-                 overrides={"objective": args.objective} if args.objective else None)
+                 overrides=objective_overrides(args.objective))
     print(f"model written to {Path(args.out) / MODEL_FILE}")
     return 0

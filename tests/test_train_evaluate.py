@@ -13,7 +13,7 @@ from engine.diffusion import NoiseSchedule, Scheduler
 from engine.errors import EngineError
 from engine.evaluate import evaluate_model
 from engine.model import build_model
-from engine.train import STATE_FILE, TrainingSet, diffusion_loss, dihedral, run_training
+from engine.train import STATE_FILE, TrainingSet, chamfer_loss, diffusion_loss, dihedral, objective_overrides, run_training
 
 TRAIN = dict(batch_size=2, warmup=2, checkpoint_minutes=60, progress=False, validate_buildings=0, overrides=TINY)
 
@@ -129,3 +129,33 @@ def test_prior_projection_pairs_each_prior_point_with_its_nearest_true_point(syn
     loss = diffusion_loss(build_model(get_config("aim2pc", objective="prior_projection", **TINY)),
                           Scheduler(NoiseSchedule(), True, "x0"), batch, torch.Generator().manual_seed(0), "cpu")
     assert torch.isfinite(loss)
+
+
+def test_the_chamfer_objective_teaches_the_one_step_that_is_sampled(synthetic_prepared):
+    """Trained on one house, the deterministic step from its (hip) start ends nearer the truth than the start."""
+    torch.manual_seed(0)
+    config = get_config("aim2pc", **{**TINY, "width": 16, "voxel_resolution": 8, "train_points": 512,
+                                     **objective_overrides("chamfer")})
+    assert (config.start_t, config.sampler_steps, config.start_noise) == (1, 1, 0.0)
+    dataset = PreparedDataset(synthetic_prepared, split="train", limit=1)
+    data = TrainingSet(dataset, config.train_points, objective="chamfer")
+    model = build_model(config)
+    scheduler = Scheduler(NoiseSchedule(), config.centred, config.prediction)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for step in range(60):
+        generator = torch.Generator().manual_seed(step)
+        loss = diffusion_loss(model, scheduler, data.batch([0, 0], generator, augment=True), generator, "cpu")
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    report = evaluate_model(model.eval(), dataset, points=2000, batch=1, progress=False, roof="hip")
+    assert report["model"]["cd"] < 0.8 * report["start"]["cd"], report
+
+
+def test_chamfer_loss_is_zero_on_the_truth_and_counts_both_ways():
+    truth = torch.rand(1, 40, 3)
+    assert chamfer_loss(truth, truth).item() == 0.0
+    # All points on one true point: every one is exact, but the truth's other points are not covered.
+    collapsed = truth[:, :1].expand(-1, 40, -1)
+    expected = (truth - truth[:, :1]).pow(2).sum(-1).mean()
+    assert torch.isclose(chamfer_loss(collapsed, truth), expected)
