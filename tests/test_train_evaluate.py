@@ -49,16 +49,29 @@ def test_dihedral_augmentation_keeps_the_cloud_on_its_image(synthetic_prepared):
     assert on_mask(turned) < untouched - 0.1
 
 
-def test_a_tiny_model_overfits_one_building(synthetic_prepared):
-    """Trained on one house, the denoiser turns that house's noised prior into a cloud much nearer the truth."""
+def tiny_model_for_one_building(prepared, overrides: dict):
     torch.manual_seed(0)
-    config = get_config("aim2pc", **{**TINY, "width": 16, "voxel_resolution": 8, "train_points": 512,
-                                     "start_noise": 1.0})
-    dataset = PreparedDataset(synthetic_prepared, split="train", limit=1)
-    data = TrainingSet(dataset, config.train_points)
-    model = build_model(config)
+    config = get_config("aim2pc", **{**TINY, "width": 16, "voxel_resolution": 8, "train_points": 512, **overrides})
+    return build_model(config), PreparedDataset(prepared, split="train", limit=1)
+
+
+def fit_one_building(model, dataset, steps: int, augment: bool) -> None:
+    """Train ``model`` on batches of the dataset's one building, with its configuration's objective."""
+    config = model.config
+    data = TrainingSet(dataset, config.train_points, objective=config.objective)
     scheduler = Scheduler(NoiseSchedule(), config.centred, config.prediction)
     optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for step in range(steps):
+        generator = torch.Generator().manual_seed(step)
+        loss = diffusion_loss(model, scheduler, data.batch([0, 0], generator, augment=augment), generator, "cpu")
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+
+def test_a_tiny_model_overfits_one_building(synthetic_prepared):
+    """Trained on one house, the denoiser turns that house's noised prior into a cloud much nearer the truth."""
+    model, dataset = tiny_model_for_one_building(synthetic_prepared, {"start_noise": 1.0})
 
     def chamfer_of_a_sample():
         report = evaluate_model(model.eval(), dataset, points=1000, steps=8, batch=1, progress=False, roof="hip")
@@ -66,12 +79,7 @@ def test_a_tiny_model_overfits_one_building(synthetic_prepared):
         return report["model"]["cd"]
 
     before = chamfer_of_a_sample()
-    for step in range(120):
-        generator = torch.Generator().manual_seed(step)
-        loss = diffusion_loss(model, scheduler, data.batch([0, 0], generator, augment=False), generator, "cpu")
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    fit_one_building(model, dataset, steps=120, augment=False)
     after = chamfer_of_a_sample()
     assert after < 0.5 * before, (before, after)
 
@@ -133,21 +141,9 @@ def test_prior_projection_pairs_each_prior_point_with_its_nearest_true_point(syn
 
 def test_the_chamfer_objective_teaches_the_one_step_that_is_sampled(synthetic_prepared):
     """Trained on one house, the deterministic step from its (hip) start ends nearer the truth than the start."""
-    torch.manual_seed(0)
-    config = get_config("aim2pc", **{**TINY, "width": 16, "voxel_resolution": 8, "train_points": 512,
-                                     **objective_overrides("chamfer")})
-    assert (config.start_t, config.sampler_steps, config.start_noise) == (1, 1, 0.0)
-    dataset = PreparedDataset(synthetic_prepared, split="train", limit=1)
-    data = TrainingSet(dataset, config.train_points, objective="chamfer")
-    model = build_model(config)
-    scheduler = Scheduler(NoiseSchedule(), config.centred, config.prediction)
-    optimiser = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for step in range(60):
-        generator = torch.Generator().manual_seed(step)
-        loss = diffusion_loss(model, scheduler, data.batch([0, 0], generator, augment=True), generator, "cpu")
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    model, dataset = tiny_model_for_one_building(synthetic_prepared, objective_overrides("chamfer"))
+    assert (model.config.start_t, model.config.sampler_steps, model.config.start_noise) == (1, 1, 0.0)
+    fit_one_building(model, dataset, steps=60, augment=True)
     report = evaluate_model(model.eval(), dataset, points=2000, batch=1, progress=False, roof="hip")
     assert report["model"]["cd"] < 0.8 * report["start"]["cd"], report
 
