@@ -22,17 +22,18 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior",
-             "start": "predicted height field alone (**the shipped default**)",
+ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior", "start": "predicted height field alone (`--steps 0`)",
              "model": "predicted field + refinement (`--steps 1`)", "oracle_field": "oracle height field (the true field)"}
 
 
-def table(report: dict) -> str:
+def table(report: dict, default_row: str) -> str:
+    """The report's rows as markdown; ``default_row`` (start or model) is marked as what reconstruct does."""
     lines = ["| rows | F@0.001 | CD x 10^-3 | F@0.02 |", "| --- | --- | --- | --- |"]
     for key in ("flat_roof", "hip", "start", "model", "oracle_field"):
         if key in report:
             m = report[key]
-            lines.append(f"| {ROW_NAMES[key]} | {m['f_0.001']:.3f} | {m['cd'] * 1e3:.3f} | {m['f_0.02']:.3f} |")
+            name = ROW_NAMES[key] + (" (**the default**)" if key == default_row else "")
+            lines.append(f"| {name} | {m['f_0.001']:.3f} | {m['cd'] * 1e3:.3f} | {m['f_0.02']:.3f} |")
     return "\n".join(lines)
 
 
@@ -74,7 +75,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from engine.evaluate import evaluate
-    from engine.io import atomic_path
+    from engine.io import atomic_path, load_model
+
+    refinement, _ = load_model(args.checkpoint)
+    default_row = "start" if refinement.config.sampler_steps == 0 else "model"
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +90,7 @@ def main(argv=None) -> int:
         s = report["settings"]
         print(f"\n{masks} masks: {report['buildings']} {args.split} buildings, {s['points']} points, "
               f"{s['sampler']} {s['steps']} steps, seed {s['seed']}, {s['seconds']} s")
-        print(table(report))
+        print(table(report, default_row))
         if "mask_iou" in report:
             print(f"mask IoU against the labels (letterboxed): mean {report['mask_iou']['mean']:.3f}, "
                   f"10th percentile {report['mask_iou']['p10']:.3f}")

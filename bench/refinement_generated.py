@@ -1,0 +1,96 @@
+"""Does the refinement's step help on buildings unlike the RoofGraphDataset's? Scored on a generated test set.
+
+    python bench/refinement_generated.py --data data/synthetic_test_prepared --source data/synthetic_test \
+        [--checkpoint CKPT] [--roofnet CKPT] [--limit N]
+
+Per building (the rendered mask given, the roof network's field, 10,000 points,
+seed 0), as a user with true heights gets it: ``reconstruct`` in source pixels
+on the training data's levels (the start alone, ``--steps 0``, and with the
+refinement's step, ``--steps 1``), then its heights put on the building's own
+eave and top (from meta/NAME.json) by the mapping that ``--gsd`` with
+``--eave-height``/``--ridge-height`` applies (``engine.geo.heights.metric_z``).
+Prints F@0.001, CD and F@0.02 per roof type for both, and the step minus the
+start paired over the buildings, with a 95 % bootstrap interval.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from compare_reports import paired  # noqa: E402
+from engine.camera import Letterbox  # noqa: E402
+from engine.dataset import PreparedDataset  # noqa: E402
+from engine.geo.heights import Heights, metric_z  # noqa: E402
+from engine.io import load_model  # noqa: E402
+from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
+from engine.pipeline import reconstruct_squares  # noqa: E402
+from engine.roof.segment import read_roofs  # noqa: E402
+from engine.roof.truth import building_levels  # noqa: E402
+from engine.roof.weights import load_roofnet  # noqa: E402
+
+METRICS = ("f_0.001", "cd", "f_0.02")
+
+
+def scores(model, roofnet, item: dict, points: int) -> dict:
+    box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
+    label = item["mask"].astype(bool)
+    relative = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
+    eave, top = building_levels(item)
+    out = {}
+    for name, steps in (("start", 0), ("refined", 1)):
+        (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], points,
+                                                       steps=steps, roofs=[relative])
+        building = prior.to_building(cloud)
+        building[:, 2] = metric_z(building[:, 2], Heights(eave=eave, ridge=top), float(building[:, 2].max()))
+        out[name] = cloud_metrics((building - item["centroid"]) / float(item["radius"]),
+                                  item["points"].astype(np.float64))
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/synthetic_test_prepared")
+    parser.add_argument("--source", default="data/synthetic_test", help="the generated folder (meta/)")
+    parser.add_argument("--checkpoint", help="the refinement (default: the bundled one)")
+    parser.add_argument("--roofnet", help="default: the bundled one")
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--limit", type=int)
+    parser.add_argument("--out", help="a JSON file for the per-building scores")
+    args = parser.parse_args(argv)
+    model, _ = load_model(args.checkpoint)
+    roofnet = load_roofnet(args.roofnet)
+    dataset = PreparedDataset(args.data, split=None, limit=args.limit)
+    rows = []
+    for i in range(len(dataset)):
+        item = dataset[i]
+        meta = json.loads((Path(args.source) / "meta" / f"{item['name']}.json").read_text())
+        rows.append({"name": str(item["name"]), "roof": meta["roof"], **scores(model, roofnet, item, args.points)})
+    if args.out:
+        Path(args.out).write_text(json.dumps(rows, indent=1))
+    print(f"{len(rows)} generated buildings, {args.points} points, seed 0, rendered masks")
+    print("| roof (buildings) | start F@0.001 / CD x 10^-3 / F@0.02 | refined | refined - start (95 % interval) |")
+    print("| --- | --- | --- | --- |")
+    for roof in sorted({row["roof"] for row in rows}) + ["all"]:
+        chosen = [row for row in rows if roof in ("all", row["roof"])]
+        means = {name: mean_metrics([row[name] for row in chosen]) for name in ("start", "refined")}
+        cells = [" / ".join(f"{means[name][m] * (1e3 if m == 'cd' else 1):.3f}" for m in METRICS)
+                 for name in ("start", "refined")]
+        change = []
+        for m in METRICS:
+            d = paired(np.array([row["start"][m] for row in chosen]), np.array([row["refined"][m] for row in chosen]))
+            scale = 1e3 if m == "cd" else 1.0
+            low, high = (v * scale for v in d["interval_95"])
+            change.append(f"{d['b_minus_a'] * scale:+.3f} [{low:+.3f}, {high:+.3f}]")
+        print(f"| {roof} ({len(chosen)}) | {cells[0]} | {cells[1]} | {' / '.join(change)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
