@@ -16,10 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_scene import add_sky_and_sun, look_at, render_cycles  # noqa: E402
+from render_scene import (add_bench_camera, add_render_arguments, add_sky_and_sun, registered_addon,  # noqa: E402
+                          render_cycles)
 
 
 def main(argv=None) -> int:
@@ -28,21 +28,12 @@ def main(argv=None) -> int:
     parser.add_argument("--footprints", required=True)
     parser.add_argument("--directory", help="the batch's output folder (default: a scratch folder)")
     parser.add_argument("--points", type=int, default=10000)
-    parser.add_argument("--samples", type=int, default=16)
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=400)
-    parser.add_argument("--out", default="block.png")
-    parser.add_argument("--blend", help="also save the scene as this .blend")
+    add_render_arguments(parser, width=640, height=400, out="block.png")
     args = parser.parse_args(argv)
 
-    sys.path.insert(0, str(REPO))
     import bpy
 
-    import aim2pc_addon
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    aim2pc_addon.register()
-    try:
+    with registered_addon() as aim2pc_addon:
         scene = bpy.context.scene
         started = time.monotonic()
         directory = args.directory or tempfile.mkdtemp(prefix="aim2pc_block_")
@@ -59,18 +50,9 @@ def main(argv=None) -> int:
         size = max(plane.dimensions.x, plane.dimensions.y)
         centre = plane.matrix_world @ plane.data.vertices[0].co
         target = (centre.x + plane.dimensions.x / 2, centre.y - plane.dimensions.y / 2, 2.0)
-        view = bpy.data.objects.new("AIM2PC bench camera", bpy.data.cameras.new("AIM2PC bench camera"))
-        view.data.lens = 35.0
-        view.data.clip_end = 20.0 * size
-        look_at(view, target, azimuth_deg=25.0, elevation_deg=40.0, distance=1.05 * size)
-        scene.collection.objects.link(view)
-        scene.camera = view
-        scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
-        render_cycles(scene, args.samples, args.out)
-        if args.blend:
-            bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.blend).resolve()))
-    finally:
-        aim2pc_addon.unregister()
+        add_bench_camera(scene, target, lens=35.0, clip_end=20.0 * size, azimuth_deg=25.0, elevation_deg=40.0,
+                         distance=1.05 * size, resolution=(args.width, args.height))
+        render_cycles(scene, args.samples, args.out, args.blend)
     return 0
 
 

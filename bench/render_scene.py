@@ -16,6 +16,7 @@ import math
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,6 +57,23 @@ def prior_result(image: str, mask: str, points: int, gsd: float | None):
                            mask=building_mask, settings={"source": "hip-roof prior"})
 
 
+@contextmanager
+def registered_addon():
+    """The add-on from this repository, registered in an empty scene (as a fresh ``blender --background``);
+    unregistered on the way out."""
+    sys.path.insert(0, str(REPO))
+    import bpy
+
+    import aim2pc_addon
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    aim2pc_addon.register()
+    try:
+        yield aim2pc_addon
+    finally:
+        aim2pc_addon.unregister()
+
+
 def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: float) -> None:
     from mathutils import Vector
 
@@ -82,8 +100,23 @@ def add_sky_and_sun(scene) -> None:
     scene.collection.objects.link(sun)
 
 
-def render_cycles(scene, samples: int, out) -> None:
-    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG."""
+def add_bench_camera(scene, target, lens: float, clip_end: float, azimuth_deg: float, elevation_deg: float,
+                     distance: float, resolution: tuple[int, int]) -> None:
+    """A camera looking at ``target`` from the given direction and distance, made the scene's camera."""
+    import bpy
+
+    view = bpy.data.objects.new("AIM2PC bench camera", bpy.data.cameras.new("AIM2PC bench camera"))
+    view.data.lens = lens
+    view.data.clip_end = clip_end
+    look_at(view, target, azimuth_deg=azimuth_deg, elevation_deg=elevation_deg, distance=distance)
+    scene.collection.objects.link(view)
+    scene.camera = view
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+
+
+def render_cycles(scene, samples: int, out, blend=None) -> None:
+    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG; given ``blend``, then save the
+    scene as that .blend."""
     import bpy
 
     scene.render.engine = "CYCLES"
@@ -97,6 +130,17 @@ def render_cycles(scene, samples: int, out) -> None:
     started = time.monotonic()
     bpy.ops.render.render(write_still=True)
     print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+    if blend:
+        bpy.ops.wm.save_as_mainfile(filepath=str(Path(blend).resolve()))
+
+
+def add_render_arguments(parser: argparse.ArgumentParser, width: int, height: int, out: str) -> None:
+    """The options of render_cycles and the picture: --samples, --width, --height, --out, --blend."""
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--width", type=int, default=width)
+    parser.add_argument("--height", type=int, default=height)
+    parser.add_argument("--out", default=out)
+    parser.add_argument("--blend", help="also save the scene as this .blend")
 
 
 def main(argv=None) -> int:
@@ -114,11 +158,7 @@ def main(argv=None) -> int:
                         help="build the engine's hip-roof prior of the mask instead of running the network "
                              "(to check the scene without a trained model; goes through scene.build directly)")
     parser.add_argument("--view", choices=("oblique", "fitted"), default="oblique")
-    parser.add_argument("--samples", type=int, default=16)
-    parser.add_argument("--width", type=int, default=320)
-    parser.add_argument("--height", type=int, default=240)
-    parser.add_argument("--out", default="scene.png")
-    parser.add_argument("--blend", help="also save the scene as this .blend")
+    add_render_arguments(parser, width=320, height=240, out="scene.png")
     args = parser.parse_args(argv)
 
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_render_"))
@@ -127,14 +167,9 @@ def main(argv=None) -> int:
     if not args.image:
         parser.error("give --image and --mask, or --roofgraph NAME")
 
-    sys.path.insert(0, str(REPO))
     import bpy
 
-    import aim2pc_addon
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    aim2pc_addon.register()
-    try:
+    with registered_addon() as aim2pc_addon:
         scene = bpy.context.scene
         settings = scene.aim2pc
         settings.image = str(Path(args.image).resolve())
@@ -171,20 +206,11 @@ def main(argv=None) -> int:
             points = [cloud.matrix_world @ v.co for v in cloud.data.vertices]
             top = max(p.z for p in points)
             target = (sum(p.x for p in points) / len(points), sum(p.y for p in points) / len(points), top * 0.3)
-            view = bpy.data.objects.new("AIM2PC bench camera", bpy.data.cameras.new("AIM2PC bench camera"))
-            view.data.lens = 40.0
-            view.data.clip_end = 100.0 * max(width_units, height_units)
-            look_at(view, target, azimuth_deg=30.0, elevation_deg=38.0,
-                    distance=1.7 * max(width_units, height_units, top))
-            scene.collection.objects.link(view)
-            scene.camera = view
-            scene.render.resolution_x, scene.render.resolution_y = args.width, args.height
+            add_bench_camera(scene, target, lens=40.0, clip_end=100.0 * max(width_units, height_units),
+                             azimuth_deg=30.0, elevation_deg=38.0, distance=1.7 * max(width_units, height_units, top),
+                             resolution=(args.width, args.height))
 
-        render_cycles(scene, args.samples, args.out)
-        if args.blend:
-            bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.blend).resolve()))
-    finally:
-        aim2pc_addon.unregister()
+        render_cycles(scene, args.samples, args.out, args.blend)
     return 0
 
 
