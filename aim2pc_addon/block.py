@@ -23,6 +23,7 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty,
 
 from . import bridge, deps, jobs, scene as scene_builder
 from .operators import JobOperator, announce, error_text, start_job
+from .panels import SubPanel, idle_column
 
 IMPORT_LABEL = "Importing city block"
 MERGE_ABOVE = 300  # buildings: above this, one merged object keeps the viewport fast
@@ -245,20 +246,13 @@ class AIM2PCBlockSettings(bpy.types.PropertyGroup):
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
 
 
-class AIM2PC_PT_city_block(bpy.types.Panel):
+class AIM2PC_PT_city_block(SubPanel, bpy.types.Panel):
     bl_idname = "AIM2PC_PT_city_block"
     bl_label = "City Block"
-    bl_parent_id = "AIM2PC_PT_reconstruct"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "AIM2PC"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        layout = self.layout
         settings = context.scene.aim2pc_block
-        column = layout.column()
-        column.enabled = not jobs.busy()
+        column = idle_column(self.layout)
         for name in ("image", "footprints", "directory", "id_field", "eave_height", "points", "merge"):
             column.prop(settings, name)
         if "SRID" in context.scene:

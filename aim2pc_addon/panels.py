@@ -18,16 +18,40 @@ def clock(seconds: float | None) -> str:
 STATUS_ICONS = {"INFO": "INFO", "WARNING": "ERROR", "ERROR": "CANCEL"}
 
 
-class AIM2PC_PT_reconstruct(bpy.types.Panel):
-    bl_idname = "AIM2PC_PT_reconstruct"
-    bl_label = "AIM2PC"
+class SidebarPanel:
+    """A panel in the 3D Viewport's sidebar tab "AIM2PC"."""
+
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "AIM2PC"
 
+
+class SubPanel(SidebarPanel):
+    """A closed sub-panel of the AIM2PC panel."""
+
+    bl_parent_id = "AIM2PC_PT_reconstruct"
+    bl_options = {"DEFAULT_CLOSED"}
+
+
+def draw_props(layout, settings, *names: str) -> None:
+    """The settings ``names``, one under the other."""
+    for name in names:
+        layout.prop(settings, name)
+
+
+def idle_column(layout):
+    """A column that is greyed out while a job runs (its buttons would start another)."""
+    column = layout.column()
+    column.enabled = not jobs.busy()
+    return column
+
+
+class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_reconstruct"
+    bl_label = "AIM2PC"
+
     def draw(self, context):
-        layout = self.layout
-        settings = context.scene.aim2pc
+        layout, settings = self.layout, context.scene.aim2pc
         job = jobs.current()
         ready = draw_dependency_status(layout) if job is None or job.label != RECONSTRUCT_LABEL else True
         if not ready:
@@ -36,10 +60,7 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
 
         inputs = layout.column()
         inputs.enabled = job is None
-        inputs.prop(settings, "image")
-        inputs.prop(settings, "mask")
-        inputs.prop(settings, "mask_image")
-        inputs.prop(settings, "mask_object")
+        draw_props(inputs, settings, "image", "mask", "mask_image", "mask_object")
         if not (settings.mask.strip() or settings.mask_image or settings.mask_object):
             inputs.label(text="No mask: the roof network finds the building", icon="INFO")
         row = inputs.row(align=True)
@@ -48,15 +69,8 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
         sub.enabled = settings.use_gsd
         sub.prop(settings, "gsd", text="m/px")
         if settings.use_gsd:
-            heights = inputs.column(align=True)
-            heights.prop(settings, "eave_height")
-            heights.prop(settings, "ridge_height")
-            heights.prop(settings, "storeys")
-        inputs.prop(settings, "points")
-        inputs.prop(settings, "steps")
-        inputs.prop(settings, "seed")
-        inputs.prop(settings, "device")
-        inputs.prop(settings, "make_mesh")
+            draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys")
+        draw_props(inputs, settings, "points", "steps", "seed", "device", "make_mesh")
         if settings.make_mesh:
             inputs.prop(settings, "mesh_method", text="Method")
         inputs.prop(settings, "checkpoint")
@@ -86,53 +100,30 @@ class AIM2PC_PT_reconstruct(bpy.types.Panel):
                 col.label(text=line, icon=STATUS_ICONS.get(jobs.status.level, "INFO") if index == 0 else "BLANK1")
 
 
-class _SubPanel:
-    """A closed sub-panel of the AIM2PC panel."""
-
-    bl_parent_id = "AIM2PC_PT_reconstruct"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "AIM2PC"
-    bl_options = {"DEFAULT_CLOSED"}
-
-
-class AIM2PC_PT_training_data(_SubPanel, bpy.types.Panel):
+class AIM2PC_PT_training_data(SubPanel, bpy.types.Panel):
     bl_idname = "AIM2PC_PT_training_data"
     bl_label = "Training Data"
 
     def draw(self, context):
-        layout = self.layout
-        settings = context.scene.aim2pc
+        layout, settings = self.layout, context.scene.aim2pc
         layout.label(text="Selected building meshes, rendered from above:")
-        layout.prop(settings, "export_folder")
-        layout.prop(settings, "export_gsd")
-        layout.prop(settings, "export_margin")
-        layout.prop(settings, "export_samples")
-        layout.prop(settings, "export_points")
+        draw_props(layout, settings, "export_folder", "export_gsd", "export_margin", "export_samples", "export_points")
         layout.operator("aim2pc.export_dataset", icon="RENDER_STILL")
         layout.label(text="Then: python -m engine prepare --source <folder>")
 
 
-class AIM2PC_PT_generate_dataset(_SubPanel, bpy.types.Panel):
+class AIM2PC_PT_generate_dataset(SubPanel, bpy.types.Panel):
     bl_idname = "AIM2PC_PT_generate_dataset"
     bl_label = "Generate Dataset"
 
     def draw(self, context):
-        layout = self.layout
-        settings = context.scene.aim2pc
-        column = layout.column()
-        column.enabled = not jobs.busy()
+        layout, settings = self.layout, context.scene.aim2pc
+        column = idle_column(layout)
         column.label(text="Procedural buildings, rendered headless:")
-        column.prop(settings, "generate_folder")
-        column.prop(settings, "generate_count")
-        column.prop(settings, "generate_seed")
-        column.prop(settings, "generate_workers")
-        column.prop(settings, "generate_roofs")
-        row = column.row(align=True)
-        row.prop(settings, "generate_gsd_min")
-        row.prop(settings, "generate_gsd_max")
-        column.prop(settings, "generate_points")
-        column.prop(settings, "generate_samples")
+        draw_props(column, settings, "generate_folder", "generate_count", "generate_seed", "generate_workers",
+                   "generate_roofs")
+        draw_props(column.row(align=True), settings, "generate_gsd_min", "generate_gsd_max")
+        draw_props(column, settings, "generate_points", "generate_samples")
         column.operator("aim2pc.generate_dataset", icon="MOD_BUILD")
         layout.label(text="Progress and Cancel show above")
 
