@@ -176,6 +176,18 @@ def _set_resolution_mode(node, menu_value: str, enum_value: str) -> None:
         node.resolution_mode = enum_value
 
 
+def _material_and_output(tree, group_in, geometry, material_x: float, output_x: float) -> None:
+    """A node group's end: ``geometry`` (an output socket) takes the group's Material input and is the group's
+    Geometry output."""
+    set_material = tree.nodes.new("GeometryNodeSetMaterial")
+    set_material.location = (material_x, 0)
+    group_out = tree.nodes.new("NodeGroupOutput")
+    group_out.location = (output_x, 0)
+    tree.links.new(geometry, set_material.inputs["Geometry"])
+    tree.links.new(group_in.outputs["Material"], set_material.inputs["Material"])
+    tree.links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
+
+
 def points_node_group(builder: Builder, name: str, radius: float):
     """Mesh vertices -> points of a set radius with a material (inputs: Radius, Material)."""
     tree = builder.keep(bpy.data.node_groups.new(name, "GeometryNodeTree"))
@@ -189,15 +201,9 @@ def points_node_group(builder: Builder, name: str, radius: float):
     to_points = nodes.new("GeometryNodeMeshToPoints")
     to_points.mode = "VERTICES"
     to_points.location = (-250, 0)
-    set_material = nodes.new("GeometryNodeSetMaterial")
-    set_material.location = (0, 0)
-    group_out = nodes.new("NodeGroupOutput")
-    group_out.location = (250, 0)
     links.new(group_in.outputs["Geometry"], to_points.inputs["Mesh"])
     links.new(group_in.outputs["Radius"], to_points.inputs["Radius"])
-    links.new(to_points.outputs["Points"], set_material.inputs["Geometry"])
-    links.new(group_in.outputs["Material"], set_material.inputs["Material"])
-    links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
+    _material_and_output(tree, group_in, to_points.outputs["Points"], material_x=0, output_x=250)
     return tree
 
 
@@ -234,10 +240,6 @@ def surface_node_group(builder: Builder, name: str, voxel: float, radius: float)
     store.location = (-100, 0)
     smooth = nodes.new("GeometryNodeSetShadeSmooth")
     smooth.location = (100, 0)
-    set_material = nodes.new("GeometryNodeSetMaterial")
-    set_material.location = (300, 0)
-    group_out = nodes.new("NodeGroupOutput")
-    group_out.location = (500, 0)
     links.new(group_in.outputs["Geometry"], to_points.inputs["Mesh"])
     links.new(to_points.outputs["Points"], to_volume.inputs["Points"])
     links.new(group_in.outputs["Voxel Size"], to_volume.inputs["Voxel Size"])
@@ -250,9 +252,7 @@ def surface_node_group(builder: Builder, name: str, voxel: float, radius: float)
     links.new(separate.outputs["Z"], store.inputs["Value"])
     # Set Shade Smooth's sockets are "Geometry" in 4.2 and "Mesh" in 5.0: use their positions.
     links.new(store.outputs["Geometry"], smooth.inputs[0])
-    links.new(smooth.outputs[0], set_material.inputs["Geometry"])
-    links.new(group_in.outputs["Material"], set_material.inputs["Material"])
-    links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
+    _material_and_output(tree, group_in, smooth.outputs[0], material_x=300, output_x=500)
     return tree
 
 
