@@ -142,13 +142,20 @@ def main(argv=None) -> int:
         modules[name] = module
         module.add_arguments(commands.add_parser(name, help=help_text, description=help_text))
     args = parser.parse_args(argv)
+    return exit_status(lambda: modules[args.command].run(args), EngineError, "interrupted")
+
+
+def exit_status(command, errors, interrupted: str) -> int:
+    """``command()``'s exit status; one of ``errors`` (bad input, told in one line) ends it instead with that
+    line on stderr and status 2, Ctrl-C with ``interrupted`` on stderr and status 130 (for this command line
+    and the add-on's generator)."""
     try:
-        return modules[args.command].run(args)
-    except EngineError as error:
+        return command()
+    except errors as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print(interrupted, file=sys.stderr)
         return 130
 
 

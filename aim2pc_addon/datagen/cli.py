@@ -361,19 +361,19 @@ def run_export(args) -> int:
     return 0 if not failures else 1
 
 
+def run(args) -> int:
+    """What the arguments ask for: a worker's share of a generation, an export of a .blend's objects or a
+    generation."""
+    if args.worker is not None:
+        return run_worker(args)
+    if args.from_blend:
+        return run_export(args)
+    return run_generation(args)
+
+
 def main(argv=None) -> int:
     parser = add_arguments(argparse.ArgumentParser(prog="python -m aim2pc_addon.datagen",
                                                    description="Make training buildings in headless Blender."))
     args = parser.parse_args(argv)
-    try:
-        if args.worker is not None:
-            return run_worker(args)
-        if args.from_blend:
-            return run_export(args)
-        return run_generation(args)
-    except UsageError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted: finished buildings are kept, a re-run resumes", file=sys.stderr)
-        return 130
+    return engine("cli").exit_status(lambda: run(args), UsageError,
+                                     "interrupted: finished buildings are kept, a re-run resumes")
