@@ -16,6 +16,7 @@ import os
 import signal
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -284,12 +285,11 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                         "roofnet": None if roofnet_path is None else str(roofnet_path)}, temporary)
         save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
 
-    interrupted, restore_signals = catch_stop_signals()
-    last_save = last_validation = time.monotonic()
+    last_validation = time.monotonic()
     started = time.monotonic()
     logged: dict = {}
     bar = tqdm(total=steps, initial=step, disable=not progress or rank != 0, desc=f"train {config.name}")
-    try:
+    with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             indices = torch.randint(0, len(dataset), (batch_size,), generator=generator)
@@ -320,15 +320,8 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                                                       **validation_curve_point(ema, data, validate_buildings,
                                                                                roofnet=roofnet)})
                 last_validation = time.monotonic()
-            if time.monotonic() - last_save > checkpoint_minutes * 60:
-                save_state()
-                last_save = time.monotonic()
-            if stop_after is not None and step >= stop_after:
+            if step_done(step):
                 break
-        save_state()
-    finally:
-        bar.close()
-        restore_signals()
     return logged
 
 
@@ -346,6 +339,31 @@ def catch_stop_signals():
             signal.signal(sig, handler)
 
     return stop, restore
+
+
+@contextmanager
+def checkpointed_steps(save_state, checkpoint_minutes: float, stop_after: int | None, bar):
+    """Saving and stopping around a training loop (this one's and the roof network's). Within it, Ctrl-C or
+    SIGTERM sets the yielded Event (catch_stop_signals), and the yielded ``step_done(step)``, called after
+    each step, saves the run when ``checkpoint_minutes`` have passed since the last save and says whether
+    ``stop_after`` steps are done. Leaving it without an error saves the run once more; either way the
+    progress ``bar`` closes and the signal handlers are put back."""
+    interrupted, restore_signals = catch_stop_signals()
+    last_save = time.monotonic()
+
+    def step_done(step: int) -> bool:
+        nonlocal last_save
+        if time.monotonic() - last_save > checkpoint_minutes * 60:
+            save_state()
+            last_save = time.monotonic()
+        return stop_after is not None and step >= stop_after
+
+    try:
+        yield interrupted, step_done
+        save_state()
+    finally:
+        bar.close()
+        restore_signals()
 
 
 def append_json_line(path: Path, row: dict) -> None:

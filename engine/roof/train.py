@@ -29,7 +29,7 @@ from ..imaging import STRETCH_PERCENTILES
 from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..train import append_json_line, catch_stop_signals, learning_rate
+from ..train import append_json_line, checkpointed_steps, learning_rate
 from .truth import relative_roof
 from .unet import RoofNet, RoofNetConfig, network_inputs
 from .weights import load_roofnet, save_roofnet
@@ -210,11 +210,10 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                                              "extra_data": [str(extra) for extra in extra_data],
                                              "init": None if init is None else str(init)})
 
-    interrupted, restore_signals = catch_stop_signals()
-    last_save = last_validation = time.monotonic()
+    last_validation = time.monotonic()
     logged: dict = {}
     bar = tqdm(total=steps, initial=step, disable=not progress, desc="train roof network")
-    try:
+    with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             indices = torch.randint(0, len(train["image"]), (batch_size,), generator=generator)
@@ -246,15 +245,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                                                       **validation_point(ema.cpu(), val)})
                 ema.to(device)
                 last_validation = time.monotonic()
-            if time.monotonic() - last_save > checkpoint_minutes * 60:
-                save_state()
-                last_save = time.monotonic()
-            if stop_after is not None and step >= stop_after:
+            if step_done(step):
                 break
-        save_state()
-    finally:
-        bar.close()
-        restore_signals()
     return logged
 
 
