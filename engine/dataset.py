@@ -84,3 +84,20 @@ class PreparedDataset:
     def __iter__(self):
         for i in range(len(self)):
             yield self[i]
+
+
+class CombinedDatasets:
+    """Several prepared datasets read as one, in order (a training split and whole generated sets)."""
+
+    def __init__(self, parts: list[PreparedDataset]):
+        self.parts = [part for part in parts if len(part)]
+        self.starts = np.cumsum([0] + [len(part) for part in self.parts])
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(f"building {i} out of range for {len(self)} buildings")
+        part = int(np.searchsorted(self.starts, i, side="right")) - 1
+        return self.parts[part][i - int(self.starts[part])]

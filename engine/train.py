@@ -27,13 +27,14 @@ from tqdm import tqdm
 
 from .camera import Letterbox
 from .config import CONFIGS, OBJECTIVES, ModelConfig, get_config
-from .dataset import PreparedDataset
+from .dataset import CombinedDatasets, PreparedDataset
 from .diffusion import NoiseSchedule, Scheduler, centre
 from .errors import EngineError
 from .io import atomic_path, save_checkpoint
 from .model import build_model
 from .pipeline import resolve_device
-from .prior import BuildingPrior
+from .geo.heights import Heights, model_z
+from .prior import RIDGE_HEIGHT, BuildingPrior
 
 STATE_FILE = "state.pt"
 MODEL_FILE = "model.pt"
@@ -65,7 +66,7 @@ class TrainingSet:
             letterbox = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
             roof = None if self.roofs is None else self.roofs[index].astype(np.float64)
             prior = BuildingPrior(mask, letterbox, roof=roof)
-            truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
+            truth = training_truth(item)
             self.cache[index] = {
                 "image": torch.from_numpy(item["image"]).permute(2, 0, 1).contiguous(),
                 "mask": torch.from_numpy(mask.astype(np.float32))[None],
@@ -100,6 +101,17 @@ class TrainingSet:
         batch = {key: torch.stack([row[key] for row in rows]) for key in rows[0]}
         batch["image"] = batch["image"].float() / 255.0
         return batch
+
+
+def training_truth(item: dict) -> np.ndarray:
+    """A prepared building's true points in source pixels, on the training data's levels (walls to
+    EAVE_HEIGHT, roof to RIDGE_HEIGHT): the frame the start is built in and the refinement works in, which
+    ``--gsd`` with heights maps back to metres. A generated building's own eave and top are mapped there."""
+    truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
+    if "roof_levels" in item:
+        eave, top = (float(level) for level in item["roof_levels"])
+        truth[:, 2] = model_z(truth[:, 2], Heights(eave=eave, ridge=top), RIDGE_HEIGHT)
+    return truth
 
 
 def roof_fields(roofnet, dataset: PreparedDataset, batch: int = 16) -> list[np.ndarray]:
@@ -218,7 +230,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
                  device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
                  augment: bool = True, overrides: dict | None = None, progress: bool = True,
                  stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8,
-                 encoder_weights=None, init=None, roofnet_path=None) -> dict:
+                 encoder_weights=None, init=None, roofnet_path=None, extra_data=()) -> dict:
     """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
     out = Path(out)
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -233,6 +245,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         state = torch.load(state_path, map_location="cpu", weights_only=True)
         config = ModelConfig.from_dict(state["config"])
         roofnet_path = state.get("roofnet") or roofnet_path
+        extra_data = state.get("extra_data", extra_data)
     elif resume:
         raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
     elif state_path.exists():
@@ -246,8 +259,9 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
         from .roof.weights import load_roofnet
 
         roofnet = load_roofnet(roofnet_path)
-    dataset = TrainingSet(PreparedDataset(data, split="train"), config.train_points, config.camera, config.objective,
-                          roofnet)
+    buildings = CombinedDatasets([PreparedDataset(data, split="train")]
+                                 + [PreparedDataset(extra, split=None) for extra in extra_data])
+    dataset = TrainingSet(buildings, config.train_points, config.camera, config.objective, roofnet)
     if len(dataset) == 0:
         raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
     torch.manual_seed(seed)
@@ -282,7 +296,8 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed,
-                        "roofnet": None if roofnet_path is None else str(roofnet_path)}, temporary)
+                        "roofnet": None if roofnet_path is None else str(roofnet_path),
+                        "extra_data": [str(extra) for extra in extra_data]}, temporary)
         save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
 
     last_validation = time.monotonic()
@@ -391,6 +406,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--validate-minutes", type=float, default=10.0,
                         help="how often to score the EMA model on a fixed handful of validation buildings")
     parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
+    parser.add_argument("--extra-data", action="append", default=[], metavar="DIR",
+                        help="a prepared generated set whose every building joins the training split (repeatable)")
     parser.add_argument("--roofnet", help="start from the extrusion of this roof network's field (default: the "
                                           "hip rule of the mask)")
 
@@ -408,6 +425,6 @@ def run(args) -> int:
                  checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                  encoder_weights=args.encoder_weights, init=args.init, roofnet_path=args.roofnet,
-                 overrides=objective_overrides(args.objective))
+                 overrides=objective_overrides(args.objective), extra_data=args.extra_data)
     print(f"model written to {Path(args.out) / MODEL_FILE}")
     return 0

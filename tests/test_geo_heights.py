@@ -6,7 +6,7 @@ import pytest
 from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
 from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
-                                metric_points)
+                                metric_points, metric_z, model_z)
 from engine.io import read_ply
 from engine.pipeline import reconstruct
 from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, sample_extrusion
@@ -98,3 +98,11 @@ def test_reconstruct_takes_the_gsd_from_a_world_file(tmp_path, tiny_checkpoint):
     assert "ground sampling distance 0.05 m per pixel" in out.read_bytes()[:600].decode("latin-1")
     points, _ = read_ply(out)
     assert 3.0 < points[:, 2].max() < 20.0
+
+
+def test_model_z_undoes_metric_z_and_a_roof_without_rise_stays_at_the_eaves():
+    heights = Heights(eave=6.0, ridge=9.5, base=0.5)
+    z = np.linspace(0.0, 150.0, 301)
+    np.testing.assert_allclose(model_z(metric_z(z, heights, 150.0), heights, 150.0), z, atol=1e-9)
+    flat = Heights(eave=6.0, ridge=6.0)
+    assert (model_z(np.array([6.0, 6.8]), flat, RIDGE_HEIGHT) == EAVE_HEIGHT).all()

@@ -130,6 +130,28 @@ def test_a_generated_building_is_taught_with_its_own_eave_and_top(tmp_path):
     assert (relative >= 0).all() and (relative <= 1).all()
 
 
+def test_the_refinement_learns_a_generated_building_on_the_training_levels(tmp_path):
+    """Its eaves (80 px) go to the 75 px the start is built with, its top (200 px) to 145 px, the ground
+    stays at 0: reconstruct works in that frame and --gsd with heights maps it back."""
+    from engine.train import training_truth
+
+    source, out = tmp_path / "source", tmp_path / "out"
+    make_building(source, "syn1_000000", eave=80.0, ridge=200.0)
+    (source / "meta").mkdir()
+    (source / "meta" / "syn1_000000.json").write_text(json.dumps(
+        {"roof": "gable", "gsd_m": 0.05, "levels": {"ground_m": 0.0, "eave_m": 4.0, "top_m": 10.0}}))
+    prepare_dataset(source, out, points=2000, workers=1, progress=False)
+    item = PreparedDataset(out, split=None)[0]
+    own = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
+    mapped = training_truth(item)
+    np.testing.assert_allclose(mapped[:, :2], own[:, :2])
+    assert abs(mapped[:, 2].max() - RIDGE_HEIGHT) < 1.0 and abs(mapped[:, 2].min()) < 1e-3
+    on_the_eaves = (own[:, 2] > 79.0) & (own[:, 2] <= 80.0)  # the walls' top
+    np.testing.assert_allclose(mapped[on_the_eaves, 2], EAVE_HEIGHT * own[on_the_eaves, 2] / 80.0, atol=1e-3)
+    del item["roof_levels"]  # a RoofGraphDataset building is on these levels already
+    np.testing.assert_allclose(training_truth(item), own)
+
+
 def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(synthetic_prepared, tmp_path):
     from engine.roof.train import load_training_set, train_roofnet
     from engine.roof.unet import RoofNet, RoofNetConfig

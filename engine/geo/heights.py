@@ -128,6 +128,16 @@ def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: floa
     return np.where(z <= eave_level, wall, roof)
 
 
+def model_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
+    """The inverse of :func:`metric_z`: heights on ``heights`` as model heights, the walls from 0 to
+    ``eave_level`` and the roof from there to ``top_level``. A roof with no rise stays at the eaves."""
+    z = np.asarray(z, dtype=np.float64)
+    wall = (z - heights.base) / max(heights.eave - heights.base, 1e-6) * eave_level
+    rise = heights.ridge - heights.eave
+    roof = eave_level + (z - heights.eave) / rise * (top_level - eave_level) if rise > 0 else np.full_like(z, eave_level)
+    return np.where(z <= heights.eave, wall, roof)
+
+
 def metric_points(points: np.ndarray, gsd: float, heights: Heights, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
     """A cloud in source pixels (x = column, y = -row, z = model height) in metres on ``heights``."""
     points = np.asarray(points, dtype=np.float64)
