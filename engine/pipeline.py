@@ -101,7 +101,7 @@ def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, 
     image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
     sampler = sampler or config.sampler
     if config.start == "prior" and sampler == "ddim" and (config.sampler_steps if steps is None else steps) == 0:
-        # No reverse step: the start is the result (the shipped default, whose refinement measured worse).
+        # No reverse step (--steps 0): the start is the result.
         cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
         return priors, cameras, np.stack([prior.normalised for prior in priors]).astype(np.float64), None
     scheduler = make_scheduler(config, sampler, steps, start_t=start_t)

@@ -366,8 +366,8 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     config = importlib.import_module(f"{MODULE}.engine.config")
     io = importlib.import_module(f"{MODULE}.engine.io")
     if trained:
-        # The bundled model takes no reverse step (its start alone); cancelling mid-run needs several, so the
-        # scenarios run its weights from t = STEPS (a start bench/sweep_start.py scores close to t = 1).
+        # The bundled model takes one reverse step; cancelling mid-run needs several, so the scenarios run
+        # its weights from t = STEPS.
         trained_model, payload = io.load_model(default_checkpoint)
         cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS, "sampler_steps": STEPS})
         checkpoint = str(work / "default_from_t3.pt")
