@@ -41,8 +41,8 @@ def compare(report_a: dict, report_b: dict, row: str, row_b: str | None = None) 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("a")
-    parser.add_argument("b")
+    for report in ("a", "b"):
+        parser.add_argument(report, help=f"evaluation report {report.upper()} (metrics JSON)")
     parser.add_argument("--row", default="start", help="the report's row (start, model, hip, ...)")
     parser.add_argument("--row-b", help="B's row, if not --row")
     args = parser.parse_args(argv)
