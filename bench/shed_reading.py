@@ -1,0 +1,58 @@
+"""How do roof networks read the shed roofs of a generated test set? (README, "Does the generated data teach?")
+
+    python bench/shed_reading.py [--data data/synthetic_test_prepared] [--source data/synthetic_test] \
+        [--roofnet CKPT --label NAME ...]
+
+For each network, with the rendered mask given: the mean relative roof height
+it reads over each shed roof (the truth's is about 0.5: a plane from 0 to 1),
+and how many shed roofs it reads as flat (a mean below 0.1).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from engine.dataset import PreparedDataset  # noqa: E402
+from engine.roof.segment import read_roofs  # noqa: E402
+from engine.roof.truth import relative_roof  # noqa: E402
+from engine.roof.weights import load_roofnet  # noqa: E402
+
+FLAT_MEAN = 0.1
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/synthetic_test_prepared")
+    parser.add_argument("--source", default="data/synthetic_test", help="the generated folder (meta/)")
+    parser.add_argument("--roofnet", action="append", help="default: the bundled one and the RoofGraph-only fine-tune")
+    parser.add_argument("--label", action="append")
+    args = parser.parse_args(argv)
+    paths = args.roofnet or [None, "runs/roofnet_ft_roofgraph/roofnet.pt"]
+    labels = args.label or ["shipped" if path is None else Path(path).parent.name for path in paths]
+    nets = {label: load_roofnet(path) for label, path in zip(labels, paths)}
+    dataset = PreparedDataset(args.data, split=None)
+    truth, read = [], {label: [] for label in nets}
+    for i, name in enumerate(dataset.names):
+        if json.loads((Path(args.source) / "meta" / f"{name}.json").read_text())["roof"] != "shed":
+            continue
+        item = dataset[i]
+        mask = item["mask"].astype(bool)
+        truth.append(relative_roof(item)[mask].mean())
+        for label, net in nets.items():
+            read[label].append(read_roofs(net, [item["image"]], [mask], strict=False)[0].relative[mask].mean())
+    print(f"{len(truth)} shed roofs, mean true relative height {np.mean(truth):.3f}")
+    for label, means in read.items():
+        print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) "
+              f"{int((np.array(means) < FLAT_MEAN).sum())} of {len(means)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
