@@ -35,6 +35,7 @@ from .model import build_model
 from .pipeline import resolve_device
 from .geo.heights import Heights, model_z
 from .prior import RIDGE_HEIGHT, BuildingPrior
+from .roof.truth import building_levels
 
 STATE_FILE = "state.pt"
 MODEL_FILE = "model.pt"
@@ -109,7 +110,7 @@ def training_truth(item: dict) -> np.ndarray:
     ``--gsd`` with heights maps back to metres. A generated building's own eave and top are mapped there."""
     truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
     if "roof_levels" in item:
-        eave, top = (float(level) for level in item["roof_levels"])
+        eave, top = building_levels(item)
         truth[:, 2] = model_z(truth[:, 2], Heights(eave=eave, ridge=top), RIDGE_HEIGHT)
     return truth
 
@@ -182,7 +183,8 @@ def chamfer_loss(output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
 
 def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Generator, device) -> torch.Tensor:
-    config = model_config(model)
+    core = unwrapped(model)
+    config = core.config
     if config.objective == "chamfer":
         return refinement_chamfer_loss(model, scheduler, batch, device)
     x0 = batch["target"].to(device)
@@ -194,12 +196,7 @@ def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Ge
     high = config.start_t if config.start == "prior" else config.timesteps
     t = torch.randint(0, high, (len(x0),), generator=generator)
     noise = scheduler.noise_like(x0, generator)
-    x_t = scheduler.add_noise(start, noise, t)
-    core = model.module if hasattr(model, "module") else model
-    maps = core.condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
-    output = model(x_t, t.to(device), maps, batch["camera"].to(device), batch["scale"].to(device))
-    if config.centred:
-        output = centre(output)
+    output = model_output(model, scheduler.add_noise(start, noise, t), t, batch, device)
     if config.prediction == "epsilon":
         return (output - noise).pow(2).mean()
     _, _, c_out = core.preconditioning(t.to(device))
@@ -210,19 +207,25 @@ def diffusion_loss(model, scheduler: Scheduler, batch: dict, generator: torch.Ge
 def refinement_chamfer_loss(model, scheduler: Scheduler, batch: dict, device) -> torch.Tensor:
     """The step the default samples (the clean start at t = 0), scored by its Chamfer distance to the truth."""
     start, truth = batch["source"].to(device), batch["target"].to(device)
-    if model_config(model).centred:
+    if unwrapped(model).config.centred:
         shift = start.mean(dim=1, keepdim=True)  # what sampling knows: the start's own centre
         start, truth = start - shift, truth - shift
     t = torch.zeros(len(start), dtype=torch.long)
     x_t = scheduler.add_noise(start, torch.zeros_like(start), t)
-    core = model.module if hasattr(model, "module") else model
-    maps = core.condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
+    return chamfer_loss(model_output(model, x_t, t, batch, device), truth)
+
+
+def model_output(model, x_t: torch.Tensor, t: torch.Tensor, batch: dict, device) -> torch.Tensor:
+    """The (possibly distributed) model's output for x_t at timesteps t with the batch's conditioning,
+    centred for a CDPM."""
+    maps = unwrapped(model).condition_maps(*(batch[key].to(device) for key in IMAGE_KEYS))
     output = model(x_t, t.to(device), maps, batch["camera"].to(device), batch["scale"].to(device))
-    return chamfer_loss(centre(output) if model_config(model).centred else output, truth)
+    return centre(output) if unwrapped(model).config.centred else output
 
 
-def model_config(model) -> ModelConfig:
-    return model.module.config if hasattr(model, "module") else model.config
+def unwrapped(model):
+    """The network inside a DistributedDataParallel wrapper, or the model itself."""
+    return model.module if hasattr(model, "module") else model
 
 
 def run_training(data, config_name: str, out, steps: int = 20000, batch_size: int = 8, lr: float = 2e-3,
