@@ -43,11 +43,12 @@ def scores(model, roofnet, item: dict, points: int) -> dict:
     label = item["mask"].astype(bool)
     relative = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
     eave, top = building_levels(item)
+    # One reconstruction gives both: its prior's cloud is the start (what --steps 0 returns), its cloud the step.
+    (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], points, steps=1,
+                                                   roofs=[relative])
     out = {}
-    for name, steps in (("start", 0), ("refined", 1)):
-        (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], points,
-                                                       steps=steps, roofs=[relative])
-        building = prior.to_building(cloud)
+    for name, points_normalised in (("start", prior.normalised), ("refined", cloud)):
+        building = prior.to_building(points_normalised)
         building[:, 2] = metric_z(building[:, 2], Heights(eave=eave, ridge=top), float(building[:, 2].max()))
         out[name] = cloud_metrics((building - item["centroid"]) / float(item["radius"]),
                                   item["points"].astype(np.float64))
