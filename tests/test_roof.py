@@ -171,6 +171,27 @@ def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(sy
         torch.testing.assert_close(tuned.state_dict()[key], value)
 
 
+def test_extra_share_sets_how_much_of_each_batch_is_extra_data():
+    from engine.roof.train import draw_indices
+
+    generator = torch.Generator().manual_seed(0)
+    rows = torch.cat([draw_indices(generator, 16, 300, 450, 0.15) for _ in range(500)])
+    assert 0.13 < (rows >= 300).float().mean() < 0.17
+    assert rows.min() >= 0 and rows.max() < 450
+    assert (draw_indices(generator, 4000, 300, 450, 0.0) < 300).all()  # what --extra-until leaves: data alone
+    assert 0.30 < (draw_indices(generator, 4000, 300, 450, None) >= 300).float().mean() < 0.37  # by count: 1/3
+
+
+def test_fine_tuning_rejects_a_share_that_is_no_fraction(synthetic_prepared, tmp_path):
+    from engine.errors import EngineError
+    from engine.roof.train import train_roofnet
+
+    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}):
+        with pytest.raises(EngineError, match="fraction"):
+            train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
+    assert not (tmp_path / "run").exists()
+
+
 def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "engine", *map(str, args)], cwd=REPO, capture_output=True,
                           text=True, timeout=300)

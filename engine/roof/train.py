@@ -66,9 +66,24 @@ def load_split(data, split: str | None, limit: int | None = None) -> dict:
 
 
 def load_training_set(data, extra_data=()) -> dict:
-    """The train split of ``data`` and every building of each ``extra_data`` folder, concatenated."""
+    """The train split of ``data`` and every building of each ``extra_data`` folder, concatenated.
+
+    ``base_count``: how many of the rows come from ``data`` (they come first).
+    """
     parts = [load_split(data, "train")] + [load_split(extra, None) for extra in extra_data]
-    return {key: torch.cat([part[key] for part in parts]) for key in parts[0]}
+    return {"base_count": len(parts[0]["image"]), **{key: torch.cat([part[key] for part in parts]) for key in parts[0]}}
+
+
+def draw_indices(generator: torch.Generator, batch_size: int, base_count: int, total_count: int,
+                 extra_share: float | None) -> torch.Tensor:
+    """A batch's rows of the training set: uniform over all rows (``extra_share`` None), or each row from the
+    extra data with probability ``extra_share`` and from ``data``'s train split otherwise."""
+    if extra_share is None or base_count == total_count:
+        return torch.randint(0, total_count, (batch_size,), generator=generator)
+    from_extra = torch.rand(batch_size, generator=generator) < extra_share
+    base = torch.randint(0, base_count, (batch_size,), generator=generator)
+    extra = torch.randint(base_count, total_count, (batch_size,), generator=generator)
+    return torch.where(from_extra, extra, base)
 
 
 def augment(batch: dict, generator: torch.Generator) -> dict:
@@ -163,13 +178,22 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   ema_decay: float = 0.998, mask_given: float = 0.5, seed: int = 0, device: str = "cpu",
                   resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
-                  stop_after: int | None = None, extra_data=(), init=None) -> dict:
+                  stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
+                  extra_until: float = 1.0) -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
-    split of ``data`` (generated sets); validation stays on ``data``. ``init``:
-    a roof-network checkpoint to start from (fine-tuning) instead of random weights.
+    split of ``data`` (generated sets); validation stays on ``data``.
+    ``extra_share``: the fraction of each batch drawn from them (None: as many
+    as their share of the buildings). ``extra_until``: the fraction of the
+    steps after which batches come from ``data`` alone, so that the run ends
+    on the distribution it is validated on. ``init``: a roof-network
+    checkpoint to start from (fine-tuning) instead of random weights.
     """
+    if extra_share is not None and not 0.0 <= extra_share <= 1.0:
+        raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
+    if not 0.0 <= extra_until <= 1.0:
+        raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
     out = Path(out)
     device = resolve_device(device)
     state_path = out / STATE_FILE
@@ -195,6 +219,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         optimiser.load_state_dict(state["optimiser"])
         step, steps, batch_size, lr, seed = state["step"], state["steps"], state["batch_size"], state["lr"], state["seed"]
         cpu_before = state["cpu_seconds"]
+        extra_share, extra_until = state.get("extra_share"), state.get("extra_until", 1.0)
     cpu_started = time.process_time()
 
     def cpu_seconds():
@@ -205,9 +230,11 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         with atomic_path(state_path) as temporary:
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
-                        "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds()}, temporary)
+                        "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
+                        "extra_share": extra_share, "extra_until": extra_until}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
                                              "extra_data": [str(extra) for extra in extra_data],
+                                             "extra_share": extra_share, "extra_until": extra_until,
                                              "init": None if init is None else str(init)})
 
     last_validation = time.monotonic()
@@ -216,8 +243,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
-            indices = torch.randint(0, len(train["image"]), (batch_size,), generator=generator)
-            batch = augment({key: value[indices] for key, value in train.items()}, generator)
+            share = extra_share if step < extra_until * steps else 0.0
+            indices = draw_indices(generator, batch_size, train["base_count"], len(train["image"]), share)
+            batch = augment({key: value[indices] for key, value in train.items() if key != "base_count"}, generator)
             given = torch.rand(batch_size, generator=generator) < mask_given
             inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
             for group in optimiser.param_groups:
@@ -254,6 +282,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="a prepared dataset of layout version 2 (python -m engine prepare)")
     parser.add_argument("--extra-data", action="append", default=[], metavar="DIR",
                         help="a prepared generated set whose every building joins the training split (repeatable)")
+    parser.add_argument("--extra-share", type=float, default=None, metavar="FRACTION",
+                        help="the fraction of each batch drawn from --extra-data (default: their share of the buildings)")
+    parser.add_argument("--extra-until", type=float, default=1.0, metavar="FRACTION",
+                        help="after this fraction of the steps, batches come from --data alone (default 1: never)")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -272,6 +304,7 @@ def run(args) -> int:
     train_roofnet(args.data, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed,
                   device=args.device, resume=args.resume, checkpoint_minutes=args.checkpoint_minutes,
                   validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                  config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init)
+                  config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
+                  extra_share=args.extra_share, extra_until=args.extra_until)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
