@@ -3,8 +3,11 @@
 # with another mix (README, "Does the generated data teach?"), scored against its "roofgraph only".
 #
 #   bash bench/roofnet_synthetic_mix.sh NAME [train-roof options...]
-#   OMP_NUM_THREADS=1 bash bench/roofnet_synthetic_mix.sh share15_until70 --extra-share 0.15 --extra-until 0.7 &
-#   OMP_NUM_THREADS=1 bash bench/roofnet_synthetic_mix.sh until70 --extra-until 0.7 &
+#   OMP_NUM_THREADS=1 bash bench/roofnet_synthetic_mix.sh until70 --extra-until 0.7
+#   OMP_NUM_THREADS=2 bash bench/roofnet_synthetic_mix.sh share15_until70_3000 \
+#       --extra-data data/synthetic_train3_prepared --extra-share 0.15 --extra-until 0.7
+#   (data/synthetic_train3: python -m aim2pc_addon.datagen --count 1500 --seed 3 --workers 2 --out data/synthetic_train3,
+#    then python -m engine prepare --source data/synthetic_train3 --out data/synthetic_train3_prepared)
 #
 # The same start, steps (1,000), batch, learning rate, seed and data as that script's two fine-tunes (run it
 # first); the options set the mix (--extra-share, --extra-until). Writes runs/roofnet_mix_NAME, its validation
@@ -21,11 +24,14 @@ resume=(); [ -f "$out/state.pt" ] && resume=(--resume)
 grep -qs "roof network written" "$out.log" || python3 -m engine train-roof --data data/roofgraph --init "$INIT" \
   --steps "${STEPS:-1000}" --batch 16 --lr 5e-4 --seed 0 --extra-data data/synthetic_train_prepared "$@" \
   --out "$out" "${resume[@]}" > "$out.log" 2>&1
+# The two scorings side by side (each is single-process).
 [ -f "$out/roof_tables/metrics_network.json" ] || python3 bench/roof_tables.py --data data/roofgraph --split val \
-  --roof-checkpoint "$out/roofnet.pt" --out "$out/roof_tables" > "$out/roof_tables.txt" 2>&1
+  --roof-checkpoint "$out/roofnet.pt" --out "$out/roof_tables" > "$out/roof_tables.txt" 2>&1 &
+tables=$!
 [ -f "$out/synthetic_roofs.json" ] || python3 bench/synthetic_roofs.py --data data/synthetic_test_prepared \
   --source data/synthetic_test --roofnet "$BASE/roofnet.pt" --label roofgraph_only --roofnet "$out/roofnet.pt" \
   --label "$NAME" --out "$out/synthetic_roofs.json" > "$out/synthetic_roofs.txt"
+wait "$tables"
 cat "$out/roof_tables.txt" "$out/synthetic_roofs.txt"
 for masks in label network; do
   echo "RoofGraphDataset val, $masks masks, the field alone: roofgraph_only (A) against $NAME (B)"
