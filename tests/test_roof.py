@@ -182,12 +182,23 @@ def test_extra_share_sets_how_much_of_each_batch_is_extra_data():
     assert 0.30 < (draw_indices(generator, 4000, 300, 450, None) >= 300).float().mean() < 0.37  # by count: 1/3
 
 
-def test_fine_tuning_rejects_a_share_that_is_no_fraction(synthetic_prepared, tmp_path):
+def test_height_losses_seek_the_median_and_the_mean():
+    from engine.roof.train import height_error
+
+    # One pixel seen on five roofs that look alike: l1 settles on their median, squared on their mean.
+    targets = torch.tensor([0.0, 0.0, 0.2, 0.8, 1.0])
+    guesses = torch.linspace(0.0, 1.0, 101)
+    errors = guesses[:, None] - targets[None]
+    for loss, best in (("l1", 0.2), ("squared", 0.4)):
+        assert float(guesses[height_error(errors, loss).sum(1).argmin()]) == pytest.approx(best, abs=0.011)
+
+
+def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet
 
-    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}):
-        with pytest.raises(EngineError, match="fraction"):
+    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}):
+        with pytest.raises(EngineError, match="fraction|unknown"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()
 
