@@ -160,9 +160,11 @@ def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(sy
     tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
     torch.manual_seed(3)
     save_roofnet(tmp_path / "start.pt", RoofNet(tiny))
-    assert len(load_training_set(synthetic_prepared)["image"]) == 3  # the train split
-    # The prepared folder's every building (3 train + 1 val) joins when it is extra data.
-    assert len(load_training_set(synthetic_prepared, [synthetic_prepared])["image"]) == 3 + 4
+    train, base_count = load_training_set(synthetic_prepared)
+    assert len(train["image"]) == base_count == 3  # the train split
+    # The prepared folder's every building (3 train + 1 val) joins when it is extra data, after the train split.
+    train, base_count = load_training_set(synthetic_prepared, [synthetic_prepared])
+    assert (len(train["image"]), base_count) == (3 + 4, 3)
     train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, batch_size=2, lr=0.0, validate_buildings=0,
                   progress=False, extra_data=[synthetic_prepared], init=tmp_path / "start.pt")
     start, tuned = load_roofnet(tmp_path / "start.pt"), load_roofnet(tmp_path / "run" / "roofnet.pt")

@@ -65,13 +65,11 @@ def load_split(data, split: str | None, limit: int | None = None) -> dict:
     return {key: torch.stack(value) for key, value in columns.items()}
 
 
-def load_training_set(data, extra_data=()) -> dict:
-    """The train split of ``data`` and every building of each ``extra_data`` folder, concatenated.
-
-    ``base_count``: how many of the rows come from ``data`` (they come first).
-    """
+def load_training_set(data, extra_data=()) -> tuple[dict, int]:
+    """The train split of ``data`` and every building of each ``extra_data`` folder, concatenated, and how
+    many of the rows come from ``data`` (they come first)."""
     parts = [load_split(data, "train")] + [load_split(extra, None) for extra in extra_data]
-    return {"base_count": len(parts[0]["image"]), **{key: torch.cat([part[key] for part in parts]) for key in parts[0]}}
+    return {key: torch.cat([part[key] for part in parts]) for key in parts[0]}, len(parts[0]["image"])
 
 
 def draw_indices(generator: torch.Generator, batch_size: int, base_count: int, total_count: int,
@@ -224,7 +222,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
     start = None if state or init is None else load_roofnet(init)
     config = RoofNetConfig.from_dict(state["config"]) if state else start.config if start else (config or RoofNetConfig())
-    train = load_training_set(data, extra_data)
+    train, base_count = load_training_set(data, extra_data)
     val = load_split(data, "val", validate_buildings) if validate_buildings else None
     torch.manual_seed(seed)
     model = RoofNet(config).to(device)
@@ -266,8 +264,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             share = extra_share if step < extra_until * steps else 0.0
-            indices = draw_indices(generator, batch_size, train["base_count"], len(train["image"]), share)
-            batch = augment({key: value[indices] for key, value in train.items() if key != "base_count"}, generator)
+            indices = draw_indices(generator, batch_size, base_count, len(train["image"]), share)
+            batch = augment({key: value[indices] for key, value in train.items()}, generator)
             given = torch.rand(batch_size, generator=generator) < mask_given
             inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
             for group in optimiser.param_groups:
