@@ -195,11 +195,29 @@ def test_height_losses_seek_the_median_and_the_mean():
         assert float(guesses[height_error(errors, loss).sum(1).argmin()]) == pytest.approx(best, abs=0.011)
 
 
+def test_each_source_gets_its_own_height_loss():
+    from engine.roof.train import roof_losses
+
+    # Two buildings, one from the dataset and one generated, each a single roof pixel off by 0.3.
+    size = 4
+    batch = {"mask": torch.ones(2, 1, size, size), "relative": torch.zeros(2, 1, size, size),
+             "downhill": torch.zeros(2, 2, size, size), "roof": torch.zeros(2, 1, size, size)}
+    batch["roof"][:, :, 0, 0] = 1
+    outputs = {"mask": torch.zeros(2, 1, size, size), "relative_height": torch.full((2, 1, size, size), 0.3),
+               "downhill": torch.zeros(2, 2, size, size)}
+    from_extra = torch.tensor([False, True])
+    l1, squared = 0.3, 0.3 ** 2 / 0.2
+    mixed = roof_losses(outputs, batch, "l1", "squared", from_extra)["height"]
+    assert float(mixed) == pytest.approx((l1 + squared) / 2)
+    assert float(roof_losses(outputs, batch, "l1", None, from_extra)["height"]) == pytest.approx(l1)
+    assert float(roof_losses(outputs, batch, "squared", "l1", from_extra)["height"]) == pytest.approx((squared + l1) / 2)
+
+
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet
 
-    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}):
+    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"}):
         with pytest.raises(EngineError, match="fraction|unknown"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()

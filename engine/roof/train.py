@@ -137,12 +137,15 @@ SQUARED_HEIGHT_MATCH = 0.1
 HEIGHT_LOSSES = ("l1", "squared")
 
 
-def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1") -> dict:
+def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_height_loss: str | None = None,
+                from_extra: torch.Tensor | None = None) -> dict:
     """Mask (BCE + Dice), relative height and downhill losses on the roof.
 
     ``height_loss`` "squared" seeks the mean where L1 seeks the median: where
     the image cannot tell two roofs apart (a shed from a flat roof seen from
     above) the median is one of them, the mean lies between.
+    ``extra_height_loss`` (None: ``height_loss``) is used instead on the rows
+    that ``from_extra`` (B,) marks, so that each source gets its own.
     """
     mask = batch["mask"].float()
     logits = outputs["mask"]
@@ -150,9 +153,13 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1") -> dict:
     dice = 1 - (2 * (probability * mask).sum((1, 2, 3)) + 1) / (probability.sum((1, 2, 3)) + mask.sum((1, 2, 3)) + 1)
     roof = batch["roof"].float()
     area = roof.sum().clamp_min(1.0)
+    error = outputs["relative_height"] - batch["relative"]
+    height = height_error(error, height_loss)
+    if extra_height_loss not in (None, height_loss) and from_extra is not None:
+        height = torch.where(from_extra.view(-1, 1, 1, 1), height_error(error, extra_height_loss), height)
     return {
         "mask": F.binary_cross_entropy_with_logits(logits, mask) + dice.mean(),
-        "height": (height_error(outputs["relative_height"] - batch["relative"], height_loss) * roof).sum() / area,
+        "height": (height * roof).sum() / area,
         "downhill": ((outputs["downhill"] - batch["downhill"]).abs().sum(1, keepdim=True) * roof).sum() / area,
     }
 
@@ -194,7 +201,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
                   stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
-                  extra_until: float = 1.0, height_loss: str = "l1") -> dict:
+                  extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None) -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
@@ -204,10 +211,12 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     steps after which batches come from ``data`` alone, so that the run ends
     on the distribution it is validated on. ``init``: a roof-network
     checkpoint to start from (fine-tuning) instead of random weights.
-    ``height_loss``: "l1" or "squared" (roof_losses).
+    ``height_loss``: "l1" or "squared" (roof_losses); ``extra_height_loss``
+    the same for the rows of ``extra_data`` (None: ``height_loss``).
     """
-    if height_loss not in HEIGHT_LOSSES:
-        raise EngineError(f"--height-loss {height_loss!r} is unknown: choose one of {', '.join(HEIGHT_LOSSES)}")
+    for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
+        if value is not None and value not in HEIGHT_LOSSES:
+            raise EngineError(f"{option} {value!r} is unknown: choose one of {', '.join(HEIGHT_LOSSES)}")
     if extra_share is not None and not 0.0 <= extra_share <= 1.0:
         raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
@@ -238,7 +247,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         step, steps, batch_size, lr, seed = state["step"], state["steps"], state["batch_size"], state["lr"], state["seed"]
         cpu_before = state["cpu_seconds"]
         extra_share, extra_until = state.get("extra_share"), state.get("extra_until", 1.0)
-        height_loss = state.get("height_loss", "l1")
+        height_loss, extra_height_loss = state.get("height_loss", "l1"), state.get("extra_height_loss")
     cpu_started = time.process_time()
 
     def cpu_seconds():
@@ -250,11 +259,12 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
-                        "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss}, temporary)
+                        "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
+                        "extra_height_loss": extra_height_loss}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
                                              "extra_data": [str(extra) for extra in extra_data],
                                              "extra_share": extra_share, "extra_until": extra_until,
-                                             "height_loss": height_loss,
+                                             "height_loss": height_loss, "extra_height_loss": extra_height_loss,
                                              "init": None if init is None else str(init)})
 
     last_validation = time.monotonic()
@@ -271,7 +281,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(step, steps, lr, warmup)
             outputs = model(inputs.to(device))
-            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()}, height_loss)
+            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()}, height_loss,
+                                 extra_height_loss, (indices >= base_count).to(device))
             loss = sum(losses.values())
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -308,6 +319,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="after this fraction of the steps, batches come from --data alone (default 1: never)")
     parser.add_argument("--height-loss", choices=HEIGHT_LOSSES, default="l1",
                         help="the relative height's loss: l1 (the median) or squared (the mean)")
+    parser.add_argument("--extra-height-loss", choices=HEIGHT_LOSSES, default=None,
+                        help="the relative height's loss on the rows of --extra-data (default: --height-loss)")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -327,6 +340,7 @@ def run(args) -> int:
                   device=args.device, resume=args.resume, checkpoint_minutes=args.checkpoint_minutes,
                   validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                   config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
-                  extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss)
+                  extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
+                  extra_height_loss=args.extra_height_loss)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
