@@ -221,6 +221,10 @@ def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared
         with pytest.raises(EngineError, match="fraction|unknown"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()
+    # Mixing options without generated data to mix in would be ignored: they are refused instead.
+    with pytest.raises(EngineError, match="no --extra-data"):
+        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_until=0.5)
+    assert not (tmp_path / "run").exists()
 
 
 def run_cli(*args):

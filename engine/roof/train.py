@@ -221,6 +221,12 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
         raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
+    mixing = [option for option, given in (("--extra-share", extra_share is not None),
+                                           ("--extra-until", extra_until != 1.0),
+                                           ("--extra-height-loss", extra_height_loss is not None)) if given]
+    if mixing and not extra_data:
+        raise EngineError(f"{' and '.join(mixing)} set how generated data is mixed in, but no --extra-data was given: "
+                          "add --extra-data GENERATED_PREPARED or drop them")
     out = Path(out)
     device = resolve_device(device)
     state_path = out / STATE_FILE
