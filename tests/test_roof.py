@@ -211,14 +211,18 @@ def test_each_source_gets_its_own_height_loss():
     assert float(mixed) == pytest.approx((l1 + squared) / 2)
     assert float(roof_losses(outputs, batch, "l1", None, from_extra)["height"]) == pytest.approx(l1)
     assert float(roof_losses(outputs, batch, "squared", "l1", from_extra)["height"]) == pytest.approx((squared + l1) / 2)
+    # A larger match weakens the squared pull: at 0.5 its slope equals L1's only at an error of 0.5.
+    weaker = roof_losses(outputs, batch, "squared", None, from_extra, squared_match=0.5)["height"]
+    assert float(weaker) == pytest.approx(0.3 ** 2 / 1.0)
 
 
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet
 
-    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"}):
-        with pytest.raises(EngineError, match="fraction|unknown"):
+    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"},
+                {"squared_match": 0.0}):
+        with pytest.raises(EngineError, match="fraction|unknown|relative height"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()
     # Mixing options without generated data to mix in would be ignored: they are refused instead.

@@ -132,13 +132,13 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
     return batch
 
 
-# The squared height loss's scale: its slope equals L1's at this error in relative height.
+# The squared height loss's default scale: its slope equals L1's at this error in relative height.
 SQUARED_HEIGHT_MATCH = 0.1
 HEIGHT_LOSSES = ("l1", "squared")
 
 
 def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_height_loss: str | None = None,
-                from_extra: torch.Tensor | None = None) -> dict:
+                from_extra: torch.Tensor | None = None, squared_match: float = SQUARED_HEIGHT_MATCH) -> dict:
     """Mask (BCE + Dice), relative height and downhill losses on the roof.
 
     ``height_loss`` "squared" seeks the mean where L1 seeks the median: where
@@ -146,6 +146,8 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     above) the median is one of them, the mean lies between.
     ``extra_height_loss`` (None: ``height_loss``) is used instead on the rows
     that ``from_extra`` (B,) marks, so that each source gets its own.
+    ``squared_match``: the error at which the squared loss's slope equals
+    L1's (below it, its pull is the weaker).
     """
     mask = batch["mask"].float()
     logits = outputs["mask"]
@@ -154,9 +156,10 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     roof = batch["roof"].float()
     area = roof.sum().clamp_min(1.0)
     error = outputs["relative_height"] - batch["relative"]
-    height = height_error(error, height_loss)
+    height = height_error(error, height_loss, squared_match)
     if extra_height_loss not in (None, height_loss) and from_extra is not None:
-        height = torch.where(from_extra.view(-1, 1, 1, 1), height_error(error, extra_height_loss), height)
+        height = torch.where(from_extra.view(-1, 1, 1, 1), height_error(error, extra_height_loss, squared_match),
+                             height)
     return {
         "mask": F.binary_cross_entropy_with_logits(logits, mask) + dice.mean(),
         "height": (height * roof).sum() / area,
@@ -164,9 +167,9 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     }
 
 
-def height_error(error: torch.Tensor, height_loss: str) -> torch.Tensor:
+def height_error(error: torch.Tensor, height_loss: str, squared_match: float = SQUARED_HEIGHT_MATCH) -> torch.Tensor:
     if height_loss == "squared":
-        return error.square() / (2 * SQUARED_HEIGHT_MATCH)
+        return error.square() / (2 * squared_match)
     return error.abs()
 
 
@@ -201,7 +204,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
                   stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
-                  extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None) -> dict:
+                  extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None,
+                  squared_match: float = SQUARED_HEIGHT_MATCH) -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
@@ -212,11 +216,15 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     on the distribution it is validated on. ``init``: a roof-network
     checkpoint to start from (fine-tuning) instead of random weights.
     ``height_loss``: "l1" or "squared" (roof_losses); ``extra_height_loss``
-    the same for the rows of ``extra_data`` (None: ``height_loss``).
+    the same for the rows of ``extra_data`` (None: ``height_loss``);
+    ``squared_match`` the squared loss's scale (roof_losses).
     """
     for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
         if value is not None and value not in HEIGHT_LOSSES:
             raise EngineError(f"{option} {value!r} is unknown: choose one of {', '.join(HEIGHT_LOSSES)}")
+    if not 0.0 < squared_match <= 1.0:
+        raise EngineError(f"--squared-match {squared_match} is not an error in relative height: give a value "
+                          "above 0 and at most 1")
     if extra_share is not None and not 0.0 <= extra_share <= 1.0:
         raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
@@ -254,6 +262,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         cpu_before = state["cpu_seconds"]
         extra_share, extra_until = state.get("extra_share"), state.get("extra_until", 1.0)
         height_loss, extra_height_loss = state.get("height_loss", "l1"), state.get("extra_height_loss")
+        squared_match = state.get("squared_match", SQUARED_HEIGHT_MATCH)
     cpu_started = time.process_time()
 
     def cpu_seconds():
@@ -266,11 +275,12 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
                         "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
-                        "extra_height_loss": extra_height_loss}, temporary)
+                        "extra_height_loss": extra_height_loss, "squared_match": squared_match}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
                                              "extra_data": [str(extra) for extra in extra_data],
                                              "extra_share": extra_share, "extra_until": extra_until,
                                              "height_loss": height_loss, "extra_height_loss": extra_height_loss,
+                                             "squared_match": squared_match,
                                              "init": None if init is None else str(init)})
 
     last_validation = time.monotonic()
@@ -288,7 +298,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                 group["lr"] = learning_rate(step, steps, lr, warmup)
             outputs = model(inputs.to(device))
             losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()}, height_loss,
-                                 extra_height_loss, (indices >= base_count).to(device))
+                                 extra_height_loss, (indices >= base_count).to(device), squared_match)
             loss = sum(losses.values())
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -327,6 +337,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the relative height's loss: l1 (the median) or squared (the mean)")
     parser.add_argument("--extra-height-loss", choices=HEIGHT_LOSSES, default=None,
                         help="the relative height's loss on the rows of --extra-data (default: --height-loss)")
+    parser.add_argument("--squared-match", type=float, default=SQUARED_HEIGHT_MATCH, metavar="ERROR",
+                        help="the relative-height error at which the squared loss's slope equals L1's (default 0.1); "
+                             "below it the squared loss pulls less")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -347,6 +360,6 @@ def run(args) -> int:
                   validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                   config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
                   extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
-                  extra_height_loss=args.extra_height_loss)
+                  extra_height_loss=args.extra_height_loss, squared_match=args.squared_match)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
