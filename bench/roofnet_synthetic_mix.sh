@@ -10,9 +10,10 @@
 #    then python -m engine prepare --source data/synthetic_train3 --out data/synthetic_train3_prepared)
 #
 # The same start, steps (1,000), batch, learning rate, seed and data as that script's two fine-tunes (run it
-# first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match). Writes runs/roofnet_mix_NAME, its validation
-# tables (bench/roof_tables.py) and its per-type scores on the held-out generated set (bench/synthetic_roofs.py,
-# paired against runs/roofnet_ft_roofgraph), then prints the paired differences on the validation split.
+# first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match). Writes
+# runs/roofnet_mix_NAME, its validation tables (bench/roof_tables.py) and its per-type scores on the held-out
+# generated set (bench/synthetic_roofs.py, paired against runs/roofnet_ft_roofgraph), then prints the paired
+# differences on the validation split.
 # Each stage resumes or is skipped when its output exists.
 set -euo pipefail
 cd "$(dirname "$0")/.."
