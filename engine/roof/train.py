@@ -233,7 +233,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                                            ("--extra-until", extra_until != 1.0),
                                            ("--extra-height-loss", extra_height_loss is not None)) if given]
     if mixing and not extra_data:
-        raise EngineError(f"{' and '.join(mixing)} set how generated data is mixed in, but no --extra-data was given: "
+        raise EngineError(f"{' and '.join(mixing)}: these mix in generated data, but no --extra-data was given: "
                           "add --extra-data GENERATED_PREPARED or drop them")
     out = Path(out)
     device = resolve_device(device)
