@@ -47,6 +47,49 @@ def noisy_material(name: str, colour, scale: float, contrast: float):
     return material
 
 
+COURSE_SHADOW = 0.45  # how much darker the shadowed lower edge of a tile course is
+COURSE_SHADOW_SHARE = 0.2  # the share of each course in that shadow
+NEIGHBOUR_COURSE_M = 0.35  # a neighbour's sloped roof: a common tile course; its flat roof stays plain
+
+
+def add_tile_courses(material, course_m: float) -> None:
+    """Darken the lower edge of each course of a sloped roof: lines of constant height, one every
+    ``course_m`` along the slope, as tile rows and sheet laps look from above. A flat face has none.
+
+    Within a plane the distance along the slope is z / sin(slope), and sin(slope) is the length of the
+    normal's horizontal part, so the lines need no per-face data.
+    """
+    nodes, links = material.node_tree.nodes, material.node_tree.links
+    shader = nodes.get("Principled BSDF")
+    colour = shader.inputs["Base Color"].links[0].from_socket
+
+    def math_node(operation, *inputs):
+        node = nodes.new("ShaderNodeMath")
+        node.operation = operation
+        for socket, value in zip(node.inputs, inputs):
+            if isinstance(value, (int, float)):
+                socket.default_value = value
+            else:
+                links.new(value, socket)
+        return node.outputs[0]
+
+    normal = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(nodes.new("ShaderNodeNewGeometry").outputs["True Normal"], normal.inputs[0])
+    position = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(nodes.new("ShaderNodeTexCoord").outputs["Object"], position.inputs[0])
+    sine = math_node("SQRT", math_node("MAXIMUM", math_node("SUBTRACT", 1.0, math_node("POWER", normal.outputs["Z"], 2.0)),
+                                       0.0))
+    along = math_node("DIVIDE", position.outputs["Z"], math_node("MULTIPLY", math_node("MAXIMUM", sine, 0.05), course_m))
+    in_shadow = math_node("LESS_THAN", math_node("FRACT", along), COURSE_SHADOW_SHARE)
+    sloped = math_node("GREATER_THAN", sine, 0.1)  # about 6 degrees: a flat roof, a parapet's top, stay plain
+    darkening = math_node("SUBTRACT", 1.0, math_node("MULTIPLY", math_node("MULTIPLY", in_shadow, sloped), COURSE_SHADOW))
+    shaded = nodes.new("ShaderNodeVectorMath")
+    shaded.operation = "SCALE"
+    links.new(colour, shaded.inputs[0])
+    links.new(darkening, shaded.inputs["Scale"])
+    links.new(shaded.outputs[0], shader.inputs["Base Color"])
+
+
 def plain_material(name: str, colour):
     material = bpy.data.materials.new(name)
     material.use_nodes = True
@@ -119,8 +162,10 @@ def build_building(spec, collection):
     bake_booleans(base, others, cutters, collection)
     base.name = spec.name
     base.rotation_euler = (0.0, 0.0, math.radians(spec.yaw_deg))
-    assign_roof_and_walls(base, noisy_material(f"{spec.name} roof", spec.roof_colour, 40.0, 0.25),
-                          noisy_material(f"{spec.name} walls", spec.wall_colour, 8.0, 0.1))
+    roof = noisy_material(f"{spec.name} roof", spec.roof_colour, 40.0, 0.25)
+    if spec.course_m > 0:
+        add_tile_courses(roof, spec.course_m)
+    assign_roof_and_walls(base, roof, noisy_material(f"{spec.name} walls", spec.wall_colour, 8.0, 0.1))
     return base
 
 
@@ -188,8 +233,9 @@ def build_surroundings(spec, collection) -> list:
         house = mesh_object(f"Neighbour {i}", vertices, triangles, collection)
         merge_coplanar(house.data)
         colour = (0.35 + 0.1 * (i % 3), 0.3, 0.28)
-        assign_roof_and_walls(house, noisy_material(f"Neighbour {i} roof", colour, 40.0, 0.2),
-                              plain_material(f"Neighbour {i} walls", (0.7, 0.68, 0.62)))
+        roof = noisy_material(f"Neighbour {i} roof", colour, 40.0, 0.2)
+        add_tile_courses(roof, NEIGHBOUR_COURSE_M)
+        assign_roof_and_walls(house, roof, plain_material(f"Neighbour {i} walls", (0.7, 0.68, 0.62)))
         objects.append(house)
     return objects
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ from ..errors import EngineError
 ROOFS = ("gable", "hip", "flat", "shed", "pyramid", "mansard")
 FOOTPRINTS = ("rectangle", "L", "T", "U", "courtyard")
 GROUNDS = ("grass", "asphalt", "soil", "paving")
-META_VERSION = 1
+META_VERSION = 2  # 2: course_m
 FASCIA_M = 0.15  # thickness of a roof's edge where it overhangs the walls
 PARAPET_THICKNESS_M = 0.3
 MANSARD_LOWER_PITCH_DEG = 70.0  # the steep lower slope of a mansard; the drawn pitch is its upper slope
@@ -48,6 +48,7 @@ class Options:
     pitch_deg: tuple = (15.0, 45.0)
     overhang_m: tuple = (0.2, 0.8)  # drawn for half of the pitched roofs; the others have none
     parapet_m: tuple = (0.3, 1.2)
+    course_m: tuple = (0.25, 0.5)  # one tile or sheet course of a sloped roof, measured along the slope
     margin_m: tuple = (3.0, 10.0)  # surroundings around the building's outline in the crop
     sun_elevation_deg: tuple = (20.0, 70.0)
     off_nadir_deg: float = 0.0  # largest tilt of the view from straight down (0: always nadir)
@@ -99,6 +100,7 @@ class BuildingSpec:
     trees: list = field(default_factory=list)  # [x, y, crown radius, height]
     cars: list = field(default_factory=list)  # [x, y, heading, colour r, g, b]
     neighbours: list = field(default_factory=list)  # [x0, y0, x1, y1, eave, ridge]
+    course_m: float = 0.0  # the courses' length along a slope; 0: a flat roof's plain covering
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -210,7 +212,7 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         neighbours.append([float(x0), float(y0), float(x0 + size[0]), float(y0 + size[1]), eave,
                            eave + float(rng.uniform(0.0, 4.0))])
 
-    return BuildingSpec(
+    spec = BuildingSpec(
         name=name or f"building_{seed}", seed=int(seed), footprint=footprint, wings=wings, roof=roof,
         eave_m=_uniform(rng, options.eave_m), pitch_deg=_uniform(rng, options.pitch_deg), overhang_m=overhang,
         parapet_m=_uniform(rng, options.parapet_m) if roof == "flat" else 0.0, yaw_deg=yaw, gsd_m=gsd, crop=crop,
@@ -221,6 +223,8 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         wall_colour=[float(v) for v in rng.uniform(0.3, 0.9, 3)],
         ground=str(rng.choice(GROUNDS)), ground_colour=[float(v) for v in rng.uniform(0.6, 1.2, 3)],
         trees=trees, cars=cars, neighbours=neighbours)
+    # Drawn last, so every other field of a seeded building is what generator version 1 drew.
+    return replace(spec, course_m=_uniform(rng, options.course_m) if roof != "flat" else 0.0)
 
 
 # ---------------------------------------------------------------- geometry
