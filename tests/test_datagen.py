@@ -166,6 +166,37 @@ def test_each_roof_type_has_the_heights_of_its_parameters(footprint):
         assert not bad_up  # the only face at ground level is the floor, facing down
 
 
+def test_sloped_roofs_show_tile_courses_along_their_slope_and_flat_roofs_none(tmp_path):
+    """Seen from above, a shed with courses is striped across its slope (the cue that tells it from a flat
+    roof); without courses, or on a flat roof, the roof's texture has no direction."""
+    import bpy
+    import cv2
+
+    from aim2pc_addon import dataset
+    from aim2pc_addon.datagen import render, scene
+    from engine.data import synthetic
+
+    def striping(spec) -> float:
+        """Variance of the roof's mean brightness across the lines of constant height over that along them."""
+        x0, y0, x1, y1, _ = spec.wings[0]
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        frame = dataset.Frame.from_crop(gsd=0.05, left=cx - 1.5, top=cy + 1.5, width=60, height=60)
+        scene.build_scene(spec)
+        path = str(tmp_path / f"{spec.name}.jpg")
+        render.render_view(bpy.context.scene, frame, path, samples=4, threads=1)
+        grey = cv2.imread(path, cv2.IMREAD_GRAYSCALE).astype(float)
+        rows, columns = grey.mean(axis=1).var(), grey.mean(axis=0).var()
+        return max(rows, columns) / min(rows, columns)
+
+    plain = dict(yaw_deg=0.0, trees=[], cars=[], neighbours=[], overhang_m=0.0, sun_elevation_deg=70.0)
+    shed = synthetic.sample_spec(3, synthetic.Options(roofs=("shed",), footprints=("rectangle",)), name="shed")
+    flat = synthetic.sample_spec(3, synthetic.Options(roofs=("flat",), footprints=("rectangle",)), name="flat")
+    assert 0.25 <= shed.course_m <= 0.5 and flat.course_m == 0.0
+    shed = dataclasses.replace(shed, pitch_deg=30.0, course_m=0.4, **plain)
+    assert striping(shed) > 10 * striping(dataclasses.replace(shed, course_m=0.0, name="bare"))
+    assert striping(dataclasses.replace(flat, **plain)) < 5
+
+
 def test_neighbours_fit_a_crop_smaller_than_themselves():
     """Buildings 222 and 270 of seed 2 drew a neighbour longer than their crop's edge (it failed before)."""
     from engine.data import synthetic
