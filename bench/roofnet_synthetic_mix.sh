@@ -14,6 +14,11 @@
 # runs/roofnet_mix_NAME, its validation tables (bench/roof_tables.py) and its per-type scores on the held-out
 # generated set (bench/synthetic_roofs.py, paired against runs/roofnet_ft_roofgraph), then prints the paired
 # differences on the validation split.
+# GENERATED (default data/synthetic_train_prepared) is the prepared generated training set always mixed in,
+# GENERATED_TEST (default data/synthetic_test) the generated test folder, prepared beside it as *_prepared:
+#   GENERATED=data/courses/synthetic_train_prepared GENERATED_TEST=data/courses/synthetic_test \
+#       OMP_NUM_THREADS=2 bash bench/roofnet_synthetic_mix.sh courses_share08 --extra-share 0.08 --extra-until 0.7
+#   (data/courses: TRAIN=1500 bash bench/make_synthetic.sh data/courses, the generator with tile courses)
 # Each stage resumes or is skipped when its output exists.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,16 +26,18 @@ NAME="$1"; shift
 out="runs/roofnet_mix_$NAME"
 INIT="${INIT:-runs/roofnet/roofnet.pt}"
 BASE=runs/roofnet_ft_roofgraph
+GENERATED="${GENERATED:-data/synthetic_train_prepared}"
+GENERATED_TEST="${GENERATED_TEST:-data/synthetic_test}"
 resume=(); [ -f "$out/state.pt" ] && resume=(--resume)
 grep -qs "roof network written" "$out.log" || python3 -m engine train-roof --data data/roofgraph --init "$INIT" \
-  --steps "${STEPS:-1000}" --batch 16 --lr 5e-4 --seed 0 --extra-data data/synthetic_train_prepared "$@" \
+  --steps "${STEPS:-1000}" --batch 16 --lr 5e-4 --seed 0 --extra-data "$GENERATED" "$@" \
   --out "$out" "${resume[@]}" > "$out.log" 2>&1
 # The two scorings side by side (each is single-process).
 [ -f "$out/roof_tables/metrics_network.json" ] || python3 bench/roof_tables.py --data data/roofgraph --split val \
   --roof-checkpoint "$out/roofnet.pt" --out "$out/roof_tables" > "$out/roof_tables.txt" 2>&1 &
 tables=$!
-[ -f "$out/synthetic_roofs.json" ] || python3 bench/synthetic_roofs.py --data data/synthetic_test_prepared \
-  --source data/synthetic_test --roofnet "$BASE/roofnet.pt" --label roofgraph_only --roofnet "$out/roofnet.pt" \
+[ -f "$out/synthetic_roofs.json" ] || python3 bench/synthetic_roofs.py --data "${GENERATED_TEST}_prepared" \
+  --source "$GENERATED_TEST" --roofnet "$BASE/roofnet.pt" --label roofgraph_only --roofnet "$out/roofnet.pt" \
   --label "$NAME" --out "$out/synthetic_roofs.json" > "$out/synthetic_roofs.txt"
 wait "$tables"
 cat "$out/roof_tables.txt" "$out/synthetic_roofs.txt"
