@@ -166,7 +166,13 @@ def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(sy
     train, base_count = load_training_set(synthetic_prepared, [synthetic_prepared])
     assert (len(train["image"]), base_count) == (3 + 4, 3)
     train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, batch_size=2, lr=0.0, validate_buildings=0,
-                  progress=False, extra_data=[synthetic_prepared], init=tmp_path / "start.pt")
+                  progress=False, extra_data=[synthetic_prepared], init=tmp_path / "start.pt", stop_after=1)
+    # A resume must see the same generated data: without it, the run would go on with the dataset alone.
+    with pytest.raises(EngineError, match="--resume: .* was trained with --extra-data .*, not \\(none\\)"):
+        train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False)
+    train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False,
+                  extra_data=[synthetic_prepared])
+    assert torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"] == 2
     start, tuned = load_roofnet(tmp_path / "start.pt"), load_roofnet(tmp_path / "run" / "roofnet.pt")
     assert tuned.config == tiny  # the configuration comes from the checkpoint
     for key, value in start.state_dict().items():  # at a learning rate of 0 the weights stay the start's

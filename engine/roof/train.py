@@ -243,6 +243,10 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     if not resume and state_path.exists():
         raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
     state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
+    extra_folders = [str(Path(extra).resolve()) for extra in extra_data]
+    if state is not None and state.get("extra_data", extra_folders) != extra_folders:  # older states lack the key
+        raise EngineError(f"--resume: {out} was trained with --extra-data {' '.join(state['extra_data']) or '(none)'}"
+                          f", not {' '.join(extra_folders) or '(none)'}: give its --extra-data to continue it")
     start = None if state or init is None else load_roofnet(init)
     config = RoofNetConfig.from_dict(state["config"]) if state else start.config if start else (config or RoofNetConfig())
     train, base_count = load_training_set(data, extra_data)
@@ -274,8 +278,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
-                        "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
-                        "extra_height_loss": extra_height_loss, "squared_match": squared_match}, temporary)
+                        "extra_data": extra_folders, "extra_share": extra_share, "extra_until": extra_until,
+                        "height_loss": height_loss, "extra_height_loss": extra_height_loss,
+                        "squared_match": squared_match}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
                                              "extra_data": [str(extra) for extra in extra_data],
                                              "extra_share": extra_share, "extra_until": extra_until,
