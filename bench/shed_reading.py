@@ -5,7 +5,8 @@
 
 For each network, with the rendered mask given: the mean relative roof height
 it reads over each shed roof (the truth's is about 0.5: a plane from 0 to 1),
-and how many shed roofs it reads as flat (a mean below 0.1).
+and how many shed roofs it reads as flat (a mean below 0.1), over all and at fine and coarse GSDs (the
+generator's tile courses are several pixels wide below 0.15 m/px and blur into the roof above it).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from engine.roof.truth import relative_roof  # noqa: E402
 from engine.roof.weights import load_roofnet  # noqa: E402
 
 FLAT_MEAN = 0.1
+FINE_GSD_M = 0.15
 
 
 def main(argv=None) -> int:
@@ -38,19 +40,24 @@ def main(argv=None) -> int:
     labels = args.label or ["shipped" if path is None else Path(path).parent.name for path in paths]
     nets = {label: load_roofnet(path) for label, path in zip(labels, paths)}
     dataset = PreparedDataset(args.data, split=None)
-    truth, read = [], {label: [] for label in nets}
+    truth, fine, read = [], [], {label: [] for label in nets}
     for i, name in enumerate(dataset.names):
-        if json.loads((Path(args.source) / "meta" / f"{name}.json").read_text())["roof"] != "shed":
+        meta = json.loads((Path(args.source) / "meta" / f"{name}.json").read_text())
+        if meta["roof"] != "shed":
             continue
+        fine.append(meta["gsd_m"] < FINE_GSD_M)
         item = dataset[i]
         mask = item["mask"].astype(bool)
         truth.append(relative_roof(item)[mask].mean())
         for label, net in nets.items():
             read[label].append(read_roofs(net, [item["image"]], [mask], strict=False)[0].relative[mask].mean())
     print(f"{len(truth)} shed roofs, mean true relative height {np.mean(truth):.3f}")
+    fine = np.array(fine)
     for label, means in read.items():
-        print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) "
-              f"{int((np.array(means) < FLAT_MEAN).sum())} of {len(means)}")
+        flat = np.array(means) < FLAT_MEAN
+        print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) {int(flat.sum())} of "
+              f"{len(means)}: {int(flat[fine].sum())} of {int(fine.sum())} below {FINE_GSD_M} m/px, "
+              f"{int(flat[~fine].sum())} of {int((~fine).sum())} at or above")
     return 0
 
 
