@@ -55,9 +55,10 @@ def main(argv=None) -> int:
     fine = np.array(fine)
     for label, means in read.items():
         flat = np.array(means) < FLAT_MEAN
+        by_gsd = {f"below {FINE_GSD_M} m/px": fine, "at or above": ~fine}
+        split = ", ".join(f"{int(flat[part].sum())} of {int(part.sum())} {where}" for where, part in by_gsd.items())
         print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) {int(flat.sum())} of "
-              f"{len(means)}: {int(flat[fine].sum())} of {int(fine.sum())} below {FINE_GSD_M} m/px, "
-              f"{int(flat[~fine].sum())} of {int((~fine).sum())} at or above")
+              f"{len(means)}: {split}")
     return 0
 
 
