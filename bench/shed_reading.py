@@ -6,12 +6,15 @@
 For each network, with the rendered mask given: the mean relative roof height
 it reads over each shed roof (the truth's is about 0.5: a plane from 0 to 1),
 and how many shed roofs it reads as flat (a mean below 0.1), over all and at fine and coarse GSDs (the
-generator's tile courses are several pixels wide below 0.15 m/px and blur into the roof above it).
+generator's tile courses are several pixels wide below 0.15 m/px and blur into the roof above it), and
+how many pixels one course spans at each network's working resolution for the fine sheds (below 2, the
+Nyquist limit, the network's input cannot show it).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -29,6 +32,11 @@ FLAT_MEAN = 0.1
 FINE_GSD_M = 0.15
 
 
+def course_line(period: np.ndarray, resolution: int) -> str:
+    return (f"  a tile course of the fine sheds at its {resolution} pixels: median {np.median(period):.2f} px "
+            f"(min {period.min():.2f}, max {period.max():.2f}), under 2 px on {int((period < 2).sum())} of {period.size}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/synthetic_test_prepared")
@@ -40,12 +48,15 @@ def main(argv=None) -> int:
     labels = args.label or ["shipped" if path is None else Path(path).parent.name for path in paths]
     nets = {label: load_roofnet(path) for label, path in zip(labels, paths)}
     dataset = PreparedDataset(args.data, split=None)
-    truth, fine, read = [], [], {label: [] for label in nets}
+    truth, fine, course_px, read = [], [], [], {label: [] for label in nets}
     for i, name in enumerate(dataset.names):
         meta = json.loads((Path(args.source) / "meta" / f"{name}.json").read_text())
         if meta["roof"] != "shed":
             continue
         fine.append(meta["gsd_m"] < FINE_GSD_M)
+        # one course across the slope, in source pixels, times the letterbox and network scale per source pixel
+        course_px.append(meta.get("course_m", 0.0) * math.cos(math.radians(meta["pitch_deg"])) / meta["gsd_m"]
+                         / max(meta["crop"]["width"], meta["crop"]["height"]))
         item = dataset[i]
         mask = item["mask"].astype(bool)
         truth.append(relative_roof(item)[mask].mean())
@@ -59,6 +70,9 @@ def main(argv=None) -> int:
         split = ", ".join(f"{int(flat[part].sum())} of {int(part.sum())} {where}" for where, part in by_gsd.items())
         print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) {int(flat.sum())} of "
               f"{len(means)}: {split}")
+        period = np.array(course_px)[fine] * nets[label].config.resolution
+        if period.size and period.max() > 0:  # a version-1 set has no courses
+            print(course_line(period, nets[label].config.resolution))
     return 0
 
 
