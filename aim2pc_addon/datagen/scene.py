@@ -49,6 +49,7 @@ def noisy_material(name: str, colour, scale: float, contrast: float):
 
 COURSE_SHADOW = 0.45  # how much darker the shadowed lower edge of a tile course is
 COURSE_SHADOW_SHARE = 0.2  # the share of each course in that shadow
+SLOPED_SINE = 0.1  # sin(slope) above which a face has courses (about 6 degrees): flat roofs, parapet tops stay plain
 NEIGHBOUR_COURSE_M = 0.35  # a neighbour's sloped roof: a common tile course; its flat roof stays plain
 
 
@@ -77,12 +78,15 @@ def add_tile_courses(material, course_m: float) -> None:
     links.new(nodes.new("ShaderNodeNewGeometry").outputs["True Normal"], normal.inputs[0])
     position = nodes.new("ShaderNodeSeparateXYZ")
     links.new(nodes.new("ShaderNodeTexCoord").outputs["Object"], position.inputs[0])
-    sine = math_node("SQRT", math_node("MAXIMUM", math_node("SUBTRACT", 1.0, math_node("POWER", normal.outputs["Z"], 2.0)),
-                                       0.0))
-    along = math_node("DIVIDE", position.outputs["Z"], math_node("MULTIPLY", math_node("MAXIMUM", sine, 0.05), course_m))
+    nz_squared = math_node("POWER", normal.outputs["Z"], 2.0)
+    sine = math_node("SQRT", math_node("MAXIMUM", math_node("SUBTRACT", 1.0, nz_squared), 0.0))
+    # A face flatter than SLOPED_SINE gets no lines (`sloped` is 0), so the floor only keeps the divisor off 0.
+    along = math_node("DIVIDE", position.outputs["Z"],
+                      math_node("MULTIPLY", math_node("MAXIMUM", sine, SLOPED_SINE), course_m))
     in_shadow = math_node("LESS_THAN", math_node("FRACT", along), COURSE_SHADOW_SHARE)
-    sloped = math_node("GREATER_THAN", sine, 0.1)  # about 6 degrees: a flat roof, a parapet's top, stay plain
-    darkening = math_node("SUBTRACT", 1.0, math_node("MULTIPLY", math_node("MULTIPLY", in_shadow, sloped), COURSE_SHADOW))
+    sloped = math_node("GREATER_THAN", sine, SLOPED_SINE)
+    on_line = math_node("MULTIPLY", in_shadow, sloped)
+    darkening = math_node("SUBTRACT", 1.0, math_node("MULTIPLY", on_line, COURSE_SHADOW))
     shaded = nodes.new("ShaderNodeVectorMath")
     shaded.operation = "SCALE"
     links.new(colour, shaded.inputs[0])
