@@ -48,15 +48,16 @@ def main(argv=None) -> int:
     labels = args.label or ["shipped" if path is None else Path(path).parent.name for path in paths]
     nets = {label: load_roofnet(path) for label, path in zip(labels, paths)}
     dataset = PreparedDataset(args.data, split=None)
-    truth, fine, course_px, read = [], [], [], {label: [] for label in nets}
+    truth, fine, course_share, read = [], [], [], {label: [] for label in nets}
     for i, name in enumerate(dataset.names):
         meta = json.loads((Path(args.source) / "meta" / f"{name}.json").read_text())
         if meta["roof"] != "shed":
             continue
         fine.append(meta["gsd_m"] < FINE_GSD_M)
-        # one course across the slope, in source pixels, times the letterbox and network scale per source pixel
-        course_px.append(meta.get("course_m", 0.0) * math.cos(math.radians(meta["pitch_deg"])) / meta["gsd_m"]
-                         / max(meta["crop"]["width"], meta["crop"]["height"]))
+        # one course across the slope as a share of the crop's longer side, which the letterbox and the
+        # network's input both fit to their width (version-1 sets have no courses: 0)
+        course_share.append(meta.get("course_m", 0.0) * math.cos(math.radians(meta["pitch_deg"])) / meta["gsd_m"]
+                            / max(meta["crop"]["width"], meta["crop"]["height"]))
         item = dataset[i]
         mask = item["mask"].astype(bool)
         truth.append(relative_roof(item)[mask].mean())
@@ -64,14 +65,15 @@ def main(argv=None) -> int:
             read[label].append(read_roofs(net, [item["image"]], [mask], strict=False)[0].relative[mask].mean())
     print(f"{len(truth)} shed roofs, mean true relative height {np.mean(truth):.3f}")
     fine = np.array(fine)
+    by_gsd = {f"below {FINE_GSD_M} m/px": fine, "at or above": ~fine}
+    fine_course_share = np.array(course_share)[fine]
     for label, means in read.items():
         flat = np.array(means) < FLAT_MEAN
-        by_gsd = {f"below {FINE_GSD_M} m/px": fine, "at or above": ~fine}
         split = ", ".join(f"{int(flat[part].sum())} of {int(part.sum())} {where}" for where, part in by_gsd.items())
         print(f"{label}: mean read {np.mean(means):.3f}, read as flat (mean < {FLAT_MEAN}) {int(flat.sum())} of "
               f"{len(means)}: {split}")
-        period = np.array(course_px)[fine] * nets[label].config.resolution
-        if period.size and period.max() > 0:  # a version-1 set has no courses
+        period = fine_course_share * nets[label].config.resolution
+        if period.size and period.max() > 0:
             print(course_line(period, nets[label].config.resolution))
     return 0
 
