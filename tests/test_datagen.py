@@ -194,7 +194,53 @@ def test_sloped_roofs_show_tile_courses_along_their_slope_and_flat_roofs_none(tm
     assert 0.25 <= shed.course_m <= 0.5 and flat.course_m == 0.0
     shed = dataclasses.replace(shed, pitch_deg=30.0, course_m=0.4, **plain)
     assert striping(shed) > 10 * striping(dataclasses.replace(shed, course_m=0.0, name="bare"))
-    assert striping(dataclasses.replace(flat, **plain)) < 5
+    assert striping(dataclasses.replace(flat, plant=[], **plain)) < 5
+
+
+def test_flat_roofs_carry_plant_that_the_mask_and_the_building_leave_out(tmp_path):
+    """Rooftop units stand inside the parapet of flat roofs only; they show in the view (a cue at the
+    building's scale) but not in the mask, as LoD2 leaves them out of the building."""
+    import bpy
+    import cv2
+
+    from aim2pc_addon import dataset
+    from aim2pc_addon.datagen import render, scene
+    from engine.data import synthetic
+
+    flats = [synthetic.sample_spec(seed, synthetic.Options(roofs=("flat",)), name=f"flat{seed}") for seed in range(40)]
+    assert {len(spec.plant) for spec in flats} == set(range(7))
+    clear = synthetic.PARAPET_THICKNESS_M + synthetic.PLANT_CLEARANCE_M
+    for spec in flats:
+        for x, y, width, depth, tall, _grey in spec.plant:
+            assert 0.4 <= tall <= 1.5 and 0.8 <= min(width, depth) and max(width, depth) <= 3.0
+            assert any(x0 + clear <= x - width / 2 and x + width / 2 <= x1 - clear and
+                       y0 + clear <= y - depth / 2 and y + depth / 2 <= y1 - clear for x0, y0, x1, y1, _ in spec.wings)
+    assert all(synthetic.sample_spec(seed, synthetic.Options(roofs=(roof,))).plant == []
+               for seed in range(5) for roof in synthetic.ROOFS if roof != "flat")
+
+    spec = dataclasses.replace(next(s for s in flats if len(s.plant) >= 2), trees=[], cars=[], neighbours=[],
+                               sun_elevation_deg=70.0)
+    gsd = 0.25
+    crop = spec.crop
+    frame = dataset.Frame.from_crop(gsd=gsd, left=crop["left"], top=crop["top"],
+                                    width=int(crop["width"] * spec.gsd_m / gsd), height=int(crop["height"] * spec.gsd_m / gsd))
+
+    def renders(spec):
+        building = scene.build_scene(spec)
+        view, mask = str(tmp_path / f"{spec.name}.jpg"), str(tmp_path / f"{spec.name}_mask.png")
+        render.render_view(bpy.context.scene, frame, view, samples=4, threads=1)
+        render.render_mask(bpy.context.scene, building, frame, mask, threads=1)
+        return cv2.imread(view, cv2.IMREAD_GRAYSCALE).astype(int), cv2.imread(mask, cv2.IMREAD_GRAYSCALE)
+
+    view, mask = renders(spec)
+    bare_view, bare_mask = renders(dataclasses.replace(spec, plant=[], name="bare"))
+    assert np.array_equal(mask, bare_mask)
+    yaw = np.radians(spec.yaw_deg)
+    for x, y, *_ in spec.plant:  # the unit's centre, turned with the building, in the view's pixels
+        column = (x * np.cos(yaw) - y * np.sin(yaw) - crop["left"]) / gsd
+        row = (crop["top"] - (x * np.sin(yaw) + y * np.cos(yaw))) / gsd
+        assert mask[int(row), int(column)] == 255  # on the roof, in the mask
+        assert abs(view[int(row), int(column)] - bare_view[int(row), int(column)]) > 20
 
 
 def test_neighbours_fit_a_crop_smaller_than_themselves():

@@ -222,18 +222,53 @@ def test_each_source_gets_its_own_height_loss():
     assert float(weaker) == pytest.approx(0.3 ** 2 / 1.0)
 
 
+def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepared):
+    from engine.dataset import PreparedDataset
+    from engine.roof.train import height_weights, load_split, roof_losses
+    from engine.roof.truth import building_levels
+
+    # The rise is the relative height's unit in the normalised frame: (top - eave) / radius.
+    rise = load_split(synthetic_prepared, None)["rise"]
+    for item, value in zip(PreparedDataset(synthetic_prepared, split=None), rise):
+        eave, top = building_levels(item)
+        assert float(value) == pytest.approx((top - eave) / item["radius"], rel=1e-5)
+    # Dataset rows keep 1; generated rows share their total weight in proportion to their rise.
+    rise = torch.tensor([0.3, 0.3, 0.05, 0.45, 0.25])
+    assert height_weights(rise, 2, "rise").tolist() == pytest.approx([1, 1, 0.2, 1.8, 1.0])
+    assert height_weights(rise, 2, "even").tolist() == [1.0] * 5
+    # A pixel that looks alike on two flat roofs (true 0, a parapet's rise) and a shed (true 0.5, metres of
+    # rise): L1 settles on the flat roofs' 0 when they count as much, on the shed's 0.5 when weighted by rise.
+    guesses = torch.linspace(0.0, 1.0, 101)
+    errors = (guesses[:, None] - torch.tensor([0.0, 0.0, 0.5])[None]).abs()
+    weights = height_weights(torch.tensor([0.05, 0.05, 0.4]), 0, "rise")
+    assert float(guesses[errors.sum(1).argmin()]) == pytest.approx(0.0)
+    assert float(guesses[(errors * weights).sum(1).argmin()]) == pytest.approx(0.5)
+    # roof_losses applies the weights row by row: errors 0.1 and 0.3 at one pixel each, weighted 0.5 and 1.5.
+    size = 4
+    batch = {"mask": torch.ones(2, 1, size, size), "relative": torch.zeros(2, 1, size, size),
+             "downhill": torch.zeros(2, 2, size, size), "roof": torch.zeros(2, 1, size, size),
+             "height_weight": torch.tensor([0.5, 1.5])}
+    batch["roof"][:, :, 0, 0] = 1
+    outputs = {"mask": torch.zeros(2, 1, size, size), "relative_height": torch.zeros(2, 1, size, size),
+               "downhill": torch.zeros(2, 2, size, size)}
+    outputs["relative_height"][0], outputs["relative_height"][1] = 0.1, 0.3
+    assert float(roof_losses(outputs, batch)["height"]) == pytest.approx((0.5 * 0.1 + 1.5 * 0.3) / 2)
+
+
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet
 
     for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"},
-                {"squared_match": 0.0}):
+                {"squared_match": 0.0}, {"extra_height_weight": "area"}):
         with pytest.raises(EngineError, match="fraction|unknown|relative height"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()
     # Mixing options without generated data to mix in would be ignored: they are refused instead.
     with pytest.raises(EngineError, match="no --extra-data"):
         train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_until=0.5)
+    with pytest.raises(EngineError, match="--extra-height-weight: these mix in generated data"):
+        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_height_weight="rise")
     assert not (tmp_path / "run").exists()
 
 

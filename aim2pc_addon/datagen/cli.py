@@ -32,7 +32,7 @@ from pathlib import Path
 from ..bridge import engine
 
 REPOSITORY_ROOT = str(Path(__file__).resolve().parents[2])  # holds aim2pc_addon/ and engine/
-RUN_VERSION = 2  # 2: sloped roofs show tile courses (spec.course_m)
+RUN_VERSION = 3  # 2: sloped roofs show tile courses (spec.course_m); 3: flat roofs carry plant (spec.plant)
 
 
 class UsageError(Exception):

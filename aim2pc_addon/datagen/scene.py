@@ -3,8 +3,9 @@
 The building is the exact-Boolean union of the spec's convex solids (minus a
 flat roof's parapet well), baked into one plain mesh whose coplanar triangles
 are merged back into polygons, with a roof and a wall material. Around it: a
-textured ground, trees, cars, neighbouring buildings at the crop's edge, a
-sun at the spec's azimuth and elevation and a sky.
+textured ground, trees, cars, neighbouring buildings at the crop's edge,
+a flat roof's rooftop units (objects of their own, so the mask pass and the
+points leave them out), a sun at the spec's azimuth and elevation and a sky.
 """
 from __future__ import annotations
 
@@ -189,8 +190,26 @@ def add_sun_and_sky(scene, azimuth_deg: float, elevation_deg: float, strength: f
     background.inputs["Strength"].default_value = 0.4
 
 
+BOX_FACES = [(3, 2, 1, 0), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+
+
+def add_rooftop_plant(spec, collection) -> list:
+    """The spec's rooftop units: boxes on the roof inside the parapet, turned with the building."""
+    units = []
+    for i, (x, y, width, depth, tall, grey) in enumerate(spec.plant):
+        box = [(x + sx * width / 2, y + sy * depth / 2, spec.eave_m + z) for z in (0.0, tall)
+               for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        unit = mesh_object(f"Plant {i}", box, BOX_FACES, collection)
+        unit.rotation_euler = (0.0, 0.0, math.radians(spec.yaw_deg))
+        material = plain_material(f"Plant {i}", (grey, grey, grey))
+        material.node_tree.nodes.get("Principled BSDF").inputs["Metallic"].default_value = 0.3
+        unit.data.materials.append(material)
+        units.append(unit)
+    return units
+
+
 def build_surroundings(spec, collection) -> list:
-    """Ground, trees, cars and neighbours; returns the objects (none of them is the building)."""
+    """Ground, trees, cars, neighbours and rooftop plant; returns the objects (none of them is the building)."""
     from ..bridge import engine
 
     synthetic = engine("data.synthetic")
@@ -224,8 +243,7 @@ def build_surroundings(spec, collection) -> list:
         objects[-1].data.materials.append(bark)
     for i, (x, y, heading, *colour) in enumerate(spec.cars):
         box = [(sx * 2.25, sy * 0.9, z) for z in (0.2, 1.5) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-        car = mesh_object(f"Car {i}", box, [(3, 2, 1, 0), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6),
-                                            (3, 0, 4, 7)], collection)
+        car = mesh_object(f"Car {i}", box, BOX_FACES, collection)
         car.location = (x, y, 0.0)
         car.rotation_euler = (0.0, 0.0, math.radians(heading))
         material = plain_material(f"Car {i}", colour)
@@ -241,7 +259,7 @@ def build_surroundings(spec, collection) -> list:
         add_tile_courses(roof, NEIGHBOUR_COURSE_M)
         assign_roof_and_walls(house, roof, plain_material(f"Neighbour {i} walls", (0.7, 0.68, 0.62)))
         objects.append(house)
-    return objects
+    return objects + add_rooftop_plant(spec, collection)
 
 
 def build_scene(spec):

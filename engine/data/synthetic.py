@@ -28,9 +28,10 @@ from ..errors import EngineError
 ROOFS = ("gable", "hip", "flat", "shed", "pyramid", "mansard")
 FOOTPRINTS = ("rectangle", "L", "T", "U", "courtyard")
 GROUNDS = ("grass", "asphalt", "soil", "paving")
-META_VERSION = 2  # 2: course_m
+META_VERSION = 3  # 2: course_m; 3: plant
 FASCIA_M = 0.15  # thickness of a roof's edge where it overhangs the walls
 PARAPET_THICKNESS_M = 0.3
+PLANT_CLEARANCE_M = 0.3  # free roof between a rooftop unit and the parapet's inner face
 MANSARD_LOWER_PITCH_DEG = 70.0  # the steep lower slope of a mansard; the drawn pitch is its upper slope
 MANSARD_DEPTH_FRACTION = 0.2  # how far (of the wing's width) the lower slope reaches in from the walls
 
@@ -49,6 +50,9 @@ class Options:
     overhang_m: tuple = (0.2, 0.8)  # drawn for half of the pitched roofs; the others have none
     parapet_m: tuple = (0.3, 1.2)
     course_m: tuple = (0.25, 0.5)  # one tile or sheet course of a sloped roof, measured along the slope
+    plant_m: tuple = (0.8, 3.0)  # one side of a rooftop unit on a flat roof (air handling, lift or stair housing)
+    plant_height_m: tuple = (0.4, 1.5)
+    max_plant: int = 6  # units on one flat roof, drawn from 0 to this
     margin_m: tuple = (3.0, 10.0)  # surroundings around the building's outline in the crop
     sun_elevation_deg: tuple = (20.0, 70.0)
     off_nadir_deg: float = 0.0  # largest tilt of the view from straight down (0: always nadir)
@@ -101,6 +105,9 @@ class BuildingSpec:
     cars: list = field(default_factory=list)  # [x, y, heading, colour r, g, b]
     neighbours: list = field(default_factory=list)  # [x0, y0, x1, y1, eave, ridge]
     course_m: float = 0.0  # the courses' length along a slope; 0: a flat roof's plain covering
+    # A flat roof's rooftop units, [x, y, width, depth, height, grey] in the building's own frame: not part of
+    # the building (LoD2 leaves them out), so the mask, points, mesh and heights never hold them.
+    plant: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -224,7 +231,24 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         ground=str(rng.choice(GROUNDS)), ground_colour=[float(v) for v in rng.uniform(0.6, 1.2, 3)],
         trees=trees, cars=cars, neighbours=neighbours)
     # Drawn last, so every other field of a seeded building is what generator version 1 drew.
-    return replace(spec, course_m=_uniform(rng, options.course_m) if roof != "flat" else 0.0)
+    spec = replace(spec, course_m=_uniform(rng, options.course_m) if roof != "flat" else 0.0)
+    # After that, and for flat roofs only, so every sloped building is what version 2 drew.
+    return replace(spec, plant=_rooftop_plant(rng, wings, options)) if roof == "flat" else spec
+
+
+def _rooftop_plant(rng, wings, options: Options) -> list:
+    """Boxes standing on a flat roof, each inside one wing's parapet well: what real flat roofs carry, and
+    a cue at the building's scale that a plain sloped roof lacks."""
+    plant = []
+    clear = PARAPET_THICKNESS_M + PLANT_CLEARANCE_M
+    for _ in range(int(rng.integers(0, options.max_plant + 1))):
+        x0, y0, x1, y1, _axis = wings[int(rng.integers(len(wings)))]
+        width = min(_uniform(rng, options.plant_m), x1 - x0 - 2 * clear)
+        depth = min(_uniform(rng, options.plant_m), y1 - y0 - 2 * clear)
+        x = float(rng.uniform(x0 + clear + width / 2, x1 - clear - width / 2))
+        y = float(rng.uniform(y0 + clear + depth / 2, y1 - clear - depth / 2))
+        plant.append([x, y, width, depth, _uniform(rng, options.plant_height_m), float(rng.uniform(0.3, 0.85))])
+    return plant
 
 
 # ---------------------------------------------------------------- geometry

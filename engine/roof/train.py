@@ -30,7 +30,7 @@ from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
 from ..train import append_json_line, checkpointed_steps, learning_rate
-from .truth import relative_roof
+from .truth import building_levels, relative_roof
 from .unet import RoofNet, RoofNetConfig, network_inputs
 from .weights import load_roofnet, save_roofnet
 
@@ -44,14 +44,16 @@ DIRECTION_TOLERANCE_DEGREES = 22.5
 def load_split(data, split: str | None, limit: int | None = None) -> dict:
     """The roof network's tensors of a split (None: every building), in memory.
 
-    image uint8, mask, relative height, downhill, roof. The relative height is
+    image uint8, mask, relative height, downhill, roof, and the rise from eave
+    to top in the building's normalised frame (over its radius, as CD and F
+    measure it), the relative height's unit. The relative height is
     (h - eave) / (top - eave) with the building's own levels where it has them
     (a generated building), else the RoofGraphDataset's constants.
     """
     dataset = PreparedDataset(data, split=split, limit=limit)
     if len(dataset) == 0:
         raise EngineError(f"no {split or ''} buildings in {data}: prepare the dataset first (python -m engine prepare)")
-    columns = {"image": [], "mask": [], "relative": [], "downhill": [], "roof": []}
+    columns = {"image": [], "mask": [], "relative": [], "downhill": [], "roof": [], "rise": []}
     for item in dataset:
         if "roof_height" not in item:
             raise EngineError(f"{data} has no roof height rasters: run `python -m engine prepare` on it again")
@@ -62,6 +64,8 @@ def load_split(data, split: str | None, limit: int | None = None) -> dict:
         columns["relative"].append(torch.from_numpy(relative_roof(item).astype(np.float32))[None])
         columns["downhill"].append(torch.from_numpy(item["roof_downhill"].astype(np.float32)).permute(2, 0, 1))
         columns["roof"].append(torch.from_numpy(mask & (height > 0))[None])
+        eave, top = building_levels(item)
+        columns["rise"].append(torch.tensor((top - eave) / float(item["radius"]), dtype=torch.float32))
     return {key: torch.stack(value) for key, value in columns.items()}
 
 
@@ -135,6 +139,27 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
 # The squared height loss's default scale: its slope equals L1's at this error in relative height.
 SQUARED_HEIGHT_MATCH = 0.1
 HEIGHT_LOSSES = ("l1", "squared")
+HEIGHT_WEIGHTS = ("even", "rise")
+# How a run mixes in generated data and weighs its losses, with the defaults an older state lacks: saved in
+# the state (so --resume keeps them) and in the roof network's metadata.
+MIXING_DEFAULTS = {"extra_share": None, "extra_until": 1.0, "height_loss": "l1", "extra_height_loss": None,
+                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even"}
+
+
+def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str) -> torch.Tensor:
+    """Each training row's weight in the relative-height loss.
+
+    "even": 1 everywhere. "rise": on the rows after ``base_count`` (the
+    generated ones) the roof's rise over its mean there, so they keep their
+    total weight but share it as the geometry does: the relative height is in
+    units of the rise, so one error costs a shed (a rise of metres) ten times
+    what it costs a flat roof (a parapet), in CD and in metres alike.
+    """
+    weights = torch.ones(len(rise))
+    if extra_height_weight == "rise" and len(rise) > base_count:
+        extra = rise[base_count:]
+        weights[base_count:] = extra / extra.mean().clamp_min(1e-6)
+    return weights
 
 
 def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_height_loss: str | None = None,
@@ -147,7 +172,8 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     ``extra_height_loss`` (None: ``height_loss``) is used instead on the rows
     that ``from_extra`` (B,) marks, so that each source gets its own.
     ``squared_match``: the error at which the squared loss's slope equals
-    L1's (below it, its pull is the weaker).
+    L1's (below it, its pull is the weaker). ``batch["height_weight"]`` (B,),
+    where present, weighs each row's height error (height_weights).
     """
     mask = batch["mask"].float()
     logits = outputs["mask"]
@@ -160,6 +186,8 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     if extra_height_loss not in (None, height_loss) and from_extra is not None:
         height = torch.where(from_extra.view(-1, 1, 1, 1), height_error(error, extra_height_loss, squared_match),
                              height)
+    if "height_weight" in batch:
+        height = height * batch["height_weight"].view(-1, 1, 1, 1)
     return {
         "mask": F.binary_cross_entropy_with_logits(logits, mask) + dice.mean(),
         "height": (height * roof).sum() / area,
@@ -205,7 +233,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
                   stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
                   extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None,
-                  squared_match: float = SQUARED_HEIGHT_MATCH) -> dict:
+                  squared_match: float = SQUARED_HEIGHT_MATCH, extra_height_weight: str = "even") -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
@@ -217,11 +245,15 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     checkpoint to start from (fine-tuning) instead of random weights.
     ``height_loss``: "l1" or "squared" (roof_losses); ``extra_height_loss``
     the same for the rows of ``extra_data`` (None: ``height_loss``);
-    ``squared_match`` the squared loss's scale (roof_losses).
+    ``squared_match`` the squared loss's scale (roof_losses);
+    ``extra_height_weight`` "even" or "rise" (height_weights).
     """
     for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
         if value is not None and value not in HEIGHT_LOSSES:
             raise EngineError(f"{option} {value!r} is unknown: choose one of {', '.join(HEIGHT_LOSSES)}")
+    if extra_height_weight not in HEIGHT_WEIGHTS:
+        raise EngineError(f"--extra-height-weight {extra_height_weight!r} is unknown: choose one of "
+                          f"{', '.join(HEIGHT_WEIGHTS)}")
     if not 0.0 < squared_match <= 1.0:
         raise EngineError(f"--squared-match {squared_match} is not an error in relative height: give a value "
                           "above 0 and at most 1")
@@ -229,11 +261,13 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
         raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
-    mixing = [option for option, given in (("--extra-share", extra_share is not None),
-                                           ("--extra-until", extra_until != 1.0),
-                                           ("--extra-height-loss", extra_height_loss is not None)) if given]
-    if mixing and not extra_data:
-        raise EngineError(f"{' and '.join(mixing)}: these mix in generated data, but no --extra-data was given: "
+    mixing_options = [option for option, given in (("--extra-share", extra_share is not None),
+                                                   ("--extra-until", extra_until != 1.0),
+                                                   ("--extra-height-loss", extra_height_loss is not None),
+                                                   ("--extra-height-weight", extra_height_weight != "even"))
+                      if given]
+    if mixing_options and not extra_data:
+        raise EngineError(f"{' and '.join(mixing_options)}: these mix in generated data, but no --extra-data was given: "
                           "add --extra-data GENERATED_PREPARED or drop them")
     out = Path(out)
     device = resolve_device(device)
@@ -264,9 +298,11 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         optimiser.load_state_dict(state["optimiser"])
         step, steps, batch_size, lr, seed = state["step"], state["steps"], state["batch_size"], state["lr"], state["seed"]
         cpu_before = state["cpu_seconds"]
-        extra_share, extra_until = state.get("extra_share"), state.get("extra_until", 1.0)
-        height_loss, extra_height_loss = state.get("height_loss", "l1"), state.get("extra_height_loss")
-        squared_match = state.get("squared_match", SQUARED_HEIGHT_MATCH)
+    mixing = {key: state.get(key, default) for key, default in MIXING_DEFAULTS.items()} if state else {
+        "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
+        "extra_height_loss": extra_height_loss, "squared_match": squared_match,
+        "extra_height_weight": extra_height_weight}
+    train["height_weight"] = height_weights(train.pop("rise"), base_count, mixing["extra_height_weight"])
     cpu_started = time.process_time()
 
     def cpu_seconds():
@@ -278,14 +314,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
-                        "extra_data": extra_folders, "extra_share": extra_share, "extra_until": extra_until,
-                        "height_loss": height_loss, "extra_height_loss": extra_height_loss,
-                        "squared_match": squared_match}, temporary)
+                        "extra_data": extra_folders, **mixing}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
-                                             "extra_data": [str(extra) for extra in extra_data],
-                                             "extra_share": extra_share, "extra_until": extra_until,
-                                             "height_loss": height_loss, "extra_height_loss": extra_height_loss,
-                                             "squared_match": squared_match,
+                                             "extra_data": [str(extra) for extra in extra_data], **mixing,
                                              "init": None if init is None else str(init)})
 
     last_validation = time.monotonic()
@@ -294,7 +325,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
-            share = extra_share if step < extra_until * steps else 0.0
+            share = mixing["extra_share"] if step < mixing["extra_until"] * steps else 0.0
             indices = draw_indices(generator, batch_size, base_count, len(train["image"]), share)
             batch = augment({key: value[indices] for key, value in train.items()}, generator)
             given = torch.rand(batch_size, generator=generator) < mask_given
@@ -302,8 +333,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(step, steps, lr, warmup)
             outputs = model(inputs.to(device))
-            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()}, height_loss,
-                                 extra_height_loss, (indices >= base_count).to(device), squared_match)
+            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()},
+                                 mixing["height_loss"], mixing["extra_height_loss"], (indices >= base_count).to(device),
+                                 mixing["squared_match"])
             loss = sum(losses.values())
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -345,6 +377,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--squared-match", type=float, default=SQUARED_HEIGHT_MATCH, metavar="ERROR",
                         help="the relative-height error at which the squared loss's slope equals L1's (default 0.1); "
                              "below it the squared loss pulls less")
+    parser.add_argument("--extra-height-weight", choices=HEIGHT_WEIGHTS, default="even",
+                        help="the relative height's weight on the rows of --extra-data: even, or rise (each roof's rise "
+                             "from eave to top over the generated rows' mean: an error costs what it costs the geometry)")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -365,6 +400,7 @@ def run(args) -> int:
                   validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                   config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
                   extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
-                  extra_height_loss=args.extra_height_loss, squared_match=args.squared_match)
+                  extra_height_loss=args.extra_height_loss, squared_match=args.squared_match,
+                  extra_height_weight=args.extra_height_weight)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
