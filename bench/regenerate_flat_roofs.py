@@ -25,7 +25,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from aim2pc_addon.datagen.layout import PARTS  # noqa: E402 - the generator's own files of a building
+from aim2pc_addon.datagen.cli import remove_partial  # noqa: E402 - removes a building's generated files
 from engine.data import synthetic  # noqa: E402
 
 NEW_OPTIONS = ("plant_m", "plant_height_m", "max_plant")
@@ -39,6 +39,11 @@ def main() -> int:
     args = parser.parse_args()
     source, dest = Path(args.source), Path(args.dest)
     prepared_source, prepared_dest = Path(f"{source}_prepared"), Path(f"{dest}_prepared")
+    needed = [source / "run.json", source / "summary.json", prepared_source / "index.json"]
+    if not all(path.is_file() for path in needed):
+        sys.exit(f"error: {source} needs run.json and summary.json (a finished generator run) and "
+                 f"{prepared_source} its prepared folder (python -m engine prepare --source {source} "
+                 f"--out {prepared_source})")
     run = json.loads((source / "run.json").read_text())
     count = json.loads((source / "summary.json").read_text())["count"]
     defaults = json.loads(json.dumps(asdict(synthetic.Options())))
@@ -60,9 +65,7 @@ def main() -> int:
             spec = synthetic.sample_spec(synthetic.building_seed(run["seed"], index), name=name)
             if spec.roof == "flat":
                 flat += 1
-                for part in PARTS:
-                    for path in (dest / part).glob(f"{name}.*"):
-                        path.unlink()
+                remove_partial(str(dest), name)
                 for path in (prepared_dest / "buildings").glob(f"{name}.*"):
                     path.unlink()
                 continue
@@ -74,11 +77,12 @@ def main() -> int:
         dest.rename(final)
         dest, prepared_dest = final, final_prepared
         print(f"{dest}: {flat} flat roofs of {count} to render again")
-    subprocess.run([sys.executable, "-m", "aim2pc_addon.datagen", "--count", str(count), "--seed", str(run["seed"]),
-                    "--points", str(run["points"]), "--samples", str(run["samples"]), "--workers", str(args.workers),
-                    "--out", str(dest)], check=True)
-    subprocess.run([sys.executable, "-m", "engine", "prepare", "--source", str(dest), "--out", str(prepared_dest),
-                    "--points", str(run["points"]), "--workers", str(args.workers)], check=True)
+    for step in (["aim2pc_addon.datagen", "--count", str(count), "--seed", str(run["seed"]), "--points",
+                  str(run["points"]), "--samples", str(run["samples"]), "--workers", str(args.workers), "--out", str(dest)],
+                 ["engine", "prepare", "--source", str(dest), "--out", str(prepared_dest), "--points", str(run["points"]),
+                  "--workers", str(args.workers)]):
+        if subprocess.run([sys.executable, "-m", *step]).returncode:
+            sys.exit(f"error: python -m {step[0]} stopped (its message is above); run this again to resume")
     return 0
 
 

@@ -152,8 +152,9 @@ def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str
     "even": 1 everywhere. "rise": on the rows after ``base_count`` (the
     generated ones) the roof's rise over its mean there, so they keep their
     total weight but share it as the geometry does: the relative height is in
-    units of the rise, so one error costs a shed (a rise of metres) ten times
-    what it costs a flat roof (a parapet), in CD and in metres alike.
+    units of the rise, so one error costs a generated shed (a rise of metres)
+    about seven times what it costs a flat roof (a parapet), in CD and in
+    metres alike (README, "Does the generated data teach?").
     """
     weights = torch.ones(len(rise))
     if extra_height_weight == "rise" and len(rise) > base_count:
