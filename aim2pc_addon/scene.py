@@ -106,8 +106,9 @@ def load_image(builder: Builder, path: str):
 
 
 def enable_nodes(material) -> None:
-    if not getattr(material, "use_nodes", True) or bpy.app.version < (5, 0, 0):
-        material.use_nodes = True  # always on (and deprecated) from Blender 5.0
+    """Node trees on for a material or world: always on from Blender 5.0, where even reading the flag warns."""
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
 
 
 def height_material(builder: Builder, name: str, low: float, high: float):

@@ -39,6 +39,16 @@ def compare(report_a: dict, report_b: dict, row: str, row_b: str | None = None) 
     return out
 
 
+def print_comparison(result: dict) -> None:
+    """One line per metric of compare()'s result: A, B, B - A and its interval (CD in 10^-3)."""
+    for metric, value in result.items():
+        if metric != "buildings":
+            scale = 1e3 if metric == "cd" else 1.0
+            low, high = (v * scale for v in value["interval_95"])
+            print(f"  {metric:8s} A {value['a'] * scale:.4f}  B {value['b'] * scale:.4f}  "
+                  f"B - A {value['b_minus_a'] * scale:+.4f}  [{low:+.4f}, {high:+.4f}]" + ("  (x 10^-3)" if scale > 1 else ""))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for report in ("a", "b"):
@@ -50,12 +60,7 @@ def main(argv=None) -> int:
         result = compare(json.load(a), json.load(b), args.row, args.row_b)
     rows = args.row if args.row_b in (None, args.row) else f"{args.row} (A) and {args.row_b} (B)"
     print(f"{result['buildings']} buildings, row {rows}: B - A (95 % bootstrap interval)")
-    for metric, value in result.items():
-        if metric != "buildings":
-            scale = 1e3 if metric == "cd" else 1.0
-            low, high = (v * scale for v in value["interval_95"])
-            print(f"  {metric:8s} A {value['a'] * scale:.4f}  B {value['b'] * scale:.4f}  "
-                  f"B - A {value['b_minus_a'] * scale:+.4f}  [{low:+.4f}, {high:+.4f}]" + ("  (x 10^-3)" if scale > 1 else ""))
+    print_comparison(result)
     return 0
 
 

@@ -1,11 +1,17 @@
-"""The automatic mask of the bundled example under the input changes real imagery brings.
+"""The automatic mask under the input changes real imagery brings.
 
     python bench/mask_robustness.py [--roofnet CKPT ...]
+    python bench/mask_robustness.py --data data/roofgraph --split val [--roofnet CKPT ...]
+    python bench/mask_robustness.py --data data/plant/synthetic_test_prepared --split all [--roofnet CKPT ...]
 
 For each roof network (default: the bundled one) and each variant of
 examples/l_house.jpg, written to a temporary file and read back by
 ``engine.imaging.read_image`` as ``reconstruct`` reads it: the IoU of the
 automatic mask (``python -m engine segment``'s) against examples/l_house_mask.png.
+With --data, the same for every building of a prepared split, and the mean
+IoU over them: one photo is one building. The variants are then made of the
+prepared 224-pixel letterboxed image (so the 16-bit stretch sees its padding,
+and half size is half of that square) and scored against its label mask.
 Variants: the 8-bit RGB photo; one 8-bit band (grey); one 16-bit band holding
 12-bit data (stretched 2-98 % on reading); 16-bit RGB with a dark, narrow
 range (stretched per band); the photo at half and at a third of its size
@@ -24,6 +30,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from engine.dataset import PreparedDataset  # noqa: E402
 from engine.errors import EngineError  # noqa: E402
 from engine.imaging import letterbox_image, read_image  # noqa: E402
 from engine.roof.segment import read_roofs, source_mask  # noqa: E402
@@ -56,22 +63,44 @@ def mask_iou(roofnet, path: Path, truth: np.ndarray) -> float:
     return float((found & truth).sum() / max(1, (found | truth).sum()))
 
 
+def variant_ious(roofnets: list, bgr: np.ndarray, truth: np.ndarray, folder: Path) -> dict:
+    """Per variant of one photo, each network's mask IoU."""
+    out = {}
+    for name, pixels in variants(bgr).items():
+        path = folder / f"{len(out)}.png"
+        cv2.imwrite(str(path), pixels)
+        out[name] = [mask_iou(roofnet, path, truth) for roofnet in roofnets]
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--roofnet", action="append", help="a roof-network checkpoint (repeatable; default bundled)")
+    parser.add_argument("--data", help="a prepared folder: every building of --split instead of the example")
+    parser.add_argument("--split", default="val", choices=("train", "val", "all"),
+                        help="with --data: the split (all: every building, as for a generated test set)")
+    parser.add_argument("--limit", type=int, help="with --data: its first LIMIT buildings")
     args = parser.parse_args(argv)
     paths = args.roofnet or [None]
-    truth = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
+    roofnets = [load_roofnet(p) for p in paths]
+    if args.data:
+        dataset = PreparedDataset(args.data, split=None if args.split == "all" else args.split,
+                                  limit=args.limit)
+        if not len(dataset):
+            raise SystemExit(f"error: {args.data} holds no {args.split} buildings: choose another --split")
+        photos = ((cv2.cvtColor(item["image"], cv2.COLOR_RGB2BGR), item["mask"])
+                  for item in (dataset[i] for i in range(len(dataset))))
+    else:
+        photos = [(cv2.imread(str(EXAMPLE)), cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127)]
     with tempfile.TemporaryDirectory() as folder:
-        files = {}
-        for name, pixels in variants(cv2.imread(str(EXAMPLE))).items():
-            files[name] = Path(folder) / f"{len(files)}.png"
-            cv2.imwrite(str(files[name]), pixels)
-        print("| variant | " + " | ".join(str(p or "bundled") for p in paths) + " |")
-        print("| --- |" + " --- |" * len(paths))
-        roofnets = [load_roofnet(p) for p in paths]
-        for name, path in files.items():
-            print(f"| {name} | " + " | ".join(f"{mask_iou(r, path, truth):.3f}" for r in roofnets) + " |")
+        scores = [variant_ious(roofnets, bgr, truth, Path(folder)) for bgr, truth in photos]
+    if args.data:
+        print(f"{args.data} {args.split}: the mean mask IoU over {len(scores)} buildings")
+    print("| variant | " + " | ".join(str(p or "bundled") for p in paths) + " |")
+    print("| --- |" + " --- |" * len(paths))
+    for name in scores[0]:
+        means = np.mean([photo[name] for photo in scores], axis=0)
+        print(f"| {name} | " + " | ".join(f"{value:.3f}" for value in means) + " |")
     return 0
 
 

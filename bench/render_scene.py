@@ -86,9 +86,10 @@ def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: 
 def add_sky_and_sun(scene) -> None:
     import bpy
 
+    from aim2pc_addon.scene import enable_nodes
+
     world = bpy.data.worlds.new("AIM2PC bench sky")
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
+    enable_nodes(world)
     background = world.node_tree.nodes["Background"]
     background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
     background.inputs["Strength"].default_value = 0.8

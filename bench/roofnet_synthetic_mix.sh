@@ -10,27 +10,32 @@
 #    then python -m engine prepare --source data/synthetic_train3 --out data/synthetic_train3_prepared)
 #
 # The same start, steps (1,000), batch, learning rate, seed and data as that script's two fine-tunes (run it
-# first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match). Writes
+# first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match,
+# --extra-height-weight, --extra-mask-given). Writes
 # runs/roofnet_mix_NAME, its validation tables (bench/roof_tables.py) and its per-type scores on the held-out
-# generated set (bench/synthetic_roofs.py, paired against runs/roofnet_ft_roofgraph), then prints the paired
+# generated set (bench/synthetic_roofs.py, paired against BASE below), then prints the paired
 # differences on the validation split.
 # GENERATED (default data/synthetic_train_prepared) is the prepared generated training set always mixed in,
 # GENERATED_TEST (default data/synthetic_test) the generated test folder, prepared beside it as *_prepared:
 #   GENERATED=data/courses/synthetic_train_prepared GENERATED_TEST=data/courses/synthetic_test \
 #       OMP_NUM_THREADS=2 bash bench/roofnet_synthetic_mix.sh courses_share08 --extra-share 0.08 --extra-until 0.7
 #   (data/courses: TRAIN=1500 bash bench/make_synthetic.sh data/courses, the generator with tile courses)
+# SEED (default 0) is the fine-tune's seed and BASE (default runs/roofnet_ft_roofgraph) the RoofGraph-only
+# fine-tune it is paired with: SEED=1 BASE=runs/roofnet_ft_roofgraph_seed1 (bench/roofnet_training_noise.sh).
+# Neither is part of runs/roofnet_mix_NAME, whose finished stages are kept: let NAME name the seed (NAME_seed1).
 # Each stage resumes or is skipped when its output exists.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 NAME="$1"; shift
 out="runs/roofnet_mix_$NAME"
 INIT="${INIT:-runs/roofnet/roofnet.pt}"
-BASE=runs/roofnet_ft_roofgraph
+BASE="${BASE:-runs/roofnet_ft_roofgraph}"
+SEED="${SEED:-0}"
 GENERATED="${GENERATED:-data/synthetic_train_prepared}"
 GENERATED_TEST="${GENERATED_TEST:-data/synthetic_test}"
 resume=(); [ -f "$out/state.pt" ] && resume=(--resume)
 grep -qs "roof network written" "$out.log" || python3 -m engine train-roof --data data/roofgraph --init "$INIT" \
-  --steps "${STEPS:-1000}" --batch 16 --lr 5e-4 --seed 0 --extra-data "$GENERATED" "$@" \
+  --steps "${STEPS:-1000}" --batch 16 --lr 5e-4 --seed "$SEED" --extra-data "$GENERATED" "$@" \
   --out "$out" "${resume[@]}" > "$out.log" 2>&1
 # The two scorings side by side (each is single-process).
 [ -f "$out/roof_tables/metrics_network.json" ] || python3 bench/roof_tables.py --data data/roofgraph --split val \

@@ -136,7 +136,8 @@ def main(argv=None) -> int:
         rows.append(building_rows(roofnets, item, meta, args.points))
     result = summary(rows, labels)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    report = {"by_roof": result, "per_building": rows}
+    report = {"by_roof": result, "per_building": rows,
+              "roofnets": {label: str(Path(path).resolve()) for label, path in zip(labels, args.roofnet)}}
     if len(labels) >= 2:  # the last two networks, paired: what the second adds over the first
         report["differences"] = differences(rows, labels[-2], labels[-1])
     Path(args.out).write_text(json.dumps(report, indent=1))

@@ -1,6 +1,7 @@
 """The roof network's pieces: the true height field, the field's extrusion, the layout upgrade, training
 and resume, the automatic mask, and the flags a checkpoint cannot honour."""
 import json
+import shutil
 import subprocess
 import sys
 
@@ -100,6 +101,12 @@ def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_
     assert state["step"] == 2
     with pytest.raises(EngineError, match="--resume"):
         train_roofnet(synthetic_prepared, out, steps=4, batch_size=2, config=tiny, progress=False)
+    # A resume must see the same data: on other data it would go on silently with what it was given.
+    other = tmp_path / "other"
+    shutil.copytree(synthetic_prepared, other)
+    with pytest.raises(EngineError, match="--resume: .* was trained with --data .*, not .*other: give its --data"):
+        train_roofnet(other, out, resume=True, validate_buildings=1, progress=False)
+    assert torch.load(out / "state.pt", weights_only=True)["step"] == 2
     train_roofnet(synthetic_prepared, out, resume=True, validate_buildings=1, progress=False)
     assert torch.load(out / "state.pt", weights_only=True)["step"] == 4
     curve = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
@@ -255,12 +262,26 @@ def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepa
     assert float(roof_losses(outputs, batch)["height"]) == pytest.approx((0.5 * 0.1 + 1.5 * 0.3) / 2)
 
 
+def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
+    from engine.roof.train import masks_given
+
+    extra_rows = torch.arange(4000) % 2 == 1
+    # None keeps the dataset's share for every row and draws exactly what a run without the option draws.
+    same = masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, None)
+    assert torch.equal(same, torch.rand(4000, generator=torch.Generator().manual_seed(5)) < 0.5)
+    given = masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 0.0)
+    assert not given[extra_rows].any()  # generated rows only teach finding the building
+    assert torch.equal(given[~extra_rows], same[~extra_rows])
+    assert 0.45 < float(given[~extra_rows].float().mean()) < 0.55
+    assert masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 1.0)[extra_rows].all()
+
+
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet
 
     for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"},
-                {"squared_match": 0.0}, {"extra_height_weight": "area"}):
+                {"squared_match": 0.0}, {"extra_height_weight": "area"}, {"extra_mask_given": 2.0}):
         with pytest.raises(EngineError, match="fraction|unknown|relative height"):
             train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
     assert not (tmp_path / "run").exists()
@@ -269,6 +290,8 @@ def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared
         train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_until=0.5)
     with pytest.raises(EngineError, match="--extra-height-weight: these mix in generated data"):
         train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_height_weight="rise")
+    with pytest.raises(EngineError, match="--extra-mask-given: these mix in generated data"):
+        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_mask_given=0.0)
     assert not (tmp_path / "run").exists()
 
 

@@ -17,6 +17,8 @@ import os
 import bpy
 from mathutils import Quaternion, Vector
 
+from ..scene import enable_nodes
+
 CAMERA_LIFT_M = 200.0  # how far above the crop's centre the orthographic camera sits
 
 
@@ -164,14 +166,14 @@ def render_mask(scene, building, frame, path: str, threads: int = 0, tilt_deg: f
                                                                         "VOLUME", "POINTCLOUD", "CURVES"}]
     view_layer = bpy.context.view_layer
     white = bpy.data.materials.new("AIM2PC mask white")
-    white.use_nodes = True
+    enable_nodes(white)
     nodes = white.node_tree.nodes
     nodes.clear()
     emission, output = nodes.new("ShaderNodeEmission"), nodes.new("ShaderNodeOutputMaterial")
     emission.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     white.node_tree.links.new(emission.outputs["Emission"], output.inputs["Surface"])
     black = bpy.data.worlds.new("AIM2PC mask black")
-    black.use_nodes = True
+    enable_nodes(black)
     black.node_tree.nodes.get("Background").inputs["Strength"].default_value = 0.0
     cycles, render = scene.cycles, scene.render
     try:

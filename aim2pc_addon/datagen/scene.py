@@ -15,6 +15,8 @@ import bmesh
 import bpy
 import numpy as np
 
+from ..scene import enable_nodes
+
 ROOF_NORMAL_Z = 0.2  # a face whose normal points up by more than this is roof (as dataset.py labels it)
 GROUND_SCALES = {"grass": (18.0, 0.6), "asphalt": (60.0, 0.25), "soil": (9.0, 0.5), "paving": (30.0, 0.35)}
 GROUND_BASE = {"grass": (0.13, 0.22, 0.07), "asphalt": (0.12, 0.12, 0.12), "soil": (0.3, 0.22, 0.14),
@@ -33,7 +35,7 @@ def mesh_object(name: str, vertices, faces, collection):
 def noisy_material(name: str, colour, scale: float, contrast: float):
     """Principled BSDF whose colour varies with a noise texture: tiles, render, grass, asphalt."""
     material = bpy.data.materials.new(name)
-    material.use_nodes = True
+    enable_nodes(material)
     nodes, links = material.node_tree.nodes, material.node_tree.links
     shader = nodes.get("Principled BSDF")
     shader.inputs["Roughness"].default_value = 0.8
@@ -97,7 +99,7 @@ def add_tile_courses(material, course_m: float) -> None:
 
 def plain_material(name: str, colour):
     material = bpy.data.materials.new(name)
-    material.use_nodes = True
+    enable_nodes(material)
     material.node_tree.nodes.get("Principled BSDF").inputs["Base Color"].default_value = (*colour, 1.0)
     return material
 
@@ -184,7 +186,7 @@ def add_sun_and_sky(scene, azimuth_deg: float, elevation_deg: float, strength: f
     scene.collection.objects.link(sun)
     world = scene.world or bpy.data.worlds.new("Sky")
     scene.world = world
-    world.use_nodes = True
+    enable_nodes(world)
     background = world.node_tree.nodes.get("Background")
     background.inputs["Color"].default_value = (0.45, 0.6, 0.9, 1.0)
     background.inputs["Strength"].default_value = 0.4

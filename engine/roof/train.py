@@ -143,7 +143,15 @@ HEIGHT_WEIGHTS = ("even", "rise")
 # How a run mixes in generated data and weighs its losses, with the defaults an older state lacks: saved in
 # the state (so --resume keeps them) and in the roof network's metadata.
 MIXING_DEFAULTS = {"extra_share": None, "extra_until": 1.0, "height_loss": "l1", "extra_height_loss": None,
-                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even"}
+                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even", "extra_mask_given": None}
+
+
+def masks_given(generator: torch.Generator, extra_rows: torch.Tensor, mask_given: float,
+                extra_mask_given: float | None) -> torch.Tensor:
+    """Which rows of a batch see their mask as an input: each with probability ``mask_given``, a generated
+    row (``extra_rows``) with ``extra_mask_given`` (None: the same)."""
+    share = mask_given if extra_mask_given is None else extra_mask_given
+    return torch.rand(len(extra_rows), generator=generator) < torch.where(extra_rows, share, mask_given)
 
 
 def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str) -> torch.Tensor:
@@ -234,7 +242,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
                   stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
                   extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None,
-                  squared_match: float = SQUARED_HEIGHT_MATCH, extra_height_weight: str = "even") -> dict:
+                  squared_match: float = SQUARED_HEIGHT_MATCH, extra_height_weight: str = "even",
+                  extra_mask_given: float | None = None) -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
@@ -248,6 +257,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     the same for the rows of ``extra_data`` (None: ``height_loss``);
     ``squared_match`` the squared loss's scale (roof_losses);
     ``extra_height_weight`` "even" or "rise" (height_weights).
+    ``mask_given``: the fraction of rows whose mask is an input (the rest
+    learn it from the image too); ``extra_mask_given`` the same for the rows of
+    ``extra_data`` (None: ``mask_given``).
     """
     for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
         if value is not None and value not in HEIGHT_LOSSES:
@@ -260,12 +272,15 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                           "above 0 and at most 1")
     if extra_share is not None and not 0.0 <= extra_share <= 1.0:
         raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
+    if extra_mask_given is not None and not 0.0 <= extra_mask_given <= 1.0:
+        raise EngineError(f"--extra-mask-given {extra_mask_given} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
         raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
     mixing_options = [option for option, given in (("--extra-share", extra_share is not None),
                                                    ("--extra-until", extra_until != 1.0),
                                                    ("--extra-height-loss", extra_height_loss is not None),
-                                                   ("--extra-height-weight", extra_height_weight != "even"))
+                                                   ("--extra-height-weight", extra_height_weight != "even"),
+                                                   ("--extra-mask-given", extra_mask_given is not None))
                       if given]
     if mixing_options and not extra_data:
         raise EngineError(f"{' and '.join(mixing_options)}: these mix in generated data, but no --extra-data was given: "
@@ -278,8 +293,13 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     if not resume and state_path.exists():
         raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
     state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
+    data_folder = str(Path(data).resolve())
     extra_folders = [str(Path(extra).resolve()) for extra in extra_data]
-    if state is not None and state.get("extra_data", extra_folders) != extra_folders:  # older states lack the key
+    # Older states lack the keys; a resume on other data would go on silently with what it was given.
+    if state is not None and state.get("data", data_folder) != data_folder:
+        raise EngineError(f"--resume: {out} was trained with --data {state['data']}, not {data_folder}: "
+                          "give its --data to continue it")
+    if state is not None and state.get("extra_data", extra_folders) != extra_folders:
         raise EngineError(f"--resume: {out} was trained with --extra-data {' '.join(state['extra_data']) or '(none)'}"
                           f", not {' '.join(extra_folders) or '(none)'}: give its --extra-data to continue it")
     start = None if state or init is None else load_roofnet(init)
@@ -302,7 +322,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     mixing = {key: state.get(key, default) for key, default in MIXING_DEFAULTS.items()} if state else {
         "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
         "extra_height_loss": extra_height_loss, "squared_match": squared_match,
-        "extra_height_weight": extra_height_weight}
+        "extra_height_weight": extra_height_weight, "extra_mask_given": extra_mask_given}
     train["height_weight"] = height_weights(train.pop("rise"), base_count, mixing["extra_height_weight"])
     cpu_started = time.process_time()
 
@@ -315,7 +335,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
                         "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
                         "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
-                        "extra_data": extra_folders, **mixing}, temporary)
+                        "data": data_folder, "extra_data": extra_folders, **mixing}, temporary)
         save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
                                              "extra_data": [str(extra) for extra in extra_data], **mixing,
                                              "init": None if init is None else str(init)})
@@ -329,13 +349,14 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
             share = mixing["extra_share"] if step < mixing["extra_until"] * steps else 0.0
             indices = draw_indices(generator, batch_size, base_count, len(train["image"]), share)
             batch = augment({key: value[indices] for key, value in train.items()}, generator)
-            given = torch.rand(batch_size, generator=generator) < mask_given
+            extra_rows = indices >= base_count
+            given = masks_given(generator, extra_rows, mask_given, mixing["extra_mask_given"])
             inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(step, steps, lr, warmup)
             outputs = model(inputs.to(device))
             losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()},
-                                 mixing["height_loss"], mixing["extra_height_loss"], (indices >= base_count).to(device),
+                                 mixing["height_loss"], mixing["extra_height_loss"], extra_rows.to(device),
                                  mixing["squared_match"])
             loss = sum(losses.values())
             optimiser.zero_grad(set_to_none=True)
@@ -381,6 +402,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-height-weight", choices=HEIGHT_WEIGHTS, default="even",
                         help="the relative height's weight on the rows of --extra-data: even, or rise (each roof's rise "
                              "from eave to top over the generated rows' mean: an error costs what it costs the geometry)")
+    parser.add_argument("--extra-mask-given", type=float, default=None, metavar="FRACTION",
+                        help="the fraction of --extra-data rows whose mask is an input (default: the dataset's 0.5); "
+                             "the rest learn the mask, height and slopes from the image alone")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -402,6 +426,6 @@ def run(args) -> int:
                   config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
                   extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
                   extra_height_loss=args.extra_height_loss, squared_match=args.squared_match,
-                  extra_height_weight=args.extra_height_weight)
+                  extra_height_weight=args.extra_height_weight, extra_mask_given=args.extra_mask_given)
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
