@@ -243,6 +243,7 @@ def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepa
     rise = torch.tensor([0.3, 0.3, 0.05, 0.45, 0.25])
     assert height_weights(rise, 2, "rise").tolist() == pytest.approx([1, 1, 0.2, 1.8, 1.0])
     assert height_weights(rise, 2, "even").tolist() == [1.0] * 5
+    assert height_weights(rise, 2, "capped-rise").tolist() == pytest.approx([1, 1, 0.2, 1.0, 1.0])
     # A pixel that looks alike on two flat roofs (true 0, a parapet's rise) and a shed (true 0.5, metres of
     # rise): L1 settles on the flat roofs' 0 when they count as much, on the shed's 0.5 when weighted by rise.
     guesses = torch.linspace(0.0, 1.0, 101)

@@ -139,7 +139,7 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
 # The squared height loss's default scale: its slope equals L1's at this error in relative height.
 SQUARED_HEIGHT_MATCH = 0.1
 HEIGHT_LOSSES = ("l1", "squared")
-HEIGHT_WEIGHTS = ("even", "rise")
+HEIGHT_WEIGHTS = ("even", "rise", "capped-rise")
 # How a run mixes in generated data and weighs its losses, with the defaults an older state lacks: saved in
 # the state (so --resume keeps them) and in the roof network's metadata.
 MIXING_DEFAULTS = {"extra_share": None, "extra_until": 1.0, "height_loss": "l1", "extra_height_loss": None,
@@ -162,12 +162,16 @@ def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str
     total weight but share it as the geometry does: the relative height is in
     units of the rise, so one error costs a generated shed (a rise of metres)
     about seven times what it costs a flat roof (a parapet), in CD and in
-    metres alike (README, "Does the generated data teach?").
+    metres alike (README, "Does the generated data teach?"). "capped-rise":
+    the same weights capped at 1, so that only roofs of little rise (flat
+    ones) count less and no generated roof counts more than a dataset row.
     """
     weights = torch.ones(len(rise))
-    if extra_height_weight == "rise" and len(rise) > base_count:
+    if extra_height_weight in ("rise", "capped-rise") and len(rise) > base_count:
         extra = rise[base_count:]
         weights[base_count:] = extra / extra.mean().clamp_min(1e-6)
+        if extra_height_weight == "capped-rise":
+            weights = weights.clamp_max(1.0)
     return weights
 
 
@@ -401,7 +405,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "below it the squared loss pulls less")
     parser.add_argument("--extra-height-weight", choices=HEIGHT_WEIGHTS, default="even",
                         help="the relative height's weight on the rows of --extra-data: even, or rise (each roof's rise "
-                             "from eave to top over the generated rows' mean: an error costs what it costs the geometry)")
+                             "from eave to top over the generated rows' mean: an error costs what it costs the geometry), "
+                             "or capped-rise (the same, at most 1)")
     parser.add_argument("--extra-mask-given", type=float, default=None, metavar="FRACTION",
                         help="the fraction of --extra-data rows whose mask is an input (default: the dataset's 0.5); "
                              "the rest learn the mask, height and slopes from the image alone")
