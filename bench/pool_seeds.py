@@ -23,11 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from compare_reports import paired, print_comparison  # noqa: E402
+from compare_reports import compare, print_comparison  # noqa: E402
 from synthetic_roofs import difference_table, differences  # noqa: E402
-
-VAL_METRICS = ("f_0.001", "cd", "f_0.02")
-
 
 def read_json(path: Path) -> dict:
     if not path.is_file():
@@ -40,17 +37,24 @@ def mean_rows(rows: list[dict]) -> dict:
     return {metric: float(np.mean([row[metric] for row in rows])) for metric in rows[0]}
 
 
+def mean_report(runs: list[Path], masks: str) -> dict:
+    """The runs' validation reports as one: each building's "start" figures (and mask IoU) averaged over them,
+    in name order, for the buildings they all scored."""
+    reports = [{row["name"]: row for row in read_json(run / "roof_tables" / f"metrics_{masks}.json")["per_building"]}
+               for run in runs]
+    rows = []
+    for name in sorted(set.intersection(*map(set, reports))):
+        own = [report[name] for report in reports]
+        rows.append({"name": name, "start": mean_rows([row["start"] for row in own])})
+        if all("mask_iou" in row for row in own):
+            rows[-1]["mask_iou"] = float(np.mean([row["mask_iou"] for row in own]))
+    return {"per_building": rows}
+
+
 def pooled_val(pairs: list[tuple[Path, Path]], masks: str) -> dict:
-    runs = {side: [{row["name"]: row for row in read_json(run / "roof_tables" / f"metrics_{masks}.json")["per_building"]}
-                   for run in (pair[i] for pair in pairs)] for i, side in enumerate(("a", "b"))}
-    names = sorted(set.intersection(*(set(report) for side in runs.values() for report in side)))
-    scores = {side: [mean_rows([{metric: report[name]["start"][metric] for metric in VAL_METRICS}
-                                | ({"mask_iou": report[name]["mask_iou"]} if "mask_iou" in report[name] else {})
-                                for report in reports]) for name in names]
-              for side, reports in runs.items()}
-    return {"buildings": len(names)} | {metric: paired(np.array([row[metric] for row in scores["a"]]),
-                                                       np.array([row[metric] for row in scores["b"]]))
-                                        for metric in scores["a"][0]}
+    """compare_reports.compare on the twins' and the mixes' mean reports."""
+    return compare(mean_report([twin for twin, _ in pairs], masks), mean_report([mix for _, mix in pairs], masks),
+                   "start")
 
 
 def network_labels(report: dict, pair: tuple[Path, Path], path: Path) -> list[str]:

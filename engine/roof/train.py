@@ -260,7 +260,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     ``height_loss``: "l1" or "squared" (roof_losses); ``extra_height_loss``
     the same for the rows of ``extra_data`` (None: ``height_loss``);
     ``squared_match`` the squared loss's scale (roof_losses);
-    ``extra_height_weight`` "even" or "rise" (height_weights).
+    ``extra_height_weight`` one of HEIGHT_WEIGHTS (height_weights).
     ``mask_given``: the fraction of rows whose mask is an input (the rest
     learn it from the image too); ``extra_mask_given`` the same for the rows of
     ``extra_data`` (None: ``mask_given``).
@@ -274,10 +274,9 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     if not 0.0 < squared_match <= 1.0:
         raise EngineError(f"--squared-match {squared_match} is not an error in relative height: give a value "
                           "above 0 and at most 1")
-    if extra_share is not None and not 0.0 <= extra_share <= 1.0:
-        raise EngineError(f"--extra-share {extra_share} is not a fraction: give a value from 0 to 1")
-    if extra_mask_given is not None and not 0.0 <= extra_mask_given <= 1.0:
-        raise EngineError(f"--extra-mask-given {extra_mask_given} is not a fraction: give a value from 0 to 1")
+    for option, value in (("--extra-share", extra_share), ("--extra-mask-given", extra_mask_given)):
+        if value is not None and not 0.0 <= value <= 1.0:
+            raise EngineError(f"{option} {value} is not a fraction: give a value from 0 to 1")
     if not 0.0 <= extra_until <= 1.0:
         raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
     mixing_options = [option for option, given in (("--extra-share", extra_share is not None),
