@@ -3,9 +3,10 @@
 #
 #   bash bench/make_synthetic.sh [DATA_DIR]        (default data/)
 #   TRAIN=3000 TEST=300 WORKERS=2 bash bench/make_synthetic.sh
+#   TRAIN=600 TEST=150 TRAIN_SEED=21 TEST_SEED=22 bash bench/make_synthetic.sh data/height
 #
-# The two sets come from different run seeds (train 1, test 2), so they share no building and no name
-# (syn1_*, syn2_*). Both draw from the generator's full variety: every roof type (flat, shed, pyramid,
+# The two sets come from different run seeds (default train 1, test 2), so they share no building and no
+# name (synK_* for seed K). Both draw from the generator's full variety: every roof type (flat, shed, pyramid,
 # mansard, gable, hip), every footprint, eaves of 3 to 20 m, pitches of 15 to 45 degrees, GSDs of 0.05 to
 # 0.5 m/px, sun and surroundings. Re-running resumes both generation and preparation.
 # Cost measured here: see README, "Generating training data in Blender" (buildings per minute).
@@ -16,9 +17,11 @@ TRAIN="${TRAIN:-3000}"
 TEST="${TEST:-300}"
 WORKERS="${WORKERS:-2}"
 POINTS="${POINTS:-10000}"
+TRAIN_SEED="${TRAIN_SEED:-1}"
+TEST_SEED="${TEST_SEED:-2}"
 
-python3 -m aim2pc_addon.datagen --count "$TEST" --seed 2 --workers "$WORKERS" --points "$POINTS" --out "$DATA/synthetic_test"
-python3 -m aim2pc_addon.datagen --count "$TRAIN" --seed 1 --workers "$WORKERS" --points "$POINTS" --out "$DATA/synthetic_train"
+python3 -m aim2pc_addon.datagen --count "$TEST" --seed "$TEST_SEED" --workers "$WORKERS" --points "$POINTS" --out "$DATA/synthetic_test"
+python3 -m aim2pc_addon.datagen --count "$TRAIN" --seed "$TRAIN_SEED" --workers "$WORKERS" --points "$POINTS" --out "$DATA/synthetic_train"
 python3 -m engine prepare --source "$DATA/synthetic_test" --out "$DATA/synthetic_test_prepared" --points "$POINTS" --workers "$WORKERS"
 python3 -m engine prepare --source "$DATA/synthetic_train" --out "$DATA/synthetic_train_prepared" --points "$POINTS" --workers "$WORKERS"
 # Per roof type of the test set (meta/NAME.json holds roof, heights in metres, GSD and sun):

@@ -104,6 +104,92 @@ def test_a_rerun_resumes_and_other_settings_are_refused(run):
     assert refused.returncode == 2 and refused.stderr.startswith("error: ") and "other settings" in refused.stderr
     assert {p: p.stat().st_mtime_ns for p in before} == before
 
+    # A nadir run of version 3 makes the same files as this version's, so it resumes; an off-nadir one does not.
+    record = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps({**record, "version": 3}))
+    assert datagen("--count", "4", "--out", str(run), "--workers", "1", *SMALL).returncode == 0
+    tilted = run.parent / "tilted_v3"
+    tilted.mkdir()
+    (tilted / "run.json").write_text(json.dumps({**record, "version": 3,
+                                                 "options": {**record["options"], "off_nadir_deg": 10.0}}))
+    refused = datagen("--count", "1", "--out", str(tilted), *SMALL, "--off-nadir", "10")
+    assert refused.returncode == 2 and "other settings" in refused.stderr
+    assert sorted(p.name for p in tilted.iterdir()) == ["run.json"]
+    (run / "run.json").write_text(json.dumps(record))
+
+
+def test_an_off_nadir_view_labels_the_building_where_the_view_shows_it(tmp_path):
+    """A tilted view shows the roof displaced by its height: its label, mesh and points must follow the view
+    (a nadir label sits metres off a tilted mask), with true heights."""
+    import cv2
+
+    from engine.imaging import letterbox_mask, polygon_mask, read_mask
+    from engine.prepare import prepare_dataset, read_label
+
+    out = tmp_path / "tilted"
+    result = datagen("--count", "2", "--out", str(out), "--workers", "1", *SMALL, "--seed", "10", "--off-nadir", "25")
+    assert result.returncode == 0, result.stderr[-3000:]
+    prepare_dataset(out, tmp_path / "prepared", points=1500, workers=1, progress=False)
+    for name in ("syn10_000000", "syn10_000001"):
+        meta = json.loads((out / "meta" / f"{name}.json").read_text())
+        assert meta["off_nadir_deg"] > 10  # the eaves (6 m and more here) seen over a metre off the footprint
+        rendered = read_mask(out / "masks" / f"{name}.png")
+        grown = cv2.dilate(rendered.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        # every sampled point, walls too, is in the crop (grown for the tilt) where the view shows the building
+        points = np.load(out / "points" / f"{name}.npy")
+        cols, rows = points[:, 0], -points[:, 1]
+        assert cols.min() >= 0 and rows.min() >= 0 and cols.max() < meta["width"] and rows.max() < meta["height"]
+        assert grown[rows.astype(int), cols.astype(int)].mean() > 0.99
+        # ... at its true height
+        assert points[:, 2].min() == pytest.approx(0.0, abs=0.05)
+        assert points[:, 2].max() * meta["gsd_m"] == pytest.approx(meta["levels"]["top_m"], abs=0.5)
+        # the roof label lies on the rendered mask, which adds only the walls the view sees
+        vertices, faces = read_label(out / "dt_roof_label" / f"{name}.verts", out / "dt_roof_label" / f"{name}.faces")
+        assert vertices.min() >= 0 and vertices[:, 0].max() <= meta["width"] and vertices[:, 1].max() <= meta["height"]
+        label = polygon_mask(vertices, faces, rendered.shape)
+        assert (label & grown).sum() / label.sum() > 0.99
+        # and prepare's height target (a top-down z-buffer of the mesh) covers what the mask covers
+        with np.load(tmp_path / "prepared" / "buildings" / f"{name}.npz") as arrays:
+            covered, mask = arrays["roof_height"] > 0, arrays["mask"]
+            np.testing.assert_array_equal(mask, letterbox_mask(rendered, mask.shape[0]))
+            assert (covered & mask).sum() / (covered | mask).sum() > 0.9
+
+
+def test_a_tilted_view_labels_only_the_roof_faces_it_sees_from_above():
+    """A slope steeper than 90 degrees less the tilt, facing away from the camera (a mansard's lower slope),
+    is hidden from the view; the same slope facing the camera, and every slope seen straight down, are not."""
+    from aim2pc_addon.dataset import Frame
+    from aim2pc_addon.datagen.render import as_seen, facing_camera
+
+    rise = np.tan(np.radians(70))
+    world = np.array([[0, 0, 0], [1, 0, 0], [1, 1, rise], [0, 1, rise],  # rises to the north: faces south
+                      [0, 0, rise], [1, 0, rise], [1, 1, 0], [0, 1, 0]], float)  # falls to the north
+    slopes = [[0, 1, 2, 3], [4, 5, 6, 7]]
+    frame = Frame.from_crop(left=-10.0, top=10.0, width=40, height=40, gsd=0.5)
+    assert facing_camera(world, as_seen(world, frame, 25.0, 0.0), slopes) == [[4, 5, 6, 7]]  # camera to the north
+    assert facing_camera(world, as_seen(world, frame, 25.0, 180.0), slopes) == [[0, 1, 2, 3]]
+    assert facing_camera(world, as_seen(world, frame, 15.0, 0.0), slopes) == slopes  # 70 < 90 - 15: both seen
+    assert facing_camera(world, as_seen(world, frame), slopes) == slopes
+
+
+def test_a_tilted_view_keeps_the_whole_building_in_its_crop():
+    """The crop grows by the top's height times sin(tilt): every corner of 400 buildings drawn at up to 25
+    degrees off nadir is seen inside it (version 3's crops let 22 of these reach up to 3.9 m past the edge)."""
+    from aim2pc_addon.dataset import Frame
+    from aim2pc_addon.datagen.render import as_seen
+    from engine.data import synthetic
+
+    options = synthetic.Options(off_nadir_deg=25.0)
+    for index in range(400):
+        spec = synthetic.sample_spec(synthetic.building_seed(7, index), options)
+        corners = np.vstack([vertices for vertices, _ in synthetic.building_solids(spec)[0]])
+        angle = np.radians(spec.yaw_deg)  # the building's own frame turned by its yaw, as the scene places it
+        turn = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+        world = np.column_stack([corners[:, :2] @ turn, corners[:, 2]])
+        frame = Frame.from_crop(gsd=spec.gsd_m, **spec.crop)
+        seen = frame.pixels(as_seen(world, frame, spec.off_nadir_deg, spec.off_nadir_azimuth_deg))
+        assert seen[:, :2].min() >= 0 and seen[:, 0].max() <= frame.width and seen[:, 1].max() <= frame.height
+
 
 def test_a_failed_building_is_recorded_and_the_others_finish(tmp_path):
     out = tmp_path / "failing"
@@ -295,3 +381,49 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
                lambda job, kind, payload: outcome.update(kind=kind, payload=payload), sync=True)
     assert outcome["kind"] == "done"
     assert outcome["payload"]["resumed"] == len(finished) and outcome["payload"]["done"] == COUNT - len(finished)
+
+
+def test_the_height_reader_learns_metres_from_generated_buildings(run, tmp_path):
+    """bench/height_from_shadows.py: its targets and scales are the generated meta's, its readers learn more
+    than a constant, and a re-run reuses a reader only where it was trained on the same buildings."""
+    sys.path.insert(0, str(REPO / "bench"))
+    import height_from_shadows as bench
+    from engine.camera import Letterbox
+    from engine.prepare import prepare_dataset
+
+    prepared = tmp_path / "prepared"
+    prepare_dataset(run, prepared, points=1500, workers=1, progress=False)
+    heights = bench.load_heights(prepared, run)
+    for i, name in enumerate(heights["names"]):
+        meta = json.loads((run / "meta" / f"{name}.json").read_text())
+        assert heights["rows"]["target"][i].tolist() == pytest.approx([meta["levels"]["eave_m"],
+                                                                      meta["levels"]["top_m"]])
+        with np.load(prepared / "buildings" / f"{name}.npz") as arrays:
+            letterbox = Letterbox(*arrays["letterbox"].tolist(), size=arrays["image"].shape[0])
+            input_pixels_per_letterbox_pixel = arrays["image"].shape[0] / bench.RESOLUTION
+        metres_per_pixel = meta["gsd_m"] / letterbox.scale * input_pixels_per_letterbox_pixel
+        assert heights["rows"]["log_scale"][i].exp().item() == pytest.approx(metres_per_pixel, rel=1e-5)
+
+    truth = heights["rows"]["target"].numpy()
+    constant = float(np.abs(truth - np.median(truth, axis=0)).mean())
+    trained = bench.train_reader(heights["rows"], "view", steps=150, batch_size=8, lr=3e-3, progress=False)
+    assert float(np.abs(bench.read_heights(trained, heights["rows"], "view") - truth).mean()) < constant
+
+    out = tmp_path / "out"
+    args = ["--train", str(prepared), "--train-source", str(run), "--test", str(prepared), "--test-source", str(run),
+            "--steps", "4", "--out", str(out), "--quiet"]
+    assert bench.main(args) == 0
+    first = {p.name: p.stat().st_mtime_ns for p in out.glob("*.pt")}
+    assert sorted(first) == ["footprint.pt", "view.pt"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["reused"] == {"view": False, "footprint": False}
+    assert [row["truth_m"] for row in report["per_building"]] == truth.tolist()
+    assert bench.main(args) == 0
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.pt")} == first
+    again = json.loads((out / "report.json").read_text())
+    assert again.pop("reused") == {"view": True, "footprint": True}
+    assert again == {key: value for key, value in report.items() if key != "reused"}
+    _, reused = bench.trained_reader(out, heights["names"][:2], heights["rows"], "view", 4, progress=False)
+    assert not reused  # other buildings: trained again
+    with pytest.raises(SystemExit, match="meta/syn5_000000.json is missing"):
+        bench.load_heights(prepared, tmp_path)

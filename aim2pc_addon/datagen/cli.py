@@ -32,7 +32,9 @@ from pathlib import Path
 from ..bridge import engine
 
 REPOSITORY_ROOT = str(Path(__file__).resolve().parents[2])  # holds aim2pc_addon/ and engine/
-RUN_VERSION = 3  # 2: sloped roofs show tile courses (spec.course_m); 3: flat roofs carry plant (spec.plant)
+RUN_VERSION = 4  # 2: sloped roofs show tile courses (spec.course_m); 3: flat roofs carry plant (spec.plant);
+# 4: an off-nadir view's label, OBJ and points are the building as the view shows it (render.as_seen)
+NADIR_SAME_SINCE = 3  # a nadir run of this version or later makes the files this version makes
 
 
 class UsageError(Exception):
@@ -195,6 +197,16 @@ def forwarded(args) -> list[str]:
     return argv
 
 
+def same_run(earlier, settings: dict) -> bool:
+    """Whether a folder's run.json (``earlier``) makes the files ``settings`` makes: the same settings, or a
+    nadir run of an older version whose files this one still makes alike."""
+    if earlier == settings:
+        return True
+    return (isinstance(earlier, dict) and settings["options"]["off_nadir_deg"] == 0
+            and isinstance(earlier.get("version"), int) and NADIR_SAME_SINCE <= earlier["version"] < RUN_VERSION
+            and {**earlier, "version": RUN_VERSION} == settings)
+
+
 def check_run_file(out: Path, settings: dict) -> None:
     path = out / "run.json"
     if path.is_file():
@@ -202,7 +214,7 @@ def check_run_file(out: Path, settings: dict) -> None:
             earlier = json.loads(path.read_text())
         except ValueError:
             earlier = None
-        if earlier != settings:
+        if not same_run(earlier, settings):
             raise UsageError(f"{out} was generated with other settings (see {path}): give the same --seed, "
                              f"--points, --samples and ranges to resume, or another --out")
     else:

@@ -6,7 +6,10 @@ with Cycles, ``dt_roof_label/NAME.verts/.faces``, ``res_obj/NAME.obj``), the
 rendered mask ``masks/NAME.png``, the Blender-sampled points ``points/NAME.npy``
 (float32 (N, 3), building frame in source pixels: x = column, y = -row,
 z = height) and, last, ``meta/NAME.json``: a building whose meta file exists is
-finished (resume skips it).
+finished (resume skips it). Off nadir, the label, OBJ and points are the
+building as the tilted view shows it (``render.as_seen``): each point at the
+pixel it is seen at, with its true height, so the walls facing the camera lean
+with the view.
 """
 from __future__ import annotations
 
@@ -50,14 +53,20 @@ def write_building(scene, obj, frame, folder: str, name: str, meta: dict, points
     roofs = dataset.roof_polygons(world, polygons, frame)
     if not roofs:
         raise ValueError(f"{obj.name} has no upward-facing faces (no roof) to label")
-    pixels = frame.pixels(world)
+    # Off nadir, the label, mesh and points are the building as the view shows it (render.as_seen): the
+    # camera's pixels with true heights, so that they agree with the rendered view and mask; the label keeps
+    # the roof faces the view sees from above.
+    seen = render.as_seen(world, frame, tilt_deg, tilt_azimuth_deg)
+    if tilt_deg:
+        roofs = render.facing_camera(world, seen, roofs)
+    pixels = frame.pixels(seen)
     dataset.write_label(folder, name, pixels, roofs)
     dataset.write_obj(os.path.join(folder, "res_obj", f"{name}.obj"), pixels, polygons)
     render.render_view(scene, frame, os.path.join(folder, "dt_roof_image", f"{name}.jpg"), samples, seed % 2 ** 31,
                        threads, tilt_deg, tilt_azimuth_deg)
     render.render_mask(scene, obj, frame, os.path.join(folder, "masks", f"{name}.png"), threads, tilt_deg,
                        tilt_azimuth_deg)
-    cloud = frame.pixels(sampling.sample_surface(obj, points, seed))
+    cloud = frame.pixels(render.as_seen(sampling.sample_surface(obj, points, seed), frame, tilt_deg, tilt_azimuth_deg))
     save_points(os.path.join(folder, "points", f"{name}.npy"),
                 np.column_stack([cloud[:, 0], -cloud[:, 1], cloud[:, 2]]))
     record = {**meta, "name": name, "width": frame.width, "height": frame.height, "roof_faces": len(roofs)}

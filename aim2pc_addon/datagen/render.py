@@ -1,12 +1,14 @@
 """Headless Cycles renders of one crop: the aerial view, and the mask as a pass of the building alone.
 
 Both use one orthographic camera over the crop (straight down, or tilted by
-the spec's off-nadir angle about the crop's centre). The mask pass hides
-every other object, overrides every material with white emission on a black
-world and takes one sample per pixel with a 0.01-pixel filter, so a pixel is
-white exactly when the building covers its centre: the convention of the
-engine's label masks. Every setting changed is restored afterwards, and
-files are written to a temporary name in their folder, then renamed.
+the spec's off-nadir angle about the crop's centre); ``as_seen`` moves the
+building's points to where that camera shows them, for its label, mesh and
+points. The mask pass hides every other object, overrides every material
+with white emission on a black world and takes one sample per pixel with a
+0.01-pixel filter, so a pixel is white exactly when the building covers its
+centre: the convention of the engine's label masks. Every setting changed is
+restored afterwards, and files are written to a temporary name in their
+folder, then renamed.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import math
 import os
 
 import bpy
+import numpy as np
 from mathutils import Quaternion, Vector
 
 from ..scene import enable_nodes
@@ -33,6 +36,46 @@ def restored(*pairs):
             setattr(owner, name, value)
 
 
+def crop_centre(frame) -> Vector:
+    """The point on the ground the crop camera looks at and tilts about: the crop's centre."""
+    return Vector((frame.left + frame.width * frame.gsd / 2, frame.top - frame.height * frame.gsd / 2, frame.ground))
+
+
+def tilt_rotation(tilt_deg: float, tilt_azimuth_deg: float) -> Quaternion:
+    """The crop camera's rotation: tilted toward the azimuth (clockwise from north) about a level axis, so the
+    image's up stays north."""
+    azimuth = math.radians(tilt_azimuth_deg)
+    return Quaternion(Vector((-math.cos(azimuth), math.sin(azimuth), 0.0)), math.radians(tilt_deg))
+
+
+def as_seen(world: np.ndarray, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0) -> np.ndarray:
+    """World points (N, 3) moved level to where the crop camera shows them, each keeping its height.
+
+    Their x, y are the ground point the nadir view shows at the same pixel (the
+    camera's own x, y about the crop's centre), so ``frame.pixels`` of them is
+    the pixel they are seen at. Along a tilted viewing ray the height falls
+    monotonically, so the highest of these points over a pixel is the one the
+    view shows there: a top-down z-buffer of a mesh so moved is what the tilted
+    camera sees, and its outline the rendered mask. Nadir: the points unchanged.
+    """
+    if tilt_deg == 0:
+        return world
+    centre = np.array(crop_centre(frame))
+    rotation = np.array(tilt_rotation(tilt_deg, tilt_azimuth_deg).to_matrix())
+    camera = (world - centre) @ rotation  # rows: R^T (p - centre), the camera's own axes
+    return np.column_stack([centre[0] + camera[:, 0], centre[1] + camera[:, 1], world[:, 2]])
+
+
+def facing_camera(world: np.ndarray, seen: np.ndarray, polygons) -> list:
+    """The polygons whose upper side the view sees: wound the same way seen from the camera (``seen``, from
+    as_seen) as from straight above. A tilted view hides a slope steeper than 90 degrees less the tilt that
+    faces away from it, such as a mansard's lower slope."""
+    def area(xy):
+        return float(xy[:, 0] @ np.roll(xy[:, 1], -1) - xy[:, 1] @ np.roll(xy[:, 0], -1))
+
+    return [polygon for polygon in polygons if area(world[polygon, :2]) * area(seen[polygon, :2]) > 0]
+
+
 @contextlib.contextmanager
 def crop_camera(scene, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0):
     """A temporary orthographic camera looking at ``frame`` (a dataset.Frame), made the scene's camera."""
@@ -41,10 +84,8 @@ def crop_camera(scene, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0
     data.type = "ORTHO"
     data.ortho_scale = max(frame.width, frame.height) * frame.gsd
     data.clip_start, data.clip_end = 0.1, 2 * CAMERA_LIFT_M + 100.0
-    target = Vector((frame.left + frame.width * frame.gsd / 2, frame.top - frame.height * frame.gsd / 2, frame.ground))
-    # Tilt toward the azimuth (clockwise from north) about a level axis, so the image's up stays north.
-    azimuth = math.radians(tilt_azimuth_deg)
-    rotation = Quaternion(Vector((-math.cos(azimuth), math.sin(azimuth), 0.0)), math.radians(tilt_deg))
+    target = crop_centre(frame)
+    rotation = tilt_rotation(tilt_deg, tilt_azimuth_deg)
     camera.rotation_mode = "QUATERNION"
     camera.rotation_quaternion = rotation
     camera.location = target + rotation @ Vector((0.0, 0.0, CAMERA_LIFT_M))

@@ -28,7 +28,7 @@ from ..errors import EngineError
 ROOFS = ("gable", "hip", "flat", "shed", "pyramid", "mansard")
 FOOTPRINTS = ("rectangle", "L", "T", "U", "courtyard")
 GROUNDS = ("grass", "asphalt", "soil", "paving")
-META_VERSION = 3  # 2: course_m; 3: plant
+META_VERSION = 4  # 2: course_m; 3: plant; 4: off nadir, the label, OBJ and points follow the view
 FASCIA_M = 0.15  # thickness of a roof's edge where it overhangs the walls
 PARAPET_THICKNESS_M = 0.3
 PLANT_CLEARANCE_M = 0.3  # free roof between a rooftop unit and the parapet's inner face
@@ -233,7 +233,19 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
     # Drawn last, so every other field of a seeded building is what generator version 1 drew.
     spec = replace(spec, course_m=_uniform(rng, options.course_m) if roof != "flat" else 0.0)
     # After that, and for flat roofs only, so every sloped building is what version 2 drew.
-    return replace(spec, plant=_rooftop_plant(rng, wings, options)) if roof == "flat" else spec
+    if roof == "flat":
+        spec = replace(spec, plant=_rooftop_plant(rng, wings, options))
+    return _crop_for_tilt(spec) if spec.off_nadir_deg else spec
+
+
+def _crop_for_tilt(spec: BuildingSpec) -> BuildingSpec:
+    """The crop grown on every side by the most a tilted view moves the building in the image, its top's
+    height times the sine of the tilt, so that all of it stays in view (a whole number of pixels; nothing
+    is drawn, so the rest of the spec is unchanged)."""
+    grow = math.ceil(roof_levels(spec)["top_m"] * math.sin(math.radians(spec.off_nadir_deg)) / spec.gsd_m)
+    crop = spec.crop
+    return replace(spec, crop={"left": crop["left"] - grow * spec.gsd_m, "top": crop["top"] + grow * spec.gsd_m,
+                               "width": crop["width"] + 2 * grow, "height": crop["height"] + 2 * grow})
 
 
 def _rooftop_plant(rng, wings, options: Options) -> list:
