@@ -49,6 +49,7 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from compare_reports import paired  # noqa: E402
 from engine.dataset import PreparedDataset  # noqa: E402
+from engine.errors import EngineError  # noqa: E402
 from engine.imaging import read_mask  # noqa: E402
 from engine.io import atomic_path  # noqa: E402
 from engine.roof.train import augment, load_split  # noqa: E402
@@ -92,27 +93,30 @@ def load_heights(prepared, source) -> dict:
     ``source``'s meta files: eave and top in metres, metres per pixel at RESOLUTION, roof type, sun elevation,
     and whether the eaves' shadow ends inside the crop (its length, eave / tan(elevation), at most the
     rendered mask's least distance to the crop's edge)."""
-    names = PreparedDataset(prepared, split=None).names
-    rows = load_split(prepared, None)
+    names, rows = PreparedDataset(prepared, split=None).names, load_split(prepared, None)
     targets, scales, roofs, suns, shadow_in_crop = [], [], [], [], []
     for name in names:
         path = Path(source) / "meta" / f"{name}.json"
         if not path.is_file():
             raise SystemExit(f"error: {path} is missing: --train-source/--test-source must be the generated folder "
                              f"that {prepared} was prepared from")
-        meta = json.loads(path.read_text())
+        try:
+            meta = json.loads(path.read_text())
+            levels, gsd, crop, elevation = meta["levels"], meta["gsd_m"], meta["crop"], meta["sun_elevation_deg"]
+        except (ValueError, KeyError) as error:
+            raise SystemExit(f"error: {path} is not a generator's meta file ({error}): "
+                             "generate the set again") from None
+        rows_in, cols_in = np.nonzero(read_mask(Path(source) / "masks" / f"{name}.png"))  # refuses an empty one
         if meta["off_nadir_deg"]:
             raise SystemExit(f"error: {name} is seen off nadir, where the mask's lean shows the height too: "
                              "generate the sets without --off-nadir")
-        targets.append([meta["levels"]["eave_m"], meta["levels"]["top_m"]])
-        scales.append(meta["gsd_m"] * max(meta["crop"]["width"], meta["crop"]["height"]) / RESOLUTION)
+        targets.append([levels["eave_m"], levels["top_m"]])
+        scales.append(gsd * max(crop["width"], crop["height"]) / RESOLUTION)
         roofs.append(meta["roof"])
-        suns.append(meta["sun_elevation_deg"])
-        rows_in, cols_in = np.nonzero(read_mask(Path(source) / "masks" / f"{name}.png"))
-        margin_px = min(rows_in.min(), cols_in.min(), meta["crop"]["height"] - 1 - rows_in.max(),
-                        meta["crop"]["width"] - 1 - cols_in.max())
-        shadow_m = meta["levels"]["eave_m"] / math.tan(math.radians(meta["sun_elevation_deg"]))
-        shadow_in_crop.append(bool(shadow_m <= margin_px * meta["gsd_m"]))
+        suns.append(elevation)
+        margin_px = min(rows_in.min(), cols_in.min(), crop["height"] - 1 - rows_in.max(),
+                        crop["width"] - 1 - cols_in.max())
+        shadow_in_crop.append(bool(levels["eave_m"] / math.tan(math.radians(elevation)) <= margin_px * gsd))
     rows.update(target=torch.tensor(targets, dtype=torch.float32),
                 log_scale=torch.tensor(scales, dtype=torch.float32).log())
     return {"names": names, "roofs": roofs, "sun_elevation_deg": suns, "shadow_in_crop": shadow_in_crop,
@@ -183,14 +187,14 @@ def trained_reader(out: Path, names: list, rows: dict, kind: str, steps: int, pr
     return model, False
 
 
-def errors_table(errors: dict, groups: dict) -> list[str]:
+def errors_table(means: dict, counts: dict) -> list[str]:
     """Markdown rows: per group of buildings, each reader's mean absolute eave and top error in metres."""
-    lines = ["| buildings | n | " + " | ".join(f"{label}: eave, top (m)" for label in errors) + " |",
-             "| --- | --- | " + " | ".join("---" for _ in errors) + " |"]
-    for group, chosen in groups.items():
-        if chosen.any():
-            cells = [f"{e[chosen, 0].mean():.2f}, {e[chosen, 1].mean():.2f}" for e in errors.values()]
-            lines.append(f"| {group} | {int(chosen.sum())} | " + " | ".join(cells) + " |")
+    labels = next(iter(means.values()))
+    lines = ["| buildings | n | " + " | ".join(f"{label}: eave, top (m)" for label in labels) + " |",
+             "| --- | --- | " + " | ".join("---" for _ in labels) + " |"]
+    for group, by_reader in means.items():
+        cells = [f"{eave:.2f}, {top:.2f}" for eave, top in by_reader.values()]
+        lines.append(f"| {group} | {counts[group]} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -205,7 +209,10 @@ def main(argv=None) -> int:
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    train, test = load_heights(args.train, args.train_source), load_heights(args.test, args.test_source)
+    try:
+        train, test = load_heights(args.train, args.train_source), load_heights(args.test, args.test_source)
+    except EngineError as error:  # an unprepared folder, an unreadable or empty mask
+        raise SystemExit(f"error: {error}") from None
     truth = test["rows"]["target"].numpy()
     median = train["rows"]["target"].median(0).values.numpy()
     reads, reused = {"training median": np.broadcast_to(median, truth.shape)}, {}
@@ -219,18 +226,20 @@ def main(argv=None) -> int:
     groups.update({f"sun {low}-{high} deg": (sun >= low) & (sun < high) for low, high in SUN_BANDS_DEG})
     groups["eave shadow ends in the crop"] = np.array(test["shadow_in_crop"])
     groups.update({roof: roofs == roof for roof in sorted(set(test["roofs"]))})
+    groups = {group: chosen for group, chosen in groups.items() if chosen.any()}
+    means = {group: {label: e[chosen].mean(0).tolist() for label, e in errors.items()}
+             for group, chosen in groups.items()}
     differences = {level: paired(errors["footprint"][:, i], errors["view"][:, i])
                    for i, level in enumerate(("eave", "top"))}
     print(f"Absolute heights read on {len(truth)} held-out generated buildings ({len(train['names'])} to train, "
           f"{args.steps} steps each): mean absolute error in metres")
-    print("\n".join(errors_table(errors, groups)))
+    print("\n".join(errors_table(means, {group: int(chosen.sum()) for group, chosen in groups.items()})))
     for level, value in differences.items():
         low, high = value["interval_95"]
         print(f"view - footprint, {level} error: {value['b_minus_a']:+.2f} m [{low:+.2f}, {high:+.2f}]")
     report = {"steps": args.steps, **TRAINING, "train": str(args.train), "test": str(args.test), "reused": reused,
               "training_median_m": median.tolist(), "view_minus_footprint": differences,
-              "mean_absolute_error_m": {group: {label: e[chosen].mean(0).tolist() for label, e in errors.items()}
-                                        for group, chosen in groups.items() if chosen.any()},
+              "mean_absolute_error_m": means,
               "per_building": [{"name": name, "roof": roof, "sun_elevation_deg": elevation,
                                 "shadow_in_crop": test["shadow_in_crop"][i], "truth_m": truth[i].tolist(),
                                 **{label: reads[label][i].tolist() for label in INPUTS}}
