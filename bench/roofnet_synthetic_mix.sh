@@ -11,7 +11,7 @@
 #
 # The same start, steps (1,000), batch, learning rate, seed and data as that script's two fine-tunes (run it
 # first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match,
-# --extra-height-weight, --extra-mask-given). Writes
+# --extra-height-weight, --extra-mask-given, --extra-gradient-cap). Writes
 # runs/roofnet_mix_NAME, its validation tables (bench/roof_tables.py) and its per-type scores on the held-out
 # generated set (bench/synthetic_roofs.py, paired against BASE below), then prints the paired
 # differences on the validation split.

@@ -277,6 +277,91 @@ def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
     assert masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 1.0)[extra_rows].all()
 
 
+def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, tmp_path):
+    from engine.roof.train import MIXING_DEFAULTS, capped_step, load_training_set, roof_losses, train_roofnet
+    from engine.roof.unet import RoofNet, RoofNetConfig, network_inputs
+    from engine.roof.weights import load_roofnet, save_roofnet
+
+    torch.manual_seed(2)
+    model = RoofNet(RoofNetConfig(resolution=56, widths=(8, 16), groups=4))
+    train, base_count = load_training_set(synthetic_prepared, [synthetic_prepared])
+    rows = torch.tensor([0, 1, 2, 3, 4])  # three dataset rows, two generated ones
+    batch = {key: value[rows] for key, value in train.items() if key != "rise"}
+    batch["image"] = batch["image"].float() / 255.0
+    extra = rows >= base_count
+    inputs = network_inputs(batch["image"], batch["mask"], 56, torch.tensor([True, False, True, False, True]))
+
+    def step_gradient(cap):
+        model.zero_grad(set_to_none=True)
+        capped_step(model, inputs, batch, extra, {**MIXING_DEFAULTS, "extra_gradient_cap": cap})
+        return torch.cat([parameter.grad.flatten() for parameter in model.parameters()])
+
+    def rows_gradient(chosen):
+        model.zero_grad(set_to_none=True)
+        part = {key: value[chosen] for key, value in batch.items()}
+        sum(roof_losses(model(inputs[chosen]), part).values()).backward()
+        return torch.cat([parameter.grad.flatten() for parameter in model.parameters()])
+
+    dataset, generated = rows_gradient(~extra), rows_gradient(extra)
+    # A cap the generated rows never reach: each source's mean gradient, weighed by its share of the rows.
+    torch.testing.assert_close(step_gradient(1e9), 0.6 * dataset + 0.4 * generated)
+    # A cap of 0: the generated rows do not pull at all.
+    torch.testing.assert_close(step_gradient(0.0), 0.6 * dataset)
+    # A cap it reaches: the generated rows' pull is scaled to the cap times the dataset rows' norm, in its
+    # own direction.
+    cap = 0.5 * float(generated.norm() / dataset.norm())
+    part = step_gradient(cap) - 0.6 * dataset
+    torch.testing.assert_close(part.norm() / 0.4, 0.5 * generated.norm())
+    assert torch.nn.functional.cosine_similarity(part, generated, dim=0) > 0.999
+    # A run takes its steps so (the cap is saved with the mixing settings) and a bad cap is refused.
+    save_roofnet(tmp_path / "start.pt", model)
+    runs = {}
+    for name, cap in (("plain", None), ("capped", 1e-6)):
+        train_roofnet(synthetic_prepared, tmp_path / name, steps=3, batch_size=4, validate_buildings=0,
+                      progress=False, extra_data=[synthetic_prepared], extra_share=0.5, extra_gradient_cap=cap,
+                      init=tmp_path / "start.pt")
+        assert torch.load(tmp_path / name / "state.pt", weights_only=True)["extra_gradient_cap"] == cap
+        runs[name] = load_roofnet(tmp_path / name / "roofnet.pt").state_dict()
+    assert any(not torch.equal(runs["capped"][key], value) for key, value in runs["plain"].items())
+    with pytest.raises(EngineError, match="--extra-gradient-cap -1.0 is not a ratio"):
+        train_roofnet(synthetic_prepared, tmp_path / "bad", steps=2, progress=False, extra_data=[synthetic_prepared],
+                      extra_gradient_cap=-1.0)
+    with pytest.raises(EngineError, match="--extra-gradient-cap: these mix in generated data"):
+        train_roofnet(synthetic_prepared, tmp_path / "bad", steps=2, progress=False, extra_gradient_cap=1.0)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
+    import signal
+    import time
+
+    from engine.roof.train import train_roofnet
+
+    # A fine-tune whose log says "roof network written" counts as finished: a stopped one must not say it.
+    command = [sys.executable, "-m", "engine", "train-roof", "--data", synthetic_prepared, "--out", tmp_path / "run",
+               "--steps", "100000", "--batch", "2", "--resolution", "56", "--validate-buildings", "0",
+               "--checkpoint-minutes", "0.001"]
+    process = subprocess.Popen(list(map(str, command)), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (tmp_path / "run" / "state.pt").exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert (tmp_path / "run" / "state.pt").exists(), "the run saved no state in 300 s"
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=300)
+    finally:
+        process.kill()
+    assert process.returncode == 130, stderr
+    assert "roof network written" not in stdout
+    assert "give the same command with --resume to continue it" in stderr
+    stopped = torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"]
+    assert 0 < stopped < 100000
+    train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False,
+                  stop_after=stopped + 1)
+    assert torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"] == stopped + 1
+
+
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.roof.train import train_roofnet

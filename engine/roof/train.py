@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import time
 from pathlib import Path
 
@@ -143,7 +144,8 @@ HEIGHT_WEIGHTS = ("even", "rise", "capped-rise")
 # How a run mixes in generated data and weighs its losses, with the defaults an older state lacks: saved in
 # the state (so --resume keeps them) and in the roof network's metadata.
 MIXING_DEFAULTS = {"extra_share": None, "extra_until": 1.0, "height_loss": "l1", "extra_height_loss": None,
-                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even", "extra_mask_given": None}
+                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even", "extra_mask_given": None,
+                   "extra_gradient_cap": None}
 
 
 def masks_given(generator: torch.Generator, extra_rows: torch.Tensor, mask_given: float,
@@ -152,6 +154,16 @@ def masks_given(generator: torch.Generator, extra_rows: torch.Tensor, mask_given
     row (``extra_rows``) with ``extra_mask_given`` (None: the same)."""
     share = mask_given if extra_mask_given is None else extra_mask_given
     return torch.rand(len(extra_rows), generator=generator) < torch.where(extra_rows, share, mask_given)
+
+
+def draw_batch(train: dict, generator: torch.Generator, batch_size: int, base_count: int, extra_share: float | None,
+               mask_given: float, extra_mask_given: float | None) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """One training batch as train-roof draws it: its augmented rows, which of them are generated, and which
+    see their mask as an input."""
+    indices = draw_indices(generator, batch_size, base_count, len(train["image"]), extra_share)
+    batch = augment({key: value[indices] for key, value in train.items()}, generator)
+    extra_rows = indices >= base_count
+    return batch, extra_rows, masks_given(generator, extra_rows, mask_given, extra_mask_given)
 
 
 def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str) -> torch.Tensor:
@@ -208,6 +220,44 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     }
 
 
+def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: torch.Tensor, mixing: dict) -> dict:
+    """Leave in the parameters' .grad a batch's gradient with its generated rows' part capped; returns the losses.
+
+    The dataset's rows and the generated rows (``extra_rows``) are passed
+    apart, each with its own mean loss (roof_losses on its rows alone), and
+    their gradients summed by their shares of the rows. Before that, the
+    generated rows' gradient is scaled down to at most
+    ``mixing["extra_gradient_cap"]`` times the dataset rows' norm, so their
+    part of the step is at most that times their share over the dataset's.
+    The fine-tunes start from a network that has never seen a generated
+    image, and there the generated rows' mean-loss gradient is about ten
+    times the dataset rows', most of it in the downhill directions
+    (bench/gradient_share.py; README, "Does the generated data teach?"). A
+    cap no batch reaches is not the one-pass step: that weighs the height
+    and slope terms by roof pixels rather than by rows.
+    """
+    parameters = [parameter for parameter in model.parameters() if parameter.requires_grad]
+    parts, gradients = {}, []
+    for source, rows in (("dataset", ~extra_rows), ("generated", extra_rows)):
+        part = {key: value[rows] for key, value in batch.items()}
+        losses = roof_losses(model(inputs[rows]), part, mixing["height_loss"], mixing["extra_height_loss"],
+                             torch.full((int(rows.sum()),), source == "generated", device=inputs.device),
+                             mixing["squared_match"])
+        gradients.append(torch.autograd.grad(sum(losses.values()), parameters, allow_unused=True))
+        parts[source] = (losses, float(rows.float().mean()))
+    norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads if g is not None]))
+             for grads in gradients]
+    scale = min(1.0, mixing["extra_gradient_cap"] * float(norms[0]) / max(float(norms[1]), 1e-12))
+    (dataset_losses, dataset_share), (generated_losses, generated_share) = parts["dataset"], parts["generated"]
+    for parameter, dataset, generated in zip(parameters, *gradients):
+        terms = [g * weight for g, weight in ((dataset, dataset_share), (generated, generated_share * scale))
+                 if g is not None]
+        if terms:
+            parameter.grad = sum(terms)
+    return {key: dataset_share * dataset_losses[key] + generated_share * generated_losses[key]
+            for key in dataset_losses}
+
+
 def height_error(error: torch.Tensor, height_loss: str, squared_match: float = SQUARED_HEIGHT_MATCH) -> torch.Tensor:
     if height_loss == "squared":
         return error.square() / (2 * squared_match)
@@ -247,7 +297,7 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
                   stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
                   extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None,
                   squared_match: float = SQUARED_HEIGHT_MATCH, extra_height_weight: str = "even",
-                  extra_mask_given: float | None = None) -> dict:
+                  extra_mask_given: float | None = None, extra_gradient_cap: float | None = None) -> dict:
     """Train (or resume) the roof network in ``out``; returns the last logged figures.
 
     ``extra_data``: more prepared folders whose every building joins the train
@@ -263,7 +313,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     ``extra_height_weight`` one of HEIGHT_WEIGHTS (height_weights).
     ``mask_given``: the fraction of rows whose mask is an input (the rest
     learn it from the image too); ``extra_mask_given`` the same for the rows of
-    ``extra_data`` (None: ``mask_given``).
+    ``extra_data`` (None: ``mask_given``). ``extra_gradient_cap``: None, or
+    the most a generated row may pull against a dataset row (capped_step).
     """
     for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
         if value is not None and value not in HEIGHT_LOSSES:
@@ -277,13 +328,17 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     for option, value in (("--extra-share", extra_share), ("--extra-mask-given", extra_mask_given)):
         if value is not None and not 0.0 <= value <= 1.0:
             raise EngineError(f"{option} {value} is not a fraction: give a value from 0 to 1")
+    if extra_gradient_cap is not None and not extra_gradient_cap > 0.0:
+        raise EngineError(f"--extra-gradient-cap {extra_gradient_cap} is not a ratio of gradient norms: give a value "
+                          "above 0")
     if not 0.0 <= extra_until <= 1.0:
         raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
     mixing_options = [option for option, given in (("--extra-share", extra_share is not None),
                                                    ("--extra-until", extra_until != 1.0),
                                                    ("--extra-height-loss", extra_height_loss is not None),
                                                    ("--extra-height-weight", extra_height_weight != "even"),
-                                                   ("--extra-mask-given", extra_mask_given is not None))
+                                                   ("--extra-mask-given", extra_mask_given is not None),
+                                                   ("--extra-gradient-cap", extra_gradient_cap is not None))
                       if given]
     if mixing_options and not extra_data:
         raise EngineError(f"{' and '.join(mixing_options)}: these mix in generated data, but no --extra-data was given: "
@@ -325,7 +380,8 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
     mixing = {key: state.get(key, default) for key, default in MIXING_DEFAULTS.items()} if state else {
         "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
         "extra_height_loss": extra_height_loss, "squared_match": squared_match,
-        "extra_height_weight": extra_height_weight, "extra_mask_given": extra_mask_given}
+        "extra_height_weight": extra_height_weight, "extra_mask_given": extra_mask_given,
+        "extra_gradient_cap": extra_gradient_cap}
     train["height_weight"] = height_weights(train.pop("rise"), base_count, mixing["extra_height_weight"])
     cpu_started = time.process_time()
 
@@ -350,20 +406,20 @@ def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float 
         while step < steps and not interrupted.is_set():
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             share = mixing["extra_share"] if step < mixing["extra_until"] * steps else 0.0
-            indices = draw_indices(generator, batch_size, base_count, len(train["image"]), share)
-            batch = augment({key: value[indices] for key, value in train.items()}, generator)
-            extra_rows = indices >= base_count
-            given = masks_given(generator, extra_rows, mask_given, mixing["extra_mask_given"])
+            batch, extra_rows, given = draw_batch(train, generator, batch_size, base_count, share, mask_given,
+                                                  mixing["extra_mask_given"])
             inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(step, steps, lr, warmup)
-            outputs = model(inputs.to(device))
-            losses = roof_losses(outputs, {key: value.to(device) for key, value in batch.items()},
-                                 mixing["height_loss"], mixing["extra_height_loss"], extra_rows.to(device),
-                                 mixing["squared_match"])
-            loss = sum(losses.values())
+            batch = {key: value.to(device) for key, value in batch.items()}
             optimiser.zero_grad(set_to_none=True)
-            loss.backward()
+            if mixing["extra_gradient_cap"] is not None and extra_rows.any() and not extra_rows.all():
+                losses = capped_step(model, inputs.to(device), batch, extra_rows.to(device), mixing)
+            else:
+                losses = roof_losses(model(inputs.to(device)), batch, mixing["height_loss"],
+                                     mixing["extra_height_loss"], extra_rows.to(device), mixing["squared_match"])
+                sum(losses.values()).backward()
+            loss = sum(losses.values())
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optimiser.step()
             with torch.no_grad():
@@ -409,6 +465,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-mask-given", type=float, default=None, metavar="FRACTION",
                         help="the fraction of --extra-data rows whose mask is an input (default: the dataset's 0.5); "
                              "the rest learn the mask, height and slopes from the image alone")
+    parser.add_argument("--extra-gradient-cap", type=float, default=None, metavar="RATIO",
+                        help="cap the gradient of each batch's generated rows' mean loss at RATIO times that of its "
+                             "dataset rows, the two passed apart and weighed by their shares of the rows (default: one "
+                             "pass, no cap)")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, default=3600)
@@ -430,6 +490,12 @@ def run(args) -> int:
                   config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
                   extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
                   extra_height_loss=args.extra_height_loss, squared_match=args.squared_match,
-                  extra_height_weight=args.extra_height_weight, extra_mask_given=args.extra_mask_given)
+                  extra_height_weight=args.extra_height_weight, extra_mask_given=args.extra_mask_given,
+                  extra_gradient_cap=args.extra_gradient_cap)
+    state = torch.load(Path(args.out) / STATE_FILE, map_location="cpu", weights_only=True)
+    if state["step"] < state["steps"]:  # stopped by a signal: saved, but not the finished network scripts wait for
+        print(f"stopped at step {state['step']} of {state['steps']}: the run is saved in {args.out}; give the same "
+              "command with --resume to continue it", file=sys.stderr)
+        return 130
     print(f"roof network written to {Path(args.out) / MODEL_FILE}")
     return 0
