@@ -4,19 +4,14 @@
 #
 #   bash bench/roofnet_training_noise.sh [STEPS]      (after bench/roofnet_with_synthetic.sh; default 1000)
 #
-# Repeats that script's RoofGraphDataset-only fine-tune with --seed 1 (runs/roofnet_ft_roofgraph_seed1),
+# Repeats that script's RoofGraphDataset-only fine-tune with --seed 1 (bench/roofgraph_only.sh 1),
 # scores it on the validation split (bench/roof_tables.py) and on the held-out generated set
 # (bench/synthetic_roofs.py), and compares it with the seed-0 twin building by building.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS="${1:-1000}"
-INIT="${INIT:-runs/roofnet/roofnet.pt}"
 out=runs/roofnet_ft_roofgraph_seed1
-resume=(); [ -f "$out/state.pt" ] && resume=(--resume)
-python3 -m engine train-roof --data data/roofgraph --init "$INIT" --steps "$STEPS" --batch 16 --lr 5e-4 --seed 1 \
-  --out "$out" "${resume[@]}" > "$out.log" 2>&1
-[ -f "$out/roof_tables/metrics_network.json" ] || python3 bench/roof_tables.py --data data/roofgraph --split val \
-  --roof-checkpoint "$out/roofnet.pt" --out "$out/roof_tables" > "$out/roof_tables.txt" 2>&1
+STEPS="$STEPS" bash bench/roofgraph_only.sh 1
 python3 bench/synthetic_roofs.py --data data/synthetic_test_prepared --source data/synthetic_test \
   --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --label roofgraph_only \
   --roofnet "$out/roofnet.pt" --label roofgraph_only_seed1 --out "$out/synthetic_roofs.json" > "$out/synthetic_roofs.txt"

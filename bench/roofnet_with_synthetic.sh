@@ -18,34 +18,32 @@ DATA=data/roofgraph
 SYN=data/synthetic_train_prepared
 TEST=data/synthetic_test_prepared
 INIT="${INIT:-runs/roofnet/roofnet.pt}"  # what bench/train_roofnet.sh trains (and ships as the first default)
-common=(--data "$DATA" --init "$INIT" --steps "$STEPS" --batch 16 --lr 5e-4 --seed 0)
-fine_tune() {
-  local out="runs/roofnet_ft_$1" extra=() resume=()
-  [ "$1" = synthetic ] && extra=(--extra-data "$SYN")
+synthetic_fine_tune() {
+  local out=runs/roofnet_ft_synthetic resume=()
   [ -f "$out/state.pt" ] && resume=(--resume)
-  python3 -m engine train-roof "${common[@]}" "${extra[@]}" --out "$out" "${resume[@]}" > "$out.log" 2>&1
+  python3 -m engine train-roof --data "$DATA" --init "$INIT" --steps "$STEPS" --batch 16 --lr 5e-4 --seed 0 \
+    --extra-data "$SYN" --out "$out" "${resume[@]}" > "$out.log" 2>&1
 }
+export INIT STEPS  # bench/roofgraph_only.sh trains and scores the twin with the same start and steps
 mkdir -p runs
 if [ "${PARALLEL:-1}" = 1 ]; then  # side by side, one torch thread each: the same machine share for both
-  OMP_NUM_THREADS=1 fine_tune roofgraph & first=$!
-  OMP_NUM_THREADS=1 fine_tune synthetic & second=$!
+  OMP_NUM_THREADS=1 bash bench/roofgraph_only.sh 0 & first=$!
+  OMP_NUM_THREADS=1 synthetic_fine_tune & second=$!
   wait "$first" && wait "$second"
 else
-  fine_tune roofgraph
-  fine_tune synthetic
+  bash bench/roofgraph_only.sh 0
+  synthetic_fine_tune
 fi
-# The three scorings side by side (each is single-process; together they fill the cores).
+# The two scorings side by side (each is single-process; the twin's tables are made by bench/roofgraph_only.sh).
 python3 bench/synthetic_roofs.py --data "$TEST" --source data/synthetic_test \
   --roofnet "$INIT" --label first_default \
   --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --label roofgraph_only \
   --roofnet runs/roofnet_ft_synthetic/roofnet.pt --label with_synthetic --out runs/synthetic_roofs.json \
   > runs/synthetic_roofs.txt & scoring=($!)
-for run in roofgraph synthetic; do
-  tables="runs/roofnet_ft_$run/roof_tables"
-  [ -f "$tables/metrics_network.json" ] || python3 bench/roof_tables.py --data "$DATA" --split val \
-    --roof-checkpoint "runs/roofnet_ft_$run/roofnet.pt" --out "$tables" > "$tables.txt" 2>&1 &
-  scoring+=($!)
-done
+tables=runs/roofnet_ft_synthetic/roof_tables
+[ -f "$tables/metrics_network.json" ] || python3 bench/roof_tables.py --data "$DATA" --split val \
+  --roof-checkpoint runs/roofnet_ft_synthetic/roofnet.pt --out "$tables" > "$tables.txt" 2>&1 &
+scoring+=($!)
 for pid in "${scoring[@]}"; do wait "$pid"; done
 cat runs/synthetic_roofs.txt runs/roofnet_ft_roofgraph/roof_tables.txt runs/roofnet_ft_synthetic/roof_tables.txt
 for masks in label network; do  # the RoofGraphDataset's validation split: does the generated data cost anything?

@@ -12,9 +12,9 @@
 #    The generated training set GENERATED (default data/synthetic_train_prepared) and any --extra-data folders
 #    are taken as they are, prepared (bench/make_synthetic.sh makes them).
 # 4. For each seed S of SEEDS: the RoofGraph-only fine-tune runs/roofnet_ft_roofgraph (seed 0) or
-#    runs/roofnet_ft_roofgraph_seedS with its validation tables, and the mix runs/roofnet_mix_NAME (seed 0) or
-#    runs/roofnet_mix_NAME_seedS (bench/roofnet_synthetic_mix.sh, the OPTIONS given), the seeds' runs side by
-#    side on one torch thread each.
+#    runs/roofnet_ft_roofgraph_seedS with its validation tables (bench/roofgraph_only.sh), and the mix
+#    runs/roofnet_mix_NAME (seed 0) or runs/roofnet_mix_NAME_seedS (bench/roofnet_synthetic_mix.sh, the
+#    OPTIONS given), the seeds' runs side by side on one torch thread each.
 # 5. bench/pool_seeds.py over the seeds' pairs.
 # Every stage resumes or is skipped when its output exists; a fine-tune counts as done when its log says
 # "roof network written", which train-roof prints only for a finished run.
@@ -48,15 +48,6 @@ if [ ! -f "${GENERATED_TEST}_prepared/summary.json" ]; then
 fi
 
 suffix() { [ "$1" = 0 ] && echo "" || echo "_seed$1"; }
-roofgraph_only() {  # the RoofGraph-only fine-tune of one seed and its validation tables
-  local out="runs/roofnet_ft_roofgraph$(suffix "$1")" resume=()
-  [ -f "$out/state.pt" ] && resume=(--resume)
-  grep -qs "roof network written" "$out.log" || python3 -m engine train-roof --data data/roofgraph \
-    --init "$INIT" --steps "$STEPS" --batch 16 --lr 5e-4 --seed "$1" --out "$out" "${resume[@]}" \
-    > "$out.log" 2>&1
-  [ -f "$out/roof_tables/metrics_network.json" ] || python3 bench/roof_tables.py --data data/roofgraph --split val \
-    --roof-checkpoint "$out/roofnet.pt" --out "$out/roof_tables" > "$out/roof_tables.txt" 2>&1
-}
 trap 'kill $(jobs -p) 2>/dev/null' EXIT  # a failed or interrupted stage takes its side-by-side twin with it
 wait_all() {  # every job, so that none is left running when one fails
   local failed=0 pid
@@ -64,7 +55,7 @@ wait_all() {  # every job, so that none is left running when one fails
   return "$failed"
 }
 pids=()
-for seed in $SEEDS; do OMP_NUM_THREADS=1 roofgraph_only "$seed" & pids+=($!); done
+for seed in $SEEDS; do OMP_NUM_THREADS=1 bash bench/roofgraph_only.sh "$seed" & pids+=($!); done
 wait_all "${pids[@]}"
 pids=()
 for seed in $SEEDS; do

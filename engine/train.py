@@ -14,6 +14,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -429,5 +430,19 @@ def run(args) -> int:
                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
                  encoder_weights=args.encoder_weights, init=args.init, roofnet_path=args.roofnet,
                  overrides=objective_overrides(args.objective), extra_data=args.extra_data)
-    print(f"model written to {Path(args.out) / MODEL_FILE}")
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process saves, so it reports
+        return 0
+    return report_training_end(Path(args.out) / STATE_FILE, Path(args.out) / MODEL_FILE, "model")
+
+
+def report_training_end(state_path: Path, model_path: Path, what: str) -> int:
+    """A training command's last word and exit status: 0 and "WHAT written to ..." for a finished run; 130 and
+    how to resume for one that Ctrl-C or SIGTERM stopped, saved but unfinished (scripts take the written line
+    to mean finished, and skip the run)."""
+    state = torch.load(state_path, map_location="cpu", weights_only=True)
+    if state["step"] < state["steps"]:
+        print(f"stopped at step {state['step']} of {state['steps']}: the run is saved in {state_path.parent}; give "
+              "the same command with --resume to continue it", file=sys.stderr)
+        return 130
+    print(f"{what} written to {model_path}")
     return 0

@@ -1,4 +1,8 @@
 """Shared fixtures. Tests that need ../shared skip cleanly where it is absent."""
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -15,6 +19,23 @@ def shared_dataset():
     if not (SHARED_DATASET / "dt_roof_image").is_dir():
         pytest.skip("../shared/datasets/RoofGraphDataset is not beside this checkout")
     return SHARED_DATASET
+
+
+def train_then_sigterm(arguments: list, state_path: Path) -> subprocess.CompletedProcess:
+    """Run ``python -m engine ARGUMENTS`` (a training), send it SIGTERM once it has saved a state, and return how
+    it ended: a stopped run must neither claim to be finished nor lose its state."""
+    process = subprocess.Popen([sys.executable, "-m", "engine", *map(str, arguments)], cwd=REPO,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not state_path.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert state_path.exists(), "the run saved no state in 300 s"
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=300)
+    finally:
+        process.kill()
+    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building
+from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building, train_then_sigterm
 from engine.camera import Letterbox
 from engine.dataset import PreparedDataset
 from engine.errors import EngineError
@@ -332,29 +332,15 @@ def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, 
 
 
 def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
-    import signal
-    import time
-
     from engine.roof.train import train_roofnet
 
     # A fine-tune whose log says "roof network written" counts as finished: a stopped one must not say it.
-    command = [sys.executable, "-m", "engine", "train-roof", "--data", synthetic_prepared, "--out", tmp_path / "run",
-               "--steps", "100000", "--batch", "2", "--resolution", "56", "--validate-buildings", "0",
-               "--checkpoint-minutes", "0.001"]
-    process = subprocess.Popen(list(map(str, command)), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-    try:
-        deadline = time.monotonic() + 300
-        while not (tmp_path / "run" / "state.pt").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert (tmp_path / "run" / "state.pt").exists(), "the run saved no state in 300 s"
-        process.send_signal(signal.SIGTERM)
-        stdout, stderr = process.communicate(timeout=300)
-    finally:
-        process.kill()
-    assert process.returncode == 130, stderr
-    assert "roof network written" not in stdout
-    assert "give the same command with --resume to continue it" in stderr
+    ended = train_then_sigterm(["train-roof", "--data", synthetic_prepared, "--out", tmp_path / "run", "--steps",
+                                "100000", "--batch", "2", "--resolution", "56", "--validate-buildings", "0",
+                                "--checkpoint-minutes", "0.001"], tmp_path / "run" / "state.pt")
+    assert ended.returncode == 130, ended.stderr
+    assert "roof network written" not in ended.stdout
+    assert "give the same command with --resume to continue it" in ended.stderr
     stopped = torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"]
     assert 0 < stopped < 100000
     train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False,

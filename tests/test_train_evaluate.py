@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, TINY
+from conftest import REPO, TINY, train_then_sigterm
 from engine.config import get_config
 from engine.dataset import PreparedDataset
 from engine.diffusion import NoiseSchedule, Scheduler
@@ -30,6 +30,21 @@ def test_resumed_run_matches_an_uninterrupted_one(synthetic_prepared, tmp_path):
         assert torch.equal(a["model"][key], b["model"][key]), key
     with pytest.raises(EngineError, match="already holds a run"):
         run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
+
+
+def test_a_training_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
+    # As train-roof: scripts take "model written" to mean finished, so a stopped run says how to resume instead.
+    ended = train_then_sigterm(["train", "--data", synthetic_prepared, "--out", tmp_path / "run", "--config", "ccd3dr",
+                                "--steps", "100000", "--batch", "2", "--validate-buildings", "0",
+                                "--checkpoint-minutes", "0.001"], tmp_path / "run" / STATE_FILE)
+    assert ended.returncode == 130, ended.stderr
+    assert "model written" not in ended.stdout
+    assert "give the same command with --resume to continue it" in ended.stderr
+    stopped = torch.load(tmp_path / "run" / STATE_FILE, weights_only=True)["step"]
+    assert 0 < stopped < 100000
+    resumed = run_training(synthetic_prepared, "ccd3dr", tmp_path / "run", resume=True, progress=False,
+                           validate_buildings=0, stop_after=stopped + 1)
+    assert resumed["step"] == stopped + 1
 
 
 def test_dihedral_augmentation_keeps_the_cloud_on_its_image(synthetic_prepared):

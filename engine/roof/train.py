@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import sys
 import time
 from pathlib import Path
 
@@ -30,7 +29,7 @@ from ..imaging import STRETCH_PERCENTILES
 from ..io import atomic_path
 from ..pipeline import resolve_device
 from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..train import append_json_line, checkpointed_steps, learning_rate
+from ..train import append_json_line, checkpointed_steps, learning_rate, report_training_end
 from .truth import building_levels, relative_roof
 from .unet import RoofNet, RoofNetConfig, network_inputs
 from .weights import load_roofnet, save_roofnet
@@ -492,10 +491,4 @@ def run(args) -> int:
                   extra_height_loss=args.extra_height_loss, squared_match=args.squared_match,
                   extra_height_weight=args.extra_height_weight, extra_mask_given=args.extra_mask_given,
                   extra_gradient_cap=args.extra_gradient_cap)
-    state = torch.load(Path(args.out) / STATE_FILE, map_location="cpu", weights_only=True)
-    if state["step"] < state["steps"]:  # stopped by a signal: saved, but not the finished network scripts wait for
-        print(f"stopped at step {state['step']} of {state['steps']}: the run is saved in {args.out}; give the same "
-              "command with --resume to continue it", file=sys.stderr)
-        return 130
-    print(f"roof network written to {Path(args.out) / MODEL_FILE}")
-    return 0
+    return report_training_end(Path(args.out) / STATE_FILE, Path(args.out) / MODEL_FILE, "roof network")
