@@ -48,7 +48,7 @@ if [ ! -f "${GENERATED_TEST}_prepared/summary.json" ]; then
 fi
 
 suffix() { [ "$1" = 0 ] && echo "" || echo "_seed$1"; }
-trap 'kill $(jobs -p) 2>/dev/null' EXIT  # a failed or interrupted stage takes its side-by-side twin with it
+trap 'kill $(jobs -p) 2>/dev/null || true' EXIT  # a failed or interrupted stage takes its side-by-side twin with it
 wait_all() {  # every job, so that none is left running when one fails
   local failed=0 pid
   for pid in "$@"; do wait "$pid" || failed=1; done
