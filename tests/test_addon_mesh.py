@@ -1,8 +1,9 @@
 """"Mesh the Result" in Blender (real bpy): the LoD2 solid by default, the volume mesh as the option.
 
-Like tests/test_addon_extension.py (whose zip fixture and inputs this reuses),
-a subprocess installs the built extension into a temporary user folder, runs
-Reconstruct as a button press would and writes what it found as JSON.
+Like tests/test_addon_extension.py (whose zip fixture and driver runner this
+reuses), a subprocess installs the built extension into a temporary user
+folder, runs Reconstruct on the bundled example's photo and mask as a button
+press would and writes what it found as JSON.
 """
 from __future__ import annotations
 
@@ -13,8 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from test_addon_extension import (MODULE, POINTS, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
+from test_addon_extension import (MODULE, POINTS, REPO, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
                                   run_driver)
+
+# The bundled example, not test_addon_extension's drawn house: how many roof planes the roof network reads
+# in a flat-coloured drawing with two painted ridge lines is its guess on an image unlike any photo (13 to 16
+# planes, 344 to 1,010 triangles with the last two shipped networks), where on the example photo both read 7.
+EXAMPLE_IMAGE, EXAMPLE_MASK = REPO / "examples" / "l_house.jpg", REPO / "examples" / "l_house_mask.png"
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +32,7 @@ def test_the_solid_is_one_object_with_ground_wall_and_roof_materials(mesh_scenar
     solid = mesh_scenario["solid"]
     assert solid["result"] == ["FINISHED"]
     assert sorted(solid["roles"]) == ["camera", "cloud", "mask", "mesh", "photo"]
-    assert solid["materials"] == ["house mesh ground", "house mesh wall", "house height"]
+    assert solid["materials"] == ["l_house mesh ground", "l_house mesh wall", "l_house height"]
     assert solid["kinds_used"] == [0, 1, 2]  # every slot holds faces
     assert solid["roof_uses_height"]
     assert solid["modifiers"] == []  # real geometry, not a node setup
@@ -51,7 +57,7 @@ def test_the_volume_mesher_stays_an_option(mesh_scenario):
 # The driver, run by the fixture in a fresh Python that imports bpy after BLENDER_USER_RESOURCES is set.
 
 def driver(argv) -> int:
-    args, inputs = driver_arguments(argv)
+    args, _ = driver_arguments(argv)
 
     import bpy
     import bmesh  # only importable once bpy is
@@ -63,7 +69,7 @@ def driver(argv) -> int:
 
     def configure(method):
         settings = bpy.context.scene.aim2pc
-        settings.image, settings.mask, settings.checkpoint = inputs["image"], inputs["mask"], ""
+        settings.image, settings.mask, settings.checkpoint = str(EXAMPLE_IMAGE), str(EXAMPLE_MASK), ""
         settings.points, settings.steps, settings.seed = POINTS, 0, 0  # 0: the bundled model's own steps
         settings.make_mesh, settings.mesh_method = True, method
 
@@ -76,7 +82,7 @@ def driver(argv) -> int:
     configure("SOLID")
     assert bpy.context.scene.aim2pc.mesh_method == "SOLID"
     returned = press()
-    collection = bpy.data.collections["house"]
+    collection = bpy.data.collections["l_house"]
     objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
     mesh_object = objects["mesh"]
     mesh = mesh_object.data
@@ -101,16 +107,16 @@ def driver(argv) -> int:
 
     undo = {}
     bpy.ops.ed.undo()
-    undo["removed"] = "house" not in bpy.data.collections and "house mesh" not in bpy.data.objects
-    undo["materials_removed"] = "house mesh wall" not in bpy.data.materials
+    undo["removed"] = "l_house" not in bpy.data.collections and "l_house mesh" not in bpy.data.objects
+    undo["materials_removed"] = "l_house mesh wall" not in bpy.data.materials
     bpy.ops.ed.redo()
-    undo["restored"] = "house" in bpy.data.collections
-    undo["mesh_restored"] = "house mesh" in bpy.data.objects and len(bpy.data.objects["house mesh"].data.polygons) > 0
+    undo["restored"] = "l_house" in bpy.data.collections
+    undo["mesh_restored"] = "l_house mesh" in bpy.data.objects and len(bpy.data.objects["l_house mesh"].data.polygons) > 0
     report["solid"]["undo"] = undo
 
     configure("VOLUME")
     returned = press()
-    volume_object = bpy.data.objects["house.001 mesh"]
+    volume_object = bpy.data.objects["l_house.001 mesh"]
     evaluated = volume_object.evaluated_get(bpy.context.evaluated_depsgraph_get())
     report["volume"] = {"result": returned, "modifiers": [m.name for m in volume_object.modifiers],
                         "evaluated_polygons": len(evaluated.to_mesh().polygons)}
