@@ -309,7 +309,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
     logged: dict = {}
     bar = tqdm(total=steps, initial=step, disable=not progress or rank != 0, desc=f"train {config.name}")
     with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
-        while step < steps and not interrupted.is_set():
+        while step < steps and not agreed_stop(interrupted, distributed, device):
             generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
             indices = torch.randint(0, len(dataset), (batch_size,), generator=generator)
             batch = dataset.batch(indices[rank::world], generator, augment)
@@ -342,6 +342,17 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
             if step_done(step):
                 break
     return logged
+
+
+def agreed_stop(interrupted: threading.Event, distributed: bool, device) -> bool:
+    """Whether to stop before the next step. Under torchrun every process stops after the same step: a signal
+    may reach one worker only, or the workers during different steps, and one that stopped alone would leave
+    the others in their next all-reduce (they fail there, losing what the first process had not saved)."""
+    if not distributed:
+        return interrupted.is_set()
+    flag = torch.tensor([float(interrupted.is_set())], device=device)
+    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+    return bool(flag.item())
 
 
 def catch_stop_signals():

@@ -1,6 +1,10 @@
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,10 +131,43 @@ def test_two_process_training_with_torchrun(synthetic_prepared, tmp_path):
                            "--out", str(out), "--steps", "2", "--batch", "4", "--validate-buildings", "0",
                            "--config", "ccd3dr"],
                           cwd=REPO, capture_output=True, text=True, timeout=300,
-                          env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stderr[-2000:]
     state = torch.load(out / STATE_FILE, weights_only=True)
     assert state["step"] == 2
+
+
+def worker_of_rank(torchrun_pid: int, rank: int) -> int:
+    """The pid of torchrun's worker process with this RANK (Linux: /proc)."""
+    for child in Path(f"/proc/{torchrun_pid}/task/{torchrun_pid}/children").read_text().split():
+        environment = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
+        if f"RANK={rank}".encode() in environment:
+            return int(child)
+    raise AssertionError(f"no worker of rank {rank} under torchrun {torchrun_pid}")
+
+
+def test_a_signal_to_one_torchrun_worker_stops_every_worker_at_the_same_step(synthetic_prepared, tmp_path):
+    """A signal that reaches one worker only (or the workers at different steps) must not leave the others
+    waiting in their next all-reduce: all stop after the same step, the first saves it and says so."""
+    out = tmp_path / "ddp"
+    process = subprocess.Popen([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                                "--master_port", "29534", "-m", "engine", "train", "--data", str(synthetic_prepared),
+                                "--out", str(out), "--steps", "100000", "--batch", "4", "--validate-buildings", "0",
+                                "--config", "ccd3dr", "--checkpoint-minutes", "0"],
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / STATE_FILE).exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert (out / STATE_FILE).exists(), "the run saved no state in 300 s"
+        os.kill(worker_of_rank(process.pid, 1), signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    # torchrun itself reports the first worker's exit status 130 as a failure; that worker did not fail.
+    state = torch.load(out / STATE_FILE, weights_only=True)
+    assert 0 < state["step"] < 100000 and f"stopped at step {state['step']} of 100000" in stderr, stderr[-3000:]
 
 
 def test_prior_projection_pairs_each_prior_point_with_its_nearest_true_point(synthetic_prepared):
