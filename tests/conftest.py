@@ -1,4 +1,5 @@
 """Shared fixtures. Tests that need ../shared skip cleanly where it is absent."""
+import os
 import signal
 import subprocess
 import sys
@@ -21,17 +22,19 @@ def shared_dataset():
     return SHARED_DATASET
 
 
-def train_then_sigterm(arguments: list, state_path: Path) -> subprocess.CompletedProcess:
-    """Run ``python -m engine ARGUMENTS`` (a training), send it SIGTERM once it has saved a state, and return how
-    it ended: a stopped run must neither claim to be finished nor lose its state."""
-    process = subprocess.Popen([sys.executable, "-m", "engine", *map(str, arguments)], cwd=REPO,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def train_then_sigterm(arguments: list, state_path: Path, launcher: tuple = (), signalled=lambda process: process.pid,
+                       env: dict | None = None) -> subprocess.CompletedProcess:
+    """Run ``python [LAUNCHER] -m engine ARGUMENTS`` (a training), send SIGTERM to the pid that ``signalled``
+    picks from the process once the run has saved a state, and return how it ended: a stopped run must neither
+    claim to be finished nor lose its state."""
+    process = subprocess.Popen([sys.executable, *launcher, "-m", "engine", *map(str, arguments)], cwd=REPO,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         deadline = time.monotonic() + 300
         while not state_path.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         assert state_path.exists(), "the run saved no state in 300 s"
-        process.send_signal(signal.SIGTERM)
+        os.kill(signalled(process), signal.SIGTERM)
         stdout, stderr = process.communicate(timeout=300)
     finally:
         process.kill()

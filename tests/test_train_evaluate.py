@@ -1,9 +1,7 @@
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -150,24 +148,16 @@ def test_a_signal_to_one_torchrun_worker_stops_every_worker_at_the_same_step(syn
     """A signal that reaches one worker only (or the workers at different steps) must not leave the others
     waiting in their next all-reduce: all stop after the same step, the first saves it and says so."""
     out = tmp_path / "ddp"
-    process = subprocess.Popen([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                                "--master_port", "29534", "-m", "engine", "train", "--data", str(synthetic_prepared),
-                                "--out", str(out), "--steps", "100000", "--batch", "4", "--validate-buildings", "0",
-                                "--config", "ccd3dr", "--checkpoint-minutes", "0"],
-                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    ended = train_then_sigterm(["train", "--data", synthetic_prepared, "--out", out, "--steps", "100000", "--batch", "4",
+                                "--validate-buildings", "0", "--config", "ccd3dr", "--checkpoint-minutes", "0"],
+                               out / STATE_FILE, launcher=("-m", "torch.distributed.run", "--nproc_per_node", "2",
+                                                           "--master_port", "29534"),
+                               signalled=lambda process: worker_of_rank(process.pid, 1),
                                env={**os.environ, "OMP_NUM_THREADS": "1"})
-    try:
-        deadline = time.monotonic() + 300
-        while not (out / STATE_FILE).exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert (out / STATE_FILE).exists(), "the run saved no state in 300 s"
-        os.kill(worker_of_rank(process.pid, 1), signal.SIGTERM)
-        stdout, stderr = process.communicate(timeout=120)
-    finally:
-        process.kill()
     # torchrun itself reports the first worker's exit status 130 as a failure; that worker did not fail.
     state = torch.load(out / STATE_FILE, weights_only=True)
-    assert 0 < state["step"] < 100000 and f"stopped at step {state['step']} of 100000" in stderr, stderr[-3000:]
+    assert 0 < state["step"] < 100000 and f"stopped at step {state['step']} of 100000" in ended.stderr, \
+        ended.stderr[-3000:]
 
 
 def test_prior_projection_pairs_each_prior_point_with_its_nearest_true_point(synthetic_prepared):
