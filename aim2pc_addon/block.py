@@ -51,7 +51,7 @@ class BlockRequest:
 
 def load_block(directory: str, manifest: dict) -> dict:
     """The done buildings' clouds (worker thread: numpy and files only), keyed by id."""
-    read_ply = bridge.engine("io").read_ply
+    read_ply = bridge.engine("core.files").read_ply
     clouds = {}
     for entry in manifest["buildings"]:
         if entry["status"] == "done":
@@ -62,8 +62,9 @@ def load_block(directory: str, manifest: dict) -> dict:
 def run_block(request: BlockRequest, job: jobs.Job):
     """The worker thread's part: the engine's batch, then the clouds read back; no bpy here."""
     job.detail("Loading the engine")
-    pipeline = deps.load_engine()
+    deps.load_engine()
     batch = bridge.engine("batch")
+    cancelled = bridge.engine("errors").Cancelled
     settings = batch.Settings(points=request.points, checkpoint=request.checkpoint, eave_height=request.eave_height,
                               fields={"height": request.height_field, "levels": request.levels_field})
     job.detail("Reading the orthophoto and footprints")
@@ -71,7 +72,7 @@ def run_block(request: BlockRequest, job: jobs.Job):
         manifest = batch.run_batch(request.image, request.footprints, request.directory, id_field=request.id_field,
                                    settings=settings, workers=1, limit=request.limit, progress=job.progress,
                                    cancel=job.cancel_event)
-    except pipeline.Cancelled:
+    except cancelled:
         raise jobs.Cancelled() from None
     job.detail("Reading the clouds")
     return manifest, load_block(request.directory, manifest)

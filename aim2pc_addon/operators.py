@@ -108,21 +108,22 @@ def run_engine(request: Request, job: jobs.Job):
     solid; no bpy here. Returns (reconstruction, solid or None)."""
     job.detail("Loading the engine")
     pipeline = deps.load_engine()
+    cancelled = bridge.engine("errors").Cancelled
     mask = request.mask
     if request.outline is not None:
-        mask = pipeline.outline_mask(request.image, *request.outline)
+        mask = bridge.engine("core.masks").outline_mask(request.image, *request.outline)
     try:
         result = pipeline.reconstruct(request.image, mask=mask, checkpoint=request.checkpoint,
                                       points=request.points, steps=request.steps, seed=request.seed,
                                       device=request.device, gsd=request.gsd, progress=job.progress,
                                       cancel=job.cancel_event, eave_height=request.eave_height,
                                       ridge_height=request.ridge_height, storeys=request.storeys)
-    except pipeline.Cancelled:
+    except cancelled:
         raise jobs.Cancelled() from None
     solid = None
     if request.make_mesh and request.mesh_method == "SOLID":
         job.detail("Building the LoD2 solid")
-        solid = bridge.engine("geometry.mesh").solid_from_reconstruction(result)
+        solid = bridge.engine("lod2.solid").solid_from_reconstruction(result)
     return result, solid
 
 

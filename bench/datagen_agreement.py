@@ -37,10 +37,11 @@ def main() -> int:
 
     from aim2pc_addon import dataset
     from aim2pc_addon.datagen import render, sampling, scene
-    from engine.imaging import polygon_mask, read_image
-    from engine.metrics import cloud_metrics
-    from engine.prepare import find_buildings, read_label, sample_mesh, seed_of
-    from engine.prior import normalise
+    from engine.core.imaging import read_image
+    from engine.core.masks import polygon_mask
+    from engine.training.metrics import cloud_metrics
+    from engine.data.prepare import find_buildings, read_label, sample_mesh, seed_of
+    from engine.roof.prior import normalise
 
     source = Path(args.source)
     if not (source / "res_obj").is_dir():

@@ -27,9 +27,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from engine.roof.train import HEIGHT_WEIGHTS, draw_batch, height_weights, load_training_set, roof_losses  # noqa: E402
-from engine.roof.unet import network_inputs  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.training.roofnet import HEIGHT_WEIGHTS, draw_batch, height_weights, load_training_set, roof_losses  # noqa: E402
+from engine.nets.roofnet import network_inputs  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 CLIP_NORM = 1.0  # train-roof's clip_grad_norm_
 

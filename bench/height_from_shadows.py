@@ -48,13 +48,13 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from compare_reports import paired  # noqa: E402
-from engine.dataset import PreparedDataset  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
 from engine.errors import EngineError  # noqa: E402
-from engine.imaging import read_mask  # noqa: E402
-from engine.io import atomic_path  # noqa: E402
-from engine.roof.train import augment, load_split  # noqa: E402
-from engine.roof.unet import IMAGE_MEAN, IMAGE_STD  # noqa: E402
-from engine.train import learning_rate  # noqa: E402
+from engine.core.masks import read_mask  # noqa: E402
+from engine.core.files import atomic_path  # noqa: E402
+from engine.training.roofnet import augment, load_split  # noqa: E402
+from engine.nets.roofnet import IMAGE_MEAN, IMAGE_STD  # noqa: E402
+from engine.training.refinement import learning_rate  # noqa: E402
 
 RESOLUTION = 112  # the roof network's working size
 INPUTS = {"view": 4, "footprint": 1}  # channels: RGB and mask, or the mask alone

@@ -30,11 +30,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from engine.dataset import PreparedDataset  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
 from engine.errors import EngineError  # noqa: E402
-from engine.imaging import letterbox_image, read_image  # noqa: E402
-from engine.roof.segment import read_roofs, source_mask  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.core.imaging import letterbox_image, read_image  # noqa: E402
+from engine.roof.reading import read_roofs, source_mask  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 EXAMPLE, EXAMPLE_MASK = REPO / "examples" / "l_house.jpg", REPO / "examples" / "l_house_mask.png"
 

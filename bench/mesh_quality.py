@@ -34,8 +34,8 @@ VOXELS = 120  # grid cells along the cloud's longest side, as the add-on's volum
 
 
 def label_mask(source: Path, name: str, width: int, height: int) -> np.ndarray:
-    from engine.imaging import polygon_mask
-    from engine.prepare import read_label
+    from engine.core.masks import polygon_mask
+    from engine.data.prepare import read_label
 
     vertices, faces = read_label(source / "dt_roof_label" / f"{name}.verts", source / "dt_roof_label" / f"{name}.faces")
     return polygon_mask(vertices, faces, (height, width))
@@ -96,14 +96,15 @@ def main(argv=None) -> int:
 
     import torch
 
-    from engine.camera import Letterbox
-    from engine.geometry.mesh import build_solid, solid_problem
-    from engine.imaging import unletterbox
-    from engine.io import load_model
-    from engine.metrics import cloud_metrics, mean_metrics
-    from engine.pipeline import reconstruct_squares, source_roof_heights
-    from engine.roof.segment import read_roofs
-    from engine.roof.weights import load_roofnet
+    from engine.core.camera import Letterbox
+    from engine.lod2.solid import build_solid, solid_problem
+    from engine.core.imaging import unletterbox
+    from engine.nets.checkpoints import load_model
+    from engine.training.metrics import cloud_metrics, mean_metrics
+    from engine.pipeline import reconstruct_squares
+    from engine.roof.reading import source_roof_heights
+    from engine.roof.reading import read_roofs
+    from engine.nets.checkpoints import load_roofnet
 
     torch.set_num_threads(1)
     model, _ = load_model(args.checkpoint)
@@ -181,7 +182,7 @@ def main(argv=None) -> int:
     print(f"time per building: solid {quantiles([r['seconds'] for r in rows])} s; "
           f"volume mesh {quantiles([r['volume_seconds'] for r in rows])} s")
     if args.out:
-        from engine.io import atomic_path
+        from engine.core.files import atomic_path
 
         with atomic_path(args.out) as temporary:
             temporary.write_text(json.dumps(rows, indent=1))

@@ -10,8 +10,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.config import get_config  # noqa: E402
-from engine.model import build_model, parameter_count  # noqa: E402
+from engine.nets.config import get_config  # noqa: E402
+from engine.nets.denoiser import build_model, parameter_count  # noqa: E402
 
 
 def timed(function, repeats):

@@ -20,8 +20,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from engine.camera import IMAGE_SIZE, project_numpy  # noqa: E402
-from engine.dataset import PreparedDataset  # noqa: E402
+from engine.core.camera import IMAGE_SIZE
+from engine.nets.projection import project_numpy  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
 
 TILE = 224
 COLOURS = {"orthographic": (0, 220, 0), "perspective": (230, 0, 230), "rule": (255, 190, 0)}  # BGR

@@ -21,13 +21,13 @@ from scipy.spatial import cKDTree
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from engine.camera import Letterbox  # noqa: E402
-from engine.dataset import PreparedDataset  # noqa: E402
-from engine.io import load_model  # noqa: E402
-from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
+from engine.core.camera import Letterbox  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
+from engine.nets.checkpoints import load_model  # noqa: E402
+from engine.training.metrics import cloud_metrics, mean_metrics  # noqa: E402
 from engine.pipeline import reconstruct_squares  # noqa: E402
-from engine.roof.segment import read_roofs  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.roof.reading import read_roofs  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 NEIGHBOURS = (8, 32, 128)
 

@@ -28,8 +28,8 @@ def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
     import cv2
 
     sys.path.insert(0, str(REPO))
-    from engine.imaging import polygon_mask
-    from engine.prepare import read_label
+    from engine.core.masks import polygon_mask
+    from engine.data.prepare import read_label
 
     image = ROOFGRAPH / "dt_roof_image" / f"{name}.jpg"
     vertices, faces = read_label(ROOFGRAPH / "dt_roof_label" / f"{name}.verts",
@@ -44,8 +44,9 @@ def prior_result(image: str, mask: str, points: int, gsd: float | None):
     """A Reconstruction-shaped result from the hip-roof prior alone (engine.prior), no network."""
     from types import SimpleNamespace
 
-    from engine.imaging import read_image, read_mask
-    from engine.prior import BuildingPrior
+    from engine.core.imaging import read_image
+    from engine.core.masks import read_mask
+    from engine.roof.prior import BuildingPrior
 
     rgb = read_image(image)
     building_mask = read_mask(mask, rgb.shape[:2])

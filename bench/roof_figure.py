@@ -28,10 +28,10 @@ sys.path.insert(0, str(REPO / "bench"))
 
 
 def clouds_of(item, model, roofnet, points: int):
-    from engine.camera import Letterbox
+    from engine.core.camera import Letterbox
     from engine.pipeline import reconstruct_squares
-    from engine.prior import PRIOR_SEED, extrusion_in_source
-    from engine.roof.segment import read_roofs
+    from engine.roof.prior import PRIOR_SEED, extrusion_in_source
+    from engine.roof.reading import read_roofs
 
     box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
     mask = item["mask"].astype(bool)
@@ -89,9 +89,9 @@ def main(argv=None) -> int:
     import cv2
 
     import aim2pc_addon.scene as scene_module
-    from engine.dataset import PreparedDataset
-    from engine.io import load_model
-    from engine.roof.weights import load_roofnet
+    from engine.data.dataset import PreparedDataset
+    from engine.nets.checkpoints import load_model
+    from engine.nets.checkpoints import load_roofnet
 
     report = json.loads(Path(args.metrics).read_text())
     rows = sorted(report["per_building"], key=lambda r: r["hip"]["f_0.001"] - r["oracle_field"]["f_0.001"])

@@ -41,10 +41,10 @@ def speed() -> dict:
     import numpy as np
     import torch
 
-    from engine.imaging import letterbox_image, read_image
+    from engine.core.imaging import letterbox_image, read_image
     from engine.pipeline import reconstruct
-    from engine.roof.segment import read_roofs
-    from engine.roof.weights import load_roofnet
+    from engine.roof.reading import read_roofs
+    from engine.nets.checkpoints import load_roofnet
 
     roofnet = load_roofnet(None)
     square, _ = letterbox_image(read_image(REPO / "examples" / "l_house.jpg"))
@@ -74,8 +74,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="runs/roof_tables")
     args = parser.parse_args(argv)
 
-    from engine.evaluate import evaluate
-    from engine.io import atomic_path, load_model
+    from engine.training.evaluate import evaluate
+    from engine.core.files import atomic_path
+    from engine.nets.checkpoints import load_model
 
     refinement, _ = load_model(args.checkpoint)
     default_row = "start" if refinement.config.sampler_steps == 0 else "model"

@@ -23,10 +23,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from engine.dataset import PreparedDataset  # noqa: E402
-from engine.roof.segment import read_roofs  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
+from engine.roof.reading import read_roofs  # noqa: E402
 from engine.roof.truth import relative_roof  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 FLAT_MEAN = 0.1
 FINE_GSD_M = 0.15

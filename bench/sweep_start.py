@@ -15,11 +15,11 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.dataset import PreparedDataset  # noqa: E402
-from engine.evaluate import evaluate_model  # noqa: E402
-from engine.config import ModelConfig  # noqa: E402
-from engine.io import load_model, save_checkpoint  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
+from engine.training.evaluate import evaluate_model  # noqa: E402
+from engine.nets.config import ModelConfig  # noqa: E402
+from engine.nets.checkpoints import load_model, save_checkpoint  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 
 def main():

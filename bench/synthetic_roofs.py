@@ -29,13 +29,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from compare_reports import paired  # noqa: E402
-from engine.camera import Letterbox  # noqa: E402
-from engine.dataset import PreparedDataset  # noqa: E402
-from engine.metrics import cloud_metrics, mean_metrics  # noqa: E402
-from engine.prior import PRIOR_SEED, extrusion_in_source  # noqa: E402
-from engine.roof.segment import read_roofs  # noqa: E402
+from engine.core.camera import Letterbox  # noqa: E402
+from engine.data.dataset import PreparedDataset  # noqa: E402
+from engine.training.metrics import cloud_metrics, mean_metrics  # noqa: E402
+from engine.roof.prior import PRIOR_SEED, extrusion_in_source  # noqa: E402
+from engine.roof.reading import read_roofs  # noqa: E402
 from engine.roof.truth import building_levels, relative_roof  # noqa: E402
-from engine.roof.weights import load_roofnet  # noqa: E402
+from engine.nets.checkpoints import load_roofnet  # noqa: E402
 
 
 def building_rows(roofnets: dict, item: dict, meta: dict, points: int) -> dict:

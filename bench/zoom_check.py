@@ -32,9 +32,9 @@ def main() -> int:
         size = (image.shape[1] // factor, image.shape[0] // factor)
         cv2.imwrite(str(scratch / f"{factor}.png"), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
         cv2.imwrite(str(scratch / f"{factor}_mask.png"), cv2.resize(mask, size, interpolation=cv2.INTER_AREA))
-        inputs = (scratch / f"{factor}.png", scratch / f"{factor}_mask.png")
-        metric = reconstruct(*inputs, points=args.points, gsd=args.gsd * factor).points
-        pixels = reconstruct(*inputs, points=args.points).points
+        image_file, mask_file = scratch / f"{factor}.png", scratch / f"{factor}_mask.png"
+        metric = reconstruct(image_file, mask=mask_file, points=args.points, gsd=args.gsd * factor).points
+        pixels = reconstruct(image_file, mask=mask_file, points=args.points).points
         extent = np.ptp(metric, axis=0)
         print(f"1/{factor}  {args.gsd * factor:8.3f}  {extent[0]:10.2f}  {extent[1]:10.2f}  {metric[:, 2].max():5.2f}"
               f"  {np.percentile(metric[:, 2], 90):12.2f}  {pixels[:, 2].max() / np.ptp(pixels[:, 0]):.2f}")

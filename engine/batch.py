@@ -2,7 +2,7 @@
 
 ``run_batch(image, footprints, out, ...)`` cuts each footprint's crop with a
 margin (as the training crops have), rasterises the footprint as its mask,
-reconstructs the crops several at a time (``engine.pipeline.reconstruct_squares``)
+reconstructs the crops several at a time (a ``ReconstructionPipeline`` call)
 in worker processes, maps each cloud onto its metric heights
 (``engine.geo.heights``) and writes, atomically:
 
@@ -33,7 +33,7 @@ from .errors import EngineError
 from .geo.footprints import clean_polygon, rasterise, read_footprints
 from .geo.heights import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
-from .io import atomic_path, read_ply, write_ply
+from .core.files import atomic_path, read_ply, write_ply
 
 MARGIN_SHARE = 0.05  # the training crops' margin: about 17 px around a 340 px building on every side
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
@@ -111,24 +111,20 @@ def prepare(footprint, index: int, photo, settings: Settings):
     return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes)
 
 
-# Worker side: the model is loaded once per process.
-_model = _roofnet = None  # per process: loaded once by _load
+# Worker side: a worker process builds its pipeline once, when the pool starts it.
+_worker_pipeline = None
 
 
-def _load(checkpoint, device, threads):
-    """The refinement and the roof network of this process, loaded once."""
-    global _model, _roofnet
+def start_worker(checkpoint, device, threads) -> None:
+    """Pool initializer: this worker process's torch threads and pipeline (refinement and roof network)."""
+    global _worker_pipeline
     import torch
 
-    from .io import load_model
-    from .roof.weights import load_roofnet
+    from .pipeline import ReconstructionPipeline
 
     if threads:
         torch.set_num_threads(threads)
-    if _model is None:
-        _model, _ = load_model(checkpoint, device)
-        _roofnet = load_roofnet(None, device)
-    return _model, _roofnet
+    _worker_pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, device=device)
 
 
 def to_block_frame(task: Task, pixel_points: np.ndarray, transform, origin) -> np.ndarray:
@@ -140,26 +136,12 @@ def to_block_frame(task: Task, pixel_points: np.ndarray, transform, origin) -> n
     return metric
 
 
-def reconstruct_tasks(tasks: list[Task], settings: Settings, seed: int, device: str = "cpu"):
-    """Clouds (pixel units, building frame of each crop) for tasks, several through the network at once."""
-    from .camera import Letterbox
-    from .imaging import letterbox_image, letterbox_mask
-    from .pipeline import reconstruct_squares
-
-    from .roof.segment import read_roofs
-
-    model, roofnet = _load(settings.checkpoint, device, None)
-    squares = [letterbox_image(task.crop)[0] for task in tasks]
-    masks = [letterbox_mask(task.mask) for task in tasks]
-    boxes = [Letterbox(width=task.mask.shape[1], height=task.mask.shape[0]) for task in tasks]
-    from .pipeline import source_roof_heights
-
-    roofs = [reading.relative for reading in read_roofs(roofnet, squares, masks, device=device)]
-    priors, _, clouds, _ = reconstruct_squares(model, squares, masks, boxes, settings.points, seed=seed,
-                                               device=device, roofs=roofs)
-    # Each cloud with its roof heights per crop pixel (source pixels), what the LoD2 solid is built from.
-    return [(prior.to_building(cloud), source_roof_heights(roof, task.mask, box))
-            for prior, cloud, roof, box, task in zip(priors, clouds, roofs, boxes, tasks)]
+def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int):
+    """Clouds (pixel units, building frame of each crop) and roof heights per crop pixel (source pixels,
+    what the LoD2 solid is built from) for tasks, several through the network at once."""
+    output = pipeline([task.crop for task in tasks], [task.mask for task in tasks], points=settings.points,
+                      seed=seed)
+    return [(output.building_points(i), output.roof_heights(i, task.mask)) for i, task in enumerate(tasks)]
 
 
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
@@ -167,7 +149,7 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
     from dataclasses import replace
 
     from .geo.heights import metric_z
-    from .geometry.mesh import build_solid
+    from .lod2.solid import build_solid
 
     a, _, c, _, e, f = transform
     gsd = abs(a)
@@ -182,7 +164,7 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
 def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, solid=None) -> dict:
     name = f"buildings/{task.id}.ply"
     if solid is not None:  # before the record: a building with a record is done
-        from .geometry.export import write_mesh
+        from .lod2.export import write_mesh
 
         write_mesh(solid, out / f"buildings/{task.id}.glb")
     write_ply(out / name, points, {"height": points[:, 2]},
@@ -195,19 +177,23 @@ def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, setti
     return entry
 
 
-def run_tasks(job) -> list[dict]:
+def run_worker_tasks(job) -> list[dict]:
+    """One batch in a worker process, with the pipeline its initializer built."""
+    return run_tasks(_worker_pipeline, job)
+
+
+def run_tasks(pipeline, job) -> list[dict]:
     """One batch (in a worker process or inline): reconstruct, write each building, return its records."""
-    tasks, settings, seed, out, transform, crs, origin, device, threads = job
-    _load(settings.checkpoint, device, threads)
+    tasks, settings, seed, out, transform, crs, origin = job
     out = Path(out)
     try:
-        clouds = reconstruct_tasks(tasks, settings, seed, device)
+        clouds = reconstruct_tasks(pipeline, tasks, settings, seed)
         pairs = list(zip(tasks, clouds))
     except Exception:  # noqa: BLE001 - retry one at a time, so one bad building fails alone
         pairs = []
         for task in tasks:
             try:
-                pairs.append((task, reconstruct_tasks([task], settings, seed, device)[0]))
+                pairs.append((task, reconstruct_tasks(pipeline, [task], settings, seed)[0]))
             except Exception as error:  # noqa: BLE001
                 entry = record(task.id, "failed", f"reconstruction failed: {error}", None, task.centroid,
                                task.heights)
@@ -269,10 +255,16 @@ def distributed() -> tuple[int, int]:
 
 def run_batch(image, footprints, out, *, id_field: str | None = None, settings: Settings | None = None,
               workers: int | None = None, limit: int | None = None, device: str = "cpu", progress=None,
-              cancel=None) -> dict:
-    """Reconstruct every footprint (module docstring); returns the manifest (written only by rank 0)."""
-    from .io import read_checkpoint
-    from .pipeline import Cancelled, check_settings, resolve_device
+              cancel=None, pipeline=None) -> dict:
+    """Reconstruct every footprint (module docstring); returns the manifest (written only by rank 0).
+
+    ``pipeline``: the models for work in this process (one worker or torchrun; default: built from
+    ``settings.checkpoint``); worker processes build their own.
+    """
+    from .nets.checkpoints import read_checkpoint
+    from .errors import Cancelled
+    from .nets.device import resolve_device
+    from .pipeline import check_settings
 
     settings = settings or Settings()
     started = time.monotonic()
@@ -326,8 +318,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     for number, batch in enumerate(batches):
         todo = [task for task in batch if task.id not in entries]
         if number % world == rank and todo:
-            jobs.append((todo, settings, settings.seed + number, str(out), photo.transform, photo.crs, origin,
-                         device, 1))
+            jobs.append((todo, settings, settings.seed + number, str(out), photo.transform, photo.crs, origin))
     total, finished = len(tasks), len([t for t in tasks if t.id in entries])
     if progress is not None:
         progress(finished, total)
@@ -335,13 +326,19 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     if world > 1:
         workers = 1  # torchrun already runs one process per share of the machine
     if workers <= 1:
-        results = (run_tasks(job[:-1] + (None,)) for job in jobs)
+        if pipeline is None and jobs:
+            from .pipeline import ReconstructionPipeline
+
+            pipeline = ReconstructionPipeline.from_checkpoints(settings.checkpoint, device=device)
+        results = (run_tasks(pipeline, job) for job in jobs)
         pool = None
     else:
         import multiprocessing
 
-        pool = multiprocessing.get_context("spawn").Pool(workers)
-        results = pool.imap_unordered(run_tasks, jobs)
+        # One torch thread a worker: the workers share the cores.
+        pool = multiprocessing.get_context("spawn").Pool(workers, initializer=start_worker,
+                                                         initargs=(settings.checkpoint, device, 1))
+        results = pool.imap_unordered(run_worker_tasks, jobs)
     try:
         for batch_entries in results:
             for entry in batch_entries:

@@ -7,3 +7,7 @@ line prints it without a traceback and exits non-zero.
 
 class EngineError(Exception):
     """Bad input or a failed step, described in one user-facing line."""
+
+
+class Cancelled(Exception):
+    """The caller cancelled the reconstruction between two steps (diffusion steps, buildings)."""

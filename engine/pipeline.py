@@ -1,12 +1,24 @@
 """The reconstruction pipeline: image and mask in, building point cloud out.
 
-It composes the pieces the way a diffusers pipeline does: inputs are read and
-letterboxed, the roof network reads the roof (and, when none is given, the
-mask) from the photo (engine.roof), their extrusion gives the start of the
-reverse process and the inference frame and camera (engine.prior),
-the model's per-pixel conditioning is computed once, and a scheduler runs the
-reverse process. ``progress`` and ``cancel`` let a caller on another thread
-(the Blender add-on) follow and stop the work between diffusion steps.
+``ReconstructionPipeline`` composes the pieces the way a diffusers pipeline
+does: it holds the roof network, the refinement model and its scheduler, and
+one call takes crops (with their masks, or none to find them) through every
+stage:
+
+1. letterboxing (``core.imaging``) into the networks' square;
+2. the roof network (``roof.reading``) reads the roof field, and the mask where none is given;
+3. their extrusion (``roof.prior``) is the start of the reverse process, and gives the
+   inference frame and camera;
+4. the model's per-pixel conditioning is computed once, and the scheduler
+   (``diffusion.samplers``) runs the reverse process.
+
+``progress`` and ``cancel`` let a caller on another thread (the Blender
+add-on) follow and stop the work between diffusion steps. The caller holds the
+pipeline: nothing here caches a model.
+
+``reconstruct(image, ...)`` is the file-level wrapper: one image file (and
+mask) in, one ``Reconstruction`` in the building frame out, in metres when
+the GSD is known.
 """
 from __future__ import annotations
 
@@ -15,17 +27,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .camera import Letterbox
-from .diffusion import make_scheduler
-from .errors import EngineError
-from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, read_image, read_mask, unletterbox
-from .io import load_model
-from .model import image_tensors
-from .prior import EAVE_HEIGHT, PRIOR_SEED, RIDGE_HEIGHT, BuildingPrior
+from .core.camera import Letterbox
+from .core.imaging import letterbox_image, letterbox_mask, masked_sobel, read_image
+from .core.masks import building_mask
+from .diffusion.samplers import Scheduler, make_scheduler
+from .errors import Cancelled, EngineError
+from .nets.checkpoints import load_model, load_roofnet
+from .nets.denoiser import image_tensors
+from .nets.device import resolve_device
+from .roof.prior import PRIOR_SEED, BuildingPrior
+from .roof.reading import RoofReading, read_roofs, source_mask, source_roof_heights
 
-
-class Cancelled(Exception):
-    """The caller cancelled the reconstruction between two diffusion steps."""
+ROOF_SOURCES = ("network", "hip")
 
 
 @dataclass
@@ -34,7 +47,7 @@ class Reconstruction:
     normalised: np.ndarray  # (N, 3) in the model's normalised frame
     centroid: np.ndarray  # the normalised frame inside the building frame (building units)
     radius: float
-    camera: np.ndarray  # the inference camera: translation in the normalised frame (engine.camera)
+    camera: np.ndarray  # the inference camera: translation in the normalised frame (engine.core.camera)
     camera_model: str
     fitted_camera: np.ndarray  # AIM2PC's Algorithm 1 fitted to the reconstructed cloud and the mask
     camera_fit: dict  # its bounding-box and mask IoU
@@ -50,29 +63,30 @@ class Reconstruction:
         return self.points[:, 2]
 
 
-def resolve_device(device: str) -> torch.device:
-    if device == "cuda" and not torch.cuda.is_available():
-        raise EngineError("device 'cuda' was asked for but torch sees no CUDA GPU: use --device cpu")
-    if device not in ("cpu", "cuda"):
-        raise EngineError(f"unknown device {device!r}: use cpu or cuda")
-    return torch.device(device)
+@dataclass
+class PipelineOutput:
+    """What one call of the pipeline made, one entry per crop, in the order given."""
 
+    clouds: np.ndarray  # (B, points, 3) each in its start's normalised frame
+    starts: list[BuildingPrior]  # the extrusion each reverse process started from, with its frame
+    masks: list[np.ndarray]  # (S, S) letterboxed building masks used: given, or found by the roof network
+    readings: list[RoofReading | None]  # what the roof network read (None where it was not asked)
+    letterboxes: list[Letterbox]
+    cameras: np.ndarray  # (B, 3) the inference cameras
+    steps: int  # reverse steps taken; 0: the start is the result
+    start_t: int | None  # the first timestep of the reverse process (None without one)
+    sampler: str
 
-def sample_cloud(model, scheduler, maps, camera, source_scale, count: int, generator,
-                 start: torch.Tensor | None = None, progress=None, cancel=None, start_noise: float = 1.0):
-    """Run the reverse process for a batch (B = len(camera)); returns clouds (B, count, 3)."""
-    device = camera.device
-    x = scheduler.first_sample((len(camera), count, 3), generator, start, start_noise=start_noise).to(device)
-    total = len(scheduler.timesteps)
-    for index, t in enumerate(scheduler.timesteps):
-        if cancel is not None and cancel.is_set():
-            raise Cancelled("reconstruction cancelled")
-        with torch.no_grad():
-            output = model(x, torch.full((len(camera),), t, dtype=torch.long, device=device), maps, camera, source_scale)
-        x = scheduler.step(output, index, x, generator)
-        if progress is not None:
-            progress(index + 1, total)
-    return x
+    def building_points(self, index: int) -> np.ndarray:
+        """Crop ``index``'s cloud in its building frame (source pixels: x = column, y = -row, z = height)."""
+        return self.starts[index].to_building(self.clouds[index])
+
+    def roof_heights(self, index: int, mask: np.ndarray) -> np.ndarray | None:
+        """Crop ``index``'s roof field as heights per source pixel (0 off ``mask``), None without a reading."""
+        reading = self.readings[index]
+        if reading is None:
+            return None
+        return source_roof_heights(reading.relative, mask, self.letterboxes[index])
 
 
 def check_settings(points: int, gsd: float | None) -> None:
@@ -82,146 +96,157 @@ def check_settings(points: int, gsd: float | None) -> None:
         raise EngineError(f"ground sampling distance must be positive metres per pixel, not {gsd}")
 
 
-def reconstruct_squares(model, images, masks, letterboxes, points: int = 10000, sampler: str | None = None,
-                        steps: int | None = None, seed: int = 0, device="cpu", progress=None, cancel=None,
-                        start_t: int | None = None, start_noise: float | None = None, roofs=None):
-    """Reconstruct a batch of letterboxed images (S, S, 3) with their masks and roof fields (None: hip rule).
+class ReconstructionPipeline:
+    """The roof network, the refinement model and its scheduler, composed."""
 
-    Returns the priors, the cameras used (B, 3), the clouds (B, points, 3) in
-    each prior's normalised frame, and the scheduler (None when no reverse step
-    is taken: ``steps`` 0, or a configuration that samples 0 steps by default).
+    def __init__(self, model, roofnet=None, scheduler: Scheduler | None = None, device="cpu",
+                 checkpoint_extra: dict | None = None):
+        self.device = resolve_device(str(device))
+        self.checkpoint_extra = checkpoint_extra or {}  # what the checkpoint says of its training (its step)
+        self.model = model
+        self.roofnet = roofnet
+        self.config = model.config
+        # None: the checkpoint's own sampler and steps, built per call (see scheduler_for)
+        self.scheduler = scheduler
+
+    @classmethod
+    def from_checkpoints(cls, checkpoint=None, roof_checkpoint=None, device="cpu", roof_network: bool = True):
+        """Load the refinement (default: bundled) and the roof network (default: bundled; skipped when
+        ``roof_network`` is False, for the hip rule with given masks)."""
+        torch_device = resolve_device(str(device))
+        model, payload = load_model(checkpoint, torch_device)
+        roofnet = load_roofnet(roof_checkpoint, torch_device) if roof_network else None
+        return cls(model, roofnet, device=torch_device, checkpoint_extra=payload.get("extra"))
+
+    def scheduler_for(self, sampler: str | None, steps: int | None) -> Scheduler | None:
+        """The scheduler of one call: the pipeline's own when it was given one (a sweep's), else the
+        checkpoint's sampler and steps or those asked for; None when no reverse step is taken (0 steps
+        from a prior start)."""
+        if self.scheduler is not None:
+            return self.scheduler
+        config = self.config
+        sampler = sampler or config.sampler
+        if config.start == "prior" and sampler == "ddim" and (config.sampler_steps if steps is None else steps) == 0:
+            return None
+        return make_scheduler(config, sampler, steps)
+
+    def __call__(self, crops, masks=None, *, letterboxes: list[Letterbox] | None = None, points: int = 10000,
+                 roof: str = "network", sampler: str | None = None, steps: int | None = None, seed: int = 0,
+                 names: list[str] | None = None, strict: bool = True, progress=None, cancel=None) -> PipelineOutput:
+        """Reconstruct a batch of crops, all through the networks at once.
+
+        ``crops``: RGB uint8 images (H, W, 3) at source resolution, or, with ``letterboxes``, already
+        letterboxed squares (a prepared dataset's items) with the letterbox of each. ``masks``: a boolean
+        mask per crop (at the crop's resolution, or letterboxed with ``letterboxes``), None for one the
+        roof network finds (the building at the centre; ``strict=False`` takes the nearest one however far).
+        ``roof``: "network" (the start's roof read from the photo) or "hip" (the hip rule of the mask).
+        """
+        if roof not in ROOF_SOURCES:
+            raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
+        check_settings(points, None)
+        masks = [None] * len(crops) if masks is None else list(masks)
+        if letterboxes is None:
+            squares, letterboxes = zip(*(letterbox_image(crop) for crop in crops)) if len(crops) else ((), ())
+            square_masks = [None if mask is None else letterbox_mask(mask) for mask in masks]
+        else:
+            squares, square_masks = list(crops), masks
+        squares, letterboxes = list(squares), list(letterboxes)
+        readings = [None] * len(squares)
+        if roof == "network" or any(mask is None for mask in square_masks):
+            if self.roofnet is None:
+                raise EngineError("reading the roof (or finding the mask) needs the roof network: build the "
+                                  "pipeline with it")
+            readings = read_roofs(self.roofnet, squares, square_masks, names, self.device, strict=strict)
+            square_masks = [reading.square_mask for reading in readings]
+        roofs = [reading.relative for reading in readings] if roof == "network" else [None] * len(squares)
+        starts = [BuildingPrior(mask, box, count=points, seed=PRIOR_SEED, roof=field_)
+                  for mask, box, field_ in zip(square_masks, letterboxes, roofs)]
+        cameras = np.stack([start.camera_for(self.config.camera) for start in starts])
+        scheduler = self.scheduler_for(sampler, steps)
+        if scheduler is None:  # no reverse step: the start is the result
+            clouds = np.stack([start.normalised for start in starts]).astype(np.float64)
+        else:
+            clouds = self.sample(squares, square_masks, starts, cameras, scheduler, points, seed, progress, cancel)
+        return PipelineOutput(clouds=clouds, starts=starts, masks=square_masks, readings=readings,
+                              letterboxes=letterboxes, cameras=cameras,
+                              steps=len(scheduler.timesteps) if scheduler else 0,
+                              start_t=scheduler.timesteps[0] + 1 if scheduler else None,
+                              sampler=(sampler or self.config.sampler) if self.scheduler is None else
+                              type(self.scheduler).__name__.removesuffix("Scheduler").lower())
+
+    def sample(self, squares, square_masks, starts, cameras, scheduler: Scheduler, points: int, seed: int,
+               progress=None, cancel=None) -> np.ndarray:
+        """The reverse process for a batch: clouds (B, points, 3) in each start's normalised frame."""
+        device = self.device
+        tensors = [image_tensors(square, mask, masked_sobel(square, mask), start.height_map(), device=device)
+                   for square, mask, start in zip(squares, square_masks, starts)]
+        image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
+        generator = torch.Generator().manual_seed(seed)
+        camera = torch.tensor(cameras, dtype=torch.float32, device=device)
+        source_scale = torch.tensor([start.radius for start in starts], dtype=torch.float32, device=device)
+        start = None
+        if self.config.start == "prior":
+            start = torch.tensor(np.stack([s.normalised for s in starts]), dtype=torch.float32)
+        with torch.no_grad():
+            maps = self.model.condition_maps(image_t, mask_t, sobel_t, height_t)
+        x = scheduler.first_sample((len(camera), points, 3), generator, start).to(device)
+        total = len(scheduler.timesteps)
+        for index, t in enumerate(scheduler.timesteps):
+            if cancel is not None and cancel.is_set():
+                raise Cancelled("reconstruction cancelled")
+            with torch.no_grad():
+                output = self.model(x, torch.full((len(camera),), t, dtype=torch.long, device=device), maps,
+                                    camera, source_scale)
+            x = scheduler.step(output, index, x, generator)
+            if progress is not None:
+                progress(index + 1, total)
+        return x.cpu().numpy().astype(np.float64)
+
+
+def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: ReconstructionPipeline | None = None,
+                checkpoint=None, roof_checkpoint=None, points: int = 10000, sampler: str | None = None,
+                steps: int | None = None, seed: int = 0, device: str = "cpu", roof: str = "network",
+                eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
+                progress=None, cancel=None) -> Reconstruction:
+    """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
+    None to find it).
+
+    ``pipeline``: the models to use (default: one built from ``checkpoint`` and ``roof_checkpoint``, each
+    the bundled one when None). With ``gsd`` the cloud is in metres, its heights from
+    ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the default);
+    without, in source pixels.
     """
-    config = model.config
-    device = resolve_device(str(device))
-    roofs = [None] * len(masks) if roofs is None else roofs
-    priors = [BuildingPrior(mask, box, count=points, seed=PRIOR_SEED, roof=roof)
-              for mask, box, roof in zip(masks, letterboxes, roofs)]
-    tensors = [image_tensors(image, mask, masked_sobel(image, mask), prior.height_map(), device=device)
-               for image, mask, prior in zip(images, masks, priors)]
-    image_t, mask_t, sobel_t, height_t = (torch.cat(column) for column in zip(*tensors))
-    sampler = sampler or config.sampler
-    if config.start == "prior" and sampler == "ddim" and (config.sampler_steps if steps is None else steps) == 0:
-        # No reverse step (--steps 0): the start is the result.
-        cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
-        return priors, cameras, np.stack([prior.normalised for prior in priors]).astype(np.float64), None
-    scheduler = make_scheduler(config, sampler, steps, start_t=start_t)
-    start_noise = config.start_noise if start_noise is None else start_noise
-    generator = torch.Generator().manual_seed(seed)
-    cameras = np.stack([prior.camera_for(config.camera) for prior in priors])
-    camera = torch.tensor(cameras, dtype=torch.float32, device=device)
-    source_scale = torch.tensor([prior.radius for prior in priors], dtype=torch.float32, device=device)
-    start = None
-    if config.start == "prior":
-        start = torch.tensor(np.stack([prior.normalised for prior in priors]), dtype=torch.float32)
-    with torch.no_grad():
-        maps = model.condition_maps(image_t, mask_t, sobel_t, height_t)
-    clouds = sample_cloud(model, scheduler, maps, camera, source_scale, points, generator, start, progress, cancel,
-                          start_noise)
-    return priors, cameras, clouds.cpu().numpy().astype(np.float64), scheduler
+    from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
-
-ROOF_SOURCES = ("network", "hip")
-
-
-def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:
-    """A letterboxed relative roof field as heights (source pixels) per source pixel, 0 off ``mask``."""
-    relative = unletterbox(relative, letterbox)
-    return np.where(mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * relative, 0.0).astype(np.float32)
-
-
-def reconstruct_arrays(model, image: np.ndarray, mask: np.ndarray | None, points: int = 10000,
-                       sampler: str | None = None, steps: int | None = None, seed: int = 0, device="cpu",
-                       gsd: float | None = None, progress=None, cancel=None, start_t: int | None = None,
-                       start_noise: float | None = None, roofnet=None, roof: str = "network",
-                       name: str = "the image") -> Reconstruction:
-    """Reconstruct from an RGB image (H, W, 3) and its boolean mask (H, W), or None to find it, with loaded models.
-
-    ``roof`` says where the start's roof comes from: "network" (``roofnet``
-    reads it from the photo) or "hip" (the hip rule of the mask alone).
-    """
-    from .fitting import fit_camera  # scipy: Powell's method
-    from .roof.segment import read_roofs, source_mask
-
-    check_settings(points, gsd)
-    if roof not in ROOF_SOURCES:
-        raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
-    square, letterbox = letterbox_image(image)
-    mask_source = "network" if mask is None else "given"
-    square_mask = None if mask is None else letterbox_mask(mask)
-    relative = None
-    if roof == "network" or mask is None:
-        if roofnet is None:
-            raise EngineError("reading the roof (or finding the mask) needs the roof network: pass roofnet")
-        (reading,) = read_roofs(roofnet, [square], [square_mask], [name], device)
-        if mask is None:
-            mask, square_mask = source_mask(reading, letterbox), reading.square_mask
-        relative = reading.relative if roof == "network" else None
-    (prior,), (camera,), (normalised,), scheduler = reconstruct_squares(
-        model, [square], [square_mask], [letterbox], points, sampler, steps, seed, device, progress, cancel,
-        start_t, start_noise, [relative])
-    fit = fit_camera(normalised, square_mask, model.config.camera, initial=camera)
-    units = 1.0 if gsd is None else float(gsd)
-    building = prior.to_building(normalised) * units
-    field_heights = None if relative is None else source_roof_heights(relative, mask, letterbox) * units
-    return Reconstruction(
-        points=building.astype(np.float32), normalised=normalised.astype(np.float32),
-        centroid=prior.centroid * units, radius=prior.radius * units, camera=camera,
-        camera_model=model.config.camera, fitted_camera=fit.translation,
-        camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou},
-        image_size=(image.shape[1], image.shape[0]), letterbox=letterbox, mask=mask, units_per_pixel=units,
-        roof_heights=field_heights,
-        settings={"config": model.config.name, "points": points, "sampler": sampler or model.config.sampler,
-                  "steps": len(scheduler.timesteps) if scheduler else 0,
-                  "start_t": scheduler.timesteps[0] + 1 if scheduler else None, "seed": seed,
-                  "device": str(device), "gsd": gsd, "roof": roof, "mask": mask_source})
-
-
-def building_mask(mask, shape) -> np.ndarray | None:
-    """The one place a given mask becomes the pipeline's: a file, a boolean array, or None (the roof network finds it)."""
-    if mask is None:
-        return None
-    if isinstance(mask, np.ndarray):
-        array = mask.astype(bool)
-        check_mask(array, "array", shape)
-        return array
-    return read_mask(mask, shape)  # read_mask checks size and emptiness
-
-
-def outline_mask(image, vertices: np.ndarray, faces) -> np.ndarray:
-    """A drawn outline (vertices (V, 2) in the image's pixels, polygons as vertex lists) as the image's mask."""
-    from .imaging import polygon_mask
-
-    height, width = read_image(image).shape[:2]
-    mask = polygon_mask(np.asarray(vertices, dtype=np.float64), faces, (height, width))
-    check_mask(mask, "of the drawn outline", (height, width))
-    return mask
-
-
-def reconstruct(image, mask=None, checkpoint=None, points: int = 10000, sampler: str | None = None,
-                steps: int | None = None, seed: int = 0, device: str = "cpu", gsd: float | None = None,
-                progress=None, cancel=None, start_t: int | None = None, start_noise: float | None = None,
-                roof_checkpoint=None, roof: str = "network", eave_height: float | None = None,
-                ridge_height: float | None = None, storeys: float | None = None) -> Reconstruction:
-    """Reconstruct the building in an image file (with its mask file, or None to find it) using a checkpoint
-    (default: bundled) and the roof network (``roof_checkpoint``, default: bundled).
-
-    With ``gsd`` the cloud is in metres, its heights from ``engine.geo.heights.building_heights`` (the
-    eave and ridge or storeys given here, else the default); without, in source pixels.
-    """
-    from .roof.weights import load_roofnet
-
-    rgb = read_image(image)
+    rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
     asked = {"eave height": eave_height, "ridge height": ridge_height, "storeys": storeys}
     if gsd is None and any(value is not None for value in asked.values()):
         raise EngineError("heights in metres need the image's ground sampling distance: give --gsd "
                           "(metres per pixel) or a georeferenced image")
     check_settings(points, gsd)
-    torch_device = resolve_device(device)
-    model, _ = load_model(checkpoint, torch_device)
-    roofnet = load_roofnet(roof_checkpoint, torch_device) if roof == "network" or given is None else None
-    result = reconstruct_arrays(model, rgb, given, points, sampler, steps, seed, device, None, progress, cancel,
-                                start_t, start_noise, roofnet, roof, name=str(image))
+    if roof not in ROOF_SOURCES:
+        raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
+    if pipeline is None:
+        pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
+                                                           roof_network=roof == "network" or given is None)
+    name = "the image" if isinstance(image, np.ndarray) else str(image)
+    output = pipeline([rgb], [given], points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
+                      names=[name], progress=progress, cancel=cancel)
+    start, camera, normalised, letterbox = output.starts[0], output.cameras[0], output.clouds[0], output.letterboxes[0]
+    found = given if given is not None else source_mask(output.readings[0], letterbox)
+    fit = fit_camera(normalised, output.masks[0], pipeline.config.camera, initial=camera)
+    # In source pixels; metric_reconstruction below maps it onto metres and heights.
+    result = Reconstruction(
+        points=start.to_building(normalised).astype(np.float32), normalised=normalised.astype(np.float32),
+        centroid=start.centroid, radius=start.radius, camera=camera,
+        camera_model=pipeline.config.camera, fitted_camera=fit.translation,
+        camera_fit={"bbox_iou": fit.bbox_iou, "mask_iou": fit.mask_iou},
+        image_size=(rgb.shape[1], rgb.shape[0]), letterbox=letterbox, mask=found, units_per_pixel=1.0,
+        roof_heights=output.roof_heights(0, found) if roof == "network" else None,
+        settings={"config": pipeline.config.name, "points": points, "sampler": output.sampler,
+                  "steps": output.steps, "start_t": output.start_t, "seed": seed, "device": str(pipeline.device),
+                  "gsd": None, "roof": roof, "mask": "network" if given is None else "given"})
     if gsd is None:
         return result
     from .geo.heights import building_heights, metric_reconstruction, roof_half_span

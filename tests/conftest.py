@@ -95,7 +95,7 @@ def make_building(source: Path, name: str, width=260, height=180, box=(60.0, 200
 
 def names_in_splits(train: int, val: int) -> list[str]:
     """Synthetic building names that the deterministic split puts in train and val, in that order."""
-    from engine.prepare import split_of
+    from engine.data.prepare import split_of
 
     wanted = {"train": train, "val": val}
     names = {"train": [], "val": []}
@@ -112,7 +112,7 @@ def names_in_splits(train: int, val: int) -> list[str]:
 @pytest.fixture(scope="session")
 def synthetic_prepared(tmp_path_factory):
     """A prepared dataset of four synthetic houses (three train, one val), 2,000 points each."""
-    from engine.prepare import prepare_dataset
+    from engine.data.prepare import prepare_dataset
 
     root = tmp_path_factory.mktemp("synthetic")
     shapes = [((260, 180), (60.0, 200.0, 50.0, 130.0), "gable"), ((260, 420), (40.0, 230.0, 60.0, 380.0), "hip"),
@@ -133,9 +133,9 @@ def tiny_checkpoint(tmp_path_factory):
     """An untrained aim2pc-shaped model small enough for fast tests (real code, random weights)."""
     import torch
 
-    from engine.config import get_config
-    from engine.io import save_checkpoint
-    from engine.model import build_model
+    from engine.nets.config import get_config
+    from engine.nets.checkpoints import save_checkpoint
+    from engine.nets.denoiser import build_model
 
     torch.manual_seed(0)
     config = get_config("aim2pc", **TINY)

@@ -295,7 +295,7 @@ def test_exported_training_data_is_what_the_engine_prepares(scenario):
     assert export["files"] == ["dt_roof_image/Modelled_House.jpg", "dt_roof_label/Modelled_House.faces",
                                "dt_roof_label/Modelled_House.verts", "masks/Modelled_House.png",
                                "meta/Modelled_House.json", "points/Modelled_House.npy", "res_obj/Modelled_House.obj"]
-    from engine.prepare import prepare_building
+    from engine.data.prepare import prepare_building
 
     arrays, entry = prepare_building(Path(export["folder"]), "Modelled_House", points=2000)
     # 8 x 5 m at 0.05 m per pixel, plus the 16-pixel margin on each side.

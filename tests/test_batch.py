@@ -13,8 +13,8 @@ import pytest
 from conftest import REPO, run_engine_cli
 from engine.batch import Settings, run_batch
 from engine.errors import EngineError
-from engine.io import read_ply
-from engine.pipeline import Cancelled
+from engine.core.files import read_ply
+from engine.errors import Cancelled
 
 sys.path.insert(0, str(REPO / "examples"))
 from make_block import CRS, GSD, ORIGIN, make_block  # noqa: E402
@@ -197,7 +197,7 @@ def test_two_torchrun_processes_give_what_one_process_gives(block, tif_run, tmp_
 
 
 def test_rgb8_rule_for_16_bit_single_band_and_four_band_images():
-    from engine.imaging import to_rgb8
+    from engine.core.imaging import to_rgb8
 
     ramp = np.linspace(1000, 5000, 100 * 50).reshape(1, 100, 50).astype(np.uint16)
     grey = to_rgb8(ramp)

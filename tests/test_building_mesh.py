@@ -11,9 +11,9 @@ import trimesh
 
 from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
 from engine.errors import EngineError
-from engine.geometry.cityjson import city_json, write_cityjson
-from engine.geometry.export import write_merged_glb, write_mesh
-from engine.geometry.mesh import GROUND, ROOF, WALL, build_solid, solid_problem
+from engine.lod2.cityjson import city_json, write_cityjson
+from engine.lod2.export import write_merged_glb, write_mesh
+from engine.lod2.solid import GROUND, ROOF, WALL, build_solid, solid_problem
 
 SCHEMA = json.loads((Path(__file__).parent / "data" / "cityjson_lod2_solid.schema.json").read_text())
 EAVE, SLOPE = 75.0, 1.4  # the dataset's eave height; 1.4 units of rise per unit of run

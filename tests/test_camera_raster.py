@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from engine.camera import FOCAL, PRINCIPAL, Letterbox, frame_camera, project
-from engine.raster import gather_visible, project_conditioning, rasterise
+from engine.core.camera import FOCAL, Letterbox, PRINCIPAL, frame_camera
+from engine.nets.projection import project
+from engine.nets.projection import gather_visible, project_conditioning, rasterise
 
 
 @pytest.mark.parametrize("model", ["orthographic", "perspective"])

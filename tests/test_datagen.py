@@ -41,8 +41,9 @@ def run(tmp_path_factory):
 def test_three_buildings_write_the_layout_that_prepare_accepts(run, tmp_path):
     import cv2
 
-    from engine.imaging import letterbox_mask, polygon_mask, read_mask
-    from engine.prepare import prepare_dataset, read_label
+    from engine.core.imaging import letterbox_mask
+    from engine.core.masks import polygon_mask, read_mask
+    from engine.data.prepare import prepare_dataset, read_label
 
     names = [f"syn5_{i:06d}" for i in range(3)]
     for part, suffix in PARTS.items():
@@ -123,8 +124,9 @@ def test_an_off_nadir_view_labels_the_building_where_the_view_shows_it(tmp_path)
     (a nadir label sits metres off a tilted mask), with true heights."""
     import cv2
 
-    from engine.imaging import letterbox_mask, polygon_mask, read_mask
-    from engine.prepare import prepare_dataset, read_label
+    from engine.core.imaging import letterbox_mask
+    from engine.core.masks import polygon_mask, read_mask
+    from engine.data.prepare import prepare_dataset, read_label
 
     out = tmp_path / "tilted"
     result = datagen("--count", "2", "--out", str(out), "--workers", "1", *SMALL, "--seed", "10", "--off-nadir", "25")
@@ -388,8 +390,8 @@ def test_the_height_reader_learns_metres_from_generated_buildings(run, tmp_path)
     than a constant, and a re-run reuses a reader only where it was trained on the same buildings."""
     sys.path.insert(0, str(REPO / "bench"))
     import height_from_shadows as bench
-    from engine.camera import Letterbox
-    from engine.prepare import prepare_dataset
+    from engine.core.camera import Letterbox
+    from engine.data.prepare import prepare_dataset
 
     prepared = tmp_path / "prepared"
     prepare_dataset(run, prepared, points=1500, workers=1, progress=False)

@@ -2,7 +2,7 @@
 import numpy as np
 
 from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK
-from engine.io import DEFAULT_CHECKPOINT, load_model
+from engine.nets.checkpoints import DEFAULT_CHECKPOINT, load_model
 from engine.pipeline import reconstruct
 
 
@@ -14,7 +14,7 @@ def test_default_checkpoint_is_small_and_loads_with_its_configuration():
 
 
 def test_default_model_reconstructs_the_bundled_example():
-    result = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, points=4000, seed=0)
+    result = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, points=4000, seed=0)
     assert result.points.shape == (4000, 3)
     # Centred at the origin of its normalised frame and inside the unit sphere.
     assert np.abs(result.normalised.mean(axis=0)).max() < 1e-4

@@ -1,7 +1,8 @@
 import torch
 
-from engine.config import get_config
-from engine.diffusion import DDIMScheduler, DDPMScheduler, NoiseSchedule, centre, make_scheduler
+from engine.nets.config import get_config
+from engine.diffusion.samplers import DDIMScheduler, DDPMScheduler, make_scheduler
+from engine.diffusion.schedules import NoiseSchedule, centre
 
 
 def toy_model(x, t):

@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
-from engine.camera import IMAGE_SIZE, Letterbox, frame_camera
+from engine.core.camera import IMAGE_SIZE, Letterbox, frame_camera
 from engine.errors import EngineError
-from engine.fitting import (bbox_iou, cloud_silhouette, fit_camera, mask_bbox, mask_iou, projected_bbox)
-from engine.imaging import letterbox_image, letterbox_mask, polygon_mask
-from engine.prepare import prepare_building
-from engine.prior import normalise
+from engine.nets.camera_fit import bbox_iou, cloud_silhouette, fit_camera, mask_bbox, mask_iou, projected_bbox
+from engine.core.imaging import letterbox_image, letterbox_mask
+from engine.core.masks import polygon_mask
+from engine.data.prepare import prepare_building
+from engine.roof.prior import normalise
 
 from conftest import house_mesh, make_building
 

@@ -7,9 +7,10 @@ from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
 from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
                                 metric_points, metric_z, model_z)
-from engine.io import read_ply
+from engine.core.files import read_ply
 from engine.pipeline import reconstruct
-from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, sample_extrusion
+from engine.core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from engine.roof.prior import sample_extrusion
 
 
 def test_user_values_win_over_attributes_which_win_over_the_default():
@@ -74,7 +75,7 @@ def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_p
         size = (image.shape[1] // factor, image.shape[0] // factor)
         cv2.imwrite(str(tmp_path / f"{factor}.png"), cv2.resize(image, size, interpolation=cv2.INTER_AREA))
         cv2.imwrite(str(tmp_path / f"{factor}_mask.png"), cv2.resize(mask, size, interpolation=cv2.INTER_AREA))
-        clouds.append(reconstruct(tmp_path / f"{factor}.png", tmp_path / f"{factor}_mask.png", points=4000,
+        clouds.append(reconstruct(tmp_path / f"{factor}.png", mask=tmp_path / f"{factor}_mask.png", points=4000,
                                   gsd=0.05 * factor).points)
     full = clouds[0]
     for other in clouds[1:]:

@@ -2,12 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from engine.config import get_config
+from engine.nets.config import get_config
 from engine.errors import EngineError
-from engine.io import load_model, read_ply, save_checkpoint, write_ply
-from engine.metrics import cloud_metrics
-from engine.model import build_model
-from engine.prior import BuildingPrior, extrusion_in_source
+from engine.core.files import read_ply, write_ply
+from engine.nets.checkpoints import load_model, save_checkpoint
+from engine.training.metrics import cloud_metrics
+from engine.nets.denoiser import build_model
+from engine.roof.prior import BuildingPrior, extrusion_in_source
 
 
 def brute_force(predicted, truth):
@@ -38,8 +39,8 @@ def test_identical_clouds_score_perfectly():
 
 
 def test_flat_roof_baseline_is_worse_than_the_hip_prior_on_a_hip_house(rectangle_mask):
-    from engine.camera import Letterbox
-    from engine.imaging import letterbox_mask
+    from engine.core.camera import Letterbox
+    from engine.core.imaging import letterbox_mask
 
     box = Letterbox(width=500, height=300)
     prior = BuildingPrior(letterbox_mask(rectangle_mask), box)

@@ -1,8 +1,8 @@
 import torch
 
-from engine.config import get_config
-from engine.model import build_model
-from engine.network import devoxelise, voxelise
+from engine.nets.config import get_config
+from engine.nets.denoiser import build_model
+from engine.nets.pvcnn import devoxelise, voxelise
 
 
 def test_voxelise_then_devoxelise_reproduces_a_smooth_field():
@@ -42,7 +42,7 @@ def test_encoder_loads_local_weights_and_refuses_a_wrong_file(tmp_path):
     import pytest
 
     from engine.errors import EngineError
-    from engine.network import ImageEncoder
+    from engine.nets.pvcnn import ImageEncoder
 
     source, target = ImageEncoder(4, 56), ImageEncoder(4, 56)
     torch.save(source.state_dict(), tmp_path / "encoder.pt")

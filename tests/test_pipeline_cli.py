@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
-from engine.io import read_ply
-from engine.pipeline import Cancelled, reconstruct
+from engine.core.files import read_ply
+from engine.errors import Cancelled
+from engine.diffusion.samplers import make_scheduler
+from engine.pipeline import ReconstructionPipeline, reconstruct
 
 
 def run_cli(*args):
@@ -33,17 +35,20 @@ def test_reconstruct_command_writes_the_cloud_in_the_building_frame(tmp_path, ti
 
 
 def test_same_seed_same_cloud_other_seed_other_cloud(tiny_checkpoint):
+    # The full forward noise on the start, so that the seed matters (a sweep's scheduler of its own).
+    pipeline = ReconstructionPipeline.from_checkpoints(tiny_checkpoint)
+    pipeline.scheduler = make_scheduler(pipeline.config, "ddim", 3, start_noise=1.0)
+
     def cloud(seed):
-        return reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=3, seed=seed,
-                           start_noise=1.0).points
+        return reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, pipeline=pipeline, points=500, seed=seed).points
 
     np.testing.assert_array_equal(cloud(1), cloud(1))
     assert np.abs(cloud(1) - cloud(2)).max() > 1e-3
 
 
 def test_ground_sampling_distance_gives_metres(tiny_checkpoint):
-    pixels = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=2)
-    metres = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=2, gsd=0.1)
+    pixels = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, checkpoint=tiny_checkpoint, points=500, steps=2)
+    metres = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, checkpoint=tiny_checkpoint, points=500, steps=2, gsd=0.1)
     np.testing.assert_allclose(metres.points[:, :2], pixels.points[:, :2] * 0.1, rtol=1e-5, atol=1e-4)
     # Heights are metres from engine.geo.heights (here the default), not pixels times the GSD.
     assert metres.points[:, 2].max() == pytest.approx(metres.settings["top_height"], rel=1e-5)
@@ -58,7 +63,7 @@ def test_cancel_stops_at_the_next_step(tiny_checkpoint):
         cancel.set()
 
     with pytest.raises(Cancelled):
-        reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint, points=500, steps=5, progress=progress, cancel=cancel)
+        reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, checkpoint=tiny_checkpoint, points=500, steps=5, progress=progress, cancel=cancel)
     assert seen == [1]
 
 
@@ -96,7 +101,7 @@ def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_che
 
 
 def test_a_16_bit_single_band_image_reads_as_stretched_grey_and_reconstructs_at_true_size(tmp_path):
-    from engine.imaging import read_image
+    from engine.core.imaging import read_image
 
     grey = cv2.cvtColor(cv2.imread(str(EXAMPLE_IMAGE)), cv2.COLOR_BGR2GRAY).astype(np.uint16) * 16  # 12-bit data
     path = tmp_path / "grey16.png"
@@ -104,7 +109,7 @@ def test_a_16_bit_single_band_image_reads_as_stretched_grey_and_reconstructs_at_
     rgb = read_image(path)
     assert rgb.dtype == np.uint8 and rgb.shape == grey.shape + (3,)
     assert (rgb[..., 0] == rgb[..., 2]).all() and rgb.min() == 0 and rgb.max() == 255  # 2-98 % stretch
-    sixteen = reconstruct(path, EXAMPLE_MASK, points=2000, gsd=0.05).points
-    eight = reconstruct(EXAMPLE_IMAGE, EXAMPLE_MASK, points=2000, gsd=0.05).points
+    sixteen = reconstruct(path, mask=EXAMPLE_MASK, points=2000, gsd=0.05).points
+    eight = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, points=2000, gsd=0.05).points
     np.testing.assert_allclose(np.ptp(sixteen, axis=0), np.ptp(eight, axis=0), rtol=0.05)
     assert 3.0 < sixteen[:, 2].max() < 20.0  # metres, a house's height

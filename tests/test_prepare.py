@@ -5,13 +5,13 @@ import shutil
 import numpy as np
 import pytest
 
-from engine.camera import IMAGE_SIZE, Letterbox
-from engine.dataset import PreparedDataset
+from engine.core.camera import IMAGE_SIZE, Letterbox
+from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError
-from engine.fitting import bbox_iou, mask_bbox, projected_bbox
-from engine.imaging import polygon_mask
-from engine.prepare import main, prepare_dataset, read_label, split_of
-from engine.prior import BuildingPrior
+from engine.nets.camera_fit import bbox_iou, mask_bbox, projected_bbox
+from engine.core.masks import polygon_mask
+from engine.data.prepare import main, prepare_dataset, read_label, split_of
+from engine.roof.prior import BuildingPrior
 
 from conftest import make_building
 

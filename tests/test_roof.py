@@ -11,11 +11,12 @@ import pytest
 import torch
 
 from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building, train_then_sigterm
-from engine.camera import Letterbox
-from engine.dataset import PreparedDataset
+from engine.core.camera import Letterbox
+from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError
-from engine.prepare import prepare_dataset
-from engine.prior import EAVE_HEIGHT, RIDGE_HEIGHT, sample_building
+from engine.data.prepare import prepare_dataset
+from engine.core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from engine.roof.prior import sample_building
 from engine.roof.truth import mesh_roof_field, rasterise_roof
 
 GABLE_BOX = (60.0, 200.0, 50.0, 130.0)  # columns 60..200, rows 50..130: ridge along x at row 90, to the walls
@@ -89,9 +90,9 @@ def test_an_older_prepared_folder_gets_its_message_and_prepare_upgrades_it(tmp_p
 
 
 def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_path):
-    from engine.roof.train import train_roofnet
-    from engine.roof.unet import RoofNetConfig
-    from engine.roof.weights import load_roofnet
+    from engine.training.roofnet import train_roofnet
+    from engine.nets.roofnet import RoofNetConfig
+    from engine.nets.checkpoints import load_roofnet
 
     tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
     out = tmp_path / "run"
@@ -118,7 +119,7 @@ def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_
 
 def test_a_generated_building_is_taught_with_its_own_eave_and_top(tmp_path):
     """Its meta/NAME.json levels (metres over the GSD) replace the RoofGraphDataset's 75 and 145 pixels."""
-    from engine.roof.train import load_split
+    from engine.training.roofnet import load_split
 
     source, out = tmp_path / "source", tmp_path / "out"
     make_building(source, "syn1_000000", eave=80.0, ridge=200.0)  # rows 50..130: ridge at row 90
@@ -140,7 +141,7 @@ def test_a_generated_building_is_taught_with_its_own_eave_and_top(tmp_path):
 def test_the_refinement_learns_a_generated_building_on_the_training_levels(tmp_path):
     """Its eaves (80 px) go to the 75 px the start is built with, its top (200 px) to 145 px, the ground
     stays at 0: reconstruct works in that frame and --gsd with heights maps it back."""
-    from engine.train import training_truth
+    from engine.training.refinement import training_truth
 
     source, out = tmp_path / "source", tmp_path / "out"
     make_building(source, "syn1_000000", eave=80.0, ridge=200.0)
@@ -160,9 +161,9 @@ def test_the_refinement_learns_a_generated_building_on_the_training_levels(tmp_p
 
 
 def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(synthetic_prepared, tmp_path):
-    from engine.roof.train import load_training_set, train_roofnet
-    from engine.roof.unet import RoofNet, RoofNetConfig
-    from engine.roof.weights import load_roofnet, save_roofnet
+    from engine.training.roofnet import load_training_set, train_roofnet
+    from engine.nets.roofnet import RoofNet, RoofNetConfig
+    from engine.nets.checkpoints import load_roofnet, save_roofnet
 
     tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
     torch.manual_seed(3)
@@ -187,7 +188,7 @@ def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(sy
 
 
 def test_extra_share_sets_how_much_of_each_batch_is_extra_data():
-    from engine.roof.train import draw_indices
+    from engine.training.roofnet import draw_indices
 
     generator = torch.Generator().manual_seed(0)
     rows = torch.cat([draw_indices(generator, 16, 300, 450, 0.15) for _ in range(500)])
@@ -198,7 +199,7 @@ def test_extra_share_sets_how_much_of_each_batch_is_extra_data():
 
 
 def test_height_losses_seek_the_median_and_the_mean():
-    from engine.roof.train import height_error
+    from engine.training.roofnet import height_error
 
     # One pixel seen on five roofs that look alike: l1 settles on their median, squared on their mean.
     targets = torch.tensor([0.0, 0.0, 0.2, 0.8, 1.0])
@@ -209,7 +210,7 @@ def test_height_losses_seek_the_median_and_the_mean():
 
 
 def test_each_source_gets_its_own_height_loss():
-    from engine.roof.train import roof_losses
+    from engine.training.roofnet import roof_losses
 
     # Two buildings, one from the dataset and one generated, each a single roof pixel off by 0.3.
     size = 4
@@ -230,8 +231,8 @@ def test_each_source_gets_its_own_height_loss():
 
 
 def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepared):
-    from engine.dataset import PreparedDataset
-    from engine.roof.train import height_weights, load_split, roof_losses
+    from engine.data.dataset import PreparedDataset
+    from engine.training.roofnet import height_weights, load_split, roof_losses
     from engine.roof.truth import building_levels
 
     # The rise is the relative height's unit in the normalised frame: (top - eave) / radius.
@@ -264,7 +265,7 @@ def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepa
 
 
 def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
-    from engine.roof.train import masks_given
+    from engine.training.roofnet import masks_given
 
     extra_rows = torch.arange(4000) % 2 == 1
     # None keeps the dataset's share for every row and draws exactly what a run without the option draws.
@@ -278,9 +279,9 @@ def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
 
 
 def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, tmp_path):
-    from engine.roof.train import MIXING_DEFAULTS, capped_step, load_training_set, roof_losses, train_roofnet
-    from engine.roof.unet import RoofNet, RoofNetConfig, network_inputs
-    from engine.roof.weights import load_roofnet, save_roofnet
+    from engine.training.roofnet import MIXING_DEFAULTS, capped_step, load_training_set, roof_losses, train_roofnet
+    from engine.nets.roofnet import RoofNet, RoofNetConfig, network_inputs
+    from engine.nets.checkpoints import load_roofnet, save_roofnet
 
     torch.manual_seed(2)
     model = RoofNet(RoofNetConfig(resolution=56, widths=(8, 16), groups=4))
@@ -332,7 +333,7 @@ def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, 
 
 
 def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
-    from engine.roof.train import train_roofnet
+    from engine.training.roofnet import train_roofnet
 
     # A fine-tune whose log says "roof network written" counts as finished: a stopped one must not say it.
     ended = train_then_sigterm(["train-roof", "--data", synthetic_prepared, "--out", tmp_path / "run", "--steps",
@@ -350,7 +351,7 @@ def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared,
 
 def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
-    from engine.roof.train import train_roofnet
+    from engine.training.roofnet import train_roofnet
 
     for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"},
                 {"squared_match": 0.0}, {"extra_height_weight": "area"}, {"extra_mask_given": 2.0}):
@@ -385,7 +386,7 @@ def test_shipped_roof_network_finds_the_example_mask(tmp_path):
 
 
 def test_reconstruct_without_a_mask_runs_end_to_end(tmp_path):
-    from engine.io import read_ply
+    from engine.core.files import read_ply
 
     out = tmp_path / "house.ply"
     done = run_cli("reconstruct", EXAMPLE_IMAGE, "--points", 2000, "--out", out)

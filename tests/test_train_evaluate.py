@@ -9,13 +9,23 @@ import pytest
 import torch
 
 from conftest import REPO, TINY, train_then_sigterm
-from engine.config import get_config
-from engine.dataset import PreparedDataset
-from engine.diffusion import NoiseSchedule, Scheduler
+from engine.nets.config import get_config
+from engine.data.dataset import PreparedDataset
+from engine.diffusion.samplers import Scheduler
+from engine.diffusion.schedules import NoiseSchedule
 from engine.errors import EngineError
-from engine.evaluate import evaluate_model
-from engine.model import build_model
-from engine.train import STATE_FILE, TrainingSet, chamfer_loss, diffusion_loss, dihedral, objective_overrides, run_training
+from engine.pipeline import ReconstructionPipeline
+from engine.training.evaluate import evaluate_pipeline
+from engine.nets.denoiser import build_model
+from engine.training.refinement import (
+    STATE_FILE,
+    TrainingSet,
+    chamfer_loss,
+    diffusion_loss,
+    dihedral,
+    objective_overrides,
+    run_training,
+)
 
 TRAIN = dict(batch_size=2, warmup=2, checkpoint_minutes=60, progress=False, validate_buildings=0, overrides=TINY)
 
@@ -50,7 +60,7 @@ def test_a_training_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, 
 
 
 def test_dihedral_augmentation_keeps_the_cloud_on_its_image(synthetic_prepared):
-    from engine.camera import project
+    from engine.nets.projection import project
 
     def on_mask(row):
         uv, _ = project(row["target"][None].double(), row["camera"][None].double(), "orthographic")
@@ -91,7 +101,8 @@ def test_a_tiny_model_overfits_one_building(synthetic_prepared):
     model, dataset = tiny_model_for_one_building(synthetic_prepared, {"start_noise": 1.0})
 
     def chamfer_of_a_sample():
-        report = evaluate_model(model.eval(), dataset, points=1000, steps=8, batch=1, progress=False, roof="hip")
+        report = evaluate_pipeline(ReconstructionPipeline(model.eval()), dataset, points=1000, steps=8, batch=1,
+                                   progress=False, roof="hip")
         model.train()
         return report["model"]["cd"]
 
@@ -186,7 +197,8 @@ def test_the_chamfer_objective_teaches_the_one_step_that_is_sampled(synthetic_pr
     model, dataset = tiny_model_for_one_building(synthetic_prepared, objective_overrides("chamfer"))
     assert (model.config.start_t, model.config.sampler_steps, model.config.start_noise) == (1, 1, 0.0)
     fit_one_building(model, dataset, steps=60, augment=True)
-    report = evaluate_model(model.eval(), dataset, points=2000, batch=1, progress=False, roof="hip")
+    report = evaluate_pipeline(ReconstructionPipeline(model.eval()), dataset, points=2000, batch=1, progress=False,
+                               roof="hip")
     assert report["model"]["cd"] < 0.8 * report["start"]["cd"], report
 
 

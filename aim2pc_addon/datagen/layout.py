@@ -87,4 +87,4 @@ def export_object(scene, obj, folder: str, gsd: float, margin: int = 16, samples
     from ..bridge import engine
 
     return write_building(scene, obj, frame, folder, name, meta, points=points, samples=samples,
-                          seed=engine("prepare").seed_of(name))
+                          seed=engine("data.prepare").seed_of(name))

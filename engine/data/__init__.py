@@ -1,1 +1,2 @@
-"""Data made or read for training: today the synthetic buildings of the Blender generator (``synthetic``)."""
+"""Data for training: the dataset builder (``prepare``), its reader (``dataset``) and the Blender
+generator's synthetic buildings without bpy (``synthetic``)."""

@@ -389,7 +389,7 @@ def meta_record(spec: BuildingSpec, points: int, samples: int) -> dict:
 
 
 def write_json(path, data) -> None:
-    from ..io import atomic_path
+    from ..core.files import atomic_path
 
     with atomic_path(path) as temporary:
         temporary.write_text(json.dumps(data, indent=1, sort_keys=True))
@@ -398,7 +398,7 @@ def write_json(path, data) -> None:
 def generated_inputs(source, name: str, shape, points: int):
     """The rendered mask (bool (H, W)) and Blender-sampled points (building frame, source pixels) of a
     generated building, each None where its file is absent, so prepare falls back to the label and mesh."""
-    from ..imaging import read_mask
+    from ..core.masks import read_mask
 
     source = Path(source)
     mask_path, points_path = source / "masks" / f"{name}.png", source / "points" / f"{name}.npy"

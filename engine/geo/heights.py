@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from ..prior import EAVE_HEIGHT
+from ..core.frame import EAVE_HEIGHT
 
 STOREY_HEIGHT = 3.0  # metres per storey, floor to floor
 DEFAULT_STOREYS = 2

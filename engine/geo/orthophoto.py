@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from ..imaging import to_rgb8
+from ..core.imaging import to_rgb8
 
 WORLD_FILE_SUFFIXES = {".png": (".pgw", ".pngw"), ".jpg": (".jgw", ".jpgw"), ".jpeg": (".jgw", ".jpegw"),
                        ".tif": (".tfw", ".tifw"), ".tiff": (".tfw", ".tiffw")}
@@ -159,7 +159,7 @@ def write_geotiff(path, rgb: np.ndarray, transform, crs) -> None:
     import rasterio
     from affine import Affine
 
-    from ..io import atomic_path
+    from ..core.files import atomic_path
 
     bands = rgb[None] if rgb.ndim == 2 else (np.moveaxis(rgb, -1, 0) if rgb.shape[-1] in (3, 4) else rgb)
     with atomic_path(path) as temporary:

@@ -1,8 +1,10 @@
-"""Reading the roof from the image: its true height field, the roof network and what it predicts.
+"""The roof: the start the refinement works from, what the roof network reads, and the truth it learns.
 
-- ``truth``: the true roof height and downhill direction per letterboxed pixel, rasterised from a mesh;
-- ``unet``: the roof network (image, optionally a mask, in; building mask, downhill direction and
-  relative roof height per pixel out);
-- ``train``: training the roof network on a prepared dataset (``python -m engine train-roof``);
-- ``segment``: the automatic mask (``python -m engine segment``).
+- ``prior``: buildings from a mask alone (the flat baseline, the hip rule) and ``BuildingPrior``, the
+  extrusion of a mask and roof field that the reverse process starts from, with its frame and camera;
+- ``reading``: what the roof network reads from a photo (``read_roofs``: the mask where none is given,
+  the relative roof field) and its source-resolution forms;
+- ``truth``: the true roof height and downhill direction per letterboxed pixel, rasterised from a mesh.
+
+The network itself is ``engine.nets.roofnet``; its training ``engine.training.roofnet``.
 """

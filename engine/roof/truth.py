@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
 
 # A face whose normal's vertical part is below this is a wall: it has no area seen from above.
 VERTICAL_NORMAL_Z = 1e-3

@@ -38,9 +38,10 @@ import torch
 from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, QhullError
 
-from .camera import CAMERA_MODELS, FOCAL, IMAGE_SIZE, PRINCIPAL, frame_camera, project_numpy
-from .errors import EngineError
-from .raster import silhouette
+from ..core.camera import CAMERA_MODELS, FOCAL, IMAGE_SIZE, PRINCIPAL, frame_camera
+from .projection import project_numpy
+from ..errors import EngineError
+from .projection import silhouette
 
 __all__ = ["CameraFit", "fit_camera", "frame_camera", "mask_bbox", "projected_bbox", "bbox_iou",
            "cloud_silhouette", "mask_iou", "PASS_IOU", "SILHOUETTE_CLOSING"]

@@ -26,17 +26,20 @@ import torch.distributed as dist
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
-from .camera import Letterbox
-from .config import CONFIGS, OBJECTIVES, ModelConfig, get_config
-from .dataset import CombinedDatasets, PreparedDataset
-from .diffusion import NoiseSchedule, Scheduler, centre
-from .errors import EngineError
-from .io import atomic_path, save_checkpoint
-from .model import build_model
-from .pipeline import resolve_device
-from .geo.heights import Heights, model_z
-from .prior import RIDGE_HEIGHT, BuildingPrior
-from .roof.truth import building_levels
+from ..core.camera import Letterbox
+from ..nets.config import CONFIGS, ModelConfig, OBJECTIVES, get_config
+from ..data.dataset import CombinedDatasets, PreparedDataset
+from ..diffusion.samplers import Scheduler
+from ..diffusion.schedules import NoiseSchedule, centre
+from ..errors import EngineError
+from ..core.files import atomic_path
+from ..nets.checkpoints import save_checkpoint
+from ..nets.denoiser import build_model
+from ..nets.device import resolve_device
+from ..geo.heights import Heights, model_z
+from ..core.frame import RIDGE_HEIGHT
+from ..roof.prior import BuildingPrior
+from ..roof.truth import building_levels
 
 STATE_FILE = "state.pt"
 MODEL_FILE = "model.pt"
@@ -118,7 +121,7 @@ def training_truth(item: dict) -> np.ndarray:
 
 def roof_fields(roofnet, dataset: PreparedDataset, batch: int = 16) -> list[np.ndarray]:
     """The roof network's field (float16 (S, S)) of every building of a dataset, read with its label mask."""
-    from .roof.segment import read_roofs
+    from ..roof.reading import read_roofs
 
     fields = []
     for first in range(0, len(dataset), batch):
@@ -158,11 +161,13 @@ def dihedral(row: dict, generator: torch.Generator) -> dict:
 def validation_curve_point(model, data, count: int, points: int = 2048, steps: int | None = None,
                            roofnet=None) -> dict:
     """Mean metrics of the model on the first ``count`` validation buildings, fixed seed (the learning curve)."""
-    from .evaluate import evaluate_model
+    from ..pipeline import ReconstructionPipeline
+    from .evaluate import evaluate_pipeline
 
-    report = evaluate_model(model, PreparedDataset(data, split="val", limit=count), points=points, steps=steps,
-                            seed=0, batch=count, progress=False, roofnet=roofnet,
-                            roof="hip" if roofnet is None else "network")
+    pipeline = ReconstructionPipeline(model, roofnet, device=next(model.parameters()).device)
+    report = evaluate_pipeline(pipeline, PreparedDataset(data, split="val", limit=count), points=points,
+                               steps=steps, seed=0, batch=count, progress=False,
+                               roof="hip" if roofnet is None else "network")
     return {"val_" + name: report[name] for name in ("model", "start")}
 
 
@@ -260,7 +265,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
 
     roofnet = None
     if roofnet_path is not None:
-        from .roof.weights import load_roofnet
+        from ..nets.checkpoints import load_roofnet
 
         roofnet = load_roofnet(roofnet_path)
     buildings = CombinedDatasets([PreparedDataset(data, split="train")]
@@ -271,7 +276,7 @@ def run_training(data, config_name: str, out, steps: int = 20000, batch_size: in
     torch.manual_seed(seed)
     model = build_model(config)
     if init is not None and state is None:
-        from .io import read_checkpoint
+        from ..nets.checkpoints import read_checkpoint
 
         model.load_state_dict(read_checkpoint(init)["model"])  # fine-tune: same network, maybe another objective
     if encoder_weights is not None and state is None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 
-from .errors import EngineError
+from ..errors import EngineError
 
 CONDITIONING_CHANNELS = ("features", "mask", "sobel", "rgb", "prior_height")
 OBJECTIVES = ("denoise", "prior_projection", "chamfer")

@@ -9,15 +9,15 @@ import argparse
 import importlib
 import sys
 
-from .errors import EngineError
+from ..errors import EngineError
 
 COMMANDS = {
     "reconstruct": (__name__, "reconstruct an image (and its mask) into a building point cloud (PLY)"),
-    "prepare": ("engine.prepare", "build the training set from a RoofGraphDataset-layout folder"),
-    "train": ("engine.train", "train a model on a prepared dataset"),
-    "evaluate": ("engine.evaluate", "score a checkpoint on a prepared dataset"),
-    "train-roof": ("engine.roof.train", "train the roof network (mask and roof field from the image)"),
-    "segment": ("engine.roof.segment", "write the automatic mask of the building at the centre of an image"),
+    "prepare": ("engine.data.prepare", "build the training set from a RoofGraphDataset-layout folder"),
+    "train": ("engine.training.refinement", "train a model on a prepared dataset"),
+    "evaluate": ("engine.training.evaluate", "score a checkpoint on a prepared dataset"),
+    "train-roof": ("engine.training.roofnet", "train the roof network (mask and roof field from the image)"),
+    "segment": ("engine.roof.reading", "write the automatic mask of the building at the centre of an image"),
     "batch": ("engine.batch", "reconstruct every footprint over a georeferenced orthophoto (a city block)"),
 }
 
@@ -53,11 +53,11 @@ def add_height_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from .io import write_ply
-    from .pipeline import reconstruct
+    from ..core.files import write_ply
+    from ..pipeline import reconstruct
 
     if args.mesh_out:
-        from .geometry.export import MESH_FORMATS
+        from ..lod2.export import MESH_FORMATS
 
         if not args.mesh_out.lower().endswith(MESH_FORMATS):
             raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
@@ -71,10 +71,11 @@ def run(args) -> int:
     gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
     args.gsd = gsd
     try:
-        result = reconstruct(args.image, args.mask, args.checkpoint, args.points, args.sampler, args.steps,
-                             args.seed, args.device, gsd, progress, roof_checkpoint=args.roof_checkpoint,
-                             roof=args.roof, eave_height=args.eave_height, ridge_height=args.ridge_height,
-                             storeys=args.storeys)
+        result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
+                             roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
+                             steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
+                             eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
+                             progress=progress)
     finally:
         for bar in bars:
             bar.close()
@@ -91,7 +92,7 @@ def georeferenced_gsd(image) -> float | None:
     """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None."""
     from pathlib import Path
 
-    from .geo.orthophoto import read_orthophoto, world_file
+    from ..geo.orthophoto import read_orthophoto, world_file
 
     path = Path(image)
     if world_file(path) is None and path.suffix.lower() not in (".tif", ".tiff"):
@@ -104,7 +105,7 @@ def georeferenced_gsd(image) -> float | None:
 
 def ply_comments(settings: dict) -> list[str]:
     """What a PLY's numbers mean: its units and, in metres, the heights used and where they came from."""
-    from .geo.heights import PIXEL_UNITS_NOTE
+    from ..geo.heights import PIXEL_UNITS_NOTE
 
     if settings.get("gsd") is None:
         return [PIXEL_UNITS_NOTE]
@@ -117,9 +118,9 @@ def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
     """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON; its warnings go to stderr."""
     from pathlib import Path
 
-    from .geometry.cityjson import write_cityjson
-    from .geometry.export import write_mesh
-    from .geometry.mesh import solid_from_reconstruction
+    from ..lod2.cityjson import write_cityjson
+    from ..lod2.export import write_mesh
+    from ..lod2.solid import solid_from_reconstruction
 
     solid = solid_from_reconstruction(result)
     for warning in solid.warnings:

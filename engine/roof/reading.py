@@ -15,9 +15,11 @@ import cv2
 import numpy as np
 import torch
 
-from ..camera import Letterbox
+from ..core.camera import Letterbox
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from ..core.imaging import unletterbox
 from ..errors import EngineError
-from .unet import image_batch, network_inputs
+from ..nets.roofnet import image_batch, network_inputs
 
 # A building whose nearest pixel is farther than this share of the crop from its centre is not "at the centre".
 CENTRE_TOLERANCE = 0.12
@@ -99,8 +101,6 @@ def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray
 
 def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:
     """The reading's building mask at the source image's resolution (H, W)."""
-    from ..imaging import unletterbox
-
     square = reading.square_mask.astype(np.float32)
     if reading.probability is not None:  # the soft map resamples to a cleaner outline than the binary one
         square = np.where(reading.square_mask, reading.probability, 0.0)
@@ -115,9 +115,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from ..imaging import letterbox_image, read_image, write_mask
-    from ..pipeline import resolve_device
-    from .weights import load_roofnet
+    from ..core.imaging import letterbox_image, read_image
+    from ..core.masks import write_mask
+    from ..nets.device import resolve_device
+    from ..nets.checkpoints import load_roofnet
 
     device = resolve_device(args.device)
     image = read_image(args.image)
@@ -129,3 +130,9 @@ def run(args) -> int:
     print(f"wrote the mask of the building at the centre of {args.image} to {args.out} "
           f"({int(mask.sum())} of {mask.size} pixels)")
     return 0
+
+
+def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:
+    """A letterboxed relative roof field as heights (source pixels) per source pixel, 0 off ``mask``."""
+    relative = unletterbox(relative, letterbox)
+    return np.where(mask, EAVE_HEIGHT + (RIDGE_HEIGHT - EAVE_HEIGHT) * relative, 0.0).astype(np.float32)

@@ -17,11 +17,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 IMAGE_SIZE = 224
+
 PRINCIPAL = IMAGE_SIZE / 2.0
+
 FOCAL = 224.0  # pixels; a half field of view of atan(0.5) = 26.6 degrees
+
 CAMERA_MODELS = ("orthographic", "perspective")
 
 
@@ -60,27 +62,6 @@ class Letterbox:
     def to_source(self, u, v):
         return (np.asarray(u) - self.offset_x) / self.scale, (np.asarray(v) - self.offset_y) / self.scale
 
-
-def project(points: torch.Tensor, translation: torch.Tensor, model: str = "orthographic"):
-    """Project points (B, N, 3) through cameras (B, 3); returns uv (B, N, 2) and depth (B, N)."""
-    if model not in CAMERA_MODELS:
-        raise ValueError(f"unknown camera model {model!r}; use one of {CAMERA_MODELS}")
-    t = translation[:, None, :]
-    depth = t[..., 2] - points[..., 2]
-    if model == "perspective":
-        gain = FOCAL / depth.clamp_min(1e-6)
-    else:
-        gain = (FOCAL / t[..., 2]).expand_as(depth)
-    u = PRINCIPAL + gain * (points[..., 0] - t[..., 0])
-    v = PRINCIPAL - gain * (points[..., 1] - t[..., 1])
-    return torch.stack([u, v], dim=-1), depth
-
-
-def project_numpy(points: np.ndarray, translation, model: str = "orthographic"):
-    """Single-cloud numpy version of :func:`project` for fitting and tools."""
-    uv, depth = project(torch.as_tensor(points, dtype=torch.float64)[None],
-                        torch.as_tensor(np.asarray(translation, dtype=np.float64))[None], model)
-    return uv[0].numpy(), depth[0].numpy()
 
 
 def frame_camera(letterbox: Letterbox, centroid, radius: float) -> np.ndarray:

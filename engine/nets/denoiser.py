@@ -13,9 +13,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import ModelConfig
-from .diffusion import NoiseSchedule
-from .network import PVCNN, ImageEncoder
-from .raster import project_conditioning
+from ..diffusion.schedules import NoiseSchedule
+from .pvcnn import ImageEncoder, PVCNN
+from .projection import project_conditioning
 
 SCALE_REFERENCE = 200.0  # source pixels; the typical radius of a RoofGraphDataset building
 SIGMA_DATA = 0.35  # the spread of a coordinate of a unit-sphere building cloud

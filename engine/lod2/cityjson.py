@@ -18,8 +18,8 @@ import json
 import numpy as np
 
 from ..errors import EngineError
-from ..io import atomic_path
-from .mesh import GROUND, ROOF, WALL, BuildingSolid
+from ..core.files import atomic_path
+from .solid import BuildingSolid, GROUND, ROOF, WALL
 
 SEMANTIC_TYPES = {GROUND: "GroundSurface", WALL: "WallSurface", ROOF: "RoofSurface"}
 LOD = "2.2"

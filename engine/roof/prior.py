@@ -17,10 +17,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .errors import EngineError
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from ..errors import EngineError
 
-EAVE_HEIGHT = 75.0
-RIDGE_HEIGHT = 145.0
 ROOF_KINDS = ("flat", "hip")
 
 
@@ -151,7 +150,7 @@ class BuildingPrior:
 
     def __init__(self, square_mask: np.ndarray, letterbox, count: int = 10000, seed: int = PRIOR_SEED,
                  roof: np.ndarray | None = None):
-        from .camera import frame_camera
+        from ..core.camera import frame_camera
 
         self.square_mask = np.asarray(square_mask, dtype=bool)
         self.roof = None if roof is None else np.asarray(roof, dtype=np.float64)
@@ -163,8 +162,8 @@ class BuildingPrior:
 
     @classmethod
     def from_source_mask(cls, mask: np.ndarray, count: int = 10000, seed: int = PRIOR_SEED) -> "BuildingPrior":
-        from .camera import Letterbox
-        from .imaging import letterbox_mask
+        from ..core.camera import Letterbox
+        from ..core.imaging import letterbox_mask
 
         return cls(letterbox_mask(mask), Letterbox(width=mask.shape[1], height=mask.shape[0]), count, seed)
 
@@ -172,7 +171,7 @@ class BuildingPrior:
         """The camera of this frame for a camera model: exact when orthographic, AIM2PC's fit when perspective."""
         if model == "orthographic":
             return self.camera
-        from .fitting import fit_camera  # scipy, needed for the perspective camera only
+        from ..nets.camera_fit import fit_camera  # scipy, needed for the perspective camera only
 
         start = self.camera + np.array([0.0, 0.0, max(float(self.normalised[:, 2].max()), 0.0)])
         return fit_camera(self.normalised, self.square_mask, model, initial=start).translation

@@ -1,38 +1,10 @@
-"""Noise schedules and samplers (DDPM ancestral and DDIM), plain and centred.
-
-Schedulers are kept apart from the model, as diffusers does: a scheduler only
-knows the noise schedule, how to noise a clean cloud, and how to take one
-reverse step from a model output. ``centred=True`` is CCD-3DR's CDPM: noise
-is centred (its mean over the points subtracted) in the forward process, the
-predicted noise is centred, and every x_{t-1} is re-centred, so the cloud's
-centre never drifts from the origin.
-"""
+"""The reverse process: DDPM ancestral and DDIM steps, plain and centred, and the scheduler of a configuration."""
 from __future__ import annotations
 
 import torch
 
-from .errors import EngineError
-
-
-def centre(x: torch.Tensor) -> torch.Tensor:
-    """Subtract the mean over points (dim 1) of a batch of clouds (B, N, 3)."""
-    return x - x.mean(dim=1, keepdim=True)
-
-
-class NoiseSchedule:
-    """Linear betas as in DDPM; cumulative products kept in float64 for accuracy."""
-
-    def __init__(self, timesteps: int = 1000, beta_start: float = 1e-4, beta_end: float = 0.02):
-        self.timesteps = timesteps
-        self.betas = torch.linspace(beta_start, beta_end, timesteps, dtype=torch.float64)
-        self.alphas = 1.0 - self.betas
-        self.alpha_bars = torch.cumprod(self.alphas, dim=0)
-
-    def alpha_bar(self, t: torch.Tensor | int) -> torch.Tensor:
-        """alpha_bar at t, with alpha_bar(-1) = 1 (the clean cloud)."""
-        t = torch.as_tensor(t)
-        padded = torch.cat([torch.ones(1, dtype=torch.float64), self.alpha_bars])
-        return padded[t + 1]
+from ..errors import EngineError
+from .schedules import NoiseSchedule, centre
 
 
 class Scheduler:
@@ -45,6 +17,7 @@ class Scheduler:
         self.prediction = prediction
         self.clip = clip  # sampling only: bound the implied x0 (clouds live in the unit sphere)
         self.timesteps: list[int] = []
+        self.start_noise = 1.0  # the share of the forward noise added to a start cloud (first_sample)
 
     def noise_like(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device="cpu").to(x.device)
@@ -73,7 +46,7 @@ class Scheduler:
         return x0, eps
 
     def first_sample(self, shape, generator=None, start: torch.Tensor | None = None, dtype=torch.float32,
-                     start_noise: float = 1.0):
+                     start_noise: float | None = None):
         """Where the reverse process begins: pure noise at T, or ``start`` noised to the first timestep.
 
         ``start_noise`` below 1 adds only that share of the forward noise to
@@ -83,11 +56,13 @@ class Scheduler:
         noise = self.noise_like(torch.empty(shape, dtype=dtype), generator)
         if start is None:
             return noise
+        start_noise = self.start_noise if start_noise is None else start_noise
         t = torch.full((shape[0],), self.timesteps[0], dtype=torch.long)
         return self.add_noise(centre(start) if self.centred else start, start_noise * noise.to(start.device), t)
 
     def _finish(self, x: torch.Tensor) -> torch.Tensor:
         return centre(x) if self.centred else x
+
 
 
 class DDPMScheduler(Scheduler):
@@ -109,6 +84,7 @@ class DDPMScheduler(Scheduler):
             variance = beta * (1 - ab_prev) / (1 - ab)
             mean = mean + variance ** 0.5 * self.noise_like(x_t, generator)
         return self._finish(mean)
+
 
 
 class DDIMScheduler(Scheduler):
@@ -138,12 +114,21 @@ class DDIMScheduler(Scheduler):
         return self._finish(x_prev)
 
 
+
 SAMPLERS = ("ddpm", "ddim")
 
 
+
 def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 0.0,
-                   start_t: int | None = None) -> Scheduler:
-    """A scheduler for a model configuration, its timesteps set for sampling (from ``start_t``, default the config's)."""
+                   start_t: int | None = None, start_noise: float | None = None) -> Scheduler:
+    """A scheduler for a model configuration, its timesteps set for sampling (from ``start_t``, default the
+    config's) and its start noise (default the config's)."""
+    scheduler = _timed_scheduler(config, sampler, steps, eta, start_t)
+    scheduler.start_noise = config.start_noise if start_noise is None else start_noise
+    return scheduler
+
+
+def _timed_scheduler(config, sampler: str, steps: int | None, eta: float, start_t: int | None) -> Scheduler:
     schedule = NoiseSchedule(config.timesteps, config.beta_start, config.beta_end)
     if start_t is None:
         start_t = config.start_t if config.start == "prior" else config.timesteps

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import EngineError
-from ..io import atomic_path
-from .mesh import KINDS, BuildingSolid
+from ..core.files import atomic_path
+from .solid import BuildingSolid, KINDS
 
 MESH_FORMATS = (".obj", ".ply", ".glb")
 # Display colours (linear RGB) of the three kinds, shared by every format.

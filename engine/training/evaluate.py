@@ -21,13 +21,14 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from .camera import Letterbox
-from .dataset import PreparedDataset
-from .io import atomic_path, load_model
+from ..core.camera import Letterbox
+from ..core.files import atomic_path
+from ..data.dataset import PreparedDataset
+from ..diffusion.samplers import make_scheduler
+from ..pipeline import ReconstructionPipeline
+from ..roof.prior import PRIOR_SEED, extrusion_in_source
+from ..roof.truth import relative_roof
 from .metrics import cloud_metrics, mean_metrics
-from .pipeline import reconstruct_squares
-from .prior import PRIOR_SEED, extrusion_in_source
-from .roof.truth import relative_roof
 
 ROWS = ("model", "start", "hip", "flat_roof", "oracle_field")
 MASK_SOURCES = ("label", "network")
@@ -38,29 +39,31 @@ def evaluate(data, checkpoint=None, split: str = "val", limit: int | None = None
              batch: int = 4, progress: bool = True, start_t: int | None = None,
              start_noise: float | None = None, roof: str = "network", masks: str = "label",
              roof_checkpoint=None) -> dict:
-    """Score a checkpoint (default: the bundled model) on a split of a prepared dataset."""
-    from .roof.weights import load_roofnet
+    """Score a checkpoint (default: the bundled model) on a split of a prepared dataset.
 
-    model, payload = load_model(checkpoint, device)
-    roofnet = load_roofnet(roof_checkpoint, device) if roof == "network" or masks == "network" else None
-    report = evaluate_model(model, PreparedDataset(data, split=split, limit=limit), points, sampler, steps, seed,
-                            device, batch, progress, start_t, start_noise, roofnet, roof, masks)
+    ``start_t`` and ``start_noise`` (a sweep of the start) replace the checkpoint's with a scheduler of their own.
+    """
+    pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
+                                                       roof_network=roof == "network" or masks == "network")
+    if start_t is not None or start_noise is not None:
+        config = pipeline.config
+        pipeline.scheduler = make_scheduler(config, sampler or config.sampler, steps, start_t=start_t,
+                                            start_noise=start_noise)
+    report = evaluate_pipeline(pipeline, PreparedDataset(data, split=split, limit=limit), points=points,
+                               sampler=sampler, steps=steps, seed=seed, batch=batch, progress=progress, roof=roof,
+                               masks=masks)
     report["settings"].update(checkpoint=str(checkpoint or "bundled default"), split=split,
-                              roof_checkpoint=str(roof_checkpoint or "bundled default") if roofnet else None,
-                              training_step=payload.get("extra", {}).get("step"))
+                              roof_checkpoint=str(roof_checkpoint or "bundled default") if pipeline.roofnet else None,
+                              training_step=pipeline.checkpoint_extra.get("step"))
     return report
 
 
-def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler: str | None = None,
-                   steps: int | None = None, seed: int = 0, device: str = "cpu", batch: int = 4,
-                   progress: bool = True, start_t: int | None = None, start_noise: float | None = None,
-                   roofnet=None, roof: str = "network", masks: str = "label") -> dict:
-    from .roof.segment import read_roofs
-
+def evaluate_pipeline(pipeline: ReconstructionPipeline, dataset: PreparedDataset, *, points: int = 10000,
+                      sampler: str | None = None, steps: int | None = None, seed: int = 0, batch: int = 4,
+                      progress: bool = True, roof: str = "network", masks: str = "label") -> dict:
+    """Score a pipeline on a prepared dataset (module docstring); the report's rows, per building and mean."""
     if masks not in MASK_SOURCES:
         raise ValueError(f"unknown mask source {masks!r}; use one of {MASK_SOURCES}")
-    if roofnet is None and (roof == "network" or masks == "network"):
-        raise ValueError("the roof network's roof or masks need roofnet")
     started = time.monotonic()
     per_building = []
     bar = tqdm(total=len(dataset), desc="evaluate", unit="building", disable=not progress)
@@ -69,17 +72,12 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
         items = [dataset[i] for i in range(first, min(first + batch, len(dataset)))]
         boxes = [Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1])) for item in items]
         labels = [item["mask"].astype(bool) for item in items]
-        squares = [item["image"] for item in items]
-        readings = None
-        if roofnet is not None:
-            readings = read_roofs(roofnet, squares, labels if masks == "label" else None, device=device, strict=False)
-        building_masks = labels if masks == "label" else [reading.square_mask for reading in readings]
-        roofs = [reading.relative for reading in readings] if roof == "network" else None
-        starts, _, clouds, scheduler = reconstruct_squares(model, squares, building_masks, boxes, points, sampler,
-                                                           steps, seed, device, start_t=start_t,
-                                                           start_noise=start_noise, roofs=roofs)
-        used_steps = len(scheduler.timesteps) if scheduler else 0
-        for item, start, cloud, mask, label, box in zip(items, starts, clouds, building_masks, labels, boxes):
+        output = pipeline([item["image"] for item in items], labels if masks == "label" else None,
+                          letterboxes=boxes, points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
+                          strict=False)
+        used_steps = output.steps
+        for item, start, cloud, mask, label, box in zip(items, output.starts, output.clouds, output.masks, labels,
+                                                        boxes):
             truth = item["points"].astype(np.float64)
 
             def scored(building_points):
@@ -98,7 +96,8 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
             per_building.append(row)
             bar.update(1)
     bar.close()
-    config = model.config
+    config = pipeline.config
+    scheduler = pipeline.scheduler
     rows = [name for name in ROWS if name in per_building[0]] if per_building else []
     mask_iou = np.array([row["mask_iou"] for row in per_building if "mask_iou" in row])
     return {
@@ -109,9 +108,10 @@ def evaluate_model(model, dataset: PreparedDataset, points: int = 10000, sampler
         **({"mask_iou": {"mean": float(mask_iou.mean()), "p10": float(np.percentile(mask_iou, 10))}}
            if len(mask_iou) else {}),
         "settings": {"config": config.name, "points": points, "sampler": sampler or config.sampler,
-                     "steps": used_steps, "seed": seed, "device": str(device),
-                     "start_t": (start_t or config.start_t) if config.start == "prior" else None,
-                     "start_noise": config.start_noise if start_noise is None else start_noise,
+                     "steps": used_steps, "seed": seed, "device": str(pipeline.device),
+                     "start_t": ((scheduler.timesteps[0] + 1) if scheduler else config.start_t)
+                     if config.start == "prior" else None,
+                     "start_noise": scheduler.start_noise if scheduler else config.start_noise,
                      "seconds": round(time.monotonic() - started, 1)},
         **{name: mean_metrics([row[name] for row in per_building]) for name in rows},
         "per_building": per_building,

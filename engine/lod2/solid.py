@@ -36,8 +36,8 @@ from shapely.geometry.polygon import orient
 from shapely.ops import polygonize, unary_union
 
 from ..errors import EngineError
-from .footprint import as_polygons, outline_polygons
-from .roof import fit_planes, height_raster, label_pixels, pixel_centres, plane_heights
+from .outline import as_polygons, outline_polygons
+from .planes import fit_planes, height_raster, label_pixels, pixel_centres, plane_heights
 
 GROUND, WALL, ROOF = 0, 1, 2
 KINDS = ("ground", "wall", "roof")

@@ -1,4 +1,4 @@
-"""A pure-torch point rasteriser with a z-buffer, and the projection conditioning.
+"""The camera's projection in torch, a pure-torch point rasteriser with a z-buffer, and the projection conditioning.
 
 Each point is splatted as a small square of ``(2 * radius + 1)`` pixels a side
 into a depth buffer; a point is visible when its depth is within ``tolerance``
@@ -14,7 +14,33 @@ from __future__ import annotations
 
 import torch
 
-from .camera import IMAGE_SIZE, project
+import numpy as np
+
+from ..core.camera import CAMERA_MODELS, FOCAL, IMAGE_SIZE, PRINCIPAL
+
+
+def project(points: torch.Tensor, translation: torch.Tensor, model: str = "orthographic"):
+    """Project points (B, N, 3) through cameras (B, 3); returns uv (B, N, 2) and depth (B, N)."""
+    if model not in CAMERA_MODELS:
+        raise ValueError(f"unknown camera model {model!r}; use one of {CAMERA_MODELS}")
+    t = translation[:, None, :]
+    depth = t[..., 2] - points[..., 2]
+    if model == "perspective":
+        gain = FOCAL / depth.clamp_min(1e-6)
+    else:
+        gain = (FOCAL / t[..., 2]).expand_as(depth)
+    u = PRINCIPAL + gain * (points[..., 0] - t[..., 0])
+    v = PRINCIPAL - gain * (points[..., 1] - t[..., 1])
+    return torch.stack([u, v], dim=-1), depth
+
+
+
+def project_numpy(points: np.ndarray, translation, model: str = "orthographic"):
+    """Single-cloud numpy version of :func:`project` for fitting and tools."""
+    uv, depth = project(torch.as_tensor(points, dtype=torch.float64)[None],
+                        torch.as_tensor(np.asarray(translation, dtype=np.float64))[None], model)
+    return uv[0].numpy(), depth[0].numpy()
+
 
 
 def pixel_of(uv: torch.Tensor, size: int, image_size: int = IMAGE_SIZE):

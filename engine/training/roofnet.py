@@ -23,16 +23,16 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from ..dataset import PreparedDataset
+from ..data.dataset import PreparedDataset
 from ..errors import EngineError
-from ..imaging import STRETCH_PERCENTILES
-from ..io import atomic_path
-from ..pipeline import resolve_device
-from ..prior import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..train import append_json_line, checkpointed_steps, learning_rate, report_training_end
-from .truth import building_levels, relative_roof
-from .unet import RoofNet, RoofNetConfig, network_inputs
-from .weights import load_roofnet, save_roofnet
+from ..core.imaging import STRETCH_PERCENTILES
+from ..core.files import atomic_path
+from ..nets.device import resolve_device
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from .refinement import append_json_line, checkpointed_steps, learning_rate, report_training_end
+from ..roof.truth import building_levels, relative_roof
+from ..nets.roofnet import RoofNet, RoofNetConfig, network_inputs
+from ..nets.checkpoints import load_roofnet, save_roofnet
 
 STATE_FILE = "state.pt"
 MODEL_FILE = "roofnet.pt"

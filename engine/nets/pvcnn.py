@@ -120,7 +120,7 @@ class ImageEncoder(nn.Module):
 
     def load_local_weights(self, path) -> None:
         """Start from a user's own encoder weights (a state dict file; nothing is downloaded)."""
-        from .errors import EngineError
+        from ..errors import EngineError
 
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)

@@ -1,4 +1,4 @@
-"""Images and masks: reading, letterboxing, roof-label masks and the masked Sobel map."""
+"""Images: reading any 8- or 16-bit file as RGB, letterboxing, and the masked Sobel map."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,11 +6,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import EngineError
 from .camera import IMAGE_SIZE, Letterbox
-from .errors import EngineError
 
 
-def _read(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.ndarray:
+def read_pixels(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"{what} not found: {path} ({missing_fix})")
@@ -20,7 +20,9 @@ def _read(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.n
     return pixels
 
 
+
 STRETCH_PERCENTILES = (2.0, 98.0)
+
 
 
 def read_image(path) -> np.ndarray:
@@ -28,10 +30,11 @@ def read_image(path) -> np.ndarray:
 
     8- or 16-bit, 1, 3 or 4 bands, made 8-bit RGB by :func:`to_rgb8`.
     """
-    image = _read(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR, "image",
+    image = read_pixels(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR, "image",
                   "give the path of an existing JPEG or PNG", "not a readable JPEG or PNG (re-export it)")
     bands = image[None] if image.ndim == 2 else np.moveaxis(image, -1, 0)[[2, 1, 0]]  # OpenCV's BGR
     return to_rgb8(bands)
+
 
 
 def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -57,37 +60,6 @@ def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
 
 
 
-
-def read_mask(path, shape=None) -> np.ndarray:
-    """A boolean building mask (H, W) from an image file where the building is bright."""
-    mask = _read(path, cv2.IMREAD_GRAYSCALE, "mask", "give a black-and-white image of the building's footprint",
-                 "not a readable image (re-export it as PNG)") > 127
-    check_mask(mask, path, shape)
-    return mask
-
-
-def write_mask(path, mask: np.ndarray) -> None:
-    """Write a boolean mask as a white-on-black PNG, atomically."""
-    from .io import atomic_path
-
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise EngineError(f"mask output {path} must be a .png file (a lossless white-on-black image)")
-    ok, encoded = cv2.imencode(".png", np.where(mask, 255, 0).astype(np.uint8))
-    if not ok:
-        raise EngineError(f"cannot encode the mask for {path}")
-    with atomic_path(path) as temporary:
-        temporary.write_bytes(encoded.tobytes())
-
-
-def check_mask(mask: np.ndarray, name, shape=None) -> None:
-    if shape is not None and mask.shape != tuple(shape):
-        raise EngineError(f"mask {name} is {mask.shape[1]}x{mask.shape[0]} but the image is "
-                          f"{shape[1]}x{shape[0]}: give the mask of this image, at its size")
-    if mask.sum() < 16:
-        raise EngineError(f"mask {name} is empty (fewer than 16 building pixels): mark the building white on black")
-
-
 def letterbox_image(image: np.ndarray, size: int = IMAGE_SIZE, interpolation=cv2.INTER_AREA):
     """Scale an image to fit ``size`` x ``size`` and pad it (no stretching); returns it and its Letterbox."""
     box = Letterbox(width=image.shape[1], height=image.shape[0], size=size)
@@ -100,6 +72,7 @@ def letterbox_image(image: np.ndarray, size: int = IMAGE_SIZE, interpolation=cv2
     return out, box
 
 
+
 def unletterbox(square: np.ndarray, box: Letterbox) -> np.ndarray:
     """A letterboxed raster (S, S) back at its source crop's resolution (H, W), float32, bilinear."""
     w, h = box.inner_size
@@ -107,26 +80,11 @@ def unletterbox(square: np.ndarray, box: Letterbox) -> np.ndarray:
     return cv2.resize(inner, (box.width, box.height), interpolation=cv2.INTER_LINEAR)
 
 
+
 def letterbox_mask(mask: np.ndarray, size: int = IMAGE_SIZE) -> np.ndarray:
     square, _ = letterbox_image(mask.astype(np.float32), size, cv2.INTER_AREA)
     return square >= 0.5
 
-
-def polygon_mask(vertices: np.ndarray, faces, shape) -> np.ndarray:
-    """The filled union of roof-face polygons (vertex rows are x, y in pixels).
-
-    Faces are filled one at a time and OR-ed: cv2.fillPoly fills several
-    polygons with the even-odd rule, so a duplicated or overlapping face would
-    cut a hole. Vertices are shifted by half a pixel so that pixel (c, r) is
-    set when its centre (c + 0.5, r + 0.5) is inside, the convention of the
-    camera and rasteriser (pixel edges at integers).
-    """
-    mask = np.zeros(shape, dtype=np.uint8)
-    for face in faces:
-        if len(face) >= 3:
-            polygon = np.round((vertices[np.asarray(face)] - 0.5) * 16).astype(np.int32)
-            cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
-    return mask.astype(bool)
 
 
 def masked_sobel(image: np.ndarray, mask: np.ndarray) -> np.ndarray:

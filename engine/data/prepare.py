@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import CAMERA_MODELS, IMAGE_SIZE, Letterbox, frame_camera
-from .errors import EngineError
-from .io import atomic_path
+from ..core.camera import CAMERA_MODELS, IMAGE_SIZE, Letterbox, frame_camera
+from ..errors import EngineError
+from ..core.files import atomic_path
 
 INDEX_VERSION = 2
 # Keys each version added; an npz that lacks a later version's keys is upgraded in place by a re-run.
@@ -147,10 +147,11 @@ def sample_mesh(path: Path, count: int, seed: int) -> np.ndarray:
 
 def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size: int = IMAGE_SIZE):
     """Arrays and index entry of one building; raises EngineError (or anything) when it cannot be used."""
-    from .data.synthetic import generated_inputs, generated_levels
-    from .fitting import fit_camera
-    from .imaging import check_mask, letterbox_image, letterbox_mask, masked_sobel, polygon_mask, read_image
-    from .prior import BuildingPrior, normalise
+    from .synthetic import generated_inputs, generated_levels
+    from ..nets.camera_fit import fit_camera
+    from ..core.imaging import letterbox_image, letterbox_mask, masked_sobel, read_image
+    from ..core.masks import check_mask, polygon_mask
+    from ..roof.prior import BuildingPrior, normalise
 
     source = Path(source)
     image = read_image(source / "dt_roof_image" / f"{name}.jpg")
@@ -219,7 +220,7 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
 
 def roof_rasters(source: Path, name: str, letterbox) -> dict:
     """The version-2 arrays of a building: its true roof height and downhill direction per letterboxed pixel."""
-    from .roof.truth import mesh_roof_field
+    from ..roof.truth import mesh_roof_field
 
     height, downhill = mesh_roof_field(Path(source) / "res_obj" / f"{name}.obj", letterbox)
     return {"roof_height": height.astype(np.float16), "roof_downhill": downhill.astype(np.float16)}

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import EngineError
+from ..errors import EngineError
 
 SPLITS = ("train", "val")
 from .prepare import INDEX_VERSION as LAYOUT_VERSION

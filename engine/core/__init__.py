@@ -1,0 +1,1 @@
+"""numpy and OpenCV only, no torch: files, the camera and frames, images, masks."""

@@ -1,0 +1,3 @@
+"""The networks (torch): the point-voxel network and image encoder (``pvcnn``), the conditional denoiser
+(``denoiser``) with its projection conditioning (``projection``), the roof network (``roofnet``), their
+configurations (``config``) and checkpoints (``checkpoints``), camera fitting (``camera_fit``), the device."""
