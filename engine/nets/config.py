@@ -6,7 +6,11 @@ flags to match what was trained.
 - ``pc2``: plain DDPM, image features projected onto the points (PC²);
 - ``ccd3dr``: centred DDPM (CDPM), image features (CCD-3DR);
 - ``aim2pc``: CDPM with image features, the building mask and the masked
-  Sobel map (AIM2PC). Our default differs from the paper in two measured
+  Sobel map (AIM2PC), denoising from the noised start at ``start_t``;
+- ``aim2pc_refine``: the same network trained, and so sampled, as one
+  deterministic step from the clean start (the roof network's extrusion),
+  its loss the two-way Chamfer distance to the truth: the shipped
+  refinement (docs/models.md). It takes 1 step, or 0 for the start alone. Our default differs from the paper in two measured
   ways (README, "Training"): it predicts x0 rather than the noise, and its
   reverse process starts from the noised hip-roof extrusion of the mask at
   ``start_t`` instead of pure noise at T; and it also projects that hip
@@ -75,6 +79,14 @@ class ModelConfig:
         return self.diffusion == "cdpm"
 
     @property
+    def supported_steps(self) -> range:
+        """The reverse steps this configuration can sample: 0 (the start alone) to start_t from a prior
+        start, 1 to T from noise; one step (or 0) for the chamfer objective, which learns that step alone."""
+        if self.objective == "chamfer":
+            return range(0, 2)
+        return range(0, self.start_t + 1) if self.start == "prior" else range(1, self.timesteps + 1)
+
+    @property
     def uses_mask(self) -> bool:
         return "mask" in self.conditioning or "sobel" in self.conditioning or self.start == "prior"
 
@@ -96,6 +108,9 @@ CONFIGS = {
     "ccd3dr": ModelConfig(name="ccd3dr", diffusion="cdpm", conditioning=("features",)),
     "aim2pc": ModelConfig(name="aim2pc", diffusion="cdpm", conditioning=("features", "mask", "sobel", "prior_height"),
                           prediction="x0", start="prior", start_t=50, start_noise=0.0, sampler_steps=20),
+    "aim2pc_refine": ModelConfig(name="aim2pc_refine", diffusion="cdpm",
+                                 conditioning=("features", "mask", "sobel", "prior_height"), prediction="x0",
+                                 start="prior", start_t=1, start_noise=0.0, objective="chamfer", sampler_steps=1),
 }
 
 
