@@ -449,8 +449,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
     add_height_arguments(parser)
     parser.add_argument("--points", type=int, default=10000)
-    parser.add_argument("--margin", type=float, metavar="PX",
-                        help=f"pixels around each footprint (default: {MARGIN_SHARE:.0%} of its larger side)")
+    parser.add_argument("--margin", type=float, metavar="PX",  # %% : argparse %-formats help
+                        help=f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)")
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE, help="buildings per network call")
     parser.add_argument("--limit", type=int, help="the first K footprints only")
