@@ -24,7 +24,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,27 +34,10 @@ from .geo.footprints import clean_polygon, rasterise, read_footprints
 from .geo.heights import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
 from .core.files import atomic_path, read_ply, write_ply
+from .settings import MARGIN_SHARE, BatchSettings as Settings  # what a building's result depends on
 
-MARGIN_SHARE = 0.05  # the training crops' margin: about 17 px around a 340 px building on every side
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
-BATCH_SIZE = 8  # buildings through the network in one call (about 2x faster per building than one at a time)
 MANIFEST_VERSION = 1
-
-
-@dataclass
-class Settings:
-    """What a building's result depends on; resume redoes a building whose record has other settings."""
-
-    points: int = 10000
-    seed: int = 0
-    checkpoint: str | None = None
-    margin: float | None = None  # pixels around the footprint; None: MARGIN_SHARE of its larger side
-    eave_height: float | None = None
-    ridge_height: float | None = None
-    storeys: float | None = None
-    fields: dict = field(default_factory=dict)
-    batch_size: int = BATCH_SIZE
-    mesh: bool = False  # also each building's LoD2 solid (buildings/ID.glb) and the block's (block.glb)
 
 
 @dataclass
@@ -264,13 +247,11 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     from .nets.checkpoints import read_checkpoint
     from .errors import Cancelled
     from .nets.device import resolve_device
-    from .pipeline import check_settings
 
     settings = settings or Settings()
     started = time.monotonic()
     out = Path(out)
-    # Everything that can stop the whole run is checked before any work or any file.
-    check_settings(settings.points, None)
+    # Everything that can stop the whole run is checked before any work or any file (the settings when made).
     resolve_device(device)
     if settings.checkpoint is not None:
         read_checkpoint(settings.checkpoint)
@@ -434,63 +415,3 @@ def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) ->
     las.building = index
     with atomic_path(path) as temporary:
         las.write(str(temporary))
-
-
-def add_arguments(parser) -> None:
-    from .cli import add_height_arguments
-
-    parser.add_argument("--image", required=True, help="the orthophoto: a GeoTIFF, or a PNG/JPEG with a world file")
-    parser.add_argument("--footprints", required=True, help="building footprints (GeoJSON)")
-    parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")
-    parser.add_argument("--id-field", help="the footprint property that names a building (default: the feature id)")
-    parser.add_argument("--height-field", default="height", help="total height in metres (OSM: height)")
-    parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
-    parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
-    parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
-    add_height_arguments(parser)
-    parser.add_argument("--points", type=int, default=10000)
-    parser.add_argument("--margin", type=float, metavar="PX",  # %% : argparse %-formats help
-                        help=f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)")
-    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE, help="buildings per network call")
-    parser.add_argument("--limit", type=int, help="the first K footprints only")
-    parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--mesh", action="store_true",
-                        help="also write each building's LoD2 solid (buildings/ID.glb) and the block's (block.glb)")
-
-
-def run(args) -> int:
-    from tqdm import tqdm
-
-    settings = Settings(points=args.points, seed=args.seed, checkpoint=args.checkpoint, margin=args.margin,
-                        eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
-                        fields={"height": args.height_field, "min_height": args.min_height_field,
-                                "roof_height": args.roof_height_field, "levels": args.levels_field},
-                        batch_size=max(int(args.batch_size), 1), mesh=bool(args.mesh))
-    rank, world = distributed()
-    if world > 1:
-        import torch.distributed as dist
-
-        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
-    bar = tqdm(desc="buildings", unit="building", disable=args.quiet or rank != 0)
-
-    def progress(done, total):
-        bar.total = total
-        bar.update(done - bar.n)
-
-    try:
-        manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
-                             workers=args.workers, limit=args.limit, device=args.device, progress=progress)
-    finally:
-        bar.close()
-        if world > 1:
-            import torch.distributed as dist
-
-            dist.destroy_process_group()
-    if rank == 0 and not args.quiet:
-        print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
-              f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
-    return 0

@@ -37,8 +37,7 @@ from .nets.denoiser import image_tensors
 from .nets.device import resolve_device
 from .roof.prior import PRIOR_SEED, BuildingPrior
 from .roof.reading import RoofReading, read_roofs, source_mask, source_roof_heights
-
-ROOF_SOURCES = ("network", "hip")
+from .settings import ReconstructSettings
 
 
 @dataclass
@@ -89,13 +88,6 @@ class PipelineOutput:
         return source_roof_heights(reading.relative, mask, self.letterboxes[index])
 
 
-def check_settings(points: int, gsd: float | None) -> None:
-    if points < 16:
-        raise EngineError(f"points must be at least 16, not {points}")
-    if gsd is not None and not gsd > 0:
-        raise EngineError(f"ground sampling distance must be positive metres per pixel, not {gsd}")
-
-
 class ReconstructionPipeline:
     """The roof network, the refinement model and its scheduler, composed."""
 
@@ -141,9 +133,7 @@ class ReconstructionPipeline:
         roof network finds (the building at the centre; ``strict=False`` takes the nearest one however far).
         ``roof``: "network" (the start's roof read from the photo) or "hip" (the hip rule of the mask).
         """
-        if roof not in ROOF_SOURCES:
-            raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
-        check_settings(points, None)
+        ReconstructSettings(points=points, roof=roof, sampler=sampler, steps=steps, seed=seed)  # checks them
         masks = [None] * len(crops) if masks is None else list(masks)
         if letterboxes is None:
             squares, letterboxes = zip(*(letterbox_image(crop) for crop in crops)) if len(crops) else ((), ())
@@ -218,15 +208,10 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     """
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
+    ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
+                        eave_height=eave_height, ridge_height=ridge_height, storeys=storeys)  # checks them
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
-    asked = {"eave height": eave_height, "ridge height": ridge_height, "storeys": storeys}
-    if gsd is None and any(value is not None for value in asked.values()):
-        raise EngineError("heights in metres need the image's ground sampling distance: give --gsd "
-                          "(metres per pixel) or a georeferenced image")
-    check_settings(points, gsd)
-    if roof not in ROOF_SOURCES:
-        raise EngineError(f"unknown roof source {roof!r}: use one of {', '.join(ROOF_SOURCES)}")
     if pipeline is None:
         pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
                                                            roof_network=roof == "network" or given is None)

@@ -10,7 +10,8 @@ from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError
 from engine.nets.camera_fit import bbox_iou, mask_bbox, projected_bbox
 from engine.core.masks import polygon_mask
-from engine.data.prepare import main, prepare_dataset, read_label, split_of
+from engine.cli import main
+from engine.data.prepare import prepare_dataset, read_label, split_of
 from engine.roof.prior import BuildingPrior
 
 from conftest import make_building
@@ -131,7 +132,7 @@ def test_broken_buildings_are_skipped_and_reported(synthetic_source, tmp_path):
 
 def test_strict_fails_on_a_broken_input(synthetic_source, tmp_path, capsys):
     (synthetic_source / "dt_roof_image" / "HOUSE_A.jpg").write_bytes(b"\xff\xd8\xff broken")
-    args = ["--source", str(synthetic_source), "--out", str(tmp_path / "out"), "--points", str(POINTS),
+    args = ["prepare", "--source", str(synthetic_source), "--out", str(tmp_path / "out"), "--points", str(POINTS),
             "--workers", "1", "--quiet"]
     assert main(args) == 0
     assert main(args + ["--strict"]) == 1
@@ -159,7 +160,7 @@ def test_bad_top_level_input_is_one_clear_error(tmp_path, capsys):
     (tmp_path / "flat").mkdir()
     with pytest.raises(EngineError, match="layout"):
         prepare_dataset(tmp_path / "flat", tmp_path / "out", progress=False)
-    assert main(["--source", str(tmp_path / "flat"), "--out", str(tmp_path / "out")]) == 2
+    assert main(["prepare", "--source", str(tmp_path / "flat"), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "\n" not in err
 

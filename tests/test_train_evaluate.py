@@ -12,6 +12,7 @@ from conftest import REPO, TINY, train_then_sigterm
 from engine.nets.config import get_config
 from engine.data.dataset import PreparedDataset
 from engine.diffusion.samplers import Scheduler
+from engine.cli.train import objective_overrides
 from engine.diffusion.schedules import NoiseSchedule
 from engine.errors import EngineError
 from engine.pipeline import ReconstructionPipeline
@@ -23,7 +24,6 @@ from engine.training.refinement import (
     chamfer_loss,
     diffusion_loss,
     dihedral,
-    objective_overrides,
     run_training,
 )
 

@@ -35,12 +35,10 @@ sets the stored resolution only.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import multiprocessing
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -49,11 +47,11 @@ import numpy as np
 from ..core.camera import CAMERA_MODELS, IMAGE_SIZE, Letterbox, frame_camera
 from ..errors import EngineError
 from ..core.files import atomic_path
+from ..settings import PREPARED_POINTS as DEFAULT_POINTS, PrepareSettings
 
 INDEX_VERSION = 2
 # Keys each version added; an npz that lacks a later version's keys is upgraded in place by a re-run.
 VERSION_KEYS = {2: ("roof_height", "roof_downhill")}
-DEFAULT_POINTS = 10000
 HISTOGRAM_EDGES = [0.0, 0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 1.0]
 LAYOUT = ("dt_roof_image", "dt_roof_label", "res_obj")
 
@@ -318,20 +316,18 @@ def _camera_summary(entries: list[dict], model: str) -> dict:
 
 
 def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE_SIZE, workers=None,
-                    limit=None, strict: bool = False, progress: bool = True) -> dict:
+                    limit=None, strict: bool = False, progress=None) -> dict:
     """Prepare (or resume preparing) ``source`` into ``out``; returns the summary written to summary.json.
 
     ``strict`` does not change what is written; it is recorded in the summary
-    and :func:`run` turns any skip into a non-zero exit code.
+    and the command line turns any skip into a non-zero exit code. ``progress(done, total, skipped)``, if
+    given, hears of every building (``skipped``: None, or the line saying why that one was skipped).
     """
     started = time.time()
     source, out = Path(source), Path(out)
-    if points < 1 or size < 8:
-        raise EngineError(f"--points must be at least 1 and --size at least 8 (got {points} and {size})")
+    PrepareSettings(points=points, size=size, workers=workers, limit=limit, strict=strict)  # checks them
     names = find_buildings(source)
     if limit is not None:
-        if limit < 1:
-            raise EngineError(f"--limit must be at least 1 (got {limit})")
         names = names[:limit]
     buildings = out / "buildings"
     try:
@@ -353,11 +349,10 @@ def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE
             tasks.append((str(source), str(out), name, points, size, entry))
     resumed = len(entries)
 
-    from tqdm import tqdm
-
     workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
     workers = min(workers, max(1, len(tasks)))
-    bar = tqdm(total=len(tasks), desc="prepare", unit="building", disable=not progress, file=sys.stderr)
+    if progress:
+        progress(0, len(tasks), None)
 
     def collect(result):
         status, name, payload = result
@@ -365,8 +360,9 @@ def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE
             entries[name] = payload
         else:
             skipped.append({"name": name, "reason": payload})
-            bar.write(f"skipped {name}: {payload}")
-        bar.update(1)
+        if progress:
+            progress(len(entries) - resumed + len(skipped), len(tasks),
+                     None if status == "done" else f"skipped {name}: {payload}")
 
     if tasks:
         if workers == 1:
@@ -378,7 +374,6 @@ def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE
             with context.Pool(workers, initializer=_init_worker) as pool:
                 for result in pool.imap_unordered(_work, tasks, chunksize=4):
                     collect(result)
-    bar.close()
 
     ordered = [entries[name] for name in sorted(entries)]
     skipped.sort(key=lambda item: item["name"])
@@ -402,53 +397,3 @@ def prepare_dataset(source, out, points: int = DEFAULT_POINTS, size: int = IMAGE
     }
     write_json_atomic(out / "summary.json", summary)
     return summary
-
-
-# ---------------------------------------------------------------- command line
-
-def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    parser.add_argument("--source", required=True, help="RoofGraphDataset folder (dt_roof_image/, dt_roof_label/, res_obj/)")
-    parser.add_argument("--out", required=True, help="output folder (buildings/*.npz, index.json, split.json, summary.json)")
-    parser.add_argument("--points", type=int, default=DEFAULT_POINTS, help="ground-truth points per building (10000)")
-    parser.add_argument("--size", type=int, default=IMAGE_SIZE, help=f"stored image size in pixels ({IMAGE_SIZE})")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (default: all CPU cores)")
-    parser.add_argument("--limit", type=int, default=None, help="prepare only the first K buildings by name")
-    parser.add_argument("--strict", action="store_true", help="exit non-zero when any building is skipped")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    return parser
-
-
-def run(args) -> int:
-    summary = prepare_dataset(args.source, args.out, points=args.points, size=args.size, workers=args.workers,
-                              limit=args.limit, strict=args.strict, progress=not getattr(args, "quiet", False))
-    cameras = summary["cameras"]
-    print(f"prepared {summary['prepared']} buildings ({summary['written']} written, {summary['resumed']} resumed), "
-          f"skipped {len(summary['skipped'])}, in {summary['seconds']:.0f} s -> {args.out}")
-    for model in CAMERA_MODELS:
-        c = cameras[model]
-        print(f"  {model}: {c['passed']} passed (bbox IoU >= 0.93), mean bbox IoU {c['mean_bbox_iou']:.4f}, "
-              f"mean mask IoU {c['mean_mask_iou']:.4f}")
-    if summary["skipped"]:
-        for item in summary["skipped"][:10]:
-            print(f"  skipped {item['name']}: {item['reason']}")
-        if len(summary["skipped"]) > 10:
-            print(f"  ... and {len(summary['skipped']) - 10} more (see summary.json)")
-        if args.strict:
-            print(f"error: {len(summary['skipped'])} building(s) skipped and --strict is set", file=sys.stderr)
-            return 1
-    return 0
-
-
-def main(argv=None) -> int:
-    parser = add_arguments(argparse.ArgumentParser(prog="python -m engine prepare",
-                                                   description="Prepare the RoofGraphDataset for training."))
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except EngineError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

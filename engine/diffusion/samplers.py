@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ..errors import EngineError
+from ..settings import SAMPLERS, SettingError
 from .schedules import NoiseSchedule, centre
 
 
@@ -114,11 +114,6 @@ class DDIMScheduler(Scheduler):
         return self._finish(x_prev)
 
 
-
-SAMPLERS = ("ddpm", "ddim")
-
-
-
 def make_scheduler(config, sampler: str, steps: int | None = None, eta: float = 0.0,
                    start_t: int | None = None, start_noise: float | None = None) -> Scheduler:
     """A scheduler for a model configuration, its timesteps set for sampling (from ``start_t``, default the
@@ -133,14 +128,15 @@ def _timed_scheduler(config, sampler: str, steps: int | None, eta: float, start_
     if start_t is None:
         start_t = config.start_t if config.start == "prior" else config.timesteps
     if not 1 <= start_t <= config.timesteps:
-        raise EngineError(f"start timestep must lie in 1..{config.timesteps}, not {start_t}")
+        raise SettingError("start_t", f"(the start timestep) must lie in 1..{config.timesteps}, not {start_t}")
     clip = 1.0 if config.prediction == "epsilon" else None
     if steps is not None and not 1 <= steps <= start_t:
-        raise EngineError(f"--steps {steps} cannot be honoured: this model's reverse process starts at timestep "
-                          f"{start_t}, so it takes 1 to {start_t} steps, or 0 for its start alone (or give --start-t)")
+        raise SettingError("steps", f"{steps} cannot be honoured: this model's reverse process starts at timestep "
+                           f"{start_t}, so it takes 1 to {start_t} steps, or 0 for its start alone (or give another "
+                           f"start timestep)")
     if sampler == "ddpm" and steps is not None and steps != start_t:
-        raise EngineError(f"--steps {steps} cannot be honoured with the ddpm sampler, which takes every timestep "
-                          f"from {start_t}: omit --steps, give --steps {start_t}, or use --sampler ddim")
+        raise SettingError("steps", f"{steps} cannot be honoured with the ddpm sampler, which takes every timestep "
+                           f"from {start_t}: give no steps, {start_t} steps, or use the ddim sampler")
     if sampler == "ddpm":
         return DDPMScheduler(schedule, config.centred, config.prediction, clip).set_timesteps(start_t=start_t)
     if sampler == "ddim":

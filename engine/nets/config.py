@@ -118,3 +118,20 @@ def get_config(name: str, **overrides) -> ModelConfig:
     if name not in CONFIGS:
         raise EngineError(f"unknown configuration {name!r}: choose one of {', '.join(CONFIGS)}")
     return replace(CONFIGS[name], **overrides) if overrides else CONFIGS[name]
+
+
+# The roof network's (engine.nets.roofnet), here without torch: python -m engine train-roof --help shows it.
+@dataclass(frozen=True)
+class RoofNetConfig:
+    resolution: int = 112  # the network's working size; the outputs come at the letterbox's size
+    widths: tuple = (24, 48, 96, 192)
+    groups: int = 8
+    output_size: int = 224
+
+    def to_dict(self) -> dict:
+        return {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RoofNetConfig":
+        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in cls.__dataclass_fields__}
+        return cls(**known)

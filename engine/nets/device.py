@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import torch
 
-from ..errors import EngineError
+from ..settings import DEVICES, SettingError
 
 
 def resolve_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
-        raise EngineError("device 'cuda' was asked for but torch sees no CUDA GPU: use --device cpu")
-    if device not in ("cpu", "cuda"):
-        raise EngineError(f"unknown device {device!r}: use cpu or cuda")
+        raise SettingError("device", "'cuda' was asked for but torch sees no CUDA GPU: use cpu")
+    if device not in DEVICES:
+        raise SettingError("device", f"{device!r} is unknown: use cpu or cuda")
     return torch.device(device)

@@ -18,31 +18,15 @@ CPU), nothing pretrained.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .config import RoofNetConfig
+
 OUTPUT_CHANNELS = {"mask": 1, "downhill": 2, "relative_height": 1}
 IMAGE_MEAN, IMAGE_STD = 0.45, 0.25
-
-
-@dataclass(frozen=True)
-class RoofNetConfig:
-    resolution: int = 112  # the network's working size; the outputs come at the letterbox's size
-    widths: tuple = (24, 48, 96, 192)
-    groups: int = 8
-    output_size: int = 224
-
-    def to_dict(self) -> dict:
-        return {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "RoofNetConfig":
-        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
 
 
 def conv_block(c_in: int, c_out: int, groups: int) -> nn.Sequential:

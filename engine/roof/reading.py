@@ -8,7 +8,6 @@ the roof again with that mask given, as it does when the user gives one.
 """
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 
 import cv2
@@ -105,31 +104,6 @@ def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:
     if reading.probability is not None:  # the soft map resamples to a cleaner outline than the binary one
         square = np.where(reading.square_mask, reading.probability, 0.0)
     return unletterbox(square, letterbox) > 0.5
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("image", help="the aerial image, the building at its centre")
-    parser.add_argument("--checkpoint", help="a roof-network checkpoint (default: the bundled one)")
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--out", required=True, help="the mask PNG to write (white on black, the image's size)")
-
-
-def run(args) -> int:
-    from ..core.imaging import letterbox_image, read_image
-    from ..core.masks import write_mask
-    from ..nets.device import resolve_device
-    from ..nets.checkpoints import load_roofnet
-
-    device = resolve_device(args.device)
-    image = read_image(args.image)
-    roofnet = load_roofnet(args.checkpoint, device)
-    square, letterbox = letterbox_image(image)
-    (reading,) = read_roofs(roofnet, [square], None, [str(args.image)], device)
-    mask = source_mask(reading, letterbox)
-    write_mask(args.out, mask)
-    print(f"wrote the mask of the building at the centre of {args.image} to {args.out} "
-          f"({int(mask.sum())} of {mask.size} pixels)")
-    return 0
 
 
 def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:

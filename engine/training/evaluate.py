@@ -14,12 +14,10 @@ the ground truth's normalised frame, and scored there (CONVENTIONS.md).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
-from tqdm import tqdm
 
 from ..core.camera import Letterbox
 from ..core.files import atomic_path
@@ -28,21 +26,24 @@ from ..diffusion.samplers import make_scheduler
 from ..pipeline import ReconstructionPipeline
 from ..roof.prior import PRIOR_SEED, extrusion_in_source
 from ..roof.truth import relative_roof
+from ..settings import EvaluateSettings
 from .metrics import cloud_metrics, mean_metrics
 
 ROWS = ("model", "start", "hip", "flat_roof", "oracle_field")
-MASK_SOURCES = ("label", "network")
 
 
 def evaluate(data, checkpoint=None, split: str = "val", limit: int | None = None, points: int = 10000,
              sampler: str | None = None, steps: int | None = None, seed: int = 0, device: str = "cpu",
-             batch: int = 4, progress: bool = True, start_t: int | None = None,
+             batch: int = 4, progress=None, start_t: int | None = None,
              start_noise: float | None = None, roof: str = "network", masks: str = "label",
              roof_checkpoint=None) -> dict:
     """Score a checkpoint (default: the bundled model) on a split of a prepared dataset.
 
     ``start_t`` and ``start_noise`` (a sweep of the start) replace the checkpoint's with a scheduler of their own.
+    ``progress(done, total)``, if given, hears of every building scored.
     """
+    EvaluateSettings(split=split, limit=limit, points=points, sampler=sampler, steps=steps, seed=seed, device=device,
+                     batch=batch, start_t=start_t, start_noise=start_noise, roof=roof, masks=masks)  # checks them
     pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
                                                        roof_network=roof == "network" or masks == "network")
     if start_t is not None or start_noise is not None:
@@ -60,13 +61,15 @@ def evaluate(data, checkpoint=None, split: str = "val", limit: int | None = None
 
 def evaluate_pipeline(pipeline: ReconstructionPipeline, dataset: PreparedDataset, *, points: int = 10000,
                       sampler: str | None = None, steps: int | None = None, seed: int = 0, batch: int = 4,
-                      progress: bool = True, roof: str = "network", masks: str = "label") -> dict:
-    """Score a pipeline on a prepared dataset (module docstring); the report's rows, per building and mean."""
-    if masks not in MASK_SOURCES:
-        raise ValueError(f"unknown mask source {masks!r}; use one of {MASK_SOURCES}")
+                      progress=None, roof: str = "network", masks: str = "label") -> dict:
+    """Score a pipeline on a prepared dataset (module docstring); the report's rows, per building and mean.
+    ``progress(done, total)``, if given, hears of every building scored."""
+    EvaluateSettings(points=points, sampler=sampler, steps=steps, seed=seed, batch=batch, roof=roof,
+                     masks=masks)  # checks them
     started = time.monotonic()
     per_building = []
-    bar = tqdm(total=len(dataset), desc="evaluate", unit="building", disable=not progress)
+    if progress:
+        progress(0, len(dataset))
     used_steps = None
     for first in range(0, len(dataset), batch):
         items = [dataset[i] for i in range(first, min(first + batch, len(dataset)))]
@@ -94,8 +97,8 @@ def evaluate_pipeline(pipeline: ReconstructionPipeline, dataset: PreparedDataset
             if masks == "network":
                 row["mask_iou"] = float((mask & label).sum() / max(1, (mask | label).sum()))
             per_building.append(row)
-            bar.update(1)
-    bar.close()
+            if progress:
+                progress(len(per_building), len(dataset))
     config = pipeline.config
     scheduler = pipeline.scheduler
     rows = [name for name in ROWS if name in per_building[0]] if per_building else []
@@ -116,39 +119,3 @@ def evaluate_pipeline(pipeline: ReconstructionPipeline, dataset: PreparedDataset
         **{name: mean_metrics([row[name] for row in per_building]) for name in rows},
         "per_building": per_building,
     }
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="a prepared dataset (python -m engine prepare)")
-    parser.add_argument("--checkpoint", help="default: the bundled model")
-    parser.add_argument("--split", default="val", choices=["train", "val"])
-    parser.add_argument("--limit", type=int)
-    parser.add_argument("--points", type=int, default=10000)
-    parser.add_argument("--sampler", choices=["ddpm", "ddim"])
-    parser.add_argument("--steps", type=int)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--batch", type=int, default=4, help="buildings sampled together")
-    parser.add_argument("--start-t", type=int, help="prior start: the first timestep (default: the checkpoint's)")
-    parser.add_argument("--start-noise", type=float, help="prior start: share of the forward noise added (0..1)")
-    parser.add_argument("--roof", choices=["network", "hip"], default="network",
-                        help="the start's roof: read by the roof network (default) or the hip rule of the mask")
-    parser.add_argument("--masks", choices=MASK_SOURCES, default="label",
-                        help="the label masks (default) or the roof network's automatic masks")
-    parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
-    parser.add_argument("--out", required=True, help="metrics.json to write")
-
-
-def run(args) -> int:
-    report = evaluate(args.data, args.checkpoint, args.split, args.limit, args.points, args.sampler, args.steps,
-                      args.seed, args.device, args.batch, start_t=args.start_t, start_noise=args.start_noise,
-                      roof=args.roof, masks=args.masks, roof_checkpoint=args.roof_checkpoint)
-    with atomic_path(args.out) as temporary:
-        temporary.write_text(json.dumps(report, indent=1))
-    summary = "  ".join(f"{name}: F@0.001 {report[name]['f_0.001']:.3f} CD {report[name]['cd'] * 1e3:.3f}e-3 "
-                        f"F@0.02 {report[name]['f_0.02']:.3f}" for name in report["rows"])
-    if "mask_iou" in report:
-        summary += f"  mask IoU: mean {report['mask_iou']['mean']:.3f}, p10 {report['mask_iou']['p10']:.3f}"
-    print(f"{report['buildings']} buildings, {args.points} points, {report['settings']['sampler']} "
-          f"{report['settings']['steps']} steps, seed {args.seed}: {summary}")
-    return 0

@@ -1,0 +1,55 @@
+"""``python -m engine batch``: every footprint over a georeferenced orthophoto (a city block)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..settings import DEVICES, BatchSettings
+from . import ProgressBar, add_settings, settings_from
+
+HELP = "reconstruct every footprint over a georeferenced orthophoto (a city block)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--image", required=True, help="the orthophoto: a GeoTIFF, or a PNG/JPEG with a world file")
+    parser.add_argument("--footprints", required=True, help="building footprints (GeoJSON)")
+    parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")
+    parser.add_argument("--id-field", help="the footprint property that names a building (default: the feature id)")
+    parser.add_argument("--height-field", default="height", help="total height in metres (OSM: height)")
+    parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
+    parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
+    parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
+    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "points", "margin")
+    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    add_settings(parser, BatchSettings, "batch_size")
+    parser.add_argument("--limit", type=int, help="the first K footprints only")
+    add_settings(parser, BatchSettings, "checkpoint", "seed")
+    parser.add_argument("--device", default="cpu", choices=DEVICES)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_settings(parser, BatchSettings, "mesh")
+
+
+def run(args) -> int:
+    from ..batch import distributed, run_batch
+
+    settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
+                             "ridge_height", "storeys", "mesh", batch_size=max(int(args.batch_size), 1),
+                             fields={"height": args.height_field, "min_height": args.min_height_field,
+                                     "roof_height": args.roof_height_field, "levels": args.levels_field})
+    rank, world = distributed()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
+    try:
+        with ProgressBar(desc="buildings", unit="building", disable=args.quiet or rank != 0) as progress:
+            manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
+                                 workers=args.workers, limit=args.limit, device=args.device, progress=progress)
+    finally:
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+    if rank == 0 and not args.quiet:
+        print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
+              f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
+    return 0

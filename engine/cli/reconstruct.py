@@ -1,0 +1,97 @@
+"""``python -m engine reconstruct``: one image (and its mask) into a building point cloud (PLY)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import EngineError
+from ..settings import ReconstructSettings
+from . import ProgressBar, add_settings
+
+HELP = "reconstruct an image (and its mask) into a building point cloud (PLY)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("image", help="the aerial image (JPEG or PNG)")
+    parser.add_argument("--mask", help="the building's footprint mask, white on black, same size as the image "
+                                       "(default: found by the roof network)")
+    parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
+    parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
+    add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
+                 "eave_height", "ridge_height", "storeys")
+    parser.add_argument("--out", required=True, help="the PLY file to write")
+    parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
+                                           "ground, wall, roof)")
+    parser.add_argument("--cityjson-out", help="also write the solid as CityJSON 2.0 (LoD2, semantic surfaces)")
+
+
+def run(args) -> int:
+    from ..core.files import write_ply
+    from ..pipeline import reconstruct
+
+    if args.mesh_out:
+        from ..lod2.export import MESH_FORMATS
+
+        if not args.mesh_out.lower().endswith(MESH_FORMATS):
+            raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
+    gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
+    args.gsd = gsd
+    with ProgressBar(desc="reverse diffusion", unit="step") as progress:
+        result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
+                             roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
+                             steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
+                             eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
+                             progress=progress)
+    write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
+    units = "metres" if args.gsd else "source pixels"
+    print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
+          f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
+    if args.mesh_out or args.cityjson_out:
+        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units)
+    return 0
+
+
+def georeferenced_gsd(image) -> float | None:
+    """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None."""
+    from pathlib import Path
+
+    from ..geo.orthophoto import read_orthophoto, world_file
+
+    path = Path(image)
+    if world_file(path) is None and path.suffix.lower() not in (".tif", ".tiff"):
+        return None
+    try:
+        return read_orthophoto(path).gsd
+    except EngineError:
+        return None  # not georeferenced after all: pixel units, as without --gsd
+
+
+def ply_comments(settings: dict) -> list[str]:
+    """What a PLY's numbers mean: its units and, in metres, the heights used and where they came from."""
+    from ..geo.heights import PIXEL_UNITS_NOTE
+
+    if settings.get("gsd") is None:
+        return [PIXEL_UNITS_NOTE]
+    return [f"units: metres (ground sampling distance {settings['gsd']:g} m per pixel)",
+            f"heights: base {settings['base_height']:.3f} m, eave {settings['eave_height']:.3f} m, "
+            f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
+
+
+def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
+    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON; its warnings go to stderr."""
+    from pathlib import Path
+
+    from ..lod2.cityjson import write_cityjson
+    from ..lod2.export import write_mesh
+    from ..lod2.solid import solid_from_reconstruction
+
+    solid = solid_from_reconstruction(result)
+    for warning in solid.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+    if mesh_out:
+        write_mesh(solid, mesh_out)
+        print(f"wrote the building solid to {mesh_out} ({summary})")
+    if cityjson_out:
+        write_cityjson({Path(cityjson_out).name.split(".")[0]: solid}, cityjson_out, units=units)
+        print(f"wrote CityJSON to {cityjson_out} ({summary})")
