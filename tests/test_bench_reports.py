@@ -1,19 +1,35 @@
-"""bench/pool_seeds.py: the figures of several seeds averaged per building before the mixes are paired with
-their twins, on real report files laid out as bench/roofnet_synthetic_mix.sh writes them."""
+"""engine.training.statistics and bench/experiments/pool_seeds.py: the figures of several seeds averaged per
+building before the mixes are paired with their twins, on real report files laid out as
+bench/experiments/roofnet_synthetic_mix.sh writes them; the promote rule's "worse beyond noise"."""
 import json
+import re
+import subprocess
 import sys
 
 import numpy as np
 import pytest
 
 from conftest import REPO
+from engine.errors import EngineError
+from engine.training.statistics import (GENERATED_METRICS, METRICS, compare, mean_generated, mean_report, paired,
+                                        worse_beyond_noise)
 
-sys.path.insert(0, str(REPO / "bench"))
-import pool_seeds  # noqa: E402
-from compare_reports import paired  # noqa: E402
 
-METRICS = ("f_0.001", "cd", "f_0.02")
-GENERATED_METRICS = ("mask_iou", "height_mae_m", *METRICS)
+def run_pool_seeds(*arguments):
+    """bench/experiments/pool_seeds.py run as the bench runs it, from the repository root."""
+    return subprocess.run([sys.executable, "-m", "bench.experiments.pool_seeds", *map(str, arguments)], cwd=REPO,
+                          capture_output=True, text=True)
+
+
+def reports(run):
+    return {kind: json.loads((run / "roof_tables" / f"metrics_{kind}.json").read_text())
+            for kind in ("label", "network")}
+
+
+def generated(run):
+    """The mix's generated-set report as {name: (roof, twin row, mix row)}."""
+    return {row["name"]: (row["roof"], row["twin"], row["mix"])
+            for row in json.loads((run / "synthetic_roofs.json").read_text())["per_building"]}
 
 
 def write_run(run, scores, masks=("label", "network")):
@@ -50,33 +66,52 @@ def test_seeds_are_averaged_per_building_before_the_pairing(tmp_path, capsys):
     # interval is the one of those three pairs (pooling seeds as more buildings would resample six).
     pooled = paired(np.array([0.6, 0.6, 0.6]), np.array([0.7, 0.75, 0.5]))
     for masks in ("label", "network"):
-        result = pool_seeds.pooled_val(pairs, masks)
+        result = compare(mean_report([reports(twin)[masks] for twin, _ in pairs]),
+                         mean_report([reports(mix)[masks] for _, mix in pairs]), "start")
         assert result["buildings"] == 3
         assert result["f_0.02"]["b_minus_a"] == pytest.approx((0.1 + 0.15 - 0.1) / 3)
         assert result["f_0.02"]["interval_95"] == pytest.approx(pooled["interval_95"])
         assert ("mask_iou" in result) == (masks == "network")
-    rows = pool_seeds.pooled_generated(pairs)
+    rows = mean_generated([generated(run) for _, run in pairs])
     assert [row["roof"] for row in rows] == ["flat", "shed", "shed"]
     assert rows[1]["b"]["f_0.02"] - rows[1]["a"]["f_0.02"] == pytest.approx(0.15)
-    assert pool_seeds.main(["--pair", str(pairs[0][0]), str(pairs[0][1]), "--pair", str(pairs[1][0]),
-                            str(pairs[1][1])]) == 0
-    assert "| shed | " in capsys.readouterr().out
+    finished = run_pool_seeds("--pair", *pairs[0], "--pair", *pairs[1])
+    assert finished.returncode == 0, finished.stderr
+    assert "| shed | " in finished.stdout
 
 
 def test_reports_that_do_not_pair_are_one_line_naming_them(tmp_path):
     write_run(tmp_path / "base", {"a": 0.5})
-    with pytest.raises(SystemExit, match=r"mix/roof_tables/metrics_label.json is missing: score the run first"):
-        pool_seeds.main(["--pair", str(tmp_path / "base"), str(tmp_path / "mix")])
+    missing = run_pool_seeds("--pair", tmp_path / "base", tmp_path / "mix")
+    assert missing.returncode != 0
+    assert "mix/roof_tables/metrics_label.json is missing: score the run first" in missing.stderr.splitlines()[-1]
     pairs = []
     for seed, names in enumerate((("a", "b"), ("a", "c"))):
         run = tmp_path / f"mix{seed}"
         write_generated(run, dict.fromkeys(names, 0.5), dict.fromkeys(names, 0.6), dict.fromkeys(names, "flat"))
         pairs.append((tmp_path / "base", run))
-    with pytest.raises(SystemExit, match="score different buildings"):
-        pool_seeds.pooled_generated(pairs)
+    with pytest.raises(EngineError, match="score different buildings"):
+        mean_generated([generated(run) for _, run in pairs])
     # A report that names its checkpoints must name the pair's.
+    write_run(tmp_path / "mix0", {"a": 0.6})
     report = json.loads((tmp_path / "mix0" / "synthetic_roofs.json").read_text())
     report["roofnets"] = {"twin": str(tmp_path / "other" / "roofnet.pt"), "mix": str(tmp_path / "mix0" / "roofnet.pt")}
     (tmp_path / "mix0" / "synthetic_roofs.json").write_text(json.dumps(report))
-    with pytest.raises(SystemExit, match="other/roofnet.pt as twin, not .*base/roofnet.pt: pair each mix"):
-        pool_seeds.pooled_generated(pairs[:1])
+    mismatched = run_pool_seeds("--pair", *pairs[0])
+    assert mismatched.returncode != 0
+    assert re.search("other/roofnet.pt as twin, not .*base/roofnet.pt: pair each mix", mismatched.stderr)
+
+
+def test_worse_beyond_noise_is_the_whole_interval_on_the_worse_side():
+    """The promote rule: an F-score whose interval lies below 0, or a distance whose interval lies above it."""
+    names = [f"b{i}" for i in range(40)]
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.8, 0.9, len(names))
+
+    def report(shift_f, shift_cd):
+        return {"per_building": [{"name": name, "start": {"f_0.001": f + shift_f, "f_0.02": f, "cd": 1e-3 + shift_cd}}
+                                 for name, f in zip(names, base)]}
+
+    assert worse_beyond_noise(compare(report(0, 0), report(0, 0), "start")) == []
+    assert worse_beyond_noise(compare(report(0, 0), report(-0.01, 0), "start")) == ["f_0.001"]
+    assert worse_beyond_noise(compare(report(0, 0), report(0.01, 1e-4), "start")) == ["cd"]

@@ -1,15 +1,15 @@
 """A mix against "roofgraph only", pooled over training seeds (README, "Does the generated data teach?").
 
-    python bench/pool_seeds.py --pair runs/roofnet_ft_roofgraph runs/roofnet_mix_NAME \
+    python -m bench.experiments.pool_seeds --pair runs/roofnet_ft_roofgraph runs/roofnet_mix_NAME \
         --pair runs/roofnet_ft_roofgraph_seed1 runs/roofnet_mix_NAME_seed1
 
 Each --pair is a RoofGraph-only fine-tune and a mix of the same seed, both
-scored by bench/roofnet_synthetic_mix.sh (RUN/roof_tables/metrics_*.json on
+scored by bench/experiments/roofnet_synthetic_mix.sh (RUN/roof_tables/metrics_*.json on
 the validation split, the mix's RUN/synthetic_roofs.json on the generated
 test set, which holds its twin's scores too). Per building, each network's
 figures are averaged over the seeds, and the mix's mean is then compared with
 the twins' mean, paired over the buildings, with a 95 % bootstrap interval
-(bench/compare_reports.py). One seed's interval counts the buildings' spread
+(engine.training.statistics). One seed's interval counts the buildings' spread
 only; averaging over seeds also takes out part of training's own noise.
 """
 from __future__ import annotations
@@ -19,42 +19,23 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
+from engine.errors import EngineError
+from engine.training.statistics import (compare, comparison_lines, difference_table, differences, mean_generated,
+                                        mean_report)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from compare_reports import compare, print_comparison  # noqa: E402
-from synthetic_roofs import difference_table, differences  # noqa: E402
 
 def read_json(path: Path) -> dict:
     if not path.is_file():
-        raise SystemExit(f"error: {path} is missing: score the run first (bench/roofnet_synthetic_mix.sh)")
+        raise SystemExit(f"error: {path} is missing: score the run first (bench/experiments/roofnet_synthetic_mix.sh)")
     return json.loads(path.read_text())
 
 
-def mean_rows(rows: list[dict]) -> dict:
-    """The per-metric mean of one building's rows, one per seed."""
-    return {metric: float(np.mean([row[metric] for row in rows])) for metric in rows[0]}
-
-
-def mean_report(runs: list[Path], masks: str) -> dict:
-    """The runs' validation reports as one: each building's "start" figures (and mask IoU) averaged over them,
-    in name order, for the buildings they all scored."""
-    reports = [{row["name"]: row for row in read_json(run / "roof_tables" / f"metrics_{masks}.json")["per_building"]}
-               for run in runs]
-    rows = []
-    for name in sorted(set.intersection(*map(set, reports))):
-        own = [report[name] for report in reports]
-        rows.append({"name": name, "start": mean_rows([row["start"] for row in own])})
-        if all("mask_iou" in row for row in own):
-            rows[-1]["mask_iou"] = float(np.mean([row["mask_iou"] for row in own]))
-    return {"per_building": rows}
-
-
 def pooled_val(pairs: list[tuple[Path, Path]], masks: str) -> dict:
-    """compare_reports.compare on the twins' and the mixes' mean reports."""
-    return compare(mean_report([twin for twin, _ in pairs], masks), mean_report([mix for _, mix in pairs], masks),
-                   "start")
+    """The twins' and the mixes' validation reports, each side averaged per building over the seeds, paired."""
+    def side(runs):
+        return mean_report([read_json(run / "roof_tables" / f"metrics_{masks}.json") for run in runs])
+
+    return compare(side([twin for twin, _ in pairs]), side([mix for _, mix in pairs]), "start")
 
 
 def network_labels(report: dict, pair: tuple[Path, Path], path: Path) -> list[str]:
@@ -63,7 +44,7 @@ def network_labels(report: dict, pair: tuple[Path, Path], path: Path) -> list[st
     labels = [key for key in report["per_building"][0] if key not in ("name", "roof", "hip", "oracle_field")]
     if len(labels) != 2:
         raise SystemExit(f"error: {path} scores {len(labels)} roof networks ({', '.join(labels)}), not a twin and a "
-                         "mix: score the pair alone (bench/roofnet_synthetic_mix.sh)")
+                         "mix: score the pair alone (bench/experiments/roofnet_synthetic_mix.sh)")
     recorded = report.get("roofnets")
     if recorded is not None:
         for label, run in zip(labels, pair):
@@ -81,12 +62,10 @@ def pooled_generated(pairs: list[tuple[Path, Path]]) -> list[dict]:
         report = read_json(path)
         labels = network_labels(report, pair, path)
         per_seed.append({row["name"]: (row["roof"], row[labels[0]], row[labels[1]]) for row in report["per_building"]})
-    if any(set(buildings) != set(per_seed[0]) for buildings in per_seed):
-        raise SystemExit("error: the synthetic_roofs.json reports score different buildings: score every run on the "
-                         "same generated test set (GENERATED_TEST=)")
-    return [{"name": name, "roof": per_seed[0][name][0]}
-            | {side: mean_rows([buildings[name][k] for buildings in per_seed]) for k, side in ((1, "a"), (2, "b"))}
-            for name in sorted(per_seed[0])]
+    try:
+        return mean_generated(per_seed)
+    except EngineError as error:
+        raise SystemExit(f"error: {error}") from None
 
 
 def main(argv=None) -> int:
@@ -100,7 +79,7 @@ def main(argv=None) -> int:
     for masks in ("label", "network"):
         result = pooled_val(pairs, masks)
         print(f"RoofGraphDataset val, {masks} masks, the field alone, {result.pop('buildings')} buildings:")
-        print_comparison(result)
+        print("\n".join(comparison_lines(result)))
     rows = pooled_generated(pairs)
     print(f"generated test set, {len(rows)} buildings, the rendered mask given (mask IoU: the automatic mask):")
     print(difference_table(differences(rows, "a", "b"), "a", "b"))

@@ -1,6 +1,6 @@
 """Roof networks compared per roof type on a held-out generated set (README, "Does the generated data teach?").
 
-    python bench/synthetic_roofs.py --data data/synthetic_test_prepared --source data/synthetic_test \
+    python -m bench.results.synthetic_roofs --data data/synthetic_test_prepared --source data/synthetic_test \
         --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --roofnet runs/roofnet_ft_synthetic/roofnet.pt \
         --out runs/synthetic_roofs.json
 
@@ -12,7 +12,7 @@ meta/NAME.json, as a user gives them) scored against the Blender-sampled
 points (F@0.001, CD, F@0.02, normalised frame of CONVENTIONS.md). The hip
 prior and the oracle field, with the same levels, bound the figures. The
 last two networks are then compared building by building (the second minus
-the first, with a 95 % bootstrap interval; bench/compare_reports.py). Every
+the first, with a 95 % bootstrap interval; engine.training.statistics). Every
 random draw is seeded, so two runs print the same tables.
 """
 from __future__ import annotations
@@ -25,17 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from compare_reports import paired  # noqa: E402
-from engine.core.camera import Letterbox  # noqa: E402
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.training.metrics import cloud_metrics, mean_metrics  # noqa: E402
-from engine.roof.prior import PRIOR_SEED, extrusion_in_source  # noqa: E402
-from engine.roof.reading import read_roofs  # noqa: E402
-from engine.roof.truth import building_levels, relative_roof  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.core.camera import Letterbox
+from engine.data.dataset import PreparedDataset
+from engine.training.metrics import cloud_metrics, mean_metrics
+from engine.roof.prior import PRIOR_SEED, extrusion_in_source
+from engine.roof.reading import read_roofs
+from engine.roof.truth import building_levels, relative_roof
+from engine.nets.checkpoints import load_roofnet
+from engine.training.statistics import difference_table, differences
 
 
 def building_rows(roofnets: dict, item: dict, meta: dict, points: int) -> dict:
@@ -90,29 +87,6 @@ def tables(result: dict, names: list[str]) -> str:
             err = f"{m['height_mae_m']:.2f}" if "height_mae_m" in m else ""
             lines.append(f"| {roof} ({group['buildings']}) | {name} | {iou} | {err} | {m['f_0.001']:.3f} | "
                          f"{m['cd'] * 1e3:.3f} | {m['f_0.02']:.3f} |")
-    return "\n".join(lines)
-
-
-def differences(rows: list[dict], a: str, b: str) -> dict:
-    """Per roof type and over all: b minus a, paired over the buildings, with a 95 % bootstrap interval."""
-    out = {}
-    for roof in sorted({row["roof"] for row in rows}) + ["all"]:
-        members = [row for row in rows if roof in ("all", row["roof"])]
-        out[roof] = {metric: paired(np.array([m[a][metric] for m in members]), np.array([m[b][metric] for m in members]))
-                     for metric in ("mask_iou", "height_mae_m", "f_0.001", "cd", "f_0.02")}
-    return out
-
-
-def difference_table(result: dict, a: str, b: str) -> str:
-    lines = [f"| roof | {b} - {a}: mask IoU | height error m | F@0.001 | CD x 10^-3 | F@0.02 |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for roof, metrics in result.items():
-        cells = []
-        for metric, value in metrics.items():
-            scale = 1e3 if metric == "cd" else 1.0
-            low, high = (v * scale for v in value["interval_95"])
-            cells.append(f"{value['b_minus_a'] * scale:+.3f} [{low:+.3f}, {high:+.3f}]")
-        lines.append(f"| {roof} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
