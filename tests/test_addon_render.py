@@ -1,4 +1,4 @@
-"""bench/render_scene.py renders the add-on's scene headless with Cycles on the CPU (tiny and fast here)."""
+"""bench/figures/render_scene.py renders the add-on's scene headless with Cycles on the CPU (tiny and fast here)."""
 from __future__ import annotations
 
 import subprocess
@@ -18,10 +18,10 @@ def test_render_scene_writes_a_png_of_the_cloud_on_its_photo(tmp_path):
 
     inputs = write_inputs(tmp_path)
     out = tmp_path / "scene.png"
-    command = [sys.executable, str(REPO / "bench" / "render_scene.py"), "--image", inputs["image"],
+    command = [sys.executable, "-m", "bench.figures.render_scene", "--image", inputs["image"],
                "--mask", inputs["mask"], "--prior", "--points", "3000", "--samples", "2",
                "--width", "80", "--height", "60", "--view", "fitted", "--out", str(out)]
-    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     picture = cv2.imread(str(out))[..., ::-1].astype(float)
     assert picture.shape == (60, 80, 3)

@@ -386,10 +386,9 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
 
 
 def test_the_height_reader_learns_metres_from_generated_buildings(run, tmp_path):
-    """bench/height_from_shadows.py: its targets and scales are the generated meta's, its readers learn more
+    """bench/experiments/height_from_shadows.py: its targets and scales are the generated meta's, its readers learn more
     than a constant, and a re-run reuses a reader only where it was trained on the same buildings."""
-    sys.path.insert(0, str(REPO / "bench"))
-    import height_from_shadows as bench
+    from bench.experiments import height_from_shadows as bench
     from engine.core.camera import Letterbox
     from engine.data.prepare import prepare_dataset
 

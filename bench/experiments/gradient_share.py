@@ -1,6 +1,6 @@
 """How much of the dataset's own update survives in a mixed batch (README, "Does the generated data teach?").
 
-    python bench/gradient_share.py --roofnet runs/roofnet/roofnet.pt --data data/roofgraph \
+    python -m bench.experiments.gradient_share --roofnet runs/roofnet/roofnet.pt --data data/roofgraph \
         --extra-data data/height/synthetic_train_prepared [--batches 24] [--share 0.08]
 
 train-roof clips each step's gradient to a norm of 1. If the generated rows'
@@ -19,17 +19,14 @@ downhill direction).
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from engine.training.roofnet import HEIGHT_WEIGHTS, draw_batch, height_weights, load_training_set, roof_losses  # noqa: E402
-from engine.nets.roofnet import network_inputs  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.training.roofnet import HEIGHT_WEIGHTS, draw_batch, height_weights, load_training_set, roof_losses
+from engine.nets.roofnet import network_inputs
+from engine.nets.checkpoints import load_roofnet
 
 CLIP_NORM = 1.0  # train-roof's clip_grad_norm_
 

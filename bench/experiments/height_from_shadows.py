@@ -1,7 +1,7 @@
 """Do the shadows of the generated views teach absolute height? (README, "Does the generated data teach?")
 
-    bash bench/height_from_shadows.sh       (generates the two sets, then runs this)
-    python bench/height_from_shadows.py --train data/height/synthetic_train_prepared \
+    bash bench/experiments/height_from_shadows.sh       (generates the two sets, then runs this)
+    python -m bench.experiments.height_from_shadows --train data/height/synthetic_train_prepared \
         --train-source data/height/synthetic_train --test data/height/synthetic_test_prepared \
         --test-source data/height/synthetic_test [--steps 1000] [--out runs/height_from_shadows]
 
@@ -43,18 +43,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
 
-from compare_reports import paired  # noqa: E402
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.errors import EngineError  # noqa: E402
-from engine.core.masks import read_mask  # noqa: E402
-from engine.core.files import atomic_path  # noqa: E402
-from engine.training.roofnet import augment, load_split  # noqa: E402
-from engine.nets.roofnet import IMAGE_MEAN, IMAGE_STD  # noqa: E402
-from engine.training.refinement import learning_rate  # noqa: E402
+from engine.training.statistics import paired
+from engine.data.dataset import PreparedDataset
+from engine.errors import EngineError
+from engine.core.masks import read_mask
+from engine.core.files import atomic_path
+from engine.training.roofnet import augment, load_split
+from engine.nets.roofnet import IMAGE_MEAN, IMAGE_STD
+from engine.training.refinement import learning_rate
 
 RESOLUTION = 112  # the roof network's working size
 INPUTS = {"view": 4, "footprint": 1}  # channels: RGB and mask, or the mask alone

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The synthetic training set and the held-out synthetic test set, generated and prepared.
 #
-#   bash bench/make_synthetic.sh [DATA_DIR]        (default data/)
-#   TRAIN=3000 TEST=300 WORKERS=2 bash bench/make_synthetic.sh
-#   TRAIN=600 TEST=150 TRAIN_SEED=21 TEST_SEED=22 bash bench/make_synthetic.sh data/height
+#   bash bench/experiments/make_synthetic.sh [DATA_DIR]        (default data/)
+#   TRAIN=3000 TEST=300 WORKERS=2 bash bench/experiments/make_synthetic.sh
+#   TRAIN=600 TEST=150 TRAIN_SEED=21 TEST_SEED=22 bash bench/experiments/make_synthetic.sh data/height
 #
 # The two sets come from different run seeds (default train 1, test 2), so they share no building and no
 # name (synK_* for seed K). Both draw from the generator's full variety: every roof type (flat, shed, pyramid,
@@ -11,7 +11,7 @@
 # 0.5 m/px, sun and surroundings. Re-running resumes both generation and preparation.
 # Cost measured here: see README, "Generating training data in Blender" (buildings per minute).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 DATA="${1:-data}"
 TRAIN="${TRAIN:-3000}"
 TEST="${TEST:-300}"

@@ -40,7 +40,7 @@ def pooled_val(pairs: list[tuple[Path, Path]], masks: str) -> dict:
 
 def network_labels(report: dict, pair: tuple[Path, Path], path: Path) -> list[str]:
     """The twin's and the mix's labels in a generated-set report, checked against the pair where it records
-    its checkpoints (bench/synthetic_roofs.py; older reports do not)."""
+    its checkpoints (bench/results/synthetic_roofs.py; older reports do not)."""
     labels = [key for key in report["per_building"][0] if key not in ("name", "roof", "hip", "oracle_field")]
     if len(labels) != 2:
         raise SystemExit(f"error: {path} scores {len(labels)} roof networks ({', '.join(labels)}), not a twin and a "

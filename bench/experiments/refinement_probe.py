@@ -1,6 +1,6 @@
 """Ways to apply the refinement's one reverse step, scored against its start on training buildings.
 
-    python bench/refinement_probe.py [--split train] [--buildings 16] [--roofnet CKPT]
+    python -m bench.experiments.refinement_probe [--split train] [--buildings 16] [--roofnet CKPT]
 
 Per building (label mask, the roof network's field, 10,000 points, seed 0):
 the start alone, the refined cloud, the start with only the refined heights
@@ -13,21 +13,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from engine.core.camera import Letterbox  # noqa: E402
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.nets.checkpoints import load_model  # noqa: E402
-from engine.training.metrics import cloud_metrics, mean_metrics  # noqa: E402
-from engine.pipeline import reconstruct_squares  # noqa: E402
-from engine.roof.reading import read_roofs  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.core.camera import Letterbox
+from engine.data.dataset import PreparedDataset
+from engine.pipeline import ReconstructionPipeline
+from engine.training.metrics import cloud_metrics, mean_metrics
 
 NEIGHBOURS = (8, 32, 128)
 
@@ -39,17 +32,15 @@ def main(argv=None) -> int:
     parser.add_argument("--buildings", type=int, default=16)
     parser.add_argument("--roofnet", help="default: the bundled one")
     args = parser.parse_args(argv)
-    model, _ = load_model(None, "cpu")
-    roofnet = load_roofnet(args.roofnet)
+    pipeline = ReconstructionPipeline.from_checkpoints(None, args.roofnet)
     dataset = PreparedDataset(args.data, split=args.split, limit=args.buildings)
     rows: dict = {}
     for i in range(len(dataset)):
         item = dataset[i]
         box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
         label = item["mask"].astype(bool)
-        relative = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
-        (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], 10000, steps=1,
-                                                       roofs=[relative])
+        output = pipeline([item["image"]], [label], letterboxes=[box], points=10000, steps=1, strict=False)
+        prior, cloud = output.starts[0], output.clouds[0]
         start, truth = prior.normalised, item["points"].astype(np.float64)
         heights_only = start.copy()
         heights_only[:, 2] = cloud[:, 2]

@@ -1,7 +1,7 @@
 """A generator-version-2 set brought to version 3 by rendering only its flat roofs again.
 
-    python bench/regenerate_flat_roofs.py SOURCE DEST [--workers 2]
-    python bench/regenerate_flat_roofs.py data/courses/synthetic_test data/plant/synthetic_test
+    python -m bench.experiments.regenerate_flat_roofs SOURCE DEST [--workers 2]
+    python -m bench.experiments.regenerate_flat_roofs data/courses/synthetic_test data/plant/synthetic_test
 
 Version 3 adds rooftop plant to flat roofs and changes nothing else: the plant
 is drawn after every other field, and only for flat roofs, so a sloped
@@ -24,9 +24,8 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from aim2pc_addon.datagen.cli import remove_partial  # noqa: E402 - removes a building's generated files
-from engine.data import synthetic  # noqa: E402
+from aim2pc_addon.datagen.cli import remove_partial  # removes a building's generated files
+from engine.data import synthetic
 
 NEW_OPTIONS = ("plant_m", "plant_height_m", "max_plant")
 

@@ -1,6 +1,6 @@
 """How do roof networks read the shed roofs of a generated test set? (README, "Does the generated data teach?")
 
-    python bench/shed_reading.py [--data data/synthetic_test_prepared] [--source data/synthetic_test] \
+    python -m bench.experiments.shed_reading [--data data/synthetic_test_prepared] [--source data/synthetic_test] \
         [--roofnet CKPT --label NAME ...]
 
 For each network, with the rendered mask given: the mean relative roof height
@@ -20,13 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.roof.reading import read_roofs  # noqa: E402
-from engine.roof.truth import relative_roof  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.data.dataset import PreparedDataset
+from engine.roof.reading import read_roofs
+from engine.roof.truth import relative_roof
+from engine.nets.checkpoints import load_roofnet
 
 FLAT_MEAN = 0.1
 FINE_GSD_M = 0.15

@@ -3,25 +3,25 @@
 # checkout: every input it needs, the RoofGraph-only fine-tune and one mix for each seed, and the seeds pooled.
 #
 #   SEEDS="0 1" GENERATED=data/mix/train_prepared GENERATED_TEST=data/mix/synthetic_test \
-#       bash bench/usefulness.sh NAME [--extra-data DIR ...] [train-roof mixing options ...]
+#       bash bench/experiments/usefulness.sh NAME [--extra-data DIR ...] [train-roof mixing options ...]
 #
 # 1. The first roof network (runs/roofnet/roofnet.pt), where both fine-tunes start: restored from the commit
-#    that shipped it (what bench/train_roofnet.sh trains, 123 CPU minutes, kept in git since), not retrained.
+#    that shipped it (what bench/reproduce/03_roofnet_first.sh trains, 123 CPU minutes, kept in git since), not retrained.
 # 2. The RoofGraphDataset prepared in data/roofgraph (14 minutes here).
 # 3. GENERATED_TEST (default data/synthetic_test) generated with seed 2, 300 buildings, and prepared.
 #    The generated training set GENERATED (default data/synthetic_train_prepared) and any --extra-data folders
-#    are taken as they are, prepared (bench/make_synthetic.sh makes them).
+#    are taken as they are, prepared (bench/experiments/make_synthetic.sh makes them).
 # 4. For each seed S of SEEDS: the RoofGraph-only fine-tune runs/roofnet_ft_roofgraph (seed 0) or
-#    runs/roofnet_ft_roofgraph_seedS with its validation tables (bench/roofgraph_only.sh), and the mix
-#    runs/roofnet_mix_NAME (seed 0) or runs/roofnet_mix_NAME_seedS (bench/roofnet_synthetic_mix.sh, the
+#    runs/roofnet_ft_roofgraph_seedS with its validation tables (bench/experiments/roofgraph_only.sh), and the mix
+#    runs/roofnet_mix_NAME (seed 0) or runs/roofnet_mix_NAME_seedS (bench/experiments/roofnet_synthetic_mix.sh, the
 #    OPTIONS given), the seeds' runs side by side on one torch thread each.
-# 5. bench/pool_seeds.py over the seeds' pairs.
+# 5. bench/experiments/pool_seeds.py over the seeds' pairs.
 # Every stage resumes or is skipped when its output exists; a fine-tune counts as done when its log says
 # "roof network written", which train-roof prints only for a finished run.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 if [ $# -lt 1 ]; then
-  echo "usage: [SEEDS=\"0 1\"] [GENERATED=DIR] [GENERATED_TEST=DIR] bash bench/usefulness.sh NAME [train-roof options]" >&2
+  echo "usage: [SEEDS=\"0 1\"] [GENERATED=DIR] [GENERATED_TEST=DIR] bash bench/experiments/usefulness.sh NAME [train-roof options]" >&2
   exit 2
 fi
 NAME="$1"; shift
@@ -30,10 +30,10 @@ GENERATED="${GENERATED:-data/synthetic_train_prepared}"
 GENERATED_TEST="${GENERATED_TEST:-data/synthetic_test}"
 export INIT=runs/roofnet/roofnet.pt STEPS=1000  # both arms: the mix script reads them too
 if [ ! -f "$GENERATED/summary.json" ]; then
-  echo "error: GENERATED=$GENERATED is not a prepared generated set: make one with bench/make_synthetic.sh" >&2
+  echo "error: GENERATED=$GENERATED is not a prepared generated set: make one with bench/experiments/make_synthetic.sh" >&2
   exit 2
 fi
-FIRST_ROOFNET_COMMIT=15ea387  # "Shipped roof network (4,000 steps ...)": bench/train_roofnet.sh's output
+FIRST_ROOFNET_COMMIT=15ea387  # "Shipped roof network (4,000 steps ...)": bench/reproduce/03_roofnet_first.sh's output
 mkdir -p runs
 if [ ! -f "$INIT" ]; then
   mkdir -p "$(dirname "$INIT")"
@@ -55,12 +55,12 @@ wait_all() {  # every job, so that none is left running when one fails
   return "$failed"
 }
 pids=()
-for seed in $SEEDS; do OMP_NUM_THREADS=1 bash bench/roofgraph_only.sh "$seed" & pids+=($!); done
+for seed in $SEEDS; do OMP_NUM_THREADS=1 bash bench/experiments/roofgraph_only.sh "$seed" & pids+=($!); done
 wait_all "${pids[@]}"
 pids=()
 for seed in $SEEDS; do
   SEED="$seed" BASE="runs/roofnet_ft_roofgraph$(suffix "$seed")" GENERATED="$GENERATED" GENERATED_TEST="$GENERATED_TEST" \
-    OMP_NUM_THREADS=1 bash bench/roofnet_synthetic_mix.sh "$NAME$(suffix "$seed")" "$@" \
+    OMP_NUM_THREADS=1 bash bench/experiments/roofnet_synthetic_mix.sh "$NAME$(suffix "$seed")" "$@" \
     > "runs/roofnet_mix_$NAME$(suffix "$seed").out" 2>&1 & pids+=($!)
 done
 wait_all "${pids[@]}"
@@ -68,4 +68,4 @@ pairs=()
 for seed in $SEEDS; do
   pairs+=(--pair "runs/roofnet_ft_roofgraph$(suffix "$seed")" "runs/roofnet_mix_$NAME$(suffix "$seed")")
 done
-python3 bench/pool_seeds.py "${pairs[@]}"
+python3 -m bench.experiments.pool_seeds "${pairs[@]}"

@@ -1,7 +1,7 @@
 """A contact sheet of generated buildings: the rendered view, the rendered mask, and the Blender-sampled points
 seen from an oblique camera (coloured by height), with roof type, eave height and GSD under each.
 
-    python bench/datagen_contact_sheet.py DIR [DIR ...] [--count 16] [--out docs/datagen_contact_sheet.png]
+    python -m bench.figures.datagen_contact_sheet DIR [DIR ...] [--count 16] [--out docs/datagen_contact_sheet.png]
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """A PNG report of a prepared dataset: per building the image, the mask, the Sobel map and the
 ground-truth cloud projected through the fitted cameras and through the inference camera rule.
 
-    python bench/prepare_report.py data/roofgraph --out report.png [--names A B ...] [--count 6]
+    python -m bench.figures.prepare_report data/roofgraph --out report.png [--names A B ...] [--count 6]
 
 Without --names it shows the buildings of lowest and highest orthographic
 bbox IoU and a few between, so failures are on the page. Colours over the
@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from engine.core.camera import IMAGE_SIZE
-from engine.nets.projection import project_numpy  # noqa: E402
-from engine.data.dataset import PreparedDataset  # noqa: E402
+from engine.nets.projection import project_numpy
+from engine.data.dataset import PreparedDataset
 
 TILE = 224
 COLOURS = {"orthographic": (0, 220, 0), "perspective": (230, 0, 230), "rule": (255, 190, 0)}  # BGR

@@ -1,7 +1,7 @@
 """Import a city block with the add-on's Import City Block operator (headless) and render it with Cycles.
 
     python examples/make_block.py                      # examples/block/block.tif + block.geojson
-    python bench/render_block.py --image examples/block/block.tif --footprints examples/block/block.geojson \\
+    python -m bench.figures.render_block --image examples/block/block.tif --footprints examples/block/block.geojson \\
         --out docs/block.png
 
 It registers the add-on from this repository with the bpy module, calls
@@ -16,9 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from render_scene import (add_bench_camera, add_render_arguments, add_sky_and_sun, registered_addon,  # noqa: E402
+from bench.figures.render_scene import (add_bench_camera, add_render_arguments, add_sky_and_sun, registered_addon,
                           render_cycles)
 
 

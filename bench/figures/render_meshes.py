@@ -1,9 +1,9 @@
 """Cycles renders of buildings as LoD2 solids beside their photos, one row per building, in one PNG.
 
-    nice -n 19 python bench/render_meshes.py --names NAME1 NAME2 NAME3 NAME4 --out docs/mesh_gallery.png
+    nice -n 19 python -m bench.figures.render_meshes --names NAME1 NAME2 NAME3 NAME4 --out docs/mesh_gallery.png
 
 Each building is reconstructed with the default model and meshed by the
-add-on exactly as "Mesh the Result" does (``bench/render_scene.py --roofgraph
+add-on exactly as "Mesh the Result" does (``bench/figures/render_scene.py --roofgraph
 NAME --mesh``, in its own process), then rendered from an oblique camera;
 its RoofGraphDataset photo goes on the left. Without ``--names`` it takes the
 first buildings of the prepared dataset's validation split.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROOFGRAPH = REPO.parent / "shared" / "datasets" / "RoofGraphDataset"
 
 

@@ -1,6 +1,6 @@
 """Render what the Blender add-on builds, headless with Cycles on the CPU, to a PNG.
 
-    python bench/render_scene.py --image house.jpg --mask house_mask.png --out docs/scene.png
+    python -m bench.figures.render_scene --image house.jpg --mask house_mask.png --out docs/scene.png
 
 It registers the add-on from this repository with the bpy module, runs
 Reconstruct exactly as the panel does (synchronously: there is no event loop),
@@ -19,7 +19,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ROOFGRAPH = REPO.parent / "shared" / "datasets" / "RoofGraphDataset"
 
 
@@ -27,7 +27,6 @@ def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
     """The dataset's image and a footprint mask drawn from its roof label (written to ``folder``)."""
     import cv2
 
-    sys.path.insert(0, str(REPO))
     from engine.core.masks import polygon_mask
     from engine.data.prepare import read_label
 
@@ -62,7 +61,6 @@ def prior_result(image: str, mask: str, points: int, gsd: float | None):
 def registered_addon():
     """The add-on from this repository, registered in an empty scene (as a fresh ``blender --background``);
     unregistered on the way out."""
-    sys.path.insert(0, str(REPO))
     import bpy
 
     import aim2pc_addon

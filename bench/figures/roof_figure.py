@@ -1,6 +1,6 @@
 """Figure: validation buildings whose roofs the hip rule gets wrong, as photo | truth | hip prior | default.
 
-    python bench/roof_figure.py --data data/roofgraph --metrics metrics_label.json --out docs/roofs.png
+    python -m bench.figures.roof_figure --data data/roofgraph --metrics metrics_label.json --out docs/roofs.png
 
 The buildings are the four validation buildings (of those scored in
 ``--metrics``, an ``engine evaluate`` report with label masks) where the true
@@ -22,28 +22,23 @@ from types import SimpleNamespace
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
+REPO = Path(__file__).resolve().parents[2]
 
 
-def clouds_of(item, model, roofnet, points: int):
+def clouds_of(item, pipeline, points: int):
     from engine.core.camera import Letterbox
-    from engine.pipeline import reconstruct_squares
     from engine.roof.prior import PRIOR_SEED, extrusion_in_source
-    from engine.roof.reading import read_roofs
 
     box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
     mask = item["mask"].astype(bool)
-    (reading,) = read_roofs(roofnet, [item["image"]], [mask])
-    (start,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [mask], [box], points, roofs=[reading.relative])
+    output = pipeline([item["image"]], [mask], letterboxes=[box], points=points)
     truth = item["points"].astype(np.float64) * float(item["radius"]) + item["centroid"]
     return box, {"truth": truth, "hip prior": extrusion_in_source(mask, box, points, "hip", PRIOR_SEED),
-                 "default": start.to_building(cloud)}
+                 "default": output.building_points(0)}
 
 
 def render(scene_module, bpy, cloud, image_path, size, out):
-    from render_scene import look_at
+    from bench.figures.render_scene import look_at
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -90,21 +85,19 @@ def main(argv=None) -> int:
 
     import aim2pc_addon.scene as scene_module
     from engine.data.dataset import PreparedDataset
-    from engine.nets.checkpoints import load_model
-    from engine.nets.checkpoints import load_roofnet
+    from engine.pipeline import ReconstructionPipeline
 
     report = json.loads(Path(args.metrics).read_text())
     rows = sorted(report["per_building"], key=lambda r: r["hip"]["f_0.001"] - r["oracle_field"]["f_0.001"])
     names = [row["name"] for row in rows[:args.count]]
     data = PreparedDataset(args.data, split="val")
     index = {name: i for i, name in enumerate(data.names)}
-    model, _ = load_model(None)
-    roofnet = load_roofnet(None)
+    pipeline = ReconstructionPipeline.from_checkpoints()
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_figure_"))
     tiles = []
     for name in names:
         item = data[index[name]]
-        box, clouds = clouds_of(item, model, roofnet, args.points)
+        box, clouds = clouds_of(item, pipeline, args.points)
         photo = scratch / f"{name}.png"
         source = REPO.parent / "shared" / "datasets" / "RoofGraphDataset" / "dt_roof_image" / f"{name}.jpg"
         cv2.imwrite(str(photo), cv2.imread(str(source)))

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Trains the shipped default model on the training split in two stages, picks where its reverse
-# process starts on 16 training buildings (bench/sweep_start.py), writes
+# process starts on 16 training buildings (bench/reproduce/sweep_start.py), writes
 # engine/models/aim2pc_default.pt and scores it on the validation split.
 # Resumable: run it again after any interruption.
-#   bash bench/train_default.sh [PREPARED_DATA] [RUN_DIR]
+#   bash bench/reproduce/02_refinement_hip.sh [PREPARED_DATA] [RUN_DIR]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 data=${1:-data/roofgraph}
 run=${2:-runs/aim2pc}
 [ -f "$data/index.json" ] || python3 -m engine prepare --source ../shared/datasets/RoofGraphDataset --out "$data"
@@ -19,6 +19,6 @@ resume=(); [ -f "$run-projection/state.pt" ] && resume=(--resume)
 python3 -m engine train --data "$data" --out "$run-projection" --config aim2pc --objective prior_projection \
     --init "$run/model.pt" --steps 2400 --batch 8 --lr 1e-3 --checkpoint-minutes 4 --validate-buildings 0 "${resume[@]}"
 
-python3 bench/sweep_start.py --data "$data" --checkpoint "$run-projection/model.pt" --split train --limit 16 \
+python3 -m bench.reproduce.sweep_start --data "$data" --checkpoint "$run-projection/model.pt" --split train --limit 16 \
     --start-t 1 2 3 5 10 --start-noise 0 --write-best engine/models/aim2pc_default.pt
 python3 -m engine evaluate --data "$data" --split val --out "$run-projection/val_metrics.json"

@@ -2,7 +2,7 @@
 # Train the shipped roof network (README, "Reading the roof from the image"): about 65 minutes on 2 CPU cores.
 # Re-running it resumes the run in runs/roofnet; the learning curve is in runs/roofnet/metrics.jsonl.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 DATA=${DATA:-data/roofgraph}
 RUN=${RUN:-runs/roofnet}
 resume=()

@@ -1,7 +1,7 @@
 """Where the reverse process should start: a sweep of start timestep and start noise for a checkpoint.
 
-    python bench/sweep_start.py --data data/roofgraph --checkpoint runs/aim2pc/model.pt --limit 16 \
-        --start-t 1 2 3 5 10 --start-noise 0 1 --write-best engine/models/aim2pc_default.pt
+    python -m bench.reproduce.sweep_start --data data/roofgraph --checkpoint runs/aim2pc/model.pt --limit 16 \
+        --start-t 1 2 3 5 10 --start-noise 0 1 --write-best runs/aim2pc/best.pt
 
 Prints F-Score@0.001, CD and F-Score@0.02 of each setting on the first --limit
 buildings of --split (training buildings by default, fixed seed), beside the start it refines (the roof
@@ -11,15 +11,13 @@ samples with the setting of the best F-Score@0.001.
 """
 import argparse
 import itertools
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.training.evaluate import evaluate_model  # noqa: E402
-from engine.nets.config import ModelConfig  # noqa: E402
-from engine.nets.checkpoints import load_model, save_checkpoint  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.data.dataset import PreparedDataset
+from engine.diffusion.samplers import make_scheduler
+from engine.nets.checkpoints import save_checkpoint
+from engine.nets.config import ModelConfig
+from engine.pipeline import ReconstructionPipeline
+from engine.training.evaluate import evaluate_pipeline
 
 
 def main():
@@ -38,16 +36,18 @@ def main():
                         help="the start's roof: the roof network's field (default) or the hip rule")
     parser.add_argument("--roofnet", help="roof-network checkpoint (default: the bundled one)")
     args = parser.parse_args()
-    model, payload = load_model(args.checkpoint)
-    roofnet = load_roofnet(args.roofnet) if args.roof == "network" else None
+    pipeline = ReconstructionPipeline.from_checkpoints(args.checkpoint, args.roofnet,
+                                                       roof_network=args.roof == "network")
+    model, config, extra = pipeline.model, pipeline.config, pipeline.checkpoint_extra
     dataset = PreparedDataset(args.data, split=args.split, limit=args.limit)
-    print(f"{args.checkpoint} (step {payload['extra'].get('step')}), {len(dataset)} {args.split} buildings, "
+    print(f"{args.checkpoint} (step {extra.get('step')}), {len(dataset)} {args.split} buildings, "
           f"{args.points} points")
     print("start_t  noise  steps  F@0.001     CD e-3  F@0.02")
     report, best = None, None
     for start_t, noise in itertools.product(args.start_t, args.start_noise):
-        report = evaluate_model(model, dataset, args.points, steps=args.steps, batch=8, progress=False,
-                                start_t=start_t, start_noise=noise, roofnet=roofnet, roof=args.roof)
+        pipeline.scheduler = make_scheduler(config, config.sampler, args.steps, start_t=start_t, start_noise=noise)
+        report = evaluate_pipeline(pipeline, dataset, points=args.points, steps=args.steps, batch=8, progress=False,
+                                   roof=args.roof)
         m = report["model"]
         print(f"{start_t:7d}  {noise:5.2f}  {report['settings']['steps']:5d}  {m['f_0.001']:7.3f}  "
               f"{m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}", flush=True)
@@ -57,9 +57,9 @@ def main():
         m = report[name]
         print(f"{name:>20}  {m['f_0.001']:7.3f}  {m['cd'] * 1e3:9.3f}  {m['f_0.02']:6.3f}")
     if args.write_best:
-        config = ModelConfig.from_dict({**model.config.to_dict(), "start_t": best[1], "start_noise": best[2]})
-        model.config = config
-        save_checkpoint(args.write_best, model, config, {**payload["extra"], "sampling_sweep": {
+        best_config = ModelConfig.from_dict({**config.to_dict(), "start_t": best[1], "start_noise": best[2]})
+        model.config = best_config
+        save_checkpoint(args.write_best, model, best_config, {**extra, "sampling_sweep": {
             "start_t": best[1], "start_noise": best[2], "f_0.001": best[0], "split": args.split, "buildings": len(dataset)}})
         print(f"wrote {args.write_best}: start_t {best[1]}, start_noise {best[2]}")
 

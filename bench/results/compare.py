@@ -1,6 +1,6 @@
 """The comparison: pc2, ccd3dr and aim2pc trained with the same budget, scored on the same validation buildings.
 
-    python bench/compare.py --data data/roofgraph --out runs/compare --steps 1000 --limit 24 \
+    python -m bench.results.compare --data data/roofgraph --out runs/compare --steps 1000 --limit 24 \
         --extra "aim2pc, start t=1=runs/compare/aim2pc/model.pt:1000:8:1:1" \
                 "default model=engine/models/aim2pc_default.pt:5500:49"
 
@@ -17,7 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PUBLISHED = {"pc2": (0.535, 3.172), "ccd3dr": (0.622, 2.941), "aim2pc": (0.652, 2.841)}
 
 

@@ -6,7 +6,7 @@
   engine (engine.prepare.sample_mesh) from the same OBJ: Chamfer distance in the engine sample's normalised
   frame, beside a second independent engine sample (the two-sample ceiling of CONVENTIONS.md).
 
-    python bench/datagen_agreement.py [--source ../shared/datasets/RoofGraphDataset] [--buildings 40] [--points 10000]
+    python -m bench.results.datagen_agreement [--source ../shared/datasets/RoofGraphDataset] [--buildings 40] [--points 10000]
 """
 from __future__ import annotations
 
@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 
 
 def main() -> int:

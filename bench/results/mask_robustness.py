@@ -1,8 +1,8 @@
 """The automatic mask under the input changes real imagery brings.
 
-    python bench/mask_robustness.py [--roofnet CKPT ...]
-    python bench/mask_robustness.py --data data/roofgraph --split val [--roofnet CKPT ...]
-    python bench/mask_robustness.py --data data/plant/synthetic_test_prepared --split all [--roofnet CKPT ...]
+    python -m bench.results.mask_robustness [--roofnet CKPT ...]
+    python -m bench.results.mask_robustness --data data/roofgraph --split val [--roofnet CKPT ...]
+    python -m bench.results.mask_robustness --data data/plant/synthetic_test_prepared --split all [--roofnet CKPT ...]
 
 For each roof network (default: the bundled one) and each variant of
 examples/l_house.jpg, written to a temporary file and read back by
@@ -27,14 +27,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.errors import EngineError  # noqa: E402
-from engine.core.imaging import letterbox_image, read_image  # noqa: E402
-from engine.roof.reading import read_roofs, source_mask  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
+from engine.data.dataset import PreparedDataset
+from engine.errors import EngineError
+from engine.core.imaging import letterbox_image, read_image
+from engine.roof.reading import read_roofs, source_mask
+from engine.nets.checkpoints import load_roofnet
 
 EXAMPLE, EXAMPLE_MASK = REPO / "examples" / "l_house.jpg", REPO / "examples" / "l_house_mask.png"
 

@@ -1,6 +1,6 @@
 """How good the LoD2 solids are: closedness, size, planarity, accuracy against the ground truth, speed.
 
-    nice -n 19 python bench/mesh_quality.py --data data/roofgraph --limit 40
+    nice -n 19 python -m bench.results.mesh_quality --data data/roofgraph --limit 40
 
 For each validation building of a prepared dataset: reconstruct the cloud
 with the models (default: the bundled ones; 10,000 points, seed 0, as
@@ -27,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 ROOFGRAPH = REPO.parent / "shared" / "datasets" / "RoofGraphDataset"
 VOXELS = 120  # grid cells along the cloud's longest side, as the add-on's volume mesher uses
 
@@ -97,30 +96,24 @@ def main(argv=None) -> int:
     import torch
 
     from engine.core.camera import Letterbox
-    from engine.lod2.solid import build_solid, solid_problem
     from engine.core.imaging import unletterbox
-    from engine.nets.checkpoints import load_model
+    from engine.lod2.solid import build_solid, solid_problem
+    from engine.pipeline import ReconstructionPipeline
     from engine.training.metrics import cloud_metrics, mean_metrics
-    from engine.pipeline import reconstruct_squares
-    from engine.roof.reading import source_roof_heights
-    from engine.roof.reading import read_roofs
-    from engine.nets.checkpoints import load_roofnet
 
     torch.set_num_threads(1)
-    model, _ = load_model(args.checkpoint)
-    roofnet = load_roofnet(args.roof_checkpoint)
+    pipeline = ReconstructionPipeline.from_checkpoints(args.checkpoint, args.roof_checkpoint)
     rows = []
     buildings = list(prepared_buildings(Path(args.data), args.split, args.limit))
     for index, item in enumerate(buildings):
         name = str(item["name"])
         box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
-        (reading,) = read_roofs(roofnet, [item["image"]], [item["mask"].astype(bool)])
-        (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [item["mask"].astype(bool)], [box],
-                                                      args.points, seed=args.seed, roofs=[reading.relative])
-        building = prior.to_building(cloud)
+        output = pipeline([item["image"]], [item["mask"].astype(bool)], letterboxes=[box], points=args.points,
+                          seed=args.seed)
+        building = output.building_points(0)
         mask = label_mask(Path(args.source), name, box.width, box.height)
         # What reconstruct hands the mesher: the roof network's field at source resolution.
-        roof_heights = source_roof_heights(reading.relative, mask, box)
+        roof_heights = output.roof_heights(0, mask)
         truth = item["points"].astype(np.float64)
 
         def scored(points):

@@ -1,6 +1,6 @@
 """Does the refinement's step help on buildings unlike the RoofGraphDataset's? Scored on a generated test set.
 
-    python bench/refinement_generated.py --data data/synthetic_test_prepared --source data/synthetic_test \
+    python -m bench.results.refinement_generated --data data/synthetic_test_prepared --source data/synthetic_test \
         [--checkpoint CKPT] [--roofnet CKPT] [--limit N]
 
 Per building (the rendered mask given, the roof network's field, 10,000 points,
@@ -21,31 +21,22 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from compare_reports import paired  # noqa: E402
-from engine.core.camera import Letterbox  # noqa: E402
-from engine.data.dataset import PreparedDataset  # noqa: E402
-from engine.geo.heights import Heights, metric_z  # noqa: E402
-from engine.nets.checkpoints import load_model  # noqa: E402
-from engine.training.metrics import cloud_metrics, mean_metrics  # noqa: E402
-from engine.pipeline import reconstruct_squares  # noqa: E402
-from engine.roof.reading import read_roofs  # noqa: E402
-from engine.roof.truth import building_levels  # noqa: E402
-from engine.nets.checkpoints import load_roofnet  # noqa: E402
-
-METRICS = ("f_0.001", "cd", "f_0.02")
+from engine.core.camera import Letterbox
+from engine.data.dataset import PreparedDataset
+from engine.geo.heights import Heights, metric_z
+from engine.pipeline import ReconstructionPipeline
+from engine.roof.truth import building_levels
+from engine.training.metrics import cloud_metrics, mean_metrics
+from engine.training.statistics import METRICS, paired
 
 
-def scores(model, roofnet, item: dict, points: int) -> dict:
+def scores(pipeline: ReconstructionPipeline, item: dict, points: int) -> dict:
     box = Letterbox(width=int(item["letterbox"][0]), height=int(item["letterbox"][1]))
-    label = item["mask"].astype(bool)
-    relative = read_roofs(roofnet, [item["image"]], [label], strict=False)[0].relative
     eave, top = building_levels(item)
-    # One reconstruction gives both: its prior's cloud is the start (what --steps 0 returns), its cloud the step.
-    (prior,), _, (cloud,), _ = reconstruct_squares(model, [item["image"]], [label], [box], points, steps=1,
-                                                   roofs=[relative])
+    # One reconstruction gives both: its start's cloud is what --steps 0 returns, its cloud the step.
+    output = pipeline([item["image"]], [item["mask"].astype(bool)], letterboxes=[box], points=points, steps=1,
+                      strict=False)
+    prior, cloud = output.starts[0], output.clouds[0]
     out = {}
     for name, points_normalised in (("start", prior.normalised), ("refined", cloud)):
         building = prior.to_building(points_normalised)
@@ -65,14 +56,13 @@ def main(argv=None) -> int:
     parser.add_argument("--limit", type=int)
     parser.add_argument("--out", help="a JSON file for the per-building scores")
     args = parser.parse_args(argv)
-    model, _ = load_model(args.checkpoint)
-    roofnet = load_roofnet(args.roofnet)
+    pipeline = ReconstructionPipeline.from_checkpoints(args.checkpoint, args.roofnet)
     dataset = PreparedDataset(args.data, split=None, limit=args.limit)
     rows = []
     for i in range(len(dataset)):
         item = dataset[i]
         meta = json.loads((Path(args.source) / "meta" / f"{item['name']}.json").read_text())
-        rows.append({"name": str(item["name"]), "roof": meta["roof"], **scores(model, roofnet, item, args.points)})
+        rows.append({"name": str(item["name"]), "roof": meta["roof"], **scores(pipeline, item, args.points)})
     if args.out:
         Path(args.out).write_text(json.dumps(rows, indent=1))
     print(f"{len(rows)} generated buildings, {args.points} points, seed 0, rendered masks")

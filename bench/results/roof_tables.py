@@ -1,6 +1,6 @@
 """The roof network's tables (README, "Reading the roof from the image"), on a split of a prepared dataset.
 
-    python bench/roof_tables.py --data data/roofgraph --split val --out runs/roof_tables
+    python -m bench.results.roof_tables --data data/roofgraph --split val --out runs/roof_tables
 
 Runs ``engine evaluate`` twice, with the label masks and with the roof
 network's automatic masks (10,000 points, seed 0, the bundled models unless
@@ -19,8 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 
 ROW_NAMES = {"flat_roof": "flat roof", "hip": "hip prior", "start": "predicted height field alone (`--steps 0`)",
              "model": "predicted field + refinement (`--steps 1`)", "oracle_field": "oracle height field (the true field)"}

@@ -1,7 +1,7 @@
 """The zoom check: the bundled L-house at full, half and quarter resolution, each with its own GSD,
 reconstructed by the default model in metres; prints extents and heights (they should agree within 5 %).
 
-    nice -n 19 python bench/zoom_check.py [--points 10000]
+    nice -n 19 python -m bench.results.zoom_check [--points 10000]
 """
 from __future__ import annotations
 
@@ -13,8 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 
 
 def main() -> int:

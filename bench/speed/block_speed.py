@@ -1,7 +1,7 @@
 """Batch speed on a synthetic city block: buildings per second in one process and under 2-process torchrun,
 and the time to import a block into Blender (the bpy module, headless).
 
-    nice -n 19 python bench/block_speed.py --count 100 --points 10000 --blender-count 500
+    nice -n 19 python -m bench.speed.block_speed --count 100 --points 10000 --blender-count 500
 
 Each figure is printed with its setting. On a machine that other work shares, the figures are lower
 bounds. The blocks are drawn by examples/make_block.py in a scratch folder.
@@ -17,8 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "examples"))
 
 

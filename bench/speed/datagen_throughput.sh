@@ -2,10 +2,10 @@
 # Buildings per minute of the generator with 1 and with 2 workers, at its defaults (GSD 0.05 to 0.5 m/px,
 # 16 Cycles samples, 10,000 points), each run into a fresh folder under OUT (default /tmp/aim2pc_throughput).
 #
-#   bash bench/datagen_throughput.sh [COUNT_ONE_WORKER] [COUNT_TWO_WORKERS] [OUT]     (default 8 and 8)
+#   bash bench/speed/datagen_throughput.sh [COUNT_ONE_WORKER] [COUNT_TWO_WORKERS] [OUT]     (default 8 and 8)
 # CPU seconds per building (summed over a worker's threads) do not depend on what else the machine runs.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 OUT="${3:-/tmp/aim2pc_throughput}"
 for WORKERS in 1 2; do
     COUNT="${1:-8}"

@@ -1,17 +1,14 @@
 """Parameter count and the time of one network evaluation, and of one training step, on this machine.
 
-    python bench/network_speed.py [--config aim2pc] [--points 10000] [--batch 8]
+    python -m bench.speed.network_speed [--config aim2pc] [--points 10000] [--batch 8]
 """
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from engine.nets.config import get_config  # noqa: E402
-from engine.nets.denoiser import build_model, parameter_count  # noqa: E402
+from engine.nets.config import get_config
+from engine.nets.denoiser import build_model, parameter_count
 
 
 def timed(function, repeats):
