@@ -1,0 +1,218 @@
+"""Render what the Blender add-on builds, headless with Cycles on the CPU, to a PNG.
+
+    python -m bench.figures.render_scene --image house.jpg --mask house_mask.png --out docs/scene.png
+
+It registers the add-on from this repository with the bpy module, runs
+Reconstruct exactly as the panel does (synchronously: there is no event loop),
+then adds a sun, a sky and a viewing camera of its own and renders. ``--view
+fitted`` renders through the add-on's fitted camera instead (a top view that
+should show the cloud exactly on its building). ``--roofgraph NAME`` takes the
+image and its roof-label mask from ../shared/datasets/RoofGraphDataset.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+ROOFGRAPH = REPO.parent / "shared" / "datasets" / "RoofGraphDataset"
+
+
+def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
+    """The dataset's image and a footprint mask drawn from its roof label (written to ``folder``)."""
+    import cv2
+
+    from engine.core.masks import polygon_mask
+    from engine.data.prepare import read_label
+
+    image = ROOFGRAPH / "dt_roof_image" / f"{name}.jpg"
+    vertices, faces = read_label(ROOFGRAPH / "dt_roof_label" / f"{name}.verts",
+                                 ROOFGRAPH / "dt_roof_label" / f"{name}.faces")
+    shape = cv2.imread(str(image)).shape[:2]
+    mask_path = folder / f"{name}_mask.png"
+    cv2.imwrite(str(mask_path), polygon_mask(vertices, faces, shape).astype("uint8") * 255)
+    return str(image), str(mask_path)
+
+
+def prior_result(image: str, mask: str, points: int, gsd: float | None):
+    """A Reconstruction-shaped result from the hip-roof prior alone (engine.prior), no network."""
+    from types import SimpleNamespace
+
+    from engine.core.imaging import read_image
+    from engine.core.masks import read_mask
+    from engine.roof.prior import BuildingPrior
+
+    rgb = read_image(image)
+    building_mask = read_mask(mask, rgb.shape[:2])
+    prior = BuildingPrior.from_source_mask(building_mask, count=points)
+    units = 1.0 if gsd is None else gsd
+    return SimpleNamespace(points=prior.points * units, centroid=prior.centroid * units,
+                           radius=prior.radius * units, camera=prior.camera,
+                           image_size=(rgb.shape[1], rgb.shape[0]), units_per_pixel=units,
+                           mask=building_mask, settings={"source": "hip-roof prior"})
+
+
+@contextmanager
+def registered_addon():
+    """The add-on from this repository, registered in an empty scene (as a fresh ``blender --background``);
+    unregistered on the way out."""
+    import bpy
+
+    import aim2pc_addon
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    aim2pc_addon.register()
+    try:
+        yield aim2pc_addon
+    finally:
+        aim2pc_addon.unregister()
+
+
+def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: float) -> None:
+    from mathutils import Vector
+
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    offset = Vector((math.cos(el) * math.sin(az), -math.cos(el) * math.cos(az), math.sin(el))) * distance
+    camera.location = Vector(target) + offset
+    camera.rotation_euler = (-offset).to_track_quat("-Z", "Y").to_euler()
+
+
+def add_sky_and_sun(scene) -> None:
+    import bpy
+
+    from aim2pc_addon.scene import enable_nodes
+
+    world = bpy.data.worlds.new("AIM2PC bench sky")
+    enable_nodes(world)
+    background = world.node_tree.nodes["Background"]
+    background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
+    background.inputs["Strength"].default_value = 0.8
+    scene.world = world
+    sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
+    sun.data.energy = 3.0
+    sun.data.angle = math.radians(5.0)
+    sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
+    scene.collection.objects.link(sun)
+
+
+def add_bench_camera(scene, target, lens: float, clip_end: float, azimuth_deg: float, elevation_deg: float,
+                     distance: float, resolution: tuple[int, int]) -> None:
+    """A camera looking at ``target`` from the given direction and distance, made the scene's camera."""
+    import bpy
+
+    view = bpy.data.objects.new("AIM2PC bench camera", bpy.data.cameras.new("AIM2PC bench camera"))
+    view.data.lens = lens
+    view.data.clip_end = clip_end
+    look_at(view, target, azimuth_deg=azimuth_deg, elevation_deg=elevation_deg, distance=distance)
+    scene.collection.objects.link(view)
+    scene.camera = view
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+
+
+def render_cycles(scene, samples: int, out, blend=None) -> None:
+    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG; given ``blend``, then save the
+    scene as that .blend."""
+    import bpy
+
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = samples
+    scene.cycles.use_denoising = True
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(Path(out).resolve())
+    scene.view_settings.view_transform = "Standard"
+    started = time.monotonic()
+    bpy.ops.render.render(write_still=True)
+    print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
+    if blend:
+        bpy.ops.wm.save_as_mainfile(filepath=str(Path(blend).resolve()))
+
+
+def add_render_arguments(parser: argparse.ArgumentParser, width: int, height: int, out: str) -> None:
+    """The options of render_cycles and the picture: --samples, --width, --height, --out, --blend."""
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--width", type=int, default=width)
+    parser.add_argument("--height", type=int, default=height)
+    parser.add_argument("--out", default=out)
+    parser.add_argument("--blend", help="also save the scene as this .blend")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--image")
+    parser.add_argument("--mask")
+    parser.add_argument("--roofgraph", metavar="NAME", help="a RoofGraphDataset building instead of --image/--mask")
+    parser.add_argument("--checkpoint", help="default: the bundled engine/models checkpoint")
+    parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--steps", type=int, default=0, help="0: the model's default")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gsd", type=float, help="metres per pixel: build at true size")
+    parser.add_argument("--mesh", action="store_true", help="also build the points-to-volume mesh")
+    parser.add_argument("--prior", action="store_true",
+                        help="build the engine's hip-roof prior of the mask instead of running the network "
+                             "(to check the scene without a trained model; goes through scene.build directly)")
+    parser.add_argument("--view", choices=("oblique", "fitted"), default="oblique")
+    add_render_arguments(parser, width=320, height=240, out="scene.png")
+    args = parser.parse_args(argv)
+
+    scratch = Path(tempfile.mkdtemp(prefix="aim2pc_render_"))
+    if args.roofgraph:
+        args.image, args.mask = roofgraph_inputs(args.roofgraph, scratch)
+    if not args.image:
+        parser.error("give --image and --mask, or --roofgraph NAME")
+
+    import bpy
+
+    with registered_addon() as aim2pc_addon:
+        scene = bpy.context.scene
+        settings = scene.aim2pc
+        settings.image = str(Path(args.image).resolve())
+        settings.mask = str(Path(args.mask).resolve()) if args.mask else ""
+        settings.checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else ""
+        settings.points, settings.steps, settings.seed = args.points, args.steps, args.seed
+        settings.use_gsd = args.gsd is not None
+        settings.gsd = args.gsd or 0.1
+        settings.make_mesh = args.mesh
+        started = time.monotonic()
+        if args.prior:
+            aim2pc_addon.scene.build(scene, prior_result(settings.image, settings.mask, args.points, args.gsd),
+                                     settings.image, make_mesh=args.mesh)
+        else:
+            bpy.ops.aim2pc.reconstruct()
+        print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.jobs.status.text}")
+
+        collection = next(c for c in scene.collection.children if c.name.startswith(Path(args.image).stem))
+        cloud = next(o for o in collection.objects if o.name.endswith(" cloud"))
+        plane = next(o for o in collection.objects if o.name.endswith(" photo"))
+        fitted = next(o for o in collection.objects if o.type == "CAMERA")
+        if args.mesh:
+            cloud.hide_render = True  # show the mesh on its own
+
+        add_sky_and_sun(scene)
+
+        if args.view == "fitted":
+            scene.camera = fitted
+            aspect = scene.render.resolution_x / scene.render.resolution_y
+            width = args.width
+            scene.render.resolution_x, scene.render.resolution_y = width, max(1, round(width / aspect))
+        else:
+            width_units, height_units = plane.dimensions.x, plane.dimensions.y
+            points = [cloud.matrix_world @ v.co for v in cloud.data.vertices]
+            top = max(p.z for p in points)
+            target = (sum(p.x for p in points) / len(points), sum(p.y for p in points) / len(points), top * 0.3)
+            add_bench_camera(scene, target, lens=40.0, clip_end=100.0 * max(width_units, height_units),
+                             azimuth_deg=30.0, elevation_deg=38.0, distance=1.7 * max(width_units, height_units, top),
+                             resolution=(args.width, args.height))
+
+        render_cycles(scene, args.samples, args.out, args.blend)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
