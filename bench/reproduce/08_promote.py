@@ -25,7 +25,8 @@ from pathlib import Path
 
 from engine.core.files import atomic_path
 from engine.nets.checkpoints import DEFAULT_CHECKPOINT, DEFAULT_ROOFNET
-from engine.training.evaluate import MASK_SOURCES, evaluate
+from engine.settings import MASK_SOURCES
+from engine.training.evaluate import evaluate
 from engine.training.statistics import compare, comparison_lines, worse_beyond_noise
 
 KINDS = {"roofnet": (DEFAULT_ROOFNET, ("start", "model")), "refinement": (DEFAULT_CHECKPOINT, ("model",))}
