@@ -91,24 +91,25 @@ def test_an_older_prepared_folder_gets_its_message_and_prepare_upgrades_it(tmp_p
 
 def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_path):
     from engine.training.roofnet import train_roofnet
+    from engine.training.settings import RoofNetTraining
     from engine.nets.roofnet import RoofNetConfig
     from engine.nets.checkpoints import load_roofnet
 
     tiny = RoofNetConfig(resolution=56, widths=(8, 16), groups=4)
     out = tmp_path / "run"
-    train_roofnet(synthetic_prepared, out, steps=4, batch_size=2, config=tiny, validate_buildings=1,
-                  progress=False, stop_after=2)
+    training = RoofNetTraining(data=synthetic_prepared, steps=4, batch_size=2, network=tiny, validate_buildings=1)
+    train_roofnet(out, training, stop_after=2)
     state = torch.load(out / "state.pt", weights_only=True)
     assert state["step"] == 2
     with pytest.raises(EngineError, match="--resume"):
-        train_roofnet(synthetic_prepared, out, steps=4, batch_size=2, config=tiny, progress=False)
-    # A resume must see the same data: on other data it would go on silently with what it was given.
+        train_roofnet(out, training)
+    # A resume must see the same data: on other data it would go on with what it was given.
     other = tmp_path / "other"
     shutil.copytree(synthetic_prepared, other)
     with pytest.raises(EngineError, match="--resume: .* was trained with --data .*, not .*other: give its --data"):
-        train_roofnet(other, out, resume=True, validate_buildings=1, progress=False)
+        train_roofnet(out, {"data": other, "validate_buildings": 1}, resume=True)
     assert torch.load(out / "state.pt", weights_only=True)["step"] == 2
-    train_roofnet(synthetic_prepared, out, resume=True, validate_buildings=1, progress=False)
+    train_roofnet(out, {"data": synthetic_prepared, "validate_buildings": 1}, resume=True)
     assert torch.load(out / "state.pt", weights_only=True)["step"] == 4
     curve = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     last = [row for row in curve if "val_mask_iou" in row][-1]
@@ -162,6 +163,7 @@ def test_the_refinement_learns_a_generated_building_on_the_training_levels(tmp_p
 
 def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(synthetic_prepared, tmp_path):
     from engine.training.roofnet import load_training_set, train_roofnet
+    from engine.training.settings import RoofNetTraining
     from engine.nets.roofnet import RoofNet, RoofNetConfig
     from engine.nets.checkpoints import load_roofnet, save_roofnet
 
@@ -173,13 +175,13 @@ def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(sy
     # The prepared folder's every building (3 train + 1 val) joins when it is extra data, after the train split.
     train, base_count = load_training_set(synthetic_prepared, [synthetic_prepared])
     assert (len(train["image"]), base_count) == (3 + 4, 3)
-    train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, batch_size=2, lr=0.0, validate_buildings=0,
-                  progress=False, extra_data=[synthetic_prepared], init=tmp_path / "start.pt", stop_after=1)
+    train_roofnet(tmp_path / "run", RoofNetTraining(data=synthetic_prepared, steps=2, batch_size=2, lr=0.0,
+                                                    validate_buildings=0, extra_data=[synthetic_prepared],
+                                                    init=tmp_path / "start.pt"), stop_after=1)
     # A resume must see the same generated data: without it, the run would go on with the dataset alone.
     with pytest.raises(EngineError, match="--resume: .* was trained with --extra-data .*, not \\(none\\)"):
-        train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False)
-    train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False,
-                  extra_data=[synthetic_prepared])
+        train_roofnet(tmp_path / "run", {"data": synthetic_prepared, "extra_data": []}, resume=True)
+    train_roofnet(tmp_path / "run", {"data": synthetic_prepared, "extra_data": [synthetic_prepared]}, resume=True)
     assert torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"] == 2
     start, tuned = load_roofnet(tmp_path / "start.pt"), load_roofnet(tmp_path / "run" / "roofnet.pt")
     assert tuned.config == tiny  # the configuration comes from the checkpoint
@@ -198,38 +200,6 @@ def test_extra_share_sets_how_much_of_each_batch_is_extra_data():
     assert 0.30 < (draw_indices(generator, 4000, 300, 450, None) >= 300).float().mean() < 0.37  # by count: 1/3
 
 
-def test_height_losses_seek_the_median_and_the_mean():
-    from engine.training.roofnet import height_error
-
-    # One pixel seen on five roofs that look alike: l1 settles on their median, squared on their mean.
-    targets = torch.tensor([0.0, 0.0, 0.2, 0.8, 1.0])
-    guesses = torch.linspace(0.0, 1.0, 101)
-    errors = guesses[:, None] - targets[None]
-    for loss, best in (("l1", 0.2), ("squared", 0.4)):
-        assert float(guesses[height_error(errors, loss).sum(1).argmin()]) == pytest.approx(best, abs=0.011)
-
-
-def test_each_source_gets_its_own_height_loss():
-    from engine.training.roofnet import roof_losses
-
-    # Two buildings, one from the dataset and one generated, each a single roof pixel off by 0.3.
-    size = 4
-    batch = {"mask": torch.ones(2, 1, size, size), "relative": torch.zeros(2, 1, size, size),
-             "downhill": torch.zeros(2, 2, size, size), "roof": torch.zeros(2, 1, size, size)}
-    batch["roof"][:, :, 0, 0] = 1
-    outputs = {"mask": torch.zeros(2, 1, size, size), "relative_height": torch.full((2, 1, size, size), 0.3),
-               "downhill": torch.zeros(2, 2, size, size)}
-    from_extra = torch.tensor([False, True])
-    l1, squared = 0.3, 0.3 ** 2 / 0.2
-    mixed = roof_losses(outputs, batch, "l1", "squared", from_extra)["height"]
-    assert float(mixed) == pytest.approx((l1 + squared) / 2)
-    assert float(roof_losses(outputs, batch, "l1", None, from_extra)["height"]) == pytest.approx(l1)
-    assert float(roof_losses(outputs, batch, "squared", "l1", from_extra)["height"]) == pytest.approx((squared + l1) / 2)
-    # A larger match weakens the squared pull: at 0.5 its slope equals L1's only at an error of 0.5.
-    weaker = roof_losses(outputs, batch, "squared", None, from_extra, squared_match=0.5)["height"]
-    assert float(weaker) == pytest.approx(0.3 ** 2 / 1.0)
-
-
 def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepared):
     from engine.data.dataset import PreparedDataset
     from engine.training.roofnet import height_weights, load_split, roof_losses
@@ -244,7 +214,6 @@ def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepa
     rise = torch.tensor([0.3, 0.3, 0.05, 0.45, 0.25])
     assert height_weights(rise, 2, "rise").tolist() == pytest.approx([1, 1, 0.2, 1.8, 1.0])
     assert height_weights(rise, 2, "even").tolist() == [1.0] * 5
-    assert height_weights(rise, 2, "capped-rise").tolist() == pytest.approx([1, 1, 0.2, 1.0, 1.0])
     # A pixel that looks alike on two flat roofs (true 0, a parapet's rise) and a shed (true 0.5, metres of
     # rise): L1 settles on the flat roofs' 0 when they count as much, on the shed's 0.5 when weighted by rise.
     guesses = torch.linspace(0.0, 1.0, 101)
@@ -264,22 +233,9 @@ def test_generated_rows_can_weigh_their_height_error_by_the_rise(synthetic_prepa
     assert float(roof_losses(outputs, batch)["height"]) == pytest.approx((0.5 * 0.1 + 1.5 * 0.3) / 2)
 
 
-def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
-    from engine.training.roofnet import masks_given
-
-    extra_rows = torch.arange(4000) % 2 == 1
-    # None keeps the dataset's share for every row and draws exactly what a run without the option draws.
-    same = masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, None)
-    assert torch.equal(same, torch.rand(4000, generator=torch.Generator().manual_seed(5)) < 0.5)
-    given = masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 0.0)
-    assert not given[extra_rows].any()  # generated rows only teach finding the building
-    assert torch.equal(given[~extra_rows], same[~extra_rows])
-    assert 0.45 < float(given[~extra_rows].float().mean()) < 0.55
-    assert masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 1.0)[extra_rows].all()
-
-
 def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, tmp_path):
-    from engine.training.roofnet import MIXING_DEFAULTS, capped_step, load_training_set, roof_losses, train_roofnet
+    from engine.training.roofnet import capped_step, load_training_set, roof_losses, train_roofnet
+    from engine.training.settings import RoofNetTraining
     from engine.nets.roofnet import RoofNet, RoofNetConfig, network_inputs
     from engine.nets.checkpoints import load_roofnet, save_roofnet
 
@@ -294,7 +250,7 @@ def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, 
 
     def step_gradient(cap):
         model.zero_grad(set_to_none=True)
-        capped_step(model, inputs, batch, extra, {**MIXING_DEFAULTS, "extra_gradient_cap": cap})
+        capped_step(model, inputs, batch, extra, cap)
         return torch.cat([parameter.grad.flatten() for parameter in model.parameters()])
 
     def rows_gradient(chosen):
@@ -318,17 +274,18 @@ def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, 
     save_roofnet(tmp_path / "start.pt", model)
     runs = {}
     for name, cap in (("plain", None), ("capped", 1e-6)):
-        train_roofnet(synthetic_prepared, tmp_path / name, steps=3, batch_size=4, validate_buildings=0,
-                      progress=False, extra_data=[synthetic_prepared], extra_share=0.5, extra_gradient_cap=cap,
-                      init=tmp_path / "start.pt")
-        assert torch.load(tmp_path / name / "state.pt", weights_only=True)["extra_gradient_cap"] == cap
+        train_roofnet(tmp_path / name, RoofNetTraining(data=synthetic_prepared, steps=3, batch_size=4,
+                                                       validate_buildings=0, extra_data=[synthetic_prepared],
+                                                       extra_share=0.5, extra_gradient_cap=cap,
+                                                       init=tmp_path / "start.pt"))
+        assert torch.load(tmp_path / name / "state.pt", weights_only=True)["training"]["extra_gradient_cap"] == cap
         runs[name] = load_roofnet(tmp_path / name / "roofnet.pt").state_dict()
     assert any(not torch.equal(runs["capped"][key], value) for key, value in runs["plain"].items())
     with pytest.raises(EngineError, match="--extra-gradient-cap -1.0 is not a ratio"):
-        train_roofnet(synthetic_prepared, tmp_path / "bad", steps=2, progress=False, extra_data=[synthetic_prepared],
-                      extra_gradient_cap=-1.0)
+        train_roofnet(tmp_path / "bad", {"data": synthetic_prepared, "steps": 2, "extra_data": [synthetic_prepared],
+                                         "extra_gradient_cap": -1.0})
     with pytest.raises(EngineError, match="--extra-gradient-cap: these mix in generated data"):
-        train_roofnet(synthetic_prepared, tmp_path / "bad", steps=2, progress=False, extra_gradient_cap=1.0)
+        train_roofnet(tmp_path / "bad", {"data": synthetic_prepared, "steps": 2, "extra_gradient_cap": 1.0})
     assert not (tmp_path / "bad").exists()
 
 
@@ -344,27 +301,23 @@ def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared,
     assert "give the same command with --resume to continue it" in ended.stderr
     stopped = torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"]
     assert 0 < stopped < 100000
-    train_roofnet(synthetic_prepared, tmp_path / "run", resume=True, validate_buildings=0, progress=False,
-                  stop_after=stopped + 1)
+    train_roofnet(tmp_path / "run", resume=True, stop_after=stopped + 1)
     assert torch.load(tmp_path / "run" / "state.pt", weights_only=True)["step"] == stopped + 1
 
 
-def test_fine_tuning_rejects_a_bad_share_until_or_height_loss(synthetic_prepared, tmp_path):
+def test_fine_tuning_rejects_a_bad_share_until_or_height_weight(synthetic_prepared, tmp_path):
     from engine.errors import EngineError
     from engine.training.roofnet import train_roofnet
 
-    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"height_loss": "l2"}, {"extra_height_loss": "mean"},
-                {"squared_match": 0.0}, {"extra_height_weight": "area"}, {"extra_mask_given": 2.0}):
-        with pytest.raises(EngineError, match="fraction|unknown|relative height"):
-            train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, **bad)
+    for bad in ({"extra_share": 1.5}, {"extra_until": -0.1}, {"extra_height_weight": "area"}):
+        with pytest.raises(EngineError, match="fraction|unknown"):
+            train_roofnet(tmp_path / "run", {"data": synthetic_prepared, "steps": 2, **bad})
     assert not (tmp_path / "run").exists()
     # Mixing options without generated data to mix in would be ignored: they are refused instead.
     with pytest.raises(EngineError, match="no --extra-data"):
-        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_until=0.5)
+        train_roofnet(tmp_path / "run", {"data": synthetic_prepared, "steps": 2, "extra_until": 0.5})
     with pytest.raises(EngineError, match="--extra-height-weight: these mix in generated data"):
-        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_height_weight="rise")
-    with pytest.raises(EngineError, match="--extra-mask-given: these mix in generated data"):
-        train_roofnet(synthetic_prepared, tmp_path / "run", steps=2, progress=False, extra_mask_given=0.0)
+        train_roofnet(tmp_path / "run", {"data": synthetic_prepared, "steps": 2, "extra_height_weight": "rise"})
     assert not (tmp_path / "run").exists()
 
 

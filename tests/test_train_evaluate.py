@@ -17,23 +17,26 @@ from engine.errors import EngineError
 from engine.pipeline import ReconstructionPipeline
 from engine.training.evaluate import evaluate_pipeline
 from engine.nets.denoiser import build_model
-from engine.training.refinement import (
-    STATE_FILE,
-    TrainingSet,
-    chamfer_loss,
-    diffusion_loss,
-    dihedral,
-    objective_overrides,
-    run_training,
-)
+from engine.training.loop import STATE_FILE
+from engine.training.refinement import TrainingSet, chamfer_loss, diffusion_loss, dihedral, train_refinement
+from engine.training.settings import RefinementTraining, objective_overrides
 
-TRAIN = dict(batch_size=2, warmup=2, checkpoint_minutes=60, progress=False, validate_buildings=0, overrides=TINY)
+
+def tiny_training(data, config="aim2pc", **settings) -> RefinementTraining:
+    return RefinementTraining(data=data, model=get_config(config, **TINY), batch_size=2, warmup=2,
+                              validate_buildings=0, **settings)
 
 
 def test_resumed_run_matches_an_uninterrupted_one(synthetic_prepared, tmp_path):
-    straight = run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
-    run_training(synthetic_prepared, "aim2pc", tmp_path / "resumed", steps=4, stop_after=2, **TRAIN)
-    resumed = run_training(synthetic_prepared, "aim2pc", tmp_path / "resumed", resume=True, **TRAIN)
+    straight = train_refinement(tmp_path / "straight", tiny_training(synthetic_prepared, steps=4), checkpoint_minutes=60)
+    train_refinement(tmp_path / "resumed", tiny_training(synthetic_prepared, steps=4), checkpoint_minutes=60,
+                     stop_after=2)
+    # A resume takes the run's own settings; those it names must be the run's.
+    with pytest.raises(EngineError, match=r"^--resume: .*resumed was trained with --steps 4, not 5; --batch 2, not 3: "
+                                          r"give its --steps and --batch to continue it"):
+        train_refinement(tmp_path / "resumed", {"steps": 5, "batch_size": 3, "seed": 0}, resume=True)
+    resumed = train_refinement(tmp_path / "resumed", tiny_training(synthetic_prepared, steps=4), resume=True,
+                               checkpoint_minutes=60)
     assert resumed["step"] == straight["step"] == 4
     assert resumed["loss"] == straight["loss"]
     a = torch.load(tmp_path / "straight" / STATE_FILE, weights_only=True)
@@ -41,7 +44,7 @@ def test_resumed_run_matches_an_uninterrupted_one(synthetic_prepared, tmp_path):
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     with pytest.raises(EngineError, match="already holds a run"):
-        run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
+        train_refinement(tmp_path / "straight", tiny_training(synthetic_prepared, steps=4))
 
 
 def test_a_training_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
@@ -54,8 +57,7 @@ def test_a_training_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, 
     assert "give the same command with --resume to continue it" in ended.stderr
     stopped = torch.load(tmp_path / "run" / STATE_FILE, weights_only=True)["step"]
     assert 0 < stopped < 100000
-    resumed = run_training(synthetic_prepared, "ccd3dr", tmp_path / "run", resume=True, progress=False,
-                           validate_buildings=0, stop_after=stopped + 1)
+    resumed = train_refinement(tmp_path / "run", resume=True, stop_after=stopped + 1)
     assert resumed["step"] == stopped + 1
 
 

@@ -10,13 +10,14 @@ import importlib
 import sys
 
 from ..errors import EngineError
+from . import train, train_roof
 
 COMMANDS = {
     "reconstruct": (__name__, "reconstruct an image (and its mask) into a building point cloud (PLY)"),
     "prepare": ("engine.data.prepare", "build the training set from a RoofGraphDataset-layout folder"),
-    "train": ("engine.training.refinement", "train a model on a prepared dataset"),
+    "train": (train.__name__, train.HELP),
     "evaluate": ("engine.training.evaluate", "score a checkpoint on a prepared dataset"),
-    "train-roof": ("engine.training.roofnet", "train the roof network (mask and roof field from the image)"),
+    "train-roof": (train_roof.__name__, train_roof.HELP),
     "segment": ("engine.roof.reading", "write the automatic mask of the building at the centre of an image"),
     "batch": ("engine.batch", "reconstruct every footprint over a georeferenced orthophoto (a city block)"),
 }

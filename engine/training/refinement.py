@@ -1,4 +1,5 @@
-"""Training: AdamW with warm-up and cosine decay, EMA weights, gradient clipping, atomic checkpoints.
+"""Training the refinement (``python -m engine train``): its training set, objectives and losses, on the
+loop that both trainers share (engine.training.loop).
 
 Every random choice of a step (which buildings, which points, timesteps,
 noise, augmentation) is drawn from a generator seeded by (seed, step), so a
@@ -8,42 +9,29 @@ run resumed from its checkpoint continues bit for bit where it stopped.
 """
 from __future__ import annotations
 
-import argparse
-import copy
-import json
-import math
-import os
-import signal
-import sys
-import threading
-import time
-from contextlib import contextmanager
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from scipy.spatial import cKDTree
-from tqdm import tqdm
 
 from ..core.camera import Letterbox
-from ..nets.config import CONFIGS, ModelConfig, OBJECTIVES, get_config
+from ..core.frame import RIDGE_HEIGHT
 from ..data.dataset import CombinedDatasets, PreparedDataset
 from ..diffusion.samplers import Scheduler
 from ..diffusion.schedules import NoiseSchedule, centre
 from ..errors import EngineError
-from ..core.files import atomic_path
+from ..geo.heights import Heights, model_z
 from ..nets.checkpoints import save_checkpoint
 from ..nets.denoiser import build_model
 from ..nets.device import resolve_device
-from ..geo.heights import Heights, model_z
-from ..core.frame import RIDGE_HEIGHT
 from ..roof.prior import BuildingPrior
 from ..roof.truth import building_levels
+from .loop import Session, Trainer, process_group, read_state, train
+from .settings import RefinementTraining, run_settings
 
-STATE_FILE = "state.pt"
 MODEL_FILE = "model.pt"
-METRICS_FILE = "metrics.jsonl"
 IMAGE_KEYS = ("image", "mask", "sobel", "prior_height")  # per-pixel inputs, in condition_maps' order
 
 
@@ -171,13 +159,6 @@ def validation_curve_point(model, data, count: int, points: int = 2048, steps: i
     return {"val_" + name: report[name] for name in ("model", "start")}
 
 
-def learning_rate(step: int, total: int, peak: float, warmup: int) -> float:
-    if step < warmup:
-        return peak * (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
-    return peak * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * progress)))
-
-
 def chamfer_loss(output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Two-way Chamfer distance (squared, mean over the points of each side) of batches of clouds (B, N, 3)."""
     with torch.no_grad():
@@ -234,231 +215,52 @@ def unwrapped(model):
     return model.module if hasattr(model, "module") else model
 
 
-def run_training(data, config_name: str, out, steps: int = 20000, batch_size: int = 8, lr: float = 2e-3,
-                 warmup: int = 200, ema_decay: float = 0.999, clip: float = 1.0, seed: int = 0,
-                 device: str = "cpu", resume: bool = False, checkpoint_minutes: float = 5.0,
-                 augment: bool = True, overrides: dict | None = None, progress: bool = True,
-                 stop_after: int | None = None, validate_minutes: float = 10.0, validate_buildings: int = 8,
-                 encoder_weights=None, init=None, roofnet_path=None, extra_data=()) -> dict:
-    """Train (or resume) a run in ``out``; returns the last logged metrics. ``stop_after`` ends early (tests)."""
+def train_refinement(out, training: RefinementTraining | Mapping | None = None, *, resume: bool = False,
+                     device: str = "cpu", checkpoint_minutes: float = 5.0, progress=None,
+                     stop_after: int | None = None) -> dict:
+    """Train a refinement in ``out`` with the settings ``training``, or resume the run there (its own
+    settings, which those named in ``training`` must match); returns the last log row. ``progress(step,
+    steps, row)`` follows it; ``stop_after`` ends early (tests)."""
     out = Path(out)
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    if distributed and not dist.is_initialized():
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
-    rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    distributed, rank, world = process_group(device)
     device = resolve_device(device)
-    if device.type == "cuda" and distributed:
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    state_path = out / STATE_FILE
-    if resume and state_path.exists():
-        state = torch.load(state_path, map_location="cpu", weights_only=True)
-        config = ModelConfig.from_dict(state["config"])
-        roofnet_path = state.get("roofnet") or roofnet_path
-        extra_data = state.get("extra_data", extra_data)
-    elif resume:
-        raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
-    elif state_path.exists():
-        raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
-    else:
-        state = None
-        config = get_config(config_name, **(overrides or {}))
-
+    state = read_state(out, resume)
+    settings = run_settings(RefinementTraining, out, state, training)
+    config = settings.model
     roofnet = None
-    if roofnet_path is not None:
+    if settings.roofnet is not None:
         from ..nets.checkpoints import load_roofnet
 
-        roofnet = load_roofnet(roofnet_path)
-    buildings = CombinedDatasets([PreparedDataset(data, split="train")]
-                                 + [PreparedDataset(extra, split=None) for extra in extra_data])
+        roofnet = load_roofnet(settings.roofnet)
+    buildings = CombinedDatasets([PreparedDataset(settings.data, split="train")]
+                                 + [PreparedDataset(extra, split=None) for extra in settings.extra_data])
     dataset = TrainingSet(buildings, config.train_points, config.camera, config.objective, roofnet)
     if len(dataset) == 0:
-        raise EngineError(f"no training buildings in {data}: prepare the dataset first (python -m engine prepare)")
-    torch.manual_seed(seed)
+        raise EngineError(f"no training buildings in {settings.data}: prepare the dataset first "
+                          "(python -m engine prepare)")
+    torch.manual_seed(settings.seed)
     model = build_model(config)
-    if init is not None and state is None:
+    if settings.init is not None and state is None:
         from ..nets.checkpoints import read_checkpoint
 
-        model.load_state_dict(read_checkpoint(init)["model"])  # fine-tune: same network, maybe another objective
-    if encoder_weights is not None and state is None:
-        if model.encoder is None:
-            raise EngineError(f"configuration {config.name} has no image encoder to load weights into")
-        model.encoder.load_local_weights(encoder_weights)
-    model = model.to(device)
-    ema = copy.deepcopy(model).eval()
-    optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    step = 0
-    if state is not None:
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        optimiser.load_state_dict(state["optimiser"])
-        step = state["step"]
-        steps, batch_size, lr, seed = state["steps"], state["batch_size"], state["lr"], state["seed"]
-    trained = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+        model.load_state_dict(read_checkpoint(settings.init)["model"])  # fine-tune: same network, maybe another objective
     scheduler = Scheduler(NoiseSchedule(config.timesteps, config.beta_start, config.beta_end),
                           config.centred, config.prediction)
 
-    def save_state():
-        if rank != 0:
-            return
-        out.mkdir(parents=True, exist_ok=True)
-        with atomic_path(state_path) as temporary:
-            torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
-                        "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
-                        "batch_size": batch_size, "lr": lr, "seed": seed,
-                        "roofnet": None if roofnet_path is None else str(roofnet_path),
-                        "extra_data": [str(extra) for extra in extra_data]}, temporary)
-        save_checkpoint(out / MODEL_FILE, ema, config, {"step": step, "data": str(data)})
+    def losses(step: int, generator: torch.Generator, network) -> dict:
+        indices = torch.randint(0, len(dataset), (settings.batch_size,), generator=generator)
+        batch = dataset.batch(indices[rank::world], generator, settings.augment)
+        loss = diffusion_loss(network, scheduler, batch, generator, device)
+        loss.backward()
+        return {"loss": loss}
 
-    last_validation = time.monotonic()
-    started = time.monotonic()
-    logged: dict = {}
-    bar = tqdm(total=steps, initial=step, disable=not progress or rank != 0, desc=f"train {config.name}")
-    with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
-        while step < steps and not agreed_stop(interrupted, distributed, device):
-            generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
-            indices = torch.randint(0, len(dataset), (batch_size,), generator=generator)
-            batch = dataset.batch(indices[rank::world], generator, augment)
-            for group in optimiser.param_groups:
-                group["lr"] = learning_rate(step, steps, lr, warmup)
-            loss = diffusion_loss(trained, scheduler, batch, generator, device)
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
-            optimiser.step()
-            with torch.no_grad():
-                decay = min(ema_decay, (1 + step) / (10 + step))  # warm-up: early averages forget the init
-                for averaged, current in zip(ema.parameters(), model.parameters()):
-                    averaged.lerp_(current, 1 - decay)
-                for averaged, current in zip(ema.buffers(), model.buffers()):
-                    averaged.copy_(current)
-            step += 1
-            elapsed = time.monotonic() - started
-            logged = {"step": step, "loss": loss.item(), "lr": optimiser.param_groups[0]["lr"],
-                      "seconds": round(elapsed, 2)}
-            bar.update(1)
-            bar.set_postfix(loss=f"{logged['loss']:.4f}", it_s=f"{bar.format_dict.get('rate') or 0:.2f}")
-            if rank == 0 and (step % 50 == 0 or step == steps):
-                append_json_line(out / METRICS_FILE, logged)
-            if rank == 0 and validate_buildings and time.monotonic() - last_validation > validate_minutes * 60:
-                append_json_line(out / METRICS_FILE, {"step": step, "seconds": round(elapsed, 2),
-                                                      **validation_curve_point(ema, data, validate_buildings,
-                                                                               roofnet=roofnet)})
-                last_validation = time.monotonic()
-            if step_done(step):
-                break
-    return logged
+    def log_row(step: int, losses: dict, lr: float, clock) -> dict:
+        return {"step": step, "loss": losses["loss"].item(), "lr": lr, "seconds": round(clock.seconds(), 2)}
 
+    trainer = Trainer(model, losses, log_row, lambda ema, extra: save_checkpoint(out / MODEL_FILE, ema, config, extra),
+                      validate=lambda ema: validation_curve_point(ema, settings.data, settings.validate_buildings,
+                                                                  roofnet=roofnet),
+                      model_config=config.to_dict())
+    session = Session(out, device, checkpoint_minutes, progress, stop_after, distributed, rank)
+    return train(settings, trainer, session, state)
 
-def agreed_stop(interrupted: threading.Event, distributed: bool, device) -> bool:
-    """Whether to stop before the next step. Under torchrun every process stops after the same step: a signal
-    may reach one worker only, or the workers during different steps, and one that stopped alone would leave
-    the others in their next all-reduce (they fail there, losing what the first process had not saved)."""
-    if not distributed:
-        return interrupted.is_set()
-    flag = torch.tensor([float(interrupted.is_set())], device=device)
-    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-    return bool(flag.item())
-
-
-def catch_stop_signals():
-    """An Event that Ctrl-C or SIGTERM sets instead of killing a training (so it saves and stops), and the
-    function that puts the previous handlers back. Handlers can only be installed from the main thread
-    (a library caller may train on another); elsewhere the Event is never set by a signal."""
-    stop = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        return stop, lambda: None
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-    return stop, restore
-
-
-@contextmanager
-def checkpointed_steps(save_state, checkpoint_minutes: float, stop_after: int | None, bar):
-    """Saving and stopping around a training loop (this one's and the roof network's). Within it, Ctrl-C or
-    SIGTERM sets the yielded Event (catch_stop_signals), and the yielded ``step_done(step)``, called after
-    each step, saves the run when ``checkpoint_minutes`` have passed since the last save and says whether
-    ``stop_after`` steps are done. Leaving it without an error saves the run once more; either way the
-    progress ``bar`` closes and the signal handlers are put back."""
-    interrupted, restore_signals = catch_stop_signals()
-    last_save = time.monotonic()
-
-    def step_done(step: int) -> bool:
-        nonlocal last_save
-        if time.monotonic() - last_save > checkpoint_minutes * 60:
-            save_state()
-            last_save = time.monotonic()
-        return stop_after is not None and step >= stop_after
-
-    try:
-        yield interrupted, step_done
-        save_state()
-    finally:
-        bar.close()
-        restore_signals()
-
-
-def append_json_line(path: Path, row: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as handle:
-        handle.write(json.dumps(row) + "\n")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="a prepared dataset (python -m engine prepare)")
-    parser.add_argument("--config", default="aim2pc", choices=sorted(CONFIGS))
-    parser.add_argument("--out", required=True, help="the run folder (checkpoints, metrics log)")
-    parser.add_argument("--steps", type=int, default=20000)
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--lr", type=float, default=2e-3)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
-    parser.add_argument("--no-augment", action="store_true")
-    parser.add_argument("--encoder-weights", help="start the image encoder from a local state dict file")
-    parser.add_argument("--init", help="start all weights from a checkpoint of the same network (fine-tuning)")
-    parser.add_argument("--objective", choices=OBJECTIVES, help="override the configuration's (chamfer trains "
-                                                                  "the one deterministic step from the start)")
-    parser.add_argument("--validate-minutes", type=float, default=10.0,
-                        help="how often to score the EMA model on a fixed handful of validation buildings")
-    parser.add_argument("--validate-buildings", type=int, default=8, help="0 turns the learning curve off")
-    parser.add_argument("--extra-data", action="append", default=[], metavar="DIR",
-                        help="a prepared generated set whose every building joins the training split (repeatable)")
-    parser.add_argument("--roofnet", help="start from the extrusion of this roof network's field (default: the "
-                                          "hip rule of the mask)")
-
-
-def objective_overrides(objective: str | None) -> dict | None:
-    """Configuration changes for an --objective: chamfer trains, and so samples, one step from the clean start."""
-    if objective == "chamfer":
-        return {"objective": objective, "start_t": 1, "start_noise": 0.0, "sampler_steps": 1}
-    return {"objective": objective} if objective else None
-
-
-def run(args) -> int:
-    run_training(args.data, args.config, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr,
-                 seed=args.seed, device=args.device, resume=args.resume,
-                 checkpoint_minutes=args.checkpoint_minutes, augment=not args.no_augment,
-                 validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                 encoder_weights=args.encoder_weights, init=args.init, roofnet_path=args.roofnet,
-                 overrides=objective_overrides(args.objective), extra_data=args.extra_data)
-    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only the first process saves, so it reports
-        return 0
-    return report_training_end(Path(args.out) / STATE_FILE, Path(args.out) / MODEL_FILE, "model")
-
-
-def report_training_end(state_path: Path, model_path: Path, what: str) -> int:
-    """A training command's last word and exit status: 0 and "WHAT written to ..." for a finished run; 130 and
-    how to resume for one that Ctrl-C or SIGTERM stopped, saved but unfinished (scripts take the written line
-    to mean finished, and skip the run)."""
-    state = torch.load(state_path, map_location="cpu", weights_only=True)
-    if state["step"] < state["steps"]:
-        print(f"stopped at step {state['step']} of {state['steps']}: the run is saved in {state_path.parent}; give "
-              "the same command with --resume to continue it", file=sys.stderr)
-        return 130
-    print(f"{what} written to {model_path}")
-    return 0

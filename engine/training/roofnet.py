@@ -13,30 +13,25 @@ against CPU minutes every few minutes.
 """
 from __future__ import annotations
 
-import argparse
-import copy
-import time
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
+from ..core.imaging import STRETCH_PERCENTILES
 from ..data.dataset import PreparedDataset
 from ..errors import EngineError
-from ..core.imaging import STRETCH_PERCENTILES
-from ..core.files import atomic_path
-from ..nets.device import resolve_device
-from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
-from .refinement import append_json_line, checkpointed_steps, learning_rate, report_training_end
-from ..roof.truth import building_levels, relative_roof
-from ..nets.roofnet import RoofNet, RoofNetConfig, network_inputs
 from ..nets.checkpoints import load_roofnet, save_roofnet
+from ..nets.device import resolve_device
+from ..nets.roofnet import RoofNet, RoofNetConfig, network_inputs
+from ..roof.truth import building_levels, relative_roof
+from .loop import Session, Trainer, read_state, train
+from .settings import RoofNetTraining, run_settings
 
-STATE_FILE = "state.pt"
 MODEL_FILE = "roofnet.pt"
-METRICS_FILE = "metrics.jsonl"
 # Angle within which a predicted downhill direction counts as right: half the 45-degree bins of a roof's faces.
 DIRECTION_TOLERANCE_DEGREES = 22.5
 
@@ -136,33 +131,14 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
     return batch
 
 
-# The squared height loss's default scale: its slope equals L1's at this error in relative height.
-SQUARED_HEIGHT_MATCH = 0.1
-HEIGHT_LOSSES = ("l1", "squared")
-HEIGHT_WEIGHTS = ("even", "rise", "capped-rise")
-# How a run mixes in generated data and weighs its losses, with the defaults an older state lacks: saved in
-# the state (so --resume keeps them) and in the roof network's metadata.
-MIXING_DEFAULTS = {"extra_share": None, "extra_until": 1.0, "height_loss": "l1", "extra_height_loss": None,
-                   "squared_match": SQUARED_HEIGHT_MATCH, "extra_height_weight": "even", "extra_mask_given": None,
-                   "extra_gradient_cap": None}
-
-
-def masks_given(generator: torch.Generator, extra_rows: torch.Tensor, mask_given: float,
-                extra_mask_given: float | None) -> torch.Tensor:
-    """Which rows of a batch see their mask as an input: each with probability ``mask_given``, a generated
-    row (``extra_rows``) with ``extra_mask_given`` (None: the same)."""
-    share = mask_given if extra_mask_given is None else extra_mask_given
-    return torch.rand(len(extra_rows), generator=generator) < torch.where(extra_rows, share, mask_given)
-
-
 def draw_batch(train: dict, generator: torch.Generator, batch_size: int, base_count: int, extra_share: float | None,
-               mask_given: float, extra_mask_given: float | None) -> tuple[dict, torch.Tensor, torch.Tensor]:
+               mask_given: float) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """One training batch as train-roof draws it: its augmented rows, which of them are generated, and which
-    see their mask as an input."""
+    see their mask as an input (each with probability ``mask_given``)."""
     indices = draw_indices(generator, batch_size, base_count, len(train["image"]), extra_share)
     batch = augment({key: value[indices] for key, value in train.items()}, generator)
     extra_rows = indices >= base_count
-    return batch, extra_rows, masks_given(generator, extra_rows, mask_given, extra_mask_given)
+    return batch, extra_rows, torch.rand(len(extra_rows), generator=generator) < mask_given
 
 
 def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str) -> torch.Tensor:
@@ -186,30 +162,16 @@ def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str
     return weights
 
 
-def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_height_loss: str | None = None,
-                from_extra: torch.Tensor | None = None, squared_match: float = SQUARED_HEIGHT_MATCH) -> dict:
-    """Mask (BCE + Dice), relative height and downhill losses on the roof.
-
-    ``height_loss`` "squared" seeks the mean where L1 seeks the median: where
-    the image cannot tell two roofs apart (a shed from a flat roof seen from
-    above) the median is one of them, the mean lies between.
-    ``extra_height_loss`` (None: ``height_loss``) is used instead on the rows
-    that ``from_extra`` (B,) marks, so that each source gets its own.
-    ``squared_match``: the error at which the squared loss's slope equals
-    L1's (below it, its pull is the weaker). ``batch["height_weight"]`` (B,),
-    where present, weighs each row's height error (height_weights).
-    """
+def roof_losses(outputs: dict, batch: dict) -> dict:
+    """Mask (BCE + Dice), relative height and downhill losses (L1) on the roof. ``batch["height_weight"]``
+    (B,), where present, weighs each row's height error (height_weights)."""
     mask = batch["mask"].float()
     logits = outputs["mask"]
     probability = torch.sigmoid(logits)
     dice = 1 - (2 * (probability * mask).sum((1, 2, 3)) + 1) / (probability.sum((1, 2, 3)) + mask.sum((1, 2, 3)) + 1)
     roof = batch["roof"].float()
     area = roof.sum().clamp_min(1.0)
-    error = outputs["relative_height"] - batch["relative"]
-    height = height_error(error, height_loss, squared_match)
-    if extra_height_loss not in (None, height_loss) and from_extra is not None:
-        height = torch.where(from_extra.view(-1, 1, 1, 1), height_error(error, extra_height_loss, squared_match),
-                             height)
+    height = (outputs["relative_height"] - batch["relative"]).abs()
     if "height_weight" in batch:
         height = height * batch["height_weight"].view(-1, 1, 1, 1)
     return {
@@ -219,14 +181,14 @@ def roof_losses(outputs: dict, batch: dict, height_loss: str = "l1", extra_heigh
     }
 
 
-def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: torch.Tensor, mixing: dict) -> dict:
+def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: torch.Tensor, cap: float) -> dict:
     """Leave in the parameters' .grad a batch's gradient with its generated rows' part capped; returns the losses.
 
     The dataset's rows and the generated rows (``extra_rows``) are passed
     apart, each with its own mean loss (roof_losses on its rows alone), and
     their gradients summed by their shares of the rows. Before that, the
     generated rows' gradient is scaled down to at most
-    ``mixing["extra_gradient_cap"]`` times the dataset rows' norm, so their
+    ``cap`` times the dataset rows' norm, so their
     part of the step is at most that times their share over the dataset's.
     The fine-tunes start from a network that has never seen a generated
     image, and there the generated rows' mean-loss gradient is about ten
@@ -239,14 +201,12 @@ def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: t
     parts, gradients = {}, []
     for source, rows in (("dataset", ~extra_rows), ("generated", extra_rows)):
         part = {key: value[rows] for key, value in batch.items()}
-        losses = roof_losses(model(inputs[rows]), part, mixing["height_loss"], mixing["extra_height_loss"],
-                             torch.full((int(rows.sum()),), source == "generated", device=inputs.device),
-                             mixing["squared_match"])
+        losses = roof_losses(model(inputs[rows]), part)
         gradients.append(torch.autograd.grad(sum(losses.values()), parameters, allow_unused=True))
         parts[source] = (losses, float(rows.float().mean()))
     norms = [torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads if g is not None]))
              for grads in gradients]
-    scale = min(1.0, mixing["extra_gradient_cap"] * float(norms[0]) / max(float(norms[1]), 1e-12))
+    scale = min(1.0, cap * float(norms[0]) / max(float(norms[1]), 1e-12))
     (dataset_losses, dataset_share), (generated_losses, generated_share) = parts["dataset"], parts["generated"]
     for parameter, dataset, generated in zip(parameters, *gradients):
         terms = [g * weight for g, weight in ((dataset, dataset_share), (generated, generated_share * scale))
@@ -255,12 +215,6 @@ def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: t
             parameter.grad = sum(terms)
     return {key: dataset_share * dataset_losses[key] + generated_share * generated_losses[key]
             for key in dataset_losses}
-
-
-def height_error(error: torch.Tensor, height_loss: str, squared_match: float = SQUARED_HEIGHT_MATCH) -> torch.Tensor:
-    if height_loss == "squared":
-        return error.square() / (2 * squared_match)
-    return error.abs()
 
 
 def predict(model: RoofNet, images: torch.Tensor, masks: torch.Tensor | None, batch_size: int = 16) -> dict:
@@ -289,206 +243,52 @@ def validation_point(model: RoofNet, val: dict) -> dict:
             "val_direction_accuracy": float((cosine > np.cos(np.radians(DIRECTION_TOLERANCE_DEGREES))).float().mean())}
 
 
-def train_roofnet(data, out, steps: int = 3600, batch_size: int = 16, lr: float = 2e-3, warmup: int = 100,
-                  ema_decay: float = 0.998, mask_given: float = 0.5, seed: int = 0, device: str = "cpu",
-                  resume: bool = False, checkpoint_minutes: float = 5.0, validate_minutes: float = 5.0,
-                  validate_buildings: int = 48, config: RoofNetConfig | None = None, progress: bool = True,
-                  stop_after: int | None = None, extra_data=(), init=None, extra_share: float | None = None,
-                  extra_until: float = 1.0, height_loss: str = "l1", extra_height_loss: str | None = None,
-                  squared_match: float = SQUARED_HEIGHT_MATCH, extra_height_weight: str = "even",
-                  extra_mask_given: float | None = None, extra_gradient_cap: float | None = None) -> dict:
-    """Train (or resume) the roof network in ``out``; returns the last logged figures.
-
-    ``extra_data``: more prepared folders whose every building joins the train
-    split of ``data`` (generated sets); validation stays on ``data``.
-    ``extra_share``: the fraction of each batch drawn from them (None: as many
-    as their share of the buildings). ``extra_until``: the fraction of the
-    steps after which batches come from ``data`` alone, so that the run ends
-    on the distribution it is validated on. ``init``: a roof-network
-    checkpoint to start from (fine-tuning) instead of random weights.
-    ``height_loss``: "l1" or "squared" (roof_losses); ``extra_height_loss``
-    the same for the rows of ``extra_data`` (None: ``height_loss``);
-    ``squared_match`` the squared loss's scale (roof_losses);
-    ``extra_height_weight`` one of HEIGHT_WEIGHTS (height_weights).
-    ``mask_given``: the fraction of rows whose mask is an input (the rest
-    learn it from the image too); ``extra_mask_given`` the same for the rows of
-    ``extra_data`` (None: ``mask_given``). ``extra_gradient_cap``: None, or
-    the most a generated row may pull against a dataset row (capped_step).
-    """
-    for option, value in (("--height-loss", height_loss), ("--extra-height-loss", extra_height_loss)):
-        if value is not None and value not in HEIGHT_LOSSES:
-            raise EngineError(f"{option} {value!r} is unknown: choose one of {', '.join(HEIGHT_LOSSES)}")
-    if extra_height_weight not in HEIGHT_WEIGHTS:
-        raise EngineError(f"--extra-height-weight {extra_height_weight!r} is unknown: choose one of "
-                          f"{', '.join(HEIGHT_WEIGHTS)}")
-    if not 0.0 < squared_match <= 1.0:
-        raise EngineError(f"--squared-match {squared_match} is not an error in relative height: give a value "
-                          "above 0 and at most 1")
-    for option, value in (("--extra-share", extra_share), ("--extra-mask-given", extra_mask_given)):
-        if value is not None and not 0.0 <= value <= 1.0:
-            raise EngineError(f"{option} {value} is not a fraction: give a value from 0 to 1")
-    if extra_gradient_cap is not None and not extra_gradient_cap > 0.0:
-        raise EngineError(f"--extra-gradient-cap {extra_gradient_cap} is not a ratio of gradient norms: give a value "
-                          "above 0")
-    if not 0.0 <= extra_until <= 1.0:
-        raise EngineError(f"--extra-until {extra_until} is not a fraction of the steps: give a value from 0 to 1")
-    mixing_options = [option for option, given in (("--extra-share", extra_share is not None),
-                                                   ("--extra-until", extra_until != 1.0),
-                                                   ("--extra-height-loss", extra_height_loss is not None),
-                                                   ("--extra-height-weight", extra_height_weight != "even"),
-                                                   ("--extra-mask-given", extra_mask_given is not None),
-                                                   ("--extra-gradient-cap", extra_gradient_cap is not None))
-                      if given]
-    if mixing_options and not extra_data:
-        raise EngineError(f"{' and '.join(mixing_options)}: these mix in generated data, but no --extra-data was given: "
-                          "add --extra-data GENERATED_PREPARED or drop them")
+def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, resume: bool = False,
+                  device: str = "cpu", checkpoint_minutes: float = 5.0, progress=None,
+                  stop_after: int | None = None) -> dict:
+    """Train the roof network in ``out`` with the settings ``training``, or resume the run there (its own
+    settings, which those named in ``training`` must match); returns the last log row. The generated data
+    (``extra_data``) joins the train split of ``data``; validation stays on ``data``. ``progress(step,
+    steps, row)`` follows it; ``stop_after`` ends early (tests)."""
     out = Path(out)
     device = resolve_device(device)
-    state_path = out / STATE_FILE
-    if resume and not state_path.exists():
-        raise EngineError(f"--resume given but {state_path} does not exist: start without --resume")
-    if not resume and state_path.exists():
-        raise EngineError(f"{out} already holds a run: pass --resume to continue it or choose another --out")
-    state = torch.load(state_path, map_location="cpu", weights_only=True) if resume else None
-    data_folder = str(Path(data).resolve())
-    extra_folders = [str(Path(extra).resolve()) for extra in extra_data]
-    # Older states lack the keys; a resume on other data would go on silently with what it was given.
-    if state is not None and state.get("data", data_folder) != data_folder:
-        raise EngineError(f"--resume: {out} was trained with --data {state['data']}, not {data_folder}: "
-                          "give its --data to continue it")
-    if state is not None and state.get("extra_data", extra_folders) != extra_folders:
-        raise EngineError(f"--resume: {out} was trained with --extra-data {' '.join(state['extra_data']) or '(none)'}"
-                          f", not {' '.join(extra_folders) or '(none)'}: give its --extra-data to continue it")
-    start = None if state or init is None else load_roofnet(init)
-    config = RoofNetConfig.from_dict(state["config"]) if state else start.config if start else (config or RoofNetConfig())
-    train, base_count = load_training_set(data, extra_data)
-    val = load_split(data, "val", validate_buildings) if validate_buildings else None
-    torch.manual_seed(seed)
+    state = read_state(out, resume)
+    settings = run_settings(RoofNetTraining, out, state, training)
+    start = None if state or settings.init is None else load_roofnet(settings.init)
+    config = (RoofNetConfig.from_dict(state["config"]) if state else start.config if start
+              else settings.network or RoofNetConfig())
+    if start is not None and settings.network not in (None, start.config):
+        raise EngineError(f"--resolution {settings.network.resolution}: --init {settings.init} is a network of "
+                          f"resolution {start.config.resolution}; leave --resolution out to fine-tune it")
+    train_set, base_count = load_training_set(settings.data, settings.extra_data)
+    val = load_split(settings.data, "val", settings.validate_buildings) if settings.validate_buildings else None
+    torch.manual_seed(settings.seed)
     model = RoofNet(config).to(device)
     if start is not None:
         model.load_state_dict(start.state_dict())
-    ema = copy.deepcopy(model).eval()
-    optimiser = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    step, cpu_before = 0, 0.0
-    if state:
-        model.load_state_dict(state["model"])
-        ema.load_state_dict(state["ema"])
-        optimiser.load_state_dict(state["optimiser"])
-        step, steps, batch_size, lr, seed = state["step"], state["steps"], state["batch_size"], state["lr"], state["seed"]
-        cpu_before = state["cpu_seconds"]
-    mixing = {key: state.get(key, default) for key, default in MIXING_DEFAULTS.items()} if state else {
-        "extra_share": extra_share, "extra_until": extra_until, "height_loss": height_loss,
-        "extra_height_loss": extra_height_loss, "squared_match": squared_match,
-        "extra_height_weight": extra_height_weight, "extra_mask_given": extra_mask_given,
-        "extra_gradient_cap": extra_gradient_cap}
-    train["height_weight"] = height_weights(train.pop("rise"), base_count, mixing["extra_height_weight"])
-    cpu_started = time.process_time()
+    train_set["height_weight"] = height_weights(train_set.pop("rise"), base_count, settings.extra_height_weight)
 
-    def cpu_seconds():
-        return cpu_before + time.process_time() - cpu_started
+    def losses(step: int, generator: torch.Generator, network) -> dict:
+        share = settings.extra_share if step < settings.extra_until * settings.steps else 0.0
+        batch, extra_rows, given = draw_batch(train_set, generator, settings.batch_size, base_count, share,
+                                              settings.mask_given)
+        inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given).to(device)
+        batch = {key: value.to(device) for key, value in batch.items()}
+        if settings.extra_gradient_cap is not None and extra_rows.any() and not extra_rows.all():
+            return capped_step(network, inputs, batch, extra_rows.to(device), settings.extra_gradient_cap)
+        terms = roof_losses(network(inputs), batch)
+        sum(terms.values()).backward()
+        return terms
 
-    def save_state():
-        out.mkdir(parents=True, exist_ok=True)
-        with atomic_path(state_path) as temporary:
-            torch.save({"config": config.to_dict(), "model": model.state_dict(), "ema": ema.state_dict(),
-                        "optimiser": optimiser.state_dict(), "step": step, "steps": steps,
-                        "batch_size": batch_size, "lr": lr, "seed": seed, "cpu_seconds": cpu_seconds(),
-                        "data": data_folder, "extra_data": extra_folders, **mixing}, temporary)
-        save_roofnet(out / MODEL_FILE, ema, {"step": step, "data": str(data), "cpu_seconds": cpu_seconds(),
-                                             "extra_data": [str(extra) for extra in extra_data], **mixing,
-                                             "init": None if init is None else str(init)})
+    def log_row(step: int, terms: dict, lr: float, clock) -> dict:
+        return {"step": step, "loss": sum(terms.values()).item(), **{key: value.item() for key, value in terms.items()},
+                "lr": lr, "cpu_minutes": round(clock.cpu_seconds() / 60, 4)}
 
-    last_validation = time.monotonic()
-    logged: dict = {}
-    bar = tqdm(total=steps, initial=step, disable=not progress, desc="train roof network")
-    with checkpointed_steps(save_state, checkpoint_minutes, stop_after, bar) as (interrupted, step_done):
-        while step < steps and not interrupted.is_set():
-            generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
-            share = mixing["extra_share"] if step < mixing["extra_until"] * steps else 0.0
-            batch, extra_rows, given = draw_batch(train, generator, batch_size, base_count, share, mask_given,
-                                                  mixing["extra_mask_given"])
-            inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given)
-            for group in optimiser.param_groups:
-                group["lr"] = learning_rate(step, steps, lr, warmup)
-            batch = {key: value.to(device) for key, value in batch.items()}
-            optimiser.zero_grad(set_to_none=True)
-            if mixing["extra_gradient_cap"] is not None and extra_rows.any() and not extra_rows.all():
-                losses = capped_step(model, inputs.to(device), batch, extra_rows.to(device), mixing)
-            else:
-                losses = roof_losses(model(inputs.to(device)), batch, mixing["height_loss"],
-                                     mixing["extra_height_loss"], extra_rows.to(device), mixing["squared_match"])
-                sum(losses.values()).backward()
-            loss = sum(losses.values())
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-            optimiser.step()
-            with torch.no_grad():
-                decay = min(ema_decay, (1 + step) / (10 + step))
-                for averaged, current in zip(ema.parameters(), model.parameters()):
-                    averaged.lerp_(current, 1 - decay)
-            step += 1
-            bar.update(1)
-            logged = {"step": step, "loss": loss.item(), **{k: v.item() for k, v in losses.items()},
-                      "lr": optimiser.param_groups[0]["lr"], "cpu_minutes": round(cpu_seconds() / 60, 4)}
-            if step % 50 == 0:
-                append_json_line(out / METRICS_FILE, logged)
-            if val is not None and (time.monotonic() - last_validation > validate_minutes * 60 or step == steps):
-                ema.eval()
-                append_json_line(out / METRICS_FILE, {"step": step, "cpu_minutes": round(cpu_seconds() / 60, 4),
-                                                      **validation_point(ema.cpu(), val)})
-                ema.to(device)
-                last_validation = time.monotonic()
-            if step_done(step):
-                break
-    return logged
+    def validate(ema) -> dict:
+        figures = validation_point(ema.cpu(), val)
+        ema.to(device)
+        return figures
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="a prepared dataset of layout version 2 (python -m engine prepare)")
-    parser.add_argument("--extra-data", action="append", default=[], metavar="DIR",
-                        help="a prepared generated set whose every building joins the training split (repeatable)")
-    parser.add_argument("--extra-share", type=float, default=None, metavar="FRACTION",
-                        help="the fraction of each batch drawn from --extra-data (default: their share of the buildings)")
-    parser.add_argument("--extra-until", type=float, default=1.0, metavar="FRACTION",
-                        help="after this fraction of the steps, batches come from --data alone (default 1: never)")
-    parser.add_argument("--height-loss", choices=HEIGHT_LOSSES, default="l1",
-                        help="the relative height's loss: l1 (the median) or squared (the mean)")
-    parser.add_argument("--extra-height-loss", choices=HEIGHT_LOSSES, default=None,
-                        help="the relative height's loss on the rows of --extra-data (default: --height-loss)")
-    parser.add_argument("--squared-match", type=float, default=SQUARED_HEIGHT_MATCH, metavar="ERROR",
-                        help="the relative-height error at which the squared loss's slope equals L1's (default 0.1); "
-                             "below it the squared loss pulls less")
-    parser.add_argument("--extra-height-weight", choices=HEIGHT_WEIGHTS, default="even",
-                        help="the relative height's weight on the rows of --extra-data: even, or rise (each roof's rise "
-                             "from eave to top over the generated rows' mean: an error costs what it costs the geometry), "
-                             "or capped-rise (the same, at most 1)")
-    parser.add_argument("--extra-mask-given", type=float, default=None, metavar="FRACTION",
-                        help="the fraction of --extra-data rows whose mask is an input (default: the dataset's 0.5); "
-                             "the rest learn the mask, height and slopes from the image alone")
-    parser.add_argument("--extra-gradient-cap", type=float, default=None, metavar="RATIO",
-                        help="cap the gradient of each batch's generated rows' mean loss at RATIO times that of its "
-                             "dataset rows, the two passed apart and weighed by their shares of the rows (default: one "
-                             "pass, no cap)")
-    parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
-    parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
-    parser.add_argument("--steps", type=int, default=3600)
-    parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--lr", type=float, default=2e-3)
-    parser.add_argument("--resolution", type=int, default=RoofNetConfig.resolution, help="the network's working size")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
-    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    parser.add_argument("--validate-minutes", type=float, default=5.0)
-    parser.add_argument("--validate-buildings", type=int, default=48, help="0 turns the learning curve off")
-
-
-def run(args) -> int:
-    train_roofnet(args.data, args.out, steps=args.steps, batch_size=args.batch, lr=args.lr, seed=args.seed,
-                  device=args.device, resume=args.resume, checkpoint_minutes=args.checkpoint_minutes,
-                  validate_minutes=args.validate_minutes, validate_buildings=args.validate_buildings,
-                  config=RoofNetConfig(resolution=args.resolution), extra_data=args.extra_data, init=args.init,
-                  extra_share=args.extra_share, extra_until=args.extra_until, height_loss=args.height_loss,
-                  extra_height_loss=args.extra_height_loss, squared_match=args.squared_match,
-                  extra_height_weight=args.extra_height_weight, extra_mask_given=args.extra_mask_given,
-                  extra_gradient_cap=args.extra_gradient_cap)
-    return report_training_end(Path(args.out) / STATE_FILE, Path(args.out) / MODEL_FILE, "roof network")
+    trainer = Trainer(model, losses, log_row, lambda ema, extra: save_roofnet(out / MODEL_FILE, ema, extra),
+                      validate=None if val is None else validate, model_config=config.to_dict())
+    return train(settings, trainer, Session(out, device, checkpoint_minutes, progress, stop_after), state)

@@ -1,0 +1,73 @@
+"""``python -m engine train-roof``: train the roof network on a prepared dataset (engine.training.roofnet).
+
+Settings left out keep their defaults for a new run and the run's own for ``--resume`` (which refuses the
+ones given that differ); nothing heavy is imported before ``run``.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..training.settings import HEIGHT_WEIGHTS, RoofNetTraining
+from .train import progress_bar, report_training_end
+
+HELP = "train the roof network (mask and roof field from the image)"
+DEFAULTS = RoofNetTraining.__dataclass_fields__
+
+
+def default(name: str) -> str:
+    return f"default {DEFAULTS[name].default}"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="a prepared dataset of layout version 2 (python -m engine prepare)")
+    parser.add_argument("--extra-data", action="append", metavar="DIR",
+                        help="a prepared generated set whose every building joins the training split (repeatable)")
+    parser.add_argument("--extra-share", type=float, metavar="FRACTION",
+                        help="the fraction of each batch drawn from --extra-data (default: their share of the buildings)")
+    parser.add_argument("--extra-until", type=float, metavar="FRACTION",
+                        help="after this fraction of the steps, batches come from --data alone (default 1: never)")
+    parser.add_argument("--extra-height-weight", choices=HEIGHT_WEIGHTS,
+                        help="the relative height's weight on the rows of --extra-data: even (default), or rise (each "
+                             "roof's rise from eave to top over the generated rows' mean: an error costs what it costs "
+                             "the geometry)")
+    parser.add_argument("--extra-gradient-cap", type=float, metavar="RATIO",
+                        help="cap the gradient of each batch's generated rows' mean loss at RATIO times that of its "
+                             "dataset rows, the two passed apart and weighed by their shares of the rows (default: one "
+                             "pass, no cap)")
+    parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
+    parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
+    parser.add_argument("--steps", type=int, help=default("steps"))
+    parser.add_argument("--batch", type=int, help=default("batch_size"))
+    parser.add_argument("--lr", type=float, help=f"the peak learning rate ({default('lr')})")
+    parser.add_argument("--resolution", type=int, help="the network's working size (default 112, or --init's)")
+    parser.add_argument("--seed", type=int, help=default("seed"))
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
+    parser.add_argument("--checkpoint-minutes", type=float, default=5.0)
+    parser.add_argument("--validate-minutes", type=float, help=default("validate_minutes"))
+    parser.add_argument("--validate-buildings", type=int, help=f"0 turns the learning curve off "
+                                                               f"({default('validate_buildings')})")
+
+
+def settings(args) -> dict:
+    """The settings the command line names (those it leaves out are not in it)."""
+    named = {"data": args.data, "extra_data": args.extra_data, "extra_share": args.extra_share,
+             "extra_until": args.extra_until, "extra_height_weight": args.extra_height_weight,
+             "extra_gradient_cap": args.extra_gradient_cap, "init": args.init, "steps": args.steps,
+             "batch_size": args.batch, "lr": args.lr, "seed": args.seed, "validate_minutes": args.validate_minutes,
+             "validate_buildings": args.validate_buildings}
+    if args.resolution is not None:
+        from ..nets.roofnet import RoofNetConfig
+
+        named["network"] = RoofNetConfig(resolution=args.resolution)
+    return {name: value for name, value in named.items() if value is not None}
+
+
+def run(args) -> int:
+    from ..training.roofnet import MODEL_FILE, train_roofnet
+
+    with progress_bar("train roof network") as progress:
+        train_roofnet(args.out, settings(args), resume=args.resume, device=args.device,
+                      checkpoint_minutes=args.checkpoint_minutes, progress=progress)
+    return report_training_end(Path(args.out), MODEL_FILE, "roof network")
