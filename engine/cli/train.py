@@ -14,11 +14,14 @@ from ..nets.config import CONFIGS, OBJECTIVES
 from ..training.settings import RefinementTraining, objective_overrides
 
 HELP = "train a model on a prepared dataset"
-DEFAULTS = RefinementTraining.__dataclass_fields__
 
 
-def default(name: str) -> str:
-    return f"default {DEFAULTS[name].default}"
+def defaults(kind: type):
+    """The help text's "default X" of each setting of a settings dataclass."""
+    return lambda name: f"default {kind.__dataclass_fields__[name].default}"
+
+
+default = defaults(RefinementTraining)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,22 +1,15 @@
-"""``python -m engine train-roof``: train the roof network on a prepared dataset (engine.training.roofnet).
-
-Settings left out keep their defaults for a new run and the run's own for ``--resume`` (which refuses the
-ones given that differ); nothing heavy is imported before ``run``.
-"""
+"""``python -m engine train-roof``: train the roof network on a prepared dataset (engine.training.roofnet),
+its settings read as ``train`` reads its own."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
 from ..training.settings import HEIGHT_WEIGHTS, RoofNetTraining
-from .train import progress_bar, report_training_end
+from .train import defaults, progress_bar, report_training_end
 
 HELP = "train the roof network (mask and roof field from the image)"
-DEFAULTS = RoofNetTraining.__dataclass_fields__
-
-
-def default(name: str) -> str:
-    return f"default {DEFAULTS[name].default}"
+default = defaults(RoofNetTraining)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
