@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 
-from engine.training.roofnet import HEIGHT_WEIGHTS, draw_batch, height_weights, load_training_set, roof_losses
+from engine.training.roofnet import draw_batch, height_weights, load_training_set, roof_losses
+from engine.training.settings import HEIGHT_WEIGHTS
 from engine.nets.roofnet import network_inputs
 from engine.nets.checkpoints import load_roofnet
 
@@ -53,7 +54,8 @@ def main(argv=None) -> int:
     parser.add_argument("--data", required=True)
     parser.add_argument("--extra-data", action="append", required=True, metavar="DIR")
     parser.add_argument("--share", type=float, default=0.08, help="--extra-share of the mix (above 0, below 1)")
-    parser.add_argument("--height-weight", default="capped-rise", choices=HEIGHT_WEIGHTS,
+    # The diary's runs measured "capped-rise", a weighting since refuted and removed from the trainer.
+    parser.add_argument("--height-weight", default="rise", choices=HEIGHT_WEIGHTS,
                         help="--extra-height-weight of the mix")
     parser.add_argument("--batches", type=int, default=24)
     parser.add_argument("--batch", type=int, default=16)
@@ -68,7 +70,7 @@ def main(argv=None) -> int:
     rows_seen, terms = [], {"dataset": [], "generated": []}
     for step in range(10 * args.batches):  # only the batches holding both sources are measured
         generator = torch.Generator().manual_seed(args.seed * 1_000_003 + step)
-        batch, extra, given = draw_batch(train, generator, args.batch, base_count, args.share, 0.5, None)
+        batch, extra, given = draw_batch(train, generator, args.batch, base_count, args.share, 0.5)
         if not extra.any() or extra.all():
             continue
         whole, _ = gradient(model, batch, given, torch.ones_like(extra))

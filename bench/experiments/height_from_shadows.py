@@ -51,7 +51,7 @@ from engine.core.masks import read_mask
 from engine.core.files import atomic_path
 from engine.training.roofnet import augment, load_split
 from engine.nets.roofnet import IMAGE_MEAN, IMAGE_STD
-from engine.training.refinement import learning_rate
+from engine.training.loop import learning_rate
 
 RESOLUTION = 112  # the roof network's working size
 INPUTS = {"view": 4, "footprint": 1}  # channels: RGB and mask, or the mask alone

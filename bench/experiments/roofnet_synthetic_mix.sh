@@ -10,8 +10,8 @@
 #    then python -m engine prepare --source data/synthetic_train3 --out data/synthetic_train3_prepared)
 #
 # The same start, steps (1,000), batch, learning rate, seed and data as that script's two fine-tunes (run it
-# first); the options set the mix (--extra-share, --extra-until, --extra-height-loss, --squared-match,
-# --extra-height-weight, --extra-mask-given, --extra-gradient-cap). Writes
+# first); the options set the mix (--extra-share, --extra-until, --extra-height-weight, --extra-gradient-cap;
+# the refuted runs' --extra-height-loss, --squared-match and --extra-mask-given are gone from train-roof). Writes
 # runs/roofnet_mix_NAME, its validation tables (bench/results/roof_tables.py) and its per-type scores on the held-out
 # generated set (bench/results/synthetic_roofs.py, paired against BASE below), then prints the paired
 # differences on the validation split.

@@ -14,13 +14,11 @@ the ground truth's normalised frame, and scored there (CONVENTIONS.md).
 """
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
 
 from ..core.camera import Letterbox
-from ..core.files import atomic_path
 from ..data.dataset import PreparedDataset
 from ..diffusion.samplers import make_scheduler
 from ..pipeline import ReconstructionPipeline
