@@ -47,7 +47,7 @@ result = bpy.ops.aim2pc.import_block(image={tif!r}, footprints={geojson!r}, dire
 seconds = time.monotonic() - started
 objects = len(bpy.data.objects)
 print(json.dumps({{"result": sorted(result), "seconds": seconds, "objects": objects,
-                  "status": aim2pc_addon.jobs.status.text}}))
+                  "status": aim2pc_addon.common.jobs.status.text}}))
 """
 
 

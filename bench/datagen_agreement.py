@@ -35,7 +35,7 @@ def main() -> int:
     import cv2
     import trimesh
 
-    from aim2pc_addon import dataset
+    from aim2pc_addon.datagen import dataset
     from aim2pc_addon.datagen import render, sampling, scene
     from engine.core.imaging import read_image
     from engine.core.masks import polygon_mask

@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         result = bpy.ops.aim2pc.import_block(image=str(Path(args.image).resolve()),
                                              footprints=str(Path(args.footprints).resolve()),
                                              directory=str(Path(directory).resolve()), points=args.points)
-        print(f"imported in {time.monotonic() - started:.1f} s ({sorted(result)}): {aim2pc_addon.jobs.status.text}")
+        print(f"imported in {time.monotonic() - started:.1f} s ({sorted(result)}): {aim2pc_addon.common.jobs.status.text}")
         print(f"scene georeference: SRID {scene.get('SRID')}, crs x {scene.get('crs x')}, crs y {scene.get('crs y')}")
         collection = next(c for c in scene.collection.children if c.name.startswith("Block"))
         plane = next(o for o in collection.objects if o.name.endswith("orthophoto"))

@@ -87,7 +87,7 @@ def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: 
 def add_sky_and_sun(scene) -> None:
     import bpy
 
-    from aim2pc_addon.scene import enable_nodes
+    from aim2pc_addon.common.scene import enable_nodes
 
     world = bpy.data.worlds.new("AIM2PC bench sky")
     enable_nodes(world)
@@ -183,11 +183,11 @@ def main(argv=None) -> int:
         settings.make_mesh = args.mesh
         started = time.monotonic()
         if args.prior:
-            aim2pc_addon.scene.build(scene, prior_result(settings.image, settings.mask, args.points, args.gsd),
+            aim2pc_addon.reconstruct.scene.build(scene, prior_result(settings.image, settings.mask, args.points, args.gsd),
                                      settings.image, make_mesh=args.mesh)
         else:
             bpy.ops.aim2pc.reconstruct()
-        print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.jobs.status.text}")
+        print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.common.jobs.status.text}")
 
         collection = next(c for c in scene.collection.children if c.name.startswith(Path(args.image).stem))
         cloud = next(o for o in collection.objects if o.name.endswith(" cloud"))

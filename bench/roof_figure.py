@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     import bpy
     import cv2
 
-    import aim2pc_addon.scene as scene_module
+    import aim2pc_addon.reconstruct.scene as scene_module
     from engine.data.dataset import PreparedDataset
     from engine.nets.checkpoints import load_model
     from engine.nets.checkpoints import load_roofnet

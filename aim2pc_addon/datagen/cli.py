@@ -29,7 +29,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..bridge import engine
+from ..common.bridge import engine
 
 REPOSITORY_ROOT = str(Path(__file__).resolve().parents[2])  # holds aim2pc_addon/ and engine/
 RUN_VERSION = 4  # 2: sloped roofs show tile courses (spec.course_m); 3: flat roofs carry plant (spec.plant);
@@ -113,8 +113,7 @@ def one_line(error: BaseException) -> str:
 def generate_one(args, options, index: int) -> dict:
     import bpy  # noqa: F401 - the worker is a Blender process
 
-    from .. import dataset
-    from . import layout, scene
+    from . import dataset, layout, scene
 
     synthetic = engine("data.synthetic")
     name = synthetic.building_name(args.seed, index)

@@ -18,8 +18,7 @@ import os
 import bpy
 import numpy as np
 
-from .. import dataset
-from . import render, sampling
+from . import dataset, render, sampling
 
 PARTS = ("dt_roof_image", "dt_roof_label", "res_obj", "masks", "points", "meta")
 
@@ -44,7 +43,7 @@ def save_points(path: str, points: np.ndarray) -> None:
 def write_building(scene, obj, frame, folder: str, name: str, meta: dict, points: int = 10000, samples: int = 16,
                    seed: int = 0, threads: int = 0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0) -> dict:
     """Write the building ``obj`` over ``frame`` (a dataset.Frame) as ``name``; returns its meta record."""
-    from ..bridge import engine
+    from ..common.bridge import engine
 
     depsgraph = bpy.context.evaluated_depsgraph_get()
     world, polygons = dataset.world_mesh(obj, depsgraph)
@@ -84,7 +83,7 @@ def export_object(scene, obj, folder: str, gsd: float, margin: int = 16, samples
     name = dataset.safe_name(obj.name)
     meta = {"source": "modelled", "object": obj.name, "gsd_m": gsd, "margin_px": margin, "points": points,
             "samples": samples}
-    from ..bridge import engine
+    from ..common.bridge import engine
 
     return write_building(scene, obj, frame, folder, name, meta, points=points, samples=samples,
                           seed=engine("data.prepare").seed_of(name))

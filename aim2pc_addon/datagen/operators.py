@@ -15,9 +15,9 @@ import threading
 
 import bpy
 
-from .. import jobs
-from ..operators import JobOperator
-from ..bridge import engine
+from ..common import jobs
+from ..common.operators import JobOperator
+from ..common.bridge import engine
 from . import cli
 
 GENERATE_LABEL = "Generating dataset"
@@ -101,7 +101,7 @@ class _DatagenOperator(JobOperator):
             if jobs.synchronous():
                 self.report({level}, text)
             else:
-                from ..operators import report_from_timer
+                from ..common.operators import report_from_timer
 
                 report_from_timer(level, text)
 
@@ -171,6 +171,3 @@ class AIM2PC_OT_export_dataset(_DatagenOperator, bpy.types.Operator):
                 "--samples", str(settings.export_samples), "--points", str(settings.export_points), "--objects", *names]
         return self.launch(EXPORT_LABEL, argv, "Exported", folder,
                            cleanup=lambda: shutil.rmtree(staging, ignore_errors=True))
-
-
-CLASSES = (AIM2PC_OT_generate_dataset, AIM2PC_OT_export_dataset)

@@ -20,7 +20,7 @@ import bpy
 import numpy as np
 from mathutils import Quaternion, Vector
 
-from ..scene import enable_nodes
+from ..common.scene import enable_nodes
 
 CAMERA_LIFT_M = 200.0  # how far above the crop's centre the orthographic camera sits
 

@@ -15,7 +15,7 @@ import bmesh
 import bpy
 import numpy as np
 
-from ..scene import enable_nodes
+from ..common.scene import enable_nodes
 
 ROOF_NORMAL_Z = 0.2  # a face whose normal points up by more than this is roof (as dataset.py labels it)
 GROUND_SCALES = {"grass": (18.0, 0.6), "asphalt": (60.0, 0.25), "soil": (9.0, 0.5), "paving": (30.0, 0.35)}
@@ -159,7 +159,7 @@ def merge_coplanar(mesh) -> None:
 
 def build_building(spec, collection):
     """The spec's building as one mesh object, rotated by its yaw, materials assigned."""
-    from ..bridge import engine
+    from ..common.bridge import engine
 
     synthetic = engine("data.synthetic")
     union, subtract = synthetic.building_solids(spec)
@@ -212,7 +212,7 @@ def add_rooftop_plant(spec, collection) -> list:
 
 def build_surroundings(spec, collection) -> list:
     """Ground, trees, cars, neighbours and rooftop plant; returns the objects (none of them is the building)."""
-    from ..bridge import engine
+    from ..common.bridge import engine
 
     synthetic = engine("data.synthetic")
     crop = spec.crop

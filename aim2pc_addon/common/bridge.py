@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import importlib
 
-ADDON_PACKAGE = __package__  # "bl_ext.user_default.aim2pc.aim2pc_addon" installed, "aim2pc_addon" in the repo
+# This module is aim2pc_addon.common.bridge: the add-on package is one level up.
+ADDON_PACKAGE = __package__.rpartition(".")[0]  # "bl_ext.user_default.aim2pc.aim2pc_addon" installed, else "aim2pc_addon"
 ROOT_PACKAGE = ADDON_PACKAGE.rpartition(".")[0]  # "" when aim2pc_addon is top level
 # The name Blender knows the add-on by: preferences' bl_idname and extension_path_user's package.
 ADDON_ID = ROOT_PACKAGE or ADDON_PACKAGE

@@ -10,6 +10,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from . import bridge, deps, jobs
+from .ui import draw_wrapped
 
 
 def _paths_changed(self, context) -> None:
@@ -52,22 +53,8 @@ def draw_dependency_status(layout) -> bool:
     if not text:
         layout.label(text="Engine packages found: torch, OpenCV, plyfile, SciPy (numpy from Blender)", icon="CHECKMARK")
         return True
-    col = layout.column(align=True)
-    col.alert = True
-    for index, line in enumerate(wrap(text, 60)):
-        col.label(text=line, icon="ERROR" if index == 0 else "BLANK1")
+    draw_wrapped(layout, text, 60, "ERROR", alert=True)
     return False
-
-
-def wrap(text: str, width: int) -> list[str]:
-    lines, line = [], ""
-    for word in text.split():
-        if line and len(line) + 1 + len(word) > width:
-            lines.append(line)
-            line = word
-        else:
-            line = f"{line} {word}" if line else word
-    return lines + ([line] if line else [])
 
 
 INSTALL_LABEL = "Installing packages"
@@ -125,6 +112,3 @@ class AIM2PC_OT_install_dependencies(bpy.types.Operator):
             return {"FINISHED"} if outcome.get("kind") == "done" else {"CANCELLED"}
         self.report({"INFO"}, "Installing the engine's packages in the background (see the system console)")
         return {"FINISHED"}
-
-
-CLASSES = (AIM2PCPreferences, AIM2PC_OT_install_dependencies)

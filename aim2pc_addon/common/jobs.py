@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import bpy
 
+from .errors import is_engine_error
+
 POLL_INTERVAL = 0.1  # seconds between timer polls while a job runs
 FORCE_ASYNC = False  # tests: run on the thread even without an event loop, and drive poll() by hand
 
@@ -156,7 +158,7 @@ def _run(job: Job) -> None:
         if job.cancel_event.is_set() and type(error).__name__ == "Cancelled":
             job.queue.put(("cancelled", None))
         else:
-            if not isinstance(error, Exception) or type(error).__name__ != "EngineError":
+            if not is_engine_error(error):
                 traceback.print_exc()
             job.queue.put(("error", error))
     else:

@@ -1,16 +1,19 @@
-"""Reconstruct and Cancel, and the internal operators that finish a job on the main thread."""
+"""Reconstruct: the single-image operator, what it reads from the panel and what its job does."""
 from __future__ import annotations
 
-import contextlib
 import os
 import traceback
 from dataclasses import dataclass
 
 import bpy
 import numpy as np
-from bpy.props import EnumProperty, StringProperty
 
-from . import bridge, deps, jobs, scene as scene_builder
+from ..common import bridge, deps, jobs
+from ..common.errors import error_text
+from ..common.operators import JobOperator, start_job
+from . import scene as scene_builder
+from .properties import chosen_checkpoint, chosen_steps
+from .steps import checkpoint_steps, steps_problem
 
 RECONSTRUCT_LABEL = "Reconstructing"
 
@@ -40,7 +43,7 @@ class Request:
         settings = scene.aim2pc
         image = bpy.path.abspath(settings.image.strip()) if settings.image.strip() else ""
         mask = bpy.path.abspath(settings.mask.strip()) if settings.mask.strip() else None
-        checkpoint = bpy.path.abspath(settings.checkpoint.strip()) if settings.checkpoint.strip() else None
+        checkpoint = chosen_checkpoint(settings)
         if not image:
             return None, "Choose an aerial image first"
         if not os.path.isfile(image):
@@ -49,6 +52,10 @@ class Request:
             return None, f"Building mask not found: {mask}"
         if checkpoint is not None and not os.path.isfile(checkpoint):
             return None, f"Checkpoint not found: {checkpoint}"
+        steps = chosen_steps(settings)
+        problem = steps_problem(steps, checkpoint_steps(checkpoint)) if not deps.missing() else ""
+        if problem:
+            return None, problem
         outline = None
         if settings.mask_object is not None:
             outline, problem = outline_polygons(settings.mask_object, gsd=settings.gsd if settings.use_gsd else 1.0)
@@ -60,7 +67,7 @@ class Request:
         return cls(scene_name=scene.name, image=os.path.normpath(image),
                    mask=os.path.normpath(mask) if isinstance(mask, str) else mask, outline=outline,
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
-                   points=int(settings.points), steps=int(settings.steps) or None, seed=int(settings.seed),
+                   points=int(settings.points), steps=steps, seed=int(settings.seed),
                    device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
                    make_mesh=bool(settings.make_mesh), mesh_method=settings.mesh_method,
                    **metric_heights(settings)), ""
@@ -127,18 +134,6 @@ def run_engine(request: Request, job: jobs.Job):
     return result, solid
 
 
-def announce(report, level: str, text: str) -> None:
-    """Say it in the panel's status line and in the Info log."""
-    jobs.set_status(level, text)
-    report({level}, text)
-
-
-def error_text(error: BaseException) -> str:
-    if type(error).__name__ == "EngineError" or isinstance(error, ImportError):
-        return str(error)
-    return f"{type(error).__name__}: {error} (details in the system console)"
-
-
 def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     """Build the result, or say why not, on the main thread; True when something was added."""
     name = os.path.basename(request.image)
@@ -179,76 +174,6 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     return True
 
 
-_pending: list = []  # (finisher, request, job, kind, payload) for AIM2PC_OT_finish_job
-
-
-def window_context():
-    wm = bpy.context.window_manager
-    if wm is not None and wm.windows:
-        window = wm.windows[0]
-        return bpy.context.temp_override(window=window, screen=window.screen)
-    return contextlib.nullcontext()
-
-
-def finish_async(request, job: jobs.Job, kind: str, payload, finisher=None) -> None:
-    """on_finish of a threaded job (timer, main thread): one internal operator call, one undo step.
-
-    ``finisher(request, job, kind, payload, report)`` builds the result (default: :func:`finish`)."""
-    _pending.append((finisher or finish, request, job, kind, payload))
-    try:
-        with window_context():
-            bpy.ops.aim2pc.finish_job("EXEC_DEFAULT", True)
-    except RuntimeError:
-        pass  # an ERROR report raises here; it is already in the Info log and the panel
-    finally:
-        if _pending:  # the operator did not run (no context): finish without undo/report
-            finisher, *item = _pending.pop()
-            finisher(*item, report=lambda level, text: print("AIM2PC:", text))
-
-
-def start_job(operator, label: str, make_request, run, finisher, started):
-    """An operator's execute: ``make_request()`` -> (request, problem) on the main thread, then
-    ``run(request, job)`` in place under --background (the operator's own undo step), else on the worker
-    thread with ``finisher`` called from the timer as its own undo step. Returns the operator's result."""
-    if jobs.busy():
-        return operator.fail("Another AIM2PC job is running: wait for it or cancel it")
-    request, problem = make_request()
-    if request is None:
-        return operator.fail(problem)
-    if deps.missing():
-        return operator.fail(deps.problem())
-    jobs.set_status("INFO", "")
-
-    def work(job):
-        return run(request, job)
-
-    if jobs.synchronous():
-        outcome = {}
-
-        def on_finish(job, kind, payload):
-            outcome["built"] = finisher(request, job, kind, payload, operator.report)
-
-        jobs.start(label, work, on_finish, sync=True)
-        return {"FINISHED"} if outcome.get("built") else {"CANCELLED"}
-    jobs.start(label, work, lambda job, kind, payload: finish_async(request, job, kind, payload, finisher))
-    operator.report({"INFO"}, started(request))
-    # Nothing has changed yet: the result is built, as its own undo step, when it arrives.
-    return {"CANCELLED"}
-
-
-class JobOperator:
-    """What the operators that start a job share: they wait for no other job, and fail in the panel and log."""
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and not jobs.busy()
-
-    def fail(self, text: str):
-        jobs.set_status("ERROR", text)
-        self.report({"ERROR"}, text)
-        return {"CANCELLED"}
-
-
 class AIM2PC_OT_reconstruct(JobOperator, bpy.types.Operator):
     """Reconstruct the building's point cloud from the aerial image and mask (on a background thread)"""
 
@@ -259,61 +184,3 @@ class AIM2PC_OT_reconstruct(JobOperator, bpy.types.Operator):
     def execute(self, context):
         return start_job(self, RECONSTRUCT_LABEL, lambda: Request.from_scene(context.scene), run_engine, finish,
                          lambda request: f"Reconstructing {os.path.basename(request.image)} in the background")
-
-
-class AIM2PC_OT_finish_job(bpy.types.Operator):
-    """Build a finished job's result (a reconstruction, a city block) into the scene (called by the add-on when the job ends)"""
-
-    bl_idname = "aim2pc.finish_job"
-    bl_label = "AIM2PC Result"
-    bl_options = {"REGISTER", "UNDO", "INTERNAL"}
-
-    def execute(self, context):
-        if not _pending:
-            return {"CANCELLED"}
-        finisher, request, job, kind, payload = _pending.pop()
-        return {"FINISHED"} if finisher(request, job, kind, payload, self.report) else {"CANCELLED"}
-
-
-class AIM2PC_OT_report(bpy.types.Operator):
-    """Put a message from a background job in the Info log"""
-
-    bl_idname = "aim2pc.report"
-    bl_label = "AIM2PC Report"
-    bl_options = {"INTERNAL"}
-
-    level: EnumProperty(items=(("INFO", "Info", ""), ("WARNING", "Warning", ""), ("ERROR", "Error", "")),
-                        options={"SKIP_SAVE"})
-    message: StringProperty(options={"SKIP_SAVE"})
-
-    def execute(self, context):
-        self.report({self.level}, self.message)
-        return {"CANCELLED"}
-
-
-def report_from_timer(level: str, text: str) -> None:
-    try:
-        with window_context():
-            bpy.ops.aim2pc.report(level=level, message=text)
-    except RuntimeError:
-        pass
-
-
-class AIM2PC_OT_cancel(bpy.types.Operator):
-    """Stop the running AIM2PC job at its next step; the scene stays as it was"""
-
-    bl_idname = "aim2pc.cancel"
-    bl_label = "Cancel"
-    bl_options = {"REGISTER"}
-
-    @classmethod
-    def poll(cls, context):
-        return jobs.busy()
-
-    def execute(self, context):
-        if jobs.cancel():
-            self.report({"INFO"}, "Cancelling at the next step")
-        return {"FINISHED"}
-
-
-CLASSES = (AIM2PC_OT_reconstruct, AIM2PC_OT_finish_job, AIM2PC_OT_report, AIM2PC_OT_cancel)

@@ -12,23 +12,17 @@ created and re-raises, so the scene is left as it was.
 """
 from __future__ import annotations
 
-import math
 import os
 
 import bpy
 import numpy as np
 
-IMAGE_SIZE = 224.0  # the engine's letterbox square (engine.camera.IMAGE_SIZE)
-FOCAL = 224.0  # engine.camera.FOCAL: orthographic gain F / tz pixels per normalised unit
-HEIGHT_ATTRIBUTE = "height"
+from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, enable_nodes, ground_plane, height_material,
+                            interface_input, load_image, material_and_output, photo_material, point_radius,
+                            points_node_group, set_modifier_input, unique_name)
 
-# A perceptual ramp (viridis, sRGB) for the height material.
-RAMP = ((0.0, (0.267, 0.005, 0.329)), (0.25, (0.229, 0.322, 0.546)), (0.5, (0.128, 0.567, 0.551)),
-        (0.75, (0.369, 0.789, 0.383)), (1.0, (0.993, 0.906, 0.144)))
-
-
-def srgb_to_linear(c: float) -> float:
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+IMAGE_SIZE = 224.0  # the engine's letterbox square (engine.core.camera.IMAGE_SIZE)
+FOCAL = 224.0  # engine.core.camera's FOCAL: orthographic gain F / tz pixels per normalised unit
 
 
 def camera_pose(result):
@@ -57,117 +51,6 @@ def camera_pose(result):
     return x, y, IMAGE_SIZE * t[2] * radius / FOCAL
 
 
-def point_radius(points: np.ndarray) -> float:
-    """A display radius from the mean spacing of points over the cloud's bounding box surface."""
-    extent = np.ptp(points, axis=0) if len(points) else np.ones(3)
-    ex, ey, ez = (max(float(v), 1e-6) for v in extent)
-    area = 2.0 * ex * ey + 2.0 * (ex + ey) * ez
-    return 0.3 * math.sqrt(area / max(len(points), 1))
-
-
-class Builder:
-    """Creates datablocks and remembers them, so a failure can remove exactly what it made."""
-
-    def __init__(self):
-        self.created: list = []
-
-    def keep(self, datablock):
-        self.created.append(datablock)
-        return datablock
-
-    def discard(self) -> None:
-        alive = []
-        for datablock in self.created:
-            try:
-                datablock.name
-            except ReferenceError:
-                continue
-            alive.append(datablock)
-        if alive:
-            bpy.data.batch_remove(alive)
-        self.created.clear()
-
-
-def find_image(path: str):
-    wanted = os.path.normcase(os.path.abspath(path))
-    for image in bpy.data.images:
-        if image.filepath and os.path.normcase(os.path.abspath(bpy.path.abspath(image.filepath))) == wanted:
-            return image
-    return None
-
-
-def load_image(builder: Builder, path: str):
-    image = find_image(path)
-    if image is None:
-        image = builder.keep(bpy.data.images.load(path, check_existing=False))
-    if tuple(image.size) == (0, 0):
-        raise ValueError(f"Blender cannot read the image {path}")
-    return image
-
-
-def enable_nodes(material) -> None:
-    """Node trees on for a material or world: always on from Blender 5.0, where even reading the flag warns."""
-    if bpy.app.version < (5, 0, 0):
-        material.use_nodes = True
-
-
-def height_material(builder: Builder, name: str, low: float, high: float):
-    material = builder.keep(bpy.data.materials.new(name))
-    enable_nodes(material)
-    tree = material.node_tree
-    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
-    attribute = tree.nodes.new("ShaderNodeAttribute")
-    attribute.attribute_type = "GEOMETRY"
-    attribute.attribute_name = HEIGHT_ATTRIBUTE
-    attribute.location = (-900, 300)
-    remap = tree.nodes.new("ShaderNodeMapRange")
-    remap.location = (-700, 300)
-    remap.inputs["From Min"].default_value = low
-    remap.inputs["From Max"].default_value = high if high > low else low + 1.0
-    remap.label = "Height range"
-    ramp = tree.nodes.new("ShaderNodeValToRGB")
-    ramp.location = (-500, 300)
-    elements = ramp.color_ramp.elements
-    while len(elements) < len(RAMP):
-        elements.new(0.5)
-    for element, (position, colour) in zip(elements, RAMP):
-        element.position = position
-        element.color = (*[srgb_to_linear(c) for c in colour], 1.0)
-    tree.links.new(attribute.outputs["Fac"], remap.inputs["Value"])
-    tree.links.new(remap.outputs["Result"], ramp.inputs["Fac"])
-    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
-    tree.links.new(ramp.outputs["Color"], bsdf.inputs["Emission Color"])
-    bsdf.inputs["Emission Strength"].default_value = 0.35
-    bsdf.inputs["Roughness"].default_value = 0.6
-    material.diffuse_color = (*[srgb_to_linear(c) for c in RAMP[2][1]], 1.0)  # Solid mode
-    return material
-
-
-def photo_material(builder: Builder, name: str, image):
-    material = builder.keep(bpy.data.materials.new(name))
-    enable_nodes(material)
-    tree = material.node_tree
-    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
-    texture = tree.nodes.new("ShaderNodeTexImage")
-    texture.image = image
-    texture.extension = "EXTEND"
-    texture.location = (-500, 300)
-    tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
-    tree.links.new(texture.outputs["Color"], bsdf.inputs["Emission Color"])
-    bsdf.inputs["Emission Strength"].default_value = 0.5
-    bsdf.inputs["Roughness"].default_value = 1.0
-    return material
-
-
-def _interface_input(tree, name: str, socket_type: str, default=None, minimum=None):
-    socket = tree.interface.new_socket(name, in_out="INPUT", socket_type=socket_type)
-    if default is not None:
-        socket.default_value = default
-    if minimum is not None:
-        socket.min_value = minimum
-    return socket
-
-
 def _set_resolution_mode(node, menu_value: str, enum_value: str) -> None:
     """Voxel size mode: a menu socket from Blender 4.5/5.0, a node property before."""
     socket = node.inputs.get("Resolution Mode")
@@ -177,47 +60,16 @@ def _set_resolution_mode(node, menu_value: str, enum_value: str) -> None:
         node.resolution_mode = enum_value
 
 
-def _material_and_output(tree, group_in, geometry, material_x: float, output_x: float) -> None:
-    """A node group's end: ``geometry`` (an output socket) takes the group's Material input and is the group's
-    Geometry output."""
-    set_material = tree.nodes.new("GeometryNodeSetMaterial")
-    set_material.location = (material_x, 0)
-    group_out = tree.nodes.new("NodeGroupOutput")
-    group_out.location = (output_x, 0)
-    tree.links.new(geometry, set_material.inputs["Geometry"])
-    tree.links.new(group_in.outputs["Material"], set_material.inputs["Material"])
-    tree.links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
-
-
-def points_node_group(builder: Builder, name: str, radius: float):
-    """Mesh vertices -> points of a set radius with a material (inputs: Radius, Material)."""
-    tree = builder.keep(bpy.data.node_groups.new(name, "GeometryNodeTree"))
-    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    _interface_input(tree, "Radius", "NodeSocketFloat", radius, 0.0)
-    _interface_input(tree, "Material", "NodeSocketMaterial")
-    nodes, links = tree.nodes, tree.links
-    group_in = nodes.new("NodeGroupInput")
-    group_in.location = (-500, 0)
-    to_points = nodes.new("GeometryNodeMeshToPoints")
-    to_points.mode = "VERTICES"
-    to_points.location = (-250, 0)
-    links.new(group_in.outputs["Geometry"], to_points.inputs["Mesh"])
-    links.new(group_in.outputs["Radius"], to_points.inputs["Radius"])
-    _material_and_output(tree, group_in, to_points.outputs["Points"], material_x=0, output_x=250)
-    return tree
-
-
 def surface_node_group(builder: Builder, name: str, voxel: float, radius: float):
     """Mesh vertices -> points -> volume -> mesh, with the height stored again (inputs to tweak)."""
     tree = builder.keep(bpy.data.node_groups.new(name, "GeometryNodeTree"))
     tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
     tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    _interface_input(tree, "Voxel Size", "NodeSocketFloat", voxel, 1e-6)
-    _interface_input(tree, "Radius", "NodeSocketFloat", radius, 0.0)
-    _interface_input(tree, "Threshold", "NodeSocketFloat", 0.3, 0.0)
-    _interface_input(tree, "Adaptivity", "NodeSocketFloat", 0.0, 0.0)
-    _interface_input(tree, "Material", "NodeSocketMaterial")
+    interface_input(tree, "Voxel Size", "NodeSocketFloat", voxel, 1e-6)
+    interface_input(tree, "Radius", "NodeSocketFloat", radius, 0.0)
+    interface_input(tree, "Threshold", "NodeSocketFloat", 0.3, 0.0)
+    interface_input(tree, "Adaptivity", "NodeSocketFloat", 0.0, 0.0)
+    interface_input(tree, "Material", "NodeSocketMaterial")
     nodes, links = tree.nodes, tree.links
     group_in = nodes.new("NodeGroupInput")
     group_in.location = (-900, 0)
@@ -253,16 +105,8 @@ def surface_node_group(builder: Builder, name: str, voxel: float, radius: float)
     links.new(separate.outputs["Z"], store.inputs["Value"])
     # Set Shade Smooth's sockets are "Geometry" in 4.2 and "Mesh" in 5.0: use their positions.
     links.new(store.outputs["Geometry"], smooth.inputs[0])
-    _material_and_output(tree, group_in, smooth.outputs[0], material_x=300, output_x=500)
+    material_and_output(tree, group_in, smooth.outputs[0], material_x=300, output_x=500)
     return tree
-
-
-def set_modifier_input(modifier, tree, name: str, value) -> None:
-    for item in tree.interface.items_tree:
-        if getattr(item, "in_out", None) == "INPUT" and item.name == name:
-            modifier[item.identifier] = value
-            return
-    raise KeyError(name)
 
 
 SOLID_KINDS = ("ground", "wall", "roof")  # engine.geometry.mesh.KINDS: a face's kind is its material slot
@@ -308,30 +152,6 @@ def solid_mesh(builder: Builder, name: str, solid, roof_material):
     return mesh
 
 
-def cloud_mesh(builder: Builder, name: str, points: np.ndarray):
-    mesh = builder.keep(bpy.data.meshes.new(name))
-    mesh.vertices.add(len(points))
-    mesh.vertices.foreach_set("co", np.ascontiguousarray(points, dtype=np.float32).ravel())
-    attribute = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
-    attribute.data.foreach_set("value", np.ascontiguousarray(points[:, 2], dtype=np.float32))
-    mesh.update()
-    return mesh
-
-
-def ground_plane(builder: Builder, name: str, width: float, height: float, material):
-    """The photo as a W x H plane, top-left corner at the origin, image rows running down -y."""
-    mesh = builder.keep(bpy.data.meshes.new(name))
-    mesh.from_pydata([(0.0, 0.0, 0.0), (width, 0.0, 0.0), (width, -height, 0.0), (0.0, -height, 0.0)],
-                     [], [(3, 2, 1, 0)])
-    uv = mesh.uv_layers.new(name="UVMap")
-    corner_uv = {0: (0.0, 1.0), 1: (1.0, 1.0), 2: (1.0, 0.0), 3: (0.0, 0.0)}  # image top-left is uv (0, 1)
-    for loop in mesh.loops:
-        uv.data[loop.index].uv = corner_uv[loop.vertex_index]
-    mesh.materials.append(material)
-    mesh.update()
-    return mesh
-
-
 MASK_LIFT = 0.002  # the mask plane's height above the photo, as a share of the photo's longer side
 
 
@@ -344,15 +164,6 @@ def mask_image(builder: Builder, name: str, mask: np.ndarray):
     image.pixels.foreach_set(rgba.ravel())
     image.pack()
     return image
-
-
-def unique_name(base: str) -> str:
-    if base not in bpy.data.collections:
-        return base
-    index = 1
-    while f"{base}.{index:03d}" in bpy.data.collections:
-        index += 1
-    return f"{base}.{index:03d}"
 
 
 def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,

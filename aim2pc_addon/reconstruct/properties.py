@@ -1,8 +1,11 @@
-"""The panel's settings, kept per scene as ``scene.aim2pc``."""
+"""The panel's settings, kept per scene as ``scene.aim2pc`` (also those of the datagen sub-panels: one
+scene property that saved files and scripts use)."""
 from __future__ import annotations
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+from .steps import OWN_STEPS, checkpoint_steps, step_label
 
 DEVICES = (
     ("cpu", "CPU", "Run the engine on the CPU"),
@@ -17,6 +20,43 @@ MESH_METHODS = (
                             "a ground face; materials ground, wall and roof"),
     ("VOLUME", "Volume", "Geometry Nodes points to volume to mesh over the cloud: a smooth surface, for organic shapes"),
 )
+
+
+def chosen_checkpoint(settings) -> str | None:
+    """The panel's checkpoint as an absolute path; None: the bundled default."""
+    return bpy.path.abspath(settings.checkpoint.strip()) if settings.checkpoint.strip() else None
+
+
+def chosen_steps(settings) -> int | None:
+    """The panel's Sampler Steps; None: the checkpoint's own."""
+    return None if settings.steps == OWN_STEPS else int(settings.steps)
+
+
+_step_menus: dict = {}  # CheckpointSteps -> its menu items (Blender needs the item strings kept alive)
+
+
+def step_items(settings, context):
+    available = checkpoint_steps(chosen_checkpoint(settings))
+    if available is None or not available.menu:
+        return ()
+    if available not in _step_menus:
+        _step_menus[available] = tuple(
+            (str(steps), step_label(steps), "The checkpoint's own" if steps == available.own else "", steps)
+            for steps in available.supported)
+    return _step_menus[available]
+
+
+def get_step_choice(settings) -> int:
+    """The menu shows the steps asked for, or the checkpoint's own."""
+    steps = chosen_steps(settings)
+    if steps is None:
+        available = checkpoint_steps(chosen_checkpoint(settings))
+        return available.own if available is not None else 0
+    return steps
+
+
+def set_step_choice(settings, value: int) -> None:
+    settings.steps = value
 
 
 class AIM2PCSettings(bpy.types.PropertyGroup):
@@ -46,8 +86,12 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                          description="Number of storeys, 3 m each (0: the eave height, or the default)")
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
-    steps: IntProperty(name="Sampler Steps", default=0, min=0, soft_max=1000,
-                       description="Diffusion sampler steps (0: the model's default)")
+    steps: IntProperty(name="Sampler Steps", default=OWN_STEPS, min=OWN_STEPS, soft_max=1000,
+                       description="Reverse diffusion steps from the start (0: the start alone; -1: the "
+                                   "checkpoint's own); the checkpoint says which it can take")
+    # The same setting as a menu of the steps the checkpoint can take, where they are few (the shipped one: 0, 1).
+    step_choice: EnumProperty(name="Sampler Steps", items=step_items, get=get_step_choice, set=set_step_choice,
+                              description="Reverse diffusion steps from the start, as many as the checkpoint takes")
     seed: IntProperty(name="Seed", default=0, min=0, description="Random seed of the sampler")
     device: EnumProperty(name="Device", items=DEVICES, default="cpu")
     make_mesh: BoolProperty(name="Mesh the Result", default=False,
@@ -85,15 +129,3 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                                  description="Points sampled from each building's surface")
     generate_samples: IntProperty(name="Samples", default=16, min=1, soft_max=1024,
                                   description="Cycles samples of each rendered view (no denoiser)")
-
-
-CLASSES = (AIM2PCSettings,)
-
-
-def register() -> None:
-    bpy.types.Scene.aim2pc = PointerProperty(type=AIM2PCSettings)
-
-
-def unregister() -> None:
-    if hasattr(bpy.types.Scene, "aim2pc"):
-        del bpy.types.Scene.aim2pc
