@@ -79,13 +79,19 @@ def test_cancelled_and_failed_imports_leave_the_scene_as_it_was(report):
     assert report["foreign_crs"]["unchanged"] and "EPSG:25832" in report["foreign_crs"]["status"][1]
 
 
+def test_a_second_import_with_another_checkpoint_uses_that_checkpoint(report):
+    second = report["two_checkpoints"]
+    assert second["returned"] == [["FINISHED"], ["FINISHED"]]
+    assert second["difference"] > 1e-3
+
+
 def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear script of scenarios
     import bpy
     import numpy as np
 
     bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
     addon = importlib.import_module(f"{MODULE}.aim2pc_addon")
-    jobs = addon.jobs
+    jobs = addon.common.jobs
     bpy.ops.ed.undo_push(message="driver start")
     result: dict = {}
 
@@ -138,7 +144,7 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                 "crs": [scene.get("crs x"), scene.get("crs y")], "manifest_origin": manifest["origin"]}
     collection = next(c for c in bpy.data.collections if c.name.startswith("Block"))
     origin = np.array(manifest["origin"])
-    read_ply = importlib.import_module(f"{MODULE}.engine.io").read_ply
+    read_ply = importlib.import_module(f"{MODULE}.engine.core.files").read_ply
     objects = {}
     for entry in manifest["buildings"]:
         obj = collection.objects[entry["id"]]
@@ -176,6 +182,25 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                         "building_attribute": "building" in meshes[0].data.attributes,
                         "same_points_as_separate": float(np.abs(np.sort(points, axis=0)
                                                                 - np.sort(separate, axis=0)).max())}
+
+    # Two imports in one session with different checkpoints: each runs its own model (the engine once kept
+    # the first in module globals). The second checkpoint is the bundled one with its weights moved.
+    import torch
+
+    checkpoints = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
+    model, payload = checkpoints.load_model()
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    moved = str(Path(work) / "moved.pt")
+    checkpoints.save_checkpoint(moved, model, importlib.import_module(f"{MODULE}.engine.nets.config")
+                                .ModelConfig.from_dict(payload["config"]))
+    clouds, returned = [], []
+    for checkpoint, folder in (("", "out_bundled"), (moved, "out_moved")):
+        returned.append(call(directory=str(Path(work) / folder), limit=1, checkpoint=checkpoint))
+        entry = json.loads((Path(work) / folder / "manifest.json").read_text())["buildings"][0]
+        clouds.append(read_ply(Path(work) / folder / entry["ply"])[0])
+    result["two_checkpoints"] = {"returned": returned, "difference": float(np.abs(clouds[0] - clouds[1]).max())}
 
     # A scene georeferenced in another CRS refuses the block and stays as it was.
     bpy.context.scene["SRID"] = "EPSG:25832"

@@ -348,7 +348,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     result = bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default",
                                                       enable_on_install=True)
     addon = importlib.import_module(f"{MODULE}.aim2pc_addon")
-    jobs, deps, bridge = addon.jobs, addon.deps, addon.bridge
+    jobs, deps, bridge = addon.common.jobs, addon.common.deps, addon.common.bridge
     extension_dir = str(Path(importlib.import_module(MODULE).__file__).parent)
     engine_pipeline = importlib.import_module(f"{MODULE}.engine.pipeline")
     report["install"] = {
@@ -363,19 +363,20 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
 
     default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
     trained = default_checkpoint.is_file()
-    config = importlib.import_module(f"{MODULE}.engine.config")
-    io = importlib.import_module(f"{MODULE}.engine.io")
+    config = importlib.import_module(f"{MODULE}.engine.nets.config")
+    io = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
     if trained:
         # The bundled model takes one reverse step; cancelling mid-run needs several, so the scenarios run
-        # its weights from t = STEPS.
+        # its weights as a denoiser from t = STEPS (a configuration that takes 0 to STEPS steps).
         trained_model, payload = io.load_model(default_checkpoint)
-        cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS, "sampler_steps": STEPS})
+        cfg = config.ModelConfig.from_dict({**payload["config"], "objective": "denoise", "start_t": STEPS,
+                                            "sampler_steps": STEPS})
         checkpoint = str(work / "default_from_t3.pt")
         io.save_checkpoint(checkpoint, trained_model, cfg)
     else:
         import torch
 
-        model = importlib.import_module(f"{MODULE}.engine.model")
+        model = importlib.import_module(f"{MODULE}.engine.nets.denoiser")
         torch.manual_seed(0)
         # Untrained, the network's output is zero and x0 = c_skip * x: starting the reverse process at
         # t = 1, where c_skip is 0.9992, the cloud is the mask's hip-roof prior, a known building to check.
@@ -441,7 +442,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         """The mask plane of a built collection: its image as a boolean array, and how it is shown."""
         plane = collection.objects[f"{collection.name} mask"]
         texture = next(n for n in plane.data.materials[0].node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
-        used = addon.operators.image_mask(texture.image)
+        used = addon.reconstruct.operators.image_mask(texture.image)
         return used, {"hidden": plane.hide_viewport and plane.hide_render, "source": plane["aim2pc_mask_source"]}
 
     def iou(a, b):
@@ -463,8 +464,8 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
                 evaluated_points = len(geometry.pointcloud.points)
         # Pixel-exact check: through the Blender camera a building-frame point lands where the engine's
         # fitted camera (kept on the object) puts it, at any height.
-        engine_camera = importlib.import_module(f"{MODULE}.engine.camera")
-        Letterbox, project_numpy = engine_camera.Letterbox, engine_camera.project_numpy
+        Letterbox = importlib.import_module(f"{MODULE}.engine.core.camera").Letterbox
+        project_numpy = importlib.import_module(f"{MODULE}.engine.nets.projection").project_numpy
 
         rng = np.random.default_rng(1)
         probe = np.column_stack([rng.uniform(0, WIDTH, 200), -rng.uniform(0, HEIGHT, 200),
@@ -685,7 +686,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
                            units_per_pixel=1.0, centroid=np.zeros(3), radius=1.0, fitted_camera=None, settings={})
     before = snapshot()
     try:
-        addon.scene.build(bpy.context.scene, fake, str(unreadable))
+        addon.reconstruct.scene.build(bpy.context.scene, fake, str(unreadable))
         raised = None
     except Exception as error:  # noqa: BLE001
         raised = str(error)

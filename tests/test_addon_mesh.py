@@ -70,7 +70,7 @@ def driver(argv) -> int:
     def configure(method):
         settings = bpy.context.scene.aim2pc
         settings.image, settings.mask, settings.checkpoint = str(EXAMPLE_IMAGE), str(EXAMPLE_MASK), ""
-        settings.points, settings.steps, settings.seed = POINTS, 0, 0  # 0: the bundled model's own steps
+        settings.points, settings.steps, settings.seed = POINTS, -1, 0  # -1: the bundled model's own steps
         settings.make_mesh, settings.mesh_method = True, method
 
     def press():

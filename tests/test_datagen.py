@@ -160,7 +160,7 @@ def test_an_off_nadir_view_labels_the_building_where_the_view_shows_it(tmp_path)
 def test_a_tilted_view_labels_only_the_roof_faces_it_sees_from_above():
     """A slope steeper than 90 degrees less the tilt, facing away from the camera (a mansard's lower slope),
     is hidden from the view; the same slope facing the camera, and every slope seen straight down, are not."""
-    from aim2pc_addon.dataset import Frame
+    from aim2pc_addon.datagen.dataset import Frame
     from aim2pc_addon.datagen.render import as_seen, facing_camera
 
     rise = np.tan(np.radians(70))
@@ -177,7 +177,7 @@ def test_a_tilted_view_labels_only_the_roof_faces_it_sees_from_above():
 def test_a_tilted_view_keeps_the_whole_building_in_its_crop():
     """The crop grows by the top's height times sin(tilt): every corner of 400 buildings drawn at up to 25
     degrees off nadir is seen inside it (version 3's crops let 22 of these reach up to 3.9 m past the edge)."""
-    from aim2pc_addon.dataset import Frame
+    from aim2pc_addon.datagen.dataset import Frame
     from aim2pc_addon.datagen.render import as_seen
     from engine.data import synthetic
 
@@ -260,7 +260,7 @@ def test_sloped_roofs_show_tile_courses_along_their_slope_and_flat_roofs_none(tm
     import bpy
     import cv2
 
-    from aim2pc_addon import dataset
+    from aim2pc_addon.datagen import dataset
     from aim2pc_addon.datagen import render, scene
     from engine.data import synthetic
 
@@ -291,7 +291,7 @@ def test_flat_roofs_carry_plant_that_the_mask_and_the_building_leave_out(tmp_pat
     import bpy
     import cv2
 
-    from aim2pc_addon import dataset
+    from aim2pc_addon.datagen import dataset
     from aim2pc_addon.datagen import render, scene
     from engine.data import synthetic
 
@@ -345,7 +345,7 @@ def test_neighbours_fit_a_crop_smaller_than_themselves():
 
 
 def test_the_panel_lists_the_engines_roof_types():
-    from aim2pc_addon.properties import ROOF_ITEMS
+    from aim2pc_addon.reconstruct.properties import ROOF_ITEMS
     from engine.data.synthetic import ROOFS
 
     assert tuple(item[0] for item in ROOF_ITEMS) == ROOFS
@@ -355,7 +355,7 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     """What Generate Dataset runs: the generator as a subprocess, its progress on the job, Cancel ending it."""
     import time
 
-    from aim2pc_addon import jobs
+    from aim2pc_addon.common import jobs
     from aim2pc_addon.datagen.operators import run_datagen
 
     out = tmp_path / "panel"
