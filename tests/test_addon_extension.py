@@ -252,6 +252,13 @@ def test_missing_image_and_empty_mask_are_reported(scenario):
         assert case["status"][0] == "ERROR" and words in case["status"][1], case
 
 
+def test_sampler_steps_the_checkpoint_cannot_take_are_refused(scenario):
+    case = scenario["unsupported_steps"]
+    assert case["menu"] == [["0", "Start only (0)"], ["1", "Refine (1)"]]
+    assert case["unchanged"] and case["raised"]
+    assert case["status"] == ["ERROR", "Sampler Steps 20 is not supported by this checkpoint: it takes 0 or 1 steps"]
+
+
 def test_a_build_failing_midway_removes_what_it_made(scenario):
     failure = scenario["build_failure"]
     assert failure["raised"] and "cannot read" in failure["raised"]
@@ -521,6 +528,16 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     returned, raised = call(bpy.ops.aim2pc.reconstruct)
     report["missing_image"] = {"returned": returned, "raised": raised, "status": status(),
                                "unchanged": snapshot() == before}
+
+    # Sampler Steps the bundled checkpoint cannot take: refused before anything runs, naming the field;
+    # its menu offers the start alone and the one refinement step.
+    configure()
+    settings = bpy.context.scene.aim2pc
+    settings.checkpoint, settings.steps = "", 20
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    report["unsupported_steps"] = {
+        "returned": returned, "raised": raised, "status": status(), "unchanged": snapshot() == before,
+        "menu": [item[:2] for item in addon.reconstruct.properties.step_items(settings, bpy.context)]}
 
     # An empty mask: the engine refuses it on the worker path; nothing changes.
     configure(mask=inputs["empty"])

@@ -13,13 +13,16 @@ from .steps import checkpoint_steps, steps_problem
 
 def draw_steps(layout, settings, ready: bool) -> None:
     """Sampler Steps: a menu of the steps the checkpoint can take where they are few, else a number field
-    that says its range; an unsupported value in red, with why."""
+    that says its range; an unsupported value (set before another checkpoint was chosen) as the number, in
+    red, with why."""
     available = checkpoint_steps(chosen_checkpoint(settings)) if ready else None
-    if available is not None and available.menu:
+    problem = steps_problem(chosen_steps(settings), available)
+    if available is not None and available.menu and not problem:
         layout.prop(settings, "step_choice")
     else:
-        layout.prop(settings, "steps")
-    problem = steps_problem(chosen_steps(settings), available)
+        row = layout.row()
+        row.alert = bool(problem)
+        row.prop(settings, "steps")
     if problem:
         draw_wrapped(layout, problem, 42, "ERROR", alert=True)
     elif available is not None and not available.menu:
