@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import EngineError
 from .geo.footprints import clean_polygon, rasterise, read_footprints
-from .geo.heights import Heights, building_heights, metric_points, roof_half_span
+from .geo.heights import Heights, add_height_arguments, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
 from .core.files import atomic_path, read_ply, write_ply
 
@@ -437,8 +437,6 @@ def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) ->
 
 
 def add_arguments(parser) -> None:
-    from .cli import add_height_arguments
-
     parser.add_argument("--image", required=True, help="the orthophoto: a GeoTIFF, or a PNG/JPEG with a world file")
     parser.add_argument("--footprints", required=True, help="building footprints (GeoJSON)")
     parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")

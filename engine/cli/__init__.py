@@ -10,6 +10,7 @@ import importlib
 import sys
 
 from ..errors import EngineError
+from ..geo.heights import add_height_arguments
 
 COMMANDS = {
     "reconstruct": (__name__, "reconstruct an image (and its mask) into a building point cloud (PLY)"),
@@ -41,13 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
     parser.add_argument("--cityjson-out", help="also write the solid as CityJSON 2.0 (LoD2, semantic surfaces)")
-
-
-def add_height_arguments(parser: argparse.ArgumentParser) -> None:
-    """The user's heights in metres (engine.geo.heights.building_heights: these win over all else)."""
-    parser.add_argument("--eave-height", type=float, metavar="M", help="eave height in metres (needs a GSD)")
-    parser.add_argument("--ridge-height", type=float, metavar="M", help="ridge (roof top) height in metres")
-    parser.add_argument("--storeys", type=float, help="number of storeys (eave at 3 m per storey)")
 
 
 def run(args) -> int:

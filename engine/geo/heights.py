@@ -22,6 +22,7 @@ is the ridge), and x and y are multiplied by the ground sampling distance.
 """
 from __future__ import annotations
 
+import argparse
 import math
 import re
 from dataclasses import dataclass, replace
@@ -117,6 +118,13 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
     if not eave > base:
         raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
     return Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source)
+
+
+def add_height_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command-line options for the user's heights in metres (building_heights: these win over all else)."""
+    parser.add_argument("--eave-height", type=float, metavar="M", help="eave height in metres (needs a GSD)")
+    parser.add_argument("--ridge-height", type=float, metavar="M", help="ridge (roof top) height in metres")
+    parser.add_argument("--storeys", type=float, help="number of storeys (eave at 3 m per storey)")
 
 
 def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
