@@ -448,7 +448,8 @@ def add_arguments(parser) -> None:
     add_height_arguments(parser)
     parser.add_argument("--points", type=int, default=10000)
     parser.add_argument("--margin", type=float, metavar="PX",
-                        help=f"pixels around each footprint (default: {MARGIN_SHARE:.0%} of its larger side)")
+                        # argparse formats help with %, so the percent sign is doubled
+                        help=f"pixels around each footprint (default: {MARGIN_SHARE:.0%}% of its larger side)")
     parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE, help="buildings per network call")
     parser.add_argument("--limit", type=int, help="the first K footprints only")

@@ -157,6 +157,16 @@ def test_inputs_that_make_the_run_impossible_exit_2_with_one_line_and_write_noth
         assert not out.exists(), name
 
 
+def test_batch_help_names_the_margin_and_the_height_options(capsys):
+    from engine.cli import main
+
+    with pytest.raises(SystemExit) as exit:
+        main(["batch", "--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    assert exit.value.code == 0
+    assert "(default: 5% of its larger side)" in shown and "--eave-height M" in shown and "--storeys" in shown
+
+
 def test_an_interrupted_run_resumes_without_redoing_finished_buildings(block, tmp_path):
     settings = Settings(points=POINTS, batch_size=2)
     cancel = threading.Event()
