@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import REPO, run_engine_cli
+from helpers import REPO, run_engine_cli
 from engine.batch import Settings, run_batch
 from engine.errors import EngineError
 from engine.core.files import read_ply

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
 from engine.errors import EngineError
 from engine.lod2.cityjson import city_json, write_cityjson
 from engine.lod2.export import write_merged_glb, write_mesh

@@ -1,7 +1,7 @@
 """The shipped checkpoint: it loads with no flags and reconstructs the bundled example."""
 import numpy as np
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK
 from engine.nets.checkpoints import DEFAULT_CHECKPOINT, load_model
 from engine.pipeline import reconstruct
 

@@ -11,7 +11,7 @@ from engine.core.masks import polygon_mask
 from engine.data.prepare import prepare_building
 from engine.roof.prior import normalise
 
-from conftest import house_mesh, make_building
+from helpers import house_mesh, make_building
 
 
 def make_house(roof, width=400, height=300, box=(50.0, 350.0, 60.0, 240.0), count=6000):

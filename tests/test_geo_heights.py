@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
 from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
                                 metric_points, metric_z, model_z)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
 from engine.core.files import read_ply
 from engine.errors import Cancelled
 from engine.diffusion.samplers import make_scheduler

@@ -13,7 +13,7 @@ from engine.core.masks import polygon_mask
 from engine.data.prepare import main, prepare_dataset, read_label, split_of
 from engine.roof.prior import BuildingPrior
 
-from conftest import make_building
+from helpers import make_building
 
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
 NPZ_KEYS = {"image", "mask", "sobel", "points", "centroid", "radius", "letterbox", "prior_centroid",

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building, train_then_sigterm
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO, house_mesh, make_building, train_then_sigterm
 from engine.core.camera import Letterbox
 from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError

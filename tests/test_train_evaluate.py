@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, TINY, train_then_sigterm
+from helpers import REPO, TINY, train_then_sigterm
 from engine.nets.config import get_config
 from engine.data.dataset import PreparedDataset
 from engine.diffusion.samplers import Scheduler
