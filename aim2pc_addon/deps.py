@@ -22,12 +22,14 @@ import bpy
 from . import bridge
 
 # What the engine imports at run time beyond Blender's Python and its numpy:
-# import name -> pip requirement (pinned like the repository's requirements.txt).
+# import name -> pip requirement, as the repository's requirements.txt writes it (tests/test_architecture.py).
 REQUIREMENTS = {
     "torch": "torch==2.13.0",
     "cv2": "opencv-python-headless==4.10.0.84",
     "plyfile": "plyfile==1.1",
-    "scipy": "scipy==1.14.1",  # the camera fit (Powell's method)
+    "scipy": "scipy>=1.11,<1.15",  # the camera fit (Powell's method)
+    "trimesh": "trimesh==4.5.3",  # the LoD2 solid's checks and its OBJ/PLY/GLB export
+    "tqdm": "tqdm>=4.66",  # progress of the command line and the dataset generator
     # True size and place (engine.geo, engine.batch): GeoTIFFs, footprints, CRS, LAS.
     "rasterio": "rasterio==1.4.3",
     "shapely": "shapely==2.0.6",
