@@ -18,6 +18,8 @@ import pytest
 
 from test_addon_extension import MODULE, REPO, run_blender_ext
 
+pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and drives the extension
+
 POINTS = 800
 
 

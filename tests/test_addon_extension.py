@@ -93,6 +93,8 @@ def write_probe_wheel(folder: Path) -> None:
 
 import pytest  # noqa: E402
 
+pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and drives the extension
+
 
 @pytest.fixture(scope="module")
 def extension_zip(tmp_path_factory) -> Path:

@@ -17,6 +17,8 @@ import pytest
 from test_addon_extension import (MODULE, POINTS, REPO, driver_arguments, extension_zip,  # noqa: F401 (a fixture)
                                   run_driver)
 
+pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and drives the extension
+
 # The bundled example, not test_addon_extension's drawn house: how many roof planes the roof network reads
 # in a flat-coloured drawing with two painted ridge lines is its guess on an image unlike any photo (13 to 16
 # planes, 344 to 1,010 triangles with the last two shipped networks), where on the example photo both read 7.

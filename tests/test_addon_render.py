@@ -6,11 +6,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_addon_extension import write_inputs  # noqa: E402
+
+pytestmark = [pytest.mark.blender, pytest.mark.bench]
 
 
 def test_render_scene_writes_a_png_of_the_cloud_on_its_photo(tmp_path):

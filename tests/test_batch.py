@@ -46,6 +46,7 @@ def silhouette_centroid(points: np.ndarray, cell: float = 0.2) -> np.ndarray:
     return low + (np.column_stack(np.nonzero(grid)).mean(axis=0) + 0.5) * cell
 
 
+@pytest.mark.slow
 def test_buildings_stand_on_their_footprints_at_the_heights_of_their_attributes(block, tif_run):
     from shapely.geometry import Polygon
 
@@ -78,6 +79,7 @@ def test_buildings_stand_on_their_footprints_at_the_heights_of_their_attributes(
     np.testing.assert_array_equal(np.asarray(las.building), extra["building"])
 
 
+@pytest.mark.slow
 def test_a_png_with_a_world_file_gives_what_the_geotiff_gives(block, tif_run, tmp_path):
     out, manifest = tif_run
     png = run_batch(block["png"], block["geojson"], tmp_path, settings=Settings(points=POINTS, batch_size=4),
@@ -167,6 +169,7 @@ def test_batch_help_names_the_margin_and_the_height_options(capsys):
     assert "(default: 5% of its larger side)" in shown and "--eave-height M" in shown and "--storeys" in shown
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_resumes_without_redoing_finished_buildings(block, tmp_path):
     settings = Settings(points=POINTS, batch_size=2)
     cancel = threading.Event()
@@ -190,6 +193,7 @@ def test_an_interrupted_run_resumes_without_redoing_finished_buildings(block, tm
     assert again["resumed"] == 0 and len(read_ply(tmp_path / again["buildings"][0]["ply"])[0]) == POINTS + 8
 
 
+@pytest.mark.slow
 def test_two_torchrun_processes_give_what_one_process_gives(block, tif_run, tmp_path):
     out, manifest = tif_run
     env = dict(os.environ, OMP_NUM_THREADS="1")

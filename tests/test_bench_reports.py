@@ -12,6 +12,8 @@ sys.path.insert(0, str(REPO / "bench"))
 import pool_seeds  # noqa: E402
 from compare_reports import paired  # noqa: E402
 
+pytestmark = pytest.mark.bench
+
 METRICS = ("f_0.001", "cd", "f_0.02")
 GENERATED_METRICS = ("mask_iou", "height_mae_m", *METRICS)
 

@@ -210,6 +210,7 @@ def load_face_count(path: Path) -> int:
     return len(loaded.faces)
 
 
+@pytest.mark.slow
 def test_mesh_out_writes_all_three_formats_that_load_back(tmp_path, tiny_checkpoint):
     outputs = [tmp_path / f"house.{suffix}" for suffix in ("obj", "ply", "glb")]
     counts = []

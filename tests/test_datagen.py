@@ -18,6 +18,8 @@ REPO = Path(__file__).resolve().parents[1]
 SMALL = ["--gsd", "0.4", "0.5", "--points", "1500", "--samples", "2", "--seed", "5", "--threads", "1"]
 PARTS = {"dt_roof_image": ".jpg", "masks": ".png", "points": ".npy", "meta": ".json", "res_obj": ".obj"}
 
+pytestmark = pytest.mark.blender  # every test here drives bpy (the generator, or aim2pc_addon, which imports it)
+
 
 def datagen(*args, timeout=600):
     return subprocess.run([sys.executable, "-m", "aim2pc_addon.datagen", *args], cwd=REPO, capture_output=True,
@@ -351,6 +353,7 @@ def test_the_panel_lists_the_engines_roof_types():
     assert tuple(item[0] for item in ROOF_ITEMS) == ROOFS
 
 
+@pytest.mark.slow
 def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     """What Generate Dataset runs: the generator as a subprocess, its progress on the job, Cancel ending it."""
     import time
@@ -385,6 +388,8 @@ def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     assert outcome["payload"]["resumed"] == len(finished) and outcome["payload"]["done"] == COUNT - len(finished)
 
 
+@pytest.mark.slow
+@pytest.mark.bench
 def test_the_height_reader_learns_metres_from_generated_buildings(run, tmp_path):
     """bench/height_from_shadows.py, a smoke test of the experiment (README, "Does the generated data teach?"):
     its targets and scales are the generated meta's; 20 training steps bring a reader's heights nearer the

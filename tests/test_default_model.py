@@ -1,5 +1,6 @@
 """The shipped checkpoint: it loads with no flags and reconstructs the bundled example."""
 import numpy as np
+import pytest
 
 from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK
 from engine.nets.checkpoints import DEFAULT_CHECKPOINT, load_model
@@ -13,6 +14,7 @@ def test_default_checkpoint_is_small_and_loads_with_its_configuration():
     assert model.config.name == "aim2pc" and payload["extra"]["step"] > 0
 
 
+@pytest.mark.slow
 def test_default_model_reconstructs_the_bundled_example():
     result = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, points=4000, seed=0)
     assert result.points.shape == (4000, 3)

@@ -46,6 +46,7 @@ def test_a_pixel_cloud_is_mapped_piecewise_onto_the_heights():
     assert np.all(metric[ground, 2] == 1.0)
 
 
+@pytest.mark.slow
 def test_asked_heights_are_met_and_the_ply_says_its_units(tmp_path, tiny_checkpoint):
     out = tmp_path / "house.ply"
     done = run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
@@ -67,6 +68,8 @@ def test_asked_heights_are_met_and_the_ply_says_its_units(tmp_path, tiny_checkpo
     assert not (tmp_path / "no.ply").exists()
 
 
+@pytest.mark.slow
+@pytest.mark.bench
 def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_path):
     """The bundled L-house and the default model, at full, half and quarter resolution, each with its GSD."""
     image, mask = cv2.imread(str(EXAMPLE_IMAGE)), cv2.imread(str(EXAMPLE_MASK), 0)
@@ -86,6 +89,7 @@ def test_zoom_check_the_same_house_at_three_zooms_is_the_same_metric_cloud(tmp_p
     assert 3.0 < full[:, 2].max() < 20.0
 
 
+@pytest.mark.slow
 def test_reconstruct_takes_the_gsd_from_a_world_file(tmp_path, tiny_checkpoint):
     import shutil
 

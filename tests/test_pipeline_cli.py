@@ -18,6 +18,7 @@ def run_cli(*args):
                           text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_reconstruct_command_writes_the_cloud_in_the_building_frame(tmp_path, tiny_checkpoint):
     out = tmp_path / "house.ply"
     done = run_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--checkpoint", tiny_checkpoint,
@@ -34,6 +35,7 @@ def test_reconstruct_command_writes_the_cloud_in_the_building_frame(tmp_path, ti
     assert "4/4" in done.stderr  # the progress bar reached the last diffusion step
 
 
+@pytest.mark.slow
 def test_same_seed_same_cloud_other_seed_other_cloud(tiny_checkpoint):
     # The full forward noise on the start, so that the seed matters (a sweep's scheduler of its own).
     pipeline = ReconstructionPipeline.from_checkpoints(tiny_checkpoint)
@@ -70,6 +72,7 @@ def test_cancel_stops_at_the_next_step(tiny_checkpoint):
 # Without a mask the roof network finds the building (tests/test_roof.py): no longer bad input.
 @pytest.mark.parametrize("case", ["missing image", "corrupt image", "empty mask", "mask of another size",
                                   "corrupt checkpoint", "corrupt roof network"])
+@pytest.mark.slow
 def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_checkpoint):
     image, mask, checkpoint = EXAMPLE_IMAGE, EXAMPLE_MASK, tiny_checkpoint
     if case == "missing image":
@@ -100,6 +103,7 @@ def test_bad_input_is_one_clear_line_and_writes_nothing(case, tmp_path, tiny_che
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_16_bit_single_band_image_reads_as_stretched_grey_and_reconstructs_at_true_size(tmp_path):
     from engine.core.imaging import read_image
 

@@ -178,6 +178,7 @@ def test_prepared_dataset_reader(synthetic_source, tmp_path):
         PreparedDataset(tmp_path)
 
 
+@pytest.mark.slow
 def test_real_buildings(shared_dataset, tmp_path):
     source = tmp_path / "source"
     for name in REAL_BUILDINGS:

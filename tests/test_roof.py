@@ -89,6 +89,7 @@ def test_an_older_prepared_folder_gets_its_message_and_prepare_upgrades_it(tmp_p
         np.testing.assert_array_equal(after[key], value)
 
 
+@pytest.mark.slow
 def test_roof_network_trains_logs_its_curve_and_resumes(synthetic_prepared, tmp_path):
     from engine.training.roofnet import train_roofnet
     from engine.nets.roofnet import RoofNetConfig
@@ -160,6 +161,7 @@ def test_the_refinement_learns_a_generated_building_on_the_training_levels(tmp_p
     np.testing.assert_allclose(training_truth(item), own)
 
 
+@pytest.mark.slow
 def test_fine_tuning_starts_from_its_checkpoint_and_adds_every_extra_building(synthetic_prepared, tmp_path):
     from engine.training.roofnet import load_training_set, train_roofnet
     from engine.nets.roofnet import RoofNet, RoofNetConfig
@@ -278,6 +280,7 @@ def test_generated_rows_can_see_their_mask_less_often_than_the_dataset_rows():
     assert masks_given(torch.Generator().manual_seed(5), extra_rows, 0.5, 1.0)[extra_rows].all()
 
 
+@pytest.mark.slow
 def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, tmp_path):
     from engine.training.roofnet import MIXING_DEFAULTS, capped_step, load_training_set, roof_losses, train_roofnet
     from engine.nets.roofnet import RoofNet, RoofNetConfig, network_inputs
@@ -332,6 +335,7 @@ def test_generated_rows_can_be_capped_in_how_hard_they_pull(synthetic_prepared, 
     assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow
 def test_a_fine_tune_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
     from engine.training.roofnet import train_roofnet
 
@@ -385,6 +389,7 @@ def test_shipped_roof_network_finds_the_example_mask(tmp_path):
     assert (found & truth).sum() / (found | truth).sum() >= 0.9
 
 
+@pytest.mark.slow
 def test_reconstruct_without_a_mask_runs_end_to_end(tmp_path):
     from engine.core.files import read_ply
 
@@ -399,6 +404,7 @@ def test_reconstruct_without_a_mask_runs_end_to_end(tmp_path):
     assert points[:, 2].max() > 0.8 * RIDGE_HEIGHT
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["blank", "uniform"])
 def test_an_image_without_a_building_exits_2_with_one_line_and_writes_nothing(tmp_path, kind):
     image = np.zeros((200, 240, 3), np.uint8) if kind == "blank" else np.full((200, 240, 3), (90, 140, 90), np.uint8)

@@ -44,6 +44,7 @@ def test_resumed_run_matches_an_uninterrupted_one(synthetic_prepared, tmp_path):
         run_training(synthetic_prepared, "aim2pc", tmp_path / "straight", steps=4, **TRAIN)
 
 
+@pytest.mark.slow
 def test_a_training_stopped_by_a_signal_says_so_and_resumes(synthetic_prepared, tmp_path):
     # As train-roof: scripts take "model written" to mean finished, so a stopped run says how to resume instead.
     ended = train_then_sigterm(["train", "--data", synthetic_prepared, "--out", tmp_path / "run", "--config", "ccd3dr",
@@ -96,6 +97,7 @@ def fit_one_building(model, dataset, steps: int, augment: bool) -> None:
         optimiser.step()
 
 
+@pytest.mark.slow
 def test_a_tiny_model_overfits_one_building(synthetic_prepared):
     """Trained on one house, the denoiser turns that house's noised prior into a cloud much nearer the truth."""
     model, dataset = tiny_model_for_one_building(synthetic_prepared, {"start_noise": 1.0})
@@ -133,6 +135,7 @@ def test_evaluation_on_two_buildings_writes_the_documented_json(synthetic_prepar
     assert 0 <= report["model"]["f_0.001"] <= 1 and report["model"]["cd"] > 0
 
 
+@pytest.mark.slow
 def test_two_process_training_with_torchrun(synthetic_prepared, tmp_path):
     out = tmp_path / "ddp"
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
@@ -155,6 +158,7 @@ def worker_of_rank(torchrun_pid: int, rank: int) -> int:
     raise AssertionError(f"no worker of rank {rank} under torchrun {torchrun_pid}")
 
 
+@pytest.mark.slow
 def test_a_signal_to_one_torchrun_worker_stops_every_worker_at_the_same_step(synthetic_prepared, tmp_path):
     """A signal that reaches one worker only (or the workers at different steps) must not leave the others
     waiting in their next all-reduce: all stop after the same step, the first saves it and says so."""
