@@ -116,8 +116,7 @@ def test_the_graph_sees_lazy_relative_and_package_imports():
     assert "engine.nets.camera_fit" in prior, "roof.prior's lazy import of nets.camera_fit (inside a method)"
     assert "engine.nets" in prior, "importing nets.camera_fit runs nets/__init__ first"
     assert "engine.core.frame" in dict(GRAPH["engine.geo.heights"])
-    assert "torch" in dict(GRAPH["engine.nets.camera_fit"]) or chain_to("engine.nets.camera_fit",
-                                                                        lambda m: top_level(m) == "torch")
+    assert chain_to("engine.roof.prior", lambda module: top_level(module) == "torch"), "roof.prior reaches torch"
     assert "engine.batch" in dict(GRAPH["engine.cli"]), "the CLI's command table (importlib.import_module)"
 
 
