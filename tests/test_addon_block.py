@@ -140,7 +140,7 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                 "crs": [scene.get("crs x"), scene.get("crs y")], "manifest_origin": manifest["origin"]}
     collection = next(c for c in bpy.data.collections if c.name.startswith("Block"))
     origin = np.array(manifest["origin"])
-    read_ply = importlib.import_module(f"{MODULE}.engine.io").read_ply
+    read_ply = importlib.import_module(f"{MODULE}.engine.core.files").read_ply
     objects = {}
     for entry in manifest["buildings"]:
         obj = collection.objects[entry["id"]]

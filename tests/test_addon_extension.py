@@ -365,25 +365,25 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
 
     default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
     trained = default_checkpoint.is_file()
-    config = importlib.import_module(f"{MODULE}.engine.config")
-    io = importlib.import_module(f"{MODULE}.engine.io")
+    config = importlib.import_module(f"{MODULE}.engine.nets.config")
+    checkpoints = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
     if trained:
         # The bundled model takes one reverse step; cancelling mid-run needs several, so the scenarios run
         # its weights from t = STEPS.
-        trained_model, payload = io.load_model(default_checkpoint)
+        trained_model, payload = checkpoints.load_model(default_checkpoint)
         cfg = config.ModelConfig.from_dict({**payload["config"], "start_t": STEPS, "sampler_steps": STEPS})
         checkpoint = str(work / "default_from_t3.pt")
-        io.save_checkpoint(checkpoint, trained_model, cfg)
+        checkpoints.save_checkpoint(checkpoint, trained_model, cfg)
     else:
         import torch
 
-        model = importlib.import_module(f"{MODULE}.engine.model")
+        denoiser = importlib.import_module(f"{MODULE}.engine.nets.denoiser")
         torch.manual_seed(0)
         # Untrained, the network's output is zero and x0 = c_skip * x: starting the reverse process at
         # t = 1, where c_skip is 0.9992, the cloud is the mask's hip-roof prior, a known building to check.
         cfg = config.get_config("aim2pc", start_t=1)
         checkpoint = str(work / "tiny.pt")
-        io.save_checkpoint(checkpoint, model.build_model(cfg), cfg)
+        checkpoints.save_checkpoint(checkpoint, denoiser.build_model(cfg), cfg)
 
     bpy.ops.ed.undo_push(message="driver start")  # background mode starts with the undo system off
     # Undo replaces bpy data: never keep a scene or its settings across an undo, fetch them each time.
@@ -465,8 +465,8 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
                 evaluated_points = len(geometry.pointcloud.points)
         # Pixel-exact check: through the Blender camera a building-frame point lands where the engine's
         # fitted camera (kept on the object) puts it, at any height.
-        engine_camera = importlib.import_module(f"{MODULE}.engine.camera")
-        Letterbox, project_numpy = engine_camera.Letterbox, engine_camera.project_numpy
+        Letterbox = importlib.import_module(f"{MODULE}.engine.core.camera").Letterbox
+        project_numpy = importlib.import_module(f"{MODULE}.engine.nets.projection").project_numpy
 
         rng = np.random.default_rng(1)
         probe = np.column_stack([rng.uniform(0, WIDTH, 200), -rng.uniform(0, HEIGHT, 200),
