@@ -11,7 +11,7 @@ def test_default_checkpoint_is_small_and_loads_with_its_configuration():
     assert DEFAULT_CHECKPOINT.is_file()
     assert DEFAULT_CHECKPOINT.stat().st_size < 50 * 2 ** 20
     model, payload = load_model()
-    assert model.config.name == "aim2pc" and payload["extra"]["step"] > 0
+    assert model.config.name == "aim2pc_refine" and payload["extra"]["step"] > 0
 
 
 @pytest.mark.slow
