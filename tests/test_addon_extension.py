@@ -93,6 +93,8 @@ def write_probe_wheel(folder: Path) -> None:
 
 import pytest  # noqa: E402
 
+pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and drives the extension
+
 
 @pytest.fixture(scope="module")
 def extension_zip(tmp_path_factory) -> Path:
@@ -371,25 +373,25 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
     trained = default_checkpoint.is_file()
     config = importlib.import_module(f"{MODULE}.engine.nets.config")
-    io = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
+    checkpoints = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
     if trained:
         # The bundled model takes one reverse step; cancelling mid-run needs several, so the scenarios run
         # its weights as a denoiser from t = STEPS (a configuration that takes 0 to STEPS steps).
-        trained_model, payload = io.load_model(default_checkpoint)
+        trained_model, payload = checkpoints.load_model(default_checkpoint)
         cfg = config.ModelConfig.from_dict({**payload["config"], "objective": "denoise", "start_t": STEPS,
                                             "sampler_steps": STEPS})
         checkpoint = str(work / "default_from_t3.pt")
-        io.save_checkpoint(checkpoint, trained_model, cfg)
+        checkpoints.save_checkpoint(checkpoint, trained_model, cfg)
     else:
         import torch
 
-        model = importlib.import_module(f"{MODULE}.engine.nets.denoiser")
+        denoiser = importlib.import_module(f"{MODULE}.engine.nets.denoiser")
         torch.manual_seed(0)
         # Untrained, the network's output is zero and x0 = c_skip * x: starting the reverse process at
         # t = 1, where c_skip is 0.9992, the cloud is the mask's hip-roof prior, a known building to check.
         cfg = config.get_config("aim2pc", start_t=1)
         checkpoint = str(work / "tiny.pt")
-        io.save_checkpoint(checkpoint, model.build_model(cfg), cfg)
+        checkpoints.save_checkpoint(checkpoint, denoiser.build_model(cfg), cfg)
 
     bpy.ops.ed.undo_push(message="driver start")  # background mode starts with the undo system off
     # Undo replaces bpy data: never keep a scene or its settings across an undo, fetch them each time.

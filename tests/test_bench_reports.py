@@ -9,10 +9,13 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import REPO
+from helpers import REPO
 from engine.errors import EngineError
 from engine.training.statistics import (GENERATED_METRICS, METRICS, compare, mean_generated, mean_report, paired,
                                         worse_beyond_noise)
+
+
+pytestmark = pytest.mark.bench
 
 
 def run_pool_seeds(*arguments):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
+from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, REPO
 from engine.errors import EngineError
 from engine.lod2.cityjson import city_json, write_cityjson
 from engine.lod2.export import write_merged_glb, write_mesh
@@ -210,6 +210,7 @@ def load_face_count(path: Path) -> int:
     return len(loaded.faces)
 
 
+@pytest.mark.slow
 def test_mesh_out_writes_all_three_formats_that_load_back(tmp_path, tiny_checkpoint):
     outputs = [tmp_path / f"house.{suffix}" for suffix in ("obj", "ply", "glb")]
     counts = []

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from conftest import REPO
+from helpers import REPO
 from engine.cli import COMMANDS
 from engine.settings import ReconstructSettings, SettingError
 

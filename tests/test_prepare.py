@@ -14,7 +14,7 @@ from engine.cli import main
 from engine.data.prepare import prepare_dataset, read_label, split_of
 from engine.roof.prior import BuildingPrior
 
-from conftest import make_building
+from helpers import make_building
 
 REAL_BUILDINGS = ("BJ39_500_098051_0020", "BJ39_500_098052_0024")
 NPZ_KEYS = {"image", "mask", "sobel", "points", "centroid", "radius", "letterbox", "prior_centroid",
@@ -179,6 +179,7 @@ def test_prepared_dataset_reader(synthetic_source, tmp_path):
         PreparedDataset(tmp_path)
 
 
+@pytest.mark.slow
 def test_real_buildings(shared_dataset, tmp_path):
     source = tmp_path / "source"
     for name in REAL_BUILDINGS:
