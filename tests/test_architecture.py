@@ -64,7 +64,8 @@ def imports_of(name: str) -> list[tuple[str, int]]:
             found += [(alias.name, node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module != "__future__":
             module = resolve(name, node)
-            found.append((module, node.lineno))
+            if module != name:  # a package's ``from . import x`` runs no other module than x
+                found.append((module, node.lineno))
             # ``from package import name`` imports the submodule ``package.name`` where there is one.
             found += [(f"{module}.{alias.name}", node.lineno) for alias in node.names
                       if f"{module}.{alias.name}" in MODULES]
@@ -117,7 +118,7 @@ def test_the_graph_sees_lazy_relative_and_package_imports():
     assert "engine.nets" in prior, "importing nets.camera_fit runs nets/__init__ first"
     assert "engine.core.frame" in dict(GRAPH["engine.geo.heights"])
     assert chain_to("engine.roof.prior", lambda module: top_level(module) == "torch"), "roof.prior reaches torch"
-    assert "engine.batch" in dict(GRAPH["engine.cli"]), "the CLI's command table (importlib.import_module)"
+    assert "engine.cli.batch" in dict(GRAPH["engine.cli"]), "the CLI's command table (from . import batch, ...)"
 
 
 def test_engine_never_imports_blender_or_the_addon():
@@ -186,7 +187,7 @@ def requirements_txt(path: Path = REPO / "requirements.txt") -> dict[str, str]:
     return {requirement_name(line): line for line in lines if line}
 
 
-def installer_requirements(path: Path = REPO / "aim2pc_addon" / "deps.py") -> tuple[dict[str, str], tuple]:
+def installer_requirements(path: Path = REPO / "aim2pc_addon" / "common" / "deps.py") -> tuple[dict[str, str], tuple]:
     """deps.py's REQUIREMENTS (import name -> pip requirement) and PROVIDED_BY_BLENDER, read without bpy."""
     values = {}
     for node in ast.parse(path.read_text()).body:
@@ -206,8 +207,8 @@ def test_the_addon_installs_what_requirements_txt_lists():
     assert set(provided) <= set(wanted), f"requirements.txt lacks {sorted(set(provided) - set(wanted))}"
     missing = sorted(set(wanted) - set(installer) - set(provided))
     extra = sorted(set(installer) - set(wanted))
-    assert not missing, f"requirements.txt lists {missing}, which aim2pc_addon/deps.py REQUIREMENTS does not install"
-    assert not extra, f"aim2pc_addon/deps.py REQUIREMENTS installs {extra}, which requirements.txt does not list"
+    assert not missing, f"requirements.txt lists {missing}, which aim2pc_addon/common/deps.py REQUIREMENTS does not install"
+    assert not extra, f"aim2pc_addon/common/deps.py REQUIREMENTS installs {extra}, which requirements.txt does not list"
     differ = [f"deps.py {installer[name]!r} vs requirements.txt {wanted[name]!r}" for name in installer
               if installer[name] != wanted[name]]
     assert not differ, "the installer's pins differ from requirements.txt:\n" + "\n".join(differ)

@@ -7,68 +7,27 @@ status 2, and nothing written; a setting's is named by its flag.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from ..errors import EngineError
 from ..settings import SettingError
+from . import batch, evaluate, prepare, reconstruct, segment, train, train_roof
+from .common import flag_for
 
-COMMANDS = {"reconstruct": "reconstruct", "prepare": "prepare", "train": "train", "evaluate": "evaluate",
-            "train-roof": "train_roof", "segment": "segment", "batch": "batch"}
-def add_settings(parser: argparse.ArgumentParser, settings_class, *names: str) -> None:
-    """Flags for the named fields of a settings dataclass (engine.settings), from their records."""
-    for name in names:
-        item = settings_class.__dataclass_fields__[name]
-        record = item.metadata["setting"]
-        assert record.flag == "--" + name.replace("_", "-"), (name, record.flag)  # flag_for below relies on it
-        parser.add_argument(record.flag, default=item.default, help=record.help, **record.arguments)
-
-
-def settings_from(args, settings_class, *names: str, **values):
-    """A settings dataclass from the parsed flags of ``names`` and ``values``."""
-    return settings_class(**{name: getattr(args, name) for name in names}, **values)
-
-
-class ProgressBar:
-    """A library call's ``progress(done, total, note=None)`` shown as a tqdm bar, made at the first report (so
-    that an input refused before any leaves its one error line alone); a note is written above the bar."""
-
-    def __init__(self, **options):
-        self.options, self.bar = options, None
-
-    def __call__(self, done: int, total: int, note: str | None = None) -> None:
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, **self.options)
-        self.bar.total = total
-        if note:
-            self.bar.write(note)
-        self.bar.update(done - self.bar.n)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exception) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def flag_for(setting: str) -> str:
-    return "--" + setting.replace("_", "-")
+COMMANDS = {"reconstruct": reconstruct, "prepare": prepare, "train": train, "evaluate": evaluate,
+            "train-roof": train_roof, "segment": segment, "batch": batch}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m engine", description="AIM2PC: aerial image to building point cloud")
     commands = parser.add_subparsers(dest="command", required=True)
-    modules = {name: importlib.import_module(f".{module}", __name__) for name, module in COMMANDS.items()}
-    for name, module in modules.items():
+    for name, module in COMMANDS.items():
         module.add_arguments(commands.add_parser(name, help=module.HELP, description=module.HELP))
     args = parser.parse_args(argv)
 
     def run() -> int:
         try:
-            return modules[args.command].run(args)
+            return COMMANDS[args.command].run(args)
         except SettingError as error:
             raise EngineError(error.named(flag_for(error.setting))) from None
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..settings import DEVICES, BatchSettings
-from . import ProgressBar, add_settings, settings_from
+from .common import ProgressBar, add_settings, settings_from
 
 HELP = "reconstruct every footprint over a georeferenced orthophoto (a city block)"
 

@@ -5,7 +5,7 @@ import argparse
 import json
 
 from ..settings import EvaluateSettings
-from . import ProgressBar, add_settings
+from .common import ProgressBar, add_settings
 
 HELP = "score a checkpoint on a prepared dataset"
 

@@ -6,7 +6,7 @@ import sys
 
 from ..core.camera import CAMERA_MODELS
 from ..settings import PrepareSettings
-from . import ProgressBar, add_settings
+from .common import ProgressBar, add_settings
 
 HELP = "build the training set from a RoofGraphDataset-layout folder"
 

@@ -6,7 +6,7 @@ import sys
 
 from ..errors import EngineError
 from ..settings import ReconstructSettings
-from . import ProgressBar, add_settings
+from .common import ProgressBar, add_settings
 
 HELP = "reconstruct an image (and its mask) into a building point cloud (PLY)"
 

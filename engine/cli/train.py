@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from ..nets.config import CONFIGS, OBJECTIVES
-from . import ProgressBar
+from .common import ProgressBar
 from ..training.settings import RefinementTraining, objective_overrides
 
 HELP = "train a model on a prepared dataset"
