@@ -10,6 +10,8 @@ in worker processes, maps each cloud onto its metric heights
 - ``OUT/buildings/ID.json``: the building's record (what resume reads);
 - ``OUT/block.ply`` (local coordinates, a ``building`` index per point) and ``OUT/block.las`` (CRS
   coordinates, the CRS in its header, a ``building`` extra dimension);
+- with ``--mesh``: ``OUT/buildings/ID.glb`` and ``OUT/block.glb`` (the solids, block frame, +Y up as glTF is);
+- with ``--cityjson``: ``OUT/buildings/ID.city.json`` and ``OUT/block.city.json`` (CityJSON 2.0 in the CRS);
 - ``OUT/orthophoto.png``: the 8-bit RGB the network saw, for the Blender import;
 - ``OUT/manifest.json``: the run (README, "True size and city blocks").
 
@@ -146,10 +148,12 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
 
 def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, solid=None) -> dict:
     name = f"buildings/{task.id}.ply"
-    if solid is not None:  # before the record: a building with a record is done
+    if solid is not None and settings.mesh:  # before the record: a building with a record is done
         from .lod2.export import write_mesh
 
         write_mesh(solid, out / f"buildings/{task.id}.glb")
+    if solid is not None and settings.cityjson:
+        write_building_cityjson(out, task, solid, crs, origin)
     write_ply(out / name, points, {"height": points[:, 2]},
               comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                         f"z: above the ground", f"crs: {crs_name(crs)}",
@@ -189,7 +193,7 @@ def run_tasks(pipeline, job) -> list[dict]:
             continue
         cloud, roof = result
         solid = None
-        if settings.mesh:
+        if settings.mesh or settings.cityjson:
             try:
                 solid = block_solid(task, cloud, roof, transform, origin)
             except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
@@ -360,6 +364,23 @@ def write_block_glb(out: Path, done: list[dict]) -> None:
         temporary.write_bytes(scene.export(file_type="glb"))
 
 
+def write_building_cityjson(out: Path, task: Task, solid, crs, origin) -> None:
+    """buildings/ID.city.json: the building's solid in the CRS (the block frame plus the origin), its heights."""
+    from .lod2.cityjson import height_attributes, reference_system_url, write_cityjson
+
+    write_cityjson({task.id: solid}, out / f"buildings/{task.id}.city.json", reference_system=reference_system_url(crs),
+                   offset=(origin[0], origin[1], 0.0), attributes={task.id: height_attributes(task.heights.as_dict())})
+
+
+def write_block_cityjson(out: Path, done: list[dict]) -> None:
+    """block.city.json: every done building's CityJSON (buildings/ID.city.json) in one document."""
+    from .lod2.cityjson import merge_city_json, write_document
+
+    if done:
+        write_document(merge_city_json([json.loads((out / f"buildings/{entry['id']}.city.json").read_text())
+                                        for entry in done]), out / "block.city.json")
+
+
 def write_block(out: Path, photo, footprints, found, entries: dict, origin, settings: Settings, resumed: int,
                 seconds: float) -> dict:
     """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest."""
@@ -381,6 +402,8 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
     write_las(out / "block.las", points, index, origin, photo.crs)
     if settings.mesh:
         write_block_glb(out, [b for b in buildings if b["status"] == "done"])
+    if settings.cityjson:
+        write_block_cityjson(out, [b for b in buildings if b["status"] == "done"])
     encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
     with atomic_path(out / "orthophoto.png") as temporary:
         temporary.write_bytes(png.tobytes())
@@ -396,8 +419,10 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
 
 
 def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) -> None:
-    """LAS 1.4 in CRS coordinates (millimetre steps), the CRS in the header, building index per point."""
+    """LAS 1.4 in CRS coordinates (millimetre steps), the CRS in the header as the WKT1 that LAS 1.4 asks for
+    (OGC 01-009, GDAL's flavour), building index per point."""
     import laspy
+    from laspy.vlrs.known import WktCoordinateSystemVlr
 
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.add_extra_dim(laspy.ExtraBytesParams(name="building", type=np.int32,
@@ -407,7 +432,9 @@ def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) ->
     if crs is not None:
         from pyproj import CRS
 
-        header.add_crs(CRS.from_user_input(crs))
+        # laspy's add_crs writes pyproj's default, WKT2
+        header.vlrs.append(WktCoordinateSystemVlr(CRS.from_user_input(crs).to_wkt(version="WKT1_GDAL")))
+        header.global_encoding.wkt = True
     las = laspy.LasData(header)
     las.x = points[:, 0].astype(np.float64) + origin[0]
     las.y = points[:, 1].astype(np.float64) + origin[1]

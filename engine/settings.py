@@ -154,6 +154,9 @@ class BatchSettings(Checked):
     batch_size: int = setting(BATCH_SIZE, "--batch-size", "buildings per network call", at_least(1), type=int)
     mesh: bool = setting(False, "--mesh", "also write each building's LoD2 solid (buildings/ID.glb) and the "
                          "block's (block.glb)", action="store_true")
+    cityjson: bool = setting(False, "--cityjson", "also write each building's LoD2 solid as CityJSON 2.0 in the "
+                             "image's CRS (buildings/ID.city.json) and the block's (block.city.json)",
+                             action="store_true")
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """``python -m engine batch``: every footprint over a georeferenced orthophoto (a city block)."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from ..settings import DEVICES, BatchSettings
@@ -25,14 +26,14 @@ def add_arguments(parser) -> None:
     add_settings(parser, BatchSettings, "checkpoint", "seed")
     parser.add_argument("--device", default="cpu", choices=DEVICES)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_settings(parser, BatchSettings, "mesh")
+    add_settings(parser, BatchSettings, "mesh", "cityjson")
 
 
 def run(args) -> int:
     from ..batch import distributed, run_batch
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", batch_size=max(int(args.batch_size), 1),
+                             "ridge_height", "storeys", "mesh", "cityjson", batch_size=max(int(args.batch_size), 1),
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     rank, world = distributed()
@@ -49,7 +50,17 @@ def run(args) -> int:
             import torch.distributed as dist
 
             dist.destroy_process_group()
+    if rank == 0:
+        print_warnings(manifest)
     if rank == 0 and not args.quiet:
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
     return 0
+
+
+def print_warnings(manifest: dict) -> None:
+    """Each building's warnings (its solid's: a flat-roof fallback, a roof the planes explain poorly) on stderr,
+    one line each, named by the building."""
+    for building in manifest["buildings"]:
+        for warning in building.get("warnings") or ():
+            print(f"warning: building {building['id']}: {warning}", file=sys.stderr)

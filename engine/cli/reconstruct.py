@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="the PLY file to write")
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
-    parser.add_argument("--cityjson-out", help="also write the solid as CityJSON 2.0 (LoD2, semantic surfaces)")
+    parser.add_argument("--cityjson-out", help="also write the solid as CityJSON 2.0 (LoD2, semantic surfaces; in the "
+                                               "image's CRS when it is a GeoTIFF or has a world file)")
 
 
 def run(args) -> int:
@@ -34,7 +35,8 @@ def run(args) -> int:
 
         if not args.mesh_out.lower().endswith(MESH_FORMATS):
             raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
-    gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
+    photo = georeference(args.image)
+    gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     args.gsd = gsd
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
         result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
@@ -47,12 +49,13 @@ def run(args) -> int:
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
     if args.mesh_out or args.cityjson_out:
-        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units)
+        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units, photo)
     return 0
 
 
-def georeferenced_gsd(image) -> float | None:
-    """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None."""
+def georeference(image):
+    """The Orthophoto (transform, CRS, GSD) of an image that carries a georeference (a world file beside it,
+    or a GeoTIFF), else None."""
     from pathlib import Path
 
     from ..geo.orthophoto import read_orthophoto, world_file
@@ -61,7 +64,7 @@ def georeferenced_gsd(image) -> float | None:
     if world_file(path) is None and path.suffix.lower() not in (".tif", ".tiff"):
         return None
     try:
-        return read_orthophoto(path).gsd
+        return read_orthophoto(path)
     except EngineError:
         return None  # not georeferenced after all: pixel units, as without --gsd
 
@@ -77,11 +80,12 @@ def ply_comments(settings: dict) -> list[str]:
             f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
 
 
-def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
-    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON; its warnings go to stderr."""
+def write_solid_outputs(result, mesh_out, cityjson_out, units: str, photo=None) -> None:
+    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON (in ``photo``'s CRS when the image
+    is georeferenced); its warnings go to stderr."""
     from pathlib import Path
 
-    from ..lod2.cityjson import write_cityjson
+    from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
     from ..lod2.export import write_mesh
     from ..lod2.solid import solid_from_reconstruction
 
@@ -93,5 +97,25 @@ def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
         write_mesh(solid, mesh_out)
         print(f"wrote the building solid to {mesh_out} ({summary})")
     if cityjson_out:
-        write_cityjson({Path(cityjson_out).name.split(".")[0]: solid}, cityjson_out, units=units)
+        name = Path(cityjson_out).name.split(".")[0]
+        options = {"attributes": {name: height_attributes(result.settings)}} if units == "metres" else {}
+        placed = solid
+        if photo is not None and units == "metres":
+            placed = in_crs(solid, photo, float(result.units_per_pixel))
+            options["reference_system"] = reference_system_url(photo.crs)
+        write_cityjson({name: placed}, cityjson_out, units=units, **options)
         print(f"wrote CityJSON to {cityjson_out} ({summary})")
+
+
+def in_crs(solid, photo, units_per_pixel: float):
+    """A solid of the whole image (x = column, y = -row, in units of ``units_per_pixel``) moved into the
+    image's CRS through its transform."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    a, _, c, _, e, f = photo.transform  # north up (read_orthophoto checks)
+    vertices = np.asarray(solid.vertices, dtype=np.float64).copy()
+    vertices[:, 0] = c + a * vertices[:, 0] / units_per_pixel
+    vertices[:, 1] = f - e * vertices[:, 1] / units_per_pixel
+    return replace(solid, vertices=vertices)

@@ -7,9 +7,26 @@ a polygon (outer ring counter-clockwise seen from outside, then holes), and
 Vertices are integers under ``transform`` (CityJSON's compression), at
 ``precision`` output units.
 
-CityJSON expects a projected reference system in metres: reconstruct with a
-ground sampling distance for true sizes; without one the coordinates are
-source pixels, said so in each building's ``aim2pc_units`` attribute.
+Planarity: a face whose vertices (as written, after the rounding) lie more
+than ``PLANARITY_TOLERANCE`` (1 cm) from their best-fitting plane, as a roof
+rebuilt with one height per vertex can, is written as its triangles instead,
+each its own surface of the face's kind. The triangles are those of the mesh,
+so the shell stays closed; projecting the vertices onto the face's plane would
+move them off the neighbouring faces that share them.
+
+Georeference: ``offset`` moves the solids into the CRS (a batch's block
+origin, an image's transform) and ``reference_system`` names it
+(:func:`reference_system_url` of a pyproj-readable CRS). CityJSON expects a
+projected reference system in metres: reconstruct with a ground sampling
+distance for true sizes; without one the coordinates are source pixels, said
+so in each building's ``aim2pc_units`` attribute. Heights are above the ground
+(the ground face at z = 0 plus the building's base height).
+
+Attributes, as the 3D BAG gives them (under the ``aim2pc_`` prefix): units,
+heights and their source (``height_attributes``), the roof type
+(``roof_type``), and the quality: the solid's warnings, whether it fell back
+to a flat roof, its roof planes, how far its roof is from them and how many
+faces were written triangulated.
 """
 from __future__ import annotations
 
@@ -23,47 +40,159 @@ from .solid import BuildingSolid, GROUND, ROOF, WALL
 
 SEMANTIC_TYPES = {GROUND: "GroundSurface", WALL: "WallSurface", ROOF: "RoofSurface"}
 LOD = "2.2"
+PLANARITY_TOLERANCE = 0.01  # metres: what val3dity's planarity check allows by default
+HORIZONTAL_SLOPE = 0.02  # a roof plane rising less than 2 cm a metre (about 1 degree) is flat
+
+
+def reference_system_url(crs) -> str | None:
+    """CityJSON's name of a CRS (WKT, "EPSG:32616", ...): ``https://www.opengis.net/def/crs/EPSG/0/32616``;
+    None when there is none or it has no authority code."""
+    if crs is None:
+        return None
+    from pyproj import CRS
+
+    authority = CRS.from_user_input(crs).to_authority()
+    return f"https://www.opengis.net/def/crs/{authority[0]}/0/{authority[1]}" if authority else None
+
+
+def height_attributes(heights: dict) -> dict:
+    """The attributes of a building's heights in metres (``Heights.as_dict()``, or a reconstruction's
+    settings): base, eave and top height and the rule that gave them."""
+    return {f"aim2pc_{key}": heights[key] for key in ("base_height", "eave_height", "top_height", "height_source")}
+
+
+def roof_type(solid: BuildingSolid) -> str:
+    """The roof's type, in the 3D BAG's words: no planes (a flat fallback), horizontal, multiple horizontal or
+    slanted."""
+    if solid.flat_fallback or not len(solid.planes):
+        return "no planes"
+    if np.hypot(solid.planes[:, 0], solid.planes[:, 1]).max() >= HORIZONTAL_SLOPE:
+        return "slanted"
+    return "horizontal" if len(solid.planes) == 1 else "multiple horizontal"
+
+
+def off_plane(points: np.ndarray) -> float:
+    """The largest distance of the points from the plane that fits them best (0 for three points)."""
+    centred = points - points.mean(axis=0)
+    normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    return float(np.abs(centred @ normal).max())
+
+
+def worst_off_plane(document: dict) -> float:
+    """The largest distance of a polygon's vertices from its plane, over every polygon of a CityJSON
+    document (its coordinates as written: the transform applied)."""
+    vertices = np.asarray(document["vertices"], dtype=np.float64) * document["transform"]["scale"]
+    worst = 0.0
+    for city_object in document["CityObjects"].values():
+        for geometry in city_object["geometry"]:
+            for shell in geometry["boundaries"]:
+                for surface in shell:
+                    worst = max(worst, off_plane(vertices[np.concatenate(surface)]))
+    return worst
+
+
+def _shell(solid: BuildingSolid, written: np.ndarray, base: int):
+    """The shell's surfaces (vertex index rings, offset by ``base``), each surface's kind, and how many faces
+    were split into their triangles for being off their plane."""
+    surfaces, kinds, triangulated = [], [], 0
+    for number, surface in enumerate(solid.surfaces):
+        if off_plane(written[np.concatenate(surface.rings)]) <= PLANARITY_TOLERANCE:
+            surfaces.append([[int(v) + base for v in ring] for ring in surface.rings])
+            kinds.append(surface.kind)
+            continue
+        triangulated += 1
+        for triangle in solid.faces[solid.face_surfaces == number]:
+            surfaces.append([[int(v) + base for v in triangle]])
+            kinds.append(surface.kind)
+    return surfaces, kinds, triangulated
 
 
 def city_json(solids: dict, units: str = "metres", precision: float = 0.001, reference_system: str | None = None,
-              offset=(0.0, 0.0, 0.0)) -> dict:
-    """The CityJSON document of solids (name -> BuildingSolid), moved by ``offset`` (say, a tile's corner)."""
+              offset=(0.0, 0.0, 0.0), attributes: dict | None = None) -> dict:
+    """The CityJSON document of solids (name -> BuildingSolid), moved by ``offset`` (say, a block's origin in
+    its CRS); ``attributes``: name -> more attributes of that building (``height_attributes``)."""
     if not solids:
         raise EngineError("no building solids to write as CityJSON")
     if not precision > 0:
         raise EngineError(f"CityJSON precision must be a positive length, not {precision}")
-    everything = np.concatenate([solid.vertices for solid in solids.values()]) + np.asarray(offset, dtype=np.float64)
-    translate = everything.min(axis=0)
-    objects, vertices, base = {}, [], 0
-    kinds = sorted(SEMANTIC_TYPES)
     for name, solid in solids.items():
         if not isinstance(solid, BuildingSolid):
             raise EngineError(f"{name!r} is not a building solid")
-        shell = [[[int(v) + base for v in ring] for ring in surface.rings] for surface in solid.surfaces]
-        values = [kinds.index(surface.kind) for surface in solid.surfaces]
+    offset = np.asarray(offset, dtype=np.float64)
+    everything = np.concatenate([solid.vertices for solid in solids.values()]) + offset
+    # A translate on the grid of the scale: documents merge (merge_city_json) by whole steps, exactly.
+    translate = np.floor(everything.min(axis=0) / precision) * precision
+    objects, vertices, base = {}, [], 0
+    kinds = sorted(SEMANTIC_TYPES)
+    for name, solid in solids.items():
+        quantised = np.round((solid.vertices + offset - translate) / precision).astype(np.int64)
+        shell, surface_kinds, triangulated = _shell(solid, quantised * precision, base)
         objects[str(name)] = {
             "type": "Building",
-            "attributes": {"aim2pc_units": units, "aim2pc_flat_fallback": bool(solid.flat_fallback),
-                           "aim2pc_roof_planes": int(len(solid.planes))},
+            "attributes": {"aim2pc_units": units, **(attributes or {}).get(name, {}),
+                           "aim2pc_roof_type": roof_type(solid), "aim2pc_roof_planes": int(len(solid.planes)),
+                           "aim2pc_flat_fallback": bool(solid.flat_fallback),
+                           "aim2pc_warnings": [str(warning) for warning in solid.warnings],
+                           "aim2pc_roof_off_plane": round(solid.roof_plane_distance(), 4),
+                           "aim2pc_triangulated_faces": triangulated},
             "geometry": [{"type": "Solid", "lod": LOD, "boundaries": [shell],
                           "semantics": {"surfaces": [{"type": SEMANTIC_TYPES[k]} for k in kinds],
-                                        "values": [values]}}],
+                                        "values": [[kinds.index(kind) for kind in surface_kinds]]}}],
         }
-        vertices.append(solid.vertices + np.asarray(offset, dtype=np.float64))
+        vertices.append(quantised)
         base += len(solid.vertices)
-    quantised = np.round((np.concatenate(vertices) - translate) / precision).astype(np.int64)
-    extent = [*(everything.min(axis=0)).tolist(), *(everything.max(axis=0)).tolist()]
-    metadata = {"geographicalExtent": extent, "title": "AIM2PC building reconstructions"}
+    return _document(objects, np.concatenate(vertices), translate, precision, reference_system)
+
+
+def _document(objects: dict, quantised: np.ndarray, translate, precision: float, reference_system) -> dict:
+    real = quantised * precision + translate
+    metadata = {"geographicalExtent": [*real.min(axis=0).tolist(), *real.max(axis=0).tolist()],
+                "title": "AIM2PC building reconstructions"}
     if reference_system:
         metadata["referenceSystem"] = reference_system
     return {"type": "CityJSON", "version": "2.0",
-            "transform": {"scale": [precision] * 3, "translate": translate.tolist()},
+            "transform": {"scale": [precision] * 3, "translate": np.asarray(translate).tolist()},
             "metadata": metadata, "CityObjects": objects, "vertices": quantised.tolist()}
 
 
-def write_cityjson(solids: dict, path, **options):
-    """Write :func:`city_json` of the solids to ``path`` (atomically); returns the document."""
-    document = city_json(solids, **options)
+def _renumber(boundaries, base: int):
+    if isinstance(boundaries, int):
+        return boundaries + base
+    return [_renumber(part, base) for part in boundaries]
+
+
+def merge_city_json(documents: list) -> dict:
+    """One document of several of :func:`city_json` (one scale, one reference system), their city objects
+    side by side: a block of its buildings' files."""
+    if not documents:
+        raise EngineError("no CityJSON documents to merge")
+    scales = {tuple(document["transform"]["scale"]) for document in documents}
+    systems = {document["metadata"].get("referenceSystem") for document in documents}
+    if len(scales) != 1 or len(systems) != 1:
+        raise EngineError("CityJSON documents with different scales or reference systems cannot be merged")
+    precision = documents[0]["transform"]["scale"][0]
+    translate = np.min([document["transform"]["translate"] for document in documents], axis=0)
+    objects, vertices, base = {}, [], 0
+    for document in documents:
+        steps = np.round((np.asarray(document["transform"]["translate"]) - translate) / precision).astype(np.int64)
+        vertices.append(np.asarray(document["vertices"], dtype=np.int64).reshape(-1, 3) + steps)
+        for name, city_object in document["CityObjects"].items():
+            if name in objects:
+                raise EngineError(f"two buildings named {name!r} in the CityJSON documents to merge")
+            geometry = [{**part, "boundaries": _renumber(part["boundaries"], base)}
+                        for part in city_object["geometry"]]
+            objects[name] = {**city_object, "geometry": geometry}
+        base += len(vertices[-1])
+    return _document(objects, np.concatenate(vertices), translate, precision, systems.pop())
+
+
+def write_document(document: dict, path) -> dict:
+    """Write a CityJSON document to ``path`` (atomically); returns it."""
     with atomic_path(path) as temporary:
         temporary.write_text(json.dumps(document, separators=(",", ":")))
     return document
+
+
+def write_cityjson(solids: dict, path, **options) -> dict:
+    """Write :func:`city_json` of the solids to ``path`` (atomically); returns the document."""
+    return write_document(city_json(solids, **options), path)

@@ -1,8 +1,13 @@
 """Building solids written as OBJ, PLY or GLB, each keeping the ground / wall / roof label of every face.
 
-- PLY: one mesh with a per-face ``kind`` property (0 ground, 1 wall, 2 roof);
-- OBJ: one object with a group and a material per kind (``usemtl``), plus its ``.mtl``;
-- GLB: one node per kind, each with its own material.
+- PLY: one mesh with a per-face ``kind`` property (0 ground, 1 wall, 2 roof), z up like the clouds;
+- OBJ: one object with a group and a material per kind (``usemtl``), plus its ``.mtl``, Y up;
+- GLB: one node per kind, each with its own material, +Y up.
+
+glTF 2.0 is +Y up by definition, and Blender (like most tools) reads OBJ as
+Y up, so both are written with the engine's z-up frame turned by ``y_up``:
+(x, y, z) -> (x, z, -y). Their importers turn that back, so every format
+opens upright, standing where its PLY cloud stands.
 
 ``write_merged_glb`` puts many solids (a city block) into one GLB, a node per
 building and kind. Every file is written atomically.
@@ -20,6 +25,13 @@ from .solid import BuildingSolid, KINDS
 MESH_FORMATS = (".obj", ".ply", ".glb")
 # Display colours (linear RGB) of the three kinds, shared by every format.
 KIND_COLOURS = {"ground": (0.25, 0.25, 0.25), "wall": (0.80, 0.78, 0.72), "roof": (0.62, 0.20, 0.14)}
+# z up -> Y up: a rotation (determinant 1), so triangles keep their winding and face outwards still.
+Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def y_up(vertices: np.ndarray) -> np.ndarray:
+    """The engine's z-up vertices (x, y, z) in the Y-up frame of glTF and OBJ: (x, z, -y)."""
+    return np.asarray(vertices, dtype=np.float64) @ Y_UP.T
 
 
 def _format_of(path) -> str:
@@ -30,7 +42,7 @@ def _format_of(path) -> str:
 
 
 def _kind_meshes(solid: BuildingSolid):
-    """(kind name, trimesh) per kind present, each with only the vertices it uses."""
+    """(kind name, trimesh) per kind present, each with only the vertices it uses, Y up (for glTF)."""
     import trimesh
 
     parts = []
@@ -39,7 +51,7 @@ def _kind_meshes(solid: BuildingSolid):
         if not len(faces):
             continue
         used, local = np.unique(faces, return_inverse=True)
-        mesh = trimesh.Trimesh(solid.vertices[used], local.reshape(-1, 3), process=False)
+        mesh = trimesh.Trimesh(y_up(solid.vertices[used]), local.reshape(-1, 3), process=False)
         colour = np.array([*KIND_COLOURS[name], 1.0])
         mesh.visual = trimesh.visual.TextureVisuals(material=trimesh.visual.material.PBRMaterial(
             name=name, baseColorFactor=colour, roughnessFactor=0.8, metallicFactor=0.0))
@@ -49,8 +61,8 @@ def _kind_meshes(solid: BuildingSolid):
 
 def _write_obj(solid: BuildingSolid, path: Path, temporary: Path) -> None:
     library = path.with_suffix(".mtl")
-    lines = [f"mtllib {library.name}", "o building"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in solid.vertices]
+    lines = ["# Y up: x, then the height, then minus the engine's y", f"mtllib {library.name}", "o building"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in y_up(solid.vertices)]
     for kind, name in enumerate(KINDS):
         lines += [f"g {name}", f"usemtl {name}"]
         lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in solid.faces[solid.face_kinds == kind]]
