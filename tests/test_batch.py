@@ -14,6 +14,7 @@ from helpers import REPO, run_engine_cli
 from engine.batch import Settings, run_batch
 from engine.errors import EngineError
 from engine.core.files import read_ply
+from engine.lod2.export import Y_UP
 from engine.errors import Cancelled
 
 sys.path.insert(0, str(REPO / "examples"))
@@ -236,6 +237,7 @@ def test_mesh_writes_each_buildings_solid_where_its_cloud_stands_and_one_block_g
     for entry in done:
         solid = trimesh.load(out / f"buildings/{entry['id']}.glb", force="mesh")  # a node per surface kind
         solid.merge_vertices(merge_tex=True, merge_norm=True)
+        solid.vertices = solid.vertices @ Y_UP  # glTF's +Y up back to the block frame's z up
         assert solid.is_watertight and solid.volume > 0
         cloud, _ = read_ply(out / entry["ply"])
         # The solid stands where the cloud stands, in the same block frame and metres.

@@ -110,12 +110,5 @@ def write_solid_outputs(result, mesh_out, cityjson_out, units: str, photo=None) 
 def in_crs(solid, photo, units_per_pixel: float):
     """A solid of the whole image (x = column, y = -row, in units of ``units_per_pixel``) moved into the
     image's CRS through its transform."""
-    from dataclasses import replace
-
-    import numpy as np
-
     a, _, c, _, e, f = photo.transform  # north up (read_orthophoto checks)
-    vertices = np.asarray(solid.vertices, dtype=np.float64).copy()
-    vertices[:, 0] = c + a * vertices[:, 0] / units_per_pixel
-    vertices[:, 1] = f - e * vertices[:, 1] / units_per_pixel
-    return replace(solid, vertices=vertices)
+    return solid.moved((a / units_per_pixel, -e / units_per_pixel), (c, f))

@@ -26,7 +26,8 @@ Attributes, as the 3D BAG gives them (under the ``aim2pc_`` prefix): units,
 heights and their source (``height_attributes``), the roof type
 (``roof_type``), and the quality: the solid's warnings, whether it fell back
 to a flat roof, its roof planes, how far its roof is from them and how many
-faces were written triangulated.
+faces were written triangulated (``aim2pc_off_plane``: the largest distance
+of a face's vertices from their best plane, before that).
 """
 from __future__ import annotations
 
@@ -58,7 +59,9 @@ def reference_system_url(crs) -> str | None:
 def height_attributes(heights: dict) -> dict:
     """The attributes of a building's heights in metres (``Heights.as_dict()``, or a reconstruction's
     settings): base, eave and top height and the rule that gave them."""
-    return {f"aim2pc_{key}": heights[key] for key in ("base_height", "eave_height", "top_height", "height_source")}
+    return {"aim2pc_base_height": round(float(heights["base_height"]), 3),
+            "aim2pc_eave_height": round(float(heights["eave_height"]), 3),
+            "aim2pc_top_height": round(float(heights["top_height"]), 3), "aim2pc_height_source": heights["height_source"]}
 
 
 def roof_type(solid: BuildingSolid) -> str:
@@ -92,11 +95,13 @@ def worst_off_plane(document: dict) -> float:
 
 
 def _shell(solid: BuildingSolid, written: np.ndarray, base: int):
-    """The shell's surfaces (vertex index rings, offset by ``base``), each surface's kind, and how many faces
-    were split into their triangles for being off their plane."""
-    surfaces, kinds, triangulated = [], [], 0
+    """The shell's surfaces (vertex index rings, offset by ``base``), each surface's kind, how many faces were
+    split into their triangles for being off their plane, and the largest distance of a face from its plane."""
+    surfaces, kinds, triangulated, worst = [], [], 0, 0.0
     for number, surface in enumerate(solid.surfaces):
-        if off_plane(written[np.concatenate(surface.rings)]) <= PLANARITY_TOLERANCE:
+        distance = off_plane(written[np.concatenate(surface.rings)])
+        worst = max(worst, distance)
+        if distance <= PLANARITY_TOLERANCE:
             surfaces.append([[int(v) + base for v in ring] for ring in surface.rings])
             kinds.append(surface.kind)
             continue
@@ -104,7 +109,7 @@ def _shell(solid: BuildingSolid, written: np.ndarray, base: int):
         for triangle in solid.faces[solid.face_surfaces == number]:
             surfaces.append([[int(v) + base for v in triangle]])
             kinds.append(surface.kind)
-    return surfaces, kinds, triangulated
+    return surfaces, kinds, triangulated, worst
 
 
 def city_json(solids: dict, units: str = "metres", precision: float = 0.001, reference_system: str | None = None,
@@ -121,19 +126,19 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
     offset = np.asarray(offset, dtype=np.float64)
     everything = np.concatenate([solid.vertices for solid in solids.values()]) + offset
     # A translate on the grid of the scale: documents merge (merge_city_json) by whole steps, exactly.
-    translate = np.floor(everything.min(axis=0) / precision) * precision
+    translate = np.round(np.floor(everything.min(axis=0) / precision) * precision, 9)
     objects, vertices, base = {}, [], 0
     kinds = sorted(SEMANTIC_TYPES)
     for name, solid in solids.items():
         quantised = np.round((solid.vertices + offset - translate) / precision).astype(np.int64)
-        shell, surface_kinds, triangulated = _shell(solid, quantised * precision, base)
+        shell, surface_kinds, triangulated, worst = _shell(solid, quantised * precision, base)
         objects[str(name)] = {
             "type": "Building",
             "attributes": {"aim2pc_units": units, **(attributes or {}).get(name, {}),
                            "aim2pc_roof_type": roof_type(solid), "aim2pc_roof_planes": int(len(solid.planes)),
                            "aim2pc_flat_fallback": bool(solid.flat_fallback),
                            "aim2pc_warnings": [str(warning) for warning in solid.warnings],
-                           "aim2pc_roof_off_plane": round(solid.roof_plane_distance(), 4),
+                           "aim2pc_off_plane": round(worst, 4),
                            "aim2pc_triangulated_faces": triangulated},
             "geometry": [{"type": "Solid", "lod": LOD, "boundaries": [shell],
                           "semantics": {"surfaces": [{"type": SEMANTIC_TYPES[k]} for k in kinds],
@@ -146,7 +151,7 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
 
 def _document(objects: dict, quantised: np.ndarray, translate, precision: float, reference_system) -> dict:
     real = quantised * precision + translate
-    metadata = {"geographicalExtent": [*real.min(axis=0).tolist(), *real.max(axis=0).tolist()],
+    metadata = {"geographicalExtent": np.round([*real.min(axis=0), *real.max(axis=0)], 9).tolist(),
                 "title": "AIM2PC building reconstructions"}
     if reference_system:
         metadata["referenceSystem"] = reference_system

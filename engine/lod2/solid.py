@@ -75,6 +75,22 @@ class BuildingSolid:
         """The triangles (and all vertices) of one kind: ground, wall or roof."""
         return self.vertices, self.faces[self.face_kinds == kind]
 
+    def moved(self, scale, shift) -> "BuildingSolid":
+        """The solid in another frame: x' = scale[0] x + shift[0], y' = scale[1] y + shift[1] (an image's
+        transform, a block's origin), z kept; its roof planes follow. Scales are positive: a mirror would turn
+        the faces inside out."""
+        from dataclasses import replace
+
+        (sx, sy), (dx, dy) = scale, shift
+        if not (sx > 0 and sy > 0):
+            raise EngineError(f"a solid is moved by positive scales only, not {sx}, {sy}")
+        vertices = np.asarray(self.vertices, dtype=np.float64).copy()
+        vertices[:, 0] = sx * vertices[:, 0] + dx
+        vertices[:, 1] = sy * vertices[:, 1] + dy
+        a, b, c = np.asarray(self.planes, dtype=np.float64).reshape(-1, 3).T
+        planes = np.column_stack([a / sx, b / sy, c - a * dx / sx - b * dy / sy])
+        return replace(self, vertices=vertices, planes=planes)
+
     def roof_plane_distance(self) -> float:
         """The largest distance of a roof face's vertex from its plane (0 for a perfectly planar roof)."""
         worst = 0.0
