@@ -131,8 +131,6 @@ def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int
 
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
     """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud."""
-    from dataclasses import replace
-
     from .geo.heights import metric_z
     from .lod2.solid import build_solid
 
@@ -140,10 +138,8 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
     gsd = abs(a)
     roof = np.where(roof_pixels > 0, metric_z(roof_pixels, task.heights, float(pixel_points[:, 2].max())), 0.0)
     solid = build_solid(task.mask, gsd, roof_heights=roof)
-    vertices = np.asarray(solid.vertices, dtype=np.float64).copy()  # crop frame: x = col * gsd, y = -row * gsd
-    vertices[:, 0] = c + a * (task.origin[0] + vertices[:, 0] / gsd) - origin[0]
-    vertices[:, 1] = f + e * (task.origin[1] - vertices[:, 1] / gsd) - origin[1]
-    return replace(solid, vertices=vertices)
+    # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
+    return solid.moved((a / gsd, -e / gsd), (c + a * task.origin[0] - origin[0], f + e * task.origin[1] - origin[1]))
 
 
 def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, solid=None) -> dict:

@@ -132,6 +132,10 @@ def test_exact_height_raster_gives_exactly_planar_faces():
     assert_closed(solid)
     assert len(solid.planes) == 6
     assert solid.roof_plane_distance() < 1e-6
+    # Moved into a CRS (a block's frame, an image's transform), the planes follow the vertices.
+    moved = solid.moved((2.0, 0.5), (500000.0, 5540000.0))
+    assert moved.roof_plane_distance() < 1e-6 and solid_problem(moved) is None
+    np.testing.assert_allclose(moved.vertices[:, 0], solid.vertices[:, 0] * 2.0 + 500000.0)
     # True size: the footprint's area in square metres.
     mesh = solid.to_trimesh()
     assert mesh.area_faces[solid.face_kinds == GROUND].sum() == pytest.approx(mask.sum() * 0.25 ** 2, rel=0.01)
