@@ -261,3 +261,16 @@ def test_every_export_stands_upright_in_blender_over_its_cloud(house, block_run)
         # ...and over the cloud's footprint.
         np.testing.assert_allclose(low[:2], bounds[cloud][0][:2], atol=tolerance, err_msg=solid)
         np.testing.assert_allclose(high[:2], bounds[cloud][1][:2], atol=tolerance, err_msg=solid)
+
+
+def test_batch_prints_each_buildings_solid_warnings(block_run, capsys):
+    from engine.cli.batch import print_warnings
+
+    out, manifest = block_run
+    if not all("warnings" in b for b in manifest["buildings"] if b["status"] == "done"):
+        pytest.skip("the batch records carry no `warnings` field yet (issue 29: record() gets it on another branch)")
+    print_warnings(manifest)
+    block = json.loads((out / "block.city.json").read_text())
+    expected = [f"warning: building {name}: {warning}" for name, city_object in block["CityObjects"].items()
+                for warning in city_object["attributes"]["aim2pc_warnings"]]
+    assert sorted(capsys.readouterr().err.splitlines()) == sorted(expected)

@@ -126,7 +126,7 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
     offset = np.asarray(offset, dtype=np.float64)
     everything = np.concatenate([solid.vertices for solid in solids.values()]) + offset
     # A translate on the grid of the scale: documents merge (merge_city_json) by whole steps, exactly.
-    translate = np.round(np.floor(everything.min(axis=0) / precision) * precision, 9)
+    translate = _decimal(np.floor(everything.min(axis=0) / precision) * precision, precision)
     objects, vertices, base = {}, [], 0
     kinds = sorted(SEMANTIC_TYPES)
     for name, solid in solids.items():
@@ -149,14 +149,21 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
     return _document(objects, np.concatenate(vertices), translate, precision, reference_system)
 
 
+def _decimal(values, precision: float) -> list:
+    """Coordinates on the grid of ``precision`` as the decimals they stand for: 6617088.151, not the
+    6617088.151000001 that the float arithmetic leaves (three digits more than the precision has)."""
+    digits = max(int(np.ceil(-np.log10(precision))), 0) + 3
+    return [round(float(value), digits) for value in values]
+
+
 def _document(objects: dict, quantised: np.ndarray, translate, precision: float, reference_system) -> dict:
     real = quantised * precision + translate
-    metadata = {"geographicalExtent": np.round([*real.min(axis=0), *real.max(axis=0)], 9).tolist(),
+    metadata = {"geographicalExtent": _decimal([*real.min(axis=0), *real.max(axis=0)], precision),
                 "title": "AIM2PC building reconstructions"}
     if reference_system:
         metadata["referenceSystem"] = reference_system
     return {"type": "CityJSON", "version": "2.0",
-            "transform": {"scale": [precision] * 3, "translate": np.asarray(translate).tolist()},
+            "transform": {"scale": [precision] * 3, "translate": _decimal(translate, precision)},
             "metadata": metadata, "CityObjects": objects, "vertices": quantised.tolist()}
 
 
