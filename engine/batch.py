@@ -57,7 +57,8 @@ class Task:
 def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None) -> dict:
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
-            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None}
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
+            "height_source": heights.source if heights else None}
 
 
 def prepare(footprint, index: int, photo, settings: Settings):
@@ -148,8 +149,10 @@ def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, setti
     name = f"buildings/{task.id}.ply"
     if solid is not None:  # before the record: a building with a record is done
         from .lod2.export import write_mesh
+        from .lod2.solid import save_solid
 
         write_mesh(solid, out / f"buildings/{task.id}.glb")
+        save_solid(solid, out / f"buildings/{task.id}.solid.npz")  # for readers that need its faces (Blender)
     write_ply(out / name, points, {"height": points[:, 2]},
               comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                         f"z: above the ground", f"crs: {crs_name(crs)}",
@@ -227,6 +230,8 @@ def resumed_entry(out: Path, task: Task, settings: Settings) -> dict | None:
         return None
     if not (out / entry["ply"]).is_file():
         return None
+    if settings.mesh and not (out / f"buildings/{task.id}.solid.npz").is_file():
+        return None  # a solid written before the batch kept its faces: build it again
     entry.pop("settings")
     return entry
 

@@ -1,11 +1,13 @@
 """Import City Block: every footprint over a georeferenced orthophoto, built into one collection.
 
-The engine's batch (``engine.batch.run_batch``) runs on the background thread
-(``jobs``) with progress and cancel, synchronously under ``--background``;
-the scene is built on the main thread as one undo step (``block.scene``,
-georeferenced as BlenderGIS reads it). A cancelled or failed import leaves
-the scene as it was (the batch's files stay in the output folder, so
-importing again resumes).
+The engine's batch (``engine.batch.run_batch``, with ``mesh=True`` for LoD2 solids) runs on the background
+thread (``jobs``) with progress and cancel, synchronously under ``--background``; the same thread reads
+back what the batch wrote: each solid from ``buildings/ID.solid.npz`` (the engine's BuildingSolid as the
+batch built it, in milliseconds: building it again would need the roof network's heights, which the batch
+does not keep, and the GLB has lost the planar faces) and each cloud from its PLY. The scene is built on
+the main thread as one undo step (``block.scene``, georeferenced as BlenderGIS reads it). A cancelled or
+failed import leaves the scene as it was (the batch's files stay in the output folder, so importing again
+resumes).
 """
 from __future__ import annotations
 
@@ -19,13 +21,18 @@ from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 from ..common import bridge, deps, jobs
 from ..common.errors import error_text
 from ..common.operators import JobOperator, announce, start_job
+from ..common.paths import OUTPUT_FOLDER_RULE, output_folder
 from . import scene as scene_builder
 from .scene import MERGE_ABOVE
 
 IMPORT_LABEL = "Importing city block"
-MERGE_MODES = (("AUTO", "Automatic", f"One object per building up to {MERGE_ABOVE} buildings, one merged above"),
-               ("SEPARATE", "Per Building", "One object per building, named by its id"),
-               ("MERGED", "Merged", "One object for the whole block, with a 'building' index per point"))
+OUTPUT_NAME = "aim2pc_block"
+MERGE_MODES = (("AUTO", "Automatic", f"One object per building up to {MERGE_ABOVE} buildings, one joined above"),
+               ("SEPARATE", "Per Building", "One object per building, named by its footprint id"),
+               ("MERGED", "Joined", "One object for the whole block, with a 'building' index per face or point"))
+GEOMETRIES = (("SOLID", "LoD2 Solid", "Closed LoD2 solids: planar roofs textured with the orthophoto, walls, ground"),
+              ("CLOUD", "Cloud", "The reconstructed point clouds, coloured by height"),
+              ("BOTH", "Both", "Solids and clouds (each cloud named '<id> cloud')"))
 
 
 @dataclass(frozen=True)
@@ -42,26 +49,37 @@ class BlockRequest:
     limit: int | None
     merge: str
     checkpoint: str | None
+    geometry: str = "SOLID"
+
+    @property
+    def solids(self) -> bool:
+        return self.geometry in ("SOLID", "BOTH")
+
+    @property
+    def clouds(self) -> bool:
+        return self.geometry in ("CLOUD", "BOTH")
 
 
-def load_block(directory: str, manifest: dict) -> dict:
-    """The done buildings' clouds (worker thread: numpy and files only), keyed by id."""
+def load_block(directory: str, manifest: dict, clouds: bool, solids: bool) -> tuple:
+    """The done buildings' clouds and solids (worker thread: numpy and files only), each keyed by id."""
     read_ply = bridge.engine("core.files").read_ply
-    clouds = {}
-    for entry in manifest["buildings"]:
-        if entry["status"] == "done":
-            clouds[entry["id"]] = read_ply(os.path.join(directory, entry["ply"]))[0]
-    return clouds
+    load_solid = bridge.engine("lod2.solid").load_solid
+    done = [entry for entry in manifest["buildings"] if entry["status"] == "done"]
+    read_clouds = {e["id"]: read_ply(os.path.join(directory, e["ply"]))[0] for e in done} if clouds else {}
+    read_solids = {e["id"]: load_solid(os.path.join(directory, "buildings", f"{e['id']}.solid.npz"))
+                   for e in done} if solids else {}
+    return read_clouds, read_solids
 
 
 def run_block(request: BlockRequest, job: jobs.Job):
-    """The worker thread's part: the engine's batch, then the clouds read back; no bpy here."""
+    """The worker thread's part: the engine's batch, then the clouds and solids read back; no bpy here."""
     job.detail("Loading the engine")
     deps.load_engine()
     batch = bridge.engine("batch")
     cancelled = bridge.engine("errors").Cancelled
     settings = batch.Settings(points=request.points, checkpoint=request.checkpoint, eave_height=request.eave_height,
-                              fields={"height": request.height_field, "levels": request.levels_field})
+                              fields={"height": request.height_field, "levels": request.levels_field},
+                              mesh=request.solids)
     job.detail("Reading the orthophoto and footprints")
     try:
         manifest = batch.run_batch(request.image, request.footprints, request.directory, id_field=request.id_field,
@@ -69,8 +87,8 @@ def run_block(request: BlockRequest, job: jobs.Job):
                                    cancel=job.cancel_event)
     except cancelled:
         raise jobs.Cancelled() from None
-    job.detail("Reading the clouds")
-    return manifest, load_block(request.directory, manifest)
+    job.detail("Reading the buildings")
+    return (manifest, *load_block(request.directory, manifest, request.clouds, request.solids))
 
 
 def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, report) -> bool:
@@ -85,19 +103,24 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
         announce(report, "ERROR", text)
         return False
     target = bpy.data.scenes.get(request.scene_name)
-    manifest, clouds = payload
+    manifest, clouds, solids = payload
     try:
         if target is None:
             raise ValueError(f"scene '{request.scene_name}' is gone")
-        built = scene_builder.build_block(target, manifest, clouds, request.directory, request.merge)
+        built = scene_builder.build_block(target, manifest, clouds, request.directory, request.merge, solids)
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the block {name} failed: {error_text(error)}. The scene is unchanged"
         announce(report, "ERROR", text)
         return False
-    text = (f"Imported {manifest['done']} buildings of {name} into '{built['collection'].name}' "
-            f"({manifest['skipped']} skipped, {manifest['failed']} failed: see {request.directory}/manifest.json) "
-            f"in {job.elapsed:.0f} s")
+    what = {"SOLID": "LoD2 solids", "CLOUD": "clouds", "BOTH": "solids and clouds"}[request.geometry]
+    warned = sum(1 for solid in solids.values() if solid.warnings)
+    flat = sum(1 for solid in solids.values() if solid.flat_fallback)
+    notes = f"; {warned} solids with warnings ({flat} flat-roof fallbacks: see each object's aim2pc_warnings)" \
+        if warned else ""
+    text = (f"Imported {manifest['done']} buildings of {name} as {what} into '{built['collection'].name}' "
+            f"({manifest['skipped']} skipped, {manifest['failed']} failed{notes}) in {job.elapsed:.0f} s; "
+            f"files in {request.directory}")
     level = "WARNING" if manifest["failed"] else "INFO"
     announce(report, level, text)
     return True
@@ -118,11 +141,14 @@ size and place (on a background thread)"""
     image: StringProperty(name="Orthophoto", subtype="FILE_PATH",
                           description="A GeoTIFF, or a PNG/JPEG with its world file (.pgw, .jgw, .wld)")
     footprints: StringProperty(name="Footprints", subtype="FILE_PATH", description="Building footprints (GeoJSON)")
-    directory: StringProperty(name="Output Folder", subtype="DIR_PATH", default="//aim2pc_block/",
-                              description="Where the batch writes its clouds and manifest (importing again resumes)")
+    directory: StringProperty(name="Output Folder", subtype="DIR_PATH", default="",
+                              description="Where the batch writes its files and manifest, importing again resumes "
+                                          f"(empty: {OUTPUT_FOLDER_RULE.format(name=OUTPUT_NAME)})")
     id_field: StringProperty(name="Id Field", description="Footprint property naming each building (empty: the id)")
-    height_field: StringProperty(name="Height Field", default="height")
-    levels_field: StringProperty(name="Levels Field", default="building:levels")
+    height_field: StringProperty(name="Height Field", default="height",
+                                 description="Footprint property with the building's height in metres")
+    levels_field: StringProperty(name="Levels Field", default="building:levels",
+                                 description="Footprint property with the number of storeys")
     eave_height: FloatProperty(name="Eave Height", default=0.0, min=0.0, unit="LENGTH",
                                description="Eave height in metres for every building (0: from attributes or "
                                            "the default)")
@@ -130,21 +156,21 @@ size and place (on a background thread)"""
     limit: IntProperty(name="Limit", default=0, min=0, description="The first N footprints only (0: all)")
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH", description="Empty: the bundled model")
+    geometry: EnumProperty(name="Geometry", items=GEOMETRIES, default="SOLID")
 
     def request(self, context) -> "tuple[BlockRequest | None, str]":
-        image, footprints, directory = absolute(self.image), absolute(self.footprints), absolute(self.directory)
+        image, footprints = absolute(self.image), absolute(self.footprints)
+        directory = output_folder(self.directory, OUTPUT_NAME)
         checkpoint = absolute(self.checkpoint) or None
         for label, path in (("Orthophoto", image), ("Footprints", footprints)):
             if not path:
                 return None, f"Choose the {label.lower()} first"
             if not os.path.isfile(path):
                 return None, f"{label} not found: {path}"
-        if not os.path.isabs(directory):
-            return None, "Save the .blend file first, or give an absolute output folder"
         return BlockRequest(context.scene.name, image, footprints, directory, self.id_field.strip() or None,
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
-                            checkpoint), ""
+                            checkpoint, self.geometry), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

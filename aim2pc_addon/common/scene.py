@@ -1,5 +1,6 @@
-"""Scene building that every feature shares: datablocks made so a failure removes exactly them, the photo and
-height materials, the points node group, cloud meshes and ground planes.
+"""Scene building that every feature shares: datablocks made so a failure removes exactly them, the photo,
+height and LoD2 materials (roofs textured with the photo seen from above), the points node group, cloud
+meshes, LoD2 solid meshes, ground planes, and a sun and sky for a scene that has neither.
 
 Blender's world frame is the engine's building frame (CONVENTIONS.md): x = pixel column, y = minus pixel
 row, z = height, in source pixels or metres.
@@ -204,3 +205,121 @@ def unique_name(base: str) -> str:
     while f"{base}.{index:03d}" in bpy.data.collections:
         index += 1
     return f"{base}.{index:03d}"
+
+
+# LoD2 solids: a face's kind (engine.lod2.solid.KINDS) is its material slot.
+SOLID_KINDS = ("ground", "wall", "roof")
+SOLID_COLOURS = {"ground": (0.18, 0.18, 0.18), "wall": (0.72, 0.70, 0.66)}  # linear RGB: dark slab, pale render
+
+
+def plain_material(builder: Builder, name: str, colour) -> object:
+    material = builder.keep(bpy.data.materials.new(name))
+    enable_nodes(material)
+    bsdf = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
+    bsdf.inputs["Base Color"].default_value = (*colour, 1.0)
+    bsdf.inputs["Roughness"].default_value = 0.8
+    material.diffuse_color = (*colour, 1.0)
+    return material
+
+
+def roof_material(builder: Builder, name: str, image):
+    """The aerial photo as the roof's texture, through the mesh's UV map (the photo seen from above)."""
+    material = builder.keep(bpy.data.materials.new(name))
+    enable_nodes(material)
+    tree = material.node_tree
+    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
+    texture = tree.nodes.new("ShaderNodeTexImage")
+    texture.image = image
+    texture.extension = "EXTEND"
+    texture.location = (-500, 300)
+    tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
+    bsdf.inputs["Roughness"].default_value = 0.9
+    material.diffuse_color = (0.55, 0.35, 0.28, 1.0)  # Solid mode: a roof-tile colour
+    return material
+
+
+def solid_materials(builder: Builder, name: str, image) -> list:
+    """Ground, wall and roof materials, in the solids' slot order."""
+    return [roof_material(builder, f"{name} roof", image) if kind == "roof" else
+            plain_material(builder, f"{name} {kind}", SOLID_COLOURS[kind]) for kind in SOLID_KINDS]
+
+
+def solid_polygons(solid) -> tuple:
+    """A solid's faces as Blender polygons: one per planar surface, triangles where a surface has holes or a
+    ring that touches itself (Blender's polygons cannot hold those: validate() would drop them); and each
+    polygon's kind."""
+    def as_polygon(surface) -> bool:
+        return len(surface.rings) == 1 and len(set(surface.rings[0])) == len(surface.rings[0])
+
+    polygons, kinds = [], []
+    for surface in solid.surfaces:
+        if as_polygon(surface):
+            polygons.append([int(v) for v in surface.rings[0]])
+            kinds.append(int(surface.kind))
+    for triangle, kind, owner in zip(solid.faces, solid.face_kinds, solid.face_surfaces):
+        if not as_polygon(solid.surfaces[owner]):
+            polygons.append([int(v) for v in triangle])
+            kinds.append(int(kind))
+    return polygons, kinds
+
+
+def solid_mesh(builder: Builder, name: str, solids, materials, uv_frame, offset=(0.0, 0.0)):
+    """LoD2 solids (engine BuildingSolids, each with its vertices shifted by its own (dx, dy)) as one mesh:
+    slots ground, wall, roof; a 'building' index per face where there are several; the height attribute;
+    UVs from each vertex's x, y in the photo's frame ``uv_frame`` = (left, bottom, width, height) in world
+    units, the mesh standing at ``offset`` (so a roof shows the photo seen from above)."""
+    vertices, polygons, kinds, owners = [], [], [], []
+    start = 0
+    for number, (solid, shift) in enumerate(solids):
+        points = np.asarray(solid.vertices, dtype=np.float64) + [shift[0], shift[1], 0.0]
+        faces, face_kinds = solid_polygons(solid)
+        vertices.append(points)
+        polygons += [[v + start for v in face] for face in faces]
+        kinds += face_kinds
+        owners += [number] * len(faces)
+        start += len(points)
+    points = np.concatenate(vertices)
+    mesh = builder.keep(bpy.data.meshes.new(name))
+    mesh.from_pydata(points.tolist(), [], polygons)
+    for material in materials:
+        mesh.materials.append(material)
+    mesh.polygons.foreach_set("material_index", np.asarray(kinds, dtype=np.int32))
+    if len(solids) > 1:
+        mesh.attributes.new("building", "INT", "FACE").data.foreach_set("value", np.asarray(owners, np.int32))
+    height = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
+    height.data.foreach_set("value", np.ascontiguousarray(points[:, 2], dtype=np.float32))
+    left, bottom, width, tall = uv_frame
+    corner = np.empty(len(mesh.loops), dtype=np.int32)
+    mesh.loops.foreach_get("vertex_index", corner)
+    uv = np.column_stack([(points[corner, 0] + offset[0] - left) / width,
+                          (points[corner, 1] + offset[1] - bottom) / tall])
+    mesh.uv_layers.new(name="UVMap").data.foreach_set("uv", np.ascontiguousarray(uv, dtype=np.float32).ravel())
+    mesh.update()
+    mesh.validate()
+    return mesh
+
+
+def light_the_scene(builder: Builder, scene, collection) -> list:
+    """A sun (in ``collection``) where the scene has no light, and a sky where it has no world; what was added.
+    A scene's own lighting is left as it is."""
+    added = []
+    if not any(obj.type == "LIGHT" for obj in scene.objects):
+        sun = builder.keep(bpy.data.lights.new("AIM2PC sun", "SUN"))
+        sun.energy = 3.0
+        sun.angle = math.radians(2.0)
+        obj = builder.keep(bpy.data.objects.new("AIM2PC sun", sun))
+        obj.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))  # from the south-west, 50° up
+        collection.objects.link(obj)
+        added.append(obj)
+    if scene.world is None:
+        world = builder.keep(bpy.data.worlds.new("AIM2PC sky"))
+        enable_nodes(world)
+        tree = world.node_tree
+        background = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBackground")
+        sky = tree.nodes.new("ShaderNodeTexSky")
+        sky.location = (-300, 300)
+        tree.links.new(sky.outputs["Color"], background.inputs["Color"])
+        background.inputs["Strength"].default_value = 0.3
+        scene.world = world
+        added.append(world)
+    return added

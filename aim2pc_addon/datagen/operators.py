@@ -17,6 +17,7 @@ import bpy
 
 from ..common import jobs
 from ..common.operators import JobOperator
+from ..common.paths import output_folder
 from ..common.bridge import engine
 from . import cli
 
@@ -58,7 +59,9 @@ def run_datagen(argv: list[str], job: jobs.Job) -> dict:
         errors = process.stderr.read()
     if job.cancel_event.is_set():
         raise jobs.Cancelled()
-    if process.returncode not in (0, 1):  # 1: some buildings failed, and they are listed
+    # Exit 1 with failures listed: some buildings failed, and each says why. Any other failure (a crash, a
+    # package the generator cannot import) is the run's, and its last error line is the reason.
+    if process.returncode != 0 and not (process.returncode == 1 and counts["failed"]):
         last = (errors.strip().splitlines() or [f"exit status {process.returncode}"])[-1]
         raise RuntimeError(last.removeprefix("error: "))
     return counts
@@ -72,11 +75,6 @@ def describe(counts: dict, what: str, folder: str) -> tuple[str, str]:
         first = next(iter(counts["failed"].items()))
         text += f"; {len(counts['failed'])} failed, first {first[0]}: {first[1]}"
     return ("WARNING" if counts["failed"] else "INFO"), text
-
-
-def output_folder(path: str, default: str) -> str | None:
-    folder = bpy.path.abspath(path.strip() or default)
-    return os.path.normpath(folder) if os.path.isabs(folder) else None
 
 
 class _DatagenOperator(JobOperator):
@@ -126,9 +124,7 @@ Blender process; a re-run into the same folder resumes"""
 
     def execute(self, context):
         settings = context.scene.aim2pc
-        folder = output_folder(settings.generate_folder, "//aim2pc_synthetic/")
-        if folder is None:
-            return self.fail("Save the .blend file first, or give an absolute dataset folder")
+        folder = output_folder(settings.generate_folder, "aim2pc_synthetic")
         roofs = [roof for roof in engine("data.synthetic").ROOFS if roof in settings.generate_roofs]
         if not roofs:
             return self.fail("Choose at least one roof type")
@@ -155,9 +151,7 @@ class AIM2PC_OT_export_dataset(_DatagenOperator, bpy.types.Operator):
 
     def execute(self, context):
         settings = context.scene.aim2pc
-        folder = output_folder(settings.export_folder, "//aim2pc_dataset/")
-        if folder is None:
-            return self.fail("Save the .blend file first, or give an absolute export folder")
+        folder = output_folder(settings.export_folder, "aim2pc_dataset")
         names = [o.name for o in context.selected_objects if o.type == "MESH"]
         staging = tempfile.mkdtemp(prefix="aim2pc_export_")
         blend = os.path.join(staging, "scene.blend")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from ..common.paths import OUTPUT_FOLDER_RULE
 from .steps import OWN_STEPS, checkpoint_steps, step_label
 
 DEVICES = (
@@ -100,8 +101,9 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="A trained engine checkpoint (.pt); empty: the bundled default")
     # Training data export (dataset.py)
-    export_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_dataset/",
-                                  description="Where to write the RoofGraphDataset-layout training data")
+    export_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                                  description="Where to write the RoofGraphDataset-layout training data (empty: "
+                                              f"{OUTPUT_FOLDER_RULE.format(name='aim2pc_dataset')})")
     export_gsd: FloatProperty(name="Metres per Pixel", default=0.05, min=1e-4, soft_max=1.0, precision=4,
                               description="Ground sampling distance of the rendered aerial images")
     export_margin: IntProperty(name="Margin", default=16, min=0, soft_max=200, subtype="PIXEL",
@@ -111,8 +113,9 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     export_points: IntProperty(name="Points", default=10000, min=16, soft_max=50000,
                                description="Points sampled from each exported building's surface")
     # Generate Dataset (datagen/)
-    generate_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_synthetic/",
-                                    description="Where to write the generated buildings (a re-run resumes)")
+    generate_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                                    description="Where to write the generated buildings, a re-run resumes (empty: "
+                                                f"{OUTPUT_FOLDER_RULE.format(name='aim2pc_synthetic')})")
     generate_count: IntProperty(name="Buildings", default=100, min=1, soft_max=10000,
                                 description="How many procedural buildings the folder should hold")
     generate_seed: IntProperty(name="Seed", default=0, min=0, description="The same seed gives the same buildings")

@@ -17,9 +17,9 @@ import os
 import bpy
 import numpy as np
 
-from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, enable_nodes, ground_plane, height_material,
-                            interface_input, load_image, material_and_output, photo_material, point_radius,
-                            points_node_group, set_modifier_input, unique_name)
+from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, ground_plane, height_material, interface_input,
+                            light_the_scene, load_image, material_and_output, photo_material, point_radius,
+                            points_node_group, set_modifier_input, solid_materials, solid_mesh, unique_name)
 
 IMAGE_SIZE = 224.0  # the engine's letterbox square (engine.core.camera.IMAGE_SIZE)
 FOCAL = 224.0  # engine.core.camera's FOCAL: orthographic gain F / tz pixels per normalised unit
@@ -109,49 +109,6 @@ def surface_node_group(builder: Builder, name: str, voxel: float, radius: float)
     return tree
 
 
-SOLID_KINDS = ("ground", "wall", "roof")  # engine.geometry.mesh.KINDS: a face's kind is its material slot
-SOLID_COLOURS = {"ground": (0.25, 0.25, 0.25), "wall": (0.80, 0.78, 0.72)}  # linear RGB
-
-
-def plain_material(builder: Builder, name: str, colour) -> object:
-    material = builder.keep(bpy.data.materials.new(name))
-    enable_nodes(material)
-    bsdf = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
-    bsdf.inputs["Base Color"].default_value = (*colour, 1.0)
-    bsdf.inputs["Roughness"].default_value = 0.8
-    material.diffuse_color = (*colour, 1.0)
-    return material
-
-
-def solid_mesh(builder: Builder, name: str, solid, roof_material):
-    """The engine's LoD2 solid as one mesh: a polygon per planar face (triangles where a face has holes or
-    a ring that touches itself, which Blender's polygons cannot hold: validate() would drop them), material
-    slots ground, wall, roof, and the height attribute."""
-    def as_polygon(surface) -> bool:
-        return len(surface.rings) == 1 and len(set(surface.rings[0])) == len(surface.rings[0])
-
-    polygons, kinds = [], []
-    for surface in solid.surfaces:
-        if as_polygon(surface):
-            polygons.append([int(v) for v in surface.rings[0]])
-            kinds.append(int(surface.kind))
-    for triangle, kind, owner in zip(solid.faces, solid.face_kinds, solid.face_surfaces):
-        if not as_polygon(solid.surfaces[owner]):
-            polygons.append([int(v) for v in triangle])
-            kinds.append(int(kind))
-    mesh = builder.keep(bpy.data.meshes.new(name))
-    mesh.from_pydata(np.asarray(solid.vertices, dtype=np.float64).tolist(), [], polygons)
-    for kind in SOLID_KINDS:
-        mesh.materials.append(roof_material if kind == "roof" else
-                              plain_material(builder, f"{name} {kind}", SOLID_COLOURS[kind]))
-    mesh.polygons.foreach_set("material_index", np.asarray(kinds, dtype=np.int32))
-    height = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
-    height.data.foreach_set("value", np.ascontiguousarray(np.asarray(solid.vertices)[:, 2], dtype=np.float32))
-    mesh.update()
-    mesh.validate()
-    return mesh
-
-
 MASK_LIFT = 0.002  # the mask plane's height above the photo, as a share of the photo's longer side
 
 
@@ -167,11 +124,12 @@ def mask_image(builder: Builder, name: str, mask: np.ndarray):
 
 
 def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,
-          set_scene_camera: bool = True, solid=None) -> dict:
+          set_scene_camera: bool = False, solid=None) -> dict:
     """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role.
 
-    With ``make_mesh``, the mesh is ``solid`` (the engine's LoD2 BuildingSolid) when given, else the
-    Geometry Nodes volume mesh of the cloud."""
+    With ``make_mesh``, the mesh is ``solid`` (the engine's LoD2 BuildingSolid, its roof textured with the
+    photo) when given, else the Geometry Nodes volume mesh of the cloud. The fitted camera is always made;
+    only ``set_scene_camera`` makes it the scene's and sets the render size to the image's."""
     builder = Builder()
     name = unique_name(name or os.path.splitext(os.path.basename(image_path))[0] or "AIM2PC")
     points = np.asarray(result.points, dtype=np.float64)
@@ -205,8 +163,10 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         objects = {"collection": collection, "cloud": cloud, "image": image}
 
         if make_mesh and solid is not None:
-            surface = builder.keep(bpy.data.objects.new(f"{name} mesh", solid_mesh(builder, f"{name} mesh", solid,
-                                                                                     height_mat)))
+            photo_frame = (0.0, -height * units, width * units, height * units)  # the photo plane's extent
+            surface = builder.keep(bpy.data.objects.new(f"{name} mesh", solid_mesh(
+                builder, f"{name} mesh", [(solid, (0.0, 0.0))], solid_materials(builder, f"{name} mesh", image),
+                photo_frame)))
             surface["aim2pc_roof_planes"] = int(len(solid.planes))
             surface["aim2pc_flat_fallback"] = bool(solid.flat_fallback)
             if solid.warnings:
@@ -274,11 +234,12 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         objects["camera"] = camera
 
         scene.collection.children.link(collection)
+        light_the_scene(builder, scene, collection)
     except BaseException:
         builder.discard()
         raise
 
-    # Nothing below can fail: the scene now looks through the fitted camera at the image's resolution.
+    # Nothing below can fail: asked to, the scene now looks through the fitted camera at the image's resolution.
     if set_scene_camera:
         scene.camera = camera
         scene.render.resolution_x = width

@@ -179,10 +179,11 @@ def main(argv=None) -> int:
         settings.use_gsd = args.gsd is not None
         settings.gsd = args.gsd or 0.1
         settings.make_mesh = args.mesh
+        settings.setup_camera = True  # the figure looks through the fitted camera at the image's size
         started = time.monotonic()
         if args.prior:
             aim2pc_addon.reconstruct.scene.build(scene, prior_result(settings.image, settings.mask, args.points, args.gsd),
-                                     settings.image, make_mesh=args.mesh)
+                                     settings.image, make_mesh=args.mesh, set_scene_camera=True)
         else:
             bpy.ops.aim2pc.reconstruct()
         print(f"reconstructed in {time.monotonic() - started:.1f} s: {aim2pc_addon.common.jobs.status.text}")

@@ -594,3 +594,32 @@ def solid_from_reconstruction(result, roof_heights=None, **options) -> BuildingS
         roof_heights = getattr(result, "roof_heights", None)
     return build_solid(result.mask, float(result.units_per_pixel), roof_heights=roof_heights,
                        points=None if roof_heights is not None else result.points, **options)
+
+
+def save_solid(solid: BuildingSolid, path) -> None:
+    """The solid as it is (surfaces and warnings too) in one .npz, written atomically: what a later reader
+    (the Blender import) needs without refitting the roof."""
+    import io
+    import json
+
+    from ..core.files import atomic_path
+
+    surfaces = [{"kind": int(s.kind), "rings": [[int(v) for v in ring] for ring in s.rings], "plane": int(s.plane)}
+                for s in solid.surfaces]
+    meta = {"surfaces": surfaces, "warnings": list(solid.warnings), "flat_fallback": bool(solid.flat_fallback)}
+    buffer = io.BytesIO()
+    np.savez(buffer, vertices=solid.vertices, faces=solid.faces, face_kinds=solid.face_kinds,
+             face_surfaces=solid.face_surfaces, planes=solid.planes, meta=np.array(json.dumps(meta)))
+    with atomic_path(path) as temporary:
+        temporary.write_bytes(buffer.getvalue())
+
+
+def load_solid(path) -> BuildingSolid:
+    """A solid written by :func:`save_solid`."""
+    import json
+
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        return BuildingSolid(data["vertices"], data["faces"], data["face_kinds"], data["face_surfaces"],
+                             [Surface(s["kind"], s["rings"], s["plane"]) for s in meta["surfaces"]], data["planes"],
+                             meta["warnings"], meta["flat_fallback"])
