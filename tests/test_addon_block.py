@@ -87,6 +87,29 @@ def test_a_second_import_with_another_checkpoint_uses_that_checkpoint(report):
     assert second["difference"] > 1e-3
 
 
+def test_the_panel_imports_textured_lod2_solids_standing_on_their_footprints(report):
+    lod2 = report["lod2"]
+    assert lod2["returned"] == ["FINISHED"], lod2["status"]
+    assert sorted(lod2["solids"]) == ["H0000", "H0001", "H0002", "H0003"]  # named by footprint id, no clouds
+    # An unsaved file: the batch wrote into the extension's user folder, and the status line says where.
+    assert os.path.join(".user", "user_default", "aim2pc", "aim2pc_block") in lod2["directory"]
+    assert lod2["directory"] in lod2["status"][1]
+    for name, solid in lod2["solids"].items():
+        assert solid["materials"][2].endswith("roof") and solid["texture"] is not None, name
+        assert os.path.samefile(bpy_path(solid["texture"], lod2["directory"]), lod2["orthophoto"]), name
+        assert 0.0 <= solid["uv"][0] and solid["uv"][1] <= 1.0, name
+        assert solid["min_z"] == pytest.approx(0.0, abs=1e-6), name
+        assert solid["top"] == pytest.approx(solid["top_height"], rel=0.05), name
+        # The ground face is the footprint, within a pixel and a half of outline simplification.
+        assert solid["bounds_error"] < 1.5 * lod2["gsd"], name
+        assert solid["source"] in ("user", "attributes", "default") and solid["has_warnings"], name
+
+
+def bpy_path(path: str, directory: str) -> str:
+    """An image's file path as Blender keeps it (absolute here: the batch's folder is absolute)."""
+    return path if os.path.isabs(path) else os.path.join(directory, path)
+
+
 def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear script of scenarios
     import bpy
     import numpy as np
@@ -107,10 +130,10 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
     def status():
         return [jobs.status.level, jobs.status.text]
 
-    def call(footprints=geojson, **kwargs):
+    def call(footprints=geojson, geometry="CLOUD", **kwargs):
         try:
             return sorted(bpy.ops.aim2pc.import_block("EXEC_DEFAULT", True, image=tif, footprints=footprints,
-                                                      points=POINTS, **kwargs))
+                                                      points=POINTS, geometry=geometry, **kwargs))
         except RuntimeError as error:  # an ERROR report raises in scripts
             return [f"raised: {error}"]
 
@@ -203,6 +226,53 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
         entry = json.loads((Path(work) / folder / "manifest.json").read_text())["buildings"][0]
         clouds.append(read_ply(Path(work) / folder / entry["ply"])[0])
     result["two_checkpoints"] = {"returned": returned, "difference": float(np.abs(clouds[0] - clouds[1]).max())}
+
+    # The panel's defaults (LoD2 solids, an output folder that works in this unsaved file), as its button
+    # passes them, into a fresh scene.
+    lod2_scene = bpy.data.scenes.new("LoD2")
+    panel = importlib.import_module(f"{MODULE}.aim2pc_addon.block.panel")
+    settings = lod2_scene.aim2pc_block
+    settings.image, settings.footprints, settings.points = tif, geojson, POINTS
+    started = time.monotonic()
+    with bpy.context.temp_override(scene=lod2_scene):
+        returned = sorted(bpy.ops.aim2pc.import_block("EXEC_DEFAULT", True, **{name: getattr(settings, name)
+                                                                                 for name in panel.FIELDS}))
+    seconds = time.monotonic() - started
+    collection = next(c for c in lod2_scene.collection.children if c.name.startswith("Block"))
+    manifest_path = collection["aim2pc_manifest"]
+    manifest = json.loads(Path(manifest_path).read_text())
+    from pyproj import Transformer
+    from shapely.geometry import shape
+    from shapely.ops import transform as reproject
+
+    to_crs = Transformer.from_crs("EPSG:4326", "EPSG:32633", always_xy=True).transform
+    footprints = {f"H{number:04d}": reproject(to_crs, shape(feature["geometry"]))
+                  for number, feature in enumerate(json.loads(Path(geojson).read_text())["features"])}
+    origin = np.array([lod2_scene["crs x"], lod2_scene["crs y"]])
+    solids = {}
+    for obj in collection.objects:
+        if obj.type != "MESH" or obj.name.endswith("orthophoto"):
+            continue
+        mesh = obj.data
+        roof = mesh.materials[2]
+        texture = next((n for n in roof.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage"), None)
+        uv = np.array([d.uv[:] for d in mesh.uv_layers["UVMap"].data])
+        world = np.array([tuple(obj.matrix_world @ v.co) for v in mesh.vertices])
+        ground = np.array([tuple(obj.matrix_world @ mesh.vertices[i].co) for p in mesh.polygons
+                           if p.material_index == 0 for i in p.vertices])
+        footprint = footprints[obj.name]
+        low, high = np.array(footprint.bounds[:2]) - origin, np.array(footprint.bounds[2:]) - origin
+        solids[obj.name] = {
+            "texture": texture.image.filepath if texture and texture.image else None,
+            "uv": [float(uv.min()), float(uv.max())], "min_z": float(world[:, 2].min()),
+            "top": float(world[:, 2].max()), "top_height": obj["aim2pc_top_height"],
+            "source": obj["aim2pc_height_source"], "has_warnings": "aim2pc_warnings" in obj,
+            "bounds_error": float(max(np.abs(ground[:, :2].min(0) - low).max(), np.abs(ground[:, :2].max(0) - high)
+                                      .max())),
+            "materials": [m.name for m in mesh.materials]}
+    result["lod2"] = {"returned": returned, "seconds": seconds, "solids": solids, "status": status(),
+                      "directory": str(Path(manifest_path).parent), "gsd": manifest["gsd"],
+                      "orthophoto": str(Path(manifest_path).parent / manifest["orthophoto"]["file"])}
 
     # A scene georeferenced in another CRS refuses the block and stays as it was.
     bpy.context.scene["SRID"] = "EPSG:25832"

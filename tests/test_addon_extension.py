@@ -290,6 +290,10 @@ def test_dependency_installer_and_existing_environment(scenario):
     assert command[command.index("--target") + 1] == deps["target"]
     assert deps["target"].endswith(os.path.join(".user", "user_default", EXTENSION_ID, "site-packages"))
     assert "torch==2.13.0" in command and not any(part.startswith("numpy") for part in command)
+    assert deps["online_access"] is False  # the bpy module runs offline
+    returned, raised, (level, text) = deps["refusal"]
+    assert returned is None and "online access is off" in raised and level == "ERROR" and "\n" not in text
+    assert deps["refusal_when_online"] == ""
     assert deps["install_result"] == ["FINISHED"], deps
     assert deps["probe_value"] == 42 and deps["probe_file"].startswith(deps["target"])
     assert deps["shadowing_numpy_removed"]
@@ -412,6 +416,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         settings.points, settings.steps, settings.seed = POINTS, STEPS, 0
         settings.use_gsd, settings.gsd = gsd is not None, gsd or 0.1
         settings.make_mesh = make_mesh
+        settings.setup_camera = True  # off by default: these scenarios look through the fitted camera
 
     def call(op):
         try:
@@ -679,6 +684,11 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     deps.REQUIREMENTS.clear()
     deps.REQUIREMENTS["aim2pc_probe"] = "aim2pc_probe==1.0"
     deps_report["missing_message"] = deps.problem()
+    # Online access off (the bpy module's own setting, read-only) and no offline mirror: the real operator
+    # refuses with one line and runs no pip; the same check with access on lets it run.
+    deps_report["online_access"] = bpy.app.online_access
+    deps_report["refusal"] = call(bpy.ops.aim2pc.install_dependencies) + (status(),)
+    deps_report["refusal_when_online"] = deps.install_refusal(True)
     deps.PIP_EXTRA_ARGS[:] = ["--no-index", "--find-links", inputs["wheels"]]
     returned, raised = call(bpy.ops.aim2pc.install_dependencies)
     deps_report.update(install_result=returned, install_raised=raised, install_status=status())

@@ -34,9 +34,12 @@ def test_the_solid_is_one_object_with_ground_wall_and_roof_materials(mesh_scenar
     solid = mesh_scenario["solid"]
     assert solid["result"] == ["FINISHED"]
     assert sorted(solid["roles"]) == ["camera", "cloud", "mask", "mesh", "photo"]
-    assert solid["materials"] == ["l_house mesh ground", "l_house mesh wall", "l_house height"]
+    assert solid["materials"] == ["l_house mesh ground", "l_house mesh wall", "l_house mesh roof"]
     assert solid["kinds_used"] == [0, 1, 2]  # every slot holds faces
-    assert solid["roof_uses_height"]
+    assert solid["roof_texture"] == "l_house.jpg"  # the photo is the roof's texture, seen from above
+    assert 0.0 <= solid["uv_range"][0] and solid["uv_range"][1] <= 1.0
+    assert solid["roof_uv_error"] < 1e-4
+    assert solid["camera_untouched"]  # Set Up Camera and Render is off by default
     assert solid["modifiers"] == []  # real geometry, not a node setup
     assert solid["closed"] and solid["normals_outward"]
     assert solid["ground_z"] == pytest.approx(0.0, abs=1e-6)
@@ -63,6 +66,7 @@ def driver(argv) -> int:
 
     import bpy
     import bmesh  # only importable once bpy is
+    import numpy as np
 
     bpy.ops.extensions.package_install_files(filepath=args.zip, repo="user_default", enable_on_install=True)
     importlib.import_module(f"{MODULE}.aim2pc_addon")
@@ -83,7 +87,11 @@ def driver(argv) -> int:
 
     configure("SOLID")
     assert bpy.context.scene.aim2pc.mesh_method == "SOLID"
+    scene = bpy.context.scene
+    camera_before = (scene.camera.name if scene.camera else None, scene.render.resolution_x,
+                     scene.render.resolution_y)
     returned = press()
+    camera_after = (scene.camera.name if scene.camera else None, scene.render.resolution_x, scene.render.resolution_y)
     collection = bpy.data.collections["l_house"]
     objects = {o.name[len(collection.name) + 1:]: o for o in collection.objects}
     mesh_object = objects["mesh"]
@@ -98,11 +106,18 @@ def driver(argv) -> int:
     ground_z = max(abs(v.co.z) for f in bm.faces if f.material_index == 0 for v in f.verts)
     walls_vertical = all(abs(f.normal.z) < 1e-5 for f in bm.faces if f.material_index == 1)
     bm.free()
+    texture = next(n for n in roof.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage")
+    uv = np.array([d.uv[:] for d in mesh.uv_layers["UVMap"].data])
+    # A roof corner's UV is its x, y over the photo plane (the photo seen from above).
+    plane = objects["photo"]
+    width, height = plane.dimensions.x, plane.dimensions.y
+    expected = np.array([(mesh.vertices[loop.vertex_index].co.x / width, 1.0 + mesh.vertices[loop.vertex_index].co.y
+                          / height) for loop in mesh.loops])
     report["solid"] = {
         "result": returned, "roles": sorted(objects), "materials": [m.name for m in mesh.materials],
         "kinds_used": kinds, "modifiers": [m.name for m in mesh_object.modifiers],
-        "roof_uses_height": any(n.bl_idname == "ShaderNodeAttribute" and n.attribute_name == "height"
-                                for n in roof.node_tree.nodes),
+        "roof_texture": texture.image.name, "uv_range": [float(uv.min()), float(uv.max())],
+        "roof_uv_error": float(np.abs(uv - expected).max()), "camera_untouched": camera_before == camera_after,
         "closed": closed, "normals_outward": volume > 0, "ground_z": ground_z, "walls_vertical": walls_vertical,
         "roof_planes": mesh_object.get("aim2pc_roof_planes", 0), "polygons": len(mesh.polygons),
     }

@@ -31,19 +31,22 @@ REQUIREMENTS = {
     "trimesh": "trimesh==4.5.3",  # the LoD2 solid's checks and its OBJ/PLY/GLB export
     "tqdm": "tqdm>=4.66",  # progress of the command line and the dataset generator
     # True size and place (engine.geo, engine.batch): GeoTIFFs, footprints, CRS, LAS.
-    "rasterio": "rasterio==1.4.3",
+    "rasterio": "rasterio>=1.4.1,<1.5",  # 1.4.1 and pyproj 3.6.1: the last with wheels for macOS 12 on arm64
     "shapely": "shapely==2.0.6",
-    "pyproj": "pyproj==3.7.0",
+    "pyproj": "pyproj>=3.6.1,<3.8",
     "laspy": "laspy==2.5.4",
     "mapbox_earcut": "mapbox-earcut==1.0.3",  # the LoD2 solid: triangulating its faces
 }
 PROVIDED_BY_BLENDER = ("numpy",)
 TORCH_CPU_INDEX = "https://download.pytorch.org/whl/cpu"
+TORCH_CUDA_WINDOWS_INDEX = "https://download.pytorch.org/whl/cu126"  # PyPI's Windows torch is CPU only
+TORCH_INTEL_MAC = "torch==2.2.2"  # the last torch with wheels for Intel Macs
 # Extra pip arguments, e.g. ["--no-index", "--find-links", "/wheels"] for an offline mirror (and the tests).
 PIP_EXTRA_ARGS: list[str] = []
 TORCH_BUILDS = (
-    ("CPU", "CPU only (smaller download)", "torch's CPU build from download.pytorch.org"),
-    ("DEFAULT", "Default (CUDA on Linux and Windows)", "torch from PyPI; on Linux and Windows it includes CUDA"),
+    ("CPU", "CPU only (smaller download)", "torch's CPU build (on macOS PyPI's, which also runs on Apple GPUs)"),
+    ("CUDA", "CUDA (NVIDIA GPUs, Linux and Windows)",
+     "torch with CUDA: PyPI's on Linux, download.pytorch.org's CUDA 12.6 build on Windows; on macOS the CPU build"),
 )
 
 _added_paths: list[str] = []
@@ -135,13 +138,44 @@ def python_command() -> list[str]:
     return [sys.executable, *getattr(bpy.app, "python_args", ())]
 
 
+def torch_index(torch_build: str, platform: str = sys.platform) -> str | None:
+    """The extra package index for torch's ``torch_build`` on ``platform`` (sys.platform), None: PyPI's.
+    macOS has no CUDA, and PyPI's macOS torch is its CPU (and Metal) build."""
+    if platform == "darwin":
+        return None
+    if torch_build == "CUDA":
+        return TORCH_CUDA_WINDOWS_INDEX if platform == "win32" else None  # PyPI's Linux torch has CUDA
+    return TORCH_CPU_INDEX
+
+
+def platform_requirements(platform: str = sys.platform, machine: str | None = None) -> list[str]:
+    """REQUIREMENTS as pip can meet them on this platform: an Intel Mac gets the last torch built for it."""
+    import platform as platform_module
+
+    machine = machine or platform_module.machine()
+    intel_mac = platform == "darwin" and machine == "x86_64"
+    return [TORCH_INTEL_MAC if name == "torch" and intel_mac else requirement
+            for name, requirement in REQUIREMENTS.items()]
+
+
 def install_command(target: str, torch_build: str = "CPU", requirements=None) -> list[str]:
-    requirements = list(REQUIREMENTS.values()) if requirements is None else list(requirements)
+    requirements = platform_requirements() if requirements is None else list(requirements)
     command = [*python_command(), "-m", "pip", "install", "--disable-pip-version-check", "--no-input",
                "--upgrade", "--target", target]
-    if torch_build == "CPU":
-        command += ["--extra-index-url", TORCH_CPU_INDEX]
+    index = torch_index(torch_build)
+    if index is not None:
+        command += ["--extra-index-url", index]
     return command + list(PIP_EXTRA_ARGS) + requirements
+
+
+def install_refusal(online_access: bool, extra_args=None) -> str:
+    """Why the installer must not run ('' when it may): pip would download while Blender's Allow Online
+    Access is off (an offline mirror, ``--no-index``, downloads nothing and is allowed)."""
+    extra_args = PIP_EXTRA_ARGS if extra_args is None else extra_args
+    if online_access or "--no-index" in extra_args:
+        return ""
+    return ("Blender's online access is off: turn on Edit > Preferences > System > Network > Allow Online Access "
+            "to download the engine's packages, or set Existing Python Packages")
 
 
 def remove_shadowing(target: str) -> list[str]:

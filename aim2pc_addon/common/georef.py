@@ -6,10 +6,15 @@ The add-on writes all three or none. A scene may hold a CRS without an origin (B
 apart), so reading gives each on its own. CRSs are compared through pyproj, never as strings: "EPSG:32633",
 "epsg:32633" and its WKT are one CRS. bpy-free: ``scene`` is anything with ``get``, ``in`` and item
 assignment (a Blender ID, a dict).
+
+A single image that is a GeoTIFF (or has a world file) georeferences the scene too: ``image_georeference``
+reads its GSD, CRS and top-left corner (the scene origin of a reconstruction, whose frame starts there).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from . import bridge
 
 SRID, CRS_X, CRS_Y = "SRID", "crs x", "crs y"
 KEYS = (SRID, CRS_X, CRS_Y)
@@ -49,3 +54,42 @@ def same_crs(a, b) -> bool:
     import pyproj
 
     return pyproj.CRS.from_user_input(a) == pyproj.CRS.from_user_input(b)
+
+
+@dataclass(frozen=True)
+class ImageGeoreference:
+    """Where a single georeferenced image (a GeoTIFF, or a photo with its world file) lies."""
+
+    gsd: float  # metres per pixel
+    crs: str | None  # WKT, or None for a world file without its .prj
+    corner: tuple  # (x, y) of the image's top-left corner in the CRS
+
+
+_images: dict = {}  # (path, size, mtime) -> ImageGeoreference or None: the panel asks on every redraw
+
+
+def image_georeference(path) -> ImageGeoreference | None:
+    """The georeference of the image at ``path``, None for a plain photo (or where the engine's packages are
+    missing: the engine's own check then names them)."""
+    import os
+    from pathlib import Path
+
+    try:
+        status = os.stat(path)
+        orthophoto = bridge.engine("geo.orthophoto")
+    except (OSError, ImportError):
+        return None
+    key = (os.path.abspath(path), status.st_size, status.st_mtime_ns)
+    if key not in _images:
+        suffix = os.path.splitext(path)[1].lower()
+        found = None
+        if orthophoto.world_file(Path(path)) is not None or suffix in (".tif", ".tiff"):
+            try:
+                photo = orthophoto.read_orthophoto(path)
+            except bridge.engine("errors").EngineError:
+                photo = None  # a TIFF without a georeference: a plain photo
+            if photo is not None:
+                a, _, c, _, _, f = photo.transform
+                found = ImageGeoreference(photo.gsd, photo.crs, (float(c), float(f)))
+        _images[key] = found
+    return _images[key]

@@ -36,6 +36,9 @@ class AIM2PCPreferences(bpy.types.AddonPreferences):
         if target:
             box.label(text=target, icon="FILE_FOLDER")
         box.prop(self, "torch_build")
+        refusal = deps.install_refusal(bpy.app.online_access)
+        if refusal:
+            draw_wrapped(box, refusal, 60, "ERROR", alert=True)
         job = jobs.current()
         if job is not None and job.label == INSTALL_LABEL:
             box.progress(factor=0.0, type="BAR", text=f"Installing ({job.elapsed:.0f} s): {job.text}"[:100])
@@ -72,6 +75,11 @@ class AIM2PC_OT_install_dependencies(bpy.types.Operator):
         return not jobs.busy()
 
     def execute(self, context):
+        refusal = deps.install_refusal(bpy.app.online_access)
+        if refusal:
+            jobs.set_status("ERROR", refusal)
+            self.report({"ERROR"}, refusal)
+            return {"CANCELLED"}
         target = deps.user_site_packages(create=True)
         if not target:
             self.report({"ERROR"}, "No extension user folder: install AIM2PC as an extension (Get Extensions > "

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..common import bridge, deps, jobs
 from ..common.errors import error_text
+from ..common.georef import image_georeference
 from ..common.operators import JobOperator, start_job
 from . import scene as scene_builder
 from .properties import chosen_checkpoint, chosen_steps
@@ -37,6 +38,8 @@ class Request:
     ridge_height: float | None = None
     storeys: float | None = None
     mesh_method: str = "SOLID"
+    setup_camera: bool = False
+    georeference: "tuple | None" = None  # (crs, top-left corner) of a GeoTIFF or world-file image
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -56,9 +59,11 @@ class Request:
         problem = steps_problem(steps, checkpoint_steps(checkpoint)) if not deps.missing() else ""
         if problem:
             return None, problem
+        located = image_georeference(image)
+        gsd = (located.gsd if located is not None else float(settings.gsd)) if settings.use_gsd else None
         outline = None
         if settings.mask_object is not None:
-            outline, problem = outline_polygons(settings.mask_object, gsd=settings.gsd if settings.use_gsd else 1.0)
+            outline, problem = outline_polygons(settings.mask_object, gsd=gsd or 1.0)
             if outline is None:
                 return None, problem
             mask = None
@@ -68,8 +73,9 @@ class Request:
                    mask=os.path.normpath(mask) if isinstance(mask, str) else mask, outline=outline,
                    checkpoint=os.path.normpath(checkpoint) if checkpoint else None,
                    points=int(settings.points), steps=steps, seed=int(settings.seed),
-                   device=settings.device, gsd=float(settings.gsd) if settings.use_gsd else None,
-                   make_mesh=bool(settings.make_mesh), mesh_method=settings.mesh_method,
+                   device=settings.device, gsd=gsd, make_mesh=bool(settings.make_mesh),
+                   mesh_method=settings.mesh_method, setup_camera=bool(settings.setup_camera),
+                   georeference=(located.crs, located.corner) if gsd and located and located.crs else None,
                    **metric_heights(settings)), ""
 
 
@@ -156,7 +162,8 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
         return False
     payload, solid = payload
     try:
-        objects = scene_builder.build(target, payload, request.image, make_mesh=request.make_mesh, solid=solid)
+        objects = scene_builder.build(target, payload, request.image, make_mesh=request.make_mesh, solid=solid,
+                                      set_scene_camera=request.setup_camera, georeference=request.georeference)
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the scene for {name} failed: {error_text(error)}. The scene is unchanged"
@@ -164,8 +171,10 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
         report({"ERROR"}, text)
         return False
     collection = objects["collection"]
-    text = (f"Reconstructed {len(payload.points)} points of {name} into collection '{collection.name}' "
-            f"in {job.elapsed:.0f} s")
+    size = f"at {request.gsd:g} m/px" if request.gsd else "in pixels (True Size off)"
+    placed = f", georeferenced in {target.get('SRID')}" if request.georeference else ""
+    text = (f"Reconstructed {len(payload.points)} points of {name} {size} into collection '{collection.name}'"
+            f"{placed} in {job.elapsed:.0f} s")
     level = "INFO"
     if solid is not None and solid.warnings:
         level, text = "WARNING", f"{text}; the solid: {'; '.join(solid.warnings)}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 import bpy
 
 from ..common import bridge, jobs
+from ..common.georef import image_georeference
 from ..common.preferences import INSTALL_LABEL, draw_dependency_status
 from ..common.ui import STATUS_ICONS, SidebarPanel, clock, draw_props, draw_wrapped
 from .operators import RECONSTRUCT_LABEL
@@ -46,11 +47,15 @@ class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
         draw_props(inputs, settings, "image", "mask", "mask_image", "mask_object")
         if not (settings.mask.strip() or settings.mask_image or settings.mask_object):
             inputs.label(text="No mask: the roof network finds the building", icon="INFO")
+        located = image_georeference(bpy.path.abspath(settings.image.strip())) if settings.image.strip() else None
         row = inputs.row(align=True)
         row.prop(settings, "use_gsd")
-        sub = row.row(align=True)
-        sub.enabled = settings.use_gsd
-        sub.prop(settings, "gsd", text="m/px")
+        if located is not None:
+            row.label(text=f"{located.gsd:.4g} m/px from the image", icon="WORLD")
+        else:
+            sub = row.row(align=True)
+            sub.enabled = settings.use_gsd
+            sub.prop(settings, "gsd", text="m/px")
         if settings.use_gsd:
             draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys")
         inputs.prop(settings, "points")
@@ -58,7 +63,7 @@ class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
         draw_props(inputs, settings, "seed", "device", "make_mesh")
         if settings.make_mesh:
             inputs.prop(settings, "mesh_method", text="Method")
-        inputs.prop(settings, "checkpoint")
+        draw_props(inputs, settings, "checkpoint", "setup_camera")
 
         if job is not None:
             box = layout.box()

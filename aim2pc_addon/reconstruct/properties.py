@@ -8,6 +8,8 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 from ..common.paths import OUTPUT_FOLDER_RULE
 from .steps import OWN_STEPS, checkpoint_steps, step_label
 
+PHOTO_GSD = 0.1  # metres per pixel of a plain photo unless the user says otherwise
+
 DEVICES = (
     ("cpu", "CPU", "Run the engine on the CPU"),
     ("cuda", "CUDA GPU", "Run the engine on an NVIDIA GPU (needs torch with CUDA)"),
@@ -74,10 +76,15 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                                  poll=lambda self, obj: obj.type in {"MESH", "CURVE"},
                                  description="A mesh or curve drawn over the photo plane: its outline, seen from "
                                              "above, is the mask (used instead of the mask image and file)")
-    use_gsd: BoolProperty(name="True Size", default=False,
-                          description="Build at true size in metres from the ground sampling distance")
-    gsd: FloatProperty(name="Metres per Pixel", default=0.1, min=1e-4, soft_max=5.0, precision=4,
-                       description="Ground sampling distance of the image, metres per pixel")
+    use_gsd: BoolProperty(name="True Size", default=True,
+                          description="Build at true size in metres: the GSD of a GeoTIFF or world file, else "
+                                      "Metres per Pixel (off: in the image's pixels)")
+    gsd: FloatProperty(name="Metres per Pixel", default=PHOTO_GSD, min=1e-4, soft_max=5.0, precision=4,
+                       description=f"Ground sampling distance of a plain photo, metres per pixel (default {PHOTO_GSD}: "
+                                   f"a typical aerial photo of a house); a GeoTIFF or world file gives its own")
+    setup_camera: BoolProperty(name="Set Up Camera and Render", default=False,
+                               description="Make the fitted camera the scene's and set the render size to the "
+                                           "image's (off: the scene's camera and render settings stay as they are)")
     # Metric heights with True Size (engine.geo.heights.building_heights; 0: the engine's default).
     eave_height: FloatProperty(name="Eave Height", default=0.0, min=0.0, soft_max=100.0, unit="LENGTH",
                                description="Eave height in metres (0: from the storeys, or the default: two storeys)")

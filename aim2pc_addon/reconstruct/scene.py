@@ -17,6 +17,7 @@ import os
 import bpy
 import numpy as np
 
+from ..common.georef import read_georeference, same_crs, srid, write_georeference
 from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, ground_plane, height_material, interface_input,
                             light_the_scene, load_image, material_and_output, photo_material, point_radius,
                             points_node_group, set_modifier_input, solid_materials, solid_mesh, unique_name)
@@ -123,13 +124,30 @@ def mask_image(builder: Builder, name: str, mask: np.ndarray):
     return image
 
 
+def place_on_georeference(scene, collection, crs, corner) -> None:
+    """Georeference ``scene`` for a result whose frame starts at ``corner`` (CRS x, y), moving the result
+    onto an origin the scene already has; the keys are written last, all three, so a refusal changes none."""
+    current = read_georeference(scene)
+    if current.crs is not None and not same_crs(current.crs, crs):
+        raise ValueError(f"the scene is georeferenced in {current.crs} but the image is in {srid(crs)}: "
+                         f"reconstruct it in another scene")
+    origin = current.origin if current.crs is not None and current.origin is not None else corner
+    for obj in collection.objects:
+        obj.location.x += corner[0] - origin[0]
+        obj.location.y += corner[1] - origin[1]
+    write_georeference(scene, crs, origin)
+
+
 def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,
-          set_scene_camera: bool = False, solid=None) -> dict:
+          set_scene_camera: bool = False, solid=None, georeference=None) -> dict:
     """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role.
 
     With ``make_mesh``, the mesh is ``solid`` (the engine's LoD2 BuildingSolid, its roof textured with the
     photo) when given, else the Geometry Nodes volume mesh of the cloud. The fitted camera is always made;
-    only ``set_scene_camera`` makes it the scene's and sets the render size to the image's."""
+    only ``set_scene_camera`` makes it the scene's and sets the render size to the image's.
+    ``georeference`` (crs, top-left corner) of a GeoTIFF or world-file image georeferences the scene as a
+    block does (``common.georef``): a scene without one takes the image's corner as its origin, one in the
+    same CRS keeps its origin and the result is moved onto it, one in another CRS is refused."""
     builder = Builder()
     name = unique_name(name or os.path.splitext(os.path.basename(image_path))[0] or "AIM2PC")
     points = np.asarray(result.points, dtype=np.float64)
@@ -235,6 +253,8 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
 
         scene.collection.children.link(collection)
         light_the_scene(builder, scene, collection)
+        if georeference is not None:
+            place_on_georeference(scene, collection, *georeference)
     except BaseException:
         builder.discard()
         raise
