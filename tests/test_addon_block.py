@@ -260,9 +260,9 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
         world = np.array([tuple(obj.matrix_world @ v.co) for v in mesh.vertices])
         ground = np.array([tuple(obj.matrix_world @ mesh.vertices[i].co) for p in mesh.polygons
                            if p.material_index == 0 for i in p.vertices])
-        footprint = footprints[obj.name]
+        footprint = footprints[obj["aim2pc_id"]]  # the name is the id, .001 where an earlier block took it
         low, high = np.array(footprint.bounds[:2]) - origin, np.array(footprint.bounds[2:]) - origin
-        solids[obj.name] = {
+        solids[obj["aim2pc_id"]] = {
             "texture": texture.image.filepath if texture and texture.image else None,
             "uv": [float(uv.min()), float(uv.max())], "min_z": float(world[:, 2].min()),
             "top": float(world[:, 2].max()), "top_height": obj["aim2pc_top_height"],
