@@ -2,11 +2,13 @@
 
     python examples/make_block.py                      # examples/block/block.tif + block.geojson
     python -m bench.figures.render_block --image examples/block/block.tif --footprints examples/block/block.geojson \\
-        --out docs/block.png
+        --out docs/block_lod2.jpg
 
 It registers the add-on from this repository with the bpy module, calls
 ``bpy.ops.aim2pc.import_block`` exactly as a ``blender --background`` script
-would, adds a sun, a sky and an oblique camera over the block and renders.
+would (LoD2 solids with the orthophoto on their roofs unless ``--geometry``
+says otherwise), prints how long the import took, adds a sun, a sky and an
+oblique camera over the block and renders (Cycles on the CPU).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ def main(argv=None) -> int:
     parser.add_argument("--footprints", required=True)
     parser.add_argument("--directory", help="the batch's output folder (default: a scratch folder)")
     parser.add_argument("--points", type=int, default=10000)
+    parser.add_argument("--geometry", choices=("SOLID", "CLOUD", "BOTH"), default="SOLID")
     add_render_arguments(parser, width=640, height=400, out="block.png")
     args = parser.parse_args(argv)
 
@@ -38,7 +41,8 @@ def main(argv=None) -> int:
         directory = args.directory or tempfile.mkdtemp(prefix="aim2pc_block_")
         result = bpy.ops.aim2pc.import_block(image=str(Path(args.image).resolve()),
                                              footprints=str(Path(args.footprints).resolve()),
-                                             directory=str(Path(directory).resolve()), points=args.points)
+                                             directory=str(Path(directory).resolve()), points=args.points,
+                                             geometry=args.geometry)
         print(f"imported in {time.monotonic() - started:.1f} s ({sorted(result)}): {aim2pc_addon.common.jobs.status.text}")
         print(f"scene georeference: SRID {scene.get('SRID')}, crs x {scene.get('crs x')}, crs y {scene.get('crs y')}")
         collection = next(c for c in scene.collection.children if c.name.startswith("Block"))

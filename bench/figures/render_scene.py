@@ -115,7 +115,7 @@ def add_bench_camera(scene, target, lens: float, clip_end: float, azimuth_deg: f
 
 
 def render_cycles(scene, samples: int, out, blend=None) -> None:
-    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG; given ``blend``, then save the
+    """Render the scene's camera with Cycles on the CPU (denoised) to a PNG (a JPEG for .jpg); given ``blend``, then save the
     scene as that .blend."""
     import bpy
 
@@ -124,7 +124,7 @@ def render_cycles(scene, samples: int, out, blend=None) -> None:
     scene.cycles.samples = samples
     scene.cycles.use_denoising = True
     scene.render.resolution_percentage = 100
-    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.file_format = "JPEG" if Path(out).suffix.lower() in (".jpg", ".jpeg") else "PNG"
     scene.render.filepath = str(Path(out).resolve())
     scene.view_settings.view_transform = "Standard"
     started = time.monotonic()
