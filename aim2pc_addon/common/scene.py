@@ -110,7 +110,8 @@ def height_material(builder: Builder, name: str, low: float, high: float):
     return material
 
 
-def photo_material(builder: Builder, name: str, image):
+def photo_material(builder: Builder, name: str, image, emission: float = 0.5, roughness: float = 1.0):
+    """The image through the mesh's UV map, glowing a little (``emission``) so a photo plane reads in any light."""
     material = builder.keep(bpy.data.materials.new(name))
     enable_nodes(material)
     tree = material.node_tree
@@ -121,8 +122,8 @@ def photo_material(builder: Builder, name: str, image):
     texture.location = (-500, 300)
     tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
     tree.links.new(texture.outputs["Color"], bsdf.inputs["Emission Color"])
-    bsdf.inputs["Emission Strength"].default_value = 0.5
-    bsdf.inputs["Roughness"].default_value = 1.0
+    bsdf.inputs["Emission Strength"].default_value = emission
+    bsdf.inputs["Roughness"].default_value = roughness
     return material
 
 
@@ -223,17 +224,8 @@ def plain_material(builder: Builder, name: str, colour) -> object:
 
 
 def roof_material(builder: Builder, name: str, image):
-    """The aerial photo as the roof's texture, through the mesh's UV map (the photo seen from above)."""
-    material = builder.keep(bpy.data.materials.new(name))
-    enable_nodes(material)
-    tree = material.node_tree
-    bsdf = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBsdfPrincipled")
-    texture = tree.nodes.new("ShaderNodeTexImage")
-    texture.image = image
-    texture.extension = "EXTEND"
-    texture.location = (-500, 300)
-    tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
-    bsdf.inputs["Roughness"].default_value = 0.9
+    """The aerial photo as the roof's texture, lit by the scene alone (the photo seen from above)."""
+    material = photo_material(builder, name, image, emission=0.0, roughness=0.9)
     material.diffuse_color = (0.55, 0.35, 0.28, 1.0)  # Solid mode: a roof-tile colour
     return material
 
