@@ -5,7 +5,10 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from ..common.paths import OUTPUT_FOLDER_RULE
 from .steps import OWN_STEPS, checkpoint_steps, step_label
+
+PHOTO_GSD = 0.1  # metres per pixel of a plain photo unless the user says otherwise
 
 DEVICES = (
     ("cpu", "CPU", "Run the engine on the CPU"),
@@ -73,10 +76,15 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                                  poll=lambda self, obj: obj.type in {"MESH", "CURVE"},
                                  description="A mesh or curve drawn over the photo plane: its outline, seen from "
                                              "above, is the mask (used instead of the mask image and file)")
-    use_gsd: BoolProperty(name="True Size", default=False,
-                          description="Build at true size in metres from the ground sampling distance")
-    gsd: FloatProperty(name="Metres per Pixel", default=0.1, min=1e-4, soft_max=5.0, precision=4,
-                       description="Ground sampling distance of the image, metres per pixel")
+    use_gsd: BoolProperty(name="True Size", default=True,
+                          description="Build at true size in metres: the GSD of a GeoTIFF or world file, else "
+                                      "Metres per Pixel (off: in the image's pixels)")
+    gsd: FloatProperty(name="Metres per Pixel", default=PHOTO_GSD, min=1e-4, soft_max=5.0, precision=4,
+                       description=f"Ground sampling distance of a plain photo, metres per pixel (default {PHOTO_GSD}: "
+                                   f"a typical aerial photo of a house); a GeoTIFF or world file gives its own")
+    setup_camera: BoolProperty(name="Set Up Camera and Render", default=False,
+                               description="Make the fitted camera the scene's and set the render size to the "
+                                           "image's (off: the scene's camera and render settings stay as they are)")
     # Metric heights with True Size (engine.geo.heights.building_heights; 0: the engine's default).
     eave_height: FloatProperty(name="Eave Height", default=0.0, min=0.0, soft_max=100.0, unit="LENGTH",
                                description="Eave height in metres (0: from the storeys, or the default: two storeys)")
@@ -100,8 +108,9 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH",
                                description="A trained engine checkpoint (.pt); empty: the bundled default")
     # Training data export (dataset.py)
-    export_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_dataset/",
-                                  description="Where to write the RoofGraphDataset-layout training data")
+    export_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                                  description="Where to write the RoofGraphDataset-layout training data (empty: "
+                                              f"{OUTPUT_FOLDER_RULE.format(name='aim2pc_dataset')})")
     export_gsd: FloatProperty(name="Metres per Pixel", default=0.05, min=1e-4, soft_max=1.0, precision=4,
                               description="Ground sampling distance of the rendered aerial images")
     export_margin: IntProperty(name="Margin", default=16, min=0, soft_max=200, subtype="PIXEL",
@@ -111,8 +120,9 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     export_points: IntProperty(name="Points", default=10000, min=16, soft_max=50000,
                                description="Points sampled from each exported building's surface")
     # Generate Dataset (datagen/)
-    generate_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="//aim2pc_synthetic/",
-                                    description="Where to write the generated buildings (a re-run resumes)")
+    generate_folder: StringProperty(name="Folder", subtype="DIR_PATH", default="",
+                                    description="Where to write the generated buildings, a re-run resumes (empty: "
+                                                f"{OUTPUT_FOLDER_RULE.format(name='aim2pc_synthetic')})")
     generate_count: IntProperty(name="Buildings", default=100, min=1, soft_max=10000,
                                 description="How many procedural buildings the folder should hold")
     generate_seed: IntProperty(name="Seed", default=0, min=0, description="The same seed gives the same buildings")
