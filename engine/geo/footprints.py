@@ -19,7 +19,6 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..errors import EngineError
@@ -154,14 +153,16 @@ def clean_polygon(geometry):
 
 def rasterise(polygon, to_pixels, origin, shape) -> np.ndarray:
     """A polygon (CRS coordinates) as a boolean mask of ``shape`` whose top-left pixel is ``origin``
-    (col, row) of the orthophoto; a pixel is set when its centre is inside, holes cleared."""
-    mask = np.zeros(shape, np.uint8)
+    (col, row) of the orthophoto: a pixel is set exactly when its centre is inside the polygon (shapely's
+    ``contains``: holes and the boundary itself are out), so the mask's area is the polygon's within its
+    outline's pixels."""
+    import shapely
+    from shapely.geometry import Polygon
 
-    def ring(coordinates):
-        pixels = to_pixels(np.asarray(coordinates)[:, :2]) - np.asarray(origin, dtype=np.float64)
-        return np.round((pixels - 0.5) * 16).astype(np.int32)
+    def ring(coordinates):  # crop pixel coordinates, pixel edges at integers
+        return to_pixels(np.asarray(coordinates)[:, :2]) - np.asarray(origin, dtype=np.float64)
 
-    cv2.fillPoly(mask, [ring(polygon.exterior.coords)], 1, lineType=cv2.LINE_8, shift=4)
-    for interior in polygon.interiors:
-        cv2.fillPoly(mask, [ring(interior.coords)], 0, lineType=cv2.LINE_8, shift=4)
-    return mask.astype(bool)
+    in_pixels = Polygon(ring(polygon.exterior.coords), [ring(hole.coords) for hole in polygon.interiors])
+    shapely.prepare(in_pixels)
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+    return shapely.contains_xy(in_pixels, cols + 0.5, rows + 0.5)
