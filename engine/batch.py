@@ -128,7 +128,8 @@ def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int
 
 
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
-    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud."""
+    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
+    bottom where the building starts (its heights' base: OSM's min_height)."""
     from dataclasses import replace
 
     from .geo.heights import metric_z
@@ -137,7 +138,7 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
     a, _, c, _, e, f = transform
     gsd = abs(a)
     roof = np.where(roof_pixels > 0, metric_z(roof_pixels, task.heights, float(pixel_points[:, 2].max())), 0.0)
-    solid = build_solid(task.mask, gsd, roof_heights=roof)
+    solid = build_solid(task.mask, gsd, roof_heights=roof, base=task.heights.base)  # walls start at min_height
     vertices = np.asarray(solid.vertices, dtype=np.float64).copy()  # crop frame: x = col * gsd, y = -row * gsd
     vertices[:, 0] = c + a * (task.origin[0] + vertices[:, 0] / gsd) - origin[0]
     vertices[:, 1] = f + e * (task.origin[1] - vertices[:, 1] / gsd) - origin[1]

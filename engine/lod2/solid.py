@@ -11,8 +11,9 @@ The design is chosen to be watertight by construction:
 4. every roof face lies exactly on its plane; where neighbouring faces meet
    at different heights a vertical step joins them; faces are triangulated
    with earcut on exactly their boundary vertices, walls run from each
-   straight stretch of the outline down to the ground, and the ground is the
-   footprint at z = 0.
+   straight stretch of the outline down to the base, and the bottom is the
+   footprint at z = base (0, the ground, unless the building starts higher:
+   OpenStreetMap's ``min_height``).
 
 Shared edges therefore have the same vertices on both sides, and the result
 is checked: closed, consistently oriented, outward-facing. Should the check
@@ -42,7 +43,7 @@ from .planes import fit_planes, height_raster, label_pixels, pixel_centres, plan
 GROUND, WALL, ROOF = 0, 1, 2
 KINDS = ("ground", "wall", "roof")
 PLANE_TOLERANCE_SHARE = 0.02  # default plane tolerance: this share of the footprint's longer side
-MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof height (walls stay upright)
+MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof height over the base (walls stay upright)
 
 
 @dataclass
@@ -308,8 +309,10 @@ class _Mesh:
                 np.concatenate(self.owners), self.surfaces)
 
 
-def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges) -> None:
-    """One height per 2-D vertex, the highest plane of the faces meeting there: a single-valued roof."""
+def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges,
+                     base: float) -> None:
+    """One height per 2-D vertex, the highest plane of the faces meeting there: a single-valued roof over a
+    bottom at ``base``."""
     height = np.full(len(coords), -np.inf)
     for plane, rings, (low, high) in zip(face_planes, face_rings, face_ranges):
         members = np.unique(np.concatenate(rings))
@@ -317,7 +320,7 @@ def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes
         height[members] = np.maximum(height[members], np.clip(own, low, high))
     height = np.where(np.isfinite(height), height, min(low for low, _ in face_ranges))
     top = [mesh.vertex((*point, z)) for point, z in zip(coords, height)]
-    bottom = [mesh.vertex((*point, 0.0)) for point in coords]
+    bottom = [mesh.vertex((*point, base)) for point in coords]
     top, bottom = np.array(top), np.array(bottom)
     for plane, rings in zip(face_planes, face_rings):
         mesh.add(top[_orient(_triangulate(rings, coords), coords, upward=True)], ROOF, [top[r] for r in rings], plane)
@@ -333,9 +336,10 @@ def _lift_continuous(mesh: _Mesh, coords, outline_rings, face_rings, face_planes
 
 
 def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges,
-                  same_height: float) -> None:
+                  same_height: float, base: float) -> None:
     """Each roof face at exactly its own plane; where two faces meet at heights more than ``same_height``
-    apart, a vertical step joins them (heights closer than that are merged to the higher)."""
+    apart, a vertical step joins them (heights closer than that are merged to the higher); the bottom at
+    ``base``."""
     coords = [np.asarray(point) for point in coords]
 
     def raw(face, v):
@@ -390,9 +394,9 @@ def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, p
             for _, face in group:
                 lifted[(face, v)] = vertex
     outline_vertices = {v for ring in outline_rings for v in ring}
-    ground = {v: mesh.vertex((*coords[v], 0.0)) for v in outline_vertices}
+    ground = {v: mesh.vertex((*coords[v], base)) for v in outline_vertices}
     for v in outline_vertices:
-        column[v] = [(0.0, ground[v])] + column.get(v, [])
+        column[v] = [(base, ground[v])] + column.get(v, [])
     where = {vertex: v for v, entries in column.items() for _, vertex in entries}
     height_of = {vertex: z for entries in column.values() for z, vertex in entries}
 
@@ -433,8 +437,9 @@ def _lift_stepped(mesh: _Mesh, coords, outline_rings, face_rings, face_planes, p
             mesh.add_vertical(fill(ring))
 
 
-def _assemble(parts: list, planes: np.ndarray, scale: float, same_height: float | None = None):
-    """One solid from footprint polygons, each with its roof faces [(plane, polygon, (lowest, highest))]:
+def _assemble(parts: list, planes: np.ndarray, scale: float, same_height: float | None = None, base: float = 0.0):
+    """One solid from footprint polygons, each with its roof faces [(plane, polygon, (lowest, highest))], its
+    bottom at ``base``:
     continuous (one height per vertex) when ``same_height`` is None, else with steps where faces differ by
     more (see the lifts). A face's heights stay within its range, so a plane cannot spike far from its
     pixels."""
@@ -444,9 +449,10 @@ def _assemble(parts: list, planes: np.ndarray, scale: float, same_height: float 
         face_planes = [int(faces_2d[index][0]) for index in kept]
         face_ranges = [faces_2d[index][2] for index in kept]
         if same_height is None:
-            _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges)
+            _lift_continuous(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges, base)
         else:
-            _lift_stepped(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges, same_height)
+            _lift_stepped(mesh, coords, outline_rings, face_rings, face_planes, planes, face_ranges, same_height,
+                          base)
     return mesh.arrays()
 
 
@@ -494,7 +500,7 @@ def check_solid_inputs(mask, pixel_size, roof_heights):
 
 def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, plane_tolerance: float | None = None,
                 outline_tolerance_px: float = 1.5, min_face_share: float = 0.01, roof_steps: bool = True,
-                seed: int = 0) -> BuildingSolid:
+                seed: int = 0, base: float = 0.0) -> BuildingSolid:
     """The LoD2 solid of a footprint mask (H, W) and its roof heights.
 
     ``pixel_size`` is the length of a mask pixel in output units (1: source
@@ -507,7 +513,9 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
     every roof face lies exactly on its plane and faces whose heights differ
     by more than half the plane tolerance where they meet are joined by a vertical
     step; without (or where that fails its check), each vertex takes the
-    highest plane meeting there.
+    highest plane meeting there. ``base`` is the height of the solid's bottom (its ground face and the
+    walls' foot), in the roof heights' units: 0 for a building on the ground, OSM's ``min_height`` for
+    one that starts higher (a roof at or below it is no roof).
     """
     mask = check_solid_inputs(mask, pixel_size, roof_heights)
     warnings = []
@@ -521,17 +529,17 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
     extent = max(np.ptp(np.concatenate([np.asarray(p.exterior.coords) for p in polygons]), axis=0))
     usable = roof_heights is not None and np.isfinite(np.asarray(roof_heights)[mask]).all()
     median = float(np.median(np.asarray(roof_heights)[mask])) if usable else float("nan")
-    if not usable or not median > 0:
-        # Too few roof points, or none above the ground: what the cloud does say is its points' median height.
+    if not usable or not median > base:
+        # Too few roof points, or none above the base: what the cloud does say is its points' median height.
         lifted = np.asarray(points, dtype=np.float64)[:, 2] if points is not None else np.zeros(0)
-        lifted = lifted[np.isfinite(lifted) & (lifted > 0)]
-        median = float(np.median(lifted)) if len(lifted) else 1.0
+        lifted = lifted[np.isfinite(lifted) & (lifted > base)]
+        median = float(np.median(lifted)) if len(lifted) else base + 1.0
         warnings.append("too few roof heights over the footprint to fit roof planes")
     else:
         heights = np.asarray(roof_heights, dtype=np.float64)
         on_roof = heights[mask]
         tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
-        lowest = MIN_WALL_SHARE * median
+        lowest = base + MIN_WALL_SHARE * (median - base)
         fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
         if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
             warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
@@ -546,7 +554,7 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
                          for polygon in polygons]
                 # Exactly planar faces with steps where neighbours disagree, or else one height per vertex.
                 for same_height in ((tolerance / 2,) if roof_steps else ()) + (None,):
-                    solid = BuildingSolid(*_assemble(parts, fit.planes, extent, same_height),
+                    solid = BuildingSolid(*_assemble(parts, fit.planes, extent, same_height, base),
                                           fit.planes, warnings)
                     problem = solid_problem(solid)
                     if problem is None:
@@ -557,7 +565,7 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
     warnings.append(f"fell back to a flat roof at the median roof height {median:.4g}")
     flat = np.array([[0.0, 0.0, median]])
     parts = [(polygon, [(0, polygon, (median, median))]) for polygon in polygons]
-    solid = BuildingSolid(*_assemble(parts, flat, extent), flat, warnings, flat_fallback=True)
+    solid = BuildingSolid(*_assemble(parts, flat, extent, base=base), flat, warnings, flat_fallback=True)
     problem = solid_problem(solid)
     if problem is not None:
         raise EngineError(f"the footprint could not be meshed ({problem}): check the mask")
