@@ -57,7 +57,8 @@ class Task:
 def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None) -> dict:
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
-            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None}
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
+            "roof_shape": heights.roof_shape if heights else None}
 
 
 def prepare(footprint, index: int, photo, settings: Settings):
@@ -91,7 +92,8 @@ def prepare(footprint, index: int, photo, settings: Settings):
     except EngineError as error:
         return record(footprint.id, "failed", str(error), centroid=centroid)
     crop = photo.rgb[row0:row1, col0:col1]
-    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes)
+    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid,
+                "; ".join(filter(None, (notes, *heights.notes))) or None)
 
 
 # Worker side: a worker process builds its pipeline once, when the pool starts it.

@@ -1,11 +1,162 @@
-"""Footprints: rasterised exactly (a pixel is in when its centre is)."""
+"""Footprints: GeoJSON, GeoPackage, Shapefile and OpenStreetMap give the same block; OSM's tags reach the
+heights and the solid; rasterised exactly (a pixel is in when its centre is)."""
+import json
+import sys
+from xml.sax.saxutils import quoteattr
+
 import numpy as np
 import pytest
 import shapely
 from shapely.affinity import rotate
-from shapely.geometry import Polygon, box
+from shapely.geometry import Polygon, box, shape
 
-from engine.geo.footprints import rasterise
+from helpers import REPO
+from engine.batch import Settings, block_solid, prepare, run_batch
+from engine.core.files import read_ply
+from engine.errors import EngineError
+from engine.geo.footprints import rasterise, read_footprints
+from engine.geo.orthophoto import read_orthophoto
+
+sys.path.insert(0, str(REPO / "examples"))
+from make_block import CRS, make_block  # noqa: E402
+
+POINTS = 500
+SHAPEFILE_FIELDS = {"roof:height": "roof_h", "building:levels": "levels", "roof:shape": "roof_shape"}  # 10 chars
+
+
+def write_osm(path, ways):
+    """A hand-written OpenStreetMap XML extract: [(lon-lat ring (closed), {tag: value})] as ways."""
+    nodes, lines = [], []
+    for number, (ring, tags) in enumerate(ways):
+        refs = []
+        for lon, lat in ring[:-1]:
+            nodes.append(f'  <node id="{len(nodes) + 1}" lat="{lat!r}" lon="{lon!r}"/>')
+            refs.append(len(nodes))
+        lines.append(f'  <way id="{100 + number}">')
+        lines += [f'    <nd ref="{ref}"/>' for ref in refs + refs[:1]]
+        lines += [f"    <tag k={quoteattr(key)} v={quoteattr(str(value))}/>" for key, value in tags.items()]
+        lines.append("  </way>")
+    path.write_text("\n".join(['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6" generator="test">',
+                               *nodes, *lines, "</osm>"]) + "\n")
+    return path
+
+
+def write_ogr(path, features, crs, driver, rename=None):
+    """GeoJSON features (WGS 84) written with pyogrio's writer in ``crs``, properties as string fields."""
+    import pyogrio.raw
+    from pyproj import Transformer
+
+    to_crs = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    rename = rename or {}
+    names = sorted({key for feature in features for key in feature["properties"]} | {"id"})
+    columns = [np.array([str(feature["id"]) if name == "id" else
+                         (None if feature["properties"].get(name) is None else str(feature["properties"][name]))
+                         for feature in features], dtype=object) for name in names]
+    geometries = np.array([shapely.to_wkb(shapely.transform(shape(feature["geometry"]),
+                                                            lambda xy: np.column_stack(to_crs.transform(*xy.T))))
+                           for feature in features], dtype=object)
+    pyogrio.raw.write(path, geometries, columns, [rename.get(name, name) for name in names], crs=crs,
+                      geometry_type="Polygon", driver=driver)
+    return path
+
+
+@pytest.fixture(scope="module")
+def formats(tmp_path_factory):
+    """One block's footprints as GeoJSON, GeoPackage (in the image's CRS), Shapefile (WGS 84, short field
+    names) and OpenStreetMap XML (with a park that is no building)."""
+    folder = tmp_path_factory.mktemp("formats")
+    block = make_block(folder, count=4)
+    document = json.loads(open(block["geojson"]).read())
+    for feature in document["features"]:  # OpenStreetMap's precision (GDAL's driver keeps 1e-7 degrees)
+        feature["geometry"]["coordinates"] = np.round(feature["geometry"]["coordinates"], 7).tolist()
+    document["features"][2]["properties"]["roof:shape"] = "gabled"
+    document["features"][3]["properties"]["roof:shape"] = "flat"  # and no roof:height
+    (folder / "block.geojson").write_text(json.dumps(document))
+    features = document["features"]
+    park = [[lon + 0.0003, lat] for lon, lat in features[0]["geometry"]["coordinates"][0]]
+    return {"tif": block["tif"], "geojson": folder / "block.geojson",
+            "gpkg": write_ogr(folder / "block.gpkg", features, CRS, "GPKG"),
+            "shp": write_ogr(folder / "block.shp", features, "EPSG:4326", "ESRI Shapefile", SHAPEFILE_FIELDS),
+            "osm": write_osm(folder / "block.osm", [(feature["geometry"]["coordinates"][0],
+                                                     {"building": "house", **feature["properties"]})
+                                                    for feature in features] + [(park, {"leisure": "park"})])}
+
+
+def test_geopackage_shapefile_and_osm_footprints_give_the_block_geojson_gives(formats, tmp_path):
+    fields = {"shp": {"roof_height": "roof_h", "levels": "levels", "roof_shape": "roof_shape"}}
+    runs = {}
+    for kind in ("geojson", "gpkg", "shp", "osm"):
+        out = tmp_path / kind
+        runs[kind] = run_batch(formats["tif"], formats[kind], out, id_field="name", workers=1,
+                               settings=Settings(points=POINTS, batch_size=4, fields=fields.get(kind, {})))
+        runs[kind]["clouds"] = [read_ply(out / entry["ply"])[0] for entry in runs[kind]["buildings"]]
+    reference = runs["geojson"]
+    assert reference["done"] == 4 and [entry["id"] for entry in reference["buildings"]] == \
+        ["house_0", "house_1", "house_2", "house_3"]
+    assert [entry["roof_shape"] for entry in reference["buildings"]] == [None, None, "gabled", "flat"]
+    flat = reference["buildings"][3]
+    assert flat["eave_height"] == flat["top_height"]  # roof:shape=flat: no roof rise
+    for kind in ("gpkg", "shp", "osm"):
+        run = runs[kind]
+        assert run["origin"] == reference["origin"] and run["crs"] == reference["crs"], kind
+        for ours, theirs in zip(run["buildings"], reference["buildings"]):
+            assert {k: v for k, v in ours.items() if k != "centroid"} == \
+                {k: v for k, v in theirs.items() if k != "centroid"}, kind
+            np.testing.assert_allclose(ours["centroid"], theirs["centroid"], atol=1e-6)
+        for ours, theirs in zip(run["clouds"], reference["clouds"]):
+            np.testing.assert_allclose(ours, theirs, atol=1e-4)
+
+
+def test_osm_tags_reach_the_heights_and_min_height_the_solid(formats, tmp_path):
+    """height with a unit, feet and inches, min_height, roof:shape; a value with two heights is not used
+    and the building's reason says why; the solid's walls start at min_height."""
+    features = json.loads(formats["geojson"].read_text())["features"]
+    rings = [feature["geometry"]["coordinates"][0] for feature in features]
+    osm = write_osm(tmp_path / "tags.osm", [
+        (rings[1], {"building": "yes", "height": "12 m", "min_height": "3", "roof:shape": "Hipped", "name": "a"}),
+        (rings[2], {"building": "yes", "height": "40'", "name": "b"}),
+        (rings[3], {"building": "yes", "height": "12;14", "building:levels": "3", "name": "c"}),
+        (rings[0], {"building": "no", "name": "not a building"})])
+    photo = read_orthophoto(formats["tif"])
+    found = read_footprints(osm, photo.crs, id_field="name")
+    assert [footprint.id for footprint in found] == ["a", "b", "c"]
+    assert found[0].attributes["roof:shape"] == "Hipped" and found[0].attributes["osm_way_id"] == "100"
+    tasks = [prepare(footprint, index, photo, Settings()) for index, footprint in enumerate(found)]
+    a, b, c = (task.heights for task in tasks)
+    assert (a.base, a.ridge, a.roof_shape, a.source) == (3.0, 12.0, "hipped", "attributes")
+    assert b.ridge == pytest.approx(40 * 0.3048)
+    assert c.eave == 9.0 and c.notes == ("height='12;14' not used: several values (OSM's ';'): give one",)
+    assert "height='12;14' not used" in tasks[2].reason
+    # The solid of "a" from a roof raster as the roof network gives it (source pixels): walls from 3 m.
+    task = tasks[0]
+    roof_pixels = np.where(task.mask, 120.0, 0.0)
+    cloud = np.array([[0.0, 0.0, 0.0], [1.0, -1.0, 145.0]])
+    solid = block_solid(task, cloud, roof_pixels, photo.transform, (0.0, 0.0))
+    assert solid.vertices[:, 2].min() == pytest.approx(3.0) and solid.vertices[:, 2].max() <= 12.0 + 1e-6
+
+
+def test_unreadable_files_layers_without_polygons_and_missing_crs_are_one_line_each(formats, tmp_path):
+    import pyogrio.raw
+
+    garbage = tmp_path / "garbage.gpkg"
+    garbage.write_text("not a geopackage")
+    with pytest.raises(EngineError, match="cannot be read as GeoPackage"):
+        read_footprints(garbage, CRS)
+    points = tmp_path / "points.gpkg"
+    pyogrio.raw.write(points, np.array([shapely.to_wkb(shapely.Point(1, 2))], dtype=object), [], [], crs=CRS,
+                      geometry_type="Point", driver="GPKG")
+    with pytest.raises(EngineError, match="no layer of polygons"):
+        read_footprints(points, CRS)
+    formats["shp"].with_suffix(".prj").rename(tmp_path / "moved.prj")
+    try:
+        with pytest.raises(EngineError, match="no CRS"):
+            read_footprints(formats["shp"], CRS)
+    finally:
+        (tmp_path / "moved.prj").rename(formats["shp"].with_suffix(".prj"))
+    with pytest.raises(EngineError, match="not found"):
+        read_footprints(tmp_path / "missing.osm", CRS)
+    with pytest.raises(EngineError, match="OpenStreetMap's WGS 84"):
+        read_footprints(formats["osm"], None)
 
 
 def identity(xy):  # CRS coordinates that are already the orthophoto's pixels (edges at integers)
@@ -49,6 +200,7 @@ def test_a_solid_with_a_base_stands_on_it():
         _, walls = solid.part(WALL)
         assert vertices[np.unique(walls)][:, 2].min() == 4.0
         assert vertices[:, 2].max() == pytest.approx(12.0, abs=0.25)
-        assert solid.to_trimesh().volume == pytest.approx(30 * 20 * 7, rel=0.05)  # from the base at 4 m to a roof 11 m high on average
+        # From the base at 4 m to a roof 11 m high on average over 30 x 20 m.
+        assert solid.to_trimesh().volume == pytest.approx(30 * 20 * 7, rel=0.05)
     flat = build_solid(mask, 0.5, roof_heights=np.where(mask, 3.0, 0.0), base=4.0)  # a roof below the base
     assert flat.flat_fallback and solid_problem(flat) is None and flat.vertices[:, 2].min() == 4.0

@@ -35,6 +35,7 @@ REQUIREMENTS = {
     "shapely": "shapely==2.0.6",
     "pyproj": "pyproj==3.7.0",
     "laspy": "laspy==2.5.4",
+    "pyogrio": "pyogrio==0.13.0",  # footprints as GeoPackage, Shapefile, OpenStreetMap: GDAL's drivers
     "mapbox_earcut": "mapbox-earcut==1.0.3",  # the LoD2 solid: triangulating its faces
 }
 PROVIDED_BY_BLENDER = ("numpy",)

@@ -11,7 +11,9 @@ HELP = "reconstruct every footprint over a georeferenced orthophoto (a city bloc
 
 def add_arguments(parser) -> None:
     parser.add_argument("--image", required=True, help="the orthophoto: a GeoTIFF, or a PNG/JPEG with a world file")
-    parser.add_argument("--footprints", required=True, help="building footprints (GeoJSON)")
+    parser.add_argument("--footprints", required=True,
+                        help="building footprints: GeoJSON, GeoPackage (.gpkg), Shapefile (.shp) or OpenStreetMap "
+                             "(.osm, .pbf)")
     parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")
     parser.add_argument("--id-field", help="the footprint property that names a building (default: the feature id)")
     parser.add_argument("--height-field", default="height", help="total height in metres (OSM: height)")

@@ -1,11 +1,23 @@
-"""Building footprints from GeoJSON, reprojected to the orthophoto's CRS, and drawn as masks.
+"""Building footprints from GeoJSON, GeoPackage, Shapefile or OpenStreetMap, reprojected to the
+orthophoto's CRS, and drawn as masks.
+
+GeoJSON is read by :func:`read_footprints` itself; the other formats through
+GDAL's own drivers (pyogrio, :func:`read_ogr_footprints`), chosen by the
+file's suffix (``OGR_FORMATS``).
 
 GeoJSON is read as RFC 7946 says (WGS 84 longitude, latitude) unless the file
 carries a ``crs`` member, as files written before RFC 7946 do
 (``{"type": "name", "properties": {"name": "EPSG:25832"}}`` or the
 ``urn:ogc:def:crs:EPSG::25832`` form). When the orthophoto's CRS is unknown
 (a world file without .prj), footprints must carry a ``crs`` member and are
-taken to be in the orthophoto's CRS.
+taken to be in the orthophoto's CRS. A GeoPackage or Shapefile layer carries
+its CRS (a Shapefile's ``.prj``); OpenStreetMap is WGS 84.
+
+Of a GeoPackage or Shapefile the first layer of polygons is read; of an
+OpenStreetMap extract (``.osm`` XML or ``.pbf``) GDAL's ``multipolygons``
+layer (closed ways and multipolygon relations), keeping those tagged
+``building=*`` (not ``building=no``), with every tag among their attributes
+(GDAL's ``other_tags`` unpacked).
 
 A footprint is kept as it comes; :func:`clean_polygon` decides what batch
 does with one: an invalid polygon is repaired with shapely's ``make_valid``,
@@ -60,12 +72,15 @@ def geojson_crs(document: dict, path) -> str | None:
 
 
 def read_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
-    """Every feature of a GeoJSON file, its geometry in ``target_crs``; one EngineError for a file that
-    cannot be used at all (missing, not GeoJSON, a CRS that cannot be reprojected)."""
+    """Every feature of a footprint file, its geometry in ``target_crs``: GeoJSON here, the ``OGR_FORMATS``
+    through :func:`read_ogr_footprints`; one EngineError for a file that cannot be used at all (missing,
+    not GeoJSON, a CRS that cannot be reprojected)."""
     import shapely
     from shapely.geometry import shape
 
     path = Path(path)
+    if path.suffix.lower() in OGR_FORMATS:
+        return read_ogr_footprints(path, target_crs, id_field)
     if not path.is_file():
         raise EngineError(f"footprints not found: {path} (give a GeoJSON file of building polygons)")
     try:
@@ -91,6 +106,90 @@ def read_footprints(path, target_crs: str | None, id_field: str | None = None) -
         except (ValueError, TypeError, AttributeError, shapely.errors.GEOSException):
             geometry = None  # recorded by batch as "not a polygon"
         footprints.append(Footprint(id=safe_id(raw_id, index, taken), geometry=geometry, attributes=properties))
+    return footprints
+
+
+# Suffix -> (format, the layer to read: None for the first layer of polygons), read with GDAL's drivers.
+OGR_FORMATS = {".gpkg": ("GeoPackage", None), ".shp": ("Shapefile", None),
+               ".osm": ("OpenStreetMap", "multipolygons"), ".pbf": ("OpenStreetMap", "multipolygons")}
+
+
+def osm_tags(other_tags: str | None) -> dict:
+    """GDAL's ``other_tags`` of an OSM feature (``"key"=>"value","key2"=>"value2"``, quotes escaped) as a dict."""
+    def unescape(text):
+        return re.sub(r"\\(.)", r"\1", text)
+
+    pairs = re.findall(r'"((?:[^"\\]|\\.)*)"=>"((?:[^"\\]|\\.)*)"', other_tags or "")
+    return {unescape(key): unescape(value) for key, value in pairs}
+
+
+def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
+    """The features of a GeoPackage, Shapefile or OpenStreetMap file (``OGR_FORMATS``; module docstring),
+    read with GDAL's driver through pyogrio, as :func:`read_footprints` gives them: the id from
+    ``id_field``, else an ``id`` attribute, else the feature id (OSM: ``way/N`` or ``relation/N``); the
+    attributes (OSM: the tags); the geometry (2-D) in ``target_crs``. One EngineError for a file that
+    cannot be read, a layer without polygons, a CRS that is missing or cannot be reprojected."""
+    import pyogrio
+    import pyogrio.raw
+    import shapely
+    from pyogrio.errors import DataLayerError, DataSourceError
+
+    path = Path(path)
+    kind, layer = OGR_FORMATS[path.suffix.lower()]
+    if not path.is_file():
+        raise EngineError(f"footprints not found: {path} (give a {kind} file of building polygons)")
+    try:
+        if layer is None:
+            layers = [(name, geometry) for name, geometry in pyogrio.list_layers(path)]
+            polygons = [name for name, geometry in layers if "polygon" in str(geometry).lower()]
+            if not polygons:
+                found = ", ".join(f"{name} ({geometry})" for name, geometry in layers) or "none"
+                raise EngineError(f"footprints {path} have no layer of polygons (layers: {found}): give building "
+                                  f"polygons")
+            layer = polygons[0]
+        info = pyogrio.read_info(path, layer=layer)
+        _, fids, geometries, columns = pyogrio.raw.read(path, layer=layer, return_fids=True)[:4]
+    except (DataSourceError, DataLayerError) as error:
+        raise EngineError(f"footprints {path} cannot be read as {kind} ({error})") from None
+    source_crs, names = info["crs"], list(info["fields"])
+    if source_crs is None:
+        raise EngineError(f"footprints {path} have no CRS (a Shapefile without its .prj?): put the .prj beside "
+                          f"it, or save the layer with its CRS")
+    if target_crs is None and kind == "OpenStreetMap":
+        raise EngineError(f"the orthophoto has no CRS (a world file without .prj) and footprints {path} are "
+                          f"OpenStreetMap's WGS 84: put the image's .prj beside it")
+    transform = reprojection(source_crs, target_crs, path)
+    taken: set = set()
+    footprints = []
+    for index, (fid, wkb) in enumerate(zip(fids, geometries)):
+        attributes = {name: value.item() if isinstance(value, np.generic) else value
+                      for name, value in zip(names, (column[index] for column in columns))}
+        if kind == "OpenStreetMap":
+            attributes = {name: value for name, value in attributes.items()
+                          if value is not None and name != "other_tags"} | osm_tags(attributes.get("other_tags"))
+            if attributes.get("building", "no") == "no":
+                continue  # land use, parks, building parts: not building outlines
+            own_id = f"way/{attributes['osm_way_id']}" if attributes.get("osm_way_id") else \
+                f"relation/{attributes.get('osm_id')}"
+        else:
+            own_id = attributes.get("id", fid)
+        raw_id = attributes.get(id_field) if id_field else own_id
+        geometry = None
+        try:
+            if wkb is not None:
+                geometry = shapely.force_2d(shapely.from_wkb(wkb))
+                if geometry.geom_type == "MultiPolygon" and len(geometry.geoms) == 1:
+                    geometry = geometry.geoms[0]  # the drivers' promotion to multi (OSM's layer, Shapefiles)
+                if transform is not None:
+                    geometry = shapely.transform(geometry, transform)
+        except (ValueError, TypeError, shapely.errors.GEOSException):
+            geometry = None  # recorded by batch as "not a polygon"
+        footprints.append(Footprint(id=safe_id(raw_id, len(footprints), taken), geometry=geometry,
+                                    attributes=attributes))
+    if not footprints:
+        tagged = " tagged building=*" if kind == "OpenStreetMap" else ""
+        raise EngineError(f"footprints {path} have no features{tagged} in layer {layer!r}: give a file of "
+                          f"building outlines")
     return footprints
 
 

@@ -9,7 +9,11 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
 1. the user: eave and ridge heights in metres, or a number of storeys;
 2. a footprint's attributes, as OpenStreetMap uses them: ``height`` (top of
    the roof), ``min_height`` (where the building part starts above the
-   ground), ``roof:height`` and ``building:levels`` (field names configurable);
+   ground), ``roof:height``, ``building:levels`` and ``roof:shape`` (``flat``:
+   no roof rise; the shape is kept for later stages) (field names
+   configurable). Values are OSM's: metres with or without a unit ("12",
+   "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
+   these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
 3. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
@@ -39,17 +43,21 @@ MAX_ROOF_RISE = 5.0  # metres: the default roof of a wide building (a hall, a bl
 
 # OpenStreetMap's keys; batch's --height-field and friends rename them.
 DEFAULT_FIELDS = {"height": "height", "min_height": "min_height", "roof_height": "roof:height",
-                  "levels": "building:levels"}
+                  "levels": "building:levels", "roof_shape": "roof:shape"}
+FOOT = 0.3048  # metres
 
 
 @dataclass(frozen=True)
 class Heights:
-    """Metres above the ground: where the walls start (base), end (eave) and the roof's top (ridge)."""
+    """Metres above the ground: where the walls start (base), end (eave) and the roof's top (ridge); the roof's
+    shape when the attributes name it (OSM's roof:shape), and why an attribute was not used (notes)."""
 
     eave: float
     ridge: float
     base: float = 0.0
     source: str = "default"  # which rule decided the eave and ridge: user, attributes or default
+    roof_shape: str | None = None
+    notes: tuple = ()
 
     def as_dict(self) -> dict:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
@@ -67,13 +75,35 @@ def default_roof_rise(half_span: float) -> float:
 
 
 def attribute_number(value) -> float | None:
-    """An OSM-style number ("12", "12.5", "12 m", 7); None when absent or unreadable (feet, text)."""
+    """An OSM-style length in metres ("12", "12.5", "12 m", 7, feet and inches "40'" or "40'6\""); None when
+    absent or unreadable (:func:`attribute_problem` says why)."""
     if value is None or isinstance(value, bool):
         return None
     if isinstance(value, (int, float)):
         return float(value) if math.isfinite(value) else None
-    match = re.fullmatch(r"\s*([0-9]+(?:\.[0-9]+)?)\s*(m|metres|meters)?\s*", str(value))
-    return float(match.group(1)) if match else None
+    text = str(value).strip()
+    metres = re.fullmatch(r"([0-9]+(?:\.[0-9]+)?)\s*(m|metres|meters)?", text)
+    if metres:
+        return float(metres.group(1))
+    feet = re.fullmatch(r"([0-9]+)'(?:\s*([0-9]+(?:\.[0-9]+)?)\")?", text)
+    if feet:
+        return (int(feet.group(1)) + float(feet.group(2) or 0) / 12.0) * FOOT
+    return None
+
+
+def attribute_problem(name: str, value) -> str | None:
+    """Why a present attribute is not a length :func:`attribute_number` reads (None when it is, or is absent)."""
+    absent = value is None or (isinstance(value, float) and math.isnan(value)) or not str(value).strip()
+    if absent or attribute_number(value) is not None:  # NaN: a GeoPackage's or Shapefile's empty number
+        return None
+    text = str(value).strip()
+    if ";" in text:
+        why = "several values (OSM's ';'): give one"
+    elif re.fullmatch(r"[0-9]+,[0-9]+", text):
+        why = "a decimal comma: write it with a point"
+    else:
+        why = "not metres (\"12\", \"12.5 m\") nor feet and inches (\"40'6\\\"\")"
+    return f"{name}={text!r} not used: {why}"
 
 
 def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
@@ -88,9 +118,13 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
     if eave is not None and ridge is not None and ridge < eave:
         raise EngineError(f"ridge height {ridge} m is below the eave height {eave} m: give ridge >= eave")
     names = {**DEFAULT_FIELDS, **(fields or {})}
-    found = {key: attribute_number((attributes or {}).get(name)) for key, name in names.items()}
+    lengths = {key: (attributes or {}).get(name) for key, name in names.items() if key != "roof_shape"}
+    found = {key: attribute_number(value) for key, value in lengths.items()}
+    notes = tuple(filter(None, (attribute_problem(names[key], value) for key, value in lengths.items())))
+    shape = (attributes or {}).get(names["roof_shape"])
+    roof_shape = (str(shape).strip().lower() if shape is not None else "") or None
     base = found["min_height"] or 0.0
-    rise = default_roof_rise(half_span)
+    rise = 0.0 if roof_shape == "flat" else default_roof_rise(half_span)
     source = "default"
     if found["height"] is not None or found["levels"] is not None or found["roof_height"] is not None:
         source = "attributes"
@@ -116,7 +150,8 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
         eave = max(ridge - rise, base + (ridge - base) / 2.0)
     if not eave > base:
         raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
-    return Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source)
+    return Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source,
+                   roof_shape=roof_shape, notes=notes)
 
 
 def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
