@@ -43,7 +43,7 @@ from .planes import fit_planes, height_raster, label_pixels, pixel_centres, plan
 GROUND, WALL, ROOF = 0, 1, 2
 KINDS = ("ground", "wall", "roof")
 PLANE_TOLERANCE_SHARE = 0.02  # default plane tolerance: this share of the footprint's longer side
-MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof height over the base (walls stay upright)
+MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof's height over the base (upright walls)
 
 
 @dataclass
