@@ -60,7 +60,8 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights: H
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
             "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
-            "height_source": heights.source if heights else None}
+            "height_source": heights.source if heights else None,
+            "roof_shape": heights.roof_shape if heights else None}
 
 
 def prepare(footprint, index: int, photo, settings: Settings):
@@ -94,7 +95,8 @@ def prepare(footprint, index: int, photo, settings: Settings):
     except EngineError as error:
         return record(footprint.id, "failed", str(error), centroid=centroid)
     crop = photo.rgb[row0:row1, col0:col1]
-    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes)
+    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid,
+                "; ".join(filter(None, (notes, *heights.notes))) or None)
 
 
 # Worker side: a worker process builds its pipeline once, when the pool starts it.
@@ -131,14 +133,15 @@ def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int
 
 
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
-    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud."""
+    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
+    bottom where the building starts (its heights' base: OSM's min_height)."""
     from .geo.heights import metric_z
     from .lod2.solid import build_solid
 
     a, _, c, _, e, f = transform
     gsd = abs(a)
     roof = np.where(roof_pixels > 0, metric_z(roof_pixels, task.heights, float(pixel_points[:, 2].max())), 0.0)
-    solid = build_solid(task.mask, gsd, roof_heights=roof)
+    solid = build_solid(task.mask, gsd, roof_heights=roof, base=task.heights.base)  # walls start at min_height
     # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
     return solid.moved((a / gsd, -e / gsd), (c + a * task.origin[0] - origin[0], f + e * task.origin[1] - origin[1]))
 
