@@ -34,7 +34,8 @@ from .geo.footprints import clean_polygon, rasterise, read_footprints
 from .geo.heights import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
 from .core.files import atomic_path, read_ply, write_ply
-from .settings import MARGIN_SHARE, BatchSettings as Settings  # what a building's result depends on
+from .settings import MARGIN_SHARE, BatchRun, SettingError, check_gsd
+from .settings import BatchSettings as Settings  # what a building's result depends on
 
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
 MANIFEST_VERSION = 1
@@ -209,7 +210,7 @@ def write_json(path: Path, data) -> None:
 
 def crs_name(crs) -> str:
     if crs is None:
-        return "unknown (the orthophoto's, from a world file without .prj)"
+        return "unknown (the orthophoto carries none)"
     from pyproj import CRS
 
     parsed = CRS.from_user_input(crs)
@@ -237,12 +238,13 @@ def distributed() -> tuple[int, int]:
 
 
 def run_batch(image, footprints, out, *, id_field: str | None = None, settings: Settings | None = None,
-              workers: int | None = None, limit: int | None = None, device: str = "cpu", progress=None,
-              cancel=None, pipeline=None) -> dict:
+              workers: int | None = None, limit: int | None = None, device: str = "cpu", force_gsd: bool = False,
+              progress=None, cancel=None, pipeline=None) -> dict:
     """Reconstruct every footprint (module docstring); returns the manifest (written only by rank 0).
 
     ``pipeline``: the models for work in this process (one worker or torchrun; default: built from
-    ``settings.checkpoint``); worker processes build their own.
+    ``settings.checkpoint``); worker processes build their own. ``force_gsd`` takes an orthophoto whose pixel
+    size is outside the plausible range (engine.settings.check_gsd).
     """
     from .nets.checkpoints import read_checkpoint
     from .errors import Cancelled
@@ -252,11 +254,19 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     started = time.monotonic()
     out = Path(out)
     # Everything that can stop the whole run is checked before any work or any file (the settings when made).
+    BatchRun(limit=limit, workers=workers, device=device, force_gsd=force_gsd)
     resolve_device(device)
     if settings.checkpoint is not None:
         read_checkpoint(settings.checkpoint)
     photo = read_orthophoto(image)
+    try:
+        check_gsd(photo.gsd, force_gsd)
+    except SettingError as error:
+        raise EngineError(f"orthophoto {image}: its pixel size {error.problem}") from None
     found = read_footprints(footprints, photo.crs, id_field)
+    if not found:
+        raise EngineError(f"footprints {footprints} hold no features: give a GeoJSON FeatureCollection of building "
+                          f"polygons")
     if limit is not None:
         found = found[:limit]
     from shapely.geometry import box

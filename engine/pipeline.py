@@ -197,19 +197,20 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                 checkpoint=None, roof_checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
-                progress=None, cancel=None) -> Reconstruction:
+                force_gsd: bool = False, progress=None, cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).
 
     ``pipeline``: the models to use (default: one built from ``checkpoint`` and ``roof_checkpoint``, each
     the bundled one when None). With ``gsd`` the cloud is in metres, its heights from
     ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the default);
-    without, in source pixels.
+    without, in source pixels. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
     ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
-                        eave_height=eave_height, ridge_height=ridge_height, storeys=storeys)  # checks them
+                        force_gsd=force_gsd, eave_height=eave_height, ridge_height=ridge_height,
+                        storeys=storeys)  # checks them
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
     if pipeline is None:

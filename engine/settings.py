@@ -1,7 +1,7 @@
 """The options users give the engine's entry points, each described and checked in one place.
 
 One dataclass per entry point that users call with options (``ReconstructSettings``, ``BatchSettings``,
-``PrepareSettings``, ``EvaluateSettings``). Each field's ``Setting`` (its metadata) is the registry record:
+``BatchRun``, ``PrepareSettings``, ``EvaluateSettings``). Each field's ``Setting`` (its metadata) is the registry record:
 the command line's flag and help, and the check of its value. ``__post_init__`` checks every field and
 raises ``SettingError`` naming the field, so the message is the same from any caller: the command line
 shows it with the flag (``--points must be at least 16, not 3``), the add-on with its panel's label.
@@ -10,6 +10,7 @@ No torch here (numpy at most): ``python -m engine COMMAND --help`` builds its fl
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from typing import Callable
 
@@ -26,6 +27,13 @@ MIN_POINTS = 16  # fewer points than this make no building
 MARGIN_SHARE = 0.05
 BATCH_SIZE = 8  # buildings through the network in one call (about 2x faster per building than one at a time)
 PREPARED_POINTS = 10000  # ground-truth points per prepared building
+# Ground sampling distances (metres per pixel) taken without --force-gsd: from 5 mm (close-range drone) to
+# 5 m (coarse satellite); outside, a GSD is almost always a unit mistake (cm, feet, degrees). Forced, the
+# wider range still keeps coordinates and CityJSON's millimetre grid meaningful.
+GSD_RANGE = (0.005, 5.0)
+FORCED_GSD_RANGE = (1e-4, 1e3)
+MAX_HEIGHT = 1000.0  # metres: no building is taller (and float32 coordinates stay exact enough)
+MAX_STOREYS = 300
 
 
 class SettingError(EngineError):
@@ -73,15 +81,29 @@ def positive(value):
     return None if value is None or value > 0 else f"must be a positive number, not {value}"
 
 
+def up_to(high, check):
+    """``check``, and a value at most ``high``."""
+    return lambda value: check(value) or (None if value is None or value <= high else
+                                          f"must be at most {high:g}, not {value:g}")
+
+
+def finite(value):
+    """A number, not NaN or infinity (every setting's first check: ``check_fields``)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"must be a finite number, not {value}"
+    return None
+
+
 def fraction(value):
     return None if value is None or 0.0 <= value <= 1.0 else f"must lie in 0..1, not {value}"
 
 
 def check_fields(settings) -> None:
-    """Raise ``SettingError`` for the first field whose value its check refuses."""
+    """Raise ``SettingError`` for the first field whose value its check refuses (NaN and infinity always)."""
     for item in fields(settings):
         record = item.metadata.get("setting")
-        problem = record.check(getattr(settings, item.name)) if record and record.check else None
+        value = getattr(settings, item.name)
+        problem = finite(value) or (record.check(value) if record and record.check else None)
         if problem:
             raise SettingError(item.name, problem)
 
@@ -91,17 +113,20 @@ def flag_of(settings_class, name: str) -> str:
 
 
 # The user's heights in metres, for reconstruct and batch (engine.geo.heights.building_heights: these win over
-# all else; it checks them, as it checks a footprint's).
+# all else); checked here, before any building, by UserHeights.
 def eave_height():
-    return setting(None, "--eave-height", "eave height in metres (needs a GSD)", type=float, metavar="M")
+    return setting(None, "--eave-height", "eave height in metres (needs a GSD)", up_to(MAX_HEIGHT, positive),
+                   type=float, metavar="M")
 
 
 def ridge_height():
-    return setting(None, "--ridge-height", "ridge (roof top) height in metres", type=float, metavar="M")
+    return setting(None, "--ridge-height", "ridge (roof top) height in metres", up_to(MAX_HEIGHT, positive),
+                   type=float, metavar="M")
 
 
 def storeys():
-    return setting(None, "--storeys", "number of storeys (eave at 3 m per storey)", type=float)
+    return setting(None, "--storeys", "number of storeys (eave at 3 m per storey)", up_to(MAX_STOREYS, positive),
+                   type=float)
 
 
 class Checked:
@@ -111,8 +136,28 @@ class Checked:
         check_fields(self)
 
 
+class UserHeights(Checked):
+    """Settings with the user's eave_height, ridge_height and storeys: consistent with each other."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.eave_height is not None and self.ridge_height is not None and self.ridge_height < self.eave_height:
+            raise SettingError("ridge_height", f"{self.ridge_height:g} m is below the eave height "
+                                               f"{self.eave_height:g} m: give a ridge height at or above the eave's")
+
+
+def check_gsd(gsd: float | None, forced: bool) -> None:
+    """A GSD (metres per pixel) in GSD_RANGE, or with ``forced`` in FORCED_GSD_RANGE; else SettingError."""
+    low, high = FORCED_GSD_RANGE if forced else GSD_RANGE
+    if gsd is not None and not low <= gsd <= high:
+        fix = ("" if forced else " (or add --force-gsd to allow "
+               f"{FORCED_GSD_RANGE[0]:g}..{FORCED_GSD_RANGE[1]:g})")
+        raise SettingError("gsd", f"{gsd:g} m per pixel is outside {low:g}..{high:g}: give the image's ground "
+                                  f"sampling distance in metres per pixel{fix}")
+
+
 @dataclass
-class ReconstructSettings(Checked):
+class ReconstructSettings(UserHeights):
     """``engine.pipeline.reconstruct``'s options."""
 
     points: int = setting(10000, "--points", check=at_least(MIN_POINTS), type=int)
@@ -122,14 +167,17 @@ class ReconstructSettings(Checked):
     device: str = setting("cpu", "--device", check=one_of(DEVICES), choices=DEVICES)
     roof: str = setting("network", "--roof", "where the start's roof comes from: read from the image (default) or "
                         "the mask's hip rule", one_of(ROOF_SOURCES), choices=ROOF_SOURCES)
-    gsd: float | None = setting(None, "--gsd", "ground sampling distance in metres per pixel: output in metres",
-                                positive, type=float)
+    gsd: float | None = setting(None, "--gsd", "ground sampling distance in metres per pixel: output in metres "
+                                f"({GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} unless --force-gsd)", positive, type=float)
+    force_gsd: bool = setting(False, "--force-gsd", f"allow a --gsd outside {GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} (down "
+                              f"to {FORCED_GSD_RANGE[0]:g}, up to {FORCED_GSD_RANGE[1]:g})", action="store_true")
     eave_height: float | None = eave_height()
     ridge_height: float | None = ridge_height()
     storeys: float | None = storeys()
 
     def __post_init__(self):
         super().__post_init__()
+        check_gsd(self.gsd, self.force_gsd)
         if self.gsd is None and any(value is not None for value in (self.eave_height, self.ridge_height,
                                                                     self.storeys)):
             raise SettingError("gsd", "is needed for heights in metres: give the image's ground sampling "
@@ -137,7 +185,7 @@ class ReconstructSettings(Checked):
 
 
 @dataclass
-class BatchSettings(Checked):
+class BatchSettings(UserHeights):
     """What a batch building's result depends on (``engine.batch.Settings``); resume redoes a building whose
     record has other settings, so these fields are its records' ``settings``."""
 
@@ -146,7 +194,7 @@ class BatchSettings(Checked):
     checkpoint: str | None = setting(None, "--checkpoint", "a model checkpoint (default: the bundled model)")
     margin: float | None = setting(  # None: MARGIN_SHARE of its larger side; %%: argparse %-formats help
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
-        type=float, metavar="PX")
+        at_least(0), type=float, metavar="PX")
     eave_height: float | None = eave_height()
     ridge_height: float | None = ridge_height()
     storeys: float | None = storeys()
@@ -157,6 +205,17 @@ class BatchSettings(Checked):
 
 
 @dataclass
+class BatchRun(Checked):
+    """How ``engine.batch.run_batch`` runs, beside what its buildings depend on (``BatchSettings``)."""
+
+    limit: int | None = setting(None, "--limit", "the first K footprints only", at_least(1), type=int)
+    workers: int | None = setting(None, "--workers", "worker processes (default: all cores)", at_least(1), type=int)
+    device: str = setting("cpu", "--device", check=one_of(DEVICES), choices=DEVICES)
+    force_gsd: bool = setting(False, "--force-gsd", f"allow an orthophoto whose pixel size is outside "
+                              f"{GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} m", action="store_true")
+
+
+@dataclass
 class PrepareSettings(Checked):
     """``engine.data.prepare.prepare_dataset``'s options."""
 
@@ -164,7 +223,8 @@ class PrepareSettings(Checked):
                           type=int)
     size: int = setting(IMAGE_SIZE, "--size", f"stored image size in pixels ({IMAGE_SIZE})", at_least(8),
                         type=int)
-    workers: int | None = setting(None, "--workers", "worker processes (default: all CPU cores)", type=int)
+    workers: int | None = setting(None, "--workers", "worker processes (default: all CPU cores)", at_least(1),
+                                  type=int)
     limit: int | None = setting(None, "--limit", "prepare only the first K buildings by name", at_least(1), type=int)
     strict: bool = setting(False, "--strict", "exit non-zero when any building is skipped", action="store_true")
 
@@ -174,7 +234,7 @@ class EvaluateSettings(Checked):
     """``engine.training.evaluate.evaluate``'s options (``evaluate_pipeline`` takes those after ``limit``)."""
 
     split: str = setting("val", "--split", check=one_of(SPLITS), choices=SPLITS)
-    limit: int | None = setting(None, "--limit", type=int)
+    limit: int | None = setting(None, "--limit", check=at_least(1), type=int)
     points: int = setting(10000, "--points", check=at_least(MIN_POINTS), type=int)
     sampler: str | None = setting(None, "--sampler", check=one_of(SAMPLERS), choices=SAMPLERS)
     steps: int | None = setting(None, "--steps", check=at_least(0), type=int)

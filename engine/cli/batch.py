@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..settings import DEVICES, BatchSettings
+from ..settings import BatchRun, BatchSettings
 from .common import ProgressBar, add_settings, settings_from
 
 HELP = "reconstruct every footprint over a georeferenced orthophoto (a city block)"
@@ -19,11 +19,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
     add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "points", "margin")
-    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
-    parser.add_argument("--limit", type=int, help="the first K footprints only")
+    add_settings(parser, BatchRun, "limit")
     add_settings(parser, BatchSettings, "checkpoint", "seed")
-    parser.add_argument("--device", default="cpu", choices=DEVICES)
+    add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_settings(parser, BatchSettings, "mesh")
 
@@ -32,9 +32,10 @@ def run(args) -> int:
     from ..batch import distributed, run_batch
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", batch_size=max(int(args.batch_size), 1),
+                             "ridge_height", "storeys", "mesh", "batch_size",
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
+    run_options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()
     if world > 1:
         import torch.distributed as dist
@@ -43,7 +44,8 @@ def run(args) -> int:
     try:
         with ProgressBar(desc="buildings", unit="building", disable=args.quiet or rank != 0) as progress:
             manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
-                                 workers=args.workers, limit=args.limit, device=args.device, progress=progress)
+                                 workers=args.workers, limit=args.limit, device=args.device,
+                                 force_gsd=args.force_gsd, progress=progress)
     finally:
         if world > 1:
             import torch.distributed as dist

@@ -5,8 +5,8 @@ import argparse
 import sys
 
 from ..errors import EngineError
-from ..settings import ReconstructSettings
-from .common import ProgressBar, add_settings
+from ..settings import ReconstructSettings, SettingError
+from .common import ProgressBar, add_settings, settings_from
 
 HELP = "reconstruct an image (and its mask) into a building point cloud (PLY)"
 
@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
     parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
     add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
-                 "eave_height", "ridge_height", "storeys")
+                 "force_gsd", "eave_height", "ridge_height", "storeys")
     parser.add_argument("--out", required=True, help="the PLY file to write")
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
@@ -29,19 +29,26 @@ def run(args) -> int:
     from ..core.files import write_ply
     from ..pipeline import reconstruct
 
+    names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
+             "ridge_height", "storeys")
+    try:  # every option checked before any file is read
+        settings_from(args, ReconstructSettings, *names)
+    except SettingError as error:
+        if not (error.setting == "gsd" and args.gsd is None):  # a georeferenced image may give it (below)
+            raise
     if args.mesh_out:
         from ..lod2.export import MESH_FORMATS
 
         if not args.mesh_out.lower().endswith(MESH_FORMATS):
             raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
-    gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
+    gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image, args.force_gsd)
     args.gsd = gsd
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
         result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
                              roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
                              steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
-                             progress=progress)
+                             force_gsd=args.force_gsd, progress=progress)
     write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
     units = "metres" if args.gsd else "source pixels"
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
@@ -51,19 +58,26 @@ def run(args) -> int:
     return 0
 
 
-def georeferenced_gsd(image) -> float | None:
-    """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None."""
+def georeferenced_gsd(image, force_gsd: bool = False) -> float | None:
+    """The GSD of an image that carries a georeference (a world file beside it, or a GeoTIFF), else None;
+    one outside the plausible range (engine.settings.check_gsd) is refused naming the image."""
     from pathlib import Path
 
     from ..geo.orthophoto import read_orthophoto, world_file
+    from ..settings import check_gsd
 
     path = Path(image)
     if world_file(path) is None and path.suffix.lower() not in (".tif", ".tiff"):
         return None
     try:
-        return read_orthophoto(path).gsd
+        gsd = read_orthophoto(path).gsd
     except EngineError:
         return None  # not georeferenced after all: pixel units, as without --gsd
+    try:
+        check_gsd(gsd, force_gsd)
+    except SettingError as error:
+        raise EngineError(f"{image}: its georeference's pixel size {error.problem}") from None
+    return gsd
 
 
 def ply_comments(settings: dict) -> list[str]:

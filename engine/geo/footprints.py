@@ -32,6 +32,8 @@ class Footprint:
     id: str
     geometry: object  # shapely geometry in the orthophoto's CRS (None when the feature had none)
     attributes: dict = field(default_factory=dict)
+    problem: str | None = None  # why geometry is None: what was wrong with the feature's geometry
+    warnings: list = field(default_factory=list)  # what was wrong with the rest of the feature (ignored)
 
 
 def safe_id(value, index: int, taken: set) -> str:
@@ -63,36 +65,87 @@ def geojson_crs(document: dict, path) -> str | None:
 def read_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
     """Every feature of a GeoJSON file, its geometry in ``target_crs``; one EngineError for a file that
     cannot be used at all (missing, not GeoJSON, a CRS that cannot be reprojected)."""
-    import shapely
-    from shapely.geometry import shape
-
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"footprints not found: {path} (give a GeoJSON file of building polygons)")
-    try:
-        document = json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as error:
-        raise EngineError(f"footprints {path} are not GeoJSON ({error})") from None
+    try:  # utf-8-sig: a byte-order mark, as some Windows tools write, is no part of the JSON
+        document = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (ValueError, UnicodeDecodeError, RecursionError) as error:
+        raise EngineError(f"footprints {path} are not GeoJSON ({str(error).splitlines()[0][:200]})") from None
+    except OSError as error:
+        raise EngineError(f"cannot read footprints {path}: {error.strerror or error}") from None
     if not isinstance(document, dict) or document.get("type") not in ("FeatureCollection", "Feature"):
         raise EngineError(f"footprints {path} are not a GeoJSON FeatureCollection")
     features = document.get("features", []) if document["type"] == "FeatureCollection" else [document]
+    if not isinstance(features, list):
+        raise EngineError(f"footprints {path}: 'features' is a {json_kind(features)}, not a list of features")
     source_crs = geojson_crs(document, path)
     transform = reprojection(source_crs, target_crs, path)
     taken: set = set()
     footprints = []
     for index, feature in enumerate(features):
-        properties = dict((feature or {}).get("properties") or {})
-        raw_id = properties.get(id_field) if id_field else (feature or {}).get("id", properties.get("id"))
-        geometry = None
-        try:
-            if (feature or {}).get("geometry"):
-                geometry = shape(feature["geometry"])
-                if transform is not None:
-                    geometry = shapely.transform(geometry, transform)
-        except (ValueError, TypeError, AttributeError, shapely.errors.GEOSException):
-            geometry = None  # recorded by batch as "not a polygon"
-        footprints.append(Footprint(id=safe_id(raw_id, index, taken), geometry=geometry, attributes=properties))
+        warnings = []
+        if not isinstance(feature, dict):
+            warnings.append(f"feature {index} is a {json_kind(feature)}, not a GeoJSON Feature")
+            feature = {}
+        properties = feature.get("properties")
+        if not isinstance(properties, (dict, type(None))):
+            warnings.append(f"its properties are a {json_kind(properties)}, not an object: no attribute is read")
+        properties = dict(properties) if isinstance(properties, dict) else {}
+        raw_id = properties.get(id_field) if id_field else feature.get("id", properties.get("id"))
+        geometry, problem = read_geometry(feature.get("geometry"), transform)
+        if warnings and problem == "the feature has no geometry":
+            problem = warnings.pop()
+        footprints.append(Footprint(id=safe_id(raw_id, index, taken), geometry=geometry, attributes=properties,
+                                    problem=problem, warnings=warnings))
     return footprints
+
+
+def json_kind(value) -> str:
+    """What a JSON value is, in words."""
+    kinds = {dict: "object", list: "list", str: "string", bool: "boolean", int: "number", float: "number"}
+    return "null" if value is None else kinds.get(type(value), type(value).__name__)
+
+
+def read_geometry(raw, transform):
+    """(a shapely geometry in the target CRS, None) for a feature's GeoJSON geometry, or (None, what is wrong
+    with it): each problem worded on its own, for the building's record."""
+    import shapely
+    from shapely.geometry import shape
+
+    if raw is None:
+        return None, "the feature has no geometry"
+    if not isinstance(raw, dict):
+        return None, f"its geometry is a {json_kind(raw)}, not a GeoJSON geometry object"
+    kind = raw.get("type")
+    if not isinstance(kind, str):
+        return None, "its geometry has no 'type'"
+    try:
+        geometry = shape(raw)
+    except shapely.errors.GeometryTypeError:
+        return None, f"unknown geometry type {kind!r}"
+    except KeyError as error:
+        return None, f"its {kind} has no {error.args[0]!r} member"
+    except (ValueError, TypeError, AttributeError, IndexError, shapely.errors.GEOSException) as error:
+        text = str(error)
+        if "could not convert" in text:
+            return None, f"its {kind}'s coordinates are not numbers"
+        if "at least 4 coordinates" in text:
+            return None, f"its {kind} has a ring of fewer than 4 positions (3 corners and the first again)"
+        if "closed" in text:
+            return None, f"its {kind} has a ring that does not close (or coordinates that are not finite)"
+        if "inhomogeneous" in text:
+            return None, f"its {kind} mixes positions of different lengths"
+        return None, f"its {kind}'s coordinates are not nested as GeoJSON says ({text[:120]})"
+    if geometry.is_empty:
+        return None, f"its {kind} is empty"
+    if not np.isfinite(shapely.get_coordinates(geometry)).all():
+        return None, f"its {kind} has coordinates that are not finite numbers"
+    if transform is not None:
+        geometry = shapely.transform(geometry, transform)
+        if not np.isfinite(shapely.get_coordinates(geometry)).all():
+            return None, f"its {kind} lies outside the area its CRS can be reprojected from"
+    return geometry, None
 
 
 def reprojection(source_crs: str | None, target_crs: str | None, path):
@@ -102,8 +155,9 @@ def reprojection(source_crs: str | None, target_crs: str | None, path):
 
     if target_crs is None:
         if source_crs is None:
-            raise EngineError(f"the orthophoto has no CRS (a world file without .prj) and footprints {path} are in "
-                              f"WGS 84: put the image's .prj beside it, or give footprints with a 'crs' member")
+            raise EngineError(f"the orthophoto has no CRS (a GeoTIFF without one, or a world file without .prj) and "
+                              f"footprints {path} are in WGS 84: give the image its CRS (a .prj beside it), or give "
+                              f"footprints with a 'crs' member")
         return None  # taken to be in the orthophoto's CRS (module docstring)
     try:
         source = CRS.from_user_input(source_crs or WGS84)

@@ -36,6 +36,7 @@ STOREY_HEIGHT = 3.0  # metres per storey, floor to floor
 DEFAULT_STOREYS = 2
 DEFAULT_PITCH_DEGREES = 30.0
 MAX_ROOF_RISE = 5.0  # metres: the default roof of a wide building (a hall, a block) stops rising here
+PLAUSIBLE_HEIGHTS = (2.0, 300.0)  # metres: heights outside are kept but warned of (a unit mistake, a typo)
 
 # OpenStreetMap's keys; batch's --height-field and friends rename them.
 DEFAULT_FIELDS = {"height": "height", "min_height": "min_height", "roof_height": "roof:height",
@@ -50,6 +51,7 @@ class Heights:
     ridge: float
     base: float = 0.0
     source: str = "default"  # which rule decided the eave and ridge: user, attributes or default
+    notes: tuple = ()  # what was ignored or looks wrong (attributes that could not be used, implausible heights)
 
     def as_dict(self) -> dict:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
@@ -88,26 +90,41 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
     if eave is not None and ridge is not None and ridge < eave:
         raise EngineError(f"ridge height {ridge} m is below the eave height {eave} m: give ridge >= eave")
     names = {**DEFAULT_FIELDS, **(fields or {})}
-    found = {key: attribute_number((attributes or {}).get(name)) for key, name in names.items()}
+    given = {key: (attributes or {}).get(name) for key, name in names.items()}
+    found = {key: attribute_number(value) for key, value in given.items()}
+    notes = [f"attribute {names[key]}={value!r} is not a number of metres: ignored"
+             for key, value in given.items() if value is not None and found[key] is None]
+    for key in ("height", "levels", "roof_height", "min_height"):
+        if found[key] is not None and not (found[key] > 0 or key == "min_height" and found[key] == 0):
+            notes.append(f"attribute {names[key]}={given[key]!r} is not positive: ignored")
+            found[key] = None
     base = found["min_height"] or 0.0
     rise = default_roof_rise(half_span)
-    source = "default"
-    if found["height"] is not None or found["levels"] is not None or found["roof_height"] is not None:
-        source = "attributes"
-    if eave is not None or ridge is not None or storeys is not None:
-        source = "user"
+    used = []  # the attributes that decided the eave or ridge
+    user = eave is not None or ridge is not None or storeys is not None
 
     if storeys is not None and eave is None:
         eave = base + storeys * STOREY_HEIGHT
     if eave is None and ridge is None:
         top, roof, levels = found["height"], found["roof_height"], found["levels"]
-        if top is not None and top > base:
-            roof = roof if roof is not None and roof <= top - base else min(rise, (top - base) / 2.0)
+        if top is not None and top <= base:
+            notes.append(f"attribute {names['height']}={given['height']!r} is not above {names['min_height']}="
+                         f"{given['min_height']!r}: the height is ignored, the building starts {base:g} m up")
+            top = None
+        if top is not None:
+            fits = roof is not None and roof <= top - base
+            if roof is not None and not fits:
+                notes.append(f"attribute {names['roof_height']}={given['roof_height']!r} is more than the building's "
+                             f"height above its base: ignored")
+            used += ["height", "roof_height"] if fits else ["height"]
+            roof = roof if fits else min(rise, (top - base) / 2.0)
             eave, ridge = top - roof, top
-        elif levels is not None and levels > 0:
+        elif levels is not None:
+            used += ["levels", "roof_height"] if roof is not None else ["levels"]
             eave = base + levels * STOREY_HEIGHT
             ridge = eave + (roof if roof is not None else rise)
         else:
+            used += ["roof_height"] if roof is not None else []
             eave = base + DEFAULT_STOREYS * STOREY_HEIGHT
             ridge = eave + (roof if roof is not None else rise)
     elif ridge is None:
@@ -116,7 +133,12 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
         eave = max(ridge - rise, base + (ridge - base) / 2.0)
     if not eave > base:
         raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
-    return Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source)
+    ridge = max(ridge, eave)
+    low, high = PLAUSIBLE_HEIGHTS
+    notes += [f"{name} {value:g} m is outside the plausible {low:g}..{high:g} m"
+              for name, value in (("eave height", eave - base), ("top height", ridge)) if not low <= value <= high]
+    source = "user" if user else "attributes" if used else "default"
+    return Heights(eave=float(eave), ridge=float(ridge), base=float(base), source=source, notes=tuple(notes))
 
 
 def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:

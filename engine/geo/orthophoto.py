@@ -102,8 +102,9 @@ def read_orthophoto(path) -> Orthophoto:
         return read_geotiff(path)
     world = world_file(path)
     if world is None:
-        raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF, or put a world file "
-                          f"({'/'.join(WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ('.wld',)))} or .wld) beside it")
+        names = "/".join([*WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ()), ".wld"])
+        raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF, or put a world file ({names}) "
+                          f"beside it")
     pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if pixels is None:
         raise EngineError(f"cannot read orthophoto {path}: not a readable PNG, JPEG or TIFF")
