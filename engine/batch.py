@@ -24,7 +24,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,10 +34,11 @@ from .geo.footprints import clean_polygon, rasterise, read_footprints
 from .geo.heights import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
 from .core.files import atomic_path, read_ply, write_ply
-from .settings import MARGIN_SHARE, BatchRun, SettingError, check_gsd
+from .settings import MARGIN_SHARE, BatchRun, SettingError, check_gsd, implausible_gsd
 from .settings import BatchSettings as Settings  # what a building's result depends on
 
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
+PLAUSIBLE_AREA = (10.0, 10000.0)  # square metres: footprints outside are built but warned of
 MANIFEST_VERSION = 1
 
 
@@ -53,12 +54,15 @@ class Task:
     heights: Heights
     centroid: tuple
     reason: str | None
+    warnings: list = field(default_factory=list)  # plausibility: the footprint's, its heights'
 
 
-def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None) -> dict:
+def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None,
+           warnings=()) -> dict:
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
-            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None}
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
+            "warnings": list(warnings)}
 
 
 def prepare(footprint, index: int, photo, settings: Settings):
@@ -67,15 +71,19 @@ def prepare(footprint, index: int, photo, settings: Settings):
 
     polygon, notes = clean_polygon(footprint.geometry)
     if polygon is None:
-        return record(footprint.id, "failed", notes)
+        return record(footprint.id, "failed", footprint.problem or notes, warnings=footprint.warnings)
+    warnings = list(footprint.warnings)
+    low, high = PLAUSIBLE_AREA
+    if not low <= polygon.area <= high:
+        warnings.append(f"footprint of {polygon.area:.6g} m² is outside the plausible {low:g}..{high:g} m²")
     centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
     image_box = box(*photo.bounds)
     inside = polygon.intersection(image_box).area / polygon.area if polygon.area > 0 else 0.0
     if inside <= 0:
-        return record(footprint.id, "skipped", "outside the image", centroid=centroid)
+        return record(footprint.id, "skipped", "outside the image", centroid=centroid, warnings=warnings)
     if inside < 0.999:
         return record(footprint.id, "skipped", f"partly outside the image ({inside:.0%} inside): its crop would cut "
-                      f"the building", centroid=centroid)
+                      f"the building", centroid=centroid, warnings=warnings)
     pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
     low, high = pixels.min(axis=0), pixels.max(axis=0)
     margin = settings.margin if settings.margin is not None else MARGIN_SHARE * float((high - low).max())
@@ -85,14 +93,15 @@ def prepare(footprint, index: int, photo, settings: Settings):
     mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
-                      f"{MIN_PIXELS})", centroid=centroid)
+                      f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
     try:
         heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
                                    settings.storeys, footprint.attributes, settings.fields)
     except EngineError as error:
-        return record(footprint.id, "failed", str(error), centroid=centroid)
+        return record(footprint.id, "failed", str(error), centroid=centroid, warnings=warnings)
     crop = photo.rgb[row0:row1, col0:col1]
-    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes)
+    return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes,
+                warnings + list(heights.notes))
 
 
 # Worker side: a worker process builds its pipeline once, when the pool starts it.
@@ -156,7 +165,8 @@ def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, setti
                         f"z: above the ground", f"crs: {crs_name(crs)}",
                         f"heights: base {task.heights.base:.3f} m, eave {task.heights.eave:.3f} m, "
                         f"top {task.heights.ridge:.3f} m (from {task.heights.source})"])
-    entry = record(task.id, "done", task.reason, name, task.centroid, task.heights)
+    entry = record(task.id, "done", task.reason, name, task.centroid, task.heights,
+                   task.warnings + (list(solid.warnings) if solid is not None else []))
     write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
     return entry
 
@@ -180,7 +190,7 @@ def run_tasks(pipeline, job) -> list[dict]:
                 pairs.append((task, reconstruct_tasks(pipeline, [task], settings, seed)[0]))
             except Exception as error:  # noqa: BLE001
                 entry = record(task.id, "failed", f"reconstruction failed: {error}", None, task.centroid,
-                               task.heights)
+                               task.heights, task.warnings)
                 write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
                 pairs.append((task, entry))
     entries = []
@@ -194,7 +204,8 @@ def run_tasks(pipeline, job) -> list[dict]:
             try:
                 solid = block_solid(task, cloud, roof, transform, origin)
             except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
-                entry = record(task.id, "failed", f"mesh failed: {error}", None, task.centroid, task.heights)
+                entry = record(task.id, "failed", f"mesh failed: {error}", None, task.centroid, task.heights,
+                               task.warnings)
                 write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
                 entries.append(entry)
                 continue
@@ -263,6 +274,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         check_gsd(photo.gsd, force_gsd)
     except SettingError as error:
         raise EngineError(f"orthophoto {image}: its pixel size {error.problem}") from None
+    warnings = implausible_gsd(photo.gsd)  # the run's, in the manifest
     found = read_footprints(footprints, photo.crs, id_field)
     if not found:
         raise EngineError(f"footprints {footprints} hold no features: give a GeoJSON FeatureCollection of building "
@@ -354,7 +366,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             entry.pop("settings", None)
             entries[task.id] = entry
     return write_block(out, photo, footprints, found, entries, origin, settings, resumed,
-                       time.monotonic() - started)
+                       time.monotonic() - started, warnings)
 
 
 def write_block_glb(out: Path, done: list[dict]) -> None:
@@ -371,8 +383,9 @@ def write_block_glb(out: Path, done: list[dict]) -> None:
 
 
 def write_block(out: Path, photo, footprints, found, entries: dict, origin, settings: Settings, resumed: int,
-                seconds: float) -> dict:
-    """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest."""
+                seconds: float, warnings=()) -> dict:
+    """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest (``warnings``:
+    the run's plausibility warnings)."""
     import cv2
 
     buildings = [entries[f.id] for f in found if f.id in entries]
@@ -389,8 +402,11 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
                 "building: index into manifest.json's buildings"]
     write_ply(out / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
     write_las(out / "block.las", points, index, origin, photo.crs)
-    if settings.mesh:
-        write_block_glb(out, [b for b in buildings if b["status"] == "done"])
+    done = [b for b in buildings if b["status"] == "done"]
+    if settings.mesh and done:
+        write_block_glb(out, done)
+    elif settings.mesh:  # trimesh exports no empty scene; and an empty block.glb would say nothing
+        warnings = [*warnings, "--mesh: no building was reconstructed, so no block.glb was written"]
     encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
     with atomic_path(out / "orthophoto.png") as temporary:
         temporary.write_bytes(png.tobytes())
@@ -400,7 +416,7 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
                 "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
-                "settings": asdict(settings), "buildings": buildings}
+                "settings": asdict(settings), "warnings": list(warnings), "buildings": buildings}
     write_json(out / "manifest.json", manifest)
     return manifest
 

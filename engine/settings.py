@@ -32,6 +32,7 @@ PREPARED_POINTS = 10000  # ground-truth points per prepared building
 # wider range still keeps coordinates and CityJSON's millimetre grid meaningful.
 GSD_RANGE = (0.005, 5.0)
 FORCED_GSD_RANGE = (1e-4, 1e3)
+PLAUSIBLE_GSD = (0.02, 2.0)  # metres per pixel: aerial and satellite orthophotos; outside, used but warned of
 MAX_HEIGHT = 1000.0  # metres: no building is taller (and float32 coordinates stay exact enough)
 MAX_STOREYS = 300
 
@@ -144,6 +145,13 @@ class UserHeights(Checked):
         if self.eave_height is not None and self.ridge_height is not None and self.ridge_height < self.eave_height:
             raise SettingError("ridge_height", f"{self.ridge_height:g} m is below the eave height "
                                                f"{self.eave_height:g} m: give a ridge height at or above the eave's")
+
+
+def implausible_gsd(gsd: float | None) -> list[str]:
+    """A warning for a GSD outside PLAUSIBLE_GSD (used all the same)."""
+    low, high = PLAUSIBLE_GSD
+    return [] if gsd is None or low <= gsd <= high else [
+        f"a ground sampling distance of {gsd:g} m per pixel is outside the plausible {low:g}..{high:g} m"]
 
 
 def check_gsd(gsd: float | None, forced: bool) -> None:

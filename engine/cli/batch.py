@@ -1,6 +1,7 @@
 """``python -m engine batch``: every footprint over a georeferenced orthophoto (a city block)."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from ..settings import BatchRun, BatchSettings
@@ -35,23 +36,37 @@ def run(args) -> int:
                              "ridge_height", "storeys", "mesh", "batch_size",
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
-    run_options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
+    options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()
     if world > 1:
         import torch.distributed as dist
 
-        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
+        dist.init_process_group("nccl" if options.device == "cuda" else "gloo")
     try:
         with ProgressBar(desc="buildings", unit="building", disable=args.quiet or rank != 0) as progress:
             manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
-                                 workers=args.workers, limit=args.limit, device=args.device,
-                                 force_gsd=args.force_gsd, progress=progress)
+                                 workers=options.workers, limit=options.limit, device=options.device,
+                                 force_gsd=options.force_gsd, progress=progress)
     finally:
         if world > 1:
             import torch.distributed as dist
 
             dist.destroy_process_group()
+    if rank == 0:
+        print_warnings(manifest)
     if rank == 0 and not args.quiet:
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
     return 0
+
+
+def print_warnings(manifest: dict, shown: int = 10) -> None:
+    """The run's plausibility warnings on stderr, and the first ``shown`` of its buildings' (all in the manifest)."""
+    for warning in manifest["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
+    lines = [f"warning: {entry['id']}: {warning}" for entry in manifest["buildings"] for warning in entry["warnings"]]
+    for line in lines[:shown]:
+        print(line, file=sys.stderr)
+    if len(lines) > shown:
+        print(f"warning: ... and {len(lines) - shown} more (see the buildings' warnings in manifest.json)",
+              file=sys.stderr)

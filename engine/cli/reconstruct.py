@@ -49,6 +49,8 @@ def run(args) -> int:
                              steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
                              force_gsd=args.force_gsd, progress=progress)
+    for warning in plausibility_warnings(result.settings):
+        print(f"warning: {warning}", file=sys.stderr)
     write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
     units = "metres" if args.gsd else "source pixels"
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
@@ -78,6 +80,18 @@ def georeferenced_gsd(image, force_gsd: bool = False) -> float | None:
     except SettingError as error:
         raise EngineError(f"{image}: its georeference's pixel size {error.problem}") from None
     return gsd
+
+
+def plausibility_warnings(settings: dict) -> list[str]:
+    """What looks wrong in a reconstruction's GSD and heights (engine.settings.PLAUSIBLE_GSD,
+    engine.geo.heights.PLAUSIBLE_HEIGHTS); the outputs are written all the same."""
+    from ..geo.heights import Heights, implausible_heights
+    from ..settings import implausible_gsd
+
+    if settings.get("gsd") is None:
+        return []
+    heights = Heights(settings["eave_height"], settings["top_height"], settings["base_height"])
+    return implausible_gsd(settings["gsd"]) + implausible_heights(heights)
 
 
 def ply_comments(settings: dict) -> list[str]:

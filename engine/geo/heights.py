@@ -133,12 +133,17 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
         eave = max(ridge - rise, base + (ridge - base) / 2.0)
     if not eave > base:
         raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
-    ridge = max(ridge, eave)
+    heights = Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base),
+                      source="user" if user else "attributes" if used else "default")
+    return replace(heights, notes=tuple(notes + implausible_heights(heights)))
+
+
+def implausible_heights(heights: Heights) -> list[str]:
+    """Warnings for walls or a top outside PLAUSIBLE_HEIGHTS (used all the same)."""
     low, high = PLAUSIBLE_HEIGHTS
-    notes += [f"{name} {value:g} m is outside the plausible {low:g}..{high:g} m"
-              for name, value in (("eave height", eave - base), ("top height", ridge)) if not low <= value <= high]
-    source = "user" if user else "attributes" if used else "default"
-    return Heights(eave=float(eave), ridge=float(ridge), base=float(base), source=source, notes=tuple(notes))
+    return [f"{name} {value:g} m is outside the plausible {low:g}..{high:g} m"
+            for name, value in (("wall height", heights.eave - heights.base), ("top height", heights.ridge))
+            if not low <= value <= high]
 
 
 def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
