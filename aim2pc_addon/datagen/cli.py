@@ -240,6 +240,8 @@ def run_generation(args) -> int:
         raise UsageError("--count must be at least 1 (how many buildings the folder should hold)")
     if args.workers < 1 or args.points < 1 or args.samples < 1:
         raise UsageError("--workers, --points and --samples must be at least 1")
+    if args.threads < 0:
+        raise UsageError(f"--threads must be 0 (cores / workers) or more, not {args.threads}")
     settings = settings_of(args)
     out = Path(args.out)
     try:
@@ -344,8 +346,11 @@ def run_export(args) -> int:
     if not os.path.isfile(args.from_blend):
         raise UsageError(f"--from-blend: no such file {args.from_blend}")
     gsd = _pair(args.gsd, (0.05, 0.05), "gsd")[0]
-    if gsd <= 0:
-        raise UsageError("--gsd must be positive (metres per pixel of the rendered view)")
+    low, high = engine("settings").GSD_RANGE
+    if not low <= gsd <= high:
+        raise UsageError(f"--gsd must be {low:g}..{high:g} metres per pixel of the rendered view, not {gsd:g}")
+    if args.margin < 0:
+        raise UsageError(f"--margin must be 0 or more pixels, not {args.margin}")
     bpy.ops.wm.open_mainfile(filepath=args.from_blend)
     scene = bpy.data.scenes.get(args.scene) if args.scene else bpy.context.scene
     if scene is None:

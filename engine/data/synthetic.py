@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import EngineError
+from ..settings import GSD_RANGE
 
 ROOFS = ("gable", "hip", "flat", "shed", "pyramid", "mansard")
 FOOTPRINTS = ("rectangle", "L", "T", "U", "courtyard")
@@ -71,8 +72,13 @@ class Options:
             value = getattr(self, item.name)
             if item.name.endswith(("_m", "_deg")) and isinstance(value, tuple):
                 low, high = value
+                if not (math.isfinite(low) and math.isfinite(high)):
+                    raise EngineError(f"range {item.name} must be finite numbers (got {low} {high})")
                 if not (0 < low <= high) and not (item.name == "overhang_m" and 0 <= low <= high):
                     raise EngineError(f"range {item.name} must be 0 < MIN <= MAX (got {low} {high})")
+        if not GSD_RANGE[0] <= self.gsd_m[0] <= self.gsd_m[1] <= GSD_RANGE[1]:
+            raise EngineError(f"--gsd {self.gsd_m[0]:g} {self.gsd_m[1]:g} m per pixel: give values within "
+                              f"{GSD_RANGE[0]:g}..{GSD_RANGE[1]:g}")
         if not 0 <= self.off_nadir_deg < 30:
             raise EngineError(f"off-nadir tilt must be 0 to 30 degrees (got {self.off_nadir_deg})")
 

@@ -3,6 +3,7 @@ defaults). A run's state stores its settings whole (``to_dict``, plain lists and
 them (``from_dict``) and ``run_settings`` refuses, in one line, settings asked for that differ."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -31,6 +32,7 @@ class Training:
     validate_buildings: int = 8  # 0 turns the learning curve off
 
     def __post_init__(self):
+        check_numbers(self)
         object.__setattr__(self, "data", resolved(self.data))
         object.__setattr__(self, "extra_data", tuple(resolved(extra) for extra in self.extra_data))
         object.__setattr__(self, "init", None if self.init is None else resolved(self.init))
@@ -41,6 +43,28 @@ class Training:
     @classmethod
     def from_dict(cls, data: dict) -> "Training":
         return cls(**data)
+
+
+# Each number's range: (lowest, highest, whether the lowest itself is allowed); NaN and infinity never are.
+RANGES = {"steps": (1, None, True), "batch_size": (1, None, True), "lr": (0.0, None, False),
+          "warmup": (0, None, True), "ema_decay": (0.0, 1.0, True), "clip": (0.0, None, False),
+          "validate_minutes": (0.0, None, False), "validate_buildings": (0, None, True),
+          "mask_given": (0.0, 1.0, True)}
+
+
+def check_numbers(settings) -> None:
+    """One EngineError naming the flag of the first number that is not finite or not in its RANGES."""
+    for item in fields(settings):
+        value = getattr(settings, item.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not math.isfinite(value):
+            raise EngineError(f"{flag(item.name)} must be a finite number, not {value}")
+        low, high, low_allowed = RANGES.get(item.name, (None, None, True))
+        if low is not None and (value < low or value == low and not low_allowed):
+            raise EngineError(f"{flag(item.name)} must be {'at least' if low_allowed else 'above'} {low}, not {value}")
+        if high is not None and value > high:
+            raise EngineError(f"{flag(item.name)} must be at most {high}, not {value}")
 
 
 def resolved(path) -> str:
