@@ -23,6 +23,8 @@ ROOF_SOURCES = ("network", "hip")
 MASK_SOURCES = ("label", "network")
 SPLITS = ("train", "val")
 MIN_POINTS = 16  # fewer points than this make no building
+MAX_POINTS = 1_000_000  # more would not fit the network's memory on a workstation
+MAX_SEED = 2**32 - 1  # numpy's and torch's seeds both take 0..2**32-1
 # batch: the training crops' margin, about 17 px around a 340 px building on every side
 MARGIN_SHARE = 0.05
 BATCH_SIZE = 8  # buildings through the network in one call (about 2x faster per building than one at a time)
@@ -73,6 +75,10 @@ def at_least(low):
     return lambda value: None if value is None or value >= low else f"must be at least {low}, not {value}"
 
 
+def in_range(low, high):
+    return up_to(high, at_least(low))
+
+
 def one_of(choices):
     return lambda value: (None if value is None or value in choices else
                           f"{value!r} is unknown: use one of {', '.join(choices)}")
@@ -85,7 +91,7 @@ def positive(value):
 def up_to(high, check):
     """``check``, and a value at most ``high``."""
     return lambda value: check(value) or (None if value is None or value <= high else
-                                          f"must be at most {high:g}, not {value:g}")
+                                          f"must be at most {high}, not {value}")
 
 
 def finite(value):
@@ -168,10 +174,10 @@ def check_gsd(gsd: float | None, forced: bool) -> None:
 class ReconstructSettings(UserHeights):
     """``engine.pipeline.reconstruct``'s options."""
 
-    points: int = setting(10000, "--points", check=at_least(MIN_POINTS), type=int)
+    points: int = setting(10000, "--points", check=in_range(MIN_POINTS, MAX_POINTS), type=int)
     sampler: str | None = setting(None, "--sampler", "default: the checkpoint's", one_of(SAMPLERS), choices=SAMPLERS)
     steps: int | None = setting(None, "--steps", "DDIM steps (default: the checkpoint's)", at_least(0), type=int)
-    seed: int = setting(0, "--seed", type=int)
+    seed: int = setting(0, "--seed", check=in_range(0, MAX_SEED), type=int)
     device: str = setting("cpu", "--device", check=one_of(DEVICES), choices=DEVICES)
     roof: str = setting("network", "--roof", "where the start's roof comes from: read from the image (default) or "
                         "the mask's hip rule", one_of(ROOF_SOURCES), choices=ROOF_SOURCES)
@@ -197,8 +203,8 @@ class BatchSettings(UserHeights):
     """What a batch building's result depends on (``engine.batch.Settings``); resume redoes a building whose
     record has other settings, so these fields are its records' ``settings``."""
 
-    points: int = setting(10000, "--points", check=at_least(MIN_POINTS), type=int)
-    seed: int = setting(0, "--seed", type=int)
+    points: int = setting(10000, "--points", check=in_range(MIN_POINTS, MAX_POINTS), type=int)
+    seed: int = setting(0, "--seed", check=in_range(0, MAX_SEED), type=int)
     checkpoint: str | None = setting(None, "--checkpoint", "a model checkpoint (default: the bundled model)")
     margin: float | None = setting(  # None: MARGIN_SHARE of its larger side; %%: argparse %-formats help
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
@@ -227,9 +233,9 @@ class BatchRun(Checked):
 class PrepareSettings(Checked):
     """``engine.data.prepare.prepare_dataset``'s options."""
 
-    points: int = setting(PREPARED_POINTS, "--points", "ground-truth points per building (10000)", at_least(1),
-                          type=int)
-    size: int = setting(IMAGE_SIZE, "--size", f"stored image size in pixels ({IMAGE_SIZE})", at_least(8),
+    points: int = setting(PREPARED_POINTS, "--points", "ground-truth points per building (10000)",
+                          in_range(1, MAX_POINTS), type=int)
+    size: int = setting(IMAGE_SIZE, "--size", f"stored image size in pixels ({IMAGE_SIZE})", in_range(8, 4096),
                         type=int)
     workers: int | None = setting(None, "--workers", "worker processes (default: all CPU cores)", at_least(1),
                                   type=int)
@@ -243,10 +249,10 @@ class EvaluateSettings(Checked):
 
     split: str = setting("val", "--split", check=one_of(SPLITS), choices=SPLITS)
     limit: int | None = setting(None, "--limit", check=at_least(1), type=int)
-    points: int = setting(10000, "--points", check=at_least(MIN_POINTS), type=int)
+    points: int = setting(10000, "--points", check=in_range(MIN_POINTS, MAX_POINTS), type=int)
     sampler: str | None = setting(None, "--sampler", check=one_of(SAMPLERS), choices=SAMPLERS)
     steps: int | None = setting(None, "--steps", check=at_least(0), type=int)
-    seed: int = setting(0, "--seed", type=int)
+    seed: int = setting(0, "--seed", check=in_range(0, MAX_SEED), type=int)
     device: str = setting("cpu", "--device", check=one_of(DEVICES), choices=DEVICES)
     batch: int = setting(4, "--batch", "buildings sampled together", at_least(1), type=int)
     start_t: int | None = setting(None, "--start-t", "prior start: the first timestep (default: the checkpoint's)",
