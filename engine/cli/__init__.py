@@ -18,8 +18,15 @@ COMMANDS = {"reconstruct": reconstruct, "prepare": prepare, "train": train, "eva
             "train-roof": train_roof, "segment": segment, "batch": batch}
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser whose usage errors are one line, like every other refusal (its usage is in --help)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m engine", description="AIM2PC: aerial image to building point cloud")
+    parser = Parser(prog="python -m engine", description="AIM2PC: aerial image to building point cloud")
     commands = parser.add_subparsers(dest="command", required=True)
     for name, module in COMMANDS.items():
         module.add_arguments(commands.add_parser(name, help=module.HELP, description=module.HELP))

@@ -14,7 +14,10 @@ def read_pixels(path, flags, what: str, missing_fix: str, unreadable_fix: str) -
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"{what} not found: {path} ({missing_fix})")
-    pixels = cv2.imread(str(path), flags)
+    try:
+        pixels = cv2.imread(str(path), flags)
+    except cv2.error:  # OpenCV refuses images over its size limit (2**30 pixels) by raising
+        raise EngineError(f"cannot read {what} {path}: it is larger than 2**30 pixels (crop or scale it down)") from None
     if pixels is None or pixels.size == 0:
         raise EngineError(f"cannot read {what} {path}: {unreadable_fix}")
     return pixels
@@ -52,8 +55,11 @@ def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         return np.ascontiguousarray(np.moveaxis(chosen, 0, -1))
     out = np.empty(chosen.shape[1:] + (3,), np.uint8)
     for index, band in enumerate(chosen.astype(np.float64)):
+        band = np.where(np.isfinite(band), band, np.nan)  # NaN and infinity (float no-data): black
         sample = band[valid] if valid is not None and valid.any() else band.ravel()
-        low, high = np.percentile(sample, STRETCH_PERCENTILES)
+        sample = sample[np.isfinite(sample)]
+        low, high = np.percentile(sample, STRETCH_PERCENTILES) if sample.size else (0.0, 0.0)
+        band = np.nan_to_num(band, nan=low)
         scale = 255.0 / (high - low) if high > low else 0.0
         out[..., index] = np.clip((band - low) * scale, 0, 255).round().astype(np.uint8)
     return out

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from ..core.imaging import to_rgb8
+from ..core.imaging import read_pixels, to_rgb8
 
 WORLD_FILE_SUFFIXES = {".png": (".pgw", ".pngw"), ".jpg": (".jgw", ".jpgw"), ".jpeg": (".jgw", ".jpegw"),
                        ".tif": (".tfw", ".tifw"), ".tiff": (".tfw", ".tiffw")}
@@ -105,9 +105,8 @@ def read_orthophoto(path) -> Orthophoto:
         names = "/".join([*WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ()), ".wld"])
         raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF, or put a world file ({names}) "
                           f"beside it")
-    pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if pixels is None:
-        raise EngineError(f"cannot read orthophoto {path}: not a readable PNG, JPEG or TIFF")
+    pixels = read_pixels(path, cv2.IMREAD_UNCHANGED, "orthophoto", "give a GeoTIFF, or a PNG/JPEG with its world file",
+                         "not a readable PNG, JPEG or TIFF")
     if pixels.ndim == 2:
         bands = pixels[None]
     else:
