@@ -56,6 +56,9 @@ def sample_extrusion(mask: np.ndarray, count: int, kind: str = "hip", seed: int 
     mask = np.asarray(mask, dtype=bool)
     if mask.sum() < 16:
         raise EngineError("the building mask is empty (fewer than 16 pixels): nothing to extrude")
+    if mask.all():  # no outline: the roof rule's distance to it is undefined
+        raise EngineError("the building mask covers the whole square image: leave background around the building "
+                          "(give the mask of the building alone)")
     heights, wall_height = roof_height_field(mask, kind, eave, ridge)
     return sample_building(mask, heights, count, seed, wall_height)
 
