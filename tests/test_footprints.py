@@ -109,7 +109,7 @@ def test_geopackage_shapefile_and_osm_footprints_give_the_block_geojson_gives(fo
 
 def test_osm_tags_reach_the_heights_and_min_height_the_solid(formats, tmp_path):
     """height with a unit, feet and inches, min_height, roof:shape; a value with two heights is not used
-    and the building's reason says why; the solid's walls start at min_height."""
+    and the building's warnings say why; the solid's walls start at min_height."""
     features = json.loads(formats["geojson"].read_text())["features"]
     rings = [feature["geometry"]["coordinates"][0] for feature in features]
     osm = write_osm(tmp_path / "tags.osm", [
@@ -126,7 +126,7 @@ def test_osm_tags_reach_the_heights_and_min_height_the_solid(formats, tmp_path):
     assert (a.base, a.ridge, a.roof_shape, a.source) == (3.0, 12.0, "hipped", "attributes")
     assert b.ridge == pytest.approx(40 * 0.3048)
     assert c.eave == 9.0 and c.notes == ("height='12;14' not used: several values (OSM's ';'): give one",)
-    assert "height='12;14' not used" in tasks[2].reason
+    assert any("height='12;14' not used" in warning for warning in tasks[2].warnings)
     # The solid of "a" from a roof raster as the roof network gives it (source pixels): walls from 3 m.
     task = tasks[0]
     roof_pixels = np.where(task.mask, 120.0, 0.0)

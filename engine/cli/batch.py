@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..settings import DEVICES, BatchSettings
+from ..settings import BatchRun, BatchSettings
 from .common import ProgressBar, add_settings, settings_from
 
 HELP = "reconstruct every footprint over a georeferenced orthophoto (a city block)"
@@ -22,11 +22,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
     add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "points", "margin")
-    parser.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
-    parser.add_argument("--limit", type=int, help="the first K footprints only")
+    add_settings(parser, BatchRun, "limit")
     add_settings(parser, BatchSettings, "checkpoint", "seed")
-    parser.add_argument("--device", default="cpu", choices=DEVICES)
+    add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_settings(parser, BatchSettings, "mesh", "cityjson")
 
@@ -35,18 +35,20 @@ def run(args) -> int:
     from ..batch import distributed, run_batch
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", "cityjson", batch_size=max(int(args.batch_size), 1),
+                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size",
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
+    options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()
     if world > 1:
         import torch.distributed as dist
 
-        dist.init_process_group("nccl" if args.device == "cuda" else "gloo")
+        dist.init_process_group("nccl" if options.device == "cuda" else "gloo")
     try:
         with ProgressBar(desc="buildings", unit="building", disable=args.quiet or rank != 0) as progress:
             manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
-                                 workers=args.workers, limit=args.limit, device=args.device, progress=progress)
+                                 workers=options.workers, limit=options.limit, device=options.device,
+                                 force_gsd=options.force_gsd, progress=progress)
     finally:
         if world > 1:
             import torch.distributed as dist
@@ -60,9 +62,16 @@ def run(args) -> int:
     return 0
 
 
-def print_warnings(manifest: dict) -> None:
-    """Each building's warnings (its solid's: a flat-roof fallback, a roof the planes explain poorly) on stderr,
-    one line each, named by the building."""
-    for building in manifest["buildings"]:
-        for warning in building.get("warnings") or ():
-            print(f"warning: building {building['id']}: {warning}", file=sys.stderr)
+def print_warnings(manifest: dict, shown: int = 10) -> None:
+    """The run's plausibility warnings on stderr, and the first ``shown`` of its buildings' (its solid's: a
+    flat-roof fallback, a roof the planes explain poorly; its footprint's and heights'), one line each, named
+    by the building (all of them are in the manifest)."""
+    for warning in manifest["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
+    lines = [f"warning: building {entry['id']}: {warning}" for entry in manifest["buildings"]
+             for warning in entry.get("warnings") or ()]
+    for line in lines[:shown]:
+        print(line, file=sys.stderr)
+    if len(lines) > shown:
+        print(f"warning: ... and {len(lines) - shown} more (see the buildings' warnings in manifest.json)",
+              file=sys.stderr)
