@@ -4,26 +4,43 @@
 margin (as the training crops have), rasterises the footprint as its mask,
 reconstructs the crops several at a time (a ``ReconstructionPipeline`` call)
 in worker processes, maps each cloud onto its metric heights
-(``engine.geo.heights``) and writes, atomically:
+(``engine.geo.heights``) and writes, each file atomically:
 
 - ``OUT/buildings/ID.ply``: x, y in the image's CRS minus the block's origin, z above the ground (metres);
-- ``OUT/buildings/ID.json``: the building's record (what resume reads);
+- ``OUT/buildings/ID.json``: the building's record (what resume reads), written after its files, with
+  their sizes and sha256;
 - ``OUT/block.ply`` (local coordinates, a ``building`` index per point) and ``OUT/block.las`` (CRS
   coordinates, the CRS in its header, a ``building`` extra dimension);
 - ``OUT/orthophoto.png``: the 8-bit RGB the network saw, for the Blender import;
 - ``OUT/manifest.json``: the run (README, "True size and city blocks").
 
-A re-run skips buildings whose record says done with the same settings, so an
-interrupted run loses only the buildings in flight. Under ``torchrun`` each
-rank takes every WORLD-th batch of the same deterministic list and rank 0
-merges; batches, seeds and so results are those of a single process.
+Stage, then commit: a run writes its buildings and block files into
+``OUT/.staging`` and moves them into OUT only at its end (the manifest last),
+removing the files of buildings it did not do; the output folder is checked
+writable before any work. A run that did no building, or that did fewer than
+the earlier run in OUT because some failed, commits nothing: it ends with an
+EngineError naming the first failure and OUT stays as it was (its staged
+buildings stay too, for the next run to resume).
+
+A re-run skips the buildings whose record (staged or in OUT) says done with the
+same settings in the same batch (a batch's noise is drawn together, so a
+building's cloud depends on its batch-mates) and whose files still match the
+record's sizes and checksums; anything else is redone, so an interrupted run
+(Ctrl-C, SIGTERM, SIGKILL) loses only the buildings in flight and its resumed
+result equals an uninterrupted run's. Under ``torchrun`` each rank takes every
+WORLD-th batch of the same deterministic list and rank 0 merges; batches, seeds
+and so results are those of a single process.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
+import shutil
+import signal
+import sys
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,11 +50,13 @@ from .errors import EngineError
 from .geo.footprints import clean_polygon, rasterise, read_footprints
 from .geo.heights import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
-from .core.files import atomic_path, read_ply, write_ply
+from .core.files import (STAGING_PREFIX, atomic_path, check_output_folder, file_facts, matches, move_file, move_files,
+                         read_ply, write_ply)
 from .settings import MARGIN_SHARE, BatchSettings as Settings  # what a building's result depends on
 
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
+RUN_FIELDS = ("version", "settings", "batch")  # what a building's record holds beyond its manifest entry
 
 
 @dataclass
@@ -54,10 +73,12 @@ class Task:
     reason: str | None
 
 
-def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None) -> dict:
+def record(building_id, status, reason=None, ply=None, centroid=None, heights: Heights | None = None,
+           files: dict | None = None) -> dict:
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
-            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None}
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
+            "files": files}
 
 
 def prepare(footprint, index: int, photo, settings: Settings):
@@ -98,9 +119,18 @@ def prepare(footprint, index: int, photo, settings: Settings):
 _worker_pipeline = None
 
 
-def start_worker(checkpoint, device, threads) -> None:
-    """Pool initializer: this worker process's torch threads and pipeline (refinement and roof network)."""
+def start_worker(checkpoint, device, threads, parent: int) -> None:
+    """Pool initializer: this worker process's signals, torch threads and pipeline (refinement and roof
+    network). Ctrl-C reaches the whole process group: the parent alone handles it (one line), stopping the
+    pool. A worker ends with the parent, which SIGKILL or SIGTERM end before it can stop the pool."""
     global _worker_pipeline
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before prctl
+        os._exit(1)
     import torch
 
     from .pipeline import ReconstructionPipeline
@@ -144,20 +174,30 @@ def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, t
     return replace(solid, vertices=vertices)
 
 
-def write_building(out: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, solid=None) -> dict:
+def write_record(root: Path, entry: dict, settings: Settings, plan: dict) -> dict:
+    """A building's record (in OUT or its staging folder), written after its files; returns the entry."""
+    write_json(root / f"buildings/{entry['id']}.json",
+               {**entry, "version": MANIFEST_VERSION, "settings": asdict(settings), "batch": plan})
+    return entry
+
+
+def write_building(root: Path, task: Task, points: np.ndarray, crs, origin, settings: Settings, plan: dict,
+                   solid=None) -> dict:
     name = f"buildings/{task.id}.ply"
-    if solid is not None:  # before the record: a building with a record is done
+    names = [name]
+    if solid is not None:
         from .lod2.export import write_mesh
 
-        write_mesh(solid, out / f"buildings/{task.id}.glb")
-    write_ply(out / name, points, {"height": points[:, 2]},
+        names.append(f"buildings/{task.id}.glb")
+        write_mesh(solid, root / names[-1])
+    write_ply(root / name, points, {"height": points[:, 2]},
               comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                         f"z: above the ground", f"crs: {crs_name(crs)}",
                         f"heights: base {task.heights.base:.3f} m, eave {task.heights.eave:.3f} m, "
                         f"top {task.heights.ridge:.3f} m (from {task.heights.source})"])
-    entry = record(task.id, "done", task.reason, name, task.centroid, task.heights)
-    write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
-    return entry
+    files = {written: file_facts(root / written) for written in names}
+    return write_record(root, record(task.id, "done", task.reason, name, task.centroid, task.heights, files),
+                        settings, plan)
 
 
 def run_worker_tasks(job) -> list[dict]:
@@ -166,22 +206,22 @@ def run_worker_tasks(job) -> list[dict]:
 
 
 def run_tasks(pipeline, job) -> list[dict]:
-    """One batch (in a worker process or inline): reconstruct, write each building, return its records."""
-    tasks, settings, seed, out, transform, crs, origin = job
-    out = Path(out)
+    """One batch (in a worker process or inline): reconstruct it whole (its noise is drawn together), write
+    each building of ``todo`` (the others were resumed) into the staging folder, return their records."""
+    batch, todo, settings, plan, stage, transform, crs, origin = job
+    stage = Path(stage)
     try:
-        clouds = reconstruct_tasks(pipeline, tasks, settings, seed)
-        pairs = list(zip(tasks, clouds))
+        clouds = reconstruct_tasks(pipeline, batch, settings, plan["seed"])
+        pairs = [(task, cloud) for task, cloud in zip(batch, clouds) if task.id in todo]
     except Exception:  # noqa: BLE001 - retry one at a time, so one bad building fails alone
         pairs = []
-        for task in tasks:
+        for task in (task for task in batch if task.id in todo):
             try:
-                pairs.append((task, reconstruct_tasks(pipeline, [task], settings, seed)[0]))
+                pairs.append((task, reconstruct_tasks(pipeline, [task], settings, plan["seed"])[0]))
             except Exception as error:  # noqa: BLE001
                 entry = record(task.id, "failed", f"reconstruction failed: {error}", None, task.centroid,
                                task.heights)
-                write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
-                pairs.append((task, entry))
+                pairs.append((task, write_record(stage, entry, settings, plan)))
     entries = []
     for task, result in pairs:
         if isinstance(result, dict):
@@ -194,11 +234,10 @@ def run_tasks(pipeline, job) -> list[dict]:
                 solid = block_solid(task, cloud, roof, transform, origin)
             except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
                 entry = record(task.id, "failed", f"mesh failed: {error}", None, task.centroid, task.heights)
-                write_json(out / f"buildings/{task.id}.json", {**entry, "settings": asdict(settings)})
-                entries.append(entry)
+                entries.append(write_record(stage, entry, settings, plan))
                 continue
-        entries.append(write_building(out, task, to_block_frame(task, cloud, transform, origin), crs, origin,
-                                      settings, solid))
+        entries.append(write_building(stage, task, to_block_frame(task, cloud, transform, origin), crs, origin,
+                                      settings, plan, solid))
     return entries
 
 
@@ -217,18 +256,58 @@ def crs_name(crs) -> str:
     return ":".join(authority) if authority else parsed.name
 
 
-def resumed_entry(out: Path, task: Task, settings: Settings) -> dict | None:
-    path = out / f"buildings/{task.id}.json"
+def stored_entry(root: Path, building_id: str, settings: Settings, plan: dict) -> dict | None:
+    """A building's record in ``root`` (OUT or its staging folder), without the run's fields, if it is of
+    this version and was made with these settings in this batch; else None."""
     try:
-        entry = json.loads(path.read_text())
+        entry = json.loads((root / f"buildings/{building_id}.json").read_text())
     except (OSError, ValueError):
         return None
-    if entry.get("status") != "done" or entry.get("settings") != asdict(settings):
+    if not isinstance(entry, dict) or entry.get("version") != MANIFEST_VERSION \
+            or entry.get("settings") != asdict(settings) or entry.get("batch") != plan:
         return None
-    if not (out / entry["ply"]).is_file():
-        return None
-    entry.pop("settings")
+    for name in RUN_FIELDS:
+        entry.pop(name)
     return entry
+
+
+def resumed_entry(roots, building_id: str, settings: Settings, plan: dict):
+    """(entry, root) of the first of ``roots`` holding a done record of the building (stored_entry) whose
+    files still have the record's sizes and sha256; None if none does."""
+    for root in roots:
+        entry = stored_entry(root, building_id, settings, plan)
+        if entry is not None and entry["status"] == "done" and entry.get("files") \
+                and all(matches(root / name, facts) for name, facts in entry["files"].items()):
+            return entry, root
+    return None
+
+
+def remove_leftovers(out: Path, stage: Path) -> None:
+    """What a stopped run left: temporaries of files in writing, and staged block files (a run stopped during
+    its commit); its staged buildings stay, for this run to resume."""
+    for folder in (out / "buildings", stage / "buildings"):
+        for leftover in folder.glob(".*.part"):
+            leftover.unlink(missing_ok=True)
+    for leftover in stage.glob("*"):
+        if leftover.is_file():
+            leftover.unlink()
+
+
+@contextmanager
+def sigint_ignored():
+    """Ctrl-C ignored while the pool starts its workers, which inherit that until start_worker ignores it
+    for good (a worker hit while importing would print a traceback); signals can only be set on the main
+    thread."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def distributed() -> tuple[int, int]:
@@ -262,6 +341,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     from shapely.geometry import box
 
     image_box = box(*photo.bounds)
+    check_output_folder(out)
     touching = [f for f in found if f.geometry is not None and not f.geometry.is_empty
                 and f.geometry.intersects(image_box)]
     if not touching:
@@ -280,27 +360,27 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             tasks.append(prepared)
         else:
             entries[footprint.id] = prepared
-    (out / "buildings").mkdir(parents=True, exist_ok=True)
+    stage = out / STAGING_PREFIX
     if rank == 0:
-        for leftover in (out / "buildings").glob(".*.part"):  # from workers stopped mid-write
-            leftover.unlink(missing_ok=True)
+        remove_leftovers(out, stage)
     if world > 1:
         import torch.distributed as dist
 
         dist.barrier()  # no rank writes before the leftovers are gone
-    resumed = 0
-    for task in tasks:
-        entry = resumed_entry(out, task, settings)
-        if entry is not None:
-            entries[task.id] = entry
-            resumed += 1
-    batches = [tasks[i:i + settings.batch_size] for i in range(0, len(tasks), settings.batch_size)]
-    jobs = []
-    for number, batch in enumerate(batches):
-        todo = [task for task in batch if task.id not in entries]
+    resumed, jobs, plans, roots = 0, [], {}, {}
+    for number, start in enumerate(range(0, len(tasks), settings.batch_size)):
+        batch = tasks[start:start + settings.batch_size]
+        plan = {"seed": settings.seed + number, "ids": [task.id for task in batch]}
+        for task in batch:
+            plans[task.id] = plan
+            found_entry = resumed_entry((stage, out), task.id, settings, plan)
+            if found_entry is not None:
+                entries[task.id], roots[task.id] = found_entry
+                resumed += 1
+        todo = [task.id for task in batch if task.id not in roots]
         if number % world == rank and todo:
-            jobs.append((todo, settings, settings.seed + number, str(out), photo.transform, photo.crs, origin))
-    total, finished = len(tasks), len([t for t in tasks if t.id in entries])
+            jobs.append((batch, todo, settings, plan, str(stage), photo.transform, photo.crs, origin))
+    total, finished = len(tasks), resumed
     if progress is not None:
         progress(finished, total)
     workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
@@ -317,13 +397,14 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         import multiprocessing
 
         # One torch thread a worker: the workers share the cores.
-        pool = multiprocessing.get_context("spawn").Pool(workers, initializer=start_worker,
-                                                         initargs=(settings.checkpoint, device, 1))
+        with sigint_ignored():
+            pool = multiprocessing.get_context("spawn").Pool(workers, initializer=start_worker,
+                                                             initargs=(settings.checkpoint, device, 1, os.getpid()))
         results = pool.imap_unordered(run_worker_tasks, jobs)
     try:
         for batch_entries in results:
             for entry in batch_entries:
-                entries[entry["id"]] = entry
+                entries[entry["id"]], roots[entry["id"]] = entry, stage
             finished += len(batch_entries)
             if progress is not None:
                 progress(finished, total)
@@ -340,49 +421,100 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         if rank != 0:
             return {}
         for task in tasks:  # the other ranks' buildings, from their records
-            entry = json.loads((out / f"buildings/{task.id}.json").read_text())
-            entry.pop("settings", None)
-            entries[task.id] = entry
-    return write_block(out, photo, footprints, found, entries, origin, settings, resumed,
-                       time.monotonic() - started)
+            if task.id not in roots:
+                found_entry = resumed_entry((stage, out), task.id, settings, plans[task.id])
+                if found_entry is None:  # failed on another rank
+                    found_entry = stored_entry(stage, task.id, settings, plans[task.id]), stage
+                entries[task.id], roots[task.id] = found_entry
+    buildings = [entries[f.id] for f in found if f.id in entries]
+    check_commit(out, footprints, buildings)
+    manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
+                           time.monotonic() - started)
+    commit(out, stage, buildings, roots)
+    return manifest
 
 
-def write_block_glb(out: Path, done: list[dict]) -> None:
-    """block.glb: every done building's solid (buildings/ID.glb, block frame), a node per building and kind."""
+def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
+    """Refuse a run that would replace OUT's block by an empty one or by one that lost buildings to errors
+    (module docstring): one line, with the first failure (or skip) and what to do."""
+    failed = [entry for entry in buildings if entry["status"] == "failed"]
+    done = sum(entry["status"] == "done" for entry in buildings)
+    first = (failed or [entry for entry in buildings if entry["status"] == "skipped"] or [None])[0]
+    why = f" (first: {first['id']}: {first['reason']})" if first else ""
+    if not done:
+        raise EngineError(f"no building of {footprints} was reconstructed: {len(failed)} failed, "
+                          f"{len(buildings) - len(failed)} skipped{why}; nothing written to {out}")
+    try:
+        earlier = int(json.loads((out / "manifest.json").read_text())["done"])
+    except (OSError, ValueError, TypeError, KeyError):
+        earlier = 0
+    if failed and earlier > done:
+        raise EngineError(f"kept the earlier run in {out} ({earlier} buildings done): this run did {done} and "
+                          f"{len(failed)} failed{why}; fix that, or remove {out / 'manifest.json'} to write this "
+                          f"run's block instead (a re-run resumes its buildings)")
+
+
+def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
+    """Put the staged run in place of OUT's: each done building's files, then its record, move into
+    OUT/buildings; the files of buildings not done in this run go; then the block files, the manifest last.
+    Each move is atomic: a run stopped here leaves every file whole, and the next run completes it."""
+    kept = set()
+    (out / "buildings").mkdir(parents=True, exist_ok=True)
+    for entry in buildings:
+        if entry["status"] == "done":
+            names = [*entry["files"], f"buildings/{entry['id']}.json"]
+            kept.update(names)
+            if roots[entry["id"]] == stage:
+                for name in names:
+                    move_file(stage / name, out / name)
+    for path in (out / "buildings").iterdir():
+        if path.is_file() and f"buildings/{path.name}" not in kept:
+            path.unlink()
+    if not (stage / "block.glb").exists():
+        (out / "block.glb").unlink(missing_ok=True)  # an earlier run's, with --mesh
+    move_files(stage, out, last=["manifest.json"])
+    shutil.rmtree(stage)
+
+
+def write_block_glb(path: Path, parts: dict) -> None:
+    """block.glb: every done building's solid (id -> its buildings/ID.glb, block frame), a node per building
+    and kind."""
     import trimesh
 
     scene = trimesh.Scene()
-    for entry in done:
-        part = trimesh.load(out / f"buildings/{entry['id']}.glb", force="scene")
+    for building_id, glb in parts.items():
+        part = trimesh.load(glb, force="scene")
         for name, geometry in part.geometry.items():
-            scene.add_geometry(geometry, node_name=f"{entry['id']} {name}", geom_name=f"{entry['id']} {name}")
-    with atomic_path(out / "block.glb") as temporary:
+            scene.add_geometry(geometry, node_name=f"{building_id} {name}", geom_name=f"{building_id} {name}")
+    with atomic_path(path) as temporary:
         temporary.write_bytes(scene.export(file_type="glb"))
 
 
-def write_block(out: Path, photo, footprints, found, entries: dict, origin, settings: Settings, resumed: int,
-                seconds: float) -> dict:
-    """Merge the buildings into block.ply and block.las, write the orthophoto and the manifest."""
+def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings: Settings,
+                resumed: int, seconds: float) -> dict:
+    """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
+    and write them, the orthophoto and the manifest into ``folder``."""
     import cv2
 
-    buildings = [entries[f.id] for f in found if f.id in entries]
+    done = [entry for entry in buildings if entry["status"] == "done"]
     clouds, indices = [], []
     for number, entry in enumerate(buildings):
         if entry["status"] == "done":
-            points, _ = read_ply(out / entry["ply"])
+            points, _ = read_ply(roots[entry["id"]] / entry["ply"])
             clouds.append(points)
             indices.append(np.full(len(points), number, np.int32))
-    points = np.concatenate(clouds) if clouds else np.zeros((0, 3), np.float32)
-    index = np.concatenate(indices) if indices else np.zeros(0, np.int32)
+    points = np.concatenate(clouds)
+    index = np.concatenate(indices)
     comments = [f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                 f"z: above the ground", f"crs: {crs_name(photo.crs)}",
                 "building: index into manifest.json's buildings"]
-    write_ply(out / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
-    write_las(out / "block.las", points, index, origin, photo.crs)
+    write_ply(folder / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
+    write_las(folder / "block.las", points, index, origin, photo.crs)
     if settings.mesh:
-        write_block_glb(out, [b for b in buildings if b["status"] == "done"])
+        write_block_glb(folder / "block.glb",
+                        {entry["id"]: roots[entry["id"]] / f"buildings/{entry['id']}.glb" for entry in done})
     encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
-    with atomic_path(out / "orthophoto.png") as temporary:
+    with atomic_path(folder / "orthophoto.png") as temporary:
         temporary.write_bytes(png.tobytes())
     counts = {status: sum(1 for b in buildings if b["status"] == status) for status in ("done", "skipped", "failed")}
     manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
@@ -391,7 +523,7 @@ def write_block(out: Path, photo, footprints, found, entries: dict, origin, sett
                 "footprints": str(Path(footprints).resolve()),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
                 "settings": asdict(settings), "buildings": buildings}
-    write_json(out / "manifest.json", manifest)
+    write_json(folder / "manifest.json", manifest)
     return manifest
 
 

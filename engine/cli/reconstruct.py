@@ -26,14 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from ..core.files import write_ply
+    from ..core.files import staged, write_ply
     from ..pipeline import reconstruct
 
-    if args.mesh_out:
-        from ..lod2.export import MESH_FORMATS
-
-        if not args.mesh_out.lower().endswith(MESH_FORMATS):
-            raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
+    outputs = check_outputs(args)
     gsd = args.gsd if args.gsd is not None else georeferenced_gsd(args.image)
     args.gsd = gsd
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
@@ -42,13 +38,44 @@ def run(args) -> int:
                              steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
                              progress=progress)
-    write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
     units = "metres" if args.gsd else "source pixels"
+    solid = solid_of(result) if args.mesh_out or args.cityjson_out else None
+    with staged(*outputs.values()) as paths:  # all the outputs or, on any error, none
+        written = dict(zip(outputs, paths))
+        write_ply(written["out"], result.points, {"height": result.heights}, comments=ply_comments(result.settings))
+        if solid is not None:
+            write_solid_outputs(solid, written.get("mesh_out"), written.get("cityjson_out"), units)
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
-    if args.mesh_out or args.cityjson_out:
-        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units)
+    if solid is not None:
+        summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+        if args.mesh_out:
+            print(f"wrote the building solid to {args.mesh_out} ({summary})")
+        if args.cityjson_out:
+            print(f"wrote CityJSON to {args.cityjson_out} ({summary})")
     return 0
+
+
+def check_outputs(args) -> dict:
+    """The outputs asked for (flag's name -> path), refused in one line before any work if one cannot be
+    written: a mesh name without its format, two outputs on one file, a folder that cannot be written."""
+    from pathlib import Path
+
+    from ..core.files import check_output_file
+    from ..lod2.export import MESH_FORMATS
+
+    if args.mesh_out and not args.mesh_out.lower().endswith(MESH_FORMATS):
+        raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
+    outputs = {name: Path(getattr(args, name)) for name in ("out", "mesh_out", "cityjson_out") if getattr(args, name)}
+    flags = {name: "--" + name.replace("_", "-") for name in outputs}
+    seen = {}
+    for name, path in outputs.items():
+        if path.absolute() in seen:
+            raise EngineError(f"{flags[name]} {path} is also {flags[seen[path.absolute()]]}: give each output "
+                              f"its own file")
+        seen[path.absolute()] = name
+        check_output_file(path, flags[name])
+    return outputs
 
 
 def georeferenced_gsd(image) -> float | None:
@@ -77,21 +104,24 @@ def ply_comments(settings: dict) -> list[str]:
             f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
 
 
-def write_solid_outputs(result, mesh_out, cityjson_out, units: str) -> None:
-    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON; its warnings go to stderr."""
-    from pathlib import Path
-
-    from ..lod2.cityjson import write_cityjson
-    from ..lod2.export import write_mesh
+def solid_of(result):
+    """The LoD2 solid of a reconstruction; its warnings go to stderr."""
     from ..lod2.solid import solid_from_reconstruction
 
     solid = solid_from_reconstruction(result)
     for warning in solid.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+    return solid
+
+
+def write_solid_outputs(solid, mesh_out, cityjson_out, units: str) -> None:
+    """A solid written as a mesh and/or CityJSON (named by the file the user gave: staged paths keep it)."""
+    from pathlib import Path
+
+    from ..lod2.cityjson import write_cityjson
+    from ..lod2.export import write_mesh
+
     if mesh_out:
         write_mesh(solid, mesh_out)
-        print(f"wrote the building solid to {mesh_out} ({summary})")
     if cityjson_out:
         write_cityjson({Path(cityjson_out).name.split(".")[0]: solid}, cityjson_out, units=units)
-        print(f"wrote CityJSON to {cityjson_out} ({summary})")

@@ -69,10 +69,15 @@ def move_files(source: Path, folder: Path, last=()) -> None:
     half of either."""
     names = [path.name for path in sorted(source.iterdir()) if path.is_file() and path.name not in last]
     for name in names + [name for name in last if (source / name).is_file()]:
-        try:
-            os.replace(source / name, folder / name)
-        except OSError as error:
-            raise write_error(folder / name, error) from None
+        move_file(source / name, folder / name)
+
+
+def move_file(source: Path, target: Path) -> None:
+    """os.replace (atomic on one filesystem), an OSError as one line naming the target."""
+    try:
+        os.replace(source, target)
+    except OSError as error:
+        raise write_error(target, error) from None
 
 
 @contextmanager
@@ -98,30 +103,31 @@ def staged(*paths):
             shutil.rmtree(stage, ignore_errors=True)
 
 
-def check_output_folder(folder, what: str = "output folder") -> None:
+def check_output_folder(folder, name: str | None = None) -> None:
     """Refuse, in one line, a folder that cannot be written (read-only, a file in the way, a read-only
     filesystem) before any work: a temporary file is made and removed in it or, if it does not exist yet,
-    in the nearest folder above it that does; nothing is left behind."""
+    in the nearest folder above it that does; nothing is left behind. ``name``: what the line calls it."""
     folder = Path(folder).absolute()
+    name = name or f"the output folder {folder}"
     existing = folder
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        raise EngineError(f"cannot write the {what} {folder}: {existing} is a file, not a folder")
+        raise EngineError(f"cannot write {name}: {existing} is a file, not a folder")
     try:
         handle, probe = tempfile.mkstemp(prefix=".write-check-", dir=existing)
         os.close(handle)
         os.unlink(probe)
     except OSError as error:
-        raise EngineError(f"cannot write the {what} {folder}: {error.strerror or error} in {existing}") from None
+        raise EngineError(f"cannot write {name}: {error.strerror or error} in {existing}") from None
 
 
-def check_output_file(path, what: str = "output") -> None:
+def check_output_file(path, name: str = "the output") -> None:
     """check_output_folder for a file's folder; a folder where the file should be is refused too."""
     path = Path(path)
     if path.is_dir():
-        raise EngineError(f"cannot write the {what} {path}: it is a folder; name the file to write")
-    check_output_folder(path.parent, f"{what}'s folder")
+        raise EngineError(f"cannot write {name} {path}: it is a folder; name the file to write")
+    check_output_folder(path.parent, f"{name} {path}")
 
 
 def file_facts(path) -> dict:
