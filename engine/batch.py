@@ -455,17 +455,19 @@ def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
 
 
 def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
-    """Put the staged run in place of OUT's: each done building's files, then its record, move into
-    OUT/buildings; the files of buildings not done in this run go; then the block files, the manifest last.
-    Each move is atomic: a run stopped here leaves every file whole, and the next run completes it."""
+    """Put the staged run in place of OUT's: for each building done in this run, OUT's old record goes, its
+    files move into OUT/buildings, then its record (so a record in OUT always matches its files); the files
+    of buildings not done in this run go; then the block files move, the manifest last. Each move is atomic:
+    a run stopped here leaves every file whole, and the next run completes it."""
     kept = set()
     (out / "buildings").mkdir(parents=True, exist_ok=True)
     for entry in buildings:
         if entry["status"] == "done":
-            names = [*entry["files"], f"buildings/{entry['id']}.json"]
-            kept.update(names)
+            record_name = f"buildings/{entry['id']}.json"
+            kept.update([*entry["files"], record_name])
             if roots[entry["id"]] == stage:
-                for name in names:
+                (out / record_name).unlink(missing_ok=True)
+                for name in [*entry["files"], record_name]:
                     move_file(stage / name, out / name)
     for path in (out / "buildings").iterdir():
         if path.is_file() and f"buildings/{path.name}" not in kept:
