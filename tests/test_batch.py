@@ -1,7 +1,10 @@
 """City blocks through ``python -m engine batch``: real GeoTIFFs, world files, GeoJSON, the default model."""
+import hashlib
 import json
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -11,6 +14,7 @@ import numpy as np
 import pytest
 
 from helpers import REPO, run_engine_cli
+from bench.robustness.kill_resume import batch_command, building_written, compare, kill_and_resume
 from engine.batch import Settings, run_batch
 from engine.errors import EngineError
 from engine.core.files import read_ply
@@ -181,12 +185,13 @@ def test_an_interrupted_run_resumes_without_redoing_finished_buildings(block, tm
     with pytest.raises(Cancelled):
         run_batch(block["tif"], block["geojson"], tmp_path, settings=settings, workers=1,
                   progress=stop_after_first_batch, cancel=cancel)
-    written = sorted(tmp_path.glob("buildings/*.ply"))
-    assert len(written) == 2 and not (tmp_path / "manifest.json").exists()
+    written = sorted(tmp_path.glob(".staging/buildings/*.ply"))  # staged until the run ends
+    assert len(written) == 2 and not (tmp_path / "manifest.json").exists() and not (tmp_path / "buildings").exists()
     stamps = {path.name: path.stat().st_mtime_ns for path in written}
     manifest = run_batch(block["tif"], block["geojson"], tmp_path, settings=settings, workers=1)
     assert (manifest["done"], manifest["resumed"]) == (6, 2)
-    assert {path.name: path.stat().st_mtime_ns for path in written} == stamps
+    assert {path.name: (tmp_path / "buildings" / path.name).stat().st_mtime_ns for path in written} == stamps
+    assert not (tmp_path / ".staging").exists()
     # Other settings are other results: nothing is taken from the earlier run.
     again = run_batch(block["tif"], block["geojson"], tmp_path, settings=Settings(points=POINTS + 8, batch_size=2),
                       workers=1)
@@ -244,3 +249,109 @@ def test_mesh_writes_each_buildings_solid_where_its_cloud_stands_and_one_block_g
         assert solid.bounds[1, 2] == pytest.approx(entry["top_height"], rel=0.05)
         nodes += len(trimesh.load(out / f"buildings/{entry['id']}.glb", force="scene").geometry)
     assert len(trimesh.load(out / "block.glb", force="scene").geometry) == nodes
+
+
+def checksums(folder):
+    """Every file under folder (relative path -> sha256), the staging folder's aside."""
+    return {str(path.relative_to(folder)): hashlib.sha256(path.read_bytes()).hexdigest()
+            for path in sorted(folder.rglob("*")) if path.is_file() and ".staging" not in path.parts}
+
+
+@pytest.fixture
+def earlier_run(tif_run, tmp_path):
+    """A copy of a finished 6-building run (points POINTS, batches of 4) to run over."""
+    out = tmp_path / "earlier"
+    shutil.copytree(tif_run[0], out)
+    return out
+
+
+@pytest.mark.slow
+def test_a_run_that_loses_buildings_to_errors_leaves_the_earlier_run_byte_identical(block, earlier_run):
+    before = checksums(earlier_run)
+    # Every building fails: nothing is written, with one line, exit 2 (it exited 0 over an emptied block).
+    done = run_engine_cli("batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", earlier_run,
+                          "--points", POINTS, "--eave-height", -3, "--quiet")
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), done.stderr
+    assert checksums(earlier_run) == before
+    # Half of them fail (their attributes put their start above their eaves): the earlier 6 are kept.
+    fields = {"height": "height", "min_height": "height", "roof_height": "roof:height", "levels": "building:levels"}
+    settings = Settings(points=16, batch_size=4, fields=fields)
+    with pytest.raises(EngineError, match=r"kept the earlier run .* \(6 buildings done\): this run did 3 and 3 "
+                                          r"failed \(first: H0000: the eave"):
+        run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
+    assert checksums(earlier_run) == before
+    # Without the earlier manifest the run commits, resuming its staged buildings; the failed ones' files go.
+    (earlier_run / "manifest.json").unlink()
+    manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
+    assert (manifest["done"], manifest["failed"], manifest["resumed"]) == (3, 3, 3)
+    assert sorted(path.name for path in (earlier_run / "buildings").iterdir()) == [
+        f"H000{number}.{kind}" for number in (1, 3, 5) for kind in ("json", "ply")]
+    assert not (earlier_run / ".staging").exists()
+
+
+def test_an_output_folder_that_cannot_be_written_is_one_line_before_any_work(block, tmp_path, capsys):
+    """Root ignores permission bits: the folders are made unwritable by a regular file in the way and, where
+    chattr works (ext4 and root's CAP_LINUX_IMMUTABLE), the immutable attribute."""
+    from engine.cli import main
+
+    in_the_way = tmp_path / "a_file"
+    in_the_way.write_text("")
+    cases = {"a file in the way": in_the_way / "out", "a regular file": in_the_way}
+    immutable = tmp_path / "immutable"
+    immutable.mkdir()
+    if subprocess.run(["chattr", "+i", str(immutable)], capture_output=True).returncode == 0:
+        cases["immutable"] = immutable / "out"
+    try:
+        for name, out in cases.items():
+            started = []
+            with pytest.raises(EngineError, match=re.escape(f"cannot write the output folder {out}")) as refused:
+                run_batch(block["tif"], block["geojson"], out, settings=Settings(points=POINTS),
+                          progress=lambda done, total: started.append(done))
+            assert not started, name  # refused before the first building
+            assert ("is a file, not a folder" in str(refused.value)) == (name != "immutable"), str(refused.value)
+            code = main(["batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", str(out),
+                         "--quiet"])
+            lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+            assert code == 2 and len(lines) == 1 and lines[0].startswith("error: cannot write"), (name, lines)
+        assert sorted(path.name for path in tmp_path.iterdir()) == ["a_file", "immutable"]
+        assert in_the_way.read_text() == "" and not any(immutable.iterdir())
+    finally:
+        subprocess.run(["chattr", "-i", str(immutable)], capture_output=True)
+
+
+@pytest.mark.slow
+def test_a_truncated_building_is_redone_and_a_shorter_run_removes_the_dropped_buildings(block, tif_run,
+                                                                                        earlier_run):
+    settings = Settings(points=POINTS, batch_size=4)
+    ply = earlier_run / "buildings/H0005.ply"
+    ply.write_bytes(ply.read_bytes()[:2000])
+    manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
+    assert (manifest["done"], manifest["resumed"]) == (6, 5)
+    np.testing.assert_allclose(read_ply(ply)[0], read_ply(tif_run[0] / "buildings/H0005.ply")[0], atol=1e-4)
+    # --limit 4: the first batch of 4, all resumed; the other buildings' files go.
+    manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1, limit=4)
+    assert (manifest["done"], manifest["resumed"]) == (4, 4)
+    assert sorted(path.name for path in (earlier_run / "buildings").iterdir()) == [
+        f"H000{number}.{kind}" for number in range(4) for kind in ("json", "ply")]
+    assert sorted(path.name for path in earlier_run.iterdir()) == ["block.las", "block.ply", "buildings",
+                                                                    "manifest.json", "orthophoto.png"]
+
+
+@pytest.mark.slow
+@pytest.mark.bench
+def test_a_run_killed_twice_then_resumed_equals_an_uninterrupted_one(block, tmp_path):
+    """SIGKILL to the run's process once a building is staged, then SIGINT to its process group (Ctrl-C) once
+    another is; bench/robustness/kill_resume.py does this 20 times at random moments."""
+    reference, killed = tmp_path / "reference", tmp_path / "killed"
+    options = (200, 2, 2)  # points, workers, batch size
+    assert subprocess.run(batch_command(block, reference, *options), cwd=REPO, timeout=600).returncode == 0
+    result = kill_and_resume(batch_command(block, killed, *options), killed,
+                             [("SIGKILL", lambda: building_written(killed)),
+                              ("SIGINT", lambda: building_written(killed))])
+    runs = result["runs"]
+    assert [run["killed"] for run in runs] == [True, True] and not any(run["orphans"] for run in runs)
+    assert runs[0]["returncode"] == -signal.SIGKILL and runs[1]["returncode"] == 130
+    assert [line for line in runs[1]["stderr"].splitlines() if line.strip()] == ["interrupted"]
+    assert result["half_written"] == []
+    assert compare(reference, killed) == {"mismatches": {}, "leftovers": []}

@@ -117,3 +117,55 @@ def test_a_16_bit_single_band_image_reads_as_stretched_grey_and_reconstructs_at_
     eight = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, points=2000, gsd=0.05).points
     np.testing.assert_allclose(np.ptp(sixteen, axis=0), np.ptp(eight, axis=0), rtol=0.05)
     assert 3.0 < sixteen[:, 2].max() < 20.0  # metres, a house's height
+
+
+def test_reconstruct_writes_all_its_outputs_or_none(tmp_path, capsys):
+    """An output that cannot be written is refused before the network runs, so no PLY is left without its
+    mesh: a regular file where the mesh's folder should be and, where chattr works (root ignores permission
+    bits), an immutable folder."""
+    from engine.cli import main
+
+    in_the_way = tmp_path / "a_file"
+    in_the_way.write_text("")
+    immutable = tmp_path / "immutable"
+    immutable.mkdir()
+    meshes = [in_the_way / "house.glb"]
+    if subprocess.run(["chattr", "+i", str(immutable)], capture_output=True).returncode == 0:
+        meshes.append(immutable / "house.obj")
+    out = tmp_path / "house.ply"
+    try:
+        for mesh in meshes:
+            code = main(["reconstruct", str(EXAMPLE_IMAGE), "--mask", str(EXAMPLE_MASK), "--out", str(out),
+                         "--mesh-out", str(mesh), "--cityjson-out", str(tmp_path / "house.city.json")])
+            lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+            assert code == 2 and len(lines) == 1, lines
+            assert lines[0].startswith(f"error: cannot write --mesh-out {mesh}"), lines
+            assert sorted(path.name for path in tmp_path.iterdir()) == ["a_file", "immutable"]
+    finally:
+        subprocess.run(["chattr", "-i", str(immutable)], capture_output=True)
+
+
+def test_staged_outputs_are_moved_into_place_together_or_not_at_all(tmp_path):
+    from engine.core.files import staged, write_ply
+    from engine.errors import EngineError
+
+    (tmp_path / "old.ply").write_text("the earlier run's")
+    cloud, mesh = tmp_path / "old.ply", tmp_path / "meshes" / "house.obj"
+    with pytest.raises(RuntimeError):
+        with staged(cloud, mesh) as (cloud_at, mesh_at):
+            write_ply(cloud_at, np.zeros((4, 3)))
+            raise RuntimeError("the mesh failed")
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == ["meshes", "old.ply"]
+    assert cloud.read_text() == "the earlier run's"
+    with staged(cloud, mesh) as (cloud_at, mesh_at):
+        write_ply(cloud_at, np.zeros((4, 3)))
+        mesh_at.write_text("o building")
+        mesh_at.with_suffix(".mtl").write_text("newmtl roof")  # a companion moves with it
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == [
+        "meshes", "meshes/house.mtl", "meshes/house.obj", "old.ply"]
+    assert len(read_ply(cloud)[0]) == 4
+    # An OSError on output is one line naming the output, not the staging folder.
+    (tmp_path / "blocked").write_text("")
+    with pytest.raises(EngineError, match=f"cannot write {tmp_path / 'blocked' / 'x.ply'}"):
+        with staged(tmp_path / "blocked" / "x.ply") as (at,):
+            write_ply(at, np.zeros((4, 3)))
