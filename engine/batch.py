@@ -383,14 +383,23 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     total, finished = len(tasks), resumed
     if progress is not None:
         progress(finished, total)
-    workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
+    requested = workers or os.cpu_count() or 1
+    workers = min(requested, max(len(jobs), 1))
     if world > 1:
-        workers = 1  # torchrun already runs one process per share of the machine
+        requested = workers = 1  # torchrun already runs one process per share of the machine
+    threads = None
     if workers <= 1:
         if pipeline is None and jobs:
             from .pipeline import ReconstructionPipeline
 
             pipeline = ReconstructionPipeline.from_checkpoints(settings.checkpoint, device=device)
+        if requested > 1 and jobs:
+            # Fewer batches left than workers (a resumed run): reconstructed here, with a worker's one thread,
+            # since sums over other thread counts give other last digits.
+            import torch
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
         results = (run_tasks(pipeline, job) for job in jobs)
         pool = None
     else:
@@ -414,6 +423,10 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         if pool is not None:
             pool.terminate()
             pool.join()
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
     if world > 1:
         import torch.distributed as dist
 

@@ -257,6 +257,10 @@ def checksums(folder):
             for path in sorted(folder.rglob("*")) if path.is_file() and ".staging" not in path.parts}
 
 
+CLI_FIELDS = {"height": "height", "min_height": "min_height", "roof_height": "roof:height",
+              "levels": "building:levels"}  # the batch command's --*-field defaults, in a run's settings
+
+
 @pytest.fixture
 def earlier_run(tif_run, tmp_path):
     """A copy of a finished 6-building run (points POINTS, batches of 4) to run over."""
@@ -274,9 +278,9 @@ def test_a_run_that_loses_buildings_to_errors_leaves_the_earlier_run_byte_identi
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), done.stderr
     assert checksums(earlier_run) == before
-    # Half of them fail (their attributes put their start above their eaves): the earlier 6 are kept.
-    fields = {"height": "height", "min_height": "height", "roof_height": "roof:height", "levels": "building:levels"}
-    settings = Settings(points=16, batch_size=4, fields=fields)
+    # Half of them fail (read as starting at their height attribute, they start above a 4 m eave): the
+    # earlier 6 are kept.
+    settings = Settings(points=16, batch_size=4, eave_height=4.0, fields={**CLI_FIELDS, "min_height": "height"})
     with pytest.raises(EngineError, match=r"kept the earlier run .* \(6 buildings done\): this run did 3 and 3 "
                                           r"failed \(first: H0000: the eave"):
         run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
@@ -323,7 +327,7 @@ def test_an_output_folder_that_cannot_be_written_is_one_line_before_any_work(blo
 @pytest.mark.slow
 def test_a_truncated_building_is_redone_and_a_shorter_run_removes_the_dropped_buildings(block, tif_run,
                                                                                         earlier_run):
-    settings = Settings(points=POINTS, batch_size=4)
+    settings = Settings(points=POINTS, batch_size=4, fields=CLI_FIELDS)  # tif_run's
     ply = earlier_run / "buildings/H0005.ply"
     ply.write_bytes(ply.read_bytes()[:2000])
     manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)

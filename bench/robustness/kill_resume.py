@@ -232,7 +232,7 @@ def main() -> int:
     print(f"SIGINT runs not ending with the one line 'interrupted': {len(interrupted_lines)}; tracebacks: "
           f"{tracebacks}")
     for run in interrupted_lines:
-        print("  " + run["stderr"].strip().replace("\n", "\n  ")[-1500:])
+        print(f"  exit status {run['returncode']}:\n  " + run["stderr"].strip().replace("\n", "\n  ")[-1500:])
     failed = compared["mismatches"] or result["half_written"] or compared["leftovers"] or orphans \
         or interrupted_lines or tracebacks
     return 1 if failed else 0
