@@ -13,7 +13,8 @@ matches its files' sizes and sha256) and that no process of the run is left. Aft
 kills (runs that finished before their kill do not count) it resumes the run to the end and compares the
 two folders: every file byte for byte, the manifests without their timing fields (``seconds``,
 ``resumed``), and no temporary (``.part``) or staging file left. It prints the runs, the kills by signal,
-the mismatches and the half-written files found, and exits 1 if any check failed.
+the mismatches and the half-written files found, and exits 1 if any check failed. Kill delays are drawn
+up to the uninterrupted run's time, and once a resumed run has finished before its kill, up to that run's.
 """
 from __future__ import annotations
 
@@ -67,6 +68,7 @@ def kill_run(command: list[str], signal_name: str, moment) -> dict:
     """Start a batch in a session of its own and send it ``signal_name`` at ``moment``: a delay in seconds,
     or a function of nothing that says when (polled). Returns how it went: whether it was still running
     when signalled, its exit status, its stderr, and whether any of its processes outlived it."""
+    started = time.monotonic()
     with tempfile.TemporaryFile("w+") as stderr:
         process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr,
                                    start_new_session=True)
@@ -89,7 +91,7 @@ def kill_run(command: list[str], signal_name: str, moment) -> dict:
             os.killpg(process.pid, signal.SIGKILL)
         stderr.seek(0)
         return {"killed": killed, "signal": signal_name, "returncode": returncode, "stderr": stderr.read(),
-                "orphans": orphans}
+                "orphans": orphans, "seconds": time.monotonic() - started}
 
 
 def is_temporary(path: Path, root: Path) -> bool:
@@ -161,11 +163,12 @@ def compare(reference: Path, resumed: Path) -> dict:
     return {"mismatches": mismatches, "leftovers": leftovers}
 
 
-def kill_and_resume(command: list[str], out: Path, kills: list) -> dict:
+def kill_and_resume(command: list[str], out: Path, kills: list, runs: list | None = None) -> dict:
     """``kills``: (signal name, when) per kill, ``when()`` giving one try's moment (kill_run); a run that ends
     before its kill is run again with the same kill. Then the run is resumed to the end. Returns every run's
-    report and the files found half-written after each kill and at the end."""
-    runs, broken = [], []
+    report (also appended to ``runs`` as they end) and the files found half-written after each kill and at
+    the end."""
+    runs, broken = runs if runs is not None else [], []
     for signal_name, when in kills:
         while True:
             report = kill_run(command, signal_name, when())
@@ -206,14 +209,31 @@ def main() -> int:
     reference_seconds = run_to_end(batch_command(block, scratch / "reference", *options))
     rng = random.Random(args.seed)
 
-    kills = [(rng.choice(list(SIGNALS)), lambda: rng.uniform(0.0, reference_seconds)) for _ in range(args.kills)]
-    result = kill_and_resume(batch_command(block, scratch / "killed", *options), scratch / "killed", kills)
+    limit = {"seconds": reference_seconds}  # a resumed run is shorter: the last unkilled run's time, once there
+
+    def delay() -> float:
+        if result_runs and not result_runs[-1]["killed"]:
+            limit["seconds"] = result_runs[-1]["seconds"]
+        return rng.uniform(0.0, limit["seconds"])
+
+    result_runs: list = []
+    kills = [(rng.choice(list(SIGNALS)), delay) for _ in range(args.kills)]
+    result = kill_and_resume(batch_command(block, scratch / "killed", *options), scratch / "killed", kills,
+                             result_runs)
     compared = compare(scratch / "reference", scratch / "killed")
     runs = result["runs"]
     killed = [run for run in runs if run["killed"]]
     by_signal = {name: sum(run["signal"] == name for run in killed) for name in SIGNALS}
-    interrupted_lines = [run for run in killed if run["signal"] == "SIGINT"
-                         and [line for line in run["stderr"].splitlines() if line.strip()] != ["interrupted"]]
+    endings = {"interrupted": 0, "quiet": 0}  # Python's start-up not yet at its Ctrl-C handler: killed quietly
+    interrupted_lines = []
+    for run in (run for run in killed if run["signal"] == "SIGINT"):
+        lines = [line for line in run["stderr"].splitlines() if line.strip()]
+        if lines == ["interrupted"] and run["returncode"] == 130:
+            endings["interrupted"] += 1
+        elif not lines and run["returncode"] == -signal.SIGINT:
+            endings["quiet"] += 1
+        else:
+            interrupted_lines.append(run)
     tracebacks = sum("Traceback" in run["stderr"] for run in killed)
     orphans = sum(run["orphans"] for run in runs)
     print(f"block: {args.count} buildings at {args.points} points, {args.workers} workers, batches of "
@@ -229,8 +249,9 @@ def main() -> int:
         print(f"  {problem}")
     print(f"temporary or staged files left in the final folder: {len(compared['leftovers'])}")
     print(f"processes left after a kill: {orphans}")
-    print(f"SIGINT runs not ending with the one line 'interrupted': {len(interrupted_lines)}; tracebacks: "
-          f"{tracebacks}")
+    print(f"SIGINT runs: {endings['interrupted']} ended with the one line 'interrupted' (status 130), "
+          f"{endings['quiet']} silently (killed before Python's start-up set its handler), "
+          f"{len(interrupted_lines)} otherwise; tracebacks in killed runs: {tracebacks}")
     for run in interrupted_lines:
         print(f"  exit status {run['returncode']}:\n  " + run["stderr"].strip().replace("\n", "\n  ")[-1500:])
     failed = compared["mismatches"] or result["half_written"] or compared["leftovers"] or orphans \
