@@ -224,17 +224,21 @@ def main() -> int:
     runs = result["runs"]
     killed = [run for run in runs if run["killed"]]
     by_signal = {name: sum(run["signal"] == name for run in killed) for name in SIGNALS}
-    endings = {"interrupted": 0, "quiet": 0}  # Python's start-up not yet at its Ctrl-C handler: killed quietly
+    # Before the engine runs, Ctrl-C ends the interpreter's own start-up: quietly, before its handler is set,
+    # or with a traceback through site.py, which no code of the engine can catch.
+    endings = {"interrupted": 0, "quiet": 0, "start-up": 0}
     interrupted_lines = []
     for run in (run for run in killed if run["signal"] == "SIGINT"):
         lines = [line for line in run["stderr"].splitlines() if line.strip()]
-        if lines == ["interrupted"] and run["returncode"] == 130:
+        if lines == ["interrupted"] and run["returncode"] in (130, -signal.SIGINT):
             endings["interrupted"] += 1
         elif not lines and run["returncode"] == -signal.SIGINT:
             endings["quiet"] += 1
+        elif '"<frozen site>"' in run["stderr"] and lines[-1] == "KeyboardInterrupt":
+            endings["start-up"] += 1
         else:
             interrupted_lines.append(run)
-    tracebacks = sum("Traceback" in run["stderr"] for run in killed)
+    tracebacks = sum("Traceback" in run["stderr"] for run in killed) - endings["start-up"]
     orphans = sum(run["orphans"] for run in runs)
     print(f"block: {args.count} buildings at {args.points} points, {args.workers} workers, batches of "
           f"{args.batch_size}; uninterrupted run {reference_seconds:.1f} s (kills drawn from 0 to that)")
@@ -249,9 +253,11 @@ def main() -> int:
         print(f"  {problem}")
     print(f"temporary or staged files left in the final folder: {len(compared['leftovers'])}")
     print(f"processes left after a kill: {orphans}")
-    print(f"SIGINT runs: {endings['interrupted']} ended with the one line 'interrupted' (status 130), "
-          f"{endings['quiet']} silently (killed before Python's start-up set its handler), "
-          f"{len(interrupted_lines)} otherwise; tracebacks in killed runs: {tracebacks}")
+    print(f"SIGINT runs: {endings['interrupted']} ended with the one line 'interrupted' (status 130 or "
+          f"SIGINT's), "
+          f"{endings['quiet']} silently and {endings['start-up']} with a traceback in Python's own start-up "
+          f"(site.py, before the engine runs), {len(interrupted_lines)} otherwise; other tracebacks in killed "
+          f"runs: {tracebacks}")
     for run in interrupted_lines:
         print(f"  exit status {run['returncode']}:\n  " + run["stderr"].strip().replace("\n", "\n  ")[-1500:])
     failed = compared["mismatches"] or result["half_written"] or compared["leftovers"] or orphans \
