@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from ..core.files import write_ply
+    from ..core.files import staged, write_ply
     from ..pipeline import reconstruct
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
@@ -37,11 +37,7 @@ def run(args) -> int:
     except SettingError as error:
         if not (error.setting == "gsd" and args.gsd is None):  # a georeferenced image may give it (below)
             raise
-    if args.mesh_out:
-        from ..lod2.export import MESH_FORMATS
-
-        if not args.mesh_out.lower().endswith(MESH_FORMATS):
-            raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
+    outputs = check_outputs(args)
     photo = georeference(args.image, args.force_gsd)
     gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     args.gsd = gsd
@@ -53,13 +49,44 @@ def run(args) -> int:
                              force_gsd=args.force_gsd, progress=progress)
     for warning in plausibility_warnings(result.settings):
         print(f"warning: {warning}", file=sys.stderr)
-    write_ply(args.out, result.points, {"height": result.heights}, comments=ply_comments(result.settings))
     units = "metres" if args.gsd else "source pixels"
+    solid = solid_of(result) if args.mesh_out or args.cityjson_out else None
+    with staged(*outputs.values()) as paths:  # all the outputs or, on any error, none
+        written = dict(zip(outputs, paths))
+        write_ply(written["out"], result.points, {"height": result.heights}, comments=ply_comments(result.settings))
+        if solid is not None:
+            write_solid_outputs(result, solid, written.get("mesh_out"), written.get("cityjson_out"), units, photo)
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
-    if args.mesh_out or args.cityjson_out:
-        write_solid_outputs(result, args.mesh_out, args.cityjson_out, units, photo)
+    if solid is not None:
+        summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+        if args.mesh_out:
+            print(f"wrote the building solid to {args.mesh_out} ({summary})")
+        if args.cityjson_out:
+            print(f"wrote CityJSON to {args.cityjson_out} ({summary})")
     return 0
+
+
+def check_outputs(args) -> dict:
+    """The outputs asked for (flag's name -> path), refused in one line before any work if one cannot be
+    written: a mesh name without its format, two outputs on one file, a folder that cannot be written."""
+    from pathlib import Path
+
+    from ..core.files import check_output_file
+    from ..lod2.export import MESH_FORMATS
+
+    if args.mesh_out and not args.mesh_out.lower().endswith(MESH_FORMATS):
+        raise EngineError(f"--mesh-out {args.mesh_out}: name the mesh file .obj, .ply or .glb")
+    outputs = {name: Path(getattr(args, name)) for name in ("out", "mesh_out", "cityjson_out") if getattr(args, name)}
+    flags = {name: "--" + name.replace("_", "-") for name in outputs}
+    seen = {}
+    for name, path in outputs.items():
+        if path.absolute() in seen:
+            raise EngineError(f"{flags[name]} {path} is also {flags[seen[path.absolute()]]}: give each output "
+                              f"its own file")
+        seen[path.absolute()] = name
+        check_output_file(path, flags[name])
+    return outputs
 
 
 def georeference(image, force_gsd: bool = False):
@@ -108,22 +135,26 @@ def ply_comments(settings: dict) -> list[str]:
             f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
 
 
-def write_solid_outputs(result, mesh_out, cityjson_out, units: str, photo=None) -> None:
-    """The LoD2 solid of a reconstruction, written as a mesh and/or CityJSON (in ``photo``'s CRS when the image
-    is georeferenced); its warnings go to stderr."""
-    from pathlib import Path
-
-    from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
-    from ..lod2.export import write_mesh
+def solid_of(result):
+    """The LoD2 solid of a reconstruction; its warnings go to stderr."""
     from ..lod2.solid import solid_from_reconstruction
 
     solid = solid_from_reconstruction(result)
     for warning in solid.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    summary = f"{len(solid.faces)} triangles, {len(solid.planes)} roof planes"
+    return solid
+
+
+def write_solid_outputs(result, solid, mesh_out, cityjson_out, units: str, photo=None) -> None:
+    """A reconstruction's solid written as a mesh and/or CityJSON (in ``photo``'s CRS when the image is
+    georeferenced; named by the file the user gave: staged paths keep it)."""
+    from pathlib import Path
+
+    from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
+    from ..lod2.export import write_mesh
+
     if mesh_out:
         write_mesh(solid, mesh_out)
-        print(f"wrote the building solid to {mesh_out} ({summary})")
     if cityjson_out:
         name = Path(cityjson_out).name.split(".")[0]
         options = {"attributes": {name: height_attributes(result.settings)}} if units == "metres" else {}
@@ -132,7 +163,6 @@ def write_solid_outputs(result, mesh_out, cityjson_out, units: str, photo=None) 
             placed = in_crs(solid, photo, float(result.units_per_pixel))
             options["reference_system"] = reference_system_url(photo.crs)
         write_cityjson({name: placed}, cityjson_out, units=units, **options)
-        print(f"wrote CityJSON to {cityjson_out} ({summary})")
 
 
 def in_crs(solid, photo, units_per_pixel: float):
