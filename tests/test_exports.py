@@ -50,7 +50,7 @@ def block_run(tmp_path_factory):
 def house(tmp_path_factory):
     """The bundled example photo as an EPSG:32616 GeoTIFF, reconstructed (bundled model) as ``reconstruct
     --mesh-out --cityjson-out`` does: its cloud, its solid as GLB, OBJ and PLY, and its CityJSON."""
-    from engine.cli.reconstruct import georeference, write_solid_outputs
+    from engine.cli.reconstruct import georeference, solid_of, write_solid_outputs
     from engine.geo.orthophoto import write_geotiff
     from engine.pipeline import reconstruct
 
@@ -61,9 +61,10 @@ def house(tmp_path_factory):
     photo = georeference(image)
     result = reconstruct(image, mask=EXAMPLE_MASK, gsd=photo.gsd, points=2000, steps=1)
     write_ply(folder / "cloud.ply", result.points)
-    write_solid_outputs(result, folder / "house.glb", folder / "house.city.json", "metres", photo)
+    solid = solid_of(result)
+    write_solid_outputs(result, solid, folder / "house.glb", folder / "house.city.json", "metres", photo)
     for suffix in ("obj", "ply"):
-        write_solid_outputs(result, folder / f"house.{suffix}", None, "metres", photo)
+        write_solid_outputs(result, solid, folder / f"house.{suffix}", None, "metres", photo)
     return folder, result
 
 

@@ -46,7 +46,7 @@ class Training:
 
 
 # Each number's range: (lowest, highest, whether the lowest itself is allowed); NaN and infinity never are.
-RANGES = {"steps": (1, None, True), "batch_size": (1, None, True), "lr": (0.0, None, False),
+RANGES = {"steps": (1, None, True), "batch_size": (1, None, True), "lr": (0.0, None, True),
           "warmup": (0, None, True), "ema_decay": (0.0, 1.0, True), "clip": (0.0, None, False),
           "validate_minutes": (0.0, None, False), "validate_buildings": (0, None, True),
           "mask_given": (0.0, 1.0, True)}
