@@ -14,7 +14,7 @@ in worker processes, maps each cloud onto its metric heights
 - with ``--mesh``: ``OUT/buildings/ID.glb`` and ``OUT/block.glb`` (the solids, block frame, +Y up as glTF is);
 - with ``--cityjson``: ``OUT/buildings/ID.city.json`` and ``OUT/block.city.json`` (CityJSON 2.0 in the CRS);
 - ``OUT/orthophoto.png``: the 8-bit RGB the network saw, for the Blender import;
-- ``OUT/manifest.json``: the run (README, "True size and city blocks").
+- ``OUT/manifest.json``: the run (docs/city-blocks.md).
 
 Stage, then commit: a run writes its buildings and block files into
 ``OUT/.staging`` and moves them into OUT only at its end (the manifest last),

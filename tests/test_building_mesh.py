@@ -1,4 +1,4 @@
-"""LoD2 solids (engine.geometry) from clouds the tests make: gable, L-shaped hip, courtyard, degenerate."""
+"""LoD2 solids (engine.lod2) from clouds the tests make: gable, L-shaped hip, courtyard, degenerate."""
 import json
 import subprocess
 import sys

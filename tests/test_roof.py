@@ -338,7 +338,7 @@ def test_shipped_roof_network_finds_the_example_mask(tmp_path):
     truth = cv2.imread(str(EXAMPLE_MASK), cv2.IMREAD_GRAYSCALE) > 127
     assert found.shape == truth.shape
     # The first network (RoofGraphDataset only) reached 0.75 here, taking in the driveway beside the house;
-    # the shipped one, fine-tuned with generated buildings, 0.983 (README, bench/mask_robustness.py).
+    # the shipped one, fine-tuned with generated buildings, 0.983 (docs/results.md, bench/results/mask_robustness.py).
     assert (found & truth).sum() / (found | truth).sum() >= 0.9
 
 

@@ -1,4 +1,4 @@
-"""How much of the dataset's own update survives in a mixed batch (README, "Does the generated data teach?").
+"""How much of the dataset's own update survives in a mixed batch (docs/experiments/generated-data-study.md).
 
     python -m bench.experiments.gradient_share --roofnet runs/roofnet/roofnet.pt --data data/roofgraph \
         --extra-data data/height/synthetic_train_prepared [--batches 24] [--share 0.08]

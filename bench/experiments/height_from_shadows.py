@@ -1,4 +1,4 @@
-"""Do the shadows of the generated views teach absolute height? (README, "Does the generated data teach?")
+"""Do the shadows of the generated views teach absolute height? (docs/experiments/generated-data-study.md)
 
     bash bench/experiments/height_from_shadows.sh       (generates the two sets, then runs this)
     python -m bench.experiments.height_from_shadows --train data/height/synthetic_train_prepared \
@@ -86,7 +86,7 @@ class HeightReader(nn.Module):
 
 
 def load_heights(prepared, source) -> dict:
-    """The roof network's tensors of every building of ``prepared`` (engine.roof.train.load_split) with, from
+    """The roof network's tensors of every building of ``prepared`` (engine.training.roofnet.load_training_set) with, from
     ``source``'s meta files: eave and top in metres, metres per pixel at RESOLUTION, roof type, sun elevation,
     and whether the eaves' shadow ends inside the crop (its length, eave / tan(elevation), at most the
     rendered mask's least distance to the crop's edge)."""

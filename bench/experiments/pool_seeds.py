@@ -1,4 +1,4 @@
-"""A mix against "roofgraph only", pooled over training seeds (README, "Does the generated data teach?").
+"""A mix against "roofgraph only", pooled over training seeds (docs/experiments/generated-data-study.md).
 
     python -m bench.experiments.pool_seeds --pair runs/roofnet_ft_roofgraph runs/roofnet_mix_NAME \
         --pair runs/roofnet_ft_roofgraph_seed1 runs/roofnet_mix_NAME_seed1

@@ -6,7 +6,7 @@
 Version 3 adds rooftop plant to flat roofs and changes nothing else: the plant
 is drawn after every other field, and only for flat roofs, so a sloped
 building of a seed is the same spec, and the same files byte for byte, in both
-versions (checked on 10 buildings: README, "Rooftop plant"). This copies
+versions (checked on 10 buildings: docs/experiments/generated-data-study.md, "Rooftop plant"). This copies
 SOURCE (a finished version-2 run) and SOURCE_prepared to DEST and
 DEST_prepared, checks each sloped building's stored spec against the one
 version 3 draws and rewrites its meta, removes the flat buildings, then lets

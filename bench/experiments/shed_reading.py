@@ -1,4 +1,4 @@
-"""How do roof networks read the shed roofs of a generated test set? (README, "Does the generated data teach?")
+"""How do roof networks read the shed roofs of a generated test set? (docs/experiments/generated-data-study.md)
 
     python -m bench.experiments.shed_reading [--data data/synthetic_test_prepared] [--source data/synthetic_test] \
         [--roofnet CKPT --label NAME ...]

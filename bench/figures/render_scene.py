@@ -40,7 +40,7 @@ def roofgraph_inputs(name: str, folder: Path) -> tuple[str, str]:
 
 
 def prior_result(image: str, mask: str, points: int, gsd: float | None):
-    """A Reconstruction-shaped result from the hip-roof prior alone (engine.prior), no network."""
+    """A Reconstruction-shaped result from the hip-roof prior alone (engine.roof.prior), no network."""
     from types import SimpleNamespace
 
     from engine.core.imaging import read_image

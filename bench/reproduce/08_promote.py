@@ -14,7 +14,7 @@ The rule: the candidate may replace the shipped model only when it is no worse b
 compared figure, with either kind of mask, has its whole interval on the worse side of 0. Without --write
 this only says so (exit status 0: it would be promoted, 1: refused); with --write an accepted candidate is
 copied over engine/models/ (atomically), a refused one never. The validation split is where settings are
-chosen; say in the commit what the candidate gives up elsewhere (README, "Shipped").
+chosen; say in the commit what the candidate gives up elsewhere (docs/models.md).
 """
 from __future__ import annotations
 

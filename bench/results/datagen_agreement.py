@@ -1,9 +1,9 @@
 """Does the generator's Blender path agree with the engine's? On RoofGraphDataset meshes (run with the bpy module):
 
 - the mask rendered as a pass of the mesh alone (aim2pc_addon.datagen.render.render_mask, over the image's
-  own crop) against the mask prepare draws from the roof label (engine.imaging.polygon_mask): IoU;
+  own crop) against the mask prepare draws from the roof label (engine.core.masks.polygon_mask): IoU;
 - points sampled in Blender (aim2pc_addon.datagen.sampling, Geometry Nodes) against points sampled by the
-  engine (engine.prepare.sample_mesh) from the same OBJ: Chamfer distance in the engine sample's normalised
+  engine (engine.data.prepare.sample_mesh) from the same OBJ: Chamfer distance in the engine sample's normalised
   frame, beside a second independent engine sample (the two-sample ceiling of CONVENTIONS.md).
 
     python -m bench.results.datagen_agreement [--source ../shared/datasets/RoofGraphDataset] [--buildings 40] [--points 10000]

@@ -6,7 +6,7 @@
 
 For each roof network (default: the bundled one) and each variant of
 examples/l_house.jpg, written to a temporary file and read back by
-``engine.imaging.read_image`` as ``reconstruct`` reads it: the IoU of the
+``engine.core.imaging.read_image`` as ``reconstruct`` reads it: the IoU of the
 automatic mask (``python -m engine segment``'s) against examples/l_house_mask.png.
 With --data, the same for every building of a prepared split, and the mean
 IoU over them: one photo is one building. The variants are then made of the

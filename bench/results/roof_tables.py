@@ -1,4 +1,4 @@
-"""The roof network's tables (README, "Reading the roof from the image"), on a split of a prepared dataset.
+"""The roof network's tables (docs/results.md, "The shipped models on the validation split"), on a split of a prepared dataset.
 
     python -m bench.results.roof_tables --data data/roofgraph --split val --out runs/roof_tables
 

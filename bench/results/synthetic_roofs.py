@@ -1,4 +1,4 @@
-"""Roof networks compared per roof type on a held-out generated set (README, "Does the generated data teach?").
+"""Roof networks compared per roof type on a held-out generated set (docs/experiments/generated-data-study.md).
 
     python -m bench.results.synthetic_roofs --data data/synthetic_test_prepared --source data/synthetic_test \
         --roofnet runs/roofnet_ft_roofgraph/roofnet.pt --roofnet runs/roofnet_ft_synthetic/roofnet.pt \

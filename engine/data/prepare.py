@@ -5,17 +5,17 @@ dt_roof_label/NAME.verts/.faces, res_obj/NAME.obj) it writes
 OUT/buildings/NAME.npz with
 
 - ``image`` uint8 (S, S, 3): the crop letterboxed to S (padded, not stretched);
-- ``letterbox`` int [width, height] of the source crop (engine.camera.Letterbox);
+- ``letterbox`` int [width, height] of the source crop (engine.core.camera.Letterbox);
 - ``mask`` bool (S, S): the union of the label's roof faces, letterboxed;
-- ``sobel`` float16 (S, S): engine.imaging.masked_sobel of image and mask;
+- ``sobel`` float16 (S, S): engine.core.imaging.masked_sobel of image and mask;
 - ``points`` float32 (N, 3): N points sampled uniformly by area from the
   mesh, in the building frame (x, y, z) = (X_obj, Z_obj, Y_obj), normalised;
   ``centroid`` (3,) and ``radius`` (source pixels per normalised unit) undo it;
 - ``prior_centroid``, ``prior_radius``, ``camera_rule``: the frame and camera of
-  engine.prior.BuildingPrior of the mask, all inference can know, which
+  engine.roof.prior.BuildingPrior of the mask, all inference can know, which
   training uses (CONVENTIONS.md, "Inference has no ground truth");
 - ``camera_orthographic``, ``camera_perspective``: the cameras fitted to the
-  ground truth by engine.fitting (Algorithm 1), kept to measure the camera
+  ground truth by engine.nets.camera_fit (Algorithm 1), kept to measure the camera
   model, not to train on;
 - ``roof_height`` float16 (S, S): the true height per letterboxed pixel, in
   source pixels (0 off the building), from a top-down z-buffer of the mesh
@@ -30,7 +30,7 @@ an npz of layout version 1 in place by adding the version-2 rasters. A building
 that cannot be used is skipped with a one-line reason; --strict makes any
 skip fail the run.
 
-Cameras always live in engine.camera's IMAGE_SIZE-pixel image; ``--size``
+Cameras always live in engine.core.camera's IMAGE_SIZE-pixel image; ``--size``
 sets the stored resolution only.
 """
 from __future__ import annotations
@@ -170,7 +170,7 @@ def prepare_building(source: Path, name: str, points: int = DEFAULT_POINTS, size
         else sampled_points
     centroid, radius, normalised = normalise(building)
 
-    # Built from the letterboxed mask, as inference does (engine.prior.BuildingPrior).
+    # Built from the letterboxed mask, as inference does (engine.roof.prior.BuildingPrior).
     prior = BuildingPrior(square_mask, box, count=points)
 
     camera_box = Letterbox(width=width, height=height, size=IMAGE_SIZE)  # the camera's own image

@@ -11,7 +11,7 @@ Layout written per building NAME next to the RoofGraphDataset layout:
 ``masks/NAME.png`` (the rendered mask of the building alone), ``points/NAME.npy``
 (float32 (N, 3) points sampled in Blender, building frame in source pixels:
 x = column, y = -row, z = height) and ``meta/NAME.json`` (this spec, the crop and
-the heights). ``generated_inputs`` is what ``engine.prepare`` uses from them.
+the heights). ``generated_inputs`` is what ``engine.data.prepare`` uses from them.
 """
 from __future__ import annotations
 

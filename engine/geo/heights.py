@@ -1,8 +1,8 @@
 """Metric heights: which eave and ridge a building gets, and the cloud mapped onto them.
 
 The model gives the building's *shape* in the training data's pixel heights
-(walls 0 to ``engine.prior.EAVE_HEIGHT``, roof up to about
-``engine.prior.RIDGE_HEIGHT`` source pixels, whatever the building's size or
+(walls 0 to ``engine.core.frame.EAVE_HEIGHT``, roof up to about
+``engine.core.frame.RIDGE_HEIGHT`` source pixels, whatever the building's size or
 the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
 :func:`building_heights` alone, in this order:
 

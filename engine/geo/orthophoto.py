@@ -1,7 +1,7 @@
 """Georeferenced orthophotos: a GeoTIFF (rasterio), or a PNG/JPEG with a world file and an optional .prj.
 
 Images come as satellite and aerial products do: 8- or 16-bit, 1, 3 or 4
-bands; ``engine.imaging.to_rgb8`` turns them into the 8-bit RGB the network
+bands; ``engine.core.imaging.to_rgb8`` turns them into the 8-bit RGB the network
 takes, by the rule every image reader of the engine shares (its docstring).
 
 The transform is GDAL's affine ``(a, b, c, d, e, f)``: x = c + a * col + b * row,

@@ -1,6 +1,6 @@
 """Camera fitting: AIM2PC's Algorithm 1 on the engine's one camera model.
 
-The camera's rotation is fixed (it looks straight down, engine.camera); only
+The camera's rotation is fixed (it looks straight down, engine.core.camera); only
 its translation ``t = (tx, ty, tz)`` is fitted, so that the bounding box of
 the projected cloud matches the bounding box of the building's mask:
 
@@ -16,7 +16,7 @@ left/right and top/bottom costs have one minimum, at the centred box).
 
 Boxes use pixel edges: a mask whose columns ``c0..c1`` are set spans
 ``[c0, c1 + 1)`` in camera coordinates, the convention of
-engine.raster.pixel_of (a point at ``u`` lies in pixel ``floor(u)``).
+engine.nets.projection.pixel_of (a point at ``u`` lies in pixel ``floor(u)``).
 
 Inside the loop only the cloud's bounding box is needed, so it is computed
 from the convex hull's vertices alone (the extremes of ``u`` and ``v`` lie on
@@ -26,7 +26,7 @@ pixelwise mask IoU.
 
 Fitted cameras use the ground truth, which inference never has
 (CONVENTIONS.md): they measure how well the camera model explains the data;
-training and inference use the camera rule of engine.prior.BuildingPrior.
+training and inference use the camera rule of engine.roof.prior.BuildingPrior.
 """
 from __future__ import annotations
 
@@ -151,7 +151,7 @@ def fit_camera(points: np.ndarray, mask: np.ndarray, model: str = "orthographic"
     """Fit the camera translation that projects ``points`` (N, 3) onto the box of ``mask`` (S, S).
 
     ``mask`` is the letterboxed square mask; when S differs from
-    engine.camera.IMAGE_SIZE its box is rescaled to the camera's image.
+    engine.core.camera.IMAGE_SIZE its box is rescaled to the camera's image.
 
     ``initial`` defaults to a closed-form orthographic match of the boxes
     (raised by the cloud's height for perspective). For a ground-truth cloud,
@@ -164,7 +164,7 @@ def fit_camera(points: np.ndarray, mask: np.ndarray, model: str = "orthographic"
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise EngineError(f"cannot fit a camera to a cloud of shape {points.shape}: give (N, 3) points")
     mask = np.asarray(mask, dtype=bool)
-    # The camera's image is IMAGE_SIZE pixels a side (engine.camera); a mask of another size is rescaled.
+    # The camera's image is IMAGE_SIZE pixels a side (engine.core.camera); a mask of another size is rescaled.
     target = mask_bbox(mask) * (IMAGE_SIZE / mask.shape[1])
     hull = _hull_points(points)
 

@@ -11,7 +11,7 @@ flags to match what was trained.
   deterministic step from the clean start (the roof network's extrusion),
   its loss the two-way Chamfer distance to the truth: the shipped
   refinement (docs/models.md). It takes 1 step, or 0 for the start alone. Our default differs from the paper in two measured
-  ways (README, "Training"): it predicts x0 rather than the noise, and its
+  ways (docs/training.md, "Training the refinement"): it predicts x0 rather than the noise, and its
   reverse process starts from the noised hip-roof extrusion of the mask at
   ``start_t`` instead of pure noise at T; and it also projects that hip
   roof's height map onto the points (``prior_height``), so every roof point
@@ -44,7 +44,7 @@ class ModelConfig:
     timesteps: int = 1000
     beta_start: float = 1e-4
     beta_end: float = 0.02
-    # Network: chosen by measurement on 2 CPU cores (bench/network_speed.py), not copied from GPU papers.
+    # Network: chosen by measurement on 2 CPU cores (bench/speed/network_speed.py), not copied from GPU papers.
     width: int = 32
     voxel_resolution: int = 16
     blocks: int = 3

@@ -130,4 +130,4 @@ class ImageEncoder(nn.Module):
         except Exception as error:
             first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise EngineError(f"encoder weights {path} do not fit this encoder ({first}): "
-                              f"give a state dict saved from engine.network.ImageEncoder") from None
+                              f"give a state dict saved from engine.nets.pvcnn.ImageEncoder") from None

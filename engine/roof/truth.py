@@ -79,7 +79,7 @@ def rasterise_roof(polygons: list[np.ndarray], letterbox) -> tuple[np.ndarray, n
             continue
         u, v = letterbox.to_square(polygon[:, 0], -polygon[:, 1])
         coverage = np.zeros((size, size), dtype=np.uint8)
-        # Half-pixel shift: pixel (c, r) is covered when its centre (c + 0.5, r + 0.5) is (engine.imaging.polygon_mask).
+        # Half-pixel shift: pixel (c, r) is covered when its centre (c + 0.5, r + 0.5) is (engine.core.masks.polygon_mask).
         points = np.round((np.stack([u, v], axis=1) - 0.5) * 16).astype(np.int32)
         cv2.fillPoly(coverage, [points], 1, lineType=cv2.LINE_8, shift=4)
         rows, cols = np.nonzero(coverage)

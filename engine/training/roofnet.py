@@ -4,7 +4,7 @@ Dense targets per letterboxed pixel, from the prepared layout's version-2
 rasters: the building mask (BCE + Dice), the relative roof height
 (h - eave) / (ridge - eave) and the downhill direction (L1 each, on the roof).
 The eave and ridge are the RoofGraphDataset's construction constants
-(engine.prior), so the relative height is what is left of the roof's shape.
+(engine.roof.prior), so the relative height is what is left of the roof's shape.
 Every random choice of a step is drawn from a generator seeded by
 (seed, step): a resumed run continues where it stopped. The learning curve
 (validation mask IoU without a mask, roof height error and direction accuracy
@@ -90,7 +90,7 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
     Colour: brightness and contrast, per-band gain, one sample in six turned
     grey and one in six stretched per band from its 2nd to 98th percentile,
     since real inputs can be single-band or 16-bit images that
-    engine.imaging.to_rgb8 stretches so.
+    engine.core.imaging.to_rgb8 stretches so.
     """
     batch = {key: value.clone() for key, value in batch.items()}
     for i in range(len(batch["image"])):
@@ -150,7 +150,7 @@ def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str
     total weight but share it as the geometry does: the relative height is in
     units of the rise, so one error costs a generated shed (a rise of metres)
     about seven times what it costs a flat roof (a parapet), in CD and in
-    metres alike (README, "Does the generated data teach?"). "capped-rise":
+    metres alike (docs/experiments/generated-data-study.md). "capped-rise":
     the same weights capped at 1, so that only roofs of little rise (flat
     ones) count less and no generated roof counts more than a dataset row.
     """
@@ -194,7 +194,7 @@ def capped_step(model: RoofNet, inputs: torch.Tensor, batch: dict, extra_rows: t
     The fine-tunes start from a network that has never seen a generated
     image, and there the generated rows' mean-loss gradient is about ten
     times the dataset rows', most of it in the downhill directions
-    (bench/gradient_share.py; README, "Does the generated data teach?"). A
+    (bench/experiments/gradient_share.py; docs/experiments/generated-data-study.md). A
     cap no batch reaches is not the one-pass step: that weighs the height
     and slope terms by roof pixels rather than by rows.
     """
