@@ -150,16 +150,12 @@ def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str
     total weight but share it as the geometry does: the relative height is in
     units of the rise, so one error costs a generated shed (a rise of metres)
     about seven times what it costs a flat roof (a parapet), in CD and in
-    metres alike (docs/experiments/generated-data-study.md). "capped-rise":
-    the same weights capped at 1, so that only roofs of little rise (flat
-    ones) count less and no generated roof counts more than a dataset row.
+    metres alike (docs/experiments/generated-data-study.md).
     """
     weights = torch.ones(len(rise))
-    if extra_height_weight in ("rise", "capped-rise") and len(rise) > base_count:
+    if extra_height_weight == "rise" and len(rise) > base_count:
         extra = rise[base_count:]
         weights[base_count:] = extra / extra.mean().clamp_min(1e-6)
-        if extra_height_weight == "capped-rise":
-            weights = weights.clamp_max(1.0)
     return weights
 
 
