@@ -75,6 +75,11 @@ class Session:
     distributed: bool = False
     rank: int = 0
 
+    def __post_init__(self):
+        if not (math.isfinite(self.checkpoint_minutes) and self.checkpoint_minutes > 0):
+            raise EngineError(f"--checkpoint-minutes must be a positive number of minutes, not "
+                              f"{self.checkpoint_minutes}")
+
 
 @dataclass
 class Trainer:
