@@ -76,8 +76,8 @@ class Session:
     rank: int = 0
 
     def __post_init__(self):
-        if not (math.isfinite(self.checkpoint_minutes) and self.checkpoint_minutes > 0):
-            raise EngineError(f"--checkpoint-minutes must be a positive number of minutes, not "
+        if not (math.isfinite(self.checkpoint_minutes) and self.checkpoint_minutes >= 0):  # 0: after every step
+            raise EngineError(f"--checkpoint-minutes must be a finite number of minutes, at least 0, not "
                               f"{self.checkpoint_minutes}")
 
 
