@@ -130,17 +130,14 @@ def absolute(path: str) -> str:
     return os.path.normpath(bpy.path.abspath(path.strip())) if path.strip() else ""
 
 
-class AIM2PC_OT_import_block(JobOperator, bpy.types.Operator):
-    """Reconstruct every building footprint over a georeferenced orthophoto and import the block at its true \
-size and place (on a background thread)"""
-
-    bl_idname = "aim2pc.import_block"
-    bl_label = "Import City Block"
-    bl_options = {"REGISTER", "UNDO"}
+class BlockInputs:
+    """Import City Block's inputs, shared by the operator and the panel's settings (``scene.aim2pc_block``),
+    whose button passes each on."""
 
     image: StringProperty(name="Orthophoto", subtype="FILE_PATH",
                           description="A GeoTIFF, or a PNG/JPEG with its world file (.pgw, .jgw, .wld)")
-    footprints: StringProperty(name="Footprints", subtype="FILE_PATH", description="Building footprints (GeoJSON)")
+    footprints: StringProperty(name="Footprints", subtype="FILE_PATH",
+                               description="Building footprints (GeoJSON, GeoPackage, Shapefile or OpenStreetMap)")
     directory: StringProperty(name="Output Folder", subtype="DIR_PATH", default="",
                               description="Where the batch writes its files and manifest, importing again resumes "
                                           f"(empty: {OUTPUT_FOLDER_RULE.format(name=OUTPUT_NAME)})")
@@ -157,6 +154,15 @@ size and place (on a background thread)"""
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH", description="Empty: the bundled model")
     geometry: EnumProperty(name="Geometry", items=GEOMETRIES, default="SOLID")
+
+
+class AIM2PC_OT_import_block(BlockInputs, JobOperator, bpy.types.Operator):
+    """Reconstruct every building footprint over a georeferenced orthophoto and import the block at its true \
+size and place (on a background thread)"""
+
+    bl_idname = "aim2pc.import_block"
+    bl_label = "Import City Block"
+    bl_options = {"REGISTER", "UNDO"}
 
     def request(self, context) -> "tuple[BlockRequest | None, str]":
         image, footprints = absolute(self.image), absolute(self.footprints)
