@@ -28,6 +28,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cap the gradient of each batch's generated rows' mean loss at RATIO times that of its "
                              "dataset rows, the two passed apart and weighed by their shares of the rows (default: one "
                              "pass, no cap)")
+    parser.add_argument("--real-data", metavar="DIR",
+                        help="real labelled tiles of other imagery, laid out as ../shared/realworld-train (index.csv); "
+                             "its held-out sources are never trained on and join the learning curve")
+    parser.add_argument("--real-share", type=float, metavar="FRACTION",
+                        help="the fraction of each batch that is building crops of --real-data's tiles (default 0)")
+    parser.add_argument("--negative-share", type=float, metavar="FRACTION",
+                        help="the fraction of each batch that is crops with no building at the centre, of "
+                             "--real-data's tiles and drawn (noise, grass, road, water); their target is an empty "
+                             "mask (default 0)")
+    parser.add_argument("--degrade", type=float, metavar="PROBABILITY",
+                        help="each row's probability of passing through the sensor degradations (coarser GSD, grey, "
+                             "16-bit, JPEG, haze, colour cast: engine.data.degrade) (default 0)")
     parser.add_argument("--init", help="a roof-network checkpoint to fine-tune instead of starting from random weights")
     parser.add_argument("--out", required=True, help="the run folder (state.pt, roofnet.pt, metrics.jsonl)")
     parser.add_argument("--steps", type=int, help=default("steps"))
@@ -47,7 +59,9 @@ def settings(args) -> dict:
     """The settings the command line names (those it leaves out are not in it)."""
     named = {"data": args.data, "extra_data": args.extra_data, "extra_share": args.extra_share,
              "extra_until": args.extra_until, "extra_height_weight": args.extra_height_weight,
-             "extra_gradient_cap": args.extra_gradient_cap, "init": args.init, "steps": args.steps,
+             "extra_gradient_cap": args.extra_gradient_cap, "real_data": args.real_data,
+             "real_share": args.real_share, "negative_share": args.negative_share, "degrade": args.degrade,
+             "init": args.init, "steps": args.steps,
              "batch_size": args.batch, "lr": args.lr, "seed": args.seed, "validate_minutes": args.validate_minutes,
              "validate_buildings": args.validate_buildings}
     if args.resolution is not None:

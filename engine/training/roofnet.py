@@ -21,18 +21,23 @@ import torch
 import torch.nn.functional as F
 
 from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..core.imaging import STRETCH_PERCENTILES
+from ..core.imaging import STRETCH_PERCENTILES, letterbox_image, letterbox_mask
 from ..data.dataset import PreparedDataset
+from ..data.degrade import random_degradation
 from ..errors import EngineError
 from ..nets.checkpoints import load_roofnet, save_roofnet
 from ..nets.device import resolve_device
 from ..nets.config import RoofNetConfig
 from ..nets.roofnet import RoofNet, network_inputs
+from ..roof.reading import centre_component
 from ..roof.truth import building_levels, relative_roof
 from .loop import Session, Trainer, read_state, train
 from .settings import RoofNetTraining, run_settings
 
 MODEL_FILE = "roofnet.pt"
+# The second framing of a real building for training (of its larger side, each side): a user's crop holds
+# more of the surroundings than the dataset's tight one.
+WIDE_MARGIN = 0.3
 # Angle within which a predicted downhill direction counts as right: half the 45-degree bins of a roof's faces.
 DIRECTION_TOLERANCE_DEGREES = 22.5
 
@@ -133,13 +138,91 @@ def augment(batch: dict, generator: torch.Generator) -> dict:
 
 
 def draw_batch(train: dict, generator: torch.Generator, batch_size: int, base_count: int, extra_share: float | None,
-               mask_given: float) -> tuple[dict, torch.Tensor, torch.Tensor]:
+               mask_given: float, real: dict | None = None, real_share: float = 0.0, negative_share: float = 0.0,
+               degrade: float = 0.0) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """One training batch as train-roof draws it: its augmented rows, which of them are generated, and which
-    see their mask as an input (each with probability ``mask_given``)."""
-    indices = draw_indices(generator, batch_size, base_count, len(train["image"]), extra_share)
-    batch = augment({key: value[indices] for key, value in train.items()}, generator)
-    extra_rows = indices >= base_count
-    return batch, extra_rows, torch.rand(len(extra_rows), generator=generator) < mask_given
+    see their mask as an input (each with probability ``mask_given``; a negative row never does).
+
+    With ``real`` (load_real_set), ``real_share`` and ``negative_share`` of the rows are its building and
+    no-building crops, after the dataset's; they carry a mask and no roof. ``degrade``: each row's
+    probability of engine.data.degrade's sensor chain."""
+    real_count = round(batch_size * real_share) if real is not None else 0
+    negative_count = round(batch_size * negative_share) if real is not None else 0
+    indices = draw_indices(generator, batch_size - real_count - negative_count, base_count, len(train["image"]),
+                           extra_share)
+    rows = {key: value[indices] for key, value in train.items()}
+    if real_count + negative_count:
+        picked = torch.cat([pick(real["positive"], real_count, generator), pick(real["negative"], negative_count,
+                                                                                generator)])
+        rows = with_mask_only_rows(rows, real["image"][picked], real["mask"][picked])
+    if degrade > 0.0:
+        rows["image"] = degraded(rows["image"], generator, degrade)
+    batch = augment(rows, generator)
+    extra_rows = torch.cat([indices >= base_count, torch.zeros(real_count + negative_count, dtype=torch.bool)])
+    negative_rows = torch.arange(len(extra_rows)) >= len(extra_rows) - negative_count
+    return batch, extra_rows, (torch.rand(len(extra_rows), generator=generator) < mask_given) & ~negative_rows
+
+
+def pick(rows: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
+    """``count`` of the indices ``rows``, drawn with replacement."""
+    return rows[torch.randint(0, len(rows), (count,), generator=generator)]
+
+
+def with_mask_only_rows(rows: dict, images: torch.Tensor, masks: torch.Tensor) -> dict:
+    """``rows`` followed by rows that teach only the mask: no roof, so no height or direction loss."""
+    count, size = len(images), images.shape[-2:]
+    added = {"image": images, "mask": masks, "relative": torch.zeros(count, 1, *size),
+             "downhill": torch.zeros(count, 2, *size), "roof": torch.zeros(count, 1, *size, dtype=torch.bool),
+             "height_weight": torch.zeros(count)}
+    return {key: torch.cat([value, added[key].to(value.dtype)]) for key, value in rows.items()}
+
+
+def degraded(images: torch.Tensor, generator: torch.Generator, probability: float) -> torch.Tensor:
+    """uint8 images (B, 3, S, S), each through engine.data.degrade's random chain with ``probability``."""
+    chosen = (torch.rand(len(images), generator=generator) < probability).tolist()
+    seeds = torch.randint(0, 2 ** 31, (len(images),), generator=generator).tolist()
+    images = images.clone()
+    for i in (i for i, yes in enumerate(chosen) if yes):
+        image = images[i].permute(1, 2, 0).numpy()
+        images[i] = torch.from_numpy(random_degradation(image, np.random.default_rng(seeds[i]))).permute(2, 0, 1)
+    return images
+
+
+def load_real_set(root, validation_count: int, seed: int = 0) -> tuple[dict, dict]:
+    """The real tiles of ``root`` (laid out as ../shared/realworld-train) as letterboxed rows: training
+    rows of every source but the held-out ones (their building crops, then no-building crops of their
+    tiles and drawn ones), and up to ``validation_count`` building crops of the held-out sources with as
+    many no-building crops. Each: image uint8 (N, 3, S, S), mask bool (N, 1, S, S), and the indices of
+    its ``positive`` and ``negative`` rows."""
+    from ..data.realworld import HELD_OUT_SOURCES, building_crops, negative_crops, source_names, synthetic_negatives
+
+
+    names = source_names(root)
+    training_sources = [name for name in names if name not in HELD_OUT_SOURCES]
+    held_out_sources = [name for name in names if name in HELD_OUT_SOURCES]
+    if not training_sources or not held_out_sources:
+        raise EngineError(f"--real-data {root}: its index.csv needs sources to train on and held-out ones "
+                          f"({', '.join(HELD_OUT_SOURCES)}) to validate on; it has {', '.join(names) or 'none'}")
+
+    def rows(buildings, negatives) -> dict:
+        pairs = [(crop, mask) for _, crop, mask in buildings] + [(crop, np.zeros(crop.shape[:2], bool))
+                                                                  for _, crop in negatives]
+        images = [letterbox_image(crop)[0] for crop, _ in pairs]
+        masks = [letterbox_mask(mask) for _, mask in pairs]
+        count = len(buildings)
+        return {"image": torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).contiguous(),
+                "mask": torch.from_numpy(np.stack(masks))[:, None],
+                "positive": torch.arange(count), "negative": torch.arange(count, len(pairs))}
+
+    # framed as the dataset frames its buildings, and again with the wider context users' crops have
+    buildings = building_crops(root, training_sources) + building_crops(root, training_sources, WIDE_MARGIN)
+    negatives = (negative_crops(root, training_sources, len(buildings) // 3, seed)
+                 + synthetic_negatives(len(buildings) // 10, seed))
+    held_out = building_crops(root, held_out_sources)
+    held_out = held_out[::max(1, len(held_out) // max(1, validation_count))][:validation_count]
+    held_out_negatives = (negative_crops(root, held_out_sources, len(held_out) // 2, seed + 1)
+                          + synthetic_negatives(len(held_out) - len(held_out) // 2, seed + 1))
+    return rows(buildings, negatives), rows(held_out, held_out_negatives)
 
 
 def height_weights(rise: torch.Tensor, base_count: int, extra_height_weight: str) -> torch.Tensor:
@@ -224,20 +307,47 @@ def predict(model: RoofNet, images: torch.Tensor, masks: torch.Tensor | None, ba
     return {key: torch.cat([row[key] for row in rows]) for key in rows[0]}
 
 
-def validation_point(model: RoofNet, val: dict) -> dict:
-    """Learning-curve figures on a fixed set of validation buildings."""
+def validation_point(model: RoofNet, val: dict, real_val: dict | None = None) -> dict:
+    """Learning-curve figures on a fixed set of validation buildings (and with ``real_val``, load_real_set's
+    held-out rows: their mask IoU and how many of their no-building crops are refused)."""
     images = val["image"].float() / 255.0
-    found = predict(model, images, None)["mask"] > 0
+    automatic = predict(model, images, None)["mask"]
+    found = automatic > 0
     truth = val["mask"]
-    iou = ((found & truth).sum((1, 2, 3)).float() / (found | truth).sum((1, 2, 3)).clamp_min(1).float())
+    iou = mask_iou(found, truth)
     given = predict(model, images, val["mask"])
     roof = val["roof"]
     height_error = ((given["relative_height"] - val["relative"]).abs() * (RIDGE_HEIGHT - EAVE_HEIGHT))[roof]
     sloped = roof[:, 0] & (val["downhill"].norm(dim=1) > 0.5)
     cosine = (F.normalize(given["downhill"], dim=1) * val["downhill"]).sum(1)[sloped]
-    return {"val_mask_iou": float(iou.mean()), "val_mask_iou_p10": float(torch.quantile(iou, 0.1)),
-            "val_height_mae_px": float(height_error.mean()),
-            "val_direction_accuracy": float((cosine > np.cos(np.radians(DIRECTION_TOLERANCE_DEGREES))).float().mean())}
+    figures = {"val_mask_iou": float(iou.mean()), "val_mask_iou_p10": float(torch.quantile(iou, 0.1)),
+               "val_height_mae_px": float(height_error.mean()),
+               "val_direction_accuracy": float((cosine > np.cos(np.radians(DIRECTION_TOLERANCE_DEGREES))).float().mean()),
+               "val_buildings_refused": float(refused(automatic).float().mean())}
+    if real_val is not None:
+        real_logits = predict(model, real_val["image"].float() / 255.0, None)["mask"]
+        positive, negative = real_val["positive"], real_val["negative"]
+        real_iou = mask_iou(real_logits[positive] > 0, real_val["mask"][positive])
+        figures.update({"real_mask_iou": float(real_iou.mean()), "real_mask_iou_p10": float(torch.quantile(real_iou, 0.1)),
+                        "real_buildings_refused": float(refused(real_logits[positive]).float().mean()),
+                        "real_negatives_refused": float(refused(real_logits[negative]).float().mean())})
+    return figures
+
+
+def mask_iou(found: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    return (found & truth).sum((1, 2, 3)).float() / (found | truth).sum((1, 2, 3)).clamp_min(1).float()
+
+
+def refused(logits: torch.Tensor) -> torch.Tensor:
+    """Per row (B, 1, S, S), whether engine.roof.reading finds no building at the centre of its mask logits."""
+    def finds_none(probability: np.ndarray) -> bool:
+        try:
+            centre_component(probability)
+        except EngineError:
+            return True
+        return False
+
+    return torch.tensor([finds_none(p) for p in torch.sigmoid(logits[:, 0]).numpy()])
 
 
 def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, resume: bool = False,
@@ -259,6 +369,8 @@ def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, res
                           f"resolution {start.config.resolution}; leave --resolution out to fine-tune it")
     train_set, base_count = load_training_set(settings.data, settings.extra_data)
     val = load_split(settings.data, "val", settings.validate_buildings) if settings.validate_buildings else None
+    real, real_val = (load_real_set(settings.real_data, settings.validate_real, settings.seed)
+                      if settings.real_data else (None, None))
     torch.manual_seed(settings.seed)
     model = RoofNet(config).to(device)
     if start is not None:
@@ -268,7 +380,8 @@ def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, res
     def losses(step: int, generator: torch.Generator, network) -> dict:
         share = settings.extra_share if step < settings.extra_until * settings.steps else 0.0
         batch, extra_rows, given = draw_batch(train_set, generator, settings.batch_size, base_count, share,
-                                              settings.mask_given)
+                                              settings.mask_given, real, settings.real_share,
+                                              settings.negative_share, settings.degrade)
         inputs = network_inputs(batch["image"], batch["mask"], config.resolution, given).to(device)
         batch = {key: value.to(device) for key, value in batch.items()}
         if settings.extra_gradient_cap is not None and extra_rows.any() and not extra_rows.all():
@@ -282,7 +395,7 @@ def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, res
                 "lr": lr, "cpu_minutes": round(clock.cpu_seconds() / 60, 4)}
 
     def validate(ema) -> dict:
-        figures = validation_point(ema.cpu(), val)
+        figures = validation_point(ema.cpu(), val, real_val if settings.validate_real else None)
         ema.to(device)
         return figures
 

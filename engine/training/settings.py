@@ -49,7 +49,8 @@ class Training:
 RANGES = {"steps": (1, None, True), "batch_size": (1, None, True), "lr": (0.0, None, True),
           "warmup": (0, None, True), "ema_decay": (0.0, 1.0, True), "clip": (0.0, None, False),
           "validate_minutes": (0.0, None, False), "validate_buildings": (0, None, True),
-          "mask_given": (0.0, 1.0, True)}
+          "mask_given": (0.0, 1.0, True), "real_share": (0.0, 1.0, True), "negative_share": (0.0, 1.0, True),
+          "degrade": (0.0, 1.0, True), "validate_real": (0, None, True)}
 
 
 def check_numbers(settings) -> None:
@@ -142,7 +143,14 @@ class RoofNetTraining(Training):
     batch drawn from it (None: as many as its share of the buildings), until ``extra_until``, the fraction of
     the steps after which batches come from ``data`` alone; ``extra_height_weight`` "rise" weighs a
     generated row's height error by its roof's rise (height_weights), and ``extra_gradient_cap`` bounds the
-    generated rows' pull (capped_step). ``mask_given``: the fraction of rows whose mask is an input."""
+    generated rows' pull (capped_step). ``mask_given``: the fraction of rows whose mask is an input.
+
+    ``real_data`` (a folder laid out as ../shared/realworld-train, its index.csv) adds real imagery of
+    other sensors: ``real_share`` of each batch are building-centred crops of its tiles and
+    ``negative_share`` crops with no building at the centre (of its tiles and drawn), whose target is an
+    empty mask; they teach only the mask. Its held-out sources (engine.data.realworld.HELD_OUT_SOURCES)
+    are never trained on; ``validate_real`` of their crops join the learning curve. ``degrade``: the
+    probability that a row passes through engine.data.degrade's sensor chain."""
     steps: int = 3600
     batch_size: int = 16
     warmup: int = 100
@@ -155,6 +163,11 @@ class RoofNetTraining(Training):
     extra_until: float = 1.0
     extra_height_weight: str = "even"
     extra_gradient_cap: float | None = None
+    real_data: str | None = None
+    real_share: float = 0.0
+    negative_share: float = 0.0
+    degrade: float = 0.0
+    validate_real: int = 96
 
     @classmethod
     def from_dict(cls, data: dict) -> "RoofNetTraining":
@@ -163,6 +176,13 @@ class RoofNetTraining(Training):
 
     def __post_init__(self):
         super().__post_init__()
+        object.__setattr__(self, "real_data", None if self.real_data is None else resolved(self.real_data))
+        if (self.real_share or self.negative_share) and self.real_data is None:
+            raise EngineError("--real-share and --negative-share draw from real tiles: give --real-data "
+                              "REALWORLD_TRAIN_FOLDER (with its index.csv) or drop them")
+        if self.real_share + self.negative_share >= 1.0:
+            raise EngineError(f"--real-share {self.real_share} and --negative-share {self.negative_share} leave no "
+                              "room for --data's buildings: their sum must be below 1")
         if self.extra_height_weight not in HEIGHT_WEIGHTS:
             raise EngineError(f"--extra-height-weight {self.extra_height_weight!r} is unknown: choose one of "
                               f"{', '.join(HEIGHT_WEIGHTS)}")
