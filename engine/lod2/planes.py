@@ -84,9 +84,10 @@ def _local_normals(heights: np.ndarray, mask: np.ndarray, pixel_size: float, smo
     return normals / np.linalg.norm(normals, axis=-1, keepdims=True)
 
 
-def _plane_normal(plane) -> np.ndarray:
-    normal = np.array([-plane[0], -plane[1], 1.0])
-    return normal / np.linalg.norm(normal)
+def _plane_normals(planes: np.ndarray) -> np.ndarray:
+    """Unit upward normals (K, 3) of planes (K, 3)."""
+    normals = np.column_stack([-planes[:, 0], -planes[:, 1], np.ones(len(planes))])
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
 
 
 def _least_squares(x, y, z):
@@ -125,16 +126,18 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
     cos_steep = np.cos(np.radians(MAX_SLOPE_DEGREES))
     planes, support = [], []
 
-    def supports(plane, which):
-        """Whether the samples ``which`` (indices) lie within tolerance of the plane with an agreeing slope."""
-        distance = np.abs(plane[0] * x[which] + plane[1] * y[which] + plane[2] - z[which])
-        return ((distance < tolerance * np.sqrt(plane[0] ** 2 + plane[1] ** 2 + 1))
-                & (normals[which] @ _plane_normal(plane) > cos_agree))
+    def supports(planes, which):
+        """Whether the samples ``which`` (indices) lie within tolerance of each of ``planes`` (K, 3) with an
+        agreeing slope: (K, len(which))."""
+        a, b, c = (planes[:, [k]] for k in range(3))
+        distance = np.abs(a * x[which] + b * y[which] + c - z[which])
+        return (distance < tolerance * np.sqrt(a ** 2 + b ** 2 + 1)) & (_plane_normals(planes) @ normals[which].T
+                                                                        > cos_agree)
 
     def inliers_of(plane, pool):
         members = np.zeros(count, dtype=bool)
         candidates = np.flatnonzero(pool)
-        members[candidates[supports(plane, candidates)]] = True
+        members[candidates[supports(plane[None], candidates)[0]]] = True
         return members
 
     for _ in range(2 * max_planes):
@@ -143,22 +146,22 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
         pool = np.flatnonzero(remaining)
         # Hypotheses are scored on a random subset of the pool; the winner is then refined on all of it.
         scoring = pool if len(pool) <= SCORING_SAMPLES else rng.choice(pool, SCORING_SAMPLES, replace=False)
-        best, best_count = None, 0
+        # The hypotheses' samples are drawn one by one (each draw depends on the last); their planes are
+        # solved, checked and scored all at once.
+        picks = []
         for _ in range(HYPOTHESES):
-            first = rng.choice(pool)
+            first = pool[rng.integers(0, len(pool))]  # rng.choice(pool)'s draw, without its overhead
             near = pool[np.hypot(x[pool] - x[first], y[pool] - y[first]) < neighbourhood]
-            if len(near) < 3:
-                continue
-            pick = np.concatenate([[first], rng.choice(near, 2, replace=False)])
-            design = np.column_stack([x[pick], y[pick], np.ones(3)])
-            if abs(np.linalg.det(design)) < 1e-9 * neighbourhood ** 2:
-                continue
-            plane = np.linalg.solve(design, z[pick])
-            if _plane_normal(plane)[2] < cos_steep:
-                continue
-            found = int(supports(plane, scoring).sum())
-            if found > best_count:
-                best, best_count = plane, found
+            if len(near) >= 3:
+                picks.append(np.concatenate([[first], rng.choice(near, 2, replace=False)]))
+        picks = np.array(picks, dtype=np.int64).reshape(-1, 3)
+        designs = np.stack([x[picks], y[picks], np.ones(picks.shape)], axis=-1)  # (K, 3, 3)
+        solvable = ~(np.abs(np.linalg.det(designs)) < 1e-9 * neighbourhood ** 2)
+        hypotheses = np.linalg.solve(designs[solvable], z[picks[solvable]][..., None])[..., 0]
+        hypotheses = hypotheses[~(_plane_normals(hypotheses)[:, 2] < cos_steep)]
+        found = supports(hypotheses, scoring).sum(axis=1)
+        best_count = int(found.max(initial=0))
+        best = hypotheses[int(found.argmax())] if best_count > 0 else None  # the first of the most supported
         if best is None or best_count < min_support * len(scoring) / len(pool):
             break
         for _ in range(3):  # refit on the support, then take the support of the refit
