@@ -1,9 +1,10 @@
 """The engine's Python packages: what is missing, where to look, how to install them.
 
-torch is too large to bundle as extension wheels, so the user gets it one of
-two ways (preferences): a button that runs Blender's own Python
+torch is too large to bundle as extension wheels (a release build bundles the
+others: tools/build_extension.py), so the user gets it one of two ways
+(preferences): a button that runs Blender's own Python
 ``-m pip install --target <extension user folder>/site-packages`` with the
-engine's requirements, or a field that points at an existing Python
+engine's requirements that are missing, or a field that points at an existing Python
 environment's site-packages. Both folders are *appended* to ``sys.path``, so
 the numpy that Blender ships stays the one the engine runs with (a numpy that
 pip pulls in as a dependency is removed after the install).
@@ -101,9 +102,14 @@ def remove_paths() -> None:
     _added_paths.clear()
 
 
+def missing_names() -> list[str]:
+    """Import names of REQUIREMENTS whose module cannot be found (cheap: nothing is imported)."""
+    return [name for name in REQUIREMENTS if importlib.util.find_spec(name) is None]
+
+
 def missing() -> list[str]:
-    """Requirements whose module cannot be found (cheap: nothing is imported)."""
-    return [requirement for name, requirement in REQUIREMENTS.items() if importlib.util.find_spec(name) is None]
+    """Requirements whose module cannot be found."""
+    return [REQUIREMENTS[name] for name in missing_names()]
 
 
 def import_error() -> str:
@@ -149,14 +155,15 @@ def torch_index(torch_build: str, platform: str = sys.platform) -> str | None:
     return TORCH_CPU_INDEX
 
 
-def platform_requirements(platform: str = sys.platform, machine: str | None = None) -> list[str]:
-    """REQUIREMENTS as pip can meet them on this platform: an Intel Mac gets the last torch built for it."""
+def platform_requirements(platform: str = sys.platform, machine: str | None = None, names=None) -> list[str]:
+    """REQUIREMENTS (those of the import ``names``, default all) as pip can meet them on this platform: an
+    Intel Mac gets the last torch built for it."""
     import platform as platform_module
 
     machine = machine or platform_module.machine()
     intel_mac = platform == "darwin" and machine == "x86_64"
     return [TORCH_INTEL_MAC if name == "torch" and intel_mac else requirement
-            for name, requirement in REQUIREMENTS.items()]
+            for name, requirement in REQUIREMENTS.items() if names is None or name in names]
 
 
 def install_command(target: str, torch_build: str = "CPU", requirements=None) -> list[str]:

@@ -86,7 +86,11 @@ class AIM2PC_OT_install_dependencies(bpy.types.Operator):
                                    "Install from Disk) or set Existing Python Packages instead")
             return {"CANCELLED"}
         prefs = deps.preferences()
-        command = deps.install_command(target, prefs.torch_build if prefs is not None else "CPU")
+        # Only what is missing: a release build bundles every package but torch. With nothing missing, all
+        # of them again (a reinstall).
+        absent = deps.missing_names()
+        command = deps.install_command(target, prefs.torch_build if prefs is not None else "CPU",
+                                       deps.platform_requirements(names=absent) if absent else None)
         outcome = {}
 
         def work(job):
