@@ -148,10 +148,10 @@ def fit_planes(heights: np.ndarray, mask: np.ndarray, pixel_size: float, toleran
         scoring = pool if len(pool) <= SCORING_SAMPLES else rng.choice(pool, SCORING_SAMPLES, replace=False)
         # The hypotheses' samples are drawn one by one (each draw depends on the last); their planes are
         # solved, checked and scored all at once.
-        picks = []
+        picks, pool_x, pool_y = [], x[pool], y[pool]
         for _ in range(HYPOTHESES):
             first = pool[rng.integers(0, len(pool))]  # rng.choice(pool)'s draw, without its overhead
-            near = pool[np.hypot(x[pool] - x[first], y[pool] - y[first]) < neighbourhood]
+            near = pool[np.hypot(pool_x - x[first], pool_y - y[first]) < neighbourhood]
             if len(near) >= 3:
                 picks.append(np.concatenate([[first], rng.choice(near, 2, replace=False)]))
         picks = np.array(picks, dtype=np.int64).reshape(-1, 3)
