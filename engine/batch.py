@@ -84,11 +84,15 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights: H
             "centroid": list(centroid) if centroid is not None else None,
             "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
             "height_source": heights.source if heights else None,
+            "eave_sigma": heights.eave_sigma if heights else None, "top_sigma": heights.top_sigma if heights else None,
+            "height_reason": heights.reason if heights else None,
             "roof_shape": heights.roof_shape if heights else None, "warnings": list(warnings), "files": files}
 
 
-def prepare(footprint, index: int, photo, settings: Settings):
-    """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why."""
+def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None):
+    """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why. With
+    ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights; ``image_reason``:
+    why the image was not consulted (the rule's record)."""
     from shapely.geometry import box
 
     polygon, notes = clean_polygon(footprint.geometry)
@@ -116,14 +120,61 @@ def prepare(footprint, index: int, photo, settings: Settings):
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
                       f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
+    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun) if sun else None
     try:
         heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
-                                   settings.storeys, footprint.attributes, settings.fields)
+                                   settings.storeys, footprint.attributes, settings.fields, reading, image_reason)
     except EngineError as error:
         return record(footprint.id, "failed", str(error), centroid=centroid, warnings=warnings)
     crop = photo.rgb[row0:row1, col0:col1]
     return Task(footprint.id, index, crop, mask, (col0, row0), heights, centroid, notes,
                 warnings + list(heights.notes))
+
+
+def shadow_reading(polygon, photo, bounds_px, margin: float, sun):
+    """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
+    orthophoto that reaches past the crop on the shadow's side."""
+    from .geo.shadows import read_shadow, reading_window
+
+    col0, row0, col1, row1 = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
+    mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
+    return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun)
+
+
+SUN_SAMPLE = 40  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)
+SUN_MARGIN_M = 15.0  # ground around each of them that the azimuth is solved on
+
+
+def batch_sun(photo, found, settings: Settings) -> tuple:
+    """The sun for the image's heights and the rule's record: (Sun or None, the manifest's ``sun``, why
+    the image gives no heights or None). The elevation from the user or the time; the azimuth too, or
+    solved from the shadows of the first footprints in the image (``engine.geo.shadows.image_sun``)."""
+    from shapely.geometry import box
+
+    from .geo.shadows import image_sun
+    from .geo.sun import given_sun
+
+    if settings.heights == "default":
+        return None, {"heights": "default", "why": "--heights default"}, None
+    left, bottom, right, top = photo.bounds
+    given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0))
+    crops, masks = [], []
+    image_box = box(*photo.bounds)
+    for footprint in found:
+        if len(crops) == SUN_SAMPLE or given["elevation_deg"] is None or given["azimuth_deg"] is not None:
+            break
+        polygon, _ = clean_polygon(footprint.geometry)
+        if polygon is None or not image_box.contains(polygon):
+            continue
+        pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
+        margin = SUN_MARGIN_M / photo.gsd
+        height, width = photo.rgb.shape[:2]
+        col0, row0 = (max(int(math.floor(v - margin)), 0) for v in pixels.min(axis=0))
+        col1, row1 = (min(int(math.ceil(v + margin)), limit) for v, limit in zip(pixels.max(axis=0), (width, height)))
+        crops.append(photo.rgb[row0:row1, col0:col1])
+        masks.append(rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0)))
+    sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
+    return sun, {"heights": "image" if sun else "default", **facts, **({"why": reason} if reason else {})}, reason
 
 
 # Worker side: a worker process builds its pipeline once, when the pool starts it.
@@ -376,11 +427,12 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     left, bottom, right, top = np.array([f.geometry.bounds for f in touching]).T
     origin = (float(round((left.min() + right.max()) / 2.0)), float(round((bottom.min() + top.max()) / 2.0)))
 
+    sun, sun_facts, image_reason = batch_sun(photo, found, settings)
     rank, world = distributed()
     entries: dict[str, dict] = {}
     tasks: list[Task] = []
     for index, footprint in enumerate(found):
-        prepared = prepare(footprint, index, photo, settings)
+        prepared = prepare(footprint, index, photo, settings, sun, image_reason)
         if isinstance(prepared, Task):
             tasks.append(prepared)
         else:
@@ -467,7 +519,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     buildings = [entries[f.id] for f in found if f.id in entries]
     check_commit(out, footprints, buildings)
     manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
-                           time.monotonic() - started, warnings)
+                           time.monotonic() - started, warnings, sun_facts)
     commit(out, stage, buildings, roots)
     return manifest
 
@@ -547,10 +599,10 @@ def write_block_cityjson(path: Path, parts: list[Path]) -> None:
 
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings: Settings,
-                resumed: int, seconds: float, warnings=()) -> dict:
+                resumed: int, seconds: float, warnings=(), sun: dict | None = None) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
-    into ``folder``."""
+    into ``folder``; ``sun``: the sun the heights were read under and how it was found (``batch_sun``)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
@@ -582,7 +634,7 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
                 "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
-                "settings": asdict(settings), "warnings": list(warnings), "buildings": buildings}
+                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "buildings": buildings}
     write_json(folder / "manifest.json", manifest)
     return manifest
 

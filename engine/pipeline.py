@@ -22,7 +22,7 @@ the GSD is known.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -197,20 +197,24 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                 checkpoint=None, roof_checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
-                force_gsd: bool = False, progress=None, cancel=None) -> Reconstruction:
+                force_gsd: bool = False, heights: str | None = None, sun: dict | None = None, progress=None,
+                cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).
 
     ``pipeline``: the models to use (default: one built from ``checkpoint`` and ``roof_checkpoint``, each
     the bundled one when None). With ``gsd`` the cloud is in metres, its heights from
-    ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the default);
-    without, in source pixels. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
+    ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the image's shadow,
+    else the default); without, in source pixels. ``heights``: "image", "default" or None (the image when
+    the sun's elevation is known); ``sun``: the sun as ``engine.geo.sun.given_sun`` gives it (its azimuth
+    solved from the shadow where None); what decided, and the sun, go into the result's settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
     ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
                         force_gsd=force_gsd, eave_height=eave_height, ridge_height=ridge_height,
-                        storeys=storeys)  # checks them
+                        storeys=storeys, heights=heights,
+                        sun_elevation=(sun or {}).get("elevation_deg"))  # checks them
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
     if pipeline is None:
@@ -237,5 +241,15 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         return result
     from .geo.heights import building_heights, metric_reconstruction, roof_half_span
 
-    heights = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys)
-    return metric_reconstruction(result, gsd, heights)
+    reading, reason, facts = None, None, {"heights": "default", "why": "--heights default"}
+    if heights != "default":
+        from .geo.shadows import image_sun, read_shadow
+
+        empty = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": None, "elevation_from": None}
+        found_sun, facts, reason = image_sun(sun or empty, [rgb], [result.mask], [gsd])
+        facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
+        reading = read_shadow(rgb, result.mask, gsd, found_sun) if found_sun else None
+    decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,
+                               image_reason=reason)
+    metric = metric_reconstruction(result, gsd, decided)
+    return replace(metric, settings={**metric.settings, "sun": facts})

@@ -136,6 +136,58 @@ def storeys():
                    type=float)
 
 
+# Heights from the image (engine.geo.shadows): the rule's choice and the sun, for reconstruct and batch; checked
+# together by ImageHeights.
+HEIGHT_RULES = ("image", "default")
+
+
+def heights_rule():
+    return setting(None, "--heights", "where heights come from when neither you nor the footprint's attributes "
+                   "give them: the building's shadow in the image, or the default (2 storeys, 30 degree roof); "
+                   "default: image when the sun's elevation is known (--sun-elevation or --sun-time)",
+                   one_of(HEIGHT_RULES), choices=HEIGHT_RULES)
+
+
+def sun_azimuth():
+    return setting(None, "--sun-azimuth", "the sun's azimuth in degrees clockwise from north (image up) "
+                   "(default: from --sun-time, else solved from the buildings' shadows)", in_range(0.0, 360.0),
+                   type=float, metavar="DEG")
+
+
+def sun_elevation():
+    return setting(None, "--sun-elevation", "the sun's elevation above the horizon in degrees, for heights from "
+                   "shadows", lambda value: None if value is None or 0 < value < 90 else
+                   f"must lie between 0 and 90 degrees, not {value}", type=float, metavar="DEG")
+
+
+def check_sun_time(value):
+    if value is None:
+        return None
+    from .geo.sun import parse_time
+
+    try:
+        parse_time(value)
+    except EngineError:
+        return f"{value!r} is not an ISO date and time: give it as 2021-06-14T10:32:00Z (UTC)"
+    return None
+
+
+def sun_time():
+    return setting(None, "--sun-time", "when the image was taken (ISO date and time, UTC unless it has an "
+                   "offset): the sun's azimuth and elevation from it and the image's place", check_sun_time,
+                   metavar="ISO")
+
+
+def latitude():
+    return setting(None, "--latitude", "the place, for --sun-time (default: the georeferenced image's centre)",
+                   in_range(-90.0, 90.0), type=float, metavar="DEG")
+
+
+def longitude():
+    return setting(None, "--longitude", "the place, for --sun-time (east positive)", in_range(-180.0, 180.0),
+                   type=float, metavar="DEG")
+
+
 class Checked:
     """Settings checked when made."""
 
@@ -151,6 +203,26 @@ class UserHeights(Checked):
         if self.eave_height is not None and self.ridge_height is not None and self.ridge_height < self.eave_height:
             raise SettingError("ridge_height", f"{self.ridge_height:g} m is below the eave height "
                                                f"{self.eave_height:g} m: give a ridge height at or above the eave's")
+
+
+class ImageHeights(UserHeights):
+    """Settings with the heights rule and the sun: consistent with each other."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.sun_time is not None and self.sun_elevation is not None:
+            raise SettingError("sun_time", "and --sun-elevation both give the sun's elevation: give one of them")
+        if (self.latitude is None) != (self.longitude is None):
+            raise SettingError("latitude" if self.latitude is None else "longitude",
+                               "is needed with the other: give both --latitude and --longitude")
+        if self.latitude is not None and self.sun_time is None:
+            raise SettingError("latitude", "is only used with --sun-time: give the time the image was taken")
+        if self.heights == "image" and self.sun_elevation is None and self.sun_time is None:
+            raise SettingError("heights", "image needs the sun's elevation: give --sun-elevation DEG or "
+                                          "--sun-time (with a georeferenced image, or --latitude and --longitude)")
+
+    def sun_elevation_known(self) -> bool:
+        return self.sun_elevation is not None or self.sun_time is not None
 
 
 def implausible_gsd(gsd: float | None) -> list[str]:
@@ -171,7 +243,7 @@ def check_gsd(gsd: float | None, forced: bool) -> None:
 
 
 @dataclass
-class ReconstructSettings(UserHeights):
+class ReconstructSettings(ImageHeights):
     """``engine.pipeline.reconstruct``'s options."""
 
     points: int = setting(10000, "--points", check=in_range(MIN_POINTS, MAX_POINTS), type=int)
@@ -188,6 +260,12 @@ class ReconstructSettings(UserHeights):
     eave_height: float | None = eave_height()
     ridge_height: float | None = ridge_height()
     storeys: float | None = storeys()
+    heights: str | None = heights_rule()
+    sun_azimuth: float | None = sun_azimuth()
+    sun_elevation: float | None = sun_elevation()
+    sun_time: str | None = sun_time()
+    latitude: float | None = latitude()
+    longitude: float | None = longitude()
 
     def __post_init__(self):
         super().__post_init__()
@@ -199,7 +277,7 @@ class ReconstructSettings(UserHeights):
 
 
 @dataclass
-class BatchSettings(UserHeights):
+class BatchSettings(ImageHeights):
     """What a batch building's result depends on (``engine.batch.Settings``); resume redoes a building whose
     record has other settings, so these fields are its records' ``settings``."""
 
@@ -219,6 +297,12 @@ class BatchSettings(UserHeights):
     cityjson: bool = setting(False, "--cityjson", "also write each building's LoD2 solid as CityJSON 2.0 in the "
                              "image's CRS (buildings/ID.city.json) and the block's (block.city.json)",
                              action="store_true")
+    heights: str | None = heights_rule()
+    sun_azimuth: float | None = sun_azimuth()
+    sun_elevation: float | None = sun_elevation()
+    sun_time: str | None = sun_time()
+    latitude: float | None = latitude()
+    longitude: float | None = longitude()
 
 
 @dataclass

@@ -56,6 +56,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--pitch", type=float, nargs=2, metavar=("MIN", "MAX"), help="roof pitch in degrees (15 45)")
     parser.add_argument("--off-nadir", type=float, default=0.0, metavar="DEG",
                         help="largest tilt of the view from straight down (0: nadir)")
+    parser.add_argument("--sun-elevation", type=float, nargs="+", metavar="DEG",
+                        help="the sun's elevation in degrees: MIN MAX to draw from (20 70), or one value")
+    parser.add_argument("--sun-azimuth", type=float, nargs="+", metavar="DEG",
+                        help="the sun's azimuth, degrees clockwise from north: MIN MAX (0 360), or one value")
+    parser.add_argument("--whole-shadow", action="store_true",
+                        help="grow each crop on the shadow side until the whole cast shadow is in view")
     parser.add_argument("--points", type=int, default=10000, help="points sampled per building (10000)")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples of the view (16, no denoiser)")
     parser.add_argument("--from-blend", metavar="FILE", help="export mesh objects of this .blend instead of generating")
@@ -85,7 +91,10 @@ def options_of(args):
             roofs=tuple(r.strip() for r in args.roofs.split(",") if r.strip()),
             footprints=tuple(f.strip() for f in args.footprints.split(",") if f.strip()),
             gsd_m=_pair(args.gsd, defaults.gsd_m, "gsd"), eave_m=_pair(args.eave, defaults.eave_m, "eave"),
-            pitch_deg=_pair(args.pitch, defaults.pitch_deg, "pitch"), off_nadir_deg=float(args.off_nadir))
+            pitch_deg=_pair(args.pitch, defaults.pitch_deg, "pitch"), off_nadir_deg=float(args.off_nadir),
+            sun_elevation_deg=_pair(args.sun_elevation, defaults.sun_elevation_deg, "sun-elevation"),
+            sun_azimuth_deg=_pair(args.sun_azimuth, defaults.sun_azimuth_deg, "sun-azimuth"),
+            whole_shadow=bool(args.whole_shadow))
     except engine("errors").EngineError as error:
         raise UsageError(str(error)) from None
 
@@ -189,8 +198,9 @@ def forwarded(args) -> list[str]:
     """The arguments a worker needs to make the same buildings as this run."""
     argv = ["--out", args.out, "--seed", str(args.seed), "--roofs", args.roofs, "--footprints", args.footprints,
             "--points", str(args.points), "--samples", str(args.samples), "--threads", str(args.threads),
-            "--off-nadir", str(args.off_nadir)]
-    for flag, values in (("--gsd", args.gsd), ("--eave", args.eave), ("--pitch", args.pitch)):
+            "--off-nadir", str(args.off_nadir)] + (["--whole-shadow"] if args.whole_shadow else [])
+    for flag, values in (("--gsd", args.gsd), ("--eave", args.eave), ("--pitch", args.pitch),
+                         ("--sun-elevation", args.sun_elevation), ("--sun-azimuth", args.sun_azimuth)):
         if values:
             argv += [flag, *map(str, values)]
     return argv
@@ -199,6 +209,9 @@ def forwarded(args) -> list[str]:
 def same_run(earlier, settings: dict) -> bool:
     """Whether a folder's run.json (``earlier``) makes the files ``settings`` makes: the same settings, or a
     nadir run of an older version whose files this one still makes alike."""
+    if isinstance(earlier, dict) and isinstance(earlier.get("options"), dict):  # runs before whole_shadow existed
+        earlier = {**earlier, "options": {"whole_shadow": False, "sun_azimuth_deg": [0.0, 360.0],
+                                          **earlier["options"]}}
     if earlier == settings:
         return True
     return (isinstance(earlier, dict) and settings["options"]["off_nadir_deg"] == 0

@@ -21,7 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
-    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "points", "margin")
+    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude", "points",
+                 "margin")
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
     add_settings(parser, BatchRun, "limit")
@@ -35,7 +36,7 @@ def run(args) -> int:
     from ..batch import distributed, run_batch
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size",
+                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
@@ -57,9 +58,25 @@ def run(args) -> int:
     if rank == 0:
         print_warnings(manifest)
     if rank == 0 and not args.quiet:
+        print(heights_summary(manifest))
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
     return 0
+
+
+def heights_summary(manifest: dict) -> str:
+    """One line: where the buildings' heights came from, and the sun (or why the image gave none)."""
+    import collections
+
+    sources = collections.Counter(entry["height_source"] for entry in manifest["buildings"] if entry["height_source"])
+    sun = manifest.get("sun") or {}
+    line = "heights: " + ", ".join(f"{count} from {source}" for source, count in sorted(sources.items()))
+    if sun.get("why"):
+        return f"{line} (the image gave none: {sun['why']})"
+    if sun.get("azimuth_deg") is not None:
+        line += (f"; sun azimuth {sun['azimuth_deg']:.1f} deg (from {sun['azimuth_from']}), elevation "
+                 f"{sun['elevation_deg']:.1f} deg (from {sun['elevation_from']})")
+    return line
 
 
 def print_warnings(manifest: dict, shown: int = 10) -> None:

@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
     parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
     add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
-                 "force_gsd", "eave_height", "ridge_height", "storeys")
+                 "force_gsd", "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude")
     parser.add_argument("--out", required=True, help="the PLY file to write")
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
@@ -31,22 +31,25 @@ def run(args) -> int:
     from ..pipeline import reconstruct
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
-             "ridge_height", "storeys")
+             "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude")
+    settings = None
     try:  # every option checked before any file is read
-        settings_from(args, ReconstructSettings, *names)
+        settings = settings_from(args, ReconstructSettings, *names)
     except SettingError as error:
         if not (error.setting == "gsd" and args.gsd is None):  # a georeferenced image may give it (below)
             raise
+        settings = args
     outputs = check_outputs(args)
     photo = georeference(args.image, args.force_gsd)
     gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     args.gsd = gsd
+    sun = given_sun_of(settings, photo)
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
         result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
                              roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
                              steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
-                             force_gsd=args.force_gsd, progress=progress)
+                             force_gsd=args.force_gsd, heights=args.heights, sun=sun, progress=progress)
     for warning in plausibility_warnings(result.settings):
         print(f"warning: {warning}", file=sys.stderr)
     units = "metres" if args.gsd else "source pixels"
@@ -56,6 +59,8 @@ def run(args) -> int:
         write_ply(written["out"], result.points, {"height": result.heights}, comments=ply_comments(result.settings))
         if solid is not None:
             write_solid_outputs(result, solid, written.get("mesh_out"), written.get("cityjson_out"), units, photo)
+    if args.gsd:
+        print(heights_line(result.settings))
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
           f"{result.settings['sampler']} {result.settings['steps']} steps, seed {args.seed})")
     if solid is not None:
@@ -65,6 +70,28 @@ def run(args) -> int:
         if args.cityjson_out:
             print(f"wrote CityJSON to {args.cityjson_out} ({summary})")
     return 0
+
+
+def given_sun_of(settings, photo):
+    """The sun the options give (``engine.geo.sun.given_sun``), the place for --sun-time from a georeferenced
+    image's centre when --latitude and --longitude are not given."""
+    from ..geo.sun import given_sun
+
+    if photo is None:
+        return given_sun(settings)
+    left, bottom, right, top = photo.bounds
+    return given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0))
+
+
+def heights_line(settings: dict) -> str:
+    """Which rule gave the heights, with the uncertainty of a reading or why the image gave none."""
+    line = (f"heights: eave {settings['eave_height']:.2f} m, top {settings['top_height']:.2f} m from "
+            f"{settings['height_source']}")
+    if settings.get("eave_sigma") is not None:
+        line += f" (± {settings['eave_sigma']:.2f} m and ± {settings['top_sigma']:.2f} m)"
+    if settings.get("height_reason"):
+        line += f"; the image gave none: {settings['height_reason']}"
+    return line
 
 
 def check_outputs(args) -> dict:

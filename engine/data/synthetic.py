@@ -56,7 +56,9 @@ class Options:
     max_plant: int = 6  # units on one flat roof, drawn from 0 to this
     margin_m: tuple = (3.0, 10.0)  # surroundings around the building's outline in the crop
     sun_elevation_deg: tuple = (20.0, 70.0)
+    sun_azimuth_deg: tuple = (0.0, 360.0)  # clockwise from north; one value for a block under one sun
     off_nadir_deg: float = 0.0  # largest tilt of the view from straight down (0: always nadir)
+    whole_shadow: bool = False  # grow the crop on the shadow side until the building's whole shadow is in it
     max_trees: int = 8
     max_cars: int = 4
     max_neighbours: int = 3
@@ -74,7 +76,7 @@ class Options:
                 low, high = value
                 if not (math.isfinite(low) and math.isfinite(high)):
                     raise EngineError(f"range {item.name} must be finite numbers (got {low} {high})")
-                if not (0 < low <= high) and not (item.name == "overhang_m" and 0 <= low <= high):
+                if not (0 < low <= high) and not (item.name in ("overhang_m", "sun_azimuth_deg") and 0 <= low <= high):
                     raise EngineError(f"range {item.name} must be 0 < MIN <= MAX (got {low} {high})")
         if not GSD_RANGE[0] <= self.gsd_m[0] <= self.gsd_m[1] <= GSD_RANGE[1]:
             raise EngineError(f"--gsd {self.gsd_m[0]:g} {self.gsd_m[1]:g} m per pixel: give values within "
@@ -231,7 +233,7 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         parapet_m=_uniform(rng, options.parapet_m) if roof == "flat" else 0.0, yaw_deg=yaw, gsd_m=gsd, crop=crop,
         off_nadir_deg=float(rng.uniform(0.0, options.off_nadir_deg)) if options.off_nadir_deg else 0.0,
         off_nadir_azimuth_deg=float(rng.uniform(0.0, 360.0)),
-        sun_azimuth_deg=float(rng.uniform(0.0, 360.0)), sun_elevation_deg=_uniform(rng, options.sun_elevation_deg),
+        sun_azimuth_deg=_uniform(rng, options.sun_azimuth_deg) % 360.0, sun_elevation_deg=_uniform(rng, options.sun_elevation_deg),
         roof_colour=[float(v) for v in rng.uniform([0.05, 0.03, 0.02], [0.6, 0.35, 0.3])],
         wall_colour=[float(v) for v in rng.uniform(0.3, 0.9, 3)],
         ground=str(rng.choice(GROUNDS)), ground_colour=[float(v) for v in rng.uniform(0.6, 1.2, 3)],
@@ -241,7 +243,22 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
     # After that, and for flat roofs only, so every sloped building is what version 2 drew.
     if roof == "flat":
         spec = replace(spec, plant=_rooftop_plant(rng, wings, options))
-    return _crop_for_tilt(spec) if spec.off_nadir_deg else spec
+    spec = _crop_for_tilt(spec) if spec.off_nadir_deg else spec
+    return _crop_for_shadow(spec) if options.whole_shadow else spec
+
+
+def _crop_for_shadow(spec: BuildingSpec) -> BuildingSpec:
+    """The crop grown on the shadow's side (away from the sun) by the reach of the top's shadow, top / tan(sun
+    elevation), and 2 m, so that the whole cast shadow is in view: truth for reading heights from shadows.
+    Nothing is drawn, so the rest of the spec is unchanged."""
+    reach = roof_levels(spec)["top_m"] / math.tan(math.radians(spec.sun_elevation_deg)) + 2.0
+    azimuth = math.radians(spec.sun_azimuth_deg)
+    east, north = -math.sin(azimuth) * reach, -math.cos(azimuth) * reach  # where the shadow goes, world metres
+    crop, gsd = spec.crop, spec.gsd_m
+    grow_x, grow_y = math.ceil(abs(east) / gsd), math.ceil(abs(north) / gsd)
+    return replace(spec, crop={"left": crop["left"] - (grow_x * gsd if east < 0 else 0.0),
+                               "top": crop["top"] + (grow_y * gsd if north > 0 else 0.0),
+                               "width": crop["width"] + grow_x, "height": crop["height"] + grow_y})
 
 
 def _crop_for_tilt(spec: BuildingSpec) -> BuildingSpec:

@@ -14,7 +14,9 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
    configurable). Values are OSM's: metres with or without a unit ("12",
    "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
    these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
-3. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
+3. the image: the eave and top its cast shadow shows (``engine.geo.shadows.read_shadow``, a
+   ``ShadowReading``), with their uncertainty, when the caller read one and it says a shadow was seen;
+4. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
    ``MAX_ROOF_RISE`` so that wide buildings do not get towering roofs.
@@ -56,13 +58,17 @@ class Heights:
     eave: float
     ridge: float
     base: float = 0.0
-    source: str = "default"  # which rule decided the eave and ridge: user, attributes or default
+    source: str = "default"  # which rule decided the eave and ridge: user, attributes, image or default
     roof_shape: str | None = None
     notes: tuple = ()  # what was ignored or looks wrong (attributes that could not be used, implausible heights)
+    eave_sigma: float | None = None  # metres, one standard deviation: the image's reading only
+    top_sigma: float | None = None
+    reason: str | None = None  # why the image did not decide, when it was consulted and the default did
 
     def as_dict(self) -> dict:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
-                "height_source": self.source}
+                "height_source": self.source, "eave_sigma": self.eave_sigma, "top_sigma": self.top_sigma,
+                "height_reason": self.reason}
 
 
 def roof_half_span(mask: np.ndarray, gsd: float) -> float:
@@ -109,10 +115,12 @@ def attribute_problem(name: str, value) -> str | None:
 
 def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
                      storeys: float | None = None, attributes: dict | None = None,
-                     fields: dict | None = None) -> Heights:
+                     fields: dict | None = None, image=None, image_reason: str | None = None) -> Heights:
     """The one rule for a building's heights in metres (module docstring); ``half_span`` from
     :func:`roof_half_span`. User values (eave, ridge, storeys) win over attributes, which win over the
-    default; an attribute that cannot be used is ignored, and ``notes`` says why (with implausible heights)."""
+    image (``image``: an ``engine.geo.shadows.ShadowReading``), which wins over the default; an attribute that
+    cannot be used is ignored, and ``notes`` says why (with implausible heights). Where the image was
+    consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
     for name, value in (("eave height", eave), ("ridge height", ridge), ("storeys", storeys)):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise EngineError(f"{name} must be a positive number of metres (storeys: a count), not {value}")
@@ -153,18 +161,28 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
             used += ["levels", "roof_height"] if roof is not None else ["levels"]
             eave = base + levels * STOREY_HEIGHT
             ridge = eave + (roof if roof is not None else rise)
+        elif image is not None and image.reason is None and roof is None and image.eave > base:
+            top = image.eave if roof_shape == "flat" else max(image.top, image.eave)
+            heights = Heights(eave=float(image.eave), ridge=float(top), base=float(base),
+                              source="image", roof_shape=roof_shape, eave_sigma=image.eave_sigma,
+                              top_sigma=image.top_sigma)
+            return replace(heights, notes=tuple(notes + implausible_heights(heights)))
         else:
             used += ["roof_height"] if roof is not None else []
             eave = base + DEFAULT_STOREYS * STOREY_HEIGHT
             ridge = eave + (roof if roof is not None else rise)
+            if image is not None or image_reason:
+                image_reason = image_reason or (image.reason if image.reason else
+                                                f"the shadow's eave {image.eave:.1f} m is not above the base")
     elif ridge is None:
         ridge = eave + rise
     elif eave is None:
         eave = max(ridge - rise, base + (ridge - base) / 2.0)
     if not eave > base:
         raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
-    heights = Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base),
-                      source="user" if user else "attributes" if used else "default", roof_shape=roof_shape)
+    source = "user" if user else "attributes" if used else "default"
+    heights = Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source,
+                      roof_shape=roof_shape, reason=image_reason if source == "default" else None)
     return replace(heights, notes=tuple(notes + implausible_heights(heights)))
 
 

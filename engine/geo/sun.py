@@ -1,0 +1,115 @@
+"""The sun's position from a date, time and place: NOAA's solar position algorithm (the formulas of NOAA's
+Solar Calculator, after Meeus' "Astronomical Algorithms"; about 0.01 degree from 1800 to 2100), and the place
+of an orthophoto from its CRS.
+
+Azimuth clockwise from north, elevation above the horizon with the standard atmospheric refraction, degrees:
+what ``engine.geo.shadows.Sun`` takes.
+"""
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+
+from ..errors import EngineError
+
+
+def parse_time(text: str) -> datetime:
+    """An ISO 8601 date and time ("2021-06-14T10:32:00Z", "2021-06-14 10:32"; UTC unless it carries an offset)."""
+    try:
+        when = datetime.fromisoformat(str(text).strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise EngineError(f"sun time {text!r} is not an ISO date and time: give it as 2021-06-14T10:32:00Z "
+                          f"(UTC)") from None
+    return when.replace(tzinfo=timezone.utc) if when.tzinfo is None else when.astimezone(timezone.utc)
+
+
+def solar_position(when: datetime, latitude: float, longitude: float) -> tuple[float, float]:
+    """(azimuth, elevation) in degrees of the sun seen from (latitude, longitude) in degrees (east positive)
+    at ``when`` (a datetime; naive means UTC)."""
+    if not (-90 <= latitude <= 90 and -180 <= longitude <= 360):
+        raise EngineError(f"latitude {latitude} and longitude {longitude} must be degrees (-90..90, -180..180)")
+    when = when.replace(tzinfo=timezone.utc) if when.tzinfo is None else when.astimezone(timezone.utc)
+    day = (when - datetime(2000, 1, 1, 12, tzinfo=timezone.utc)).total_seconds() / 86400.0
+    t = day / 36525.0  # Julian centuries from J2000.0
+    rad, deg = math.radians, math.degrees
+    mean_longitude = (280.46646 + t * (36000.76983 + t * 0.0003032)) % 360.0
+    anomaly = rad(357.52911 + t * (35999.05029 - 0.0001537 * t))
+    eccentricity = 0.016708634 - t * (0.000042037 + 0.0000001267 * t)
+    centre = (math.sin(anomaly) * (1.914602 - t * (0.004817 + 0.000014 * t))
+              + math.sin(2 * anomaly) * (0.019993 - 0.000101 * t) + math.sin(3 * anomaly) * 0.000289)
+    node = rad(125.04 - 1934.136 * t)
+    apparent = rad(mean_longitude + centre - 0.00569 - 0.00478 * math.sin(node))
+    obliquity = rad(23 + (26 + (21.448 - t * (46.815 + t * (0.00059 - t * 0.001813))) / 60) / 60
+                    + 0.00256 * math.cos(node))
+    declination = math.asin(math.sin(obliquity) * math.sin(apparent))
+    y = math.tan(obliquity / 2) ** 2
+    l0 = rad(mean_longitude)
+    equation_of_time = 4 * deg(y * math.sin(2 * l0) - 2 * eccentricity * math.sin(anomaly)
+                               + 4 * eccentricity * y * math.sin(anomaly) * math.cos(2 * l0)
+                               - 0.5 * y * y * math.sin(4 * l0) - 1.25 * eccentricity ** 2 * math.sin(2 * anomaly))
+    minutes = when.hour * 60 + when.minute + when.second / 60 + when.microsecond / 6e7
+    solar_minutes = (minutes + equation_of_time + 4 * longitude) % 1440
+    hour_angle = rad(solar_minutes / 4 - 180)
+    lat = rad(latitude)
+    cos_zenith = math.sin(lat) * math.sin(declination) + math.cos(lat) * math.cos(declination) * math.cos(hour_angle)
+    zenith = math.acos(max(-1.0, min(1.0, cos_zenith)))
+    denominator = math.cos(lat) * math.sin(zenith)
+    if abs(denominator) < 1e-12:  # the sun at the zenith, or a pole
+        azimuth = 180.0
+    else:
+        ratio = max(-1.0, min(1.0, (math.sin(lat) * math.cos(zenith) - math.sin(declination)) / denominator))
+        azimuth = (deg(math.acos(ratio)) + 180) % 360 if hour_angle > 0 else (540 - deg(math.acos(ratio))) % 360
+    elevation = 90 - deg(zenith)
+    return azimuth, elevation + refraction(elevation)
+
+
+def refraction(elevation: float) -> float:
+    """Degrees the atmosphere lifts the sun at this true elevation (NOAA's approximation)."""
+    if elevation > 85:
+        return 0.0
+    tangent = math.tan(math.radians(elevation))
+    if elevation > 5:
+        seconds = 58.1 / tangent - 0.07 / tangent ** 3 + 0.000086 / tangent ** 5
+    elif elevation > -0.575:
+        seconds = 1735 + elevation * (-518.2 + elevation * (103.4 + elevation * (-12.79 + elevation * 0.711)))
+    else:
+        seconds = -20.772 / tangent
+    return seconds / 3600.0
+
+
+def crs_location(x: float, y: float, crs) -> tuple[float, float]:
+    """(latitude, longitude) in degrees of the point (x, y) in ``crs`` (WKT, "EPSG:2154", ...)."""
+    if crs is None:
+        raise EngineError("the orthophoto has no CRS, so its place on Earth is unknown: give --latitude and "
+                          "--longitude with --sun-time")
+    from pyproj import CRS, Transformer
+
+    transformer = Transformer.from_crs(CRS.from_user_input(crs), CRS.from_epsg(4326), always_xy=True)
+    longitude, latitude = transformer.transform(x, y)
+    return float(latitude), float(longitude)
+
+
+def given_sun(settings, crs=None, centre=None) -> dict:
+    """The sun as the settings give it (``engine.settings.ImageHeights``): ``azimuth_deg`` and
+    ``elevation_deg`` (None where not given) and where each came from ("user" or "time"). With ``sun_time``,
+    both from the solar position at ``settings.latitude/longitude``, else at ``centre`` (x, y) in ``crs``."""
+    sun = {"azimuth_deg": settings.sun_azimuth, "azimuth_from": "user" if settings.sun_azimuth is not None else None,
+           "elevation_deg": settings.sun_elevation,
+           "elevation_from": "user" if settings.sun_elevation is not None else None}
+    if settings.sun_time is None:
+        return sun
+    if settings.latitude is not None:
+        latitude, longitude = settings.latitude, settings.longitude
+    elif centre is not None:
+        latitude, longitude = crs_location(centre[0], centre[1], crs)
+    else:
+        raise EngineError("--sun-time needs the image's place: the image is not georeferenced, so give "
+                          "--latitude and --longitude")
+    azimuth, elevation = solar_position(parse_time(settings.sun_time), latitude, longitude)
+    sun.update(elevation_deg=elevation, elevation_from="time", latitude=latitude, longitude=longitude)
+    if settings.sun_azimuth is None:
+        sun.update(azimuth_deg=azimuth, azimuth_from="time")
+    if elevation <= 0:
+        raise EngineError(f"at --sun-time {settings.sun_time} the sun is below the horizon at latitude "
+                          f"{latitude:.4f}, longitude {longitude:.4f}: check the time is UTC and the date")
+    return sun
