@@ -39,7 +39,7 @@ MAX_ELEVATION_DEG = 80.0  # above this, a shadow is a pixel or two wide at any G
 MIN_CONTRAST = 0.75  # shadow-side ground must be this much darker than sun-side ground (ratio) to be a shadow
 MIN_RAYS = 5
 MAX_CENSORED_SHARE = 0.4  # more rays than this reaching the crop's edge in shadow: the shadow leaves the crop
-SLOPES = np.tan(np.radians(np.arange(0.0, 61.0, 2.5)))  # roof slopes tried (rise per metre inward)
+SLOPES = np.tan(np.radians(np.arange(0.0, 50.1, 2.5)))  # roof slopes tried (rise per metre inward): pitches to 50°
 SLOPE_TOLERANCE_PX = 0.75  # slopes whose rays agree to within this of the best (median residual) fit as well
 LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gaps: noise, a thin lit object)
 

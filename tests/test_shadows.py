@@ -1,0 +1,189 @@
+"""Heights from the image: the shadow reader, the sun solved from a block's shadows, the solar position, and
+the rule (user, attributes, image, default) recorded per building, through reconstruct and batch.
+
+The fixture ``tests/data/shadow_block`` holds ten buildings the Blender generator rendered under one sun
+(azimuth 137, elevation 35 degrees; ``tests/data/shadow_block/make.sh``), with their true heights."""
+import json
+from datetime import datetime, timezone
+
+import cv2
+import numpy as np
+import pytest
+
+from helpers import REPO, run_engine_cli
+from engine.errors import EngineError
+from engine.geo.heights import building_heights, roof_half_span
+from engine.geo.shadows import ShadowReading, Sun, read_shadow, solve_sun_azimuth
+from engine.geo.sun import solar_position
+
+FIXTURE = REPO / "tests" / "data" / "shadow_block"
+TRUTH = json.loads((FIXTURE / "truth.json").read_text())
+SUN = Sun(137.0, 35.0)
+
+
+def building(name):
+    rgb = cv2.cvtColor(cv2.imread(str(FIXTURE / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+    return rgb, cv2.imread(str(FIXTURE / f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+
+
+def test_a_generated_building_with_a_known_sun_gets_its_heights_within_10_percent_from_its_shadow():
+    name = "syn44_000000"  # a gable roof: eave 6.84 m, top 9.67 m, at 0.40 m per pixel
+    rgb, mask = building(name)
+    truth = TRUTH[name]
+    reading = read_shadow(rgb, mask, truth["gsd_m"], SUN)
+    assert reading.reason is None and reading.rays > 20
+    assert reading.eave == pytest.approx(truth["eave_m"], rel=0.10)
+    assert reading.top == pytest.approx(truth["top_m"], rel=0.10)
+    assert 0 < reading.eave_sigma < 1.0 and reading.top_sigma >= reading.eave_sigma
+
+
+def test_the_sun_azimuth_solved_from_a_generated_block_of_ten_buildings_is_within_5_degrees():
+    crops, masks = zip(*(building(name) for name in TRUTH))
+    fit = solve_sun_azimuth(crops, masks, [TRUTH[name]["gsd_m"] for name in TRUTH])
+    assert fit.buildings == 10
+    assert abs((fit.azimuth_deg - 137.0 + 180.0) % 360.0 - 180.0) < 5.0
+
+
+def test_an_image_with_no_visible_shadow_falls_back_to_the_default_with_the_reason():
+    rng = np.random.default_rng(0)
+    rgb = (np.array([70, 122, 78]) + rng.normal(0, 6, (120, 140, 1))).clip(0, 255).astype(np.uint8)  # lawn
+    mask = np.zeros((120, 140), bool)
+    mask[40:80, 45:100] = True
+    rgb[mask] = (180, 90, 70)  # a roof on lit lawn, nothing darker around it: overcast
+    reading = read_shadow(rgb, mask, 0.2, SUN)
+    assert reading.eave is None and "no dark band" in reading.reason
+    heights = building_heights(roof_half_span(mask, 0.2), image=reading)
+    assert heights.source == "default" and heights.reason == reading.reason
+    assert (heights.eave, heights.eave_sigma) == (6.0, None)
+
+
+def test_the_sun_on_the_wrong_side_finds_no_shadow_there():
+    rgb, mask = building("syn44_000000")
+    reading = read_shadow(rgb, mask, TRUTH["syn44_000000"]["gsd_m"], Sun(317.0, 35.0))
+    assert reading.reason is not None and reading.eave is None
+
+
+def test_the_rule_is_user_then_attributes_then_image_then_default_and_each_building_records_which():
+    image = ShadowReading(eave=7.5, top=10.0, eave_sigma=0.3, top_sigma=0.8, rays=40)
+    half_span = 5.0
+    assert building_heights(half_span, eave=4.0, image=image).source == "user"
+    by_attributes = building_heights(half_span, attributes={"height": "12"}, image=image)
+    assert (by_attributes.source, by_attributes.ridge) == ("attributes", 12.0)
+    by_image = building_heights(half_span, image=image)
+    assert (by_image.source, by_image.eave, by_image.ridge, by_image.eave_sigma) == ("image", 7.5, 10.0, 0.3)
+    assert by_image.as_dict()["top_sigma"] == 0.8 and by_image.reason is None
+    flat = building_heights(half_span, attributes={"roof:shape": "flat"}, image=image)
+    assert (flat.source, flat.ridge) == ("image", 7.5)
+    unknown_sun = building_heights(half_span, image_reason="heights from the image need the sun's elevation")
+    assert (unknown_sun.source, unknown_sun.reason) == ("default", "heights from the image need the sun's elevation")
+    assert building_heights(half_span).reason is None  # the image not consulted: nothing to explain
+
+
+def test_the_solar_position_matches_the_nrel_spa_reference():
+    # Reda & Andreas (2004), NREL/TP-560-34302, Table A4.1: Golden, Colorado, 2003-10-17 12:30:30 local (UTC-7):
+    # zenith 50.11162 deg (with refraction), azimuth 194.34024 deg.
+    azimuth, elevation = solar_position(datetime(2003, 10, 17, 19, 30, 30, tzinfo=timezone.utc), 39.742476,
+                                        -105.1786)
+    assert azimuth == pytest.approx(194.34024, abs=0.02)
+    assert elevation == pytest.approx(90.0 - 50.11162, abs=0.02)
+
+
+def test_bad_reader_inputs_are_one_clear_error():
+    rgb, mask = building("syn44_000000")
+    with pytest.raises(EngineError, match="elevation"):
+        read_shadow(rgb, mask, 0.4, Sun(137.0, None))
+    with pytest.raises(EngineError, match="crop's size"):
+        read_shadow(rgb, mask[1:], 0.4, SUN)
+
+
+def test_conflicting_sun_options_are_refused_naming_the_flag(tmp_path):
+    done = run_engine_cli("reconstruct", FIXTURE / "syn44_000000.jpg", "--gsd", 0.4, "--heights", "image",
+                          "--out", tmp_path / "x.ply")
+    assert done.returncode == 2 and "--heights image needs the sun's elevation" in done.stderr
+    done = run_engine_cli("reconstruct", FIXTURE / "syn44_000000.jpg", "--gsd", 0.4, "--sun-elevation", 95,
+                          "--out", tmp_path / "x.ply")
+    assert done.returncode == 2 and "--sun-elevation must lie between 0 and 90" in done.stderr
+
+
+@pytest.mark.slow
+def test_reconstruct_takes_its_heights_from_the_shadow_and_says_so(tmp_path):
+    name = "syn44_000000"
+    out = tmp_path / "house.ply"
+    done = run_engine_cli("reconstruct", FIXTURE / f"{name}.jpg", "--mask", FIXTURE / f"{name}_mask.png", "--gsd",
+                          TRUTH[name]["gsd_m"], "--sun-elevation", 35, "--points", 500, "--steps", 0, "--out", out)
+    assert done.returncode == 0, done.stderr
+    assert "from image" in done.stdout and "±" in done.stdout
+    from engine.core.files import read_ply
+
+    points, _ = read_ply(out)
+    assert points[:, 2].max() == pytest.approx(TRUTH[name]["top_m"], rel=0.10)
+
+
+def compose_block(folder):
+    """The fixture's ten buildings side by side in one 0.4 m GeoTIFF (EPSG:2154) with their footprints."""
+    from engine.geo.orthophoto import write_geotiff
+
+    gsd, tiles, features, column = 0.4, [], [], 0
+    for name in TRUTH:
+        rgb, mask = building(name)
+        scale = TRUTH[name]["gsd_m"] / gsd
+        size = (round(mask.shape[1] * scale), round(mask.shape[0] * scale))
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+        contour = max(cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0], key=cv2.contourArea)
+        corners = contour[:, 0, :].astype(float) + 0.5 + [column, 0]
+        ring = [[870000.0 + c * gsd, 6600000.0 - r * gsd] for c, r in corners]
+        features.append({"type": "Feature", "id": name, "properties": {},
+                         "geometry": {"type": "Polygon", "coordinates": [ring + ring[:1]]}})
+        tiles.append(rgb)
+        column += rgb.shape[1]
+    height = max(tile.shape[0] for tile in tiles)
+    image = np.concatenate([np.pad(tile, ((0, height - tile.shape[0]), (0, 0), (0, 0)), mode="edge")
+                            for tile in tiles], axis=1)
+    write_geotiff(folder / "block.tif", image, (gsd, 0.0, 870000.0, 0.0, -gsd, 6600000.0), "EPSG:2154")
+    (folder / "block.geojson").write_text(json.dumps({
+        "type": "FeatureCollection", "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::2154"}},
+        "features": features}))
+    return folder / "block.tif", folder / "block.geojson"
+
+
+@pytest.mark.slow
+def test_batch_solves_one_sun_for_the_block_and_records_each_buildings_source(tmp_path):
+    image, footprints = compose_block(tmp_path)
+    out = tmp_path / "out"
+    done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", out, "--points", 200,
+                          "--workers", 1, "--sun-elevation", 35, "--quiet")
+    assert done.returncode == 0, done.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    sun = manifest["sun"]
+    assert sun["azimuth_from"] == "image" and abs(sun["azimuth_deg"] - 137.0) < 5.0
+    assert sun["elevation_from"] == "user" and sun["heights"] == "image"
+    entries = {entry["id"]: entry for entry in manifest["buildings"]}
+    by_image = [entry for entry in entries.values() if entry["height_source"] == "image"]
+    assert len(by_image) >= 7 and all(entry["eave_sigma"] > 0 for entry in by_image)
+    for entry in entries.values():
+        assert entry["height_source"] in ("image", "default")
+        assert (entry["height_reason"] is None) == (entry["height_source"] == "image")
+
+
+@pytest.mark.slow
+def test_batch_records_attributes_before_the_image_and_the_default_with_its_reason_where_no_shadow_shows(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(REPO / "examples"))
+    from make_block import make_block  # noqa: E402 - procedural houses on a lawn, drawn with no shadows
+
+    block = make_block(tmp_path / "block", count=4)
+    out = tmp_path / "out"
+    done = run_engine_cli("batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", out,
+                          "--points", 200, "--workers", 1, "--sun-azimuth", 200, "--sun-elevation", 40, "--quiet")
+    assert done.returncode == 0, done.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["sun"]["heights"] == "image" and manifest["sun"]["azimuth_from"] == "user"
+    houses = {house["id"]: house for house in block["houses"]}
+    for entry in manifest["buildings"]:
+        attributes = houses[entry["id"]]["attributes"]
+        if attributes.get("height") or attributes.get("building:levels"):
+            assert (entry["height_source"], entry["height_reason"]) == ("attributes", None)
+        else:
+            assert entry["height_source"] == "default" and "no dark band" in entry["height_reason"]
