@@ -41,6 +41,7 @@ MIN_RAYS = 5
 MAX_CENSORED_SHARE = 0.4  # more rays than this reaching the crop's edge in shadow: the shadow leaves the crop
 SLOPES = np.tan(np.radians(np.arange(0.0, 50.1, 2.5)))  # roof slopes tried (rise per metre inward): pitches to 50°
 SLOPE_TOLERANCE_PX = 0.75  # slopes whose rays agree to within this of the best (median residual) fit as well
+RIM_M = 1.0  # lit ground (or roof) this wide may lie between a footprint and its shadow: the footprint is off
 LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gaps: noise, a thin lit object)
 
 
@@ -142,11 +143,11 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
         return ShadowReading(None, None, reason="the footprint is too small in this crop to read a shadow")
     blurred = cv2.GaussianBlur(luminance(rgb), (0, 0), 1.0)  # render and JPEG noise would cut a shadow's runs
     around = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
-    ground = (around > 1.0) & (around <= max(3.0 / gsd, 6.0))  # 3 m of ground around the outline
+    ring = max(3.0 / gsd, 6.0)  # pixels: the ground around the outline that tells what lit ground looks like
+    ground = (around > 1.0) & (around <= ring)
     if ground.sum() < 20:
         return ShadowReading(None, None, reason="the crop holds too little ground around the building to compare "
                                                 "its shadow side with the lit ground")
-    lit = float(np.percentile(blurred[ground], 75))  # the shadow covers at most half the ring: lit ground
     frame = AlongShadow(mask.shape, sun.azimuth_deg)
     lum = frame.warp(blurred)
     inside = frame.warp(mask) > 0.5
@@ -157,13 +158,19 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
         return ShadowReading(None, None, reason="the footprint is too narrow across the shadow to read it")
     rays = rays[1:-1]  # the outermost columns graze a corner: their shadow edge is a mixed pixel
     column = inside[:, rays]
-    last = frame.size - 1 - np.argmax(column[::-1], axis=0)
+    first, last = np.argmax(column, axis=0), frame.size - 1 - np.argmax(column[::-1], axis=0)
     lum, depth = lum[:, rays], np.nan_to_num(depth[:, rays])
+    # Lit ground: the sun side's (never in the building's own shadow), or, where something else shades it (a
+    # neighbour, a tree), the brighter quarter of the ground around the building or in the whole crop
+    sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum)
+    lit = max(float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else 0.0,
+              float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~mask], 75)))
 
-    beyond = (rows > last) & (rows <= last + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
+    rim = max(3, int(round(RIM_M / gsd)))  # a footprint a little off the roof leaves a lit rim before the shadow
+    beyond = (rows > last) & (rows <= last + rim + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
     if beyond.sum() < 10:
         return ShadowReading(None, None, rays=len(rays), reason="the crop ends at the building's shadow side")
-    dark = float(np.percentile(lum[beyond], 40))
+    dark = float(np.percentile(lum[beyond], 30))
     if not lit > 0 or dark > MIN_CONTRAST * lit:
         return ShadowReading(None, None, reason=f"no dark band on the shadow side (ground there is "
                                                 f"{dark / max(lit, 1e-6):.0%} as bright as the lit ground; a "
@@ -172,7 +179,13 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     threshold = math.sqrt(lit * dark)
 
     gap = max(2, int(round(LIT_GAP_M / gsd)))
-    outside = rows > last
+    dark_pixel = (rows > last) & (rows <= last + rim) & (lum <= threshold)
+    shaded = dark_pixel.any(axis=0)  # rays with no shadow by the outline tell nothing (a tree, a lit wall)
+    if shaded.mean() < 0.5:
+        return ShadowReading(None, None, rays=len(rays), reason=f"no dark band along most of the shadow side "
+                                                                f"({shaded.mean():.0%} of rays find one)")
+    start = np.where(shaded, np.argmax(dark_pixel, axis=0), last + 1)  # where the shadow begins
+    outside = rows >= start
     lit_pixel = (lum > threshold) | ~np.isfinite(lum)
     run = np.cumsum(lit_pixel[::-1], axis=0)[::-1]  # lit pixels from here to the end, for a windowed count
     window = run - np.vstack([run[gap:], np.zeros((gap, len(rays)))])
@@ -180,11 +193,11 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     has_end = ends_here.any(axis=0)
     tip = np.where(has_end, np.argmax(ends_here, axis=0), frame.size - 1)
     ahead = np.clip(tip + np.arange(gap)[:, None], 0, frame.size - 1)
-    censored = ~has_end | ~np.isfinite(np.take_along_axis(lum, ahead, axis=0)).all(axis=0)
+    censored = shaded & (~has_end | ~np.isfinite(np.take_along_axis(lum, ahead, axis=0)).all(axis=0))
     previous = np.clip(tip - 1, 0, frame.size - 1)
     before, after = (np.take_along_axis(lum, index[None], axis=0)[0] for index in (previous, tip))
     crossing = np.clip((threshold - before) / np.where(after > before, after - before, 1.0), 0.0, 1.0)
-    end = np.where(tip - 1 > last, previous + crossing, last + 0.5)  # where the shadow gives way to lit ground
+    end = np.where(tip > start, previous + crossing, last + 0.5)  # where the shadow gives way to lit ground
     if censored.mean() > MAX_CENSORED_SHARE:
         return ShadowReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored.mean():.0%} "
                                                                 f"of rays reach its edge in shadow): give a wider crop")
@@ -195,9 +208,9 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     footprint, on_rows = footprint[top_row:bottom_row], rows[top_row:bottom_row] + 0.5
     reach = np.stack([np.max(np.where(footprint, on_rows + slope * cotangent * depth[top_row:bottom_row], -np.inf),
                              axis=0) for slope in SLOPES])
-    said = np.where(censored, np.inf, end)[None] - reach  # eave shadow length in pixels each ray says
-    eave_lengths = np.median(said, axis=1)
-    spread = np.median(np.abs(said - eave_lengths[:, None]), axis=1)
+    said = np.where(censored, np.inf, np.where(shaded, end, np.nan))[None] - reach  # eave shadow, pixels, per ray
+    eave_lengths = np.nanmedian(said, axis=1)
+    spread = np.nanmedian(np.abs(said - eave_lengths[:, None]), axis=1)
     best = int(np.argmin(spread))
     fitting = np.flatnonzero(spread <= spread[best] + SLOPE_TOLERANCE_PX)
     low, high = SLOPES[fitting.min()], SLOPES[fitting.max()]
@@ -210,7 +223,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     if not math.isfinite(eave_px):
         return ShadowReading(None, None, rays=len(rays), reason="the shadow leaves the crop: give a wider crop")
     metres = gsd * math.tan(math.radians(elevation))  # shadow pixels to height metres
-    usable = np.isfinite(said[index])
+    usable = np.isfinite(said[index])  # neither censored nor shadowless
     scatter = 1.4826 * float(spread[index]) / math.sqrt(max(usable.sum(), 1))
     eave = max(eave_px, 0.0) * metres
     eave_sigma = math.hypot(scatter, 0.5) * metres

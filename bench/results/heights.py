@@ -1,0 +1,200 @@
+"""Heights from the image against the truth: the shadow reader (engine.geo.shadows) and the default rule.
+
+    python -m aim2pc_addon.datagen --count 320 --seed 42 --workers 1 --points 200 --samples 8 --whole-shadow \\
+        --out data/heights_test                                   # the held-out set (crops hold whole shadows)
+    python -m bench.results.heights --generated data/heights_test [--limit N] [--block tests/data/shadow_block] \\
+        [--bresse ../shared/realworld/ign_bresse] [--json OUT.json]
+
+``--generated``: a generator folder (``meta/NAME.json`` holds the eave and top in metres, the GSD and the
+sun). Each building's view and mask are read with its true sun; printed per roof type and GSD band, eave and
+top RMSE and bias (metres) of:
+
+- ``default``: the rule's default (2 storeys, 30 degree roof capped at 5 m rise), every building;
+- ``image rule``: the reader where it saw a shadow, else the default (what ``batch --sun-elevation`` does);
+- ``shadow``: the reader alone on the buildings where it saw one (``read`` of them), its eave and its top
+  (eave plus the default rise clipped to what the shadow allows, or the shadow's own slope);
+- ``shadow top``: only the buildings whose shadow fixed the roof's slope (``top_cue`` "shadow").
+
+``--block``: ten buildings under one sun (``tests/data/shadow_block``): the azimuth solved from all of
+them, its error. ``--bresse``: the real houses of ``ign_bresse`` (LiDAR truth): the azimuth solved from the
+orthophoto; the image's acquisition time is not in its metadata, so no elevation is known and the heights
+stay the default's (printed against the LiDAR), and the shadow length each house shows is printed with the
+sun elevation that its LiDAR eave would imply (a consistency check, not an estimate).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+GSD_BANDS = ((0.05, 0.1), (0.1, 0.2), (0.2, 0.5))
+
+
+def read_building(folder: Path, meta: dict):
+    name = meta["name"]
+    rgb = cv2.cvtColor(cv2.imread(str(folder / "dt_roof_image" / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+    return rgb, cv2.imread(str(folder / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 127
+
+
+def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
+    from engine.geo.heights import building_heights, roof_half_span
+    from engine.geo.shadows import Sun, read_shadow
+
+    rows = []
+    metas = sorted(folder.glob("meta/*.json"))[:limit]
+    started = time.monotonic()
+    for path in metas:
+        meta = json.loads(path.read_text())
+        rgb, mask = read_building(folder, meta)
+        gsd = meta["gsd_m"]
+        default = building_heights(roof_half_span(mask, gsd))
+        reading = read_shadow(rgb, mask, gsd, Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"]))
+        rule = building_heights(roof_half_span(mask, gsd), image=reading)
+        rows.append({"name": meta["name"], "roof": meta["roof"], "gsd": gsd, "elevation": meta["sun_elevation_deg"],
+                     "eave": meta["levels"]["eave_m"], "top": meta["levels"]["top_m"],
+                     "default": (default.eave, default.ridge), "rule": (rule.eave, rule.ridge),
+                     "shadow": (reading.eave, reading.top) if reading.reason is None else None,
+                     "top_cue": reading.top_cue, "reason": reading.reason})
+    print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
+    return rows
+
+
+def errors(rows, key, part):
+    index = {"eave": 0, "top": 1}[part]
+    return np.array([row[key][index] - row[part] for row in rows if row[key] is not None])
+
+
+def summary(rows, key) -> str:
+    eave, top = errors(rows, key, "eave"), errors(rows, key, "top")
+    if not len(eave):
+        return "   -"
+    return (f"{len(eave):4d}  eave {math.sqrt((eave ** 2).mean()):5.2f} {eave.mean():+5.2f} "
+            f"(med |e| {np.median(np.abs(eave)):4.2f})  top {math.sqrt((top ** 2).mean()):5.2f} {top.mean():+5.2f} "
+            f"(med |e| {np.median(np.abs(top)):4.2f})")
+
+
+def print_generated(rows: list[dict]) -> dict:
+    groups = {"all": rows}
+    for roof in sorted({row["roof"] for row in rows}):
+        groups[roof] = [row for row in rows if row["roof"] == roof]
+    for low, high in GSD_BANDS:
+        groups[f"GSD {low:g}-{high:g}"] = [row for row in rows if low <= row["gsd"] < high or
+                                           high == GSD_BANDS[-1][1] and row["gsd"] == high]
+    print("group              rule        n     eave RMSE bias (m)             top RMSE bias (m)")
+    report = {}
+    for group, members in groups.items():
+        shadow_top = [dict(row, shadow_top=row["shadow"]) for row in members if row["top_cue"] == "shadow"]
+        for label, key, chosen in (("default", "default", members), ("image rule", "rule", members),
+                                   ("shadow", "shadow", members), ("shadow top", "shadow_top", shadow_top)):
+            line = summary(chosen, key)
+            print(f"{group:18s} {label:10s} {line}")
+            report.setdefault(group, {})[label] = line.strip()
+    reasons = {}
+    for row in rows:
+        if row["reason"]:
+            why = row["reason"].split(" (")[0].split(":")[0]
+            reasons[why] = reasons.get(why, 0) + 1
+    print("no shadow read:", reasons)
+    report["no shadow read"] = reasons
+    return report
+
+
+def block_azimuth(folder: Path) -> dict:
+    from engine.geo.shadows import solve_sun_azimuth
+
+    truth = json.loads((folder / "truth.json").read_text())
+    crops, masks = [], []
+    for name in truth:
+        crops.append(cv2.cvtColor(cv2.imread(str(folder / f"{name}.jpg")), cv2.COLOR_BGR2RGB))
+        masks.append(cv2.imread(str(folder / f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127)
+    started = time.monotonic()
+    fit = solve_sun_azimuth(crops, masks, [truth[name]["gsd_m"] for name in truth])
+    true = next(iter(truth.values()))["sun_azimuth_deg"]
+    error = (fit.azimuth_deg - true + 180.0) % 360.0 - 180.0
+    print(f"block of {fit.buildings}: azimuth solved {fit.azimuth_deg:.1f} deg, true {true:.1f}, error {error:+.1f} "
+          f"(score {fit.score:.2f}, {time.monotonic() - started:.1f} s)")
+    return {"solved": fit.azimuth_deg, "true": true, "error": error, "score": fit.score}
+
+
+def bresse(folder: Path) -> dict:
+    from shapely.geometry import shape
+
+    from engine.geo.footprints import rasterise
+    from engine.geo.heights import building_heights, roof_half_span
+    from engine.geo.orthophoto import read_orthophoto
+    from engine.geo.shadows import Sun, image_sun, read_shadow
+
+    photo = read_orthophoto(folder / "image.tif")
+    truth = {entry["name"]: entry for entry in json.loads((folder / "buildings.json").read_text())["buildings"]}
+    features = json.loads((folder / "footprints.geojson").read_text())["features"]
+    crops, masks, names, polygons = [], [], [], []
+    height, width = photo.rgb.shape[:2]
+    for feature in features:
+        polygon = shape(feature["geometry"])
+        pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
+        margin = 15.0 / photo.gsd
+        col0, row0 = (max(int(math.floor(v - margin)), 0) for v in pixels.min(axis=0))
+        col1, row1 = (min(int(math.ceil(v + margin)), limit) for v, limit in zip(pixels.max(axis=0), (width, height)))
+        crops.append(photo.rgb[row0:row1, col0:col1])
+        masks.append(rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0)))
+        names.append(feature["properties"].get("name") or feature.get("id"))
+        polygons.append(polygon)
+    given = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": 45.0, "elevation_from": "assumed"}
+    sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
+    print(f"ign_bresse: azimuth solved from {facts.get('azimuth_buildings')} houses: {facts.get('azimuth_deg')} deg "
+          f"(score {facts.get('azimuth_score')}){'; ' + reason if reason else ''}")
+    print("no acquisition date or time in its metadata: the elevation is unknown, so `batch` keeps the default "
+          "heights (the image rule records why)")
+    rows = []
+    for name, rgb, mask in zip(names, crops, masks):
+        entry = truth[name]
+        default = building_heights(roof_half_span(mask, photo.gsd))
+        length = None
+        if sun is not None:  # at 45 degrees a height reads as its shadow's length
+            reading = read_shadow(rgb, mask, photo.gsd, Sun(sun.azimuth_deg, 45.0))
+            length = reading.eave if reading.reason is None else None
+        implied = math.degrees(math.atan2(entry["eave_height_proxy_m"], length)) if length else None
+        rows.append({"name": name, "lidar_top": entry["roof_height_p95_m"], "lidar_eave": entry["eave_height_proxy_m"],
+                     "default_top": default.ridge, "default_eave": default.eave, "shadow_length_m": length,
+                     "implied_elevation_deg": implied})
+        print(f"  {name}: LiDAR top {entry['roof_height_p95_m']:5.2f} eave {entry['eave_height_proxy_m']:5.2f} | "
+              f"default top {default.ridge:5.2f} eave {default.eave:5.2f} | eave shadow "
+              f"{'-' if length is None else f'{length:5.2f} m'}, LiDAR eave implies elevation "
+              f"{'-' if implied is None else f'{implied:4.1f} deg'}")
+    top = np.array([row["default_top"] - row["lidar_top"] for row in rows])
+    eave = np.array([row["default_eave"] - row["lidar_eave"] for row in rows])
+    print(f"  default against LiDAR: top RMSE {math.sqrt((top ** 2).mean()):.2f} m, eave RMSE "
+          f"{math.sqrt((eave ** 2).mean()):.2f} m")
+    return {"sun": facts, "buildings": rows}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--generated", type=Path, help="a generator folder with meta/, masks/, dt_roof_image/")
+    parser.add_argument("--limit", type=int, help="the first N buildings of --generated")
+    parser.add_argument("--block", type=Path, help="buildings under one sun (tests/data/shadow_block)")
+    parser.add_argument("--bresse", type=Path, help="../shared/realworld/ign_bresse")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args(argv)
+    report = {}
+    if args.generated:
+        report["generated"] = print_generated(generated_rows(args.generated, args.limit))
+    if args.block:
+        report["block"] = block_azimuth(args.block)
+    if args.bresse:
+        report["bresse"] = bresse(args.bresse)
+    if args.json:
+        from engine.core.files import atomic_path
+
+        with atomic_path(args.json) as temporary:
+            temporary.write_text(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
