@@ -141,7 +141,7 @@ def shadow_reading(polygon, photo, bounds_px, margin: float, sun):
     return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun)
 
 
-SUN_SAMPLE = 40  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)
+SUN_SAMPLE = 16  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)
 SUN_MARGIN_M = 15.0  # ground around each of them that the azimuth is solved on
 
 

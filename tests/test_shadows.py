@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from helpers import REPO, run_engine_cli
+from bench.results.heights import compose_block
 from engine.errors import EngineError
 from engine.geo.heights import building_heights, roof_half_span
 from engine.geo.shadows import ShadowReading, Sun, read_shadow, solve_sun_azimuth
@@ -119,37 +120,9 @@ def test_reconstruct_takes_its_heights_from_the_shadow_and_says_so(tmp_path):
     assert points[:, 2].max() == pytest.approx(TRUTH[name]["top_m"], rel=0.10)
 
 
-def compose_block(folder):
-    """The fixture's ten buildings side by side in one 0.4 m GeoTIFF (EPSG:2154) with their footprints."""
-    from engine.geo.orthophoto import write_geotiff
-
-    gsd, tiles, features, column = 0.4, [], [], 0
-    for name in TRUTH:
-        rgb, mask = building(name)
-        scale = TRUTH[name]["gsd_m"] / gsd
-        size = (round(mask.shape[1] * scale), round(mask.shape[0] * scale))
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
-        contour = max(cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0], key=cv2.contourArea)
-        corners = contour[:, 0, :].astype(float) + 0.5 + [column, 0]
-        ring = [[870000.0 + c * gsd, 6600000.0 - r * gsd] for c, r in corners]
-        features.append({"type": "Feature", "id": name, "properties": {},
-                         "geometry": {"type": "Polygon", "coordinates": [ring + ring[:1]]}})
-        tiles.append(rgb)
-        column += rgb.shape[1]
-    height = max(tile.shape[0] for tile in tiles)
-    image = np.concatenate([np.pad(tile, ((0, height - tile.shape[0]), (0, 0), (0, 0)), mode="edge")
-                            for tile in tiles], axis=1)
-    write_geotiff(folder / "block.tif", image, (gsd, 0.0, 870000.0, 0.0, -gsd, 6600000.0), "EPSG:2154")
-    (folder / "block.geojson").write_text(json.dumps({
-        "type": "FeatureCollection", "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::2154"}},
-        "features": features}))
-    return folder / "block.tif", folder / "block.geojson"
-
-
 @pytest.mark.slow
 def test_batch_solves_one_sun_for_the_block_and_records_each_buildings_source(tmp_path):
-    image, footprints = compose_block(tmp_path)
+    image, footprints = compose_block(FIXTURE, tmp_path)
     out = tmp_path / "out"
     done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", out, "--points", 200,
                           "--workers", 1, "--sun-elevation", 35, "--quiet")

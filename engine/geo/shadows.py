@@ -42,6 +42,7 @@ MAX_CENSORED_SHARE = 0.4  # more rays than this reaching the crop's edge in shad
 SLOPES = np.tan(np.radians(np.arange(0.0, 50.1, 2.5)))  # roof slopes tried (rise per metre inward): pitches to 50°
 SLOPE_TOLERANCE_PX = 0.75  # slopes whose rays agree to within this of the best (median residual) fit as well
 RIM_M = 1.0  # lit ground (or roof) this wide may lie between a footprint and its shadow: the footprint is off
+READ_GSD_M = 0.15  # finer crops are read at this pixel size
 LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gaps: noise, a thin lit object)
 
 
@@ -132,6 +133,12 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     docstring), each with an uncertainty (one standard deviation, metres); or, with ``reason``, why the
     crop shows none (high or low sun, no dark band beside the outline, a shadow that leaves the crop)."""
     rgb, mask = check_inputs(rgb, mask, gsd, sun)
+    if gsd < READ_GSD_M:  # finer pixels add cost, not height: a pixel of 0.15 m is under 0.15 m of height at 45°
+        scale = gsd / READ_GSD_M
+        size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
+        gsd = gsd * mask.shape[1] / size[0]
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
     elevation = sun.elevation_deg
     if elevation > MAX_ELEVATION_DEG:
         return ShadowReading(None, None, reason=f"the sun is too high ({elevation:.0f}° above the horizon, at most "
@@ -277,11 +284,12 @@ class AzimuthFit:
 def solve_sun_azimuth(crops, masks, gsds, reach_m: float = 15.0, coarse_deg: float = 15.0) -> AzimuthFit:
     """One sun azimuth (degrees clockwise from north) for buildings of one image (crops, masks at the crops'
     resolution, their GSDs): the one whose shadows best match the dark ground around every footprint
-    (:func:`azimuth_score`, averaged). Each crop is first brought to at most 0.25 m per pixel and 200 pixels."""
+    (:func:`azimuth_score`, averaged). Each crop is first brought to at least 0.4 m per pixel and at most
+    128 pixels a side: shadows are metres long, and the solve stays a second or two for a block."""
     items = []
     for rgb, mask, gsd in zip(crops, masks, gsds):
         rgb, mask = np.asarray(rgb)[..., :3], np.asarray(mask).astype(bool)
-        scale = min(1.0, gsd / 0.25 if gsd < 0.25 else 1.0, 200.0 / max(mask.shape))
+        scale = min(1.0, gsd / 0.4, 128.0 / max(mask.shape))
         if scale < 1.0:
             size = (max(int(round(mask.shape[1] * scale)), 8), max(int(round(mask.shape[0] * scale)), 8))
             rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
