@@ -160,3 +160,31 @@ def test_batch_records_attributes_before_the_image_and_the_default_with_its_reas
             assert (entry["height_source"], entry["height_reason"]) == ("attributes", None)
         else:
             assert entry["height_source"] == "default" and "no dark band" in entry["height_reason"]
+
+
+def test_the_generators_whole_shadow_crop_holds_every_shadow_and_changes_nothing_else():
+    """``--whole-shadow`` (Options.whole_shadow) grows each crop on the shadow's side until the shadow of the
+    building's every corner, cast on the ground, is inside; the building and its scene are what the same
+    seed draws without it, and a single --sun-azimuth puts every sun there."""
+    from dataclasses import replace
+
+    from engine.data import synthetic
+
+    for index in range(200):
+        seed = synthetic.building_seed(9, index)
+        plain = synthetic.sample_spec(seed, synthetic.Options())
+        spec = synthetic.sample_spec(seed, synthetic.Options(whole_shadow=True))
+        assert replace(spec, crop=plain.crop) == plain
+        top = synthetic.roof_levels(spec)["top_m"]
+        corners = np.vstack([vertices for vertices, _ in synthetic.building_solids(spec)[0]])
+        angle = np.radians(spec.yaw_deg)
+        turn = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+        azimuth, reach = np.radians(spec.sun_azimuth_deg), top / np.tan(np.radians(spec.sun_elevation_deg))
+        tips = corners[:, :2] @ turn + reach * np.array([-np.sin(azimuth), -np.cos(azimuth)])
+        crop = spec.crop
+        right, bottom = crop["left"] + crop["width"] * spec.gsd_m, crop["top"] - crop["height"] * spec.gsd_m
+        assert (tips[:, 0] >= crop["left"]).all() and (tips[:, 0] <= right).all()
+        assert (tips[:, 1] <= crop["top"]).all() and (tips[:, 1] >= bottom).all()
+    one_sun = synthetic.Options(sun_azimuth_deg=(137.0, 137.0), sun_elevation_deg=(35.0, 35.0))
+    assert {(synthetic.sample_spec(seed, one_sun).sun_azimuth_deg, synthetic.sample_spec(seed, one_sun)
+             .sun_elevation_deg) for seed in range(5)} == {(137.0, 35.0)}
