@@ -50,6 +50,8 @@ class BlockRequest:
     merge: str
     checkpoint: str | None
     geometry: str = "SOLID"
+    sun_elevation: float | None = None  # degrees; None: not known (no heights from the shadows)
+    sun_azimuth: float | None = None  # degrees clockwise from north; None: solved from the shadows
 
     @property
     def solids(self) -> bool:
@@ -79,7 +81,8 @@ def run_block(request: BlockRequest, job: jobs.Job):
     cancelled = bridge.engine("errors").Cancelled
     settings = batch.Settings(points=request.points, checkpoint=request.checkpoint, eave_height=request.eave_height,
                               fields={"height": request.height_field, "levels": request.levels_field},
-                              mesh=request.solids)
+                              mesh=request.solids, sun_elevation=request.sun_elevation,
+                              sun_azimuth=request.sun_azimuth)
     job.detail("Reading the orthophoto and footprints")
     try:
         manifest = batch.run_batch(request.image, request.footprints, request.directory, id_field=request.id_field,
@@ -154,6 +157,13 @@ class BlockInputs:
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH", description="Empty: the bundled model")
     geometry: EnumProperty(name="Geometry", items=GEOMETRIES, default="SOLID")
+    sun_elevation: FloatProperty(name="Sun Elevation", default=0.0, min=0.0, max=89.9,
+                                 description="The sun's height above the horizon in degrees when the orthophoto was "
+                                             "taken: heights read from each building's shadow where neither you nor "
+                                             "its attributes give them (0: not known, the default heights)")
+    sun_azimuth: FloatProperty(name="Sun Azimuth", default=-1.0, min=-1.0, max=360.0,
+                               description="The sun's direction in degrees clockwise from north (-1: solved from "
+                                           "the buildings' shadows)")
 
 
 class AIM2PC_OT_import_block(BlockInputs, JobOperator, bpy.types.Operator):
@@ -176,7 +186,8 @@ size and place (on a background thread)"""
         return BlockRequest(context.scene.name, image, footprints, directory, self.id_field.strip() or None,
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
-                            checkpoint, self.geometry), ""
+                            checkpoint, self.geometry, self.sun_elevation or None,
+                            self.sun_azimuth if self.sun_azimuth >= 0 else None), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

@@ -39,6 +39,11 @@ def building_properties(obj, entry: dict, solid=None) -> None:
     obj["aim2pc_eave_height"] = float(entry["eave_height"])
     obj["aim2pc_top_height"] = float(entry["top_height"])
     obj["aim2pc_height_source"] = entry.get("height_source") or "unknown"
+    for key in ("eave_sigma", "top_sigma"):  # the shadow's uncertainty, metres
+        if entry.get(key) is not None:
+            obj[f"aim2pc_{key}"] = float(entry[key])
+    if entry.get("height_reason"):  # why the image gave no heights
+        obj["aim2pc_height_reason"] = entry["height_reason"]
     obj["aim2pc_centroid"] = [float(v) for v in entry["centroid"]]
     warnings = [entry["reason"]] if entry.get("reason") else []
     if solid is not None:

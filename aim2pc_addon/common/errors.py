@@ -17,6 +17,8 @@ FIELD_LABELS = {
     "eave_height": "Eave Height",
     "ridge_height": "Ridge Height",
     "storeys": "Storeys",
+    "sun_elevation": "Sun Elevation",
+    "sun_azimuth": "Sun Azimuth",
 }
 
 

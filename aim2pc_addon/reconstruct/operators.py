@@ -37,6 +37,8 @@ class Request:
     eave_height: float | None = None
     ridge_height: float | None = None
     storeys: float | None = None
+    sun_azimuth: float | None = None  # degrees clockwise from north; None: solved from the shadow
+    sun_elevation: float | None = None  # degrees; None: not known (the default heights)
     mesh_method: str = "SOLID"
     setup_camera: bool = False
     georeference: "tuple | None" = None  # (crs, top-left corner) of a GeoTIFF or world-file image
@@ -80,10 +82,12 @@ class Request:
 
 
 def metric_heights(settings) -> dict:
-    """The panel's heights in metres; 0 (or no True Size) leaves each to the engine's rule."""
+    """The panel's heights in metres and the sun; 0 (or no True Size) leaves each to the engine's rule."""
     if not settings.use_gsd:
         return {}
-    return {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
+    heights = {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
+    return {**heights, "sun_elevation": float(settings.sun_elevation) or None,
+            "sun_azimuth": float(settings.sun_azimuth) if settings.sun_azimuth >= 0 else None}
 
 
 def image_mask(image) -> np.ndarray:
@@ -116,6 +120,14 @@ def outline_polygons(obj, gsd: float = 1.0):
     return (pixels, faces or [list(range(len(pixels)))]), ""
 
 
+def given_sun(azimuth: float | None, elevation: float | None) -> dict:
+    """The panel's sun as the engine takes it (``engine.geo.sun.given_sun``)."""
+    from types import SimpleNamespace
+
+    return bridge.engine("geo.sun").given_sun(SimpleNamespace(sun_azimuth=azimuth, sun_elevation=elevation,
+                                                              sun_time=None, latitude=None, longitude=None))
+
+
 def run_engine(request: Request, job: jobs.Job):
     """The worker thread's part: import the engine (torch), reconstruct and, when asked, build the LoD2
     solid; no bpy here. Returns (reconstruction, solid or None)."""
@@ -130,7 +142,8 @@ def run_engine(request: Request, job: jobs.Job):
                                       points=request.points, steps=request.steps, seed=request.seed,
                                       device=request.device, gsd=request.gsd, progress=job.progress,
                                       cancel=job.cancel_event, eave_height=request.eave_height,
-                                      ridge_height=request.ridge_height, storeys=request.storeys)
+                                      ridge_height=request.ridge_height, storeys=request.storeys,
+                                      sun=given_sun(request.sun_azimuth, request.sun_elevation))
     except cancelled:
         raise jobs.Cancelled() from None
     solid = None

@@ -57,7 +57,8 @@ class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
             sub.enabled = settings.use_gsd
             sub.prop(settings, "gsd", text="m/px")
         if settings.use_gsd:
-            draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys")
+            draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys",
+                       "sun_elevation", "sun_azimuth")
         inputs.prop(settings, "points")
         draw_steps(inputs, settings, ready)
         draw_props(inputs, settings, "seed", "device", "make_mesh")

@@ -92,6 +92,14 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
                                 description="Roof top height in metres (0: the eave plus a typical roof)")
     storeys: IntProperty(name="Storeys", default=0, min=0, soft_max=40,
                          description="Number of storeys, 3 m each (0: the eave height, or the default)")
+    # The sun when the photo was taken: heights read from the building's shadow (engine.geo.shadows).
+    sun_elevation: FloatProperty(name="Sun Elevation", default=0.0, min=0.0, max=89.9,
+                                 description="The sun's height above the horizon in degrees when the photo was "
+                                             "taken: the heights are read from the building's shadow (0: not "
+                                             "known, the default heights)")
+    sun_azimuth: FloatProperty(name="Sun Azimuth", default=-1.0, min=-1.0, max=360.0,
+                               description="The sun's direction in degrees clockwise from north, image up (-1: "
+                                           "solved from the shadow)")
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
     steps: IntProperty(name="Sampler Steps", default=OWN_STEPS, min=OWN_STEPS, soft_max=1000,
