@@ -4,6 +4,7 @@
         --out data/heights_test                                   # the held-out set (crops hold whole shadows)
     python -m bench.results.heights --generated data/heights_test [--limit N] [--block tests/data/shadow_block] \\
         [--bresse ../shared/realworld/ign_bresse] [--speed] [--json OUT.json]
+    (with --block, --speed times the reader in batch's preparation)
 
 ``--generated``: a generator folder (``meta/NAME.json`` holds the eave and top in metres, the GSD and the
 sun). Each building's view and mask are read with its true sun; printed per roof type and GSD band, eave and
@@ -14,6 +15,8 @@ top RMSE and bias (metres) of:
 - ``shadow``: the reader alone on the buildings where it saw one (``read`` of them), its eave and its top
   (eave plus the default rise clipped to what the shadow allows, or the shadow's own slope);
 - ``shadow top``: only the buildings whose shadow fixed the roof's slope (``top_cue`` "shadow").
+
+Then the zoom check: each view at most 0.125 m/px read again at twice and four times its pixel size.
 
 ``--block``: ten buildings under one sun (``tests/data/shadow_block``): the azimuth solved from all of
 them, its error. ``--bresse``: the real houses of ``ign_bresse`` (LiDAR truth): the azimuth solved from the
@@ -102,6 +105,36 @@ def print_generated(rows: list[dict]) -> dict:
     print("no shadow read:", reasons)
     report["no shadow read"] = reasons
     return report
+
+
+def zoom_check(folder: Path, finest: float = 0.125) -> dict:
+    """The same building at three zooms: each generated view at most ``finest`` m/px read as it is and
+    shrunk to twice and four times its pixel size (area averaging); the largest spread of the three eave and
+    top readings over their mean, per building where all three read a shadow."""
+    from engine.geo.shadows import Sun, read_shadow
+
+    spreads = []
+    for path in sorted(folder.glob("meta/*.json")):
+        meta = json.loads(path.read_text())
+        if meta["gsd_m"] > finest:
+            continue
+        rgb, mask = read_building(folder, meta)
+        sun = Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"])
+        readings = []
+        for factor in (1, 2, 4):
+            size = (mask.shape[1] // factor, mask.shape[0] // factor)
+            small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+            small_mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+            readings.append(read_shadow(small, small_mask, meta["gsd_m"] * mask.shape[1] / size[0], sun))
+        if all(reading.reason is None for reading in readings):
+            eaves, tops = (np.array([getattr(r, key) for r in readings]) for key in ("eave", "top"))
+            spreads.append((np.ptp(eaves) / eaves.mean(), np.ptp(tops) / tops.mean()))
+    spreads = np.array(spreads)
+    within = (spreads.max(axis=1) <= 0.05).mean() if len(spreads) else float("nan")
+    print(f"zoom check: {len(spreads)} buildings at <= {finest} m/px read at 1x, 2x, 4x their pixel size: eave spread "
+          f"median {np.median(spreads[:, 0]):.1%}, top {np.median(spreads[:, 1]):.1%}; all within 5 %: {within:.0%}")
+    return {"buildings": len(spreads), "eave_spread_median": float(np.median(spreads[:, 0])),
+            "top_spread_median": float(np.median(spreads[:, 1])), "within_5_percent": float(within)}
 
 
 def block_azimuth(folder: Path) -> dict:
@@ -252,6 +285,7 @@ def main(argv=None) -> int:
     report = {}
     if args.generated:
         report["generated"] = print_generated(generated_rows(args.generated, args.limit))
+        report["zoom"] = zoom_check(args.generated)
     if args.block:
         report["block"] = block_azimuth(args.block)
     if args.bresse:
