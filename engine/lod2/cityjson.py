@@ -58,10 +58,16 @@ def reference_system_url(crs) -> str | None:
 
 def height_attributes(heights: dict) -> dict:
     """The attributes of a building's heights in metres (``Heights.as_dict()``, or a reconstruction's
-    settings): base, eave and top height and the rule that gave them."""
-    return {"aim2pc_base_height": round(float(heights["base_height"]), 3),
-            "aim2pc_eave_height": round(float(heights["eave_height"]), 3),
-            "aim2pc_top_height": round(float(heights["top_height"]), 3), "aim2pc_height_source": heights["height_source"]}
+    settings): base, eave and top height and the rule that gave them, with the image's uncertainty where it
+    gave them."""
+    attributes = {"aim2pc_base_height": round(float(heights["base_height"]), 3),
+                  "aim2pc_eave_height": round(float(heights["eave_height"]), 3),
+                  "aim2pc_top_height": round(float(heights["top_height"]), 3),
+                  "aim2pc_height_source": heights["height_source"]}
+    for key in ("eave_sigma", "top_sigma"):
+        if heights.get(key) is not None:
+            attributes[f"aim2pc_{key}"] = round(float(heights[key]), 3)
+    return attributes
 
 
 def roof_type(solid: BuildingSolid) -> str:
