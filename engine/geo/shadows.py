@@ -8,15 +8,15 @@ along (column, row) = (-sin azimuth, cos azimuth).
 
 :func:`read_shadow` turns the crop so that the shadow falls straight down its rows; each column is then a
 ray along the shadow. On each ray, past the footprint's last pixel, it walks the dark band (pixels darker
-than the geometric mean of the lit ground on the sun side and the ground just beyond the outline) to where
-lit ground starts. The shadow's far end on a ray lies where the farthest-casting point of the building on
+than the geometric mean of the lit ground and the ground just beyond the outline; a lit rim of up to
+``RIM_M`` is skipped) to where lit ground starts. The shadow's far end on a ray lies where the farthest-casting point of the building on
 that ray throws it: max over the ray's footprint points q of (q + (eave + rise(q)) / tan(elevation)). The
 roof's rise is modelled as the hip-roof prior's, ``slope`` times the distance to the outline (0 for a flat
 roof), and the eave and slope are fitted to every ray at once (the eave as the median over rays of what each
 ray says for a slope, the slope as the one whose rays agree best). A roof that is less steep than the sun
 casts no shadow beyond its eaves' (its ridge's shadow falls on the roof), so the shadow bounds the slope
-from above only; then the slope is the default pitch's (``engine.geo.heights.DEFAULT_PITCH_DEGREES``)
-clipped to what the shadow allows, and ``top_cue`` says so.
+from above only; then the rise is the default's (``engine.geo.heights.default_roof_rise``) clipped to
+what the shadow allows, and ``top_cue`` says so.
 
 :func:`solve_sun_azimuth` finds one azimuth for many buildings of one image: the direction along which each
 footprint, swept by some length, best matches the dark pixels around it (correlation), summed over buildings.
@@ -36,7 +36,7 @@ from .heights import default_roof_rise
 
 MIN_ELEVATION_DEG = 5.0  # below this, shadows are longer than any crop and smeared
 MAX_ELEVATION_DEG = 80.0  # above this, a shadow is a pixel or two wide at any GSD users bring
-MIN_CONTRAST = 0.75  # shadow-side ground must be this much darker than sun-side ground (ratio) to be a shadow
+MIN_CONTRAST = 0.75  # ground beyond the outline must be this much darker than lit ground (ratio) to be a shadow
 MIN_RAYS = 5
 MAX_CENSORED_SHARE = 0.4  # more rays than this reaching the crop's edge in shadow: the shadow leaves the crop
 SLOPES = np.tan(np.radians(np.arange(0.0, 50.1, 2.5)))  # roof slopes tried (rise per metre inward): pitches to 50°
@@ -68,9 +68,6 @@ class ShadowReading:
     top_cue: str | None = None
     slope_deg: float | None = None
 
-    def as_dict(self) -> dict:
-        return {"eave": self.eave, "top": self.top, "eave_sigma": self.eave_sigma, "top_sigma": self.top_sigma,
-                "rays": self.rays, "reason": self.reason, "top_cue": self.top_cue, "slope_deg": self.slope_deg}
 
 
 def shadow_direction(azimuth_deg: float) -> np.ndarray:
@@ -126,6 +123,29 @@ def check_inputs(rgb, mask, gsd: float, sun: Sun) -> tuple:
         raise EngineError(f"the sun's azimuth must be a number of degrees clockwise from north, not "
                           f"{sun.azimuth_deg}")
     return rgb[..., :3], mask
+
+
+def shadow_ends(lum: np.ndarray, last: np.ndarray, threshold: float, rim: int, gap: int) -> tuple:
+    """Per ray (a column of ``lum``, rows along the shadow; ``last``: the footprint's last row on it): whether
+    a shadow starts within ``rim`` rows past the footprint, where it gives way to ``gap`` lit rows (a row,
+    to a tenth of a pixel), and whether it reaches the crop's edge first (censored)."""
+    rows = np.arange(lum.shape[0])[:, None]
+    dark_pixel = (rows > last) & (rows <= last + rim) & (lum <= threshold)
+    shaded = dark_pixel.any(axis=0)  # rays with no shadow by the outline tell nothing (a tree, a lit wall)
+    start = np.where(shaded, np.argmax(dark_pixel, axis=0), last + 1)
+    lit_pixel = (lum > threshold) | ~np.isfinite(lum)
+    run = np.cumsum(lit_pixel[::-1], axis=0)[::-1]  # lit pixels from here to the end, for a windowed count
+    window = run - np.vstack([run[gap:], np.zeros((gap, lum.shape[1]))])
+    ends_here = (rows >= start) & (window >= gap)
+    has_end = ends_here.any(axis=0)
+    tip = np.where(has_end, np.argmax(ends_here, axis=0), lum.shape[0] - 1)  # the first lit row after it
+    ahead = np.clip(tip + np.arange(gap)[:, None], 0, lum.shape[0] - 1)
+    censored = shaded & (~has_end | ~np.isfinite(np.take_along_axis(lum, ahead, axis=0)).all(axis=0))
+    previous = np.clip(tip - 1, 0, lum.shape[0] - 1)
+    before, after = (np.take_along_axis(lum, index[None], axis=0)[0] for index in (previous, tip))
+    crossing = np.clip((threshold - before) / np.where(after > before, after - before, 1.0), 0.0, 1.0)
+    end = np.where(tip > start, previous + crossing, last + 0.5)  # where the threshold is crossed
+    return shaded, end, censored
 
 
 def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
@@ -185,26 +205,10 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
                                                 f"falls on something else")
     threshold = math.sqrt(lit * dark)
 
-    gap = max(2, int(round(LIT_GAP_M / gsd)))
-    dark_pixel = (rows > last) & (rows <= last + rim) & (lum <= threshold)
-    shaded = dark_pixel.any(axis=0)  # rays with no shadow by the outline tell nothing (a tree, a lit wall)
+    shaded, end, censored = shadow_ends(lum, last, threshold, rim, max(2, int(round(LIT_GAP_M / gsd))))
     if shaded.mean() < 0.5:
         return ShadowReading(None, None, rays=len(rays), reason=f"no dark band along most of the shadow side "
                                                                 f"({shaded.mean():.0%} of rays find one)")
-    start = np.where(shaded, np.argmax(dark_pixel, axis=0), last + 1)  # where the shadow begins
-    outside = rows >= start
-    lit_pixel = (lum > threshold) | ~np.isfinite(lum)
-    run = np.cumsum(lit_pixel[::-1], axis=0)[::-1]  # lit pixels from here to the end, for a windowed count
-    window = run - np.vstack([run[gap:], np.zeros((gap, len(rays)))])
-    ends_here = outside & (window >= gap)
-    has_end = ends_here.any(axis=0)
-    tip = np.where(has_end, np.argmax(ends_here, axis=0), frame.size - 1)
-    ahead = np.clip(tip + np.arange(gap)[:, None], 0, frame.size - 1)
-    censored = shaded & (~has_end | ~np.isfinite(np.take_along_axis(lum, ahead, axis=0)).all(axis=0))
-    previous = np.clip(tip - 1, 0, frame.size - 1)
-    before, after = (np.take_along_axis(lum, index[None], axis=0)[0] for index in (previous, tip))
-    crossing = np.clip((threshold - before) / np.where(after > before, after - before, 1.0), 0.0, 1.0)
-    end = np.where(tip > start, previous + crossing, last + 0.5)  # where the shadow gives way to lit ground
     if censored.mean() > MAX_CENSORED_SHARE:
         return ShadowReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored.mean():.0%} "
                                                                 f"of rays reach its edge in shadow): give a wider crop")
@@ -237,8 +241,9 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     span = float(depth.max()) * gsd
     if cue == "prior":
         rise = float(np.clip(default_roof_rise(span), low * span, high * span))
-        rise_sigma = max(abs(rise - default_roof_rise(span)), (high - low) * span / 2.0, 1.0) if fitting.max() < \
-            len(SLOPES) - 1 else max(default_roof_rise(span) / 2.0, 1.0)
+        unbounded = fitting.max() == len(SLOPES) - 1  # every slope fits: the rise is the default's guess
+        rise_sigma = max(default_roof_rise(span) / 2.0, 1.0) if unbounded else \
+            max(abs(rise - default_roof_rise(span)), (high - low) * span / 2.0, 1.0)
     else:
         rise = float(SLOPES[best]) * span
         rise_sigma = max((high - low) * span / 2.0, 0.05 * span)
