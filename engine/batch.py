@@ -89,6 +89,14 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights: H
             "roof_shape": heights.roof_shape if heights else None, "warnings": list(warnings), "files": files}
 
 
+def window(low, high, margin: float, shape) -> tuple:
+    """(col0, row0, col1, row1): the pixel bounds ``low``..``high`` (col, row) grown by ``margin`` pixels,
+    clipped to an image of ``shape``."""
+    height, width = shape[:2]
+    return (max(int(math.floor(low[0] - margin)), 0), max(int(math.floor(low[1] - margin)), 0),
+            min(int(math.ceil(high[0] + margin)), width), min(int(math.ceil(high[1] + margin)), height))
+
+
 def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None):
     """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why. With
     ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights; ``image_reason``:
@@ -113,9 +121,7 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
     low, high = pixels.min(axis=0), pixels.max(axis=0)
     margin = settings.margin if settings.margin is not None else MARGIN_SHARE * float((high - low).max())
-    height, width = photo.rgb.shape[:2]
-    col0, row0 = (max(int(math.floor(v - margin)), 0) for v in low)
-    col1, row1 = min(int(math.ceil(high[0] + margin)), width), min(int(math.ceil(high[1] + margin)), height)
+    col0, row0, col1, row1 = window(low, high, margin, photo.rgb.shape)
     mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
@@ -167,10 +173,8 @@ def batch_sun(photo, found, settings: Settings) -> tuple:
         if polygon is None or not image_box.contains(polygon):
             continue
         pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
-        margin = SUN_MARGIN_M / photo.gsd
-        height, width = photo.rgb.shape[:2]
-        col0, row0 = (max(int(math.floor(v - margin)), 0) for v in pixels.min(axis=0))
-        col1, row1 = (min(int(math.ceil(v + margin)), limit) for v, limit in zip(pixels.max(axis=0), (width, height)))
+        col0, row0, col1, row1 = window(pixels.min(axis=0), pixels.max(axis=0), SUN_MARGIN_M / photo.gsd,
+                                        photo.rgb.shape)
         crops.append(photo.rgb[row0:row1, col0:col1])
         masks.append(rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0)))
     sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))

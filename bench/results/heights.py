@@ -155,122 +155,44 @@ def block_azimuth(folder: Path) -> dict:
 
 
 def bresse(folder: Path) -> dict:
-    from shapely.geometry import shape
-
-    from engine.geo.footprints import rasterise
-    from engine.geo.heights import building_heights, roof_half_span
+    """ign_bresse through batch's own steps (``engine.batch.batch_sun`` and ``prepare``): the azimuth solved
+    from the orthophoto; with no elevation known, the default heights against the LiDAR; and, as a check,
+    each house's eave shadow read at an elevation of 45 degrees (where a height reads as its shadow's
+    length) with the elevation that its LiDAR eave would imply."""
+    from engine.batch import Task, batch_sun, prepare
+    from engine.geo.footprints import read_footprints
     from engine.geo.orthophoto import read_orthophoto
-    from engine.geo.shadows import Sun, image_sun, read_shadow
+    from engine.settings import BatchSettings
 
     photo = read_orthophoto(folder / "image.tif")
     truth = {entry["name"]: entry for entry in json.loads((folder / "buildings.json").read_text())["buildings"]}
-    features = json.loads((folder / "footprints.geojson").read_text())["features"]
-    crops, masks, names, polygons = [], [], [], []
-    height, width = photo.rgb.shape[:2]
-    for feature in features:
-        polygon = shape(feature["geometry"])
-        pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
-        margin = 15.0 / photo.gsd
-        col0, row0 = (max(int(math.floor(v - margin)), 0) for v in pixels.min(axis=0))
-        col1, row1 = (min(int(math.ceil(v + margin)), limit) for v, limit in zip(pixels.max(axis=0), (width, height)))
-        crops.append(photo.rgb[row0:row1, col0:col1])
-        masks.append(rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0)))
-        names.append(feature["properties"].get("name") or feature.get("id"))
-        polygons.append(polygon)
-    given = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": 45.0, "elevation_from": "assumed"}
-    sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
-    print(f"ign_bresse: azimuth solved from {facts.get('azimuth_buildings')} houses: {facts.get('azimuth_deg')} deg "
-          f"(score {facts.get('azimuth_score')}){'; ' + reason if reason else ''}")
-    print("no acquisition date or time in its metadata: the elevation is unknown, so `batch` keeps the default "
-          "heights (the image rule records why)")
+    found = read_footprints(folder / "footprints.geojson", photo.crs, "name")
+    unknown = BatchSettings()
+    _, facts, reason = batch_sun(photo, found, unknown)
+    sun, at_45, _ = batch_sun(photo, found, BatchSettings(sun_elevation=45.0))
+    print(f"ign_bresse: azimuth solved from {at_45.get('azimuth_buildings')} houses: {at_45.get('azimuth_deg')} deg "
+          f"(score {at_45.get('azimuth_score')}); no acquisition time in its metadata, so batch keeps the "
+          f"default heights: {reason}")
     rows = []
-    for name, rgb, mask in zip(names, crops, masks):
-        entry = truth[name]
-        default = building_heights(roof_half_span(mask, photo.gsd))
-        length = None
-        if sun is not None:  # at 45 degrees a height reads as its shadow's length
-            reading = read_shadow(rgb, mask, photo.gsd, Sun(sun.azimuth_deg, 45.0))
-            length = reading.eave if reading.reason is None else None
+    for index, footprint in enumerate(found):
+        entry = truth[footprint.id]
+        default = prepare(footprint, index, photo, unknown, None, reason)
+        shadow = prepare(footprint, index, photo, BatchSettings(sun_elevation=45.0), sun, None) if sun else None
+        length = shadow.heights.eave if isinstance(shadow, Task) and shadow.heights.source == "image" else None
         implied = math.degrees(math.atan2(entry["eave_height_proxy_m"], length)) if length else None
-        rows.append({"name": name, "lidar_top": entry["roof_height_p95_m"], "lidar_eave": entry["eave_height_proxy_m"],
-                     "default_top": default.ridge, "default_eave": default.eave, "shadow_length_m": length,
-                     "implied_elevation_deg": implied})
-        print(f"  {name}: LiDAR top {entry['roof_height_p95_m']:5.2f} eave {entry['eave_height_proxy_m']:5.2f} | "
-              f"default top {default.ridge:5.2f} eave {default.eave:5.2f} | eave shadow "
-              f"{'-' if length is None else f'{length:5.2f} m'}, LiDAR eave implies elevation "
+        rows.append({"name": footprint.id, "lidar_top": entry["roof_height_p95_m"],
+                     "lidar_eave": entry["eave_height_proxy_m"], "default_top": default.heights.ridge,
+                     "default_eave": default.heights.eave, "source": default.heights.source,
+                     "shadow_length_m": length, "implied_elevation_deg": implied})
+        print(f"  {footprint.id}: LiDAR top {entry['roof_height_p95_m']:5.2f} eave {entry['eave_height_proxy_m']:5.2f} | "
+              f"{default.heights.source} top {default.heights.ridge:5.2f} eave {default.heights.eave:5.2f} | eave "
+              f"shadow {'-' if length is None else f'{length:5.2f} m'}, LiDAR eave implies elevation "
               f"{'-' if implied is None else f'{implied:4.1f} deg'}")
     top = np.array([row["default_top"] - row["lidar_top"] for row in rows])
     eave = np.array([row["default_eave"] - row["lidar_eave"] for row in rows])
     print(f"  default against LiDAR: top RMSE {math.sqrt((top ** 2).mean()):.2f} m, eave RMSE "
           f"{math.sqrt((eave ** 2).mean()):.2f} m")
-    return {"sun": facts, "buildings": rows}
-
-
-def compose_block(fixture: Path, folder: Path, gsd: float = 0.4) -> tuple:
-    """The fixture's buildings (tests/data/shadow_block) side by side in one GeoTIFF at ``gsd`` (EPSG:2154)
-    with their footprints (GeoJSON, from the masks' outlines): a block under one sun for ``batch``."""
-    from engine.geo.orthophoto import write_geotiff
-
-    truth = json.loads((fixture / "truth.json").read_text())
-    tiles, features, column = [], [], 0
-    for name in truth:
-        rgb = cv2.cvtColor(cv2.imread(str(fixture / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
-        mask = (cv2.imread(str(fixture / f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
-        scale = truth[name]["gsd_m"] / gsd
-        size = (round(mask.shape[1] * scale), round(mask.shape[0] * scale))
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
-        contour = max(cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0], key=cv2.contourArea)
-        corners = contour[:, 0, :].astype(float) + 0.5 + [column, 0]  # pixel centres, edges at integers
-        ring = [[870000.0 + c * gsd, 6600000.0 - r * gsd] for c, r in corners]
-        features.append({"type": "Feature", "id": name, "properties": {},
-                         "geometry": {"type": "Polygon", "coordinates": [ring + ring[:1]]}})
-        tiles.append(rgb)
-        column += rgb.shape[1]
-    height = max(tile.shape[0] for tile in tiles)
-    image = np.concatenate([np.pad(tile, ((0, height - tile.shape[0]), (0, 0), (0, 0)), mode="edge")
-                            for tile in tiles], axis=1)
-    folder.mkdir(parents=True, exist_ok=True)
-    write_geotiff(folder / "block.tif", image, (gsd, 0.0, 870000.0, 0.0, -gsd, 6600000.0), "EPSG:2154")
-    (folder / "block.geojson").write_text(json.dumps({
-        "type": "FeatureCollection", "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::2154"}},
-        "features": features}))
-    return folder / "block.tif", folder / "block.geojson"
-
-
-def reader_speed(fixture: Path, repeats: int = 5) -> dict:
-    """What reading heights from the image adds to batch's preparation of a building (``engine.batch.prepare``,
-    before the network, whose time is the same either way), on the fixture composed into one orthophoto:
-    with the default heights, and reading each shadow under the given sun; and solving the sun's azimuth."""
-    import tempfile
-
-    from engine.batch import batch_sun, prepare
-    from engine.geo.footprints import read_footprints
-    from engine.geo.orthophoto import read_orthophoto
-    from engine.settings import BatchSettings
-
-    with tempfile.TemporaryDirectory() as folder:
-        image, footprints = compose_block(fixture, Path(folder))
-        photo = read_orthophoto(image)
-        found = read_footprints(footprints, photo.crs, None)
-    timings = {}
-    for label, settings in (("default", BatchSettings(heights="default")),
-                            ("image", BatchSettings(sun_azimuth=137.0, sun_elevation=35.0)),
-                            ("solved", BatchSettings(sun_elevation=35.0))):
-        started = time.monotonic()
-        sun, _, reason = batch_sun(photo, found, settings)
-        solved = time.monotonic() - started
-        started = time.monotonic()
-        for _ in range(repeats):
-            for index, footprint in enumerate(found):
-                prepare(footprint, index, photo, settings, sun, reason)
-        timings[label] = {"sun_s": solved, "per_building_s": (time.monotonic() - started) / repeats / len(found)}
-    extra = timings["image"]["per_building_s"] - timings["default"]["per_building_s"]
-    print(f"{len(found)} buildings at 0.4 m/px, {repeats} times: preparing one takes "
-          f"{timings['default']['per_building_s'] * 1000:.1f} ms with the default heights, "
-          f"{timings['image']['per_building_s'] * 1000:.1f} ms reading its shadow (+{extra * 1000:.1f} ms); solving "
-          f"the sun's azimuth from them, once per image: {timings['solved']['sun_s']:.2f} s")
-    return timings
+    return {"sun": facts, "solved": at_45, "buildings": rows}
 
 
 def main(argv=None) -> int:

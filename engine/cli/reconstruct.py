@@ -32,18 +32,16 @@ def run(args) -> int:
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
              "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude")
-    settings = None
     try:  # every option checked before any file is read
-        settings = settings_from(args, ReconstructSettings, *names)
+        settings_from(args, ReconstructSettings, *names)
     except SettingError as error:
         if not (error.setting == "gsd" and args.gsd is None):  # a georeferenced image may give it (below)
             raise
-        settings = args
     outputs = check_outputs(args)
     photo = georeference(args.image, args.force_gsd)
     gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     args.gsd = gsd
-    sun = given_sun_of(settings, photo)
+    sun = given_sun_of(args, photo)
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
         result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
                              roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
@@ -73,8 +71,9 @@ def run(args) -> int:
 
 
 def given_sun_of(settings, photo):
-    """The sun the options give (``engine.geo.sun.given_sun``), the place for --sun-time from a georeferenced
-    image's centre when --latitude and --longitude are not given."""
+    """The sun the options give (``settings``: the parsed flags, named as ReconstructSettings' fields;
+    ``engine.geo.sun.given_sun``), the place for --sun-time from a georeferenced image's centre when
+    --latitude and --longitude are not given."""
     from ..geo.sun import given_sun
 
     if photo is None:
