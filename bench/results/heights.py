@@ -1,7 +1,7 @@
 """Heights from the image against the truth: the shadow reader (engine.geo.shadows) and the default rule.
 
     python -m aim2pc_addon.datagen --count 320 --seed 42 --workers 1 --points 200 --samples 8 --whole-shadow \\
-        --out data/heights_test                                   # the held-out set (crops hold whole shadows)
+        --out data/heights_test                                   # the generated set (crops hold whole shadows)
     python -m bench.results.heights --generated data/heights_test [--limit N] [--block tests/data/shadow_block] \\
         [--bresse ../shared/realworld/ign_bresse] [--speed] [--json OUT.json]
     (with --block, --speed times the reader in batch's preparation)
