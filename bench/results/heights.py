@@ -195,6 +195,73 @@ def bresse(folder: Path) -> dict:
     return {"sun": facts, "solved": at_45, "buildings": rows}
 
 
+def compose_block(fixture: Path, folder: Path, gsd: float = 0.4) -> tuple:
+    """The fixture's buildings (tests/data/shadow_block) side by side in one GeoTIFF at ``gsd`` (EPSG:2154)
+    with their footprints (GeoJSON, from the masks' outlines): a block under one sun for ``batch``."""
+    from engine.geo.orthophoto import write_geotiff
+
+    truth = json.loads((fixture / "truth.json").read_text())
+    tiles, features, column = [], [], 0
+    for name in truth:
+        rgb = cv2.cvtColor(cv2.imread(str(fixture / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
+        mask = (cv2.imread(str(fixture / f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
+        scale = truth[name]["gsd_m"] / gsd
+        size = (round(mask.shape[1] * scale), round(mask.shape[0] * scale))
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+        contour = max(cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)[0], key=cv2.contourArea)
+        corners = contour[:, 0, :].astype(float) + 0.5 + [column, 0]  # pixel centres, edges at integers
+        ring = [[870000.0 + c * gsd, 6600000.0 - r * gsd] for c, r in corners]
+        features.append({"type": "Feature", "id": name, "properties": {},
+                         "geometry": {"type": "Polygon", "coordinates": [ring + ring[:1]]}})
+        tiles.append(rgb)
+        column += rgb.shape[1]
+    height = max(tile.shape[0] for tile in tiles)
+    image = np.concatenate([np.pad(tile, ((0, height - tile.shape[0]), (0, 0), (0, 0)), mode="edge")
+                            for tile in tiles], axis=1)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_geotiff(folder / "block.tif", image, (gsd, 0.0, 870000.0, 0.0, -gsd, 6600000.0), "EPSG:2154")
+    (folder / "block.geojson").write_text(json.dumps({
+        "type": "FeatureCollection", "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::2154"}},
+        "features": features}))
+    return folder / "block.tif", folder / "block.geojson"
+
+
+def reader_speed(fixture: Path, repeats: int = 5) -> dict:
+    """What reading heights from the image adds to batch's preparation of a building (``engine.batch.prepare``,
+    before the network, whose time is the same either way), on the fixture composed into one orthophoto:
+    with the default heights, and reading each shadow under the given sun; and solving the sun's azimuth."""
+    import tempfile
+
+    from engine.batch import batch_sun, prepare
+    from engine.geo.footprints import read_footprints
+    from engine.geo.orthophoto import read_orthophoto
+    from engine.settings import BatchSettings
+
+    with tempfile.TemporaryDirectory() as folder:
+        image, footprints = compose_block(fixture, Path(folder))
+        photo = read_orthophoto(image)
+        found = read_footprints(footprints, photo.crs, None)
+    timings = {}
+    for label, settings in (("default", BatchSettings(heights="default")),
+                            ("image", BatchSettings(sun_azimuth=137.0, sun_elevation=35.0)),
+                            ("solved", BatchSettings(sun_elevation=35.0))):
+        started = time.monotonic()
+        sun, _, reason = batch_sun(photo, found, settings)
+        solved = time.monotonic() - started
+        started = time.monotonic()
+        for _ in range(repeats):
+            for index, footprint in enumerate(found):
+                prepare(footprint, index, photo, settings, sun, reason)
+        timings[label] = {"sun_s": solved, "per_building_s": (time.monotonic() - started) / repeats / len(found)}
+    extra = timings["image"]["per_building_s"] - timings["default"]["per_building_s"]
+    print(f"{len(found)} buildings at 0.4 m/px, {repeats} times: preparing one takes "
+          f"{timings['default']['per_building_s'] * 1000:.1f} ms with the default heights, "
+          f"{timings['image']['per_building_s'] * 1000:.1f} ms reading its shadow (+{extra * 1000:.1f} ms); solving "
+          f"the sun's azimuth from them, once per image: {timings['solved']['sun_s']:.2f} s")
+    return timings
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--generated", type=Path, help="a generator folder with meta/, masks/, dt_roof_image/")
