@@ -25,7 +25,9 @@ SPLITS = ("train", "val")
 MIN_POINTS = 16  # fewer points than this make no building
 MAX_POINTS = 1_000_000  # more would not fit the network's memory on a workstation
 MAX_SEED = 2**32 - 1  # numpy's and torch's seeds both take 0..2**32-1
-# batch: the training crops' margin, about 17 px around a 340 px building on every side
+# The training crops' margin (of the building's larger side, each side): a RoofGraphDataset building spans 204 of
+# its square's 224 pixels (all 319 validation buildings, 10th to 90th percentile 0.911 to 0.915 of the side).
+# batch frames each footprint with it, engine.data.realworld each real tile's building, the roof reading its re-read.
 MARGIN_SHARE = 0.05
 BATCH_SIZE = 8  # buildings through the network in one call (about 2x faster per building than one at a time)
 PREPARED_POINTS = 10000  # ground-truth points per prepared building

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from helpers import REPO
-from engine.core.camera import FRAMING_MARGIN
 from engine.data.realworld import (HELD_OUT_SOURCES, NEGATIVE_CLEARANCE, SYNTHETIC_KINDS, building_crops,
                                    negative_crops, synthetic_negatives)
 from engine.errors import EngineError
+from engine.settings import MARGIN_SHARE
 
 REALWORLD = REPO.parent / "shared" / "realworld-train"
 
@@ -28,7 +28,7 @@ def test_building_crops_frame_one_whole_building_each(realworld):
         assert crop.shape == mask.shape + (3,) and crop.shape[0] == crop.shape[1]
         rows, cols = np.nonzero(mask)
         larger = max(np.ptp(rows), np.ptp(cols)) + 1
-        assert larger * (1 + 2 * FRAMING_MARGIN) == pytest.approx(crop.shape[0], abs=1)  # the training framing
+        assert larger * (1 + 2 * MARGIN_SHARE) == pytest.approx(crop.shape[0], abs=1)  # the training framing
         # centred, and one component: the neighbours are not in the target
         assert abs((rows.min() + rows.max() + 1) / 2 - crop.shape[0] / 2) <= 1
         assert abs((cols.min() + cols.max() + 1) / 2 - crop.shape[1] / 2) <= 1

@@ -19,10 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 IMAGE_SIZE = 224
-# How the RoofGraphDataset frames a building: its larger side spans 204 of the square's 224 pixels (measured on
-# all 319 validation buildings, 10th to 90th percentile 0.911 to 0.915), i.e. a margin of 10/204 = 0.05 of the
-# building's larger side on each side. Crops made for the roof network (real tiles, the second read) use it.
-FRAMING_MARGIN = 0.05
 
 PRINCIPAL = IMAGE_SIZE / 2.0
 

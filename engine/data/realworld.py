@@ -16,9 +16,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core.camera import FRAMING_MARGIN, IMAGE_SIZE
+from ..core.camera import IMAGE_SIZE
 from ..core.imaging import read_image, read_pixels
 from ..errors import EngineError
+from ..settings import MARGIN_SHARE
 
 HELD_OUT_SOURCES = ("spacenet1-rio-wv2", "whu-aerial-christchurch", "oam-kampala-drone")
 # A labelled component smaller than this (tile pixels) is a fragment or a label's sliver, not a building to frame.
@@ -67,14 +68,14 @@ def square_crop(image: np.ndarray, centre_row: float, centre_col: float, side: i
     return out
 
 
-def framed_box(top: int, left: int, height: int, width: int, margin: float = FRAMING_MARGIN):
+def framed_box(top: int, left: int, height: int, width: int, margin: float = MARGIN_SHARE):
     """The square (centre row, centre col, side) that frames a bounding box with ``margin`` of its larger side
     on each side."""
     side = max(1, int(round(max(height, width) * (1 + 2 * margin))))
     return top + height / 2, left + width / 2, side
 
 
-def building_crops(root, sources=None, margin: float = FRAMING_MARGIN, min_pixels: int = MIN_BUILDING_PIXELS):
+def building_crops(root, sources=None, margin: float = MARGIN_SHARE, min_pixels: int = MIN_BUILDING_PIXELS):
     """(source, crop uint8 (S, S, 3), mask bool (S, S)) per building of the tiles: every connected component of a
     tile's mask with at least ``min_pixels`` that does not touch the tile's edge (one cut by it is not whole),
     framed with ``margin``; the mask is that component alone, its neighbours left out."""
