@@ -102,3 +102,19 @@ def masked_sobel(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     magnitude = np.sqrt(gx * gx + gy * gy)
     peak = float(magnitude.max())
     return magnitude / peak if peak > 0 else magnitude
+
+
+def square_crop(image: np.ndarray, top: int, left: int, side: int) -> np.ndarray:
+    """The ``side`` x ``side`` square of ``image`` from (top, left), zero where it leaves the image."""
+    out = np.zeros((side, side) + image.shape[2:], image.dtype)
+    rows = slice(max(0, top), min(image.shape[0], top + side))
+    cols = slice(max(0, left), min(image.shape[1], left + side))
+    if rows.start < rows.stop and cols.start < cols.stop:
+        out[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left] = image[rows, cols]
+    return out
+
+
+def framed_square(top: float, left: float, height: float, width: float, margin: float) -> tuple[int, int, int]:
+    """The square (top, left, side) centred on a bounding box, ``margin`` of its larger side on each side."""
+    side = max(1, int(round(max(height, width) * (1 + 2 * margin))))
+    return int(round(top + (height - side) / 2)), int(round(left + (width - side) / 2)), side

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from ..core.camera import IMAGE_SIZE
-from ..core.imaging import read_image, read_pixels
+from ..core.imaging import framed_square, read_image, read_pixels, square_crop
 from ..errors import EngineError
 from ..settings import MARGIN_SHARE
 
@@ -58,23 +58,6 @@ def tiles(root, sources=None):
         yield row["source"], image, mask, float(row["gsd_m"]) if row["gsd_m"] else None
 
 
-def square_crop(image: np.ndarray, centre_row: float, centre_col: float, side: int) -> np.ndarray:
-    """The ``side`` x ``side`` square of ``image`` centred on (row, col), zero where it leaves the image."""
-    top, left = int(round(centre_row - side / 2)), int(round(centre_col - side / 2))
-    out = np.zeros((side, side) + image.shape[2:], image.dtype)
-    rows = slice(max(0, top), min(image.shape[0], top + side))
-    cols = slice(max(0, left), min(image.shape[1], left + side))
-    out[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left] = image[rows, cols]
-    return out
-
-
-def framed_box(top: int, left: int, height: int, width: int, margin: float = MARGIN_SHARE):
-    """The square (centre row, centre col, side) that frames a bounding box with ``margin`` of its larger side
-    on each side."""
-    side = max(1, int(round(max(height, width) * (1 + 2 * margin))))
-    return top + height / 2, left + width / 2, side
-
-
 def building_crops(root, sources=None, margin: float = MARGIN_SHARE, min_pixels: int = MIN_BUILDING_PIXELS):
     """(source, crop uint8 (S, S, 3), mask bool (S, S)) per building of the tiles: every connected component of a
     tile's mask with at least ``min_pixels`` that does not touch the tile's edge (one cut by it is not whole),
@@ -87,8 +70,8 @@ def building_crops(root, sources=None, margin: float = MARGIN_SHARE, min_pixels:
             left, top, w, h, area = stats[label]
             if area < min_pixels or left == 0 or top == 0 or left + w == width or top + h == height:
                 continue
-            row, col, side = framed_box(top, left, h, w, margin)
-            crops.append((source, square_crop(image, row, col, side), square_crop(labels == label, row, col, side)))
+            top, left, side = framed_square(top, left, h, w, margin)
+            crops.append((source, square_crop(image, top, left, side), square_crop(labels == label, top, left, side)))
     return crops
 
 
@@ -114,10 +97,10 @@ def negative_crops(root, sources, count: int, seed: int):
         source, image, _, _ = chosen[index]
         low, high = NEGATIVE_SIDES
         side = int(rng.integers(low, max(low, min(high, *image.shape[:2])) + 1))
-        half = side // 2  # the whole crop inside the tile: no padding that a real photo would not have
-        row, col = rng.integers(half, image.shape[0] - side + half + 1), rng.integers(half, image.shape[1] - side + half + 1)
-        if clear[index][row, col] > NEGATIVE_CLEARANCE * side:
-            crops.append((source, square_crop(image, row, col, side)))
+        # the whole crop inside the tile: no padding that a real photo would not have
+        top, left = rng.integers(image.shape[0] - side + 1), rng.integers(image.shape[1] - side + 1)
+        if clear[index][top + side // 2, left + side // 2] > NEGATIVE_CLEARANCE * side:
+            crops.append((source, square_crop(image, top, left, side)))
     return crops
 
 
