@@ -6,7 +6,8 @@ one call takes crops (with their masks, or none to find them) through every
 stage:
 
 1. letterboxing (``core.imaging``) into the networks' square;
-2. the roof network (``roof.reading``) reads the roof field, and the mask where none is given;
+2. the roof network (``roof.reading``) finds the mask where none is given (at the crop's own pixels,
+   re-read at the network's framing), and reads the roof field;
 3. their extrusion (``roof.prior``) is the start of the reverse process, and gives the
    inference frame and camera;
 4. the model's per-pixel conditioning is computed once, and the scheduler
@@ -36,7 +37,7 @@ from .nets.checkpoints import load_model, load_roofnet
 from .nets.denoiser import image_tensors
 from .nets.device import resolve_device
 from .roof.prior import PRIOR_SEED, BuildingPrior
-from .roof.reading import RoofReading, read_roofs, source_mask, source_roof_heights
+from .roof.reading import RoofReading, find_buildings, read_roofs, source_roof_heights
 from .settings import ReconstructSettings
 
 
@@ -136,6 +137,7 @@ class ReconstructionPipeline:
         ReconstructSettings(points=points, roof=roof, sampler=sampler, steps=steps, seed=seed)  # checks them
         masks = [None] * len(crops) if masks is None else list(masks)
         if letterboxes is None:
+            masks = self.find_masks(crops, masks, names=names, strict=strict)
             squares, letterboxes = zip(*(letterbox_image(crop) for crop in crops)) if len(crops) else ((), ())
             square_masks = [None if mask is None else letterbox_mask(mask) for mask in masks]
         else:
@@ -143,9 +145,7 @@ class ReconstructionPipeline:
         squares, letterboxes = list(squares), list(letterboxes)
         readings = [None] * len(squares)
         if roof == "network" or any(mask is None for mask in square_masks):
-            if self.roofnet is None:
-                raise EngineError("reading the roof (or finding the mask) needs the roof network: build the "
-                                  "pipeline with it")
+            self.check_roofnet()
             readings = read_roofs(self.roofnet, squares, square_masks, names, self.device, strict=strict)
             square_masks = [reading.square_mask for reading in readings]
         roofs = [reading.relative for reading in readings] if roof == "network" else [None] * len(squares)
@@ -163,6 +163,28 @@ class ReconstructionPipeline:
                               start_t=scheduler.timesteps[0] + 1 if scheduler else None,
                               sampler=(sampler or self.config.sampler) if self.scheduler is None else
                               type(self.scheduler).__name__.removesuffix("Scheduler").lower())
+
+    def check_roofnet(self) -> None:
+        if self.roofnet is None:
+            raise EngineError("reading the roof (or finding the mask) needs the roof network: build the "
+                              "pipeline with it")
+
+    def find_masks(self, crops, masks, gsds=None, names: list[str] | None = None, strict: bool = True) -> list:
+        """``masks`` with each None replaced by the roof network's mask of the building at the centre of its
+        crop (engine.roof.reading.find_buildings; ``gsds``: metres per pixel per crop, None where unknown); a
+        crop with no building there is refused naming it. A mask given is kept: it is the truth."""
+        missing = [i for i, mask in enumerate(masks) if mask is None]
+        if not missing:
+            return list(masks)
+        self.check_roofnet()
+        gsds = gsds or [None] * len(crops)
+        names = names or ["the image"] * len(crops)
+        found = find_buildings(self.roofnet, [crops[i] for i in missing], [gsds[i] for i in missing],
+                               [names[i] for i in missing], self.device, strict)
+        masks = list(masks)
+        for i, mask in zip(missing, found):
+            masks[i] = mask
+        return masks
 
     def sample(self, squares, square_masks, starts, cameras, scheduler: Scheduler, points: int, seed: int,
                progress=None, cancel=None) -> np.ndarray:
@@ -217,10 +239,10 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
                                                            roof_network=roof == "network" or given is None)
     name = "the image" if isinstance(image, np.ndarray) else str(image)
-    output = pipeline([rgb], [given], points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
+    (found,) = pipeline.find_masks([rgb], [given], [gsd], [name])
+    output = pipeline([rgb], [found], points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
                       names=[name], progress=progress, cancel=cancel)
     start, camera, normalised, letterbox = output.starts[0], output.cameras[0], output.clouds[0], output.letterboxes[0]
-    found = given if given is not None else source_mask(output.readings[0], letterbox)
     fit = fit_camera(normalised, output.masks[0], pipeline.config.camera, initial=camera)
     # In source pixels; metric_reconstruction below maps it onto metres and heights.
     result = Reconstruction(

@@ -31,8 +31,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError
-from engine.core.imaging import letterbox_image, read_image
-from engine.roof.reading import read_roofs, source_mask
+from engine.core.imaging import read_image
+from engine.roof.reading import find_buildings
 from engine.nets.checkpoints import load_roofnet
 
 EXAMPLE, EXAMPLE_MASK = REPO / "examples" / "l_house.jpg", REPO / "examples" / "l_house_mask.png"
@@ -52,12 +52,10 @@ def variants(bgr: np.ndarray) -> dict:
 
 
 def mask_iou(roofnet, path: Path, truth: np.ndarray) -> float:
-    square, letterbox = letterbox_image(read_image(path))
     try:
-        (reading,) = read_roofs(roofnet, [square], None, [path.name])
+        (found,) = find_buildings(roofnet, [read_image(path)], None, [path.name])
     except EngineError:
         return 0.0  # no building found at the centre
-    found = source_mask(reading, letterbox)
     truth = cv2.resize(truth.astype(np.uint8), found.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
     return float((found & truth).sum() / max(1, (found | truth).sum()))
 

@@ -1,9 +1,12 @@
 """What the roof network reads from a photo: the building's mask and its roof height field.
 
-``read_roofs`` runs the network on letterboxed photos. Without a mask it
-first finds the building at the centre of the crop (the component of the
-predicted mask under the centre, or the nearest one close to it), then reads
-the roof again with that mask given, as it does when the user gives one.
+``find_buildings`` finds the building at the centre of photos of any size and scale, in two reads:
+the first on the whole photo letterboxed (or, with a known GSD, on a CONTEXT_WINDOW_M window at its
+centre) finds the component under the centre, or the nearest one close to it; where that component
+fills less than REFRAME_BELOW of the network's square, the photo is cropped again around it in the
+training framing (settings.MARGIN_SHARE) and read a second time, so that a house 15 px across is read
+at the network's full resolution; its mask comes back at the photo's pixels. ``read_roofs`` reads the
+roof with each mask given (finding the missing ones on the letterboxed squares).
 ``python -m engine segment IMAGE --out mask.png`` writes the automatic mask.
 """
 from __future__ import annotations
@@ -16,9 +19,10 @@ import torch
 
 from ..core.camera import Letterbox
 from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
-from ..core.imaging import unletterbox
+from ..core.imaging import framed_square, letterbox_image, square_crop, unletterbox
 from ..errors import EngineError
 from ..nets.roofnet import image_batch, network_inputs
+from ..settings import MARGIN_SHARE
 
 # A building whose nearest pixel is farther than this share of the crop from its centre is not "at the centre".
 CENTRE_TOLERANCE = 0.12
@@ -27,6 +31,13 @@ MIN_BUILDING_PIXELS = 16
 # A photo whose grey levels vary less than this (standard deviation, of 255) shows nothing: blank or uniform.
 # The network has only seen crops with a building at the centre, so it is not asked about such an image.
 UNIFORM_STD = 2.0
+# The most ground (metres, the window's side) the first read looks at when the GSD is known: a large house or a
+# small block of flats with its yard and street. A wider photo letterboxed into the network's square would
+# shrink its centre building to a few pixels (a 400 px image at 0.5 m/px: 200 m, a 15 m house 8 of 224 px).
+CONTEXT_WINDOW_M = 80.0
+# A building the first read found filling at least this share of the square's side (on its larger side) is
+# already near the training framing (204 of 224 px, 0.91): its mask is kept. A smaller one is read again.
+REFRAME_BELOW = 0.75
 
 
 def shows_nothing(square: np.ndarray) -> bool:
@@ -40,7 +51,6 @@ def shows_nothing(square: np.ndarray) -> bool:
 class RoofReading:
     square_mask: np.ndarray  # (S, S) bool: the building in the letterbox (given or found)
     relative: np.ndarray  # (S, S) relative roof height (0 eaves, 1 ridge), 0 off the mask
-    probability: np.ndarray | None  # (S, S) the network's building probability when it found the mask
 
 
 def no_building(name: str, why: str = "") -> EngineError:
@@ -71,39 +81,108 @@ def centre_component(probability: np.ndarray, name: str = "the image", strict: b
     return labels == best
 
 
+def building_probabilities(roofnet, squares: list[np.ndarray], device="cpu") -> np.ndarray:
+    """The network's building probability (B, S, S) for letterboxed photos, no mask given."""
+    images = image_batch(squares).to(device)
+    with torch.no_grad():
+        outputs = roofnet(network_inputs(images, None, roofnet.config.resolution))
+    return torch.sigmoid(outputs["mask"])[:, 0].cpu().numpy()
+
+
+def context_window(image: np.ndarray, gsd: float | None) -> tuple[int, int, int, int]:
+    """(top, left, height, width) of the part of ``image`` the first read looks at: all of it, or with a known
+    GSD at most CONTEXT_WINDOW_M of ground on each side, at its centre."""
+    height, width = image.shape[:2]
+    if gsd is None:
+        return 0, 0, height, width
+    side = max(1, int(round(CONTEXT_WINDOW_M / gsd)))
+    rows, cols = min(height, side), min(width, side)
+    return (height - rows) // 2, (width - cols) // 2, rows, cols
+
+
+def soft_mask(component: np.ndarray, probability: np.ndarray, letterbox: Letterbox) -> np.ndarray:
+    """A component of a letterboxed probability map as a mask at its crop's resolution: the soft map resamples
+    to a cleaner outline than the binary one."""
+    return unletterbox(np.where(component, probability, 0.0), letterbox) > 0.5
+
+
+def placed(mask: np.ndarray, top: int, left: int, shape) -> np.ndarray:
+    """A crop's mask set into a (H, W) mask of the image it was cut from at (top, left), clipped to it."""
+    out = np.zeros(shape, bool)
+    rows = slice(max(0, top), min(shape[0], top + mask.shape[0]))
+    cols = slice(max(0, left), min(shape[1], left + mask.shape[1]))
+    if rows.start < rows.stop and cols.start < cols.stop:
+        out[rows, cols] = mask[rows.start - top:rows.stop - top, cols.start - left:cols.stop - left]
+    return out
+
+
+def find_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None] | None = None,
+                   names: list[str] | None = None, device="cpu", strict: bool = True) -> list[np.ndarray]:
+    """The mask (H, W) bool, at each RGB uint8 photo's own pixels, of the building at its centre (see the
+    module's docstring); ``gsds``: metres per pixel, None where unknown; ``strict`` as in centre_component.
+    A photo with no building at its centre is refused (no_building) naming it."""
+    gsds = list(gsds) if gsds is not None else [None] * len(images)
+    names = names or ["the image"] * len(images)
+    windows = [context_window(image, gsd) for image, gsd in zip(images, gsds)]
+    first = [letterbox_image(image[top:top + rows, left:left + cols]) for image, (top, left, rows, cols)
+             in zip(images, windows)]
+    for (square, _), name in zip(first, names):
+        if shows_nothing(square):
+            raise no_building(name, " (the image is blank or a single colour)")
+    masks, again = [], []  # again: (index, top, left, side) of the photos read a second time
+    for index, ((square, letterbox), probability) in enumerate(
+            zip(first, building_probabilities(roofnet, [square for square, _ in first], device) if first else [])):
+        component = centre_component(probability, names[index], strict)
+        top, left = windows[index][:2]
+        mask = placed(soft_mask(component, probability, letterbox), top, left, images[index].shape[:2])
+        masks.append(mask)
+        rows, cols = np.nonzero(component)
+        if max(np.ptp(rows), np.ptp(cols)) + 1 < REFRAME_BELOW * letterbox.size and mask.any():
+            rows, cols = np.nonzero(mask)
+            again.append((index, *framed_square(rows.min(), cols.min(), np.ptp(rows) + 1, np.ptp(cols) + 1,
+                                                MARGIN_SHARE)))
+    if again:
+        second = [letterbox_image(square_crop(images[index], top, left, side)) for index, top, left, side in again]
+        found = building_probabilities(roofnet, [square for square, _ in second], device)
+        for (index, top, left, side), (_, letterbox), probability in zip(again, second, found):
+            try:
+                component = centre_component(probability, names[index], strict)
+            except EngineError:
+                if strict:
+                    raise
+                continue  # the nearest building however far: the first read's stands
+            masks[index] = placed(soft_mask(component, probability, letterbox), top, left, images[index].shape[:2])
+    return masks
+
+
+def scale_note(gsd: float | None) -> str | None:
+    """What was assumed of the photo's scale when its GSD is unknown (None when it is known)."""
+    if gsd is not None:
+        return None
+    return ("the image's GSD is unknown (no --gsd, no GeoTIFF or world file): the building was found in the "
+            "whole image, then read again cropped to its own size")
+
+
 def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
                names: list[str] | None = None, device="cpu", strict: bool = True) -> list[RoofReading]:
-    """Masks and roof height fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found."""
+    """Masks and roof height fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found
+    (find_buildings on the square itself)."""
     square_masks = list(square_masks) if square_masks is not None else [None] * len(squares)
     names = names or ["the image"] * len(squares)
-    images = image_batch(squares).to(device)
-    probabilities = [None] * len(squares)
     missing = [i for i, mask in enumerate(square_masks) if mask is None]
-    for i in missing:
-        if shows_nothing(squares[i]):
-            raise no_building(names[i], " (the image is blank or a single colour)")
-    resolution = roofnet.config.resolution
+    if missing:
+        found = find_buildings(roofnet, [squares[i] for i in missing], None, [names[i] for i in missing], device,
+                               strict)
+        for i, mask in zip(missing, found):
+            square_masks[i] = mask
+    images = image_batch(squares).to(device)
     with torch.no_grad():
-        if missing:
-            found = torch.sigmoid(roofnet(network_inputs(images[missing], None, resolution))["mask"])[:, 0]
-            for i, probability in zip(missing, found.cpu().numpy()):
-                probabilities[i] = probability
-                square_masks[i] = centre_component(probability, names[i], strict)
         masks = torch.from_numpy(np.stack(square_masks).astype(np.float32))[:, None].to(device)
-        outputs = roofnet(network_inputs(images, masks, resolution))
+        outputs = roofnet(network_inputs(images, masks, roofnet.config.resolution))
     relative = outputs["relative_height"][:, 0].cpu().numpy()
     # The network's own height is the field: on 48 validation buildings it is off by 3.4 source pixels on
     # average where planes fitted to its downhill directions were off by 4.7 and the hip rule by 5.4.
-    return [RoofReading(mask, np.where(mask, np.clip(r, 0.0, 1.0), 0.0), p)
-            for mask, r, p in zip(square_masks, relative, probabilities)]
-
-
-def source_mask(reading: RoofReading, letterbox: Letterbox) -> np.ndarray:
-    """The reading's building mask at the source image's resolution (H, W)."""
-    square = reading.square_mask.astype(np.float32)
-    if reading.probability is not None:  # the soft map resamples to a cleaner outline than the binary one
-        square = np.where(reading.square_mask, reading.probability, 0.0)
-    return unletterbox(square, letterbox) > 0.5
+    return [RoofReading(mask, np.where(mask, np.clip(r, 0.0, 1.0), 0.0)) for mask, r in zip(square_masks, relative)]
 
 
 def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:

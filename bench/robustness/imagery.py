@@ -1,0 +1,256 @@
+"""The automatic mask on the imagery users bring, and the refusal of images with no building.
+
+    python -m bench.robustness.imagery --data data/roofgraph --roof-checkpoint CKPT [--out runs/imagery]
+        [--limit N] [--label-tables]
+
+One roof network (``--roof-checkpoint``, default the bundled one) finds the building at the centre
+(``engine.roof.reading.find_buildings``, as ``segment`` and ``reconstruct`` do, refusing where it finds none)
+on fixed inputs, the same for every network (fixed seeds), so two runs compare row by row:
+
+- the validation split of a prepared RoofGraphDataset under each of DEGRADATIONS (made of the prepared
+  224-pixel square; the target is its label mask, turned with the image for the rotated sun): the mask IoU's
+  mean and 10th percentile, a refused building counting 0, and the share of buildings refused (wrongly:
+  each has one). ``--label-tables`` adds, per degradation but the rotated sun (its truth cloud would have to
+  turn too), the reconstruction with the label masks (engine.training.evaluate: F@0.001, CD, F@0.02);
+- the held-out sources of ``../shared/realworld-train`` (engine.data.realworld.HELD_OUT_SOURCES), one crop per
+  whole building (``building_crops``), per source;
+- the bundled example's variants (bench.results.mask_robustness: grey, 16-bit, smaller), read from files;
+- ``../shared/realworld/ign_bresse``'s houses: its crops with their masks, and a 60 m window of the
+  0.3 m orthophoto centred on each house with the GSD given (the footprint rasterised as the target);
+- no-building images: NEGATIVES generated ones of each kind (engine.data.realworld.synthetic_negatives) and
+  NEGATIVES crops of the real tiles with no building near their centre (``negative_crops``, any source): the
+  share refused (all should be).
+
+It prints the tables and writes them, with every building's IoU, to OUT/imagery.json (atomically).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, mask_iou, variants
+from engine.core.files import atomic_path
+from engine.core.imaging import read_image, square_crop, to_rgb8
+from engine.core.masks import read_mask
+from engine.data.dataset import PreparedDataset
+from engine.data.realworld import HELD_OUT_SOURCES, building_crops, negative_crops, synthetic_negatives
+from engine.errors import EngineError
+from engine.nets.checkpoints import load_roofnet
+from engine.roof.reading import find_buildings
+
+REPO = Path(__file__).resolve().parents[2]
+SHARED = REPO.parent / "shared"
+SEED = 0
+DEGRADATIONS = ("none", "GSD x2", "GSD x4", "GSD x6", "grey", "16-bit", "JPEG 30", "rotated sun", "haze")
+# A sensor's blur, as a Gaussian's sigma in coarse pixels, before it samples the scene at a coarser GSD.
+SENSOR_BLUR = 0.5
+# 16-bit: each band's 8-bit value times a gain drawn from GAINS, plus an offset drawn from OFFSETS (a dark,
+# narrow range in a 16-bit file, as satellite products store 11- or 12-bit data), stretched back by to_rgb8.
+GAINS, OFFSETS = (4.0, 200.0), (0.0, 5000.0)
+JPEG_QUALITY = 30
+# Haze: the photo mixed with a bright, bluish airlight by this share.
+HAZE, AIRLIGHT = 0.4, (205.0, 212.0, 225.0)
+NEGATIVES = 50  # of each family: generated, and real-tile crops with no building near the centre
+IGN_WINDOW_M = 60.0
+
+
+def degrade(name: str, image: np.ndarray, mask: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """A prepared square (RGB uint8) and its label mask as one DEGRADATIONS entry sees them."""
+    size = image.shape[0]
+    if name == "none":
+        return image, mask
+    if name.startswith("GSD x"):
+        factor = int(name.removeprefix("GSD x"))
+        blurred = cv2.GaussianBlur(image, (0, 0), SENSOR_BLUR * factor)
+        coarse = cv2.resize(blurred, (size // factor, size // factor), interpolation=cv2.INTER_AREA)
+        return cv2.resize(coarse, (size, size), interpolation=cv2.INTER_LINEAR), mask
+    if name == "grey":
+        grey = image.astype(np.float64) @ rng.dirichlet((1.0, 1.0, 1.0))
+        return np.repeat(np.clip(grey.round(), 0, 255).astype(np.uint8)[..., None], 3, axis=2), mask
+    if name == "16-bit":
+        wide = image.astype(np.float64) * rng.uniform(*GAINS) + rng.uniform(*OFFSETS)
+        return to_rgb8(np.moveaxis(wide.round().astype(np.uint16), -1, 0)), mask
+    if name == "JPEG 30":
+        _, data = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        return cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1].copy(), mask
+    if name == "rotated sun":  # a quarter turn and a mirror: the shadows fall to another side
+        return np.ascontiguousarray(np.fliplr(np.rot90(image))), np.ascontiguousarray(np.fliplr(np.rot90(mask)))
+    if name == "haze":
+        hazy = image.astype(np.float64) * (1 - HAZE) + np.array(AIRLIGHT) * HAZE
+        return np.clip(hazy.round(), 0, 255).astype(np.uint8), mask
+    raise ValueError(name)
+
+
+def iou(found: np.ndarray | None, truth: np.ndarray) -> float:
+    return 0.0 if found is None else float((found & truth).sum() / max(1, (found | truth).sum()))
+
+
+def found_mask(roofnet, image: np.ndarray, gsd: float | None = None) -> np.ndarray | None:
+    """The automatic mask, None where the reading refuses the image (no building at its centre)."""
+    try:
+        return find_buildings(roofnet, [image], [gsd])[0]
+    except EngineError:
+        return None
+
+
+def summary(ious: list[float], refused: int) -> dict:
+    values = np.array(ious) if ious else np.zeros(1)
+    return {"count": len(ious), "mean_iou": float(values.mean()), "p10_iou": float(np.percentile(values, 10)),
+            "refused": refused, "refused_share": refused / max(1, len(ious)), "ious": [round(v, 4) for v in ious]}
+
+
+def scored(roofnet, cases) -> dict:
+    """(image, truth, gsd) cases -> summary of the automatic mask against the truth."""
+    ious, refused = [], 0
+    for image, truth, gsd in cases:
+        found = found_mask(roofnet, image, gsd)
+        refused += found is None
+        ious.append(iou(found, truth))
+    return summary(ious, refused)
+
+
+def validation_cases(dataset, name: str):
+    for index in range(len(dataset)):
+        item = dataset[index]
+        rng = np.random.default_rng([SEED, index])  # the same draws for every network and every run
+        image, mask = degrade(name, item["image"], item["mask"].astype(bool), rng)
+        yield image, mask, None
+
+
+class DegradedDataset:
+    """A prepared split whose photos one degradation has changed (for engine.training.evaluate)."""
+
+    def __init__(self, dataset, name: str):
+        self.dataset, self.name = dataset, name
+
+    def __len__(self):
+        return len(self.dataset)
+
+    def __getitem__(self, index):
+        item = dict(self.dataset[index])
+        item["image"], _ = degrade(self.name, item["image"], item["mask"].astype(bool),
+                                   np.random.default_rng([SEED, index]))
+        return item
+
+
+def label_tables(roof_checkpoint, dataset) -> dict:
+    from engine.pipeline import ReconstructionPipeline
+    from engine.training.evaluate import evaluate_pipeline
+
+    pipeline = ReconstructionPipeline.from_checkpoints(None, roof_checkpoint)
+    tables = {}
+    for name in DEGRADATIONS:
+        if name == "rotated sun":
+            continue
+        report = evaluate_pipeline(pipeline, DegradedDataset(dataset, name), masks="label")
+        tables[name] = {key: report["model"][key] for key in ("f_0.001", "cd", "f_0.02")}
+        print(f"| {name} | {tables[name]['f_0.001']:.3f} | {tables[name]['cd'] * 1000:.3f} | "
+              f"{tables[name]['f_0.02']:.3f} |", flush=True)
+    return tables
+
+
+def ign_cases(folder: Path):
+    """(name, crop image, crop mask, window image, window mask) per house of ign_bresse."""
+    facts = json.loads((folder / "buildings.json").read_text())
+    gsd = float(facts["image_gsd_m"])
+    image = read_image(folder / "image.tif")
+    instances = cv2.imread(str(folder / "footprint_instances.png"), cv2.IMREAD_UNCHANGED)
+    side = int(round(IGN_WINDOW_M / gsd))
+    for number, building in enumerate(facts["buildings"], start=1):
+        name = building["name"]
+        crop = read_image(folder / "crops" / f"{name}.png")
+        crop_mask = read_mask(folder / "crops" / f"{name}_mask.png", crop.shape[:2])
+        col, row = building["centroid_px"]
+        top, left = int(round(row - side / 2)), int(round(col - side / 2))
+        yield (name, crop, crop_mask, square_crop(image, top, left, side),
+               square_crop(instances == number, top, left, side), gsd)
+
+
+def table(title: str, rows: dict) -> None:
+    print(f"\n{title}\n\n| | buildings | mean IoU | p10 IoU | refused |\n| --- | --- | --- | --- | --- |")
+    for name, row in rows.items():
+        print(f"| {name} | {row['count']} | {row['mean_iou']:.3f} | {row['p10_iou']:.3f} | "
+              f"{row['refused']} ({row['refused_share']:.1%}) |", flush=True)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="the prepared RoofGraphDataset (its val split)")
+    parser.add_argument("--roof-checkpoint", help="the roof network (default: the bundled one)")
+    parser.add_argument("--out", default="runs/imagery", help="the folder for imagery.json")
+    parser.add_argument("--limit", type=int, help="the first LIMIT validation buildings only")
+    parser.add_argument("--label-tables", action="store_true",
+                        help="add the label-mask reconstruction per degradation (minutes each)")
+    parser.add_argument("--realworld", default=str(SHARED / "realworld-train"))
+    parser.add_argument("--ign", default=str(SHARED / "realworld" / "ign_bresse"))
+    args = parser.parse_args(argv)
+    roofnet = load_roofnet(args.roof_checkpoint)
+    dataset = PreparedDataset(args.data, split="val", limit=args.limit)
+    report = {"roof_checkpoint": str(args.roof_checkpoint or "bundled default"), "seed": SEED}
+    print(f"roof network: {report['roof_checkpoint']}")
+
+    report["validation"] = {name: scored(roofnet, validation_cases(dataset, name)) for name in DEGRADATIONS}
+    table(f"The validation split ({len(dataset)} buildings), the automatic mask per degradation",
+          report["validation"])
+    if args.label_tables:
+        print("\nWith the label masks\n\n| degradation | F@0.001 | CD x 10^-3 | F@0.02 |\n| --- | --- | --- | --- |")
+        report["label_tables"] = label_tables(args.roof_checkpoint, dataset)
+
+    realworld = Path(args.realworld)
+    if (realworld / "index.csv").is_file():
+        crops = building_crops(realworld, HELD_OUT_SOURCES)
+        report["realworld_held_out"] = {source: scored(roofnet, ((crop, mask, None) for s, crop, mask in crops
+                                                                 if s == source)) for source in HELD_OUT_SOURCES}
+        table("The held-out sources of realworld-train, one crop per whole building", report["realworld_held_out"])
+
+    with tempfile.TemporaryDirectory() as folder:
+        truth, example = read_mask(EXAMPLE_MASK), {}
+        for index, (name, pixels) in enumerate(variants(cv2.imread(str(EXAMPLE))).items()):
+            path = Path(folder) / f"{index}.png"
+            cv2.imwrite(str(path), pixels)
+            example[name] = mask_iou(roofnet, path, truth)
+    report["example"] = example
+    print("\nThe bundled example's variants (mask IoU, 0 where refused)\n\n| variant | IoU |\n| --- | --- |")
+    for name, value in example.items():
+        print(f"| {name} | {value:.3f} |")
+
+    ign = Path(args.ign)
+    if (ign / "buildings.json").is_file():
+        cases = list(ign_cases(ign))
+        report["ign_bresse"] = {
+            "crops": scored(roofnet, ((crop, mask, None) for _, crop, mask, _, _, _ in cases)),
+            f"{IGN_WINDOW_M:g} m windows, GSD given": scored(roofnet, ((window, mask, gsd) for *_, window, mask, gsd
+                                                                        in cases))}
+        table(f"ign_bresse's houses ({', '.join(case[0] for case in cases)})", report["ign_bresse"])
+
+    negatives = {kind: [] for kind in ("noise", "uniform", "grass", "road", "water")}
+    for kind, image in synthetic_negatives(NEGATIVES, SEED):
+        negatives[kind].append(image)
+    if (realworld / "index.csv").is_file():
+        negatives["real tiles, no building near the centre"] = [crop for _, crop in
+                                                                negative_crops(realworld, None, NEGATIVES, SEED)]
+    report["no_building"] = {kind: {"count": len(images), "refused": sum(found_mask(roofnet, image) is None
+                                                                          for image in images)}
+                             for kind, images in negatives.items()}
+    print("\nImages with no building (all should be refused)\n\n| kind | images | refused |\n| --- | --- | --- |")
+    for kind, row in report["no_building"].items():
+        print(f"| {kind} | {row['count']} | {row['refused']} ({row['refused'] / max(1, row['count']):.0%}) |")
+    total = sum(row["count"] for row in report["no_building"].values())
+    refused = sum(row["refused"] for row in report["no_building"].values())
+    print(f"| all | {total} | {refused} ({refused / max(1, total):.0%}) |")
+
+    out = Path(args.out) / "imagery.json"
+    with atomic_path(out) as path:
+        path.write_text(json.dumps(report, indent=1))
+    print(f"\nwrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
