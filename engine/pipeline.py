@@ -37,7 +37,7 @@ from .nets.checkpoints import load_model, load_roofnet
 from .nets.denoiser import image_tensors
 from .nets.device import resolve_device
 from .roof.prior import PRIOR_SEED, BuildingPrior
-from .roof.reading import RoofReading, find_buildings, read_roofs, source_roof_heights
+from .roof.reading import RoofReading, centre_buildings, read_roofs, source_roof_heights
 from .settings import ReconstructSettings
 
 
@@ -171,7 +171,7 @@ class ReconstructionPipeline:
 
     def find_masks(self, crops, masks, gsds=None, names: list[str] | None = None, strict: bool = True) -> list:
         """``masks`` with each None replaced by the roof network's mask of the building at the centre of its
-        crop (engine.roof.reading.find_buildings; ``gsds``: metres per pixel per crop, None where unknown); a
+        crop (engine.roof.reading.centre_buildings; ``gsds``: metres per pixel per crop, None where unknown); a
         crop with no building there is refused naming it. A mask given is kept: it is the truth."""
         missing = [i for i, mask in enumerate(masks) if mask is None]
         if not missing:
@@ -179,11 +179,11 @@ class ReconstructionPipeline:
         self.check_roofnet()
         gsds = gsds or [None] * len(crops)
         names = names or ["the image"] * len(crops)
-        found = find_buildings(self.roofnet, [crops[i] for i in missing], [gsds[i] for i in missing],
+        found = centre_buildings(self.roofnet, [crops[i] for i in missing], [gsds[i] for i in missing],
                                [names[i] for i in missing], self.device, strict)
         masks = list(masks)
-        for i, mask in zip(missing, found):
-            masks[i] = mask
+        for i, building in zip(missing, found):
+            masks[i] = building.mask
         return masks
 
     def sample(self, squares, square_masks, starts, cameras, scheduler: Scheduler, points: int, seed: int,

@@ -14,7 +14,7 @@ from engine.core.imaging import read_image
 from engine.core.masks import read_mask
 from engine.data.realworld import synthetic_negatives
 from engine.nets.checkpoints import load_roofnet
-from engine.roof.reading import find_buildings
+from engine.roof.reading import centre_buildings
 
 # A roof network trained with no-building crops (engine.data.realworld's negatives). The shipped one never saw
 # one and takes noise, grass or a road for a building (bench.robustness.imagery: it refuses none of them).
@@ -44,7 +44,7 @@ def test_a_jpeg_30_copy_of_the_example_is_still_segmented(tmp_path):
     # bench.robustness.imagery): the network trained on real imagery is to lift them.
     path = tmp_path / "house.jpg"
     cv2.imwrite(str(path), cv2.imread(str(EXAMPLE_IMAGE)), [cv2.IMWRITE_JPEG_QUALITY, 30])
-    (found,) = find_buildings(load_roofnet(None), [read_image(path)])
+    found = centre_buildings(load_roofnet(None), [read_image(path)])[0].mask
     assert iou(found, read_mask(EXAMPLE_MASK)) >= 0.8
 
 

@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parents[2]
 from engine.data.dataset import PreparedDataset
 from engine.errors import EngineError
 from engine.core.imaging import read_image
-from engine.roof.reading import find_buildings
+from engine.roof.reading import centre_buildings
 from engine.nets.checkpoints import load_roofnet
 
 EXAMPLE, EXAMPLE_MASK = REPO / "examples" / "l_house.jpg", REPO / "examples" / "l_house_mask.png"
@@ -53,7 +53,7 @@ def variants(bgr: np.ndarray) -> dict:
 
 def mask_iou(roofnet, path: Path, truth: np.ndarray) -> float:
     try:
-        (found,) = find_buildings(roofnet, [read_image(path)], None, [path.name])
+        found = centre_buildings(roofnet, [read_image(path)], None, [path.name])[0].mask
     except EngineError:
         return 0.0  # no building found at the centre
     truth = cv2.resize(truth.astype(np.uint8), found.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0

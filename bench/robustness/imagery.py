@@ -4,13 +4,16 @@
         [--limit N] [--label-tables]
 
 One roof network (``--roof-checkpoint``, default the bundled one) finds the building at the centre
-(``engine.roof.reading.find_buildings``, as ``segment`` and ``reconstruct`` do, refusing where it finds none)
-on fixed inputs, the same for every network (fixed seeds), so two runs compare row by row:
+(``engine.roof.reading.centre_buildings``, as ``segment`` and ``reconstruct`` do) on fixed inputs, the same for
+every network (fixed seeds), so two runs compare row by row. An image is refused where no building is found at
+its centre, or where the found one's presence is under a threshold; every figure is given at two: the network's
+own (``config.presence_threshold``, what ``reconstruct`` does with it) and the one this bench's rule picks from
+its presences on the clean validation split (the highest 0.01 step refusing at most VALIDATION_REFUSALS of
+it: what to write into a new checkpoint). A refused building's IoU counts 0. The sets:
 
 - the validation split of a prepared RoofGraphDataset under each of DEGRADATIONS (made of the prepared
   224-pixel square; the target is its label mask, turned with the image for the rotated sun): the mask IoU's
-  mean and 10th percentile, a refused building counting 0, and the share of buildings refused (wrongly:
-  each has one). ``--label-tables`` adds, per degradation but the rotated sun (its truth cloud would have to
+  mean and 10th percentile and the share of buildings refused (wrongly: each has one). ``--label-tables`` adds, per degradation but the rotated sun (its truth cloud would have to
   turn too), the reconstruction with the label masks (engine.training.evaluate: F@0.001, CD, F@0.02);
 - the held-out sources of ``../shared/realworld-train`` (engine.data.realworld.HELD_OUT_SOURCES), one crop per
   whole building (``building_crops``), per source;
@@ -20,6 +23,8 @@ on fixed inputs, the same for every network (fixed seeds), so two runs compare r
 - no-building images: NEGATIVES generated ones of each kind (engine.data.realworld.synthetic_negatives) and
   NEGATIVES crops of the real tiles with no building near their centre (``negative_crops``, any source): the
   share refused (all should be).
+
+Each image's IoU and presence are in the JSON, to try other thresholds without the network.
 
 It prints the tables and writes them, with every building's IoU, to OUT/imagery.json (atomically).
 """
@@ -34,7 +39,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, mask_iou, variants
+from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, variants
 from engine.core.files import atomic_path
 from engine.core.imaging import read_image, square_crop, to_rgb8
 from engine.core.masks import read_mask
@@ -42,7 +47,7 @@ from engine.data.dataset import PreparedDataset
 from engine.data.realworld import HELD_OUT_SOURCES, building_crops, negative_crops, synthetic_negatives
 from engine.errors import EngineError
 from engine.nets.checkpoints import load_roofnet
-from engine.roof.reading import find_buildings
+from engine.roof.reading import centre_buildings
 
 REPO = Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
@@ -58,6 +63,7 @@ JPEG_QUALITY = 30
 HAZE, AIRLIGHT = 0.4, (205.0, 212.0, 225.0)
 NEGATIVES = 50  # of each family: generated, and real-tile crops with no building near the centre
 IGN_WINDOW_M = 60.0
+VALIDATION_REFUSALS = 0.005  # the share of the clean validation split a presence threshold may refuse
 
 
 def degrade(name: str, image: np.ndarray, mask: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -87,32 +93,52 @@ def degrade(name: str, image: np.ndarray, mask: np.ndarray, rng) -> tuple[np.nda
     raise ValueError(name)
 
 
-def iou(found: np.ndarray | None, truth: np.ndarray) -> float:
-    return 0.0 if found is None else float((found & truth).sum() / max(1, (found | truth).sum()))
+def iou(found: np.ndarray, truth: np.ndarray) -> float:
+    return float((found & truth).sum() / max(1, (found | truth).sum()))
 
 
-def found_mask(roofnet, image: np.ndarray, gsd: float | None = None) -> np.ndarray | None:
-    """The automatic mask, None where the reading refuses the image (no building at its centre)."""
+def found_building(roofnet, image: np.ndarray, gsd: float | None = None):
+    """What the reading finds at the centre, its presence not yet judged (None where it refuses the image
+    for want of a building there)."""
     try:
-        return find_buildings(roofnet, [image], [gsd])[0]
+        return centre_buildings(roofnet, [image], [gsd], min_presence=0.0)[0]
     except EngineError:
         return None
 
 
-def summary(ious: list[float], refused: int) -> dict:
-    values = np.array(ious) if ious else np.zeros(1)
-    return {"count": len(ious), "mean_iou": float(values.mean()), "p10_iou": float(np.percentile(values, 10)),
-            "refused": refused, "refused_share": refused / max(1, len(ious)), "ious": [round(v, 4) for v in ious]}
+def refused(presence: float | None, threshold: float) -> bool:
+    """Refused: no building at the centre (None), or one the network is unsure of."""
+    return presence is None or presence < threshold
 
 
-def scored(roofnet, cases) -> dict:
-    """(image, truth, gsd) cases -> summary of the automatic mask against the truth."""
-    ious, refused = [], 0
+def read(roofnet, cases) -> dict:
+    """(image, truth, gsd) cases -> each one's IoU (the found mask's, its presence not yet judged) and presence
+    (None where no building was found at the centre)."""
+    ious, presences = [], []
     for image, truth, gsd in cases:
-        found = found_mask(roofnet, image, gsd)
-        refused += found is None
-        ious.append(iou(found, truth))
-    return summary(ious, refused)
+        building = found_building(roofnet, image, gsd)
+        presences.append(None if building is None else round(building.presence, 4))
+        ious.append(0.0 if building is None else round(iou(building.mask, truth), 4))
+    return {"ious": ious, "presences": presences}
+
+
+def summary(readings: dict, threshold: float) -> dict:
+    """A set's mask IoU (mean, 10th percentile; a refused image's counting 0) and refusals at ``threshold``."""
+    kept = [0.0 if refused(p, threshold) else value for value, p in zip(readings["ious"], readings["presences"])]
+    values = np.array(kept) if kept else np.zeros(1)
+    count = sum(refused(p, threshold) for p in readings["presences"])
+    return {"count": len(kept), "mean_iou": float(values.mean()), "p10_iou": float(np.percentile(values, 10)),
+            "refused": count, "refused_share": count / max(1, len(kept))}
+
+
+def presence_by_the_rule(presences: list[float | None]) -> float:
+    """The presence threshold this bench picks for a network from its validation presences: the highest
+    0.01 step that refuses at most VALIDATION_REFUSALS of them."""
+    values = sorted(value for value in presences if value is not None)
+    allowed = int(VALIDATION_REFUSALS * len(presences)) - (len(presences) - len(values))
+    if allowed < 0 or not values:
+        return 0.0
+    return float(np.floor(values[min(allowed, len(values) - 1)] * 100) / 100)
 
 
 def validation_cases(dataset, name: str):
@@ -172,11 +198,19 @@ def ign_cases(folder: Path):
                square_crop(instances == number, top, left, side), gsd)
 
 
-def table(title: str, rows: dict) -> None:
-    print(f"\n{title}\n\n| | buildings | mean IoU | p10 IoU | refused |\n| --- | --- | --- | --- | --- |")
-    for name, row in rows.items():
-        print(f"| {name} | {row['count']} | {row['mean_iou']:.3f} | {row['p10_iou']:.3f} | "
-              f"{row['refused']} ({row['refused_share']:.1%}) |", flush=True)
+def table(title: str, rows: dict, thresholds: dict) -> dict:
+    """Print a set's rows at each threshold; return their summaries (name -> threshold's name -> summary)."""
+    names = list(thresholds)
+    print(f"\n{title}\n\n| | images | " + " | ".join(f"mean IoU, p10, refused ({name} {value:.2f})"
+                                                   for name, value in thresholds.items()) + " |")
+    print("| --- | --- |" + " --- |" * len(names))
+    out = {}
+    for row, readings in rows.items():
+        out[row] = {name: summary(readings, value) for name, value in thresholds.items()}
+        cells = [f"{s['mean_iou']:.3f}, {s['p10_iou']:.3f}, {s['refused']} ({s['refused_share']:.1%})"
+                 for s in out[row].values()]
+        print(f"| {row} | {len(readings['ious'])} | " + " | ".join(cells) + " |", flush=True)
+    return out
 
 
 def main(argv=None) -> int:
@@ -192,58 +226,49 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     roofnet = load_roofnet(args.roof_checkpoint)
     dataset = PreparedDataset(args.data, split="val", limit=args.limit)
-    report = {"roof_checkpoint": str(args.roof_checkpoint or "bundled default"), "seed": SEED}
-    print(f"roof network: {report['roof_checkpoint']}")
-
-    report["validation"] = {name: scored(roofnet, validation_cases(dataset, name)) for name in DEGRADATIONS}
-    table(f"The validation split ({len(dataset)} buildings), the automatic mask per degradation",
-          report["validation"])
-    if args.label_tables:
-        print("\nWith the label masks\n\n| degradation | F@0.001 | CD x 10^-3 | F@0.02 |\n| --- | --- | --- | --- |")
-        report["label_tables"] = label_tables(args.roof_checkpoint, dataset)
-
-    realworld = Path(args.realworld)
+    print(f"roof network: {args.roof_checkpoint or 'bundled default'}", flush=True)
+    sets = {"validation": {name: read(roofnet, validation_cases(dataset, name)) for name in DEGRADATIONS}}
+    realworld, ign = Path(args.realworld), Path(args.ign)
     if (realworld / "index.csv").is_file():
         crops = building_crops(realworld, HELD_OUT_SOURCES)
-        report["realworld_held_out"] = {source: scored(roofnet, ((crop, mask, None) for s, crop, mask in crops
-                                                                 if s == source)) for source in HELD_OUT_SOURCES}
-        table("The held-out sources of realworld-train, one crop per whole building", report["realworld_held_out"])
-
+        sets["realworld_held_out"] = {source: read(roofnet, ((crop, mask, None) for s, crop, mask in crops
+                                                             if s == source)) for source in HELD_OUT_SOURCES}
     with tempfile.TemporaryDirectory() as folder:
-        truth, example = read_mask(EXAMPLE_MASK), {}
+        truth, cases = read_mask(EXAMPLE_MASK), []
         for index, (name, pixels) in enumerate(variants(cv2.imread(str(EXAMPLE))).items()):
             path = Path(folder) / f"{index}.png"
-            cv2.imwrite(str(path), pixels)
-            example[name] = mask_iou(roofnet, path, truth)
-    report["example"] = example
-    print("\nThe bundled example's variants (mask IoU, 0 where refused)\n\n| variant | IoU |\n| --- | --- |")
-    for name, value in example.items():
-        print(f"| {name} | {value:.3f} |")
-
-    ign = Path(args.ign)
+            cv2.imwrite(str(path), pixels)  # read back as reconstruct reads a file (the 16-bit stretch)
+            image = read_image(path)
+            sized = cv2.resize(truth.astype(np.uint8), image.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
+            cases.append((name, image, sized))
+        sets["example"] = {name: read(roofnet, [(image, sized, None)]) for name, image, sized in cases}
     if (ign / "buildings.json").is_file():
-        cases = list(ign_cases(ign))
-        report["ign_bresse"] = {
-            "crops": scored(roofnet, ((crop, mask, None) for _, crop, mask, _, _, _ in cases)),
-            f"{IGN_WINDOW_M:g} m windows, GSD given": scored(roofnet, ((window, mask, gsd) for *_, window, mask, gsd
-                                                                        in cases))}
-        table(f"ign_bresse's houses ({', '.join(case[0] for case in cases)})", report["ign_bresse"])
-
-    negatives = {kind: [] for kind in ("noise", "uniform", "grass", "road", "water")}
+        houses = list(ign_cases(ign))
+        sets["ign_bresse"] = {"crops": read(roofnet, ((crop, mask, None) for _, crop, mask, _, _, _ in houses)),
+                              f"{IGN_WINDOW_M:g} m windows, GSD given": read(
+                                  roofnet, ((window, mask, gsd) for *_, window, mask, gsd in houses))}
+    negatives = {}
     for kind, image in synthetic_negatives(NEGATIVES, SEED):
-        negatives[kind].append(image)
+        negatives.setdefault(kind, []).append(image)
     if (realworld / "index.csv").is_file():
         negatives["real tiles, no building near the centre"] = [crop for _, crop in
                                                                 negative_crops(realworld, None, NEGATIVES, SEED)]
-    report["no_building"] = {kind: {"count": len(images), "refused": sum(found_mask(roofnet, image) is None
-                                                                          for image in images)}
-                             for kind, images in negatives.items()}
-    print("\nImages with no building (all should be refused)\n\n| kind | images | refused |\n| --- | --- | --- |")
-    for kind, row in report["no_building"].items():
-        print(f"| {kind} | {row['count']} | {row['refused']} ({row['refused'] / max(1, row['count']):.0%}) |")
-    total = sum(row["count"] for row in report["no_building"].values())
-    refused = sum(row["refused"] for row in report["no_building"].values())
-    print(f"| all | {total} | {refused} ({refused / max(1, total):.0%}) |")
+    sets["no_building"] = {kind: read(roofnet, ((image, np.zeros(image.shape[:2], bool), None) for image in images))
+                           for kind, images in negatives.items()}
+
+    thresholds = {"its own": float(roofnet.config.presence_threshold),
+                  "the rule's": presence_by_the_rule(sets["validation"]["none"]["presences"])}
+    report = {"roof_checkpoint": str(args.roof_checkpoint or "bundled default"), "seed": SEED,
+              "thresholds": thresholds, "readings": sets}
+    titles = {"validation": f"The validation split ({len(dataset)} buildings), the automatic mask per degradation",
+              "realworld_held_out": "The held-out sources of realworld-train, one crop per whole building",
+              "example": "The bundled example's variants",
+              "ign_bresse": "ign_bresse's houses (b00..b04)",
+              "no_building": "Images with no building (all should be refused; IoU means nothing here)"}
+    report["tables"] = {name: table(titles[name], rows, thresholds) for name, rows in sets.items()}
+    if args.label_tables:
+        print("\nWith the label masks\n\n| degradation | F@0.001 | CD x 10^-3 | F@0.02 |\n| --- | --- | --- | --- |")
+        report["label_tables"] = label_tables(args.roof_checkpoint, dataset)
 
     out = Path(args.out) / "imagery.json"
     with atomic_path(out) as path:

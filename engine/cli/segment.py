@@ -27,7 +27,7 @@ def run(args) -> int:
     from ..core.masks import write_mask
     from ..nets.checkpoints import load_roofnet
     from ..nets.device import resolve_device
-    from ..roof.reading import find_buildings, scale_note
+    from ..roof.reading import centre_buildings, scale_note
     from .reconstruct import georeference
 
     ReconstructSettings(gsd=args.gsd, force_gsd=args.force_gsd)  # checks them
@@ -37,7 +37,7 @@ def run(args) -> int:
     photo = georeference(args.image, args.force_gsd) if args.gsd is None else None
     gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     roofnet = load_roofnet(args.checkpoint, device)
-    (mask,) = find_buildings(roofnet, [image], [gsd], [str(args.image)], device)
+    mask = centre_buildings(roofnet, [image], [gsd], [str(args.image)], device)[0].mask
     write_mask(args.out, mask)
     note = scale_note(gsd)
     if note:

@@ -1,6 +1,6 @@
 """What the roof network reads from a photo: the building's mask and its roof height field.
 
-``find_buildings`` finds the building at the centre of photos of any size and scale, in two reads:
+``centre_buildings`` finds the building at the centre of photos of any size and scale, in two reads:
 the first on the whole photo letterboxed (or, with a known GSD, on a CONTEXT_WINDOW_M window at its
 centre) finds the component under the centre, or the nearest one close to it; where that component
 fills less than REFRAME_BELOW of the network's square, the photo is cropped again around it in the
@@ -45,6 +45,17 @@ def shows_nothing(square: np.ndarray) -> bool:
     grey = square.astype(np.float32).mean(axis=2)
     content = grey[square.max(axis=2) > 0]
     return len(content) < MIN_BUILDING_PIXELS or float(content.std()) < UNIFORM_STD
+
+
+@dataclass
+class FoundBuilding:
+    mask: np.ndarray  # (H, W) bool at the photo's own pixels
+    presence: float  # how sure the network is of it (``presence``)
+
+
+def presence(probability: np.ndarray, component: np.ndarray) -> float:
+    """How sure the network is of a found component: its probability's 10th percentile over it."""
+    return float(np.percentile(probability[component], 10))
 
 
 @dataclass
@@ -116,26 +127,30 @@ def placed(mask: np.ndarray, top: int, left: int, shape) -> np.ndarray:
     return out
 
 
-def find_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None] | None = None,
-                   names: list[str] | None = None, device="cpu", strict: bool = True) -> list[np.ndarray]:
-    """The mask (H, W) bool, at each RGB uint8 photo's own pixels, of the building at its centre (see the
-    module's docstring); ``gsds``: metres per pixel, None where unknown; ``strict`` as in centre_component.
-    A photo with no building at its centre is refused (no_building) naming it."""
+def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None] | None = None,
+                   names: list[str] | None = None, device="cpu", strict: bool = True,
+                   min_presence: float | None = None) -> list[FoundBuilding]:
+    """The building at the centre of each RGB uint8 photo (see the module's docstring), its mask at the photo's
+    own pixels; ``gsds``: metres per pixel, None where unknown. A photo with no building at its centre, or one the
+    network is unsure of (presence under ``min_presence``, default the network's own
+    ``config.presence_threshold``), is refused (no_building) naming it; ``strict=False`` (evaluation, where every
+    photo has one) takes the nearest building however far and however unsure."""
     gsds = list(gsds) if gsds is not None else [None] * len(images)
     names = names or ["the image"] * len(images)
+    min_presence = roofnet.config.presence_threshold if min_presence is None else min_presence
     windows = [context_window(image, gsd) for image, gsd in zip(images, gsds)]
     first = [letterbox_image(image[top:top + rows, left:left + cols]) for image, (top, left, rows, cols)
              in zip(images, windows)]
     for (square, _), name in zip(first, names):
         if shows_nothing(square):
             raise no_building(name, " (the image is blank or a single colour)")
-    masks, again = [], []  # again: (index, top, left, side) of the photos read a second time
+    found, again = [], []  # again: (index, top, left, side) of the photos read a second time
     for index, ((square, letterbox), probability) in enumerate(
             zip(first, building_probabilities(roofnet, [square for square, _ in first], device) if first else [])):
         component = centre_component(probability, names[index], strict)
         top, left = windows[index][:2]
         mask = placed(soft_mask(component, probability, letterbox), top, left, images[index].shape[:2])
-        masks.append(mask)
+        found.append(FoundBuilding(mask, presence(probability, component)))
         rows, cols = np.nonzero(component)
         if max(np.ptp(rows), np.ptp(cols)) + 1 < REFRAME_BELOW * letterbox.size and mask.any():
             rows, cols = np.nonzero(mask)
@@ -143,16 +158,21 @@ def find_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None] |
                                                 MARGIN_SHARE)))
     if again:
         second = [letterbox_image(square_crop(images[index], top, left, side)) for index, top, left, side in again]
-        found = building_probabilities(roofnet, [square for square, _ in second], device)
-        for (index, top, left, side), (_, letterbox), probability in zip(again, second, found):
+        probabilities = building_probabilities(roofnet, [square for square, _ in second], device)
+        for (index, top, left, side), (_, letterbox), probability in zip(again, second, probabilities):
             try:
                 component = centre_component(probability, names[index], strict)
             except EngineError:
                 if strict:
                     raise
                 continue  # the nearest building however far: the first read's stands
-            masks[index] = placed(soft_mask(component, probability, letterbox), top, left, images[index].shape[:2])
-    return masks
+            found[index] = FoundBuilding(placed(soft_mask(component, probability, letterbox), top, left,
+                                                images[index].shape[:2]), presence(probability, component))
+    for building, name in zip(found, names):
+        if strict and building.presence < min_presence:
+            raise no_building(name, f" (the roof network is unsure of what it sees there: {building.presence:.2f}, "
+                                    f"under {min_presence:g})")
+    return found
 
 
 def scale_note(gsd: float | None) -> str | None:
@@ -166,15 +186,15 @@ def scale_note(gsd: float | None) -> str | None:
 def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
                names: list[str] | None = None, device="cpu", strict: bool = True) -> list[RoofReading]:
     """Masks and roof height fields of letterboxed photos (uint8 (S, S, 3)); a mask of None is found
-    (find_buildings on the square itself)."""
+    (centre_buildings on the square itself)."""
     square_masks = list(square_masks) if square_masks is not None else [None] * len(squares)
     names = names or ["the image"] * len(squares)
     missing = [i for i, mask in enumerate(square_masks) if mask is None]
     if missing:
-        found = find_buildings(roofnet, [squares[i] for i in missing], None, [names[i] for i in missing], device,
+        found = centre_buildings(roofnet, [squares[i] for i in missing], None, [names[i] for i in missing], device,
                                strict)
-        for i, mask in zip(missing, found):
-            square_masks[i] = mask
+        for i, building in zip(missing, found):
+            square_masks[i] = building.mask
     images = image_batch(squares).to(device)
     with torch.no_grad():
         masks = torch.from_numpy(np.stack(square_masks).astype(np.float32))[:, None].to(device)
