@@ -40,20 +40,28 @@ def speed() -> dict:
     import numpy as np
     import torch
 
-    from engine.core.imaging import letterbox_image, read_image
+    from engine.core.imaging import letterbox_image, letterbox_mask, read_image
     from engine.pipeline import reconstruct
-    from engine.roof.reading import read_roofs
+    from engine.roof.reading import centre_buildings, read_roofs
     from engine.nets.checkpoints import load_roofnet
 
     roofnet = load_roofnet(None)
-    square, _ = letterbox_image(read_image(REPO / "examples" / "l_house.jpg"))
-    read_roofs(roofnet, [square])  # warm-up
+    image = read_image(REPO / "examples" / "l_house.jpg")
+    square, _ = letterbox_image(image)
+
+    def automatic():  # what reconstruct does without a mask: find it (two reads), then read the roof with it
+        (found,) = centre_buildings(roofnet, [image])
+        read_roofs(roofnet, [square], [letterbox_mask(found.mask)])
+
+    def given():
+        read_roofs(roofnet, [square], [np.ones(square.shape[:2], bool)])
+
+    automatic()  # warm-up
     timings = {}
-    for label, masks in (("roof_network_given_mask_s", [np.zeros(square.shape[:2], bool) | True]),
-                         ("roof_network_automatic_mask_s", None)):
+    for label, run in (("roof_network_given_mask_s", given), ("roof_network_automatic_mask_s", automatic)):
         started = time.process_time(), time.perf_counter()
         for _ in range(5):
-            read_roofs(roofnet, [square], masks, strict=False)
+            run()
         timings[label] = {"cpu": (time.process_time() - started[0]) / 5, "wall": (time.perf_counter() - started[1]) / 5}
     reconstruct(REPO / "examples" / "l_house.jpg")  # warm-up
     started = time.perf_counter()

@@ -13,7 +13,8 @@ it: what to write into a new checkpoint). A refused building's IoU counts 0. The
 
 - the validation split of a prepared RoofGraphDataset under each of DEGRADATIONS (made of the prepared
   224-pixel square; the target is its label mask, turned with the image for the rotated sun): the mask IoU's
-  mean and 10th percentile and the share of buildings refused (wrongly: each has one). ``--label-tables`` adds, per degradation but the rotated sun (its truth cloud would have to
+  mean and 10th percentile and the share of buildings refused (wrongly: each has one). ``--label-tables`` adds,
+  per degradation but the rotated sun (its truth cloud would have to
   turn too), the reconstruction with the label masks (engine.training.evaluate: F@0.001, CD, F@0.02);
 - the held-out sources of ``../shared/realworld-train`` (engine.data.realworld.HELD_OUT_SOURCES), one crop per
   whole building (``building_crops``), per source;

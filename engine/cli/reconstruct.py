@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from ..core.files import staged, write_ply
     from ..pipeline import reconstruct
+    from ..roof.reading import scale_note
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
              "ridge_height", "storeys")
@@ -49,6 +50,9 @@ def run(args) -> int:
                              force_gsd=args.force_gsd, progress=progress)
     for warning in plausibility_warnings(result.settings):
         print(f"warning: {warning}", file=sys.stderr)
+    note = scale_note(gsd) if args.mask is None else None  # a given mask needs no scale to be found
+    if note:
+        print(f"note: {note}")
     units = "metres" if args.gsd else "source pixels"
     solid = solid_of(result) if args.mesh_out or args.cityjson_out else None
     with staged(*outputs.values()) as paths:  # all the outputs or, on any error, none

@@ -79,7 +79,8 @@ def negative_crops(root, sources, count: int, seed: int):
     """``count`` (source, crop uint8 (S, S, 3)) squares of the tiles centred on a pixel with no labelled
     building within NEGATIVE_CLEARANCE of the crop's side (buildings may stand nearer the edges: the
     surroundings), the tile drawn uniformly, then the side (NEGATIVE_SIDES, at most the tile's smaller side) and
-    the centre, the crop inside the tile; the same ``seed`` gives the same crops. Labels are not exhaustive everywhere (OpenStreetMap
+    the centre, the crop inside the tile; the same ``seed`` gives the same crops. Labels are not exhaustive
+    everywhere (OpenStreetMap
     sources), so a few crops may show an unlabelled building."""
     chosen = list(tiles(root, sources))
     if not chosen:

@@ -5,7 +5,8 @@ the first on the whole photo letterboxed (or, with a known GSD, on a CONTEXT_WIN
 centre) finds the component under the centre, or the nearest one close to it; where that component
 fills less than REFRAME_BELOW of the network's square, the photo is cropped again around it in the
 training framing (settings.MARGIN_SHARE) and read a second time, so that a house 15 px across is read
-at the network's full resolution; its mask comes back at the photo's pixels. ``read_roofs`` reads the
+at the network's full resolution; its mask comes back at the photo's pixels, with its ``presence`` (how sure
+the network is: a network's ``config.presence_threshold`` refuses an unsure one). ``read_roofs`` reads the
 roof with each mask given (finding the missing ones on the letterboxed squares).
 ``python -m engine segment IMAGE --out mask.png`` writes the automatic mask.
 """
@@ -36,7 +37,9 @@ UNIFORM_STD = 2.0
 # shrink its centre building to a few pixels (a 400 px image at 0.5 m/px: 200 m, a 15 m house 8 of 224 px).
 CONTEXT_WINDOW_M = 80.0
 # A building the first read found filling at least this share of the square's side (on its larger side) is
-# already near the training framing (204 of 224 px, 0.91): its mask is kept. A smaller one is read again.
+# already near the training framing (204 of 224 px, 0.91): its mask is kept. A smaller one is read again. On 80
+# validation buildings shrunk into a black square, the second read lifts the mean IoU from 0.958 to 0.964 where
+# they fill 0.73 of it, 0.949 to 0.962 at 0.61, 0.918 to 0.960 at 0.46, 0.296 to 0.917 at 0.18.
 REFRAME_BELOW = 0.75
 
 
@@ -128,8 +131,8 @@ def placed(mask: np.ndarray, top: int, left: int, shape) -> np.ndarray:
 
 
 def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None] | None = None,
-                   names: list[str] | None = None, device="cpu", strict: bool = True,
-                   min_presence: float | None = None) -> list[FoundBuilding]:
+                     names: list[str] | None = None, device="cpu", strict: bool = True,
+                     min_presence: float | None = None) -> list[FoundBuilding]:
     """The building at the centre of each RGB uint8 photo (see the module's docstring), its mask at the photo's
     own pixels; ``gsds``: metres per pixel, None where unknown. A photo with no building at its centre, or one the
     network is unsure of (presence under ``min_presence``, default the network's own
@@ -176,11 +179,12 @@ def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None]
 
 
 def scale_note(gsd: float | None) -> str | None:
-    """What was assumed of the photo's scale when its GSD is unknown (None when it is known)."""
+    """What was assumed of a photo's scale when its GSD is unknown, for the building found in it (None when the
+    GSD is known)."""
     if gsd is not None:
         return None
-    return ("the image's GSD is unknown (no --gsd, no GeoTIFF or world file): the building was found in the "
-            "whole image, then read again cropped to its own size")
+    return ("the image's GSD is unknown (no --gsd, no GeoTIFF or world file): the building was looked for in the "
+            "whole image, and read again around itself where it is small in it")
 
 
 def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray | None] | None = None,
