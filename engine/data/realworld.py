@@ -32,15 +32,24 @@ NEGATIVE_SIDES = (64, 256)
 SYNTHETIC_KINDS = ("noise", "uniform", "grass", "road", "water")
 
 
+def source_names(root) -> list[str]:
+    """The sources of ``root/index.csv``, in their first tile's order."""
+    return list(dict.fromkeys(row["source"] for row in index_rows(root)))
+
+
+def index_rows(root) -> list[dict]:
+    index = Path(root) / "index.csv"
+    if not index.is_file():
+        raise EngineError(f"{index} not found: give the folder that holds realworld-train's index.csv")
+    with open(index, newline="") as file:
+        return list(csv.DictReader(file))
+
+
 def tiles(root, sources=None):
     """(source, RGB uint8 image, bool union mask, gsd in metres or None) per tile of ``root/index.csv``,
     in its order; ``sources``: only those (default: all)."""
     root = Path(root)
-    index = root / "index.csv"
-    if not index.is_file():
-        raise EngineError(f"{index} not found: give the folder that holds realworld-train's index.csv")
-    with open(index, newline="") as file:
-        rows = list(csv.DictReader(file))
+    rows = index_rows(root)
     known = {row["source"] for row in rows}
     unknown = sorted(set(sources or ()) - known)
     if unknown:
