@@ -197,8 +197,13 @@ class Checked:
         check_fields(self)
 
 
+@dataclass
 class UserHeights(Checked):
     """Settings with the user's eave_height, ridge_height and storeys: consistent with each other."""
+
+    eave_height: float | None = eave_height()
+    ridge_height: float | None = ridge_height()
+    storeys: float | None = storeys()
 
     def __post_init__(self):
         super().__post_init__()
@@ -207,8 +212,16 @@ class UserHeights(Checked):
                                                f"{self.eave_height:g} m: give a ridge height at or above the eave's")
 
 
+@dataclass
 class ImageHeights(UserHeights):
     """Settings with the heights rule and the sun: consistent with each other."""
+
+    heights: str | None = heights_rule()
+    sun_azimuth: float | None = sun_azimuth()
+    sun_elevation: float | None = sun_elevation()
+    sun_time: str | None = sun_time()
+    latitude: float | None = latitude()
+    longitude: float | None = longitude()
 
     def __post_init__(self):
         super().__post_init__()
@@ -259,15 +272,6 @@ class ReconstructSettings(ImageHeights):
                                 f"({GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} unless --force-gsd)", positive, type=float)
     force_gsd: bool = setting(False, "--force-gsd", f"allow a --gsd outside {GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} (down "
                               f"to {FORCED_GSD_RANGE[0]:g}, up to {FORCED_GSD_RANGE[1]:g})", action="store_true")
-    eave_height: float | None = eave_height()
-    ridge_height: float | None = ridge_height()
-    storeys: float | None = storeys()
-    heights: str | None = heights_rule()
-    sun_azimuth: float | None = sun_azimuth()
-    sun_elevation: float | None = sun_elevation()
-    sun_time: str | None = sun_time()
-    latitude: float | None = latitude()
-    longitude: float | None = longitude()
 
     def __post_init__(self):
         super().__post_init__()
@@ -289,9 +293,6 @@ class BatchSettings(ImageHeights):
     margin: float | None = setting(  # None: MARGIN_SHARE of its larger side; %%: argparse %-formats help
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
         at_least(0), type=float, metavar="PX")
-    eave_height: float | None = eave_height()
-    ridge_height: float | None = ridge_height()
-    storeys: float | None = storeys()
     fields: dict = field(default_factory=dict)  # the footprint properties to read heights from (the --*-field flags)
     batch_size: int = setting(BATCH_SIZE, "--batch-size", "buildings per network call", at_least(1), type=int)
     mesh: bool = setting(False, "--mesh", "also write each building's LoD2 solid (buildings/ID.glb) and the "
@@ -299,12 +300,6 @@ class BatchSettings(ImageHeights):
     cityjson: bool = setting(False, "--cityjson", "also write each building's LoD2 solid as CityJSON 2.0 in the "
                              "image's CRS (buildings/ID.city.json) and the block's (block.city.json)",
                              action="store_true")
-    heights: str | None = heights_rule()
-    sun_azimuth: float | None = sun_azimuth()
-    sun_elevation: float | None = sun_elevation()
-    sun_time: str | None = sun_time()
-    latitude: float | None = latitude()
-    longitude: float | None = longitude()
 
 
 @dataclass

@@ -22,6 +22,7 @@ from ..common import bridge, deps, jobs
 from ..common.errors import error_text
 from ..common.operators import JobOperator, announce, start_job
 from ..common.paths import OUTPUT_FOLDER_RULE, output_folder
+from ..common.sun import given_sun_values, sun_azimuth_property, sun_elevation_property
 from . import scene as scene_builder
 from .scene import MERGE_ABOVE
 
@@ -157,13 +158,9 @@ class BlockInputs:
     merge: EnumProperty(name="Objects", items=MERGE_MODES, default="AUTO")
     checkpoint: StringProperty(name="Checkpoint", subtype="FILE_PATH", description="Empty: the bundled model")
     geometry: EnumProperty(name="Geometry", items=GEOMETRIES, default="SOLID")
-    sun_elevation: FloatProperty(name="Sun Elevation", default=0.0, min=0.0, max=89.9,
-                                 description="The sun's height above the horizon in degrees when the orthophoto was "
-                                             "taken: heights read from each building's shadow where neither you nor "
-                                             "its attributes give them (0: not known, the default heights)")
-    sun_azimuth: FloatProperty(name="Sun Azimuth", default=-1.0, min=-1.0, max=360.0,
-                               description="The sun's direction in degrees clockwise from north (-1: solved from "
-                                           "the buildings' shadows)")
+    sun_elevation: sun_elevation_property("orthophoto", "heights read from each building's shadow where neither "
+                                                         "you nor its attributes give them")
+    sun_azimuth: sun_azimuth_property("", "the buildings' shadows")
 
 
 class AIM2PC_OT_import_block(BlockInputs, JobOperator, bpy.types.Operator):
@@ -186,8 +183,7 @@ size and place (on a background thread)"""
         return BlockRequest(context.scene.name, image, footprints, directory, self.id_field.strip() or None,
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
-                            checkpoint, self.geometry, self.sun_elevation or None,
-                            self.sun_azimuth if self.sun_azimuth >= 0 else None), ""
+                            checkpoint, self.geometry, *given_sun_values(self.sun_elevation, self.sun_azimuth)), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

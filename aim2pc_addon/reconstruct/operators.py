@@ -12,6 +12,7 @@ from ..common import bridge, deps, jobs
 from ..common.errors import error_text
 from ..common.georef import image_georeference
 from ..common.operators import JobOperator, start_job
+from ..common.sun import given_sun_values
 from . import scene as scene_builder
 from .properties import chosen_checkpoint, chosen_steps
 from .steps import checkpoint_steps, steps_problem
@@ -86,8 +87,8 @@ def metric_heights(settings) -> dict:
     if not settings.use_gsd:
         return {}
     heights = {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
-    return {**heights, "sun_elevation": float(settings.sun_elevation) or None,
-            "sun_azimuth": float(settings.sun_azimuth) if settings.sun_azimuth >= 0 else None}
+    elevation, azimuth = given_sun_values(settings.sun_elevation, settings.sun_azimuth)
+    return {**heights, "sun_elevation": elevation, "sun_azimuth": azimuth}
 
 
 def image_mask(image) -> np.ndarray:

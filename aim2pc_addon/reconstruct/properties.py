@@ -6,6 +6,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..common.paths import OUTPUT_FOLDER_RULE
+from ..common.sun import sun_azimuth_property, sun_elevation_property
 from .steps import OWN_STEPS, checkpoint_steps, step_label
 
 PHOTO_GSD = 0.1  # metres per pixel of a plain photo unless the user says otherwise
@@ -93,13 +94,8 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     storeys: IntProperty(name="Storeys", default=0, min=0, soft_max=40,
                          description="Number of storeys, 3 m each (0: the eave height, or the default)")
     # The sun when the photo was taken: heights read from the building's shadow (engine.geo.shadows).
-    sun_elevation: FloatProperty(name="Sun Elevation", default=0.0, min=0.0, max=89.9,
-                                 description="The sun's height above the horizon in degrees when the photo was "
-                                             "taken: the heights are read from the building's shadow (0: not "
-                                             "known, the default heights)")
-    sun_azimuth: FloatProperty(name="Sun Azimuth", default=-1.0, min=-1.0, max=360.0,
-                               description="The sun's direction in degrees clockwise from north, image up (-1: "
-                                           "solved from the shadow)")
+    sun_elevation: sun_elevation_property("photo", "the heights are read from the building's shadow")
+    sun_azimuth: sun_azimuth_property(", image up", "the shadow")
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
     steps: IntProperty(name="Sampler Steps", default=OWN_STEPS, min=OWN_STEPS, soft_max=1000,
