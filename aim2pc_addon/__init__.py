@@ -1,8 +1,9 @@
 """AIM2PC in Blender: reconstruct a building's point cloud from one aerial image.
 
 The add-on is laid out by feature: ``reconstruct`` (one image), ``block``
-(Import City Block), ``datagen`` (training data), over ``common`` (the
-engine bridge and its packages, jobs, preferences, the georeference). The
+(Import City Block), ``heights`` (a building's heights, shown and set by
+hand), ``datagen`` (training data), over ``common`` (the engine bridge and
+its packages, jobs, preferences, the georeference). The
 torch engine (``engine/``, found through ``common.bridge``) runs on a
 background thread (``common.jobs``); results are built into the scene on the
 main thread. Registration is the one list of classes below plus the scene
@@ -18,6 +19,7 @@ from bpy.props import PointerProperty
 from .block import operators as block_operators, panel as block_panel
 from .common import deps, jobs, operators as common_operators, preferences
 from .datagen import operators as datagen_operators, panels as datagen_panels
+from .heights import operators as heights_operators, panel as heights_panel
 from .reconstruct import operators as reconstruct_operators, panels as reconstruct_panels, properties
 
 # Property groups before the settings that point at them, the main panel before its sub-panels.
@@ -31,12 +33,14 @@ CLASSES = (
     common_operators.AIM2PC_OT_cancel,
     reconstruct_operators.AIM2PC_OT_reconstruct,
     block_operators.AIM2PC_OT_import_block,
+    heights_operators.AIM2PC_OT_set_heights,
     datagen_operators.AIM2PC_OT_generate_dataset,
     datagen_operators.AIM2PC_OT_export_dataset,
     reconstruct_panels.AIM2PC_PT_reconstruct,
     datagen_panels.AIM2PC_PT_training_data,
     datagen_panels.AIM2PC_PT_generate_dataset,
     block_panel.AIM2PC_PT_city_block,
+    heights_panel.AIM2PC_PT_building_heights,
 )
 # Scene properties: name -> the property group it holds.
 SCENE_SETTINGS = {"aim2pc": properties.AIM2PCSettings, "aim2pc_block": block_panel.AIM2PCBlockSettings}

@@ -82,6 +82,7 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights: H
            warnings=(), files: dict | None = None) -> dict:
     return {"id": building_id, "status": status, "reason": reason, "ply": ply,
             "centroid": list(centroid) if centroid is not None else None,
+            "base_height": heights.base if heights else None,
             "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
             "height_source": heights.source if heights else None,
             "eave_sigma": heights.eave_sigma if heights else None, "top_sigma": heights.top_sigma if heights else None,

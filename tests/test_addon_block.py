@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from test_addon_extension import MODULE, REPO, run_blender_ext
@@ -103,6 +104,27 @@ def test_the_panel_imports_textured_lod2_solids_standing_on_their_footprints(rep
         # The ground face is the footprint, within a pixel and a half of outline simplification.
         assert solid["bounds_error"] < 1.5 * lod2["gsd"], name
         assert solid["source"] in ("user", "attributes", "default") and solid["has_warnings"], name
+
+
+def test_set_building_heights_moves_walls_and_roof_onto_the_new_heights(report):
+    moved = report["set_heights"]
+    assert moved["refused"][0].startswith("raised:") and "below the eave" in moved["refused"][0], moved
+    assert moved["refused_unchanged"]
+    assert moved["returned"] == ["FINISHED"]
+    flat = moved["old_top"] <= moved["old_eave"]
+    assert moved["eave"] == pytest.approx(4.0) and moved["top_height"] == pytest.approx(4.0 if flat else 12.0)
+    # Each vertex moved on an affine map: a wall's base..eave onto base..4 m, a roof face's eave..top onto
+    # 4..12 m (a roof vertex below the eave too, so the face stays planar).
+    old_z, new_z, base = np.array(moved["old_z"]), np.array(moved["z"]), moved["old_bottom"]
+    on_roof = np.isin(np.arange(len(old_z)), moved["on_roof"])
+    rise = moved["old_top"] - moved["old_eave"]
+    expected = np.where(on_roof, 4.0 + (old_z - moved["old_eave"]) * ((12.0 - 4.0) / rise if not flat else 0.0),
+                        base + (old_z - base) * (4.0 - base) / (moved["old_eave"] - base))
+    assert np.abs(new_z - expected).max() < 1e-3
+    assert new_z.min() == pytest.approx(base, abs=1e-5)  # the walls still start at the base
+    assert moved["roof_offplane"] < 1e-3
+    assert moved["source"] == "user" and not moved["sigma_kept"]
+    assert moved["undone"]
 
 
 def bpy_path(path: str, directory: str) -> str:
@@ -273,6 +295,46 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
     result["lod2"] = {"returned": returned, "seconds": seconds, "solids": solids, "status": status(),
                       "directory": str(Path(manifest_path).parent), "gsd": manifest["gsd"],
                       "orthophoto": str(Path(manifest_path).parent / manifest["orthophoto"]["file"])}
+
+    # Set Building Heights on one solid (its panel's button, with the dialog's values): refused heights
+    # change nothing; then walls and roof move onto the new eave and top, the source becomes "user", and
+    # undo puts the mesh back.
+    target = next(obj for obj in collection.objects if obj.get("aim2pc_id") == "H0001")
+
+    def vertex_z():
+        return np.array([v.co.z for v in target.data.vertices])
+
+    def roof_offplane():
+        mesh = target.data
+        worst = 0.0
+        for polygon in (p for p in mesh.polygons if p.material_index == 2):
+            corners = np.array([tuple(mesh.vertices[i].co) for i in polygon.vertices])
+            centred = corners - corners.mean(0)
+            worst = max(worst, float(np.linalg.svd(centred)[1][-1]) if len(corners) > 3 else 0.0)
+        return worst
+
+    old = {"z": vertex_z(), "eave": target["aim2pc_eave_height"], "top": target["aim2pc_top_height"]}
+    bpy.ops.ed.undo_push(message="before heights")
+    with bpy.context.temp_override(scene=lod2_scene, active_object=target, selected_objects=[target]):
+        try:
+            refused = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=5.0, top_height=4.0))
+        except RuntimeError as error:
+            refused = [f"raised: {error}"]
+        unchanged = bool(np.array_equal(vertex_z(), old["z"])) and target["aim2pc_eave_height"] == old["eave"]
+        returned = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=4.0, top_height=12.0))
+    moved = vertex_z()
+    heights_set = {"refused": refused, "refused_unchanged": unchanged, "returned": returned,
+                   "old_eave": old["eave"], "old_top": old["top"],
+                   "z": moved.tolist(), "old_z": old["z"].tolist(), "old_bottom": float(old["z"].min()),
+                   "on_roof": sorted({i for p in target.data.polygons if p.material_index == 2 for i in p.vertices}),
+                   "eave": target["aim2pc_eave_height"], "top_height": target["aim2pc_top_height"],
+                   "source": target["aim2pc_height_source"], "sigma_kept": "aim2pc_eave_sigma" in target,
+                   "roof_offplane": roof_offplane()}
+    target_name = target.name
+    bpy.ops.ed.undo()  # the Python references die with the undo: found again by name
+    target = bpy.data.objects[target_name]
+    heights_set["undone"] = bool(np.allclose(vertex_z(), old["z"])) and target["aim2pc_eave_height"] == old["eave"]
+    result["set_heights"] = heights_set
 
     # A scene georeferenced in another CRS refuses the block and stays as it was.
     bpy.context.scene["SRID"] = "EPSG:25832"

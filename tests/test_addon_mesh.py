@@ -52,6 +52,18 @@ def test_the_solid_is_one_undo_step_with_the_rest(mesh_scenario):
     assert undo == {"removed": True, "materials_removed": True, "restored": True, "mesh_restored": True}
 
 
+def test_set_building_heights_moves_the_solid_and_its_cloud(mesh_scenario):
+    moved = mesh_scenario["set_heights"]
+    for key, (on_solid, on_cloud) in moved["carried"].items():
+        assert on_solid is not None and on_solid == on_cloud, key  # True Size: heights in metres on both
+    assert moved["cloud_top_before"] == pytest.approx(moved["carried"]["aim2pc_top_height"][1], abs=1e-3)
+    assert moved["returned"] == ["FINISHED"]
+    assert moved["sources"] == ["user", "user"] and moved["tops"] == [pytest.approx(7.0)] * 2
+    assert moved["cloud_top"] == pytest.approx(7.0, abs=1e-3)  # the cloud's top point is the top height
+    assert moved["cloud_height_attribute_top"] == pytest.approx(7.0, abs=1e-3)  # the height colours follow
+    assert 5.0 < moved["mesh_top"] < 9.0
+
+
 def test_the_volume_mesher_stays_an_option(mesh_scenario):
     volume = mesh_scenario["volume"]
     assert volume["result"] == ["FINISHED"]
@@ -130,6 +142,21 @@ def driver(argv) -> int:
     undo["restored"] = "l_house" in bpy.data.collections
     undo["mesh_restored"] = "l_house mesh" in bpy.data.objects and len(bpy.data.objects["l_house mesh"].data.polygons) > 0
     report["solid"]["undo"] = undo
+
+    # The solid carries the building's heights like its cloud; Set Building Heights on the solid moves both.
+    mesh_object, cloud = bpy.data.objects["l_house mesh"], bpy.data.objects["l_house cloud"]
+    keys = ("aim2pc_base_height", "aim2pc_eave_height", "aim2pc_top_height", "aim2pc_height_source")
+    carried = {key: [mesh_object.get(key), cloud.get(key)] for key in keys}
+    cloud_top = max(v.co.z for v in cloud.data.vertices)
+    with bpy.context.temp_override(active_object=mesh_object, selected_objects=[mesh_object]):
+        returned = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=3.0, top_height=7.0))
+    heights = cloud.data.attributes["height"]
+    report["set_heights"] = {
+        "carried": carried, "cloud_top_before": cloud_top, "returned": returned,
+        "cloud_top": max(v.co.z for v in cloud.data.vertices), "cloud_height_attribute_top": max(
+            d.value for d in heights.data), "mesh_top": max(v.co.z for v in mesh_object.data.vertices),
+        "sources": [mesh_object["aim2pc_height_source"], cloud["aim2pc_height_source"]],
+        "tops": [mesh_object["aim2pc_top_height"], cloud["aim2pc_top_height"]]}
 
     configure("VOLUME")
     returned = press()

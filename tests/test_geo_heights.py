@@ -6,7 +6,7 @@ import pytest
 from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
 from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
-                                metric_points, metric_z, model_z)
+                                edited_heights, metric_points, metric_z, model_z, rescaled_z)
 from engine.core.files import read_ply
 from engine.pipeline import reconstruct
 from engine.core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
@@ -111,3 +111,28 @@ def test_model_z_undoes_metric_z_and_a_roof_without_rise_stays_at_the_eaves():
     np.testing.assert_allclose(model_z(metric_z(z, heights, 150.0), heights, 150.0), z, atol=1e-9)
     flat = Heights(eave=6.0, ridge=6.0)
     assert (model_z(np.array([6.0, 6.8]), flat, RIDGE_HEIGHT) == EAVE_HEIGHT).all()
+
+
+def plane_residual(x, y, z) -> float:
+    design = np.column_stack([x, y, np.ones_like(x)])
+    return float(np.abs(design @ np.linalg.lstsq(design, z, rcond=None)[0] - z).max())
+
+
+def test_heights_set_by_hand_move_walls_and_roof_and_keep_a_roof_face_planar():
+    old = Heights(6.0, 9.0, 1.0, "image", eave_sigma=0.4, top_sigma=0.5, reason=None)
+    new = edited_heights(old, 4.0, 12.0)
+    assert (new.base, new.eave, new.ridge, new.source, new.eave_sigma, new.top_sigma) == (1.0, 4.0, 12.0, "user",
+                                                                                        None, None)
+    assert rescaled_z(np.array([1.0, 3.5, 6.0, 7.5, 9.0]), old, new) == pytest.approx([1.0, 2.5, 4.0, 8.0, 12.0])
+    # A roof face whose lower edge dips 0.2 m below the eave: moved as roof it stays a plane, moved by
+    # height alone it would fold at the eave.
+    x, y = (grid.ravel() for grid in np.meshgrid(np.linspace(0.0, 5.0, 6), np.linspace(0.0, 4.0, 5)))
+    z = 5.8 + 0.64 * x
+    moved = rescaled_z(z, old, new, on_roof=np.ones(z.size, dtype=bool))
+    assert plane_residual(x, y, moved) < 1e-9 and moved.max() == pytest.approx(12.0)
+    assert plane_residual(x, y, rescaled_z(z, old, new)) > 0.1
+    assert edited_heights(Heights(6.0, 6.0), 4.0, 12.0).ridge == 4.0  # a flat roof stays flat
+    with pytest.raises(EngineError, match="below the eave"):
+        edited_heights(old, 5.0, 4.0)
+    with pytest.raises(EngineError, match="above where the building starts"):
+        edited_heights(old, 0.5, 4.0)

@@ -36,6 +36,7 @@ def scene_origin(scene, manifest: dict) -> tuple:
 def building_properties(obj, entry: dict, solid=None) -> None:
     """What a building object carries: its id, heights and their source, its centroid and every warning."""
     obj["aim2pc_id"] = entry["id"]
+    obj["aim2pc_base_height"] = float(entry.get("base_height") or 0.0)  # where its walls start (min_height)
     obj["aim2pc_eave_height"] = float(entry["eave_height"])
     obj["aim2pc_top_height"] = float(entry["top_height"])
     obj["aim2pc_height_source"] = entry.get("height_source") or "unknown"

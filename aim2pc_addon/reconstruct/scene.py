@@ -18,6 +18,7 @@ import bpy
 import numpy as np
 
 from ..common.georef import read_georeference, same_crs, srid, write_georeference
+from ..common.heights import copy_heights
 from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, ground_plane, height_material, interface_input,
                             light_the_scene, load_image, material_and_output, photo_material, point_radius,
                             points_node_group, set_modifier_input, solid_materials, solid_mesh, unique_name)
@@ -185,6 +186,7 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
             surface = builder.keep(bpy.data.objects.new(f"{name} mesh", solid_mesh(
                 builder, f"{name} mesh", [(solid, (0.0, 0.0))], solid_materials(builder, f"{name} mesh", image),
                 photo_frame)))
+            copy_heights(cloud, surface)  # the same building: Set Building Heights moves both
             surface["aim2pc_roof_planes"] = int(len(solid.planes))
             surface["aim2pc_flat_fallback"] = bool(solid.flat_fallback)
             if solid.warnings:

@@ -213,6 +213,33 @@ def model_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float
     return np.where(z <= heights.eave, wall, roof)
 
 
+def edited_heights(old: Heights, eave: float, top: float) -> Heights:
+    """The user's eave and top (metres) for a reconstructed building with ``old`` heights: same base, source
+    "user". A roof with no rise stays flat, so its top is its eave. EngineError for heights out of order."""
+    for name, value in (("eave height", eave), ("top height", top)):
+        if not (math.isfinite(value) and value > 0):
+            raise EngineError(f"{name} must be a positive number of metres, not {value}")
+    if not eave > old.base:
+        raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({old.base:g} m)")
+    if top < eave:
+        raise EngineError(f"top height {top:g} m is below the eave height {eave:g} m: give top >= eave")
+    top = eave if old.ridge <= old.eave else top
+    return replace(old, eave=float(eave), ridge=float(top), source="user", eave_sigma=None, top_sigma=None,
+                   reason=None, notes=())
+
+
+def rescaled_z(z: np.ndarray, old: Heights, new: Heights, on_roof: np.ndarray | None = None) -> np.ndarray:
+    """Heights in metres on ``old`` moved onto ``new``: the walls stretched from the base to the new eave,
+    the roof from the eave to the new top, each affine in z, so a planar face stays planar. ``on_roof``
+    marks the points of roof faces, moved as roof wherever they lie (a roof face's edge may dip below the
+    eave); without it, what is above the old eave is roof."""
+    z = np.asarray(z, dtype=np.float64)
+    wall = new.base + (z - old.base) * (new.eave - new.base) / max(old.eave - old.base, 1e-6)
+    rise = old.ridge - old.eave
+    roof = new.eave + (z - old.eave) * ((new.ridge - new.eave) / rise if rise > 0 else 0.0)
+    return np.where(z > old.eave if on_roof is None else on_roof, roof, wall)
+
+
 def metric_points(points: np.ndarray, gsd: float, heights: Heights, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
     """A cloud in source pixels (x = column, y = -row, z = model height) in metres on ``heights``."""
     points = np.asarray(points, dtype=np.float64)

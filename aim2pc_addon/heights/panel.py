@@ -1,0 +1,39 @@
+"""The Building Heights sub-panel: the active building's heights, their source and uncertainty, and the
+button that sets them."""
+from __future__ import annotations
+
+import bpy
+
+from ..common.heights import carries_heights
+from ..common.ui import SubPanel, draw_wrapped, idle_column
+
+SOURCES = {"user": "given by you", "attributes": "the footprint's attributes", "image": "read from its shadow",
+           "default": "the default (2 storeys, 30° roof)"}
+
+
+def metres(obj, key: str, sigma_key: str) -> str:
+    sigma = obj.get(sigma_key)
+    return f"{obj[key]:.2f} m" + (f" ± {sigma:.2f}" if sigma is not None else "")
+
+
+class AIM2PC_PT_building_heights(SubPanel, bpy.types.Panel):
+    bl_idname = "AIM2PC_PT_building_heights"
+    bl_label = "Building Heights"
+
+    def draw(self, context):
+        obj = context.active_object
+        column = idle_column(self.layout)
+        if not carries_heights(obj):
+            draw_wrapped(column, "Select a building that AIM2PC built at true size (Import City Block, or "
+                                 "Reconstruct with True Size)", 40, "INFO")
+            return
+        column.label(text=obj.get("aim2pc_id") or obj.name, icon="HOME")
+        column.label(text=f"Eave: {metres(obj, 'aim2pc_eave_height', 'aim2pc_eave_sigma')}")
+        column.label(text=f"Top: {metres(obj, 'aim2pc_top_height', 'aim2pc_top_sigma')}")
+        if obj.get("aim2pc_base_height"):
+            column.label(text=f"Walls start: {obj['aim2pc_base_height']:.2f} m")
+        source = str(obj.get("aim2pc_height_source", "unknown"))
+        column.label(text=f"From: {SOURCES.get(source, source)}")
+        if obj.get("aim2pc_height_reason"):
+            draw_wrapped(column, f"Not from the image: {obj['aim2pc_height_reason']}", 40, "ERROR")
+        column.operator("aim2pc.set_heights", icon="EMPTY_SINGLE_ARROW")
