@@ -108,6 +108,7 @@ def test_the_panel_imports_textured_lod2_solids_standing_on_their_footprints(rep
 
 def test_set_building_heights_moves_walls_and_roof_onto_the_new_heights(report):
     moved = report["set_heights"]
+    assert "Select a building" in moved["not_a_building"][0], moved["not_a_building"]
     assert moved["refused"][0].startswith("raised:") and "below the eave" in moved["refused"][0], moved
     assert moved["refused_unchanged"]
     assert moved["returned"] == ["FINISHED"]
@@ -314,6 +315,12 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
         return worst
 
     old = {"z": vertex_z(), "eave": target["aim2pc_eave_height"], "top": target["aim2pc_top_height"]}
+    photo_plane = next(obj for obj in collection.objects if obj.name.endswith("orthophoto"))
+    with bpy.context.temp_override(scene=lod2_scene, active_object=photo_plane, selected_objects=[photo_plane]):
+        try:
+            not_a_building = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=4.0, top_height=9.0))
+        except RuntimeError as error:
+            not_a_building = [str(error)]
     bpy.ops.ed.undo_push(message="before heights")
     with bpy.context.temp_override(scene=lod2_scene, active_object=target, selected_objects=[target]):
         try:
@@ -323,7 +330,7 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
         unchanged = bool(np.array_equal(vertex_z(), old["z"])) and target["aim2pc_eave_height"] == old["eave"]
         returned = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=4.0, top_height=12.0))
     moved = vertex_z()
-    heights_set = {"refused": refused, "refused_unchanged": unchanged, "returned": returned,
+    heights_set = {"not_a_building": not_a_building, "refused": refused, "refused_unchanged": unchanged, "returned": returned,
                    "old_eave": old["eave"], "old_top": old["top"],
                    "z": moved.tolist(), "old_z": old["z"].tolist(), "old_bottom": float(old["z"].min()),
                    "on_roof": sorted({i for p in target.data.polygons if p.material_index == 2 for i in p.vertices}),

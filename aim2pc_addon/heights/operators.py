@@ -41,7 +41,11 @@ roofs from the eave to the top (planar faces stay planar), the source becomes "u
 
     @classmethod
     def poll(cls, context):
-        return any(carries_heights(obj) for obj in [context.active_object, *context.selected_objects])
+        if any(carries_heights(obj) for obj in [context.active_object, *context.selected_objects]):
+            return True
+        cls.poll_message_set("Select a building that AIM2PC built at true size (a joined block has no heights "
+                             "per building: import it with Objects set to Per Building)")
+        return False
 
     def invoke(self, context, event):
         shown = next(obj for obj in [context.active_object, *context.selected_objects] if carries_heights(obj))
@@ -49,11 +53,7 @@ roofs from the eave to the top (planar faces stay planar), the source becomes "u
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
-        buildings = chosen_buildings(context)
-        if not buildings:
-            self.report({"ERROR"}, "Select a building that AIM2PC built at true size (a joined block has no "
-                                   "heights per building: import it with Objects set to Per Building)")
-            return {"CANCELLED"}
+        buildings = chosen_buildings(context)  # poll: at least one
         heights = bridge.engine("geo.heights")
         planned = []  # every building checked before any changes, so a refusal leaves all as they were
         for obj in buildings:
