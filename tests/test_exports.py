@@ -213,7 +213,7 @@ def test_the_las_crs_is_wkt1(block_run):
 
 
 BLENDER_IMPORT = textwrap.dedent("""
-    import json, sys
+    import json, os, sys
     import bpy
     from mathutils import Vector
 
@@ -229,7 +229,10 @@ BLENDER_IMPORT = textwrap.dedent("""
         corners = [obj.matrix_world @ v.co for obj in bpy.context.scene.objects if obj.type == "MESH"
                    for v in obj.data.vertices]
         report[path] = [[min(c[k] for c in corners) for k in range(3)], [max(c[k] for c in corners) for k in range(3)]]
-    print("REPORT" + json.dumps(report))
+    print("REPORT" + json.dumps(report), flush=True)
+    # The bpy 4.2.0 module segfaults at interpreter exit once its glTF add-on has run (even exporting the
+    # default cube); the report is complete by then, so leave without the interpreter's teardown.
+    os._exit(0)
 """)
 
 
