@@ -271,8 +271,6 @@ def test_batch_prints_each_buildings_solid_warnings(block_run, capsys):
     from engine.cli.batch import print_warnings
 
     out, manifest = block_run
-    if not all("warnings" in b for b in manifest["buildings"] if b["status"] == "done"):
-        pytest.skip("the batch records carry no `warnings` field yet (issue 29: record() gets it on another branch)")
     print_warnings(manifest)
     block = json.loads((out / "block.city.json").read_text())
     expected = [f"warning: building {name}: {warning}" for name, city_object in block["CityObjects"].items()
