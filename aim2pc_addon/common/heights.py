@@ -6,14 +6,21 @@ import numpy as np
 
 from .scene import HEIGHT_ATTRIBUTE, SOLID_KINDS
 
-# What says how high a building is and where that came from; a building object carries the first three.
+# What the image's reading adds (its uncertainty, or why it did not decide): gone once the user sets heights.
+READING_PROPERTIES = ("aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason")
+# What says how high a building is and where that came from; a building object carries the eave and top.
 HEIGHT_PROPERTIES = ("aim2pc_base_height", "aim2pc_eave_height", "aim2pc_top_height", "aim2pc_height_source",
-                     "aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason")
+                     *READING_PROPERTIES)
 
 
 def carries_heights(obj) -> bool:
     return obj is not None and obj.type == "MESH" and all(
         key in obj for key in ("aim2pc_eave_height", "aim2pc_top_height"))
+
+
+def picked_buildings(context) -> list:
+    """The active and selected objects that carry heights, the active one first."""
+    return [obj for obj in [context.active_object, *context.selected_objects] if carries_heights(obj)]
 
 
 def copy_heights(source, target) -> None:

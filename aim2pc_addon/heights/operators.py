@@ -6,14 +6,13 @@ from bpy.props import FloatProperty
 
 from ..common import bridge
 from ..common.errors import error_text
-from ..common.heights import carries_heights, move_mesh_heights, same_building
+from ..common.heights import READING_PROPERTIES, move_mesh_heights, picked_buildings, same_building
 
 
 def chosen_buildings(context) -> list:
     """The selected (and active) objects that carry heights, with their other objects of the same building."""
-    picked = [obj for obj in [context.active_object, *context.selected_objects] if carries_heights(obj)]
     found = []
-    for obj in picked:
+    for obj in picked_buildings(context):
         found += [other for other in same_building(obj) if other not in found]
     return found
 
@@ -41,14 +40,14 @@ roofs from the eave to the top (planar faces stay planar), the source becomes "u
 
     @classmethod
     def poll(cls, context):
-        if any(carries_heights(obj) for obj in [context.active_object, *context.selected_objects]):
+        if picked_buildings(context):
             return True
         cls.poll_message_set("Select a building that AIM2PC built at true size (a joined block has no heights "
                              "per building: import it with Objects set to Per Building)")
         return False
 
     def invoke(self, context, event):
-        shown = next(obj for obj in [context.active_object, *context.selected_objects] if carries_heights(obj))
+        shown = picked_buildings(context)[0]
         self.eave_height, self.top_height = shown["aim2pc_eave_height"], shown["aim2pc_top_height"]
         return context.window_manager.invoke_props_dialog(self)
 
@@ -71,7 +70,7 @@ roofs from the eave to the top (planar faces stay planar), the source becomes "u
                 moved.add(obj.data.name)
             obj["aim2pc_eave_height"], obj["aim2pc_top_height"] = new.eave, new.ridge
             obj["aim2pc_height_source"] = "user"
-            for key in ("aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason"):
+            for key in READING_PROPERTIES:
                 if key in obj:
                     del obj[key]
         names = sorted({obj.get("aim2pc_id") or obj.name for obj, _, _ in planned})

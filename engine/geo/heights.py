@@ -113,6 +113,23 @@ def attribute_problem(name: str, value) -> str | None:
     return f"{name}={text!r} not used: {why}"
 
 
+def check_positive(values) -> None:
+    """EngineError for the first (name, value) given that is not a positive finite number (None: not given)."""
+    for name, value in values:
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise EngineError(f"{name} must be a positive number of metres (storeys: a count), not {value}")
+
+
+def check_top_not_below_eave(top: float | None, eave: float | None, name: str = "ridge") -> None:
+    if top is not None and eave is not None and top < eave:
+        raise EngineError(f"{name} height {top} m is below the eave height {eave} m: give {name} >= eave")
+
+
+def check_eave_above_base(eave: float, base: float) -> None:
+    if not eave > base:
+        raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
+
+
 def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
                      storeys: float | None = None, attributes: dict | None = None,
                      fields: dict | None = None, image=None, image_reason: str | None = None) -> Heights:
@@ -121,11 +138,8 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
     image (``image``: an ``engine.geo.shadows.ShadowReading``), which wins over the default; an attribute that
     cannot be used is ignored, and ``notes`` says why (with implausible heights). Where the image was
     consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
-    for name, value in (("eave height", eave), ("ridge height", ridge), ("storeys", storeys)):
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise EngineError(f"{name} must be a positive number of metres (storeys: a count), not {value}")
-    if eave is not None and ridge is not None and ridge < eave:
-        raise EngineError(f"ridge height {ridge} m is below the eave height {eave} m: give ridge >= eave")
+    check_positive((("eave height", eave), ("ridge height", ridge), ("storeys", storeys)))
+    check_top_not_below_eave(ridge, eave)
     names = {**DEFAULT_FIELDS, **(fields or {})}
     given = {key: (attributes or {}).get(name) for key, name in names.items() if key != "roof_shape"}
     found = {key: attribute_number(value) for key, value in given.items()}
@@ -178,8 +192,7 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
         ridge = eave + rise
     elif eave is None:
         eave = max(ridge - rise, base + (ridge - base) / 2.0)
-    if not eave > base:
-        raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({base:g} m)")
+    check_eave_above_base(eave, base)
     source = "user" if user else "attributes" if used else "default"
     heights = Heights(eave=float(eave), ridge=float(max(ridge, eave)), base=float(base), source=source,
                       roof_shape=roof_shape, reason=image_reason if source == "default" else None)
@@ -216,13 +229,9 @@ def model_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float
 def edited_heights(old: Heights, eave: float, top: float) -> Heights:
     """The user's eave and top (metres) for a reconstructed building with ``old`` heights: same base, source
     "user". A roof with no rise stays flat, so its top is its eave. EngineError for heights out of order."""
-    for name, value in (("eave height", eave), ("top height", top)):
-        if not (math.isfinite(value) and value > 0):
-            raise EngineError(f"{name} must be a positive number of metres, not {value}")
-    if not eave > old.base:
-        raise EngineError(f"the eave ({eave:g} m) must be above where the building starts ({old.base:g} m)")
-    if top < eave:
-        raise EngineError(f"top height {top:g} m is below the eave height {eave:g} m: give top >= eave")
+    check_positive((("eave height", eave), ("top height", top)))
+    check_eave_above_base(eave, old.base)
+    check_top_not_below_eave(top, eave, "top")
     top = eave if old.ridge <= old.eave else top
     return replace(old, eave=float(eave), ridge=float(top), source="user", eave_sigma=None, top_sigma=None,
                    reason=None, notes=())
