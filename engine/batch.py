@@ -98,10 +98,45 @@ def window(low, high, margin: float, shape) -> tuple:
             min(int(math.ceil(high[0] + margin)), width), min(int(math.ceil(high[1] + margin)), height))
 
 
-def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None):
+class Footprints:
+    """The run's footprints, to find the other buildings in one building's shadow window: a shadow that runs
+    into a neighbour ends on its lit roof (engine.geo.shadows.read_shadow's ``others``)."""
+
+    def __init__(self, found):
+        from shapely import STRtree
+
+        self.polygons = {index: polygon for index, footprint in enumerate(found)
+                         if (polygon := clean_polygon(footprint.geometry)[0]) is not None}
+        self.indices = list(self.polygons)
+        self.tree = STRtree([self.polygons[index] for index in self.indices])
+
+    def others(self, index: int, photo, window) -> np.ndarray:
+        """Where the footprints but ``index``'s lie in the orthophoto's window (col0, row0, col1, row1)."""
+        from shapely.geometry import box
+
+        col0, row0, col1, row1 = window
+        a, _, c, _, e, f = photo.transform
+        area = box(min(c + a * col0, c + a * col1), min(f + e * row0, f + e * row1),
+                   max(c + a * col0, c + a * col1), max(f + e * row0, f + e * row1))
+        found = np.zeros((row1 - row0, col1 - col0), dtype=bool)
+        for position in self.tree.query(area):
+            other = self.indices[int(position)]
+            if other == index:
+                continue
+            pixels = photo.to_pixels(np.asarray(self.polygons[other].exterior.coords)[:, :2])
+            low = np.maximum(np.floor(pixels.min(axis=0)).astype(int), (col0, row0))
+            high = np.minimum(np.ceil(pixels.max(axis=0)).astype(int), (col1, row1))
+            if (high > low).all():  # rasterised over its own bounds only: a block's window holds many
+                found[low[1] - row0:high[1] - row0, low[0] - col0:high[0] - col0] |= rasterise(
+                    self.polygons[other], photo.to_pixels, tuple(low), (high[1] - low[1], high[0] - low[0]))
+        return found
+
+
+def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None,
+            footprints: Footprints | None = None):
     """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why. With
-    ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights; ``image_reason``:
-    why the image was not consulted (the rule's record)."""
+    ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights, with the other
+    ``footprints`` where given; ``image_reason``: why the image was not consulted (the rule's record)."""
     from shapely.geometry import box
 
     polygon, notes = clean_polygon(footprint.geometry)
@@ -127,7 +162,9 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
                       f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
-    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun) if sun else None
+    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun,
+                             (lambda window: footprints.others(index, photo, window)) if footprints else None) \
+        if sun else None
     try:
         heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
                                    settings.storeys, footprint.attributes, settings.fields, reading, image_reason)
@@ -138,14 +175,16 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
                 warnings + list(heights.notes))
 
 
-def shadow_reading(polygon, photo, bounds_px, margin: float, sun):
+def shadow_reading(polygon, photo, bounds_px, margin: float, sun, others=None):
     """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
-    orthophoto that reaches past the crop on the shadow's side."""
+    orthophoto that reaches past the crop on the shadow's side; ``others(window)``: the other buildings there."""
     from .geo.shadows import read_shadow, reading_window
 
-    col0, row0, col1, row1 = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
+    window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
+    col0, row0, col1, row1 = window
     mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
-    return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun)
+    return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun,
+                       others(window) if others else None)
 
 
 SUN_SAMPLE = 16  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)
@@ -436,8 +475,9 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     rank, world = distributed()
     entries: dict[str, dict] = {}
     tasks: list[Task] = []
+    footprints_around = Footprints(found) if sun else None
     for index, footprint in enumerate(found):
-        prepared = prepare(footprint, index, photo, settings, sun, image_reason)
+        prepared = prepare(footprint, index, photo, settings, sun, image_reason, footprints_around)
         if isinstance(prepared, Task):
             tasks.append(prepared)
         else:

@@ -58,6 +58,56 @@ def test_an_image_with_no_visible_shadow_falls_back_to_the_default_with_the_reas
     assert (heights.eave, heights.eave_sigma) == (6.0, None)
 
 
+def shadow_on_a_neighbour():
+    """A 6 m eave's shadow (45° sun from the south: 30 px at 0.2 m/px) on lawn, two thirds of it falling on a
+    neighbour's lit roof 15 px away: (rgb, the building's mask, the neighbour's)."""
+    rng = np.random.default_rng(0)
+    rgb = (np.array([70, 122, 78]) + rng.normal(0, 6, (220, 200, 1))).clip(0, 255).astype(np.uint8)
+    mask, neighbour = np.zeros((220, 200), bool), np.zeros((220, 200), bool)
+    mask[130:170, 40:160] = True
+    neighbour[40:115, 30:125] = True
+    rgb[100:130, 40:160] = (25, 40, 28)
+    rgb[neighbour], rgb[mask] = (190, 150, 140), (180, 90, 70)
+    return rgb, mask, neighbour
+
+
+def test_a_shadow_that_runs_into_a_neighbour_is_read_where_it_falls_on_the_ground():
+    rgb, mask, neighbour = shadow_on_a_neighbour()
+    alone = read_shadow(rgb, mask, 0.2, Sun(180.0, 45.0))
+    beside = read_shadow(rgb, mask, 0.2, Sun(180.0, 45.0), others=neighbour)
+    assert alone.eave < 4.0  # the neighbour's roof, lit, reads as the shadow's end
+    assert beside.eave == pytest.approx(6.0, rel=0.05) and beside.rays < alone.rays
+    everywhere_north = np.zeros_like(mask)
+    everywhere_north[:130] = True
+    covered = read_shadow(rgb, mask, 0.2, Sun(180.0, 45.0), others=everywhere_north)
+    assert covered.eave is None and "neighbouring building" in covered.reason
+
+
+def test_batch_reads_a_shadow_past_the_other_footprints(tmp_path):
+    from engine.geo.orthophoto import write_geotiff
+
+    rgb, mask, neighbour = shadow_on_a_neighbour()
+    gsd, left, top = 0.2, 870000.0, 6600000.0
+    write_geotiff(tmp_path / "pair.tif", rgb, (gsd, 0.0, left, 0.0, -gsd, top), "EPSG:2154")
+
+    def feature(name, rows, cols):
+        (r0, r1), (c0, c1) = rows, cols
+        ring = [[left + c * gsd, top - r * gsd] for c, r in ((c0, r0), (c1, r0), (c1, r1), (c0, r1), (c0, r0))]
+        return {"type": "Feature", "id": name, "properties": {}, "geometry": {"type": "Polygon",
+                                                                            "coordinates": [ring]}}
+
+    (tmp_path / "pair.geojson").write_text(json.dumps({
+        "type": "FeatureCollection", "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::2154"}},
+        "features": [feature("house", (130, 170), (40, 160)), feature("neighbour", (40, 115), (30, 125))]}))
+    done = run_engine_cli("batch", "--image", tmp_path / "pair.tif", "--footprints", tmp_path / "pair.geojson",
+                          "--out", tmp_path / "out", "--points", 200, "--workers", 1, "--sun-azimuth", 180,
+                          "--sun-elevation", 45, "--quiet")
+    assert done.returncode == 0, done.stderr
+    entries = {entry["id"]: entry for entry in json.loads((tmp_path / "out" / "manifest.json").read_text())["buildings"]}
+    assert entries["house"]["height_source"] == "image"
+    assert entries["house"]["eave_height"] == pytest.approx(6.0, rel=0.05)
+
+
 def test_the_sun_on_the_wrong_side_finds_no_shadow_there():
     rgb, mask = building("syn44_000000")
     reading = read_shadow(rgb, mask, TRUTH["syn44_000000"]["gsd_m"], Sun(317.0, 35.0))

@@ -11,10 +11,14 @@ sun). Each building's view and mask are read with its true sun; printed per roof
 top RMSE and bias (metres) of:
 
 - ``default``: the rule's default (2 storeys, 30 degree roof capped at 5 m rise), every building;
-- ``image rule``: the reader where it saw a shadow, else the default (what ``batch --sun-elevation`` does);
+- ``image rule``: the reader where it saw a shadow, else the default (what ``reconstruct`` does, which knows
+  the one building);
 - ``shadow``: the reader alone on the buildings where it saw one (``read`` of them), its eave and its top
   (eave plus the default rise clipped to what the shadow allows, or the shadow's own slope);
 - ``shadow top``: only the buildings whose shadow fixed the roof's slope (``top_cue`` "shadow").
+- ``rule, others known`` and ``shadow, others known``: the same with the neighbours' footprints given
+  (``neighbour_footprints``), as ``batch --sun-elevation`` reads each building with the block's other
+  footprints: a shadow that runs into a neighbour's lit roof is read on its other rays.
 
 Then the zoom check: each view at most 0.125 m/px read again at twice and four times its pixel size.
 
@@ -44,6 +48,19 @@ def read_building(folder: Path, meta: dict):
     return rgb, cv2.imread(str(folder / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 127
 
 
+def neighbour_footprints(meta: dict, shape) -> np.ndarray:
+    """The footprints of a generated view's neighbours (``meta["neighbours"]``: boxes in metres, x east and y
+    north, with their heights) at the view's pixels: what ``batch`` knows of the buildings around each one."""
+    crop, gsd = meta["crop"], meta["gsd_m"]
+    found = np.zeros(shape, np.uint8)
+    for x0, y0, x1, y1, *_ in meta["neighbours"]:
+        corners = [(x0 - crop["left"]) / gsd, (crop["top"] - y1) / gsd, (x1 - crop["left"]) / gsd,
+                   (crop["top"] - y0) / gsd]
+        c0, r0, c1, r1 = (int(round(value)) for value in corners)
+        cv2.rectangle(found, (c0, r0), (c1 - 1, r1 - 1), 1, -1)
+    return found.astype(bool)
+
+
 def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
     from engine.geo.heights import building_heights, roof_half_span
     from engine.geo.shadows import Sun, read_shadow
@@ -56,13 +73,18 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
         rgb, mask = read_building(folder, meta)
         gsd = meta["gsd_m"]
         default = building_heights(roof_half_span(mask, gsd))
-        reading = read_shadow(rgb, mask, gsd, Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"]))
+        sun = Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"])
+        reading = read_shadow(rgb, mask, gsd, sun)
+        beside = read_shadow(rgb, mask, gsd, sun, others=neighbour_footprints(meta, mask.shape))
         rule = building_heights(roof_half_span(mask, gsd), image=reading)
+        rule_beside = building_heights(roof_half_span(mask, gsd), image=beside)
         rows.append({"name": meta["name"], "roof": meta["roof"], "gsd": gsd, "elevation": meta["sun_elevation_deg"],
                      "eave": meta["levels"]["eave_m"], "top": meta["levels"]["top_m"],
                      "default": (default.eave, default.ridge), "rule": (rule.eave, rule.ridge),
                      "shadow": (reading.eave, reading.top) if reading.reason is None else None,
-                     "top_cue": reading.top_cue, "reason": reading.reason})
+                     "top_cue": reading.top_cue, "reason": reading.reason,
+                     "rule_beside": (rule_beside.eave, rule_beside.ridge),
+                     "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
     return rows
 
@@ -88,14 +110,16 @@ def print_generated(rows: list[dict]) -> dict:
     for low, high in GSD_BANDS:
         groups[f"GSD {low:g}-{high:g}"] = [row for row in rows if low <= row["gsd"] < high or
                                            high == GSD_BANDS[-1][1] and row["gsd"] == high]
-    print("group              rule        n     eave RMSE bias (m)             top RMSE bias (m)")
+    print("group              rule                  n     eave RMSE bias (m)             top RMSE bias (m)")
     report = {}
     for group, members in groups.items():
         shadow_top = [dict(row, shadow_top=row["shadow"]) for row in members if row["top_cue"] == "shadow"]
         for label, key, chosen in (("default", "default", members), ("image rule", "rule", members),
-                                   ("shadow", "shadow", members), ("shadow top", "shadow_top", shadow_top)):
+                                   ("shadow", "shadow", members), ("shadow top", "shadow_top", shadow_top),
+                                   ("rule, others known", "rule_beside", members),
+                                   ("shadow, others known", "shadow_beside", members)):
             line = summary(chosen, key)
-            print(f"{group:18s} {label:10s} {line}")
+            print(f"{group:18s} {label:20s} {line}")
             report.setdefault(group, {})[label] = line.strip()
     reasons = {}
     for row in rows:

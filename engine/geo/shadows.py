@@ -43,6 +43,7 @@ SLOPES = np.tan(np.radians(np.arange(0.0, 50.1, 2.5)))  # roof slopes tried (ris
 SLOPE_TOLERANCE_PX = 0.75  # slopes whose rays agree to within this of the best (median residual) fit as well
 RIM_M = 1.0  # lit ground (or roof) this wide may lie between a footprint and its shadow: the footprint is off
 READ_GSD_M = 0.15  # finer crops are read at this pixel size
+NEIGHBOUR_SHADOW = "the shadow falls on a neighbouring building"
 LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gaps: noise, a thin lit object)
 
 
@@ -148,17 +149,24 @@ def shadow_ends(lum: np.ndarray, last: np.ndarray, threshold: float, rim: int, g
     return shaded, end, censored
 
 
-def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
+def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
     """The eave and top heights (metres above the ground) that the building's cast shadow shows (module
     docstring), each with an uncertainty (one standard deviation, metres); or, with ``reason``, why the
-    crop shows none (high or low sun, no dark band beside the outline, a shadow that leaves the crop)."""
+    crop shows none (high or low sun, no dark band beside the outline, a shadow that leaves the crop).
+    ``others``: where known, the other buildings' footprints in the crop (bool, the crop's size). Their
+    roofs are not ground, and a ray whose shadow runs into one ends on a lit roof, not where the shadow
+    would: it is left out."""
     rgb, mask = check_inputs(rgb, mask, gsd, sun)
+    others = np.zeros_like(mask) if others is None else np.asarray(others).astype(bool) & ~mask
+    if others.shape != mask.shape:
+        raise EngineError(f"the other buildings' mask {others.shape} must have the crop's size {mask.shape}")
     if gsd < READ_GSD_M:  # finer pixels add cost, not height: a pixel of 0.15 m is under 0.15 m of height at 45°
         scale = gsd / READ_GSD_M
         size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
         gsd = gsd * mask.shape[1] / size[0]
         rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
         mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+        others = cv2.resize(others.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.0
     elevation = sun.elevation_deg
     if elevation > MAX_ELEVATION_DEG:
         return ShadowReading(None, None, reason=f"the sun is too high ({elevation:.0f}° above the horizon, at most "
@@ -171,13 +179,14 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     blurred = cv2.GaussianBlur(luminance(rgb), (0, 0), 1.0)  # render and JPEG noise would cut a shadow's runs
     around = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
     ring = max(3.0 / gsd, 6.0)  # pixels: the ground around the outline that tells what lit ground looks like
-    ground = (around > 1.0) & (around <= ring)
+    ground = (around > 1.0) & (around <= ring) & ~others
     if ground.sum() < 20:
         return ShadowReading(None, None, reason="the crop holds too little ground around the building to compare "
                                                 "its shadow side with the lit ground")
     frame = AlongShadow(mask.shape, sun.azimuth_deg)
     lum = frame.warp(blurred)
     inside = frame.warp(mask) > 0.5
+    elsewhere = frame.warp(others) > 0.0
     depth = frame.warp(inside_distance(mask))  # pixels to the outline, inside the footprint
     rows = np.arange(frame.size)[:, None]
     rays = np.flatnonzero(inside.any(axis=0))
@@ -186,17 +195,20 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     rays = rays[1:-1]  # the outermost columns graze a corner: their shadow edge is a mixed pixel
     column = inside[:, rays]
     first, last = np.argmax(column, axis=0), frame.size - 1 - np.argmax(column[::-1], axis=0)
-    lum, depth = lum[:, rays], np.nan_to_num(depth[:, rays])
+    lum, depth, elsewhere = lum[:, rays], np.nan_to_num(depth[:, rays]), elsewhere[:, rays]
     # Lit ground: the sun side's (never in the building's own shadow), or, where something else shades it (a
     # neighbour, a tree), the brighter quarter of the ground around the building or in the whole crop
     sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum)
     lit = max(float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else 0.0,
-              float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~mask], 75)))
+              float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~mask & ~others], 75)))
 
     rim = max(3, int(round(RIM_M / gsd)))  # a footprint a little off the roof leaves a lit rim before the shadow
     beyond = (rows > last) & (rows <= last + rim + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
     if beyond.sum() < 10:
         return ShadowReading(None, None, rays=len(rays), reason="the crop ends at the building's shadow side")
+    beyond &= ~elsewhere
+    if beyond.sum() < 10:
+        return ShadowReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
     dark = float(np.percentile(lum[beyond], 30))
     if not lit > 0 or dark > MIN_CONTRAST * lit:
         return ShadowReading(None, None, reason=f"no dark band on the shadow side (ground there is "
@@ -205,12 +217,19 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
                                                 f"falls on something else")
     threshold = math.sqrt(lit * dark)
 
-    shaded, end, censored = shadow_ends(lum, last, threshold, rim, max(2, int(round(LIT_GAP_M / gsd))))
-    if shaded.mean() < 0.5:
+    gap = max(2, int(round(LIT_GAP_M / gsd)))
+    shaded, end, censored = shadow_ends(lum, last, threshold, rim, gap)
+    # a ray that meets another building before its shadow has ended (and a lit gap passed) says nothing
+    blocked = ((rows > last) & (rows <= end[None] + gap) & elsewhere).any(axis=0)
+    if (shaded & ~blocked).sum() < MIN_RAYS and blocked.any():
+        return ShadowReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
+    shaded, censored = shaded & ~blocked, censored & ~blocked
+    shaded_share, censored_share = shaded.sum() / (~blocked).sum(), censored.sum() / (~blocked).sum()
+    if shaded_share < 0.5:
         return ShadowReading(None, None, rays=len(rays), reason=f"no dark band along most of the shadow side "
-                                                                f"({shaded.mean():.0%} of rays find one)")
-    if censored.mean() > MAX_CENSORED_SHARE:
-        return ShadowReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored.mean():.0%} "
+                                                                f"({shaded_share:.0%} of rays find one)")
+    if censored_share > MAX_CENSORED_SHARE:
+        return ShadowReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored_share:.0%} "
                                                                 f"of rays reach its edge in shadow): give a wider crop")
     cotangent = 1.0 / math.tan(math.radians(elevation))
     footprint = column & (rows <= last)
@@ -226,10 +245,18 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     fitting = np.flatnonzero(spread <= spread[best] + SLOPE_TOLERANCE_PX)
     low, high = SLOPES[fitting.min()], SLOPES[fitting.max()]
     open_ended = fitting.min() == 0 or fitting.max() == len(SLOPES) - 1
+    span = float(depth.max()) * gsd
     if open_ended or high - low > 0.3:  # the shadow bounds the slope but does not fix it: the default's rise
-        cue, index = "prior", int(fitting.min())
+        # and the eave read with it: where the roof's highest edge casts the shadow (a shed's high wall) the
+        # eave a ray says depends on the slope; elsewhere it is the same for every fitting slope
+        cue, rise = "prior", float(np.clip(default_roof_rise(span), low * span, high * span))
+        index = int(fitting[np.argmin(np.abs(SLOPES[fitting] * span - rise))])
+        unbounded = fitting.max() == len(SLOPES) - 1  # every slope fits: the rise is the default's guess
+        rise_sigma = max(default_roof_rise(span) / 2.0, 1.0) if unbounded else \
+            max(abs(rise - default_roof_rise(span)), (high - low) * span / 2.0, 1.0)
     else:
-        cue, index = "shadow", best
+        cue, index, rise = "shadow", best, float(SLOPES[best]) * span
+        rise_sigma = max((high - low) * span / 2.0, 0.05 * span)
     eave_px = float(eave_lengths[index])
     if not math.isfinite(eave_px):
         return ShadowReading(None, None, rays=len(rays), reason="the shadow leaves the crop: give a wider crop")
@@ -238,15 +265,6 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun) -> ShadowReading:
     scatter = 1.4826 * float(spread[index]) / math.sqrt(max(usable.sum(), 1))
     eave = max(eave_px, 0.0) * metres
     eave_sigma = math.hypot(scatter, 0.5) * metres
-    span = float(depth.max()) * gsd
-    if cue == "prior":
-        rise = float(np.clip(default_roof_rise(span), low * span, high * span))
-        unbounded = fitting.max() == len(SLOPES) - 1  # every slope fits: the rise is the default's guess
-        rise_sigma = max(default_roof_rise(span) / 2.0, 1.0) if unbounded else \
-            max(abs(rise - default_roof_rise(span)), (high - low) * span / 2.0, 1.0)
-    else:
-        rise = float(SLOPES[best]) * span
-        rise_sigma = max((high - low) * span / 2.0, 0.05 * span)
     top = eave + rise
     top_sigma = math.hypot(eave_sigma, rise_sigma)
     return ShadowReading(eave, top, eave_sigma, top_sigma, int(usable.sum()), None, cue,
@@ -323,9 +341,9 @@ def solve_sun_azimuth(crops, masks, gsds, reach_m: float = 15.0, coarse_deg: flo
     return AzimuthFit(centre, best, len(items))
 
 
-MIN_AZIMUTH_SCORE = 0.15
+MIN_AZIMUTH_SCORE = 0.15  # mean correlation below this: the shadows do not agree on any azimuth
 TALLEST_READ_M = 40.0  # the reading crop holds the shadow of a building this tall (taller: "leaves the crop")
-MAX_REACH_PX = 800  # and at most this many pixels of it  # mean correlation below this: the shadows do not agree on any azimuth
+MAX_REACH_PX = 800  # and at most this many pixels of it
 
 
 def image_sun(given: dict, crops, masks, gsds) -> tuple[Sun | None, dict, str | None]:
