@@ -193,8 +193,9 @@ SUN_MARGIN_M = 15.0  # ground around each of them that the azimuth is solved on
 
 def batch_sun(photo, found, settings: Settings) -> tuple:
     """The sun for the image's heights and the rule's record: (Sun or None, the manifest's ``sun``, why
-    the image gives no heights or None). The elevation from the user or the time; the azimuth too, or
-    solved from the shadows of the first footprints in the image (``engine.geo.shadows.image_sun``)."""
+    the image gives no heights or None). The elevation from the user, the time or the image's metadata
+    (``engine.geo.sun.given_sun``); the azimuth too, or solved from the shadows of the first footprints in the
+    image (``engine.geo.shadows.image_sun``)."""
     from shapely.geometry import box
 
     from .geo.shadows import image_sun
@@ -203,7 +204,7 @@ def batch_sun(photo, found, settings: Settings) -> tuple:
     if settings.heights == "default":
         return None, {"heights": "default", "why": "--heights default"}, None
     left, bottom, right, top = photo.bounds
-    given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0))
+    given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
     crops, masks = [], []
     image_box = box(*photo.bounds)
     for footprint in found:

@@ -231,12 +231,14 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     the sun's elevation is known); ``sun``: the sun as ``engine.geo.sun.given_sun`` gives it (its azimuth
     solved from the shadow where None); what decided, and the sun, go into the result's settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
+    from .geo.sun import check_image_heights
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
     ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
                         force_gsd=force_gsd, eave_height=eave_height, ridge_height=ridge_height,
                         storeys=storeys, heights=heights,
                         sun_elevation=(sun or {}).get("elevation_deg"))  # checks them
+    check_image_heights(heights, sun)
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
     if pipeline is None:

@@ -232,12 +232,6 @@ class ImageHeights(UserHeights):
                                "is needed with the other: give both --latitude and --longitude")
         if self.latitude is not None and self.sun_time is None:
             raise SettingError("latitude", "is only used with --sun-time: give the time the image was taken")
-        if self.heights == "image" and self.sun_elevation is None and self.sun_time is None:
-            raise SettingError("heights", "image needs the sun's elevation: give --sun-elevation DEG or "
-                                          "--sun-time (with a georeferenced image, or --latitude and --longitude)")
-
-    def sun_elevation_known(self) -> bool:
-        return self.sun_elevation is not None or self.sun_time is not None
 
 
 def implausible_gsd(gsd: float | None) -> list[str]:

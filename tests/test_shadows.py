@@ -139,6 +139,52 @@ def test_the_solar_position_matches_the_nrel_spa_reference():
     assert elevation == pytest.approx(90.0 - 50.11162, abs=0.02)
 
 
+def test_the_images_metadata_tells_the_sun_after_the_users_flags():
+    from types import SimpleNamespace
+
+    from engine.geo.sun import given_sun, metadata_sun
+
+    maxar = {"IMD:IMAGE_1.meanSunAz": " 154.3;", "IMD:IMAGE_1.meanSunEl": "41.2;",
+             "IMD:IMAGE_1.firstLineTime": "2013-05-30T10:43:39.123456Z;", "TIFFTAG_DATETIME": "2020:01:01 03:00:00"}
+    told = metadata_sun(maxar)
+    assert (told["azimuth_deg"], told["elevation_deg"]) == (154.3, 41.2)
+    assert told["time"] == datetime(2013, 5, 30, 10, 43, 39, 123456, tzinfo=timezone.utc)
+    assert metadata_sun({"TIFFTAG_DATETIME": "2020:01:01 12:00:00", "SUN_ELEVATION": "95"}) == \
+        {"azimuth_deg": None, "elevation_deg": None, "time": None}  # a file's time, an elevation out of range
+
+    def flags(**given):
+        return SimpleNamespace(**{"sun_azimuth": None, "sun_elevation": None, "sun_time": None, "latitude": None,
+                                  "longitude": None, "heights": None, **given})
+
+    centre, crs = (870000.0, 6600000.0), "EPSG:2154"
+    sun = given_sun(flags(sun_elevation=30.0), crs, centre, maxar)
+    assert (sun["elevation_deg"], sun["elevation_from"], sun["azimuth_deg"], sun["azimuth_from"]) == \
+        (30.0, "user", 154.3, "metadata")
+    dated = given_sun(flags(), crs, centre, {"IMAGERY:ACQUISITIONDATETIME": "2021-06-14 10:32:00"})
+    expected = solar_position(datetime(2021, 6, 14, 10, 32, tzinfo=timezone.utc), dated["latitude"],
+                              dated["longitude"])
+    assert (dated["azimuth_deg"], dated["elevation_deg"]) == expected
+    assert dated["elevation_from"] == dated["azimuth_from"] == "metadata time"
+    assert given_sun(flags(), crs, centre, {"ACQUISITIONDATETIME": "2021-06-14 23:00:00"})["elevation_deg"] is None
+    with pytest.raises(EngineError, match="--heights image needs the sun's elevation"):
+        given_sun(flags(heights="image"), crs, centre, {})
+
+
+def test_batch_takes_the_sun_from_the_geotiffs_metadata(tmp_path):
+    from engine.geo.orthophoto import read_orthophoto, write_geotiff
+
+    image, footprints = compose_block(FIXTURE, tmp_path)
+    photo = read_orthophoto(image)
+    write_geotiff(image, photo.rgb, photo.transform, photo.crs, tags={"SUN_AZIMUTH": "137.0", "SUN_ELEVATION": "35.0"})
+    done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", tmp_path / "out",
+                          "--points", 200, "--workers", 1, "--limit", 3, "--quiet")
+    assert done.returncode == 0, done.stderr
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["sun"]["heights"] == "image"
+    assert (manifest["sun"]["azimuth_from"], manifest["sun"]["elevation_from"]) == ("metadata", "metadata")
+    assert any(entry["height_source"] == "image" for entry in manifest["buildings"])
+
+
 def test_bad_reader_inputs_are_one_clear_error():
     rgb, mask = building("syn44_000000")
     with pytest.raises(EngineError, match="elevation"):

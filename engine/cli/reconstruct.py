@@ -77,13 +77,13 @@ def run(args) -> int:
 def given_sun_of(settings, photo):
     """The sun the options give (``settings``: the parsed flags, named as ReconstructSettings' fields;
     ``engine.geo.sun.given_sun``), the place for --sun-time from a georeferenced image's centre when
-    --latitude and --longitude are not given."""
+    --latitude and --longitude are not given, the rest from a GeoTIFF's metadata."""
     from ..geo.sun import given_sun
 
     if photo is None:
         return given_sun(settings)
     left, bottom, right, top = photo.bounds
-    return given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0))
+    return given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
 
 
 def heights_line(settings: dict) -> str:

@@ -11,7 +11,7 @@ half a pixel when read. Only north-up images (b = d = 0) are taken.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -30,6 +30,10 @@ class Orthophoto:
     transform: tuple  # GDAL affine (a, b, c, d, e, f), pixel corners
     crs: str | None  # WKT, or None when a world file came without a .prj
     path: str
+    # GDAL's metadata of a GeoTIFF (its default, IMAGERY and IMD domains, "DOMAIN:KEY" but the default's;
+    # GDAL fills the last two from a satellite product's sidecar files): where the acquisition's sun or time
+    # may be told (engine.geo.sun.metadata_sun). Empty for an image with a world file.
+    metadata: dict = field(default_factory=dict)
 
     @property
     def gsd(self) -> float:
@@ -139,6 +143,9 @@ def read_geotiff(path: Path) -> Orthophoto:
             transform = tuple(source.transform)[:6]
             crs = source.crs.to_wkt() if source.crs else None
             georeferenced = source.crs is not None or not source.transform.is_identity
+            metadata = dict(source.tags())
+            for domain in ("IMAGERY", "IMD"):
+                metadata.update({f"{domain}:{key}": value for key, value in source.tags(ns=domain).items()})
             valid = None
             if source.nodata is not None:
                 valid = np.all(bands != source.nodata, axis=0)
@@ -151,11 +158,12 @@ def read_geotiff(path: Path) -> Orthophoto:
                           f"world file (.tfw) beside it")
     check_north_up(transform, path)
     check_crs(crs, path)
-    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path))
+    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path), metadata=metadata)
 
 
-def write_geotiff(path, rgb: np.ndarray, transform, crs) -> None:
-    """An RGB (or (H, W) / (B, H, W)) array as a GeoTIFF, atomically (examples and tests make inputs with it)."""
+def write_geotiff(path, rgb: np.ndarray, transform, crs, tags: dict | None = None) -> None:
+    """An RGB (or (H, W) / (B, H, W)) array as a GeoTIFF, atomically, with GDAL metadata ``tags`` (examples and
+    tests make inputs with it)."""
     import rasterio
     from affine import Affine
 
@@ -167,3 +175,5 @@ def write_geotiff(path, rgb: np.ndarray, transform, crs) -> None:
                            count=bands.shape[0], dtype=bands.dtype, crs=crs, transform=Affine(*transform),
                            compress="deflate") as target:
             target.write(bands)
+            if tags:
+                target.update_tags(**tags)

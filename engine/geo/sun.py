@@ -77,6 +77,40 @@ def refraction(elevation: float) -> float:
     return seconds / 3600.0
 
 
+# Where imagery products tell the sun of their acquisition, or its time: the last part of a metadata key
+# (after a domain's "IMD:" or a sidecar's "IMAGE_1."), any case. Maxar's .IMD (meanSunAz, meanSunEl,
+# firstLineTime), Airbus' DIM (SUN_AZIMUTH, SUN_ELEVATION), GDAL's IMAGERY domain (ACQUISITIONDATETIME, UTC).
+# A TIFF's DateTime tag is when the file was written, not when the image was taken: it is not read.
+METADATA_AZIMUTH_KEYS = ("MEANSUNAZ", "SUN_AZIMUTH", "SUNAZIMUTH")
+METADATA_ELEVATION_KEYS = ("MEANSUNEL", "SUN_ELEVATION", "SUNELEVATION")
+METADATA_TIME_KEYS = ("ACQUISITIONDATETIME", "ACQUISITION_DATETIME", "FIRSTLINETIME", "ACQUISITION_TIME")
+
+
+def metadata_sun(metadata: dict | None) -> dict:
+    """What an image's metadata (``engine.geo.orthophoto.Orthophoto.metadata``) says of the sun: its
+    ``azimuth_deg`` and ``elevation_deg`` and the acquisition ``time`` (a datetime, UTC), each None where it
+    says nothing readable (a value out of range is not taken)."""
+    found = {"azimuth_deg": None, "elevation_deg": None, "time": None}
+    for key, value in (metadata or {}).items():
+        name = str(key).split(":")[-1].split(".")[-1].upper()
+        text = str(value).strip().strip('";').strip()
+        if name in METADATA_AZIMUTH_KEYS + METADATA_ELEVATION_KEYS:
+            try:
+                angle = float(text)
+            except ValueError:
+                continue
+            if name in METADATA_AZIMUTH_KEYS and 0.0 <= angle <= 360.0 and found["azimuth_deg"] is None:
+                found["azimuth_deg"] = angle % 360.0
+            elif name in METADATA_ELEVATION_KEYS and 0.0 < angle < 90.0 and found["elevation_deg"] is None:
+                found["elevation_deg"] = angle
+        elif name in METADATA_TIME_KEYS and found["time"] is None:
+            try:
+                found["time"] = parse_time(text)
+            except EngineError:
+                continue
+    return found
+
+
 def crs_location(x: float, y: float, crs) -> tuple[float, float]:
     """(latitude, longitude) in degrees of the point (x, y) in ``crs`` (WKT, "EPSG:2154", ...)."""
     if crs is None:
@@ -89,27 +123,57 @@ def crs_location(x: float, y: float, crs) -> tuple[float, float]:
     return float(latitude), float(longitude)
 
 
-def given_sun(settings, crs=None, centre=None) -> dict:
-    """The sun as the settings give it (``engine.settings.ImageHeights``): ``azimuth_deg`` and
-    ``elevation_deg`` (None where not given) and where each came from ("user" or "time"). With ``sun_time``,
-    both from the solar position at ``settings.latitude/longitude``, else at ``centre`` (x, y) in ``crs``."""
+def given_sun(settings, crs=None, centre=None, metadata: dict | None = None) -> dict:
+    """The sun as the settings give it (``engine.settings.ImageHeights``), the rest as the image's ``metadata``
+    tells it (``metadata_sun``): ``azimuth_deg`` and ``elevation_deg`` (None where nothing gives them) and where
+    each came from, first found: "user" (the angle given), "time" (``sun_time``), "metadata" (the angle
+    told), "metadata time" (the acquisition time told). A time gives both angles from the solar position at
+    ``settings.latitude/longitude``, else at ``centre`` (x, y) in ``crs``. ``settings.heights == "image"``
+    with no elevation found is refused."""
     sun = {"azimuth_deg": settings.sun_azimuth, "azimuth_from": "user" if settings.sun_azimuth is not None else None,
            "elevation_deg": settings.sun_elevation,
            "elevation_from": "user" if settings.sun_elevation is not None else None}
-    if settings.sun_time is None:
-        return sun
-    if settings.latitude is not None:
-        latitude, longitude = settings.latitude, settings.longitude
-    elif centre is not None:
-        latitude, longitude = crs_location(centre[0], centre[1], crs)
-    else:
-        raise EngineError("--sun-time needs the image's place: the image is not georeferenced, so give "
-                          "--latitude and --longitude")
-    azimuth, elevation = solar_position(parse_time(settings.sun_time), latitude, longitude)
-    sun.update(elevation_deg=elevation, elevation_from="time", latitude=latitude, longitude=longitude)
-    if settings.sun_azimuth is None:
-        sun.update(azimuth_deg=azimuth, azimuth_from="time")
-    if elevation <= 0:
-        raise EngineError(f"at --sun-time {settings.sun_time} the sun is below the horizon at latitude "
-                          f"{latitude:.4f}, longitude {longitude:.4f}: check the time is UTC and the date")
+    told = metadata_sun(metadata)
+
+    def missing():
+        return sun["azimuth_deg"] is None or sun["elevation_deg"] is None
+
+    def fill(azimuth, elevation, source):
+        for part, value in (("azimuth", azimuth), ("elevation", elevation)):
+            if sun[f"{part}_deg"] is None and value is not None:
+                sun.update({f"{part}_deg": value, f"{part}_from": source})
+
+    def place():
+        if settings.latitude is not None:
+            return settings.latitude, settings.longitude
+        if centre is not None and crs is not None:
+            return crs_location(centre[0], centre[1], crs)
+        return None
+
+    if settings.sun_time is not None:
+        where = place()
+        if where is None:
+            raise EngineError("--sun-time needs the image's place: the image is not georeferenced, so give "
+                              "--latitude and --longitude")
+        azimuth, elevation = solar_position(parse_time(settings.sun_time), *where)
+        if elevation <= 0:
+            raise EngineError(f"at --sun-time {settings.sun_time} the sun is below the horizon at latitude "
+                              f"{where[0]:.4f}, longitude {where[1]:.4f}: check the time is UTC and the date")
+        sun.update(latitude=where[0], longitude=where[1])
+        fill(azimuth, elevation, "time")
+    fill(told["azimuth_deg"], told["elevation_deg"], "metadata")
+    if missing() and told["time"] is not None and (where := place()) is not None:
+        azimuth, elevation = solar_position(told["time"], *where)
+        if elevation > 0:  # a night-time stamp is not the acquisition's: nothing is taken from it
+            sun.update(latitude=where[0], longitude=where[1], acquired=told["time"].isoformat())
+            fill(azimuth, elevation, "metadata time")
+    check_image_heights(getattr(settings, "heights", None), sun)
     return sun
+
+
+def check_image_heights(heights: str | None, sun: dict | None) -> None:
+    """``--heights image`` is refused without the sun's elevation (shadows alone cannot tell it)."""
+    if heights == "image" and (sun or {}).get("elevation_deg") is None:
+        raise EngineError("--heights image needs the sun's elevation: give --sun-elevation DEG or --sun-time "
+                          "(with a georeferenced image, or --latitude and --longitude), or an image whose metadata "
+                          "tells its sun or its acquisition time")
