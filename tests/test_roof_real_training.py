@@ -122,3 +122,35 @@ def test_real_shares_need_real_tiles_and_room_for_the_dataset(synthetic_prepared
         RoofNetTraining(data=synthetic_prepared, real_data=tmp_path, real_share=0.6, negative_share=0.4)
     with pytest.raises(EngineError, match="--degrade must be at most 1"):
         RoofNetTraining(data=synthetic_prepared, degrade=1.5)
+
+
+def test_a_weight_average_lies_between_the_network_and_its_fine_tune(tmp_path):
+    import subprocess
+    import sys
+
+    from engine.nets.checkpoints import load_roofnet, save_roofnet
+    from engine.nets.config import RoofNetConfig
+    from engine.nets.roofnet import RoofNet
+
+    torch.manual_seed(0)
+    small = RoofNetConfig(widths=(8, 16, 16, 16), groups=4)
+    base, tuned, other = RoofNet(small), RoofNet(small), RoofNet(RoofNetConfig(widths=(8, 16, 16, 32), groups=4))
+    save_roofnet(tmp_path / "base.pt", base)
+    save_roofnet(tmp_path / "tuned.pt", tuned)
+    save_roofnet(tmp_path / "other.pt", other)
+
+    def average(*args):
+        return subprocess.run([sys.executable, "-m", "bench.reproduce.10_weight_average", "--base",
+                               tmp_path / "base.pt", *map(str, args)], capture_output=True, text=True)
+
+    done = average("--fine-tuned", tmp_path / "tuned.pt", "--share", 0.25, "--out", tmp_path / "mean.pt")
+    assert done.returncode == 0, done.stderr
+    mean = load_roofnet(tmp_path / "mean.pt").state_dict()
+    for key, value in tuned.state_dict().items():
+        assert torch.allclose(mean[key], 0.75 * base.state_dict()[key] + 0.25 * value, atol=1e-6)
+    payload = torch.load(tmp_path / "mean.pt", weights_only=True)
+    assert payload["extra"]["weight_average"]["share"] == 0.25
+    for args, why in ((("--fine-tuned", tmp_path / "other.pt"), "differ in shape"),
+                      (("--fine-tuned", tmp_path / "tuned.pt", "--share", 1.5), "must lie in 0..1")):
+        done = average(*args, "--out", tmp_path / "bad.pt")
+        assert done.returncode == 2 and why in done.stderr and not (tmp_path / "bad.pt").exists()
