@@ -267,12 +267,12 @@ def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
     """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
     bottom where the building starts (its heights' base: OSM's min_height)."""
-    from .geo.heights import metric_z
+    from .geo.heights import roof_metres
     from .lod2.solid import build_solid
 
     a, _, c, _, e, f = transform
     gsd = abs(a)
-    roof = np.where(roof_pixels > 0, metric_z(roof_pixels, task.heights, float(pixel_points[:, 2].max())), 0.0)
+    roof = roof_metres(roof_pixels, task.heights, float(pixel_points[:, 2].max()))
     solid = build_solid(task.mask, gsd, roof_heights=roof, base=task.heights.base)  # walls start at min_height
     # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
     return solid.moved((a / gsd, -e / gsd), (c + a * task.origin[0] - origin[0], f + e * task.origin[1] - origin[1]))

@@ -123,7 +123,10 @@ def test_set_building_heights_moves_walls_and_roof_onto_the_new_heights(report):
                         base + (old_z - base) * (4.0 - base) / (moved["old_eave"] - base))
     assert np.abs(new_z - expected).max() < 1e-3
     assert new_z.min() == pytest.approx(base, abs=1e-5)  # the walls still start at the base
-    assert moved["roof_offplane"] < 1e-3
+    # An affine map keeps a plane a plane: a roof face's distance from its plane grows with the stretch of
+    # its heights at most (a face mixing the wall's and the roof's maps would be off by metres)
+    stretch = max(1.0, (12.0 - 4.0) / rise) if not flat else 1.0
+    assert moved["roof_offplane"] <= stretch * moved["old_roof_offplane"] + 1e-4
     assert moved["source"] == "user" and not moved["sigma_kept"]
     assert moved["undone"]
 
@@ -314,7 +317,8 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
             worst = max(worst, float(np.linalg.svd(centred)[1][-1]) if len(corners) > 3 else 0.0)
         return worst
 
-    old = {"z": vertex_z(), "eave": target["aim2pc_eave_height"], "top": target["aim2pc_top_height"]}
+    old = {"z": vertex_z(), "eave": target["aim2pc_eave_height"], "top": target["aim2pc_top_height"],
+           "roof_offplane": roof_offplane()}
     photo_plane = next(obj for obj in collection.objects if obj.name.endswith("orthophoto"))
     with bpy.context.temp_override(scene=lod2_scene, active_object=photo_plane, selected_objects=[photo_plane]):
         try:
@@ -336,7 +340,7 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                    "on_roof": sorted({i for p in target.data.polygons if p.material_index == 2 for i in p.vertices}),
                    "eave": target["aim2pc_eave_height"], "top_height": target["aim2pc_top_height"],
                    "source": target["aim2pc_height_source"], "sigma_kept": "aim2pc_eave_sigma" in target,
-                   "roof_offplane": roof_offplane()}
+                   "roof_offplane": roof_offplane(), "old_roof_offplane": old["roof_offplane"]}
     target_name = target.name
     bpy.ops.ed.undo()  # the Python references die with the undo: found again by name
     target = bpy.data.objects[target_name]

@@ -6,7 +6,7 @@ import pytest
 from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
 from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
-                                edited_heights, metric_points, metric_z, model_z, rescaled_z)
+                                edited_heights, metric_points, metric_z, model_z, rescaled_z, roof_metres)
 from engine.core.files import read_ply
 from engine.pipeline import reconstruct
 from engine.core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
@@ -136,3 +136,14 @@ def test_heights_set_by_hand_move_walls_and_roof_and_keep_a_roof_face_planar():
         edited_heights(old, 5.0, 4.0)
     with pytest.raises(EngineError, match="above where the building starts"):
         edited_heights(old, 0.5, 4.0)
+
+
+def test_the_roof_raster_never_rises_above_the_buildings_top():
+    heights = Heights(eave=6.0, ridge=10.0)
+    roof = np.array([[0.0, EAVE_HEIGHT, 120.0], [140.0, 0.0, 100.0]])  # model heights, 0 off the roof
+    below_the_field = roof_metres(roof, heights, cloud_top=120.0)  # the cloud stops under the field's 140
+    assert below_the_field.max() == pytest.approx(10.0) and below_the_field[0, 0] == 0.0
+    assert below_the_field[0, 1] == pytest.approx(6.0)
+    above_the_field = roof_metres(roof, heights, cloud_top=RIDGE_HEIGHT + 10.0)  # the cloud's own mapping
+    assert above_the_field[1, 0] == pytest.approx(float(metric_z(140.0, heights, RIDGE_HEIGHT + 10.0)))
+    assert above_the_field.max() < 10.0

@@ -216,6 +216,15 @@ def metric_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: floa
     return np.where(z <= eave_level, wall, roof)
 
 
+def roof_metres(roof: np.ndarray, heights: Heights, cloud_top: float) -> np.ndarray:
+    """A roof raster of model heights (source pixels, 0 off the roof) in metres, on the cloud's mapping but
+    with the top level the higher of the cloud's top and the raster's: the refinement's cloud may stop below
+    the field's peak, and the solid built from the raster must not rise above the building's top."""
+    roof = np.asarray(roof, dtype=np.float64)
+    top_level = max(float(cloud_top), float(roof.max()) if roof.size else 0.0)
+    return np.where(roof > 0, metric_z(roof, heights, top_level), 0.0).astype(np.float32)
+
+
 def model_z(z: np.ndarray, heights: Heights, top_level: float, eave_level: float = EAVE_HEIGHT) -> np.ndarray:
     """The inverse of :func:`metric_z`: heights on ``heights`` as model heights, the walls from 0 to
     ``eave_level`` and the roof from there to ``top_level``. A roof with no rise stays at the eaves."""
@@ -265,8 +274,8 @@ def metric_reconstruction(result, gsd: float, heights: Heights):
     points = metric_points(result.points, gsd, heights)
     centroid = np.asarray(result.centroid, dtype=np.float64) * gsd  # the camera's frame: x and y are what count
     roof = getattr(result, "roof_heights", None)
-    if roof is not None:  # the roof raster on the same mapping as the cloud
-        roof = np.where(roof > 0, metric_z(roof, heights, float(result.points[:, 2].max())), 0.0).astype(np.float32)
+    if roof is not None:
+        roof = roof_metres(roof, heights, float(result.points[:, 2].max()))
     return replace(result, points=points.astype(np.float32), centroid=centroid, radius=result.radius * gsd,
                    units_per_pixel=float(gsd), roof_heights=roof,
                    settings={**result.settings, "gsd": gsd, **heights.as_dict()})
