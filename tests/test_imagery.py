@@ -16,9 +16,14 @@ from engine.data.realworld import synthetic_negatives
 from engine.nets.checkpoints import load_roofnet
 from engine.roof.reading import centre_buildings
 
-# A roof network trained with no-building crops (engine.data.realworld's negatives). The shipped one never saw
-# one and takes noise, grass or a road for a building (bench.robustness.imagery: it refuses none of them).
+# A roof network trained with no-building crops (engine.data.realworld's negatives). The shipped one, a
+# quarter of whose weights come from such a network, still takes most noise, grass or roads for a building
+# (bench.robustness.imagery: it refuses 26 of 50), and its presence threshold is 0.
 REFUSING_CHECKPOINT = os.environ.get("AIM2PC_REFUSING_ROOF_CHECKPOINT")
+# Another roof network for the segmentation tests below (a candidate, before step 8 ships it:
+# bench/experiments/weight_average_gates.sh); the shipped one by default.
+ROOF_CHECKPOINT = os.environ.get("AIM2PC_ROOF_CHECKPOINT")
+CHECKPOINT_FLAG = ("--checkpoint", ROOF_CHECKPOINT) if ROOF_CHECKPOINT else ()
 
 
 def run_cli(*args):
@@ -40,11 +45,11 @@ def zoomed_out(image: np.ndarray, factor: int) -> np.ndarray:
 
 
 def test_a_jpeg_30_copy_of_the_example_is_still_segmented(tmp_path):
-    # JPEG 30 passes with the shipped network; its 8-bit and 16-bit grey variants do not yet (0.54 and 0.01,
-    # bench.robustness.imagery): the network trained on real imagery is to lift them.
+    # JPEG 30 passes with the shipped network; its 8-bit and 16-bit grey variants do not yet (0.55 and 0.02,
+    # bench.robustness.imagery).
     path = tmp_path / "house.jpg"
     cv2.imwrite(str(path), cv2.imread(str(EXAMPLE_IMAGE)), [cv2.IMWRITE_JPEG_QUALITY, 30])
-    found = centre_buildings(load_roofnet(None), [read_image(path)])[0].mask
+    found = centre_buildings(load_roofnet(ROOF_CHECKPOINT), [read_image(path)])[0].mask
     assert iou(found, read_mask(EXAMPLE_MASK)) >= 0.8
 
 
@@ -56,10 +61,10 @@ def test_segment_with_the_gsd_finds_the_same_house_at_two_zooms(tmp_path):
     cv2.imwrite(str(wide), zoomed_out(cv2.imread(str(EXAMPLE_IMAGE)), factor))
     wide.with_suffix(".pgw").write_text(f"{gsd * factor}\n0\n0\n{-gsd * factor}\n1000\n2000\n")
     near, far = tmp_path / "near.png", tmp_path / "far.png"
-    done = run_cli("segment", EXAMPLE_IMAGE, "--gsd", gsd, "--out", near)
+    done = run_cli("segment", EXAMPLE_IMAGE, "--gsd", gsd, "--out", near, *CHECKPOINT_FLAG)
     assert done.returncode == 0, done.stderr
     assert "GSD is unknown" not in done.stdout
-    done = run_cli("segment", wide, "--out", far)
+    done = run_cli("segment", wide, "--out", far, *CHECKPOINT_FLAG)
     assert done.returncode == 0, done.stderr
     assert "GSD is unknown" not in done.stdout  # the world file's
     near_mask, far_mask = read_mask(near), read_mask(far)
