@@ -18,7 +18,7 @@ from engine.roof.reading import centre_buildings
 
 # A roof network trained with no-building crops (engine.data.realworld's negatives). The shipped one, a
 # quarter of whose weights come from such a network, still takes most noise, grass or roads for a building
-# (bench.robustness.imagery: it refuses 26 of 50), and its presence threshold is 0.
+# (bench.robustness.imagery: it refuses 16 of 50), and its presence threshold is 0.
 REFUSING_CHECKPOINT = os.environ.get("AIM2PC_REFUSING_ROOF_CHECKPOINT")
 # Another roof network for the segmentation tests below (a candidate, before step 8 ships it:
 # bench/experiments/weight_average_gates.sh); the shipped one by default.
@@ -45,7 +45,7 @@ def zoomed_out(image: np.ndarray, factor: int) -> np.ndarray:
 
 
 def test_a_jpeg_30_copy_of_the_example_is_still_segmented(tmp_path):
-    # JPEG 30 passes with the shipped network; its 8-bit and 16-bit grey variants do not yet (0.55 and 0.02,
+    # JPEG 30 passes with the shipped network; its 8-bit and 16-bit grey variants do not yet (0.53 and 0.08,
     # bench.robustness.imagery).
     path = tmp_path / "house.jpg"
     cv2.imwrite(str(path), cv2.imread(str(EXAMPLE_IMAGE)), [cv2.IMWRITE_JPEG_QUALITY, 30])
