@@ -162,8 +162,7 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
                       f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
-    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun,
-                             (lambda window: footprints.others(index, photo, window)) if footprints else None) \
+    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun, footprints, index) \
         if sun else None
     try:
         heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
@@ -175,16 +174,18 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
                 warnings + list(heights.notes))
 
 
-def shadow_reading(polygon, photo, bounds_px, margin: float, sun, others=None):
+def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Footprints | None = None,
+                   index: int = -1):
     """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
-    orthophoto that reaches past the crop on the shadow's side; ``others(window)``: the other buildings there."""
+    orthophoto that reaches past the crop on the shadow's side, with the run's other ``footprints`` there
+    (all but footprint ``index``) where given."""
     from .geo.shadows import read_shadow, reading_window
 
     window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
     col0, row0, col1, row1 = window
     mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
     return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun,
-                       others(window) if others else None)
+                       footprints.others(index, photo, window) if footprints else None)
 
 
 SUN_SAMPLE = 16  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)

@@ -191,6 +191,8 @@ def test_bad_reader_inputs_are_one_clear_error():
         read_shadow(rgb, mask, 0.4, Sun(137.0, None))
     with pytest.raises(EngineError, match="crop's size"):
         read_shadow(rgb, mask[1:], 0.4, SUN)
+    with pytest.raises(EngineError, match="other buildings' mask"):
+        read_shadow(rgb, mask, 0.4, SUN, others=mask[1:])
 
 
 def test_conflicting_sun_options_are_refused_naming_the_flag(tmp_path):

@@ -48,8 +48,8 @@ def main(argv=None) -> int:
     except EngineError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    save_roofnet(args.out, network, {"weight_average": {"base": os.path.relpath(args.base), "fine_tuned": args.fine_tuned,
-                                                        "share": args.share}})
+    save_roofnet(args.out, network, {"weight_average": {"base": os.path.relpath(args.base),
+                                                        "fine_tuned": args.fine_tuned, "share": args.share}})
     print(f"roof network written to {args.out} ({args.share:g} of {args.fine_tuned}, "
           f"{1 - args.share:g} of {args.base})")
     return 0

@@ -157,9 +157,10 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
     roofs are not ground, and a ray whose shadow runs into one ends on a lit roof, not where the shadow
     would: it is left out."""
     rgb, mask = check_inputs(rgb, mask, gsd, sun)
-    others = np.zeros_like(mask) if others is None else np.asarray(others).astype(bool) & ~mask
+    others = np.zeros_like(mask) if others is None else np.asarray(others).astype(bool)
     if others.shape != mask.shape:
         raise EngineError(f"the other buildings' mask {others.shape} must have the crop's size {mask.shape}")
+    others &= ~mask
     if gsd < READ_GSD_M:  # finer pixels add cost, not height: a pixel of 0.15 m is under 0.15 m of height at 45°
         scale = gsd / READ_GSD_M
         size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
