@@ -87,6 +87,7 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights: H
             "height_source": heights.source if heights else None,
             "eave_sigma": heights.eave_sigma if heights else None, "top_sigma": heights.top_sigma if heights else None,
             "height_reason": heights.reason if heights else None,
+            "height_cues": heights.cues if heights else None,
             "roof_shape": heights.roof_shape if heights else None, "warnings": list(warnings), "files": files}
 
 
@@ -133,10 +134,11 @@ class Footprints:
 
 
 def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None,
-            footprints: Footprints | None = None):
+            footprints: Footprints | None = None, view=None):
     """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why. With
     ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights, with the other
-    ``footprints`` where given; ``image_reason``: why the image was not consulted (the rule's record)."""
+    ``footprints`` where given, and with ``view`` (an ``engine.geo.lean.View`` whose angle is known) the roof's
+    lean too; ``image_reason``: why the image was not consulted (the rule's record)."""
     from shapely.geometry import box
 
     polygon, notes = clean_polygon(footprint.geometry)
@@ -162,8 +164,14 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
                       f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
-    reading = shadow_reading(polygon, photo, (low[0], low[1], high[0], high[1]), margin, sun, footprints, index) \
-        if sun else None
+    bounds = (low[0], low[1], high[0], high[1])
+    lean = lean_reading(polygon, photo, bounds, view) if sun and view is not None else None
+    reading = shadow_reading(polygon, photo, bounds, margin, sun, footprints, index,
+                             lean.offset_m if lean is not None else None) if sun else None
+    if lean is not None:
+        from .geo.lean import combine_cues, lean_eave
+
+        reading = combine_cues(reading, lean_eave(lean, view), roof_half_span(mask, photo.gsd))
     try:
         heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
                                    settings.storeys, footprint.attributes, settings.fields, reading, image_reason)
@@ -175,17 +183,50 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
 
 
 def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Footprints | None = None,
-                   index: int = -1):
+                   index: int = -1, lean_m=None):
     """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
     orthophoto that reaches past the crop on the shadow's side, with the run's other ``footprints`` there
-    (all but footprint ``index``) where given."""
+    (all but footprint ``index``) where given, past the roof's ``lean_m`` where read."""
     from .geo.shadows import read_shadow, reading_window
 
     window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
     col0, row0, col1, row1 = window
     mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
     return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun,
-                       footprints.others(index, photo, window) if footprints else None)
+                       footprints.others(index, photo, window) if footprints else None, lean_m)
+
+
+def lean_reading(polygon, photo, bounds_px, view, margin_m: float = 2.0):
+    """How far the building's roof outline sits off its footprint along the view's lean
+    (``engine.geo.lean.read_lean``), read in a window that holds the lean of the tallest building read."""
+    from .geo.lean import COMPARED_M, TALLEST_LEAN_M, read_lean
+
+    reach = max(TALLEST_LEAN_M * math.tan(math.radians(view.off_nadir_deg or 0.0)), COMPARED_M) + margin_m
+    col0, row0, col1, row1 = window(np.asarray(bounds_px[:2]), np.asarray(bounds_px[2:]), reach / photo.gsd,
+                                    photo.rgb.shape)
+    mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
+    return read_lean(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, view)
+
+
+def sample_crops(photo, found, margin_m: float, count: int):
+    """The first ``count`` footprints wholly in the image: (index, polygon, pixel bounds, crop, mask), each crop
+    the footprint's bounds grown by ``margin_m``."""
+    from shapely.geometry import box
+
+    image_box = box(*photo.bounds)
+    sample = []
+    for index, footprint in enumerate(found):
+        if len(sample) == count:
+            break
+        polygon, _ = clean_polygon(footprint.geometry)
+        if polygon is None or not image_box.contains(polygon):
+            continue
+        pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
+        low, high = pixels.min(axis=0), pixels.max(axis=0)
+        col0, row0, col1, row1 = window(low, high, margin_m / photo.gsd, photo.rgb.shape)
+        sample.append((index, polygon, (low[0], low[1], high[0], high[1]), photo.rgb[row0:row1, col0:col1],
+                       rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))))
+    return sample
 
 
 SUN_SAMPLE = 16  # footprints whose shadows the sun's azimuth is solved from (the first ones in the image)
@@ -206,21 +247,50 @@ def batch_sun(photo, found, settings: Settings) -> tuple:
         return None, {"heights": "default", "why": "--heights default"}, None
     left, bottom, right, top = photo.bounds
     given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
-    crops, masks = [], []
-    image_box = box(*photo.bounds)
-    for footprint in found:
-        if len(crops) == SUN_SAMPLE or given["elevation_deg"] is None or given["azimuth_deg"] is not None:
-            break
-        polygon, _ = clean_polygon(footprint.geometry)
-        if polygon is None or not image_box.contains(polygon):
-            continue
-        pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
-        col0, row0, col1, row1 = window(pixels.min(axis=0), pixels.max(axis=0), SUN_MARGIN_M / photo.gsd,
-                                        photo.rgb.shape)
-        crops.append(photo.rgb[row0:row1, col0:col1])
-        masks.append(rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0)))
+    solving = given["elevation_deg"] is not None and given["azimuth_deg"] is None
+    sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE) if solving else []
+    crops, masks = [item[3] for item in sample], [item[4] for item in sample]
     sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
     return sun, {"heights": "image" if sun else "default", **facts, **({"why": reason} if reason else {})}, reason
+
+
+VIEW_SAMPLE = 16  # footprints whose leans the view's azimuth and angle are solved from
+VIEW_REACH_M = 8.0  # the longest lean looked for when solving the azimuth (a 20 m building at 22° off nadir)
+
+
+def batch_view(photo, found, settings: Settings, sun, footprints: Footprints | None) -> tuple:
+    """The view for reading heights from the roofs' lean, and the manifest's ``view``: (View or None, facts).
+    Its azimuth and off-nadir angle from the user or the image's metadata (``engine.geo.lean.given_view``);
+    the azimuth else solved from the first footprints' leans, the angle from their leans against their
+    shadows' eaves. Read only where the image gives heights (``sun``: the shadows are the lean's scale)."""
+    from .geo.lean import View, given_view, read_lean, solve_off_nadir, solve_view_azimuth
+
+    if sun is None:
+        return None, {"why": "no heights are read from the image"}
+    facts = given_view(settings, photo.metadata)
+    sample = []
+    if facts["azimuth_deg"] is None or facts["off_nadir_deg"] is None:
+        sample = sample_crops(photo, found, VIEW_REACH_M + 2.0, VIEW_SAMPLE)
+    if facts["azimuth_deg"] is None:
+        fit = solve_view_azimuth([item[3] for item in sample], [item[4] for item in sample],
+                                 [photo.gsd] * len(sample), VIEW_REACH_M)
+        facts.update(azimuth_evidence=round(fit.evidence, 3), azimuth_buildings=fit.buildings)
+        if fit.azimuth_deg is None:
+            return None, {**facts, "why": fit.reason}
+        facts.update(azimuth_deg=round(fit.azimuth_deg, 2), azimuth_from="image")
+    if facts["off_nadir_deg"] is None:
+        view = View(float(facts["azimuth_deg"]))
+        leans = [read_lean(crop, mask, photo.gsd, view) for _, _, _, crop, mask in sample]
+        shadows = [shadow_reading(polygon, photo, bounds, 0.0, sun, footprints, index, lean.offset_m)
+                   for (index, polygon, bounds, _, _), lean in zip(sample, leans)]
+        angle = solve_off_nadir(leans, [s.eave if s.reason is None else None for s in shadows])
+        if angle is None:
+            return None, {**facts, "why": "no building shows both a lean and a shadow to scale the view's angle: "
+                                          "give --view-off-nadir"}
+        facts.update(off_nadir_deg=round(angle, 2), off_nadir_from="image",
+                     off_nadir_buildings=sum(s.reason is None and lean.offset_m is not None
+                                             for s, lean in zip(shadows, leans)))
+    return View(float(facts["azimuth_deg"]), float(facts["off_nadir_deg"])), facts
 
 
 # Worker side: a worker process builds its pipeline once, when the pool starts it.
@@ -478,8 +548,9 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     entries: dict[str, dict] = {}
     tasks: list[Task] = []
     footprints_around = Footprints(found) if sun else None
+    view, view_facts = batch_view(photo, found, settings, sun, footprints_around)
     for index, footprint in enumerate(found):
-        prepared = prepare(footprint, index, photo, settings, sun, image_reason, footprints_around)
+        prepared = prepare(footprint, index, photo, settings, sun, image_reason, footprints_around, view)
         if isinstance(prepared, Task):
             tasks.append(prepared)
         else:
@@ -566,7 +637,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     buildings = [entries[f.id] for f in found if f.id in entries]
     check_commit(out, footprints, buildings)
     manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
-                           time.monotonic() - started, warnings, sun_facts)
+                           time.monotonic() - started, warnings, sun_facts, view_facts)
     commit(out, stage, buildings, roots)
     return manifest
 
@@ -646,10 +717,11 @@ def write_block_cityjson(path: Path, parts: list[Path]) -> None:
 
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings: Settings,
-                resumed: int, seconds: float, warnings=(), sun: dict | None = None) -> dict:
+                resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
-    into ``folder``; ``sun``: the sun the heights were read under and how it was found (``batch_sun``)."""
+    into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
+    read in, and how each was found (``batch_sun``, ``batch_view``)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
@@ -681,7 +753,8 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
                 "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
-                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "buildings": buildings}
+                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view,
+                "buildings": buildings}
     write_json(folder / "manifest.json", manifest)
     return manifest
 

@@ -180,6 +180,20 @@ def sun_time():
                    metavar="ISO")
 
 
+def view_azimuth():
+    return setting(None, "--view-azimuth", "where the camera was, seen from the buildings, degrees clockwise from "
+                   "north (a satellite's azimuth): roofs lean the other way off their footprints (default: from the "
+                   "image's metadata, else solved from the buildings' leans)", in_range(0.0, 360.0), type=float,
+                   metavar="DEG")
+
+
+def view_off_nadir():
+    return setting(None, "--view-off-nadir", "the view's angle from straight down at the ground, degrees (90 less "
+                   "a satellite's elevation; default: from the metadata, else solved against the shadows' heights)",
+                   lambda value: None if value is None or 0 <= value < 60 else
+                   f"must lie between 0 and 60 degrees, not {value}", type=float, metavar="DEG")
+
+
 def latitude():
     return setting(None, "--latitude", "the place, for --sun-time (default: the georeferenced image's centre)",
                    in_range(-90.0, 90.0), type=float, metavar="DEG")
@@ -288,6 +302,8 @@ class BatchSettings(ImageHeights):
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
         at_least(0), type=float, metavar="PX")
     fields: dict = field(default_factory=dict)  # the footprint properties to read heights from (the --*-field flags)
+    view_azimuth: float | None = view_azimuth()  # the lean of an off-nadir orthophoto (engine.geo.lean)
+    view_off_nadir: float | None = view_off_nadir()
     batch_size: int = setting(BATCH_SIZE, "--batch-size", "buildings per network call", at_least(1), type=int)
     mesh: bool = setting(False, "--mesh", "also write each building's LoD2 solid (buildings/ID.glb) and the "
                          "block's (block.glb)", action="store_true")

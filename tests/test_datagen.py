@@ -159,6 +159,39 @@ def test_an_off_nadir_view_labels_the_building_where_the_view_shows_it(tmp_path)
             assert (covered & mask).sum() / (covered | mask).sum() > 0.9
 
 
+def test_an_orthorectified_view_keeps_the_ground_in_place_and_leans_the_roof_by_its_height(tmp_path):
+    """--orthorectify: the tilted view resampled onto the ground, as an orthophoto is. The walls' feet stay on
+    the footprint seen straight down (footprints/), the eaves sit eave x lean_per_m off it, away from the
+    camera, and lean_per_m is tan(tilt)."""
+    import math
+
+    import cv2
+
+    from engine.core.masks import read_mask
+
+    out = tmp_path / "rectified"
+    result = datagen("--count", "1", "--out", str(out), "--workers", "1", *SMALL, "--seed", "11", "--off-nadir", "20",
+                     "20", "--off-nadir-azimuth", "200", "--orthorectify", "--roofs", "flat")
+    assert result.returncode == 0, result.stderr[-3000:]
+    meta = json.loads((out / "meta" / "syn11_000000.json").read_text())
+    lean = np.array(meta["lean_per_m"])
+    assert meta["orthorectified"] and meta["off_nadir_deg"] == pytest.approx(20.0)
+    assert np.linalg.norm(lean) == pytest.approx(math.tan(math.radians(20.0)), rel=1e-6)
+    assert math.degrees(math.atan2(lean[0], lean[1])) % 360 == pytest.approx(20.0, abs=1e-6)  # away from 200
+    footprint = read_mask(out / "footprints" / "syn11_000000.png")
+    seen = read_mask(out / "masks" / "syn11_000000.png")
+    shift = lean * meta["levels"]["eave_m"] / meta["gsd_m"]
+    moved = cv2.warpAffine(footprint.astype(np.uint8), np.float32([[1, 0, shift[0]], [0, 1, -shift[1]]]),
+                           footprint.shape[::-1], flags=cv2.INTER_NEAREST) > 0
+    assert (moved & seen).sum() / moved.sum() > 0.98 and shift[1] > 5  # the roof, pixels north of the footprint
+    points = np.load(out / "points" / "syn11_000000.npy")
+    feet = points[points[:, 2] < 0.05 * points[:, 2].max()]
+    grown = cv2.dilate(footprint.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert grown[(-feet[:, 1]).astype(int), feet[:, 0].astype(int)].mean() > 0.98
+    refused = datagen("--count", "1", "--out", str(tmp_path / "flat"), *SMALL, "--orthorectify")
+    assert refused.returncode == 2 and "--off-nadir" in refused.stderr
+
+
 def test_a_tilted_view_labels_only_the_roof_faces_it_sees_from_above():
     """A slope steeper than 90 degrees less the tilt, facing away from the camera (a mansard's lower slope),
     is hidden from the view; the same slope facing the camera, and every slope seen straight down, are not."""

@@ -45,6 +45,8 @@ def building_properties(obj, entry: dict, solid=None) -> None:
             obj[f"aim2pc_{key}"] = float(entry[key])
     if entry.get("height_reason"):  # why the image gave no heights
         obj["aim2pc_height_reason"] = entry["height_reason"]
+    if entry.get("height_cues"):  # which of the image's cues gave them: shadow, lean or both
+        obj["aim2pc_height_cues"] = entry["height_cues"]
     obj["aim2pc_centroid"] = [float(v) for v in entry["centroid"]]
     warnings = [entry["reason"]] if entry.get("reason") else []
     if solid is not None:

@@ -7,7 +7,7 @@ import numpy as np
 from .scene import HEIGHT_ATTRIBUTE, SOLID_KINDS
 
 # What the image's reading adds (its uncertainty, or why it did not decide): gone once the user sets heights.
-READING_PROPERTIES = ("aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason")
+READING_PROPERTIES = ("aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason", "aim2pc_height_cues")
 # What says how high a building is and where that came from; a building object carries the eave and top.
 HEIGHT_PROPERTIES = ("aim2pc_base_height", "aim2pc_eave_height", "aim2pc_top_height", "aim2pc_height_source",
                      *READING_PROPERTIES)

@@ -1,8 +1,8 @@
 """``python -m aim2pc_addon.datagen``: generate a training set in headless Blender, or export modelled buildings.
 
     python -m aim2pc_addon.datagen --count N --out DIR [--seed K] [--workers W] [--roofs gable,hip,...]
-        [--footprints rectangle,L,...] [--gsd MIN MAX] [--eave MIN MAX] [--pitch MIN MAX] [--off-nadir DEG]
-        [--points 10000] [--samples 16] [--threads T] [--jsonl]
+        [--footprints rectangle,L,...] [--gsd MIN MAX] [--eave MIN MAX] [--pitch MIN MAX] [--off-nadir [MIN] MAX]
+        [--off-nadir-azimuth MIN MAX] [--orthorectify] [--points 10000] [--samples 16] [--threads T] [--jsonl]
     python -m aim2pc_addon.datagen --from-blend FILE --out DIR [--objects A B] [--gsd G] [--margin PX] ...
 
 Building i of a run with seed K is ``synK_<i>`` drawn from its own seed (run seed, i), so
@@ -54,14 +54,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="ground sampling distance: MIN MAX to draw from (0.05 0.5), or one value")
     parser.add_argument("--eave", type=float, nargs=2, metavar=("MIN", "MAX"), help="eave heights in metres (3 20)")
     parser.add_argument("--pitch", type=float, nargs=2, metavar=("MIN", "MAX"), help="roof pitch in degrees (15 45)")
-    parser.add_argument("--off-nadir", type=float, default=0.0, metavar="DEG",
-                        help="largest tilt of the view from straight down (0: nadir)")
+    parser.add_argument("--off-nadir", type=float, nargs="+", metavar="DEG",
+                        help="tilt of the view from straight down: MAX (drawn from 0), MIN MAX, or one value twice "
+                             "(0: nadir)")
+    parser.add_argument("--off-nadir-azimuth", type=float, nargs="+", metavar="DEG",
+                        help="where the tilted camera is, seen from the building, clockwise from north: MIN MAX "
+                             "(0 360), or one value")
     parser.add_argument("--sun-elevation", type=float, nargs="+", metavar="DEG",
                         help="the sun's elevation in degrees: MIN MAX to draw from (20 70), or one value")
     parser.add_argument("--sun-azimuth", type=float, nargs="+", metavar="DEG",
                         help="the sun's azimuth, degrees clockwise from north: MIN MAX (0 360), or one value")
     parser.add_argument("--whole-shadow", action="store_true",
                         help="grow each crop on the shadow side until the whole cast shadow is in view")
+    parser.add_argument("--orthorectify", action="store_true",
+                        help="with --off-nadir: resample each tilted view onto the ground, as an orthophoto is (roofs "
+                             "lean off their footprints by height x tan(tilt)); footprints/ holds the outlines")
     parser.add_argument("--points", type=int, default=10000, help="points sampled per building (10000)")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples of the view (16, no denoiser)")
     parser.add_argument("--from-blend", metavar="FILE", help="export mesh objects of this .blend instead of generating")
@@ -86,15 +93,19 @@ def _pair(values, default, what):
 def options_of(args):
     synthetic = engine("data.synthetic")
     defaults = synthetic.Options()
+    tilt = (0.0, args.off_nadir[0]) if args.off_nadir and len(args.off_nadir) == 1 else \
+        _pair(args.off_nadir, (0.0, 0.0), "off-nadir")
     try:
         return synthetic.Options(
             roofs=tuple(r.strip() for r in args.roofs.split(",") if r.strip()),
             footprints=tuple(f.strip() for f in args.footprints.split(",") if f.strip()),
             gsd_m=_pair(args.gsd, defaults.gsd_m, "gsd"), eave_m=_pair(args.eave, defaults.eave_m, "eave"),
-            pitch_deg=_pair(args.pitch, defaults.pitch_deg, "pitch"), off_nadir_deg=float(args.off_nadir),
+            pitch_deg=_pair(args.pitch, defaults.pitch_deg, "pitch"),
+            off_nadir_min_deg=tilt[0], off_nadir_deg=tilt[1],
+            off_nadir_azimuth_deg=_pair(args.off_nadir_azimuth, defaults.off_nadir_azimuth_deg, "off-nadir-azimuth"),
             sun_elevation_deg=_pair(args.sun_elevation, defaults.sun_elevation_deg, "sun-elevation"),
             sun_azimuth_deg=_pair(args.sun_azimuth, defaults.sun_azimuth_deg, "sun-azimuth"),
-            whole_shadow=bool(args.whole_shadow))
+            whole_shadow=bool(args.whole_shadow), orthorectify=bool(args.orthorectify))
     except engine("errors").EngineError as error:
         raise UsageError(str(error)) from None
 
@@ -132,7 +143,8 @@ def generate_one(args, options, index: int) -> dict:
     return layout.write_building(bpy.context.scene, building, frame, args.out, name,
                                  synthetic.meta_record(spec, args.points, args.samples), points=args.points,
                                  samples=args.samples, seed=spec.seed, threads=args.threads,
-                                 tilt_deg=spec.off_nadir_deg, tilt_azimuth_deg=spec.off_nadir_azimuth_deg)
+                                 tilt_deg=spec.off_nadir_deg, tilt_azimuth_deg=spec.off_nadir_azimuth_deg,
+                                 rectify=options.orthorectify)
 
 
 def remove_partial(out: str, name: str) -> None:
@@ -198,9 +210,11 @@ def forwarded(args) -> list[str]:
     """The arguments a worker needs to make the same buildings as this run."""
     argv = ["--out", args.out, "--seed", str(args.seed), "--roofs", args.roofs, "--footprints", args.footprints,
             "--points", str(args.points), "--samples", str(args.samples), "--threads", str(args.threads),
-            "--off-nadir", str(args.off_nadir)] + (["--whole-shadow"] if args.whole_shadow else [])
+            ] + (["--whole-shadow"] if args.whole_shadow else []) \
+        + (["--orthorectify"] if args.orthorectify else [])
     for flag, values in (("--gsd", args.gsd), ("--eave", args.eave), ("--pitch", args.pitch),
-                         ("--sun-elevation", args.sun_elevation), ("--sun-azimuth", args.sun_azimuth)):
+                         ("--sun-elevation", args.sun_elevation), ("--sun-azimuth", args.sun_azimuth),
+                         ("--off-nadir", args.off_nadir), ("--off-nadir-azimuth", args.off_nadir_azimuth)):
         if values:
             argv += [flag, *map(str, values)]
     return argv
@@ -209,9 +223,10 @@ def forwarded(args) -> list[str]:
 def same_run(earlier, settings: dict) -> bool:
     """Whether a folder's run.json (``earlier``) makes the files ``settings`` makes: the same settings, or a
     nadir run of an older version whose files this one still makes alike."""
-    if isinstance(earlier, dict) and isinstance(earlier.get("options"), dict):  # runs before whole_shadow existed
+    if isinstance(earlier, dict) and isinstance(earlier.get("options"), dict):  # runs before these options existed
         earlier = {**earlier, "options": {"whole_shadow": False, "sun_azimuth_deg": [0.0, 360.0],
-                                          **earlier["options"]}}
+                                          "orthorectify": False, "off_nadir_min_deg": 0.0,
+                                          "off_nadir_azimuth_deg": [0.0, 360.0], **earlier["options"]}}
     if earlier == settings:
         return True
     return (isinstance(earlier, dict) and settings["options"]["off_nadir_deg"] == 0

@@ -9,7 +9,10 @@ z = height) and, last, ``meta/NAME.json``: a building whose meta file exists is
 finished (resume skips it). Off nadir, the label, OBJ and points are the
 building as the tilted view shows it (``render.as_seen``): each point at the
 pixel it is seen at, with its true height, so the walls facing the camera lean
-with the view.
+with the view. Orthorectified (``rectify``), the view, mask, label, mesh and
+points are resampled onto the ground plane as an orthophoto is (``render.as_seen``),
+``footprints/NAME.png`` holds the building's outline seen straight down (what a
+cadastre or a footprint layer gives) and the meta records ``lean_per_m``.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ import numpy as np
 
 from . import dataset, render, sampling
 
-PARTS = ("dt_roof_image", "dt_roof_label", "res_obj", "masks", "points", "meta")
+PARTS = ("dt_roof_image", "dt_roof_label", "res_obj", "masks", "footprints", "points", "meta")
 
 
 def is_finished(folder: str, name: str) -> bool:
@@ -41,7 +44,8 @@ def save_points(path: str, points: np.ndarray) -> None:
 
 
 def write_building(scene, obj, frame, folder: str, name: str, meta: dict, points: int = 10000, samples: int = 16,
-                   seed: int = 0, threads: int = 0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0) -> dict:
+                   seed: int = 0, threads: int = 0, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
+                   rectify: bool = False) -> dict:
     """Write the building ``obj`` over ``frame`` (a dataset.Frame) as ``name``; returns its meta record."""
     from ..common.bridge import engine
 
@@ -55,7 +59,8 @@ def write_building(scene, obj, frame, folder: str, name: str, meta: dict, points
     # Off nadir, the label, mesh and points are the building as the view shows it (render.as_seen): the
     # camera's pixels with true heights, so that they agree with the rendered view and mask; the label keeps
     # the roof faces the view sees from above.
-    seen = render.as_seen(world, frame, tilt_deg, tilt_azimuth_deg)
+    rectify = bool(rectify and tilt_deg)
+    seen = render.as_seen(world, frame, tilt_deg, tilt_azimuth_deg, rectify)
     if tilt_deg:
         roofs = render.facing_camera(world, seen, roofs)
     pixels = frame.pixels(seen)
@@ -65,10 +70,18 @@ def write_building(scene, obj, frame, folder: str, name: str, meta: dict, points
                        threads, tilt_deg, tilt_azimuth_deg)
     render.render_mask(scene, obj, frame, os.path.join(folder, "masks", f"{name}.png"), threads, tilt_deg,
                        tilt_azimuth_deg)
-    cloud = frame.pixels(render.as_seen(sampling.sample_surface(obj, points, seed), frame, tilt_deg, tilt_azimuth_deg))
+    extra = {}
+    if rectify:
+        render.rectify_image(os.path.join(folder, "dt_roof_image", f"{name}.jpg"), frame, tilt_deg, tilt_azimuth_deg)
+        render.rectify_image(os.path.join(folder, "masks", f"{name}.png"), frame, tilt_deg, tilt_azimuth_deg,
+                             nearest=True)
+        render.render_mask(scene, obj, frame, os.path.join(folder, "footprints", f"{name}.png"), threads)
+        extra = {"orthorectified": True, "lean_per_m": render.ground_lean(tilt_deg, tilt_azimuth_deg).tolist()}
+    cloud = frame.pixels(render.as_seen(sampling.sample_surface(obj, points, seed), frame, tilt_deg, tilt_azimuth_deg,
+                                        rectify))
     save_points(os.path.join(folder, "points", f"{name}.npy"),
                 np.column_stack([cloud[:, 0], -cloud[:, 1], cloud[:, 2]]))
-    record = {**meta, "name": name, "width": frame.width, "height": frame.height, "roof_faces": len(roofs)}
+    record = {**meta, **extra, "name": name, "width": frame.width, "height": frame.height, "roof_faces": len(roofs)}
     engine("data.synthetic").write_json(os.path.join(folder, "meta", f"{name}.json"), record)
     return record
 

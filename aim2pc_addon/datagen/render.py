@@ -48,7 +48,20 @@ def tilt_rotation(tilt_deg: float, tilt_azimuth_deg: float) -> Quaternion:
     return Quaternion(Vector((-math.cos(azimuth), math.sin(azimuth), 0.0)), math.radians(tilt_deg))
 
 
-def as_seen(world: np.ndarray, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0) -> np.ndarray:
+def camera_axes(tilt_deg: float, tilt_azimuth_deg: float) -> np.ndarray:
+    """R^T of the crop camera's rotation: rows are its x, y and viewing axes in world coordinates."""
+    return np.array(tilt_rotation(tilt_deg, tilt_azimuth_deg).to_matrix()).T
+
+
+def ground_lean(tilt_deg: float, tilt_azimuth_deg: float) -> np.ndarray:
+    """Where an orthorectified tilted view (``as_seen(..., rectify=True)``) shows a point 1 m above the
+    ground, from the ground point below it: (east, north) metres, of length tan(tilt), away from the camera."""
+    axes = camera_axes(tilt_deg, tilt_azimuth_deg)
+    return np.linalg.solve(axes[:2, :2], axes[:2, 2])
+
+
+def as_seen(world: np.ndarray, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: float = 0.0,
+            rectify: bool = False) -> np.ndarray:
     """World points (N, 3) moved level to where the crop camera shows them, each keeping its height.
 
     Their x, y are the ground point the nadir view shows at the same pixel (the
@@ -57,13 +70,43 @@ def as_seen(world: np.ndarray, frame, tilt_deg: float = 0.0, tilt_azimuth_deg: f
     monotonically, so the highest of these points over a pixel is the one the
     view shows there: a top-down z-buffer of a mesh so moved is what the tilted
     camera sees, and its outline the rendered mask. Nadir: the points unchanged.
+
+    ``rectify``: as an orthophoto shows them, the view resampled onto the ground plane
+    (:func:`rectify_image`): the ground in place, a point h above it moved by h times
+    :func:`ground_lean`, as roofs lean off their footprints in an aerial orthophoto that is not a true one.
     """
     if tilt_deg == 0:
         return world
     centre = np.array(crop_centre(frame))
-    rotation = np.array(tilt_rotation(tilt_deg, tilt_azimuth_deg).to_matrix())
-    camera = (world - centre) @ rotation  # rows: R^T (p - centre), the camera's own axes
-    return np.column_stack([centre[0] + camera[:, 0], centre[1] + camera[:, 1], world[:, 2]])
+    axes = camera_axes(tilt_deg, tilt_azimuth_deg)
+    camera = (world - centre) @ axes.T  # rows: R^T (p - centre), the camera's own axes
+    level = np.linalg.solve(axes[:2, :2], camera[:, :2].T).T if rectify else camera[:, :2]
+    return np.column_stack([centre[0] + level[:, 0], centre[1] + level[:, 1], world[:, 2]])
+
+
+def rectify_image(path: str, frame, tilt_deg: float, tilt_azimuth_deg: float, nearest: bool = False) -> None:
+    """Resample a tilted view (a file the crop camera rendered) onto the ground plane, in place and
+    atomically: each pixel shows what the camera saw at that pixel's ground point, as an orthophoto
+    rectified to the terrain does. Flat ground keeps its size; the camera's foreshortening by cos(tilt) is
+    undone."""
+    import cv2
+
+    from ..common.bridge import engine
+
+    image = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise RuntimeError(f"cannot read the rendered {os.path.basename(path)} to rectify it")
+    flip = np.diag([1.0, -1.0])  # rows run south
+    ground_to_camera = flip @ camera_axes(tilt_deg, tilt_azimuth_deg)[:2, :2] @ flip
+    centre = np.array([frame.width / 2.0 - 0.5, frame.height / 2.0 - 0.5])  # OpenCV: pixel centres at integers
+    matrix = np.column_stack([ground_to_camera, centre - ground_to_camera @ centre])
+    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    rectified = cv2.warpAffine(image, matrix, (frame.width, frame.height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    done, encoded = cv2.imencode(os.path.splitext(path)[1], rectified, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    if not done:
+        raise RuntimeError(f"cannot encode the rectified {os.path.basename(path)}")
+    with engine("core.files").atomic_path(path) as temporary:
+        temporary.write_bytes(encoded.tobytes())
 
 
 def facing_camera(world: np.ndarray, seen: np.ndarray, polygons) -> list:

@@ -33,7 +33,8 @@ class AIM2PC_PT_building_heights(SubPanel, bpy.types.Panel):
         if obj.get("aim2pc_base_height"):
             column.label(text=f"Walls start: {obj['aim2pc_base_height']:.2f} m")
         source = str(obj.get("aim2pc_height_source", "unknown"))
-        column.label(text=f"From: {SOURCES.get(source, source)}")
+        cues = f" ({obj['aim2pc_height_cues']})" if obj.get("aim2pc_height_cues") else ""
+        column.label(text=f"From: {SOURCES.get(source, source)}{cues}")
         if obj.get("aim2pc_height_reason"):
             draw_wrapped(column, f"Not from the image: {obj['aim2pc_height_reason']}", 40, "ERROR")
         column.operator("aim2pc.set_heights", icon="EMPTY_SINGLE_ARROW")

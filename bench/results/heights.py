@@ -219,16 +219,17 @@ def bresse(folder: Path) -> dict:
     return {"sun": facts, "solved": at_45, "buildings": rows}
 
 
-def compose_block(fixture: Path, folder: Path, gsd: float = 0.4) -> tuple:
-    """The fixture's buildings (tests/data/shadow_block) side by side in one GeoTIFF at ``gsd`` (EPSG:2154)
-    with their footprints (GeoJSON, from the masks' outlines): a block under one sun for ``batch``."""
+def compose_block(fixture: Path, folder: Path, gsd: float = 0.4, outline: str = "mask") -> tuple:
+    """The fixture's buildings (tests/data/shadow_block, or lean_block with ``outline="footprint"``) side by
+    side in one GeoTIFF at ``gsd`` (EPSG:2154) with their footprints (GeoJSON, from the outlines of their
+    NAME_OUTLINE.png): a block under one sun (and one view) for ``batch``."""
     from engine.geo.orthophoto import write_geotiff
 
     truth = json.loads((fixture / "truth.json").read_text())
     tiles, features, column = [], [], 0
     for name in truth:
         rgb = cv2.cvtColor(cv2.imread(str(fixture / f"{name}.jpg")), cv2.COLOR_BGR2RGB)
-        mask = (cv2.imread(str(fixture / f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
+        mask = (cv2.imread(str(fixture / f"{name}_{outline}.png"), cv2.IMREAD_GRAYSCALE) > 127).astype(np.uint8)
         scale = truth[name]["gsd_m"] / gsd
         size = (round(mask.shape[1] * scale), round(mask.shape[0] * scale))
         rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)

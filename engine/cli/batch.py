@@ -21,8 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
-    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude", "points",
-                 "margin")
+    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+                 "view_azimuth", "view_off_nadir", "points", "margin")
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
     add_settings(parser, BatchRun, "limit")
@@ -37,7 +37,7 @@ def run(args) -> int:
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
                              "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
-                             fields={"height": args.height_field, "min_height": args.min_height_field,
+                             "view_azimuth", "view_off_nadir", fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()
@@ -76,6 +76,12 @@ def heights_summary(manifest: dict) -> str:
     if sun.get("azimuth_deg") is not None:
         line += (f"; sun azimuth {sun['azimuth_deg']:.1f} deg (from {sun['azimuth_from']}), elevation "
                  f"{sun['elevation_deg']:.1f} deg (from {sun['elevation_from']})")
+    view = manifest.get("view") or {}
+    if view.get("why"):
+        line += f"; no lean read: {view['why']}"
+    elif view.get("azimuth_deg") is not None:
+        line += (f"; view azimuth {view['azimuth_deg']:.1f} deg (from {view['azimuth_from']}), off nadir "
+                 f"{view['off_nadir_deg']:.1f} deg (from {view['off_nadir_from']})")
     return line
 
 

@@ -58,7 +58,10 @@ class Options:
     sun_elevation_deg: tuple = (20.0, 70.0)
     sun_azimuth_deg: tuple = (0.0, 360.0)  # clockwise from north; one value for a block under one sun
     off_nadir_deg: float = 0.0  # largest tilt of the view from straight down (0: always nadir)
+    off_nadir_min_deg: float = 0.0  # smallest tilt, where off_nadir_deg is not 0
+    off_nadir_azimuth_deg: tuple = (0.0, 360.0)  # where the camera is seen from the building, clockwise from north
     whole_shadow: bool = False  # grow the crop on the shadow side until the building's whole shadow is in it
+    orthorectify: bool = False  # tilted views resampled onto the ground (an orthophoto's lean), not the camera's
     max_trees: int = 8
     max_cars: int = 4
     max_neighbours: int = 3
@@ -76,13 +79,16 @@ class Options:
                 low, high = value
                 if not (math.isfinite(low) and math.isfinite(high)):
                     raise EngineError(f"range {item.name} must be finite numbers (got {low} {high})")
-                if not (0 < low <= high) and not (item.name in ("overhang_m", "sun_azimuth_deg") and 0 <= low <= high):
+                if not (0 < low <= high) and not (item.name in ("overhang_m", "sun_azimuth_deg", "off_nadir_azimuth_deg") and 0 <= low <= high):
                     raise EngineError(f"range {item.name} must be 0 < MIN <= MAX (got {low} {high})")
         if not GSD_RANGE[0] <= self.gsd_m[0] <= self.gsd_m[1] <= GSD_RANGE[1]:
             raise EngineError(f"--gsd {self.gsd_m[0]:g} {self.gsd_m[1]:g} m per pixel: give values within "
                               f"{GSD_RANGE[0]:g}..{GSD_RANGE[1]:g}")
-        if not 0 <= self.off_nadir_deg < 30:
-            raise EngineError(f"off-nadir tilt must be 0 to 30 degrees (got {self.off_nadir_deg})")
+        if not 0 <= self.off_nadir_deg < 30 or not 0 <= self.off_nadir_min_deg <= self.off_nadir_deg:
+            raise EngineError(f"off-nadir tilt must be 0 to 30 degrees, MIN <= MAX (got {self.off_nadir_min_deg} "
+                              f"{self.off_nadir_deg})")
+        if self.orthorectify and not self.off_nadir_deg:
+            raise EngineError("orthorectify resamples tilted views: give an off-nadir tilt too (--off-nadir DEG)")
 
 
 @dataclass
@@ -231,8 +237,9 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
         name=name or f"building_{seed}", seed=int(seed), footprint=footprint, wings=wings, roof=roof,
         eave_m=_uniform(rng, options.eave_m), pitch_deg=_uniform(rng, options.pitch_deg), overhang_m=overhang,
         parapet_m=_uniform(rng, options.parapet_m) if roof == "flat" else 0.0, yaw_deg=yaw, gsd_m=gsd, crop=crop,
-        off_nadir_deg=float(rng.uniform(0.0, options.off_nadir_deg)) if options.off_nadir_deg else 0.0,
-        off_nadir_azimuth_deg=float(rng.uniform(0.0, 360.0)),
+        off_nadir_deg=float(rng.uniform(options.off_nadir_min_deg, options.off_nadir_deg)) if options.off_nadir_deg
+        else 0.0,
+        off_nadir_azimuth_deg=_uniform(rng, options.off_nadir_azimuth_deg) % 360.0,
         sun_azimuth_deg=_uniform(rng, options.sun_azimuth_deg) % 360.0, sun_elevation_deg=_uniform(rng, options.sun_elevation_deg),
         roof_colour=[float(v) for v in rng.uniform([0.05, 0.03, 0.02], [0.6, 0.35, 0.3])],
         wall_colour=[float(v) for v in rng.uniform(0.3, 0.9, 3)],
@@ -243,7 +250,7 @@ def sample_spec(seed: int, options: Options = Options(), name: str | None = None
     # After that, and for flat roofs only, so every sloped building is what version 2 drew.
     if roof == "flat":
         spec = replace(spec, plant=_rooftop_plant(rng, wings, options))
-    spec = _crop_for_tilt(spec) if spec.off_nadir_deg else spec
+    spec = _crop_for_tilt(spec, options.orthorectify) if spec.off_nadir_deg else spec
     return _crop_for_shadow(spec) if options.whole_shadow else spec
 
 
@@ -261,11 +268,12 @@ def _crop_for_shadow(spec: BuildingSpec) -> BuildingSpec:
                                "width": crop["width"] + grow_x, "height": crop["height"] + grow_y})
 
 
-def _crop_for_tilt(spec: BuildingSpec) -> BuildingSpec:
+def _crop_for_tilt(spec: BuildingSpec, rectified: bool = False) -> BuildingSpec:
     """The crop grown on every side by the most a tilted view moves the building in the image, its top's
-    height times the sine of the tilt, so that all of it stays in view (a whole number of pixels; nothing
-    is drawn, so the rest of the spec is unchanged)."""
-    grow = math.ceil(roof_levels(spec)["top_m"] * math.sin(math.radians(spec.off_nadir_deg)) / spec.gsd_m)
+    height times the sine of the tilt (the tangent once rectified onto the ground), so that all of it stays
+    in view (a whole number of pixels; nothing is drawn, so the rest of the spec is unchanged)."""
+    lean = math.tan if rectified else math.sin
+    grow = math.ceil(roof_levels(spec)["top_m"] * lean(math.radians(spec.off_nadir_deg)) / spec.gsd_m)
     crop = spec.crop
     return replace(spec, crop={"left": crop["left"] - grow * spec.gsd_m, "top": crop["top"] + grow * spec.gsd_m,
                                "width": crop["width"] + 2 * grow, "height": crop["height"] + 2 * grow})

@@ -15,7 +15,8 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
    "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
    these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
 3. the image: the eave and top its cast shadow shows (``engine.geo.shadows.read_shadow``, a
-   ``ShadowReading``), with their uncertainty, when the caller read one and it says a shadow was seen;
+   ``ShadowReading``), with their uncertainty, when the caller read one and it says a shadow was seen; or
+   the shadow and the roof's lean off its footprint together (``engine.geo.lean.ImageReading``);
 4. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
@@ -64,11 +65,12 @@ class Heights:
     eave_sigma: float | None = None  # metres, one standard deviation: the image's reading only
     top_sigma: float | None = None
     reason: str | None = None  # why the image did not decide, when it was consulted and the default did
+    cues: str | None = None  # the image's cues that were read, where the image decided: shadow, lean or both
 
     def as_dict(self) -> dict:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
                 "height_source": self.source, "eave_sigma": self.eave_sigma, "top_sigma": self.top_sigma,
-                "height_reason": self.reason}
+                "height_reason": self.reason, "height_cues": self.cues}
 
 
 def roof_half_span(mask: np.ndarray, gsd: float) -> float:
@@ -179,7 +181,7 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
             top = image.eave if roof_shape == "flat" else max(image.top, image.eave)
             heights = Heights(eave=float(image.eave), ridge=float(top), base=float(base),
                               source="image", roof_shape=roof_shape, eave_sigma=image.eave_sigma,
-                              top_sigma=image.top_sigma)
+                              top_sigma=image.top_sigma, cues=getattr(image, "cues", "shadow"))
             return replace(heights, notes=tuple(notes + implausible_heights(heights)))
         else:
             used += ["roof_height"] if roof is not None else []
@@ -243,7 +245,7 @@ def edited_heights(old: Heights, eave: float, top: float) -> Heights:
     check_top_not_below_eave(top, eave, "top")
     top = eave if old.ridge <= old.eave else top
     return replace(old, eave=float(eave), ridge=float(top), source="user", eave_sigma=None, top_sigma=None,
-                   reason=None, notes=())
+                   reason=None, notes=(), cues=None)
 
 
 def rescaled_z(z: np.ndarray, old: Heights, new: Heights, on_roof: np.ndarray | None = None) -> np.ndarray:

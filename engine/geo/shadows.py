@@ -149,13 +149,26 @@ def shadow_ends(lum: np.ndarray, last: np.ndarray, threshold: float, rim: int, g
     return shaded, end, censored
 
 
-def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
+def swept(mask: np.ndarray, lean_px) -> np.ndarray:
+    """The footprint as an off-nadir orthophoto shows the building: moved along its roof's lean (east, north
+    pixels), every step of the way from the walls' feet to the eaves."""
+    steps = int(math.ceil(max(abs(lean_px[0]), abs(lean_px[1])))) + 1
+    seen = mask.copy()
+    for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
+        matrix = np.float32([[1, 0, t * lean_px[0]], [0, 1, -t * lean_px[1]]])
+        seen |= cv2.warpAffine(mask.astype(np.uint8), matrix, mask.shape[::-1], flags=cv2.INTER_NEAREST) > 0
+    return seen
+
+
+def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> ShadowReading:
     """The eave and top heights (metres above the ground) that the building's cast shadow shows (module
     docstring), each with an uncertainty (one standard deviation, metres); or, with ``reason``, why the
     crop shows none (high or low sun, no dark band beside the outline, a shadow that leaves the crop).
     ``others``: where known, the other buildings' footprints in the crop (bool, the crop's size). Their
     roofs are not ground, and a ray whose shadow runs into one ends on a lit roof, not where the shadow
-    would: it is left out."""
+    would: it is left out. ``lean_m``: in an off-nadir orthophoto, the roof's offset from the footprint
+    (east, north metres; ``engine.geo.lean.read_lean``): the building then covers the ground from its
+    footprint to its leaning roof, and its shadow is looked for beyond that."""
     rgb, mask = check_inputs(rgb, mask, gsd, sun)
     others = np.zeros_like(mask) if others is None else np.asarray(others).astype(bool)
     if others.shape != mask.shape:
@@ -177,8 +190,10 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
                                                 f"{MIN_ELEVATION_DEG:.0f}°): shadows are longer than the crop")
     if mask.sum() < 16:
         return ShadowReading(None, None, reason="the footprint is too small in this crop to read a shadow")
+    seen = swept(mask, np.asarray(lean_m) / gsd) if lean_m is not None else mask
+    others &= ~seen
     blurred = cv2.GaussianBlur(luminance(rgb), (0, 0), 1.0)  # render and JPEG noise would cut a shadow's runs
-    around = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    around = cv2.distanceTransform((~seen).astype(np.uint8), cv2.DIST_L2, 5)
     ring = max(3.0 / gsd, 6.0)  # pixels: the ground around the outline that tells what lit ground looks like
     ground = (around > 1.0) & (around <= ring) & ~others
     if ground.sum() < 20:
@@ -195,16 +210,18 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
         return ShadowReading(None, None, reason="the footprint is too narrow across the shadow to read it")
     rays = rays[1:-1]  # the outermost columns graze a corner: their shadow edge is a mixed pixel
     column = inside[:, rays]
-    first, last = np.argmax(column, axis=0), frame.size - 1 - np.argmax(column[::-1], axis=0)
+    last = frame.size - 1 - np.argmax(column[::-1], axis=0)  # the footprint's: where its shadow is cast from
+    covered = (frame.warp(seen) > 0.5)[:, rays] | column  # the building as the view shows it
+    first, last_seen = np.argmax(covered, axis=0), frame.size - 1 - np.argmax(covered[::-1], axis=0)
     lum, depth, elsewhere = lum[:, rays], np.nan_to_num(depth[:, rays]), elsewhere[:, rays]
     # Lit ground: the sun side's (never in the building's own shadow), or, where something else shades it (a
     # neighbour, a tree), the brighter quarter of the ground around the building or in the whole crop
     sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum)
     lit = max(float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else 0.0,
-              float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~mask & ~others], 75)))
+              float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~seen & ~others], 75)))
 
     rim = max(3, int(round(RIM_M / gsd)))  # a footprint a little off the roof leaves a lit rim before the shadow
-    beyond = (rows > last) & (rows <= last + rim + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
+    beyond = (rows > last_seen) & (rows <= last_seen + rim + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
     if beyond.sum() < 10:
         return ShadowReading(None, None, rays=len(rays), reason="the crop ends at the building's shadow side")
     beyond &= ~elsewhere
@@ -219,9 +236,9 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None) -> ShadowReading:
     threshold = math.sqrt(lit * dark)
 
     gap = max(2, int(round(LIT_GAP_M / gsd)))
-    shaded, end, censored = shadow_ends(lum, last, threshold, rim, gap)
+    shaded, end, censored = shadow_ends(lum, last_seen, threshold, rim, gap)
     # a ray that meets another building before its shadow has ended (and a lit gap passed) says nothing
-    blocked = ((rows > last) & (rows <= end[None] + gap) & elsewhere).any(axis=0)
+    blocked = ((rows > last_seen) & (rows <= end[None] + gap) & elsewhere).any(axis=0)
     if (shaded & ~blocked).sum() < MIN_RAYS and blocked.any():
         return ShadowReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
     shaded, censored = shaded & ~blocked, censored & ~blocked
