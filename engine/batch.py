@@ -99,6 +99,20 @@ def window(low, high, margin: float, shape) -> tuple:
             min(int(math.ceil(high[0] + margin)), width), min(int(math.ceil(high[1] + margin)), height))
 
 
+def window_mask(polygon, photo, window) -> np.ndarray:
+    """The footprint's mask in the orthophoto's window (col0, row0, col1, row1), rasterised over the
+    polygon's own bounds only: a shadow's or a lean's window is mostly ground."""
+    col0, row0, col1, row1 = window
+    found = np.zeros((row1 - row0, col1 - col0), dtype=bool)
+    pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
+    low = np.maximum(np.floor(pixels.min(axis=0)).astype(int), (col0, row0))
+    high = np.minimum(np.ceil(pixels.max(axis=0)).astype(int), (col1, row1))
+    if (high > low).all():
+        found[low[1] - row0:high[1] - row0, low[0] - col0:high[0] - col0] = rasterise(
+            polygon, photo.to_pixels, tuple(low), (high[1] - low[1], high[0] - low[0]))
+    return found
+
+
 class Footprints:
     """The run's footprints, to find the other buildings in one building's shadow window: a shadow that runs
     into a neighbour ends on its lit roof (engine.geo.shadows.read_shadow's ``others``)."""
@@ -122,14 +136,8 @@ class Footprints:
         found = np.zeros((row1 - row0, col1 - col0), dtype=bool)
         for position in self.tree.query(area):
             other = self.indices[int(position)]
-            if other == index:
-                continue
-            pixels = photo.to_pixels(np.asarray(self.polygons[other].exterior.coords)[:, :2])
-            low = np.maximum(np.floor(pixels.min(axis=0)).astype(int), (col0, row0))
-            high = np.minimum(np.ceil(pixels.max(axis=0)).astype(int), (col1, row1))
-            if (high > low).all():  # rasterised over its own bounds only: a block's window holds many
-                found[low[1] - row0:high[1] - row0, low[0] - col0:high[0] - col0] |= rasterise(
-                    self.polygons[other], photo.to_pixels, tuple(low), (high[1] - low[1], high[0] - low[0]))
+            if other != index:
+                found |= window_mask(self.polygons[other], photo, window)
         return found
 
 
@@ -191,7 +199,7 @@ def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Fo
 
     window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
     col0, row0, col1, row1 = window
-    mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
+    mask = window_mask(polygon, photo, window)
     return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun,
                        footprints.others(index, photo, window) if footprints else None, lean_m)
 
@@ -202,10 +210,9 @@ def lean_reading(polygon, photo, bounds_px, view, margin_m: float = 2.0):
     from .geo.lean import COMPARED_M, TALLEST_LEAN_M, read_lean
 
     reach = max(TALLEST_LEAN_M * math.tan(math.radians(view.off_nadir_deg or 0.0)), COMPARED_M) + margin_m
-    col0, row0, col1, row1 = window(np.asarray(bounds_px[:2]), np.asarray(bounds_px[2:]), reach / photo.gsd,
-                                    photo.rgb.shape)
-    mask = rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))
-    return read_lean(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, view)
+    around = window(np.asarray(bounds_px[:2]), np.asarray(bounds_px[2:]), reach / photo.gsd, photo.rgb.shape)
+    col0, row0, col1, row1 = around
+    return read_lean(photo.rgb[row0:row1, col0:col1], window_mask(polygon, photo, around), photo.gsd, view)
 
 
 def sample_crops(photo, found, margin_m: float, count: int):
@@ -223,9 +230,10 @@ def sample_crops(photo, found, margin_m: float, count: int):
             continue
         pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
         low, high = pixels.min(axis=0), pixels.max(axis=0)
-        col0, row0, col1, row1 = window(low, high, margin_m / photo.gsd, photo.rgb.shape)
+        around = window(low, high, margin_m / photo.gsd, photo.rgb.shape)
+        col0, row0, col1, row1 = around
         sample.append((index, polygon, (low[0], low[1], high[0], high[1]), photo.rgb[row0:row1, col0:col1],
-                       rasterise(polygon, photo.to_pixels, (col0, row0), (row1 - row0, col1 - col0))))
+                       window_mask(polygon, photo, around)))
     return sample
 
 

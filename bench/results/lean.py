@@ -10,7 +10,8 @@ true sun and view: per roof type, GSD band and tilt band, eave and top RMSE and 
 rule, the shadow alone, the shadow read past the leaning roof (``read_shadow``'s ``lean_m``, the lean
 read), the lean alone (its top: the eave plus the default rise) and both combined
 (``engine.geo.lean.combine_cues``, with the shadow read past the roof), each over the buildings it read
-(n); the image rule is the combination where a cue was read, else the default. Tilts under ``NADIR_DEG`` are
+(n); the shadow rule is the shadow alone where read, else the default (what ``batch`` did before it read
+leans), the image rule the combination where a cue was read, else the default. Tilts under ``NADIR_DEG`` are
 counted apart: there a lean of a pixel is metres of height.
 """
 from __future__ import annotations
@@ -58,6 +59,7 @@ def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
                      "lean": (lean_only.eave, lean_only.top) if lean_only.reason is None else None,
                      "both": (both.eave, both.top) if both.reason is None else None,
                      "rule": (both.eave, both.top) if both.reason is None else (default.eave, default.ridge),
+                     "shadow_rule": (shadow.eave, shadow.top) if shadow.reason is None else (default.eave, default.ridge),
                      "lean_reason": lean[2], "shadow_reason": leaning.reason})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
     return rows
@@ -91,7 +93,7 @@ def report(rows) -> dict:
     for group, members in groups.items():
         for label, key in (("default", "default"), ("shadow alone", "shadow"),
                            ("shadow, lean known", "shadow_leaning"), ("lean alone", "lean"),
-                           ("shadow + lean", "both"), ("image rule", "rule")):
+                           ("shadow + lean", "both"), ("shadow rule", "shadow_rule"), ("image rule", "rule")):
             line = summary(members, key)
             print(f"{group:14s} {label:18s} {line}")
             out.setdefault(group, {})[label] = line.strip()

@@ -8,15 +8,16 @@ eaves, so it sits off the footprint by eave * tan(off-nadir): :func:`read_lean` 
 
 The view is given as the **view azimuth** (clockwise from north, from the building towards the camera, as
 satellite metadata gives it: roofs lean the opposite way) and the **off-nadir angle** (from straight down).
-Both may be solved from the image (:func:`solve_view`): the azimuth from the direction every building leans
-in (one camera, one direction), the angle only against heights known otherwise (the shadows' eaves), since
-a lean alone cannot tell a tall building in a steep view from a low one in an oblique view.
+Both may be solved from the image: the azimuth from the direction every building leans in (one camera, one
+direction: :func:`solve_view_azimuth`), the angle only against heights known otherwise (the shadows' eaves:
+:func:`solve_off_nadir`), since a lean alone cannot tell a tall building in a steep view from a low one in
+an oblique view. :func:`combine_cues` weighs the lean's eave with the shadow's.
 
 How the offset is found: the footprint's outline, as a field of outward normals (the gradient of the
 blurred footprint), is slid over the image's luminance gradient; the offset whose outline lies on the
-strongest edges of the same orientation is the roof's. At the footprint itself only the walls' feet facing
-the camera show an edge (the roof hides the others), so the roof's outline wins wherever the walls are
-taller than a pixel or two.
+strongest edges of the same orientation, on every side of the outline at once (:class:`OutlineEdges`), is
+the roof's. At the footprint itself only the walls' feet facing the camera show an edge (the roof hides the
+others), so the roof's outline wins wherever the walls are taller than a pixel or two.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ READ_GSD_M = 0.15  # finer crops are read at this pixel size (a lean of 0.15 m i
 MAX_OFF_NADIR_DEG = 30.0  # a lean is searched up to this view angle where the view is unknown
 TALLEST_LEAN_M = 40.0  # the offset is searched up to the lean of a building this tall
 SIDES = 8  # directions of the outline's outward normal, over 360°
-COMPARED_M = 3.0
+COMPARED_M = 3.0  # the peak is compared with the median over offsets of at least this reach
 MIN_PEAK = 1.3  # the best offset's edge strength over the median offset's: less, and no outline stands out
 MIN_LEAN_M = 0.3  # leans shorter than this do not tell the view's azimuth (a pixel or two)
 MIN_EVIDENCE = 0.5  # the solved azimuth's mean evidence below this: no roof leans, or their leans disagree
@@ -70,6 +71,7 @@ class LeanReading:
 
 
 def _at_read_gsd(rgb, mask, gsd: float):
+    """The crop and footprint brought to READ_GSD_M where finer (area averaging), with their GSD."""
     rgb, mask = np.asarray(rgb)[..., :3], np.asarray(mask).astype(bool)
     if gsd < READ_GSD_M:
         scale = gsd / READ_GSD_M
@@ -201,8 +203,11 @@ def solve_view_azimuth(crops, masks, gsds, reach_m: float = 8.0, step_deg: float
     maps = []
     for rgb, mask, gsd in zip(crops, masks, gsds):
         edges, read_gsd, reason = _lean_scores(rgb, mask, gsd, reach_m)
-        if reason is None and (median := float(np.nanmedian(scores := edges.score()))) > 0:
-            maps.append((scores, read_gsd, median))
+        if reason is None:
+            scores = edges.score()
+            median = float(np.nanmedian(scores))
+            if median > 0:
+                maps.append((scores, read_gsd, median))
     if not maps:
         return ViewFit(None, 0.0, 0, "no footprint is large enough in its crop to read a lean")
 

@@ -151,12 +151,21 @@ def shadow_ends(lum: np.ndarray, last: np.ndarray, threshold: float, rim: int, g
 
 def swept(mask: np.ndarray, lean_px) -> np.ndarray:
     """The footprint as an off-nadir orthophoto shows the building: moved along its roof's lean (east, north
-    pixels), every step of the way from the walls' feet to the eaves."""
-    steps = int(math.ceil(max(abs(lean_px[0]), abs(lean_px[1])))) + 1
+    pixels), every step of the way from the walls' feet to the eaves (a dilation by that segment, over the
+    footprint's bounds grown by the lean only)."""
+    east, north = float(lean_px[0]), float(lean_px[1])
+    reach = int(math.ceil(max(abs(east), abs(north))))
+    rows, cols = np.nonzero(mask)
+    if reach == 0 or not len(rows):
+        return mask.copy()
+    r0, r1 = max(rows.min() - reach, 0), min(rows.max() + reach + 1, mask.shape[0])
+    c0, c1 = max(cols.min() - reach, 0), min(cols.max() + reach + 1, mask.shape[1])
+    segment = np.zeros((2 * reach + 1, 2 * reach + 1), np.uint8)
+    # cv2.dilate takes, at each pixel, the most of the pixels the kernel reaches from it: back along the lean
+    cv2.line(segment, (reach, reach), (int(round(reach - east)), int(round(reach + north))), 1)
     seen = mask.copy()
-    for t in np.linspace(0.0, 1.0, steps + 1)[1:]:
-        matrix = np.float32([[1, 0, t * lean_px[0]], [0, 1, -t * lean_px[1]]])
-        seen |= cv2.warpAffine(mask.astype(np.uint8), matrix, mask.shape[::-1], flags=cv2.INTER_NEAREST) > 0
+    seen[r0:r1, c0:c1] = cv2.dilate(mask[r0:r1, c0:c1].astype(np.uint8), segment, anchor=(reach, reach),
+                                    borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
     return seen
 
 
