@@ -175,7 +175,8 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     bounds = (low[0], low[1], high[0], high[1])
     lean = lean_reading(polygon, photo, bounds, view) if sun and view is not None else None
     reading = shadow_reading(polygon, photo, bounds, margin, sun, footprints, index,
-                             lean.offset_m if lean is not None else None) if sun else None
+                             lean.offset_m if lean is not None else None,
+                             settings.height_correction == "learned") if sun else None
     if lean is not None:
         from .geo.lean import combine_cues, lean_eave
 
@@ -191,17 +192,23 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
 
 
 def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Footprints | None = None,
-                   index: int = -1, lean_m=None):
+                   index: int = -1, lean_m=None, corrected: bool = False):
     """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
     orthophoto that reaches past the crop on the shadow's side, with the run's other ``footprints`` there
-    (all but footprint ``index``) where given, past the roof's ``lean_m`` where read."""
+    (all but footprint ``index``) where given, past the roof's ``lean_m`` where read; ``corrected``: moved
+    by the learned correction (``engine.nets.height_correction``)."""
     from .geo.shadows import read_shadow, reading_window
 
     window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
     col0, row0, col1, row1 = window
-    mask = window_mask(polygon, photo, window)
-    return read_shadow(photo.rgb[row0:row1, col0:col1], mask, photo.gsd, sun,
-                       footprints.others(index, photo, window) if footprints else None, lean_m)
+    mask, crop = window_mask(polygon, photo, window), photo.rgb[row0:row1, col0:col1]
+    reading = read_shadow(crop, mask, photo.gsd, sun, footprints.others(index, photo, window) if footprints else None,
+                          lean_m)
+    if corrected:
+        from .nets.height_correction import bundled_correction
+
+        reading = bundled_correction().apply(reading, crop, mask, photo.gsd, sun.elevation_deg)
+    return reading
 
 
 def lean_reading(polygon, photo, bounds_px, view, margin_m: float = 2.0):

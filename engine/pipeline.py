@@ -219,8 +219,8 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                 checkpoint=None, roof_checkpoint=None, points: int = 10000, sampler: str | None = None,
                 steps: int | None = None, seed: int = 0, device: str = "cpu", roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
-                force_gsd: bool = False, heights: str | None = None, sun: dict | None = None, progress=None,
-                cancel=None) -> Reconstruction:
+                force_gsd: bool = False, heights: str | None = None, sun: dict | None = None,
+                height_correction: str = "learned", progress=None, cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).
 
@@ -229,14 +229,15 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the image's shadow,
     else the default); without, in source pixels. ``heights``: "image", "default" or None (the image when
     the sun's elevation is known); ``sun``: the sun as ``engine.geo.sun.given_sun`` gives it (its azimuth
-    solved from the shadow where None); what decided, and the sun, go into the result's settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
+    solved from the shadow where None); ``height_correction``: "learned" moves the shadow's reading by
+``engine.nets.height_correction``, "none" keeps it; what decided, and the sun, go into the result's settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
     from .geo.sun import check_image_heights
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
     ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
                         force_gsd=force_gsd, eave_height=eave_height, ridge_height=ridge_height,
-                        storeys=storeys, heights=heights,
+                        storeys=storeys, heights=heights, height_correction=height_correction,
                         sun_elevation=(sun or {}).get("elevation_deg"))  # checks them
     check_image_heights(heights, sun)
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
@@ -273,6 +274,10 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         found_sun, facts, reason = image_sun(sun or empty, [rgb], [result.mask], [gsd])
         facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
         reading = read_shadow(rgb, result.mask, gsd, found_sun) if found_sun else None
+        if reading is not None and height_correction == "learned":
+            from .nets.height_correction import bundled_correction
+
+            reading = bundled_correction().apply(reading, rgb, result.mask, gsd, found_sun.elevation_deg)
     decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,
                                image_reason=reason)
     metric = metric_reconstruction(result, gsd, decided)

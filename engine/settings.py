@@ -180,6 +180,15 @@ def sun_time():
                    metavar="ISO")
 
 
+HEIGHT_CORRECTIONS = ("learned", "none")
+
+
+def height_correction():
+    return setting("learned", "--height-correction", "the shadow's heights as read (none) or moved by the learned "
+                   "correction of the reader's error, trained on generated buildings (learned)",
+                   one_of(HEIGHT_CORRECTIONS), choices=HEIGHT_CORRECTIONS)
+
+
 def view_azimuth():
     return setting(None, "--view-azimuth", "where the camera was, seen from the buildings, degrees clockwise from "
                    "north (a satellite's azimuth): roofs lean the other way off their footprints (default: from the "
@@ -231,6 +240,7 @@ class ImageHeights(UserHeights):
     """Settings with the heights rule and the sun: consistent with each other."""
 
     heights: str | None = heights_rule()
+    height_correction: str = height_correction()
     sun_azimuth: float | None = sun_azimuth()
     sun_elevation: float | None = sun_elevation()
     sun_time: str | None = sun_time()

@@ -91,13 +91,15 @@ def test_batch_solves_one_view_for_the_block_and_records_the_cues_per_building(t
     assert (view["azimuth_from"], view["off_nadir_from"]) == ("image", "image")
     assert abs((view["azimuth_deg"] - 230.0 + 180.0) % 360.0 - 180.0) < 5.0
     assert 5.0 < view["off_nadir_deg"] < 25.0  # scaled by the shadows' eaves
-    assert {entry["height_cues"] for entry in manifest["buildings"]} == {"shadow+lean"}
+    assert {entry["height_cues"] for entry in manifest["buildings"]} == {"shadow+correction+lean"}
 
     given = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", tmp_path / "given",
                            "--points", 200, "--workers", 1, "--sun-azimuth", 137, "--sun-elevation", 35,
-                           "--view-azimuth", 230, "--view-off-nadir", 15, "--limit", 2)
+                           "--view-azimuth", 230, "--view-off-nadir", 15, "--limit", 2, "--height-correction", "none")
     assert given.returncode == 0, given.stderr
     assert "view azimuth 230.0 deg (from user), off nadir 15.0 deg (from user)" in given.stdout
+    entries = json.loads((tmp_path / "given" / "manifest.json").read_text())["buildings"]
+    assert {entry["height_cues"] for entry in entries} == {"shadow+lean"}  # as read
     refused = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", tmp_path / "bad",
                              "--sun-elevation", 35, "--view-off-nadir", 75)
     assert refused.returncode == 2 and "--view-off-nadir" in refused.stderr and not (tmp_path / "bad").exists()

@@ -208,14 +208,17 @@ def test_conflicting_sun_options_are_refused_naming_the_flag(tmp_path):
 def test_reconstruct_takes_its_heights_from_the_shadow_and_says_so(tmp_path):
     name = "syn44_000000"
     out = tmp_path / "house.ply"
-    done = run_engine_cli("reconstruct", FIXTURE / f"{name}.jpg", "--mask", FIXTURE / f"{name}_mask.png", "--gsd",
-                          TRUTH[name]["gsd_m"], "--sun-elevation", 35, "--points", 500, "--steps", 0, "--out", out)
+    command = ("reconstruct", FIXTURE / f"{name}.jpg", "--mask", FIXTURE / f"{name}_mask.png", "--gsd",
+               TRUTH[name]["gsd_m"], "--sun-elevation", 35, "--points", 500, "--steps", 0, "--out", out)
+    done = run_engine_cli(*command, "--height-correction", "none")
     assert done.returncode == 0, done.stderr
-    assert "from image" in done.stdout and "±" in done.stdout
+    assert "from image (shadow)" in done.stdout and "±" in done.stdout
     from engine.core.files import read_ply
 
     points, _ = read_ply(out)
     assert points[:, 2].max() == pytest.approx(TRUTH[name]["top_m"], rel=0.10)
+    corrected = run_engine_cli(*command)  # by default the learned correction moves the reading, and says so
+    assert corrected.returncode == 0 and "from image (shadow+correction)" in corrected.stdout
 
 
 @pytest.mark.slow
@@ -286,3 +289,30 @@ def test_the_generators_whole_shadow_crop_holds_every_shadow_and_changes_nothing
     one_sun = synthetic.Options(sun_azimuth_deg=(137.0, 137.0), sun_elevation_deg=(35.0, 35.0))
     assert {(synthetic.sample_spec(seed, one_sun).sun_azimuth_deg, synthetic.sample_spec(seed, one_sun)
              .sun_elevation_deg) for seed in range(5)} == {(137.0, 35.0)}
+
+
+def test_the_learned_correction_is_data_and_moves_a_flat_roofs_top_towards_its_eave():
+    """engine/models/height_correction.pt (bench/experiments/height_correction.py): tensors and lists that
+    weights_only loading takes; on the fixture's flat roof, whose shadow cannot tell it from a roof less steep
+    than the sun (the reader gives it the default's rise), the correction brings the top nearer the truth;
+    the same building at half the zoom is corrected alike (no input depends on the pixel size)."""
+    import torch
+
+    from engine.nets.height_correction import DEFAULT_CHECKPOINT, FEATURES, bundled_correction
+
+    data = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
+    assert data["features"] == list(FEATURES) and len(data["members"]) == 5
+    name = "syn44_000002"  # flat: eave 3.41 m, top 4.49 m (its parapet), at 0.48 m per pixel
+    rgb, mask = building(name)
+    truth, gsd = TRUTH[name], TRUTH[name]["gsd_m"]
+    reading = read_shadow(rgb, mask, gsd, SUN)
+    corrected = bundled_correction().apply(reading, rgb, mask, gsd, SUN.elevation_deg)
+    assert corrected.corrected and corrected.cues == "shadow+correction" and corrected.top >= corrected.eave
+    assert abs(corrected.top - truth["top_m"]) < abs(reading.top - truth["top_m"])
+    large = cv2.resize(rgb, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+    large_mask = cv2.resize(mask.astype(np.uint8), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) > 0
+    again = bundled_correction().apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2,
+                                       SUN.elevation_deg)
+    assert again.top == pytest.approx(corrected.top, rel=0.05) and again.eave == pytest.approx(corrected.eave, rel=0.05)
+    unread = ShadowReading(None, None, reason="no dark band")
+    assert bundled_correction().apply(unread, rgb, mask, gsd, 35.0) is unread

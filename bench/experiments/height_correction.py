@@ -12,8 +12,8 @@ whether what the reading and the crop show can tell those apart: a model learns 
 minus read, eave and top) from features of the reading (eave, top, their uncertainties, rays, the top's
 cue, the slope), of the roof as seen (its shading's spread and brightness against the ground) and of the
 footprint (area, half span, compactness), with the sun's elevation and the GSD. Two models: ridge
-regression (closed form) and a small MLP (torch, 2 x 64, Huber loss); the ridge's strength and the MLP's
-steps are chosen on a validation fifth of the training set, never on the test set; the test set is read
+regression (closed form) and a small MLP (torch, 2 x 64, Huber loss; the mean of five seeds); the ridge's
+strength and the MLP's steps are chosen on a validation fifth of the training set, never on the test set; the test set is read
 once, with the choice. Printed: eave and top RMSE, bias and median absolute error of the reader and of
 each corrected reading, on validation and test, per roof type on test. Features are cached in OUT.
 """
@@ -25,41 +25,24 @@ import math
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from bench.results.heights import neighbour_footprints, read_building
 
-CUES = ("shadow", "prior")
-FEATURES = ("eave", "top", "eave_sigma", "top_sigma", "rays", "slope_deg", "cue_shadow", "shading_spread",
-            "roof_brightness", "area_m2", "half_span_m", "compactness", "sun_elevation_deg", "gsd_m", "default_rise")
+ENSEMBLE = 5
 
 
-def building_features(rgb, mask, gsd: float, meta: dict) -> dict | None:
-    """The reading and the crop's features of one generated building, or None where no shadow was read."""
-    from engine.geo.heights import default_roof_rise, roof_half_span
-    from engine.geo.shadows import Sun, luminance, read_shadow
+def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
+    """The reading's and the crop's features (``engine.nets.height_correction.FEATURES``) of one generated
+    building read as batch reads it, or None where no shadow was read."""
+    from engine.nets.height_correction import correction_features
+    from engine.geo.shadows import Sun, read_shadow
 
     reading = read_shadow(rgb, mask, gsd, Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"]),
                           others=neighbour_footprints(meta, mask.shape))
     if reading.reason is not None:
         return None
-    lum = luminance(rgb)
-    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=max(1, round(0.5 / gsd))) > 0
-    roof = lum[inner] if inner.sum() >= 10 else lum[mask]
-    q1, median, q3 = np.percentile(roof, [25, 50, 75])
-    ground = lum[~mask]
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    perimeter = sum(cv2.arcLength(c, True) for c in contours) * gsd
-    area = float(mask.sum()) * gsd * gsd
-    half_span = roof_half_span(mask, gsd)
-    return {"eave": reading.eave, "top": reading.top, "eave_sigma": reading.eave_sigma,
-            "top_sigma": reading.top_sigma, "rays": math.log(max(reading.rays, 1)),
-            "slope_deg": reading.slope_deg or 0.0, "cue_shadow": float(reading.top_cue == "shadow"),
-            "shading_spread": float((q3 - q1) / max(median, 1.0)),
-            "roof_brightness": float(median / max(np.percentile(ground, 75), 1.0)),
-            "area_m2": math.log(area), "half_span_m": half_span, "compactness": 4 * math.pi * area / perimeter ** 2,
-            "sun_elevation_deg": meta["sun_elevation_deg"], "gsd_m": gsd, "default_rise": default_roof_rise(half_span)}
+    return correction_features(reading, rgb, mask, gsd, meta["sun_elevation_deg"])
 
 
 def table(folder: Path, cache: Path) -> dict:
@@ -74,7 +57,7 @@ def table(folder: Path, cache: Path) -> dict:
         rgb, mask = read_building(folder, meta)
         found = building_features(rgb, mask, meta["gsd_m"], meta)
         if found is not None:
-            rows.append([found[key] for key in FEATURES])
+            rows.append(found)
             truth.append([meta["levels"]["eave_m"], meta["levels"]["top_m"]])
             names.append(meta["name"])
             roofs.append(meta["roof"])
@@ -95,13 +78,23 @@ def ridge(x, y, strength: float):
     return lambda new: np.column_stack([(new - mean) / scale, np.ones(len(new))]) @ weights
 
 
+def ensemble(x, y, steps: int, members: int = ENSEMBLE):
+    """The mean of ``members`` MLPs trained alike from different seeds (one seed's 300 steps are noisy), and
+    their (mean, scale, networks)."""
+    models = [mlp(x, y, steps, seed) for seed in range(members)]
+    predict = lambda new: np.mean([model(new) for model in models], axis=0)  # noqa: E731
+    predict.parts = (models[0].parts[0], models[0].parts[1], [model.parts[2] for model in models])
+    return predict
+
+
 def mlp(x, y, steps: int, seed: int = 0):
     import torch
 
+    from engine.nets.height_correction import networks
+
     torch.manual_seed(seed)
     mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
-    net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 64), torch.nn.SiLU(), torch.nn.Linear(64, 64),
-                              torch.nn.SiLU(), torch.nn.Linear(64, y.shape[1]))
+    net = networks(1)[0]
     inputs = torch.tensor((x - mean) / scale, dtype=torch.float32)
     targets = torch.tensor(y, dtype=torch.float32)
     optimiser = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
@@ -114,7 +107,23 @@ def mlp(x, y, steps: int, seed: int = 0):
     def predict(new):
         with torch.no_grad():
             return net(torch.tensor((new - mean) / scale, dtype=torch.float32)).numpy().astype(np.float64)
+    predict.parts = (mean, scale, net)
     return predict
+
+
+def write_checkpoint(path: Path, model, names, steps: int) -> None:
+    """The chosen ensemble as data (tensors, lists, numbers), atomically: what HeightCorrection loads."""
+    import torch
+
+    from engine.core.files import atomic_path
+    from engine.nets.height_correction import FEATURES
+
+    mean, scale, nets = model.parts
+    data = {"features": list(FEATURES), "mean": torch.tensor(mean), "scale": torch.tensor(scale),
+            "members": [net.state_dict() for net in nets], "steps": steps,
+            "trained_on": {"buildings": len(names), "first": str(names[0]), "last": str(names[-1])}}
+    with atomic_path(path) as temporary:
+        torch.save(data, temporary)
 
 
 def scores(predicted, truth) -> str:
@@ -136,6 +145,8 @@ def main(argv=None) -> int:
     parser.add_argument("--train", type=Path, required=True)
     parser.add_argument("--test", type=Path, required=True)
     parser.add_argument("--out", type=Path, default=Path("runs/height_correction"))
+    parser.add_argument("--write", type=Path, help="also write the chosen MLP ensemble, trained on the whole "
+                                                   "training set, here (engine/models/height_correction.pt)")
     args = parser.parse_args(argv)
     train = table(args.train, args.out / "train.npz")
     rng = np.random.default_rng(0)
@@ -151,15 +162,20 @@ def main(argv=None) -> int:
         corrected = reading[held] + model(train["x"][held])
         candidates[("ridge", strength)] = rmse(corrected, train["y"][held])
         print(f"  ridge {strength:6g}: {scores(corrected, train['y'][held])}")
-    for steps in (300, 1000, 3000):
-        model = mlp(train["x"][fit], residual[fit], steps)
+    for steps in (100, 200, 300, 500, 1000, 3000):
+        model = ensemble(train["x"][fit], residual[fit], steps)
         corrected = reading[held] + model(train["x"][held])
         candidates[("mlp", steps)] = rmse(corrected, train["y"][held])
-        print(f"  mlp {steps:5d} steps: {scores(corrected, train['y'][held])}")
+        print(f"  mlp x{ENSEMBLE} {steps:5d} steps: {scores(corrected, train['y'][held])}")
     (kind, setting), best = min(candidates.items(), key=lambda item: item[1])
     print(f"chosen on validation: {kind} {setting} (RMSE over eave and top {best:.2f} m, reader "
           f"{rmse(reading[held], train['y'][held]):.2f} m)")
-    model = (ridge(train["x"], residual, setting) if kind == "ridge" else mlp(train["x"], residual, setting))
+    model = (ridge(train["x"], residual, setting) if kind == "ridge" else ensemble(train["x"], residual, setting))
+    if args.write:
+        if kind != "mlp":
+            raise SystemExit("the ridge was chosen: engine.nets.height_correction takes an MLP ensemble")
+        write_checkpoint(args.write, model, train["names"], setting)
+        print(f"wrote {args.write}")
     test = table(args.test, args.out / "test.npz")
     read = test["x"][:, :2]
     corrected = read + model(test["x"])

@@ -19,6 +19,8 @@ top RMSE and bias (metres) of:
 - ``rule, others known`` and ``shadow, others known``: the same with the neighbours' footprints given
   (``neighbour_footprints``), as ``batch --sun-elevation`` reads each building with the block's other
   footprints: a shadow that runs into a neighbour's lit roof is read on its other rays.
+- ``rule, corrected``: that rule with the shadow's reading moved by the learned correction
+  (``engine.nets.height_correction``), as ``batch`` and ``reconstruct`` do by default.
 
 Then the zoom check: each view at most 0.125 m/px read again at twice and four times its pixel size.
 
@@ -62,9 +64,11 @@ def neighbour_footprints(meta: dict, shape) -> np.ndarray:
 
 
 def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
+    from engine.nets.height_correction import bundled_correction
     from engine.geo.heights import building_heights, roof_half_span
     from engine.geo.shadows import Sun, read_shadow
 
+    correction = bundled_correction()
     rows = []
     metas = sorted(folder.glob("meta/*.json"))[:limit]
     started = time.monotonic()
@@ -78,13 +82,16 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
         beside = read_shadow(rgb, mask, gsd, sun, others=neighbour_footprints(meta, mask.shape))
         rule = building_heights(roof_half_span(mask, gsd), image=reading)
         rule_beside = building_heights(roof_half_span(mask, gsd), image=beside)
+        learned = building_heights(roof_half_span(mask, gsd),
+                                   image=correction.apply(beside, rgb, mask, gsd, sun.elevation_deg))
         rows.append({"name": meta["name"], "roof": meta["roof"], "gsd": gsd, "elevation": meta["sun_elevation_deg"],
                      "eave": meta["levels"]["eave_m"], "top": meta["levels"]["top_m"],
                      "default": (default.eave, default.ridge), "rule": (rule.eave, rule.ridge),
                      "shadow": (reading.eave, reading.top) if reading.reason is None else None,
                      "top_cue": reading.top_cue, "reason": reading.reason,
                      "rule_beside": (rule_beside.eave, rule_beside.ridge),
-                     "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None})
+                     "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None,
+                     "rule_learned": (learned.eave, learned.ridge)})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
     return rows
 
@@ -117,7 +124,8 @@ def print_generated(rows: list[dict]) -> dict:
         for label, key, chosen in (("default", "default", members), ("image rule", "rule", members),
                                    ("shadow", "shadow", members), ("shadow top", "shadow_top", shadow_top),
                                    ("rule, others known", "rule_beside", members),
-                                   ("shadow, others known", "shadow_beside", members)):
+                                   ("shadow, others known", "shadow_beside", members),
+                                   ("rule, corrected", "rule_learned", members)):
             line = summary(chosen, key)
             print(f"{group:18s} {label:20s} {line}")
             report.setdefault(group, {})[label] = line.strip()
@@ -134,31 +142,42 @@ def print_generated(rows: list[dict]) -> dict:
 def zoom_check(folder: Path, finest: float = 0.125) -> dict:
     """The same building at three zooms: each generated view at most ``finest`` m/px read as it is and
     shrunk to twice and four times its pixel size (area averaging); the largest spread of the three eave and
-    top readings over their mean, per building where all three read a shadow."""
+    top readings over their mean, per building where all three read a shadow: as read, and moved by the
+    learned correction (whose inputs include the GSD and the roof's shading at it)."""
+    from engine.nets.height_correction import bundled_correction
     from engine.geo.shadows import Sun, read_shadow
 
-    spreads = []
+    correction = bundled_correction()
+    spreads = {"read": [], "corrected": []}
     for path in sorted(folder.glob("meta/*.json")):
         meta = json.loads(path.read_text())
         if meta["gsd_m"] > finest:
             continue
         rgb, mask = read_building(folder, meta)
         sun = Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"])
-        readings = []
+        readings = {"read": [], "corrected": []}
         for factor in (1, 2, 4):
             size = (mask.shape[1] // factor, mask.shape[0] // factor)
             small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
             small_mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
-            readings.append(read_shadow(small, small_mask, meta["gsd_m"] * mask.shape[1] / size[0], sun))
-        if all(reading.reason is None for reading in readings):
-            eaves, tops = (np.array([getattr(r, key) for r in readings]) for key in ("eave", "top"))
-            spreads.append((np.ptp(eaves) / eaves.mean(), np.ptp(tops) / tops.mean()))
-    spreads = np.array(spreads)
-    within = (spreads.max(axis=1) <= 0.05).mean() if len(spreads) else float("nan")
-    print(f"zoom check: {len(spreads)} buildings at <= {finest} m/px read at 1x, 2x, 4x their pixel size: eave spread "
-          f"median {np.median(spreads[:, 0]):.1%}, top {np.median(spreads[:, 1]):.1%}; all within 5 %: {within:.0%}")
-    return {"buildings": len(spreads), "eave_spread_median": float(np.median(spreads[:, 0])),
-            "top_spread_median": float(np.median(spreads[:, 1])), "within_5_percent": float(within)}
+            gsd = meta["gsd_m"] * mask.shape[1] / size[0]
+            reading = read_shadow(small, small_mask, gsd, sun)
+            readings["read"].append(reading)
+            readings["corrected"].append(correction.apply(reading, small, small_mask, gsd, sun.elevation_deg))
+        for kind, found in readings.items():
+            if all(reading.reason is None for reading in found):
+                eaves, tops = (np.array([getattr(r, key) for r in found]) for key in ("eave", "top"))
+                spreads[kind].append((np.ptp(eaves) / eaves.mean(), np.ptp(tops) / tops.mean()))
+    report = {}
+    for kind, found in spreads.items():
+        found = np.array(found)
+        within = (found.max(axis=1) <= 0.05).mean() if len(found) else float("nan")
+        print(f"zoom check ({kind}): {len(found)} buildings at <= {finest} m/px read at 1x, 2x, 4x their pixel size: "
+              f"eave spread median {np.median(found[:, 0]):.1%}, top {np.median(found[:, 1]):.1%}; all within 5 %: "
+              f"{within:.0%}")
+        report[kind] = {"buildings": len(found), "eave_spread_median": float(np.median(found[:, 0])),
+                        "top_spread_median": float(np.median(found[:, 1])), "within_5_percent": float(within)}
+    return report
 
 
 def block_azimuth(folder: Path) -> dict:

@@ -11,7 +11,9 @@ rule, the shadow alone, the shadow read past the leaning roof (``read_shadow``'s
 read), the lean alone (its top: the eave plus the default rise) and both combined
 (``engine.geo.lean.combine_cues``, with the shadow read past the roof), each over the buildings it read
 (n); the shadow rule is the shadow alone where read, else the default (what ``batch`` did before it read
-leans), the image rule the combination where a cue was read, else the default. Tilts under ``NADIR_DEG`` are
+leans), the image rule the combination where a cue was read, else the default, and "rule, corrected" the
+same with the shadow's reading moved by the learned correction (``engine.nets.height_correction``, trained on
+nadir views), as ``batch`` does by default. Tilts under ``NADIR_DEG`` are
 counted apart: there a lean of a pixel is metres of height.
 """
 from __future__ import annotations
@@ -32,8 +34,10 @@ TILT_BANDS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0))
 def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
     from engine.geo.heights import building_heights, roof_half_span
     from engine.geo.lean import View, combine_cues, lean_eave, read_lean
+    from engine.nets.height_correction import bundled_correction
     from engine.geo.shadows import Sun, read_shadow
 
+    correction = bundled_correction()
     rows = []
     started = time.monotonic()
     for path in sorted(folder.glob("meta/*.json"))[:limit]:
@@ -49,6 +53,7 @@ def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
         lean = lean_eave(reading, view)
         leaning = read_shadow(rgb, footprint, gsd, sun, lean_m=reading.offset_m)  # past the leaning roof
         both = combine_cues(leaning, lean, half_span)
+        learned = combine_cues(correction.apply(leaning, rgb, footprint, gsd, sun.elevation_deg), lean, half_span)
         default = building_heights(half_span)
         lean_only = combine_cues(None, lean, half_span)
         rows.append({"name": name, "roof": meta["roof"], "gsd": gsd, "tilt": meta["off_nadir_deg"],
@@ -59,6 +64,7 @@ def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
                      "lean": (lean_only.eave, lean_only.top) if lean_only.reason is None else None,
                      "both": (both.eave, both.top) if both.reason is None else None,
                      "rule": (both.eave, both.top) if both.reason is None else (default.eave, default.ridge),
+                     "learned": (learned.eave, learned.top) if learned.reason is None else (default.eave, default.ridge),
                      "shadow_rule": (shadow.eave, shadow.top) if shadow.reason is None else (default.eave, default.ridge),
                      "lean_reason": lean[2], "shadow_reason": leaning.reason})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
@@ -93,7 +99,8 @@ def report(rows) -> dict:
     for group, members in groups.items():
         for label, key in (("default", "default"), ("shadow alone", "shadow"),
                            ("shadow, lean known", "shadow_leaning"), ("lean alone", "lean"),
-                           ("shadow + lean", "both"), ("shadow rule", "shadow_rule"), ("image rule", "rule")):
+                           ("shadow + lean", "both"), ("shadow rule", "shadow_rule"), ("image rule", "rule"),
+                           ("rule, corrected", "learned")):
             line = summary(members, key)
             print(f"{group:14s} {label:18s} {line}")
             out.setdefault(group, {})[label] = line.strip()

@@ -21,7 +21,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
-    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
                  "view_azimuth", "view_off_nadir", "points", "margin")
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
@@ -36,7 +36,7 @@ def run(args) -> int:
     from ..batch import distributed, run_batch
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
                              "view_azimuth", "view_off_nadir", fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work

@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
     parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
     add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
-                 "force_gsd", "eave_height", "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude")
+                 "force_gsd", "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time",
+                 "latitude", "longitude")
     parser.add_argument("--out", required=True, help="the PLY file to write")
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
@@ -32,7 +33,8 @@ def run(args) -> int:
     from ..roof.reading import scale_note
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
-             "ridge_height", "storeys", "heights", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude")
+             "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time",
+             "latitude", "longitude")
     try:  # every option checked before any file is read
         settings_from(args, ReconstructSettings, *names)
     except SettingError as error:
@@ -48,7 +50,8 @@ def run(args) -> int:
                              roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
                              steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
-                             force_gsd=args.force_gsd, heights=args.heights, sun=sun, progress=progress)
+                             force_gsd=args.force_gsd, heights=args.heights, sun=sun,
+                             height_correction=args.height_correction, progress=progress)
     for warning in plausibility_warnings(result.settings):
         print(f"warning: {warning}", file=sys.stderr)
     note = scale_note(gsd) if args.mask is None else None  # a given mask needs no scale to be found
@@ -90,6 +93,8 @@ def heights_line(settings: dict) -> str:
     """Which rule gave the heights, with the uncertainty of a reading or why the image gave none."""
     line = (f"heights: eave {settings['eave_height']:.2f} m, top {settings['top_height']:.2f} m from "
             f"{settings['height_source']}")
+    if settings.get("height_cues"):
+        line += f" ({settings['height_cues']})"
     if settings.get("eave_sigma") is not None:
         line += f" (± {settings['eave_sigma']:.2f} m and ± {settings['top_sigma']:.2f} m)"
     if settings.get("height_reason"):

@@ -181,7 +181,7 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
             top = image.eave if roof_shape == "flat" else max(image.top, image.eave)
             heights = Heights(eave=float(image.eave), ridge=float(top), base=float(base),
                               source="image", roof_shape=roof_shape, eave_sigma=image.eave_sigma,
-                              top_sigma=image.top_sigma, cues=getattr(image, "cues", "shadow"))
+                              top_sigma=image.top_sigma, cues=image.cues)
             return replace(heights, notes=tuple(notes + implausible_heights(heights)))
         else:
             used += ["roof_height"] if roof is not None else []

@@ -254,7 +254,8 @@ def lean_eave(reading: LeanReading, view: View) -> tuple[float | None, float | N
 @dataclass(frozen=True)
 class ImageReading:
     """The image's heights from its cues together: what ``engine.geo.heights.building_heights`` takes as
-    ``image`` (like a ``ShadowReading``); ``cues`` names those that were read ("shadow", "lean" or both)."""
+    ``image`` (like a ``ShadowReading``); ``cues`` names those that were read ("shadow", "lean" or both, the
+    shadow's with "+correction" where the learned correction moved it)."""
 
     eave: float | None
     top: float | None
@@ -281,13 +282,13 @@ def combine_cues(shadow, lean: tuple, half_span: float) -> ImageReading:
         return ImageReading(lean_value, lean_value + rise, lean_sigma, math.hypot(lean_sigma, max(rise / 2.0, 1.0)),
                             cues="lean")
     if lean_value is None:
-        return ImageReading(shadow.eave, shadow.top, shadow.eave_sigma, shadow.top_sigma, cues="shadow")
+        return ImageReading(shadow.eave, shadow.top, shadow.eave_sigma, shadow.top_sigma, cues=shadow.cues)
     weights = np.array([1.0 / shadow.eave_sigma ** 2, 1.0 / lean_sigma ** 2])
     eave = float(weights @ [shadow.eave, lean_value] / weights.sum())
     eave_sigma = float(1.0 / math.sqrt(weights.sum()))
     rise_sigma = math.sqrt(max(shadow.top_sigma ** 2 - shadow.eave_sigma ** 2, 0.0))
     return ImageReading(eave, eave + shadow.top - shadow.eave, eave_sigma, math.hypot(eave_sigma, rise_sigma),
-                        cues="shadow+lean")
+                        cues=f"{shadow.cues}+lean")
 
 
 METADATA_VIEW_AZIMUTH_KEYS = ("MEANSATAZ", "SATAZIMUTH", "SATELLITE_AZIMUTH", "VIEW_AZIMUTH")

@@ -68,6 +68,11 @@ class ShadowReading:
     reason: str | None = None
     top_cue: str | None = None
     slope_deg: float | None = None
+    corrected: bool = False  # the eave and top moved by the learned correction (engine.nets.height_correction)
+
+    @property
+    def cues(self) -> str:
+        return "shadow+correction" if self.corrected else "shadow"
 
 
 

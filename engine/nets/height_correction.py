@@ -1,0 +1,122 @@
+"""A learned correction of the shadow reader's heights: what its reading and the crop show of its error.
+
+The geometric reader (``engine.geo.shadows.read_shadow``) is right to half a metre for most buildings and
+metres off for a minority: a flat roof given the default's rise (a shadow cannot tell a flat roof from a roof
+less steep than the sun), a mansard's break taken for its eave, a shed's high wall. A small network learns
+the reader's error, true minus read, of the eave and of the top, from :data:`FEATURES`: the reading's own
+figures, the roof's shading as seen, the footprint's size and shape and the sun's elevation; none that
+depends on the pixel size, so that a building is corrected alike at any zoom.
+
+Trained on generated buildings only (``bench/experiments/height_correction.py``, which writes the bundled
+``engine/models/height_correction.pt``: five MLPs of 2 x 64, their mean): the Blender generator's roofs,
+materials and eaves of 3 to 20 m; measured there ([docs/results.md], heights), not on real imagery. The
+checkpoint is data (tensors and lists), loaded with ``weights_only=True``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import EngineError
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "height_correction.pt"
+# None depends on the pixel size (the GSD, a count of rays, the reading's pixel-bound uncertainty): the same
+# building at another zoom is corrected alike.
+FEATURES = ("eave", "top", "slope_deg", "cue_shadow", "shading_spread", "roof_brightness", "area_m2", "half_span_m",
+            "rectangularity", "sun_elevation_deg", "default_rise")
+FEATURE_GSD_M = 0.5  # the crop's features are measured at this pixel size: the coarsest users bring
+HIDDEN = 64
+MIN_EAVE_M = 1.0  # a corrected eave is never put below this
+
+
+def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float) -> np.ndarray:
+    """:data:`FEATURES` of a read ``ShadowReading`` and its crop (RGB, the footprint's mask at its
+    resolution, metres per pixel), as the network takes them: the crop's measured at ``FEATURE_GSD_M``
+    (brought there where finer), so that they are the same at any zoom users bring."""
+    from ..geo.heights import default_roof_rise, roof_half_span
+    from ..geo.shadows import luminance
+
+    mask, rgb = np.asarray(mask).astype(bool), np.asarray(rgb)[..., :3]
+    if gsd < FEATURE_GSD_M:
+        size = (max(int(round(mask.shape[1] * gsd / FEATURE_GSD_M)), 1),
+                max(int(round(mask.shape[0] * gsd / FEATURE_GSD_M)), 1))
+        gsd = gsd * mask.shape[1] / size[0]
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+    if mask.sum() < 4:
+        mask = np.zeros_like(mask)
+        mask[mask.shape[0] // 2, mask.shape[1] // 2] = True
+    half_span = roof_half_span(mask, gsd)
+    area = float(mask.sum()) * gsd * gsd
+    rows, cols = np.nonzero(mask)
+    (_, _), (width, height), _ = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))
+    lum = luminance(rgb)
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # one pixel in from the outline
+    roof = lum[inner] if inner.sum() >= 4 else lum[mask]
+    q1, median, q3 = np.percentile(roof, [25, 50, 75])
+    ground = lum[~mask] if (~mask).any() else lum.ravel()
+    values = {"eave": reading.eave, "top": reading.top,
+              "slope_deg": reading.slope_deg or 0.0, "cue_shadow": float(reading.top_cue == "shadow"),
+              "shading_spread": float((q3 - q1) / max(median, 1.0)),
+              "roof_brightness": float(median / max(np.percentile(ground, 75), 1.0)),
+              "area_m2": math.log(area), "half_span_m": half_span,
+              "rectangularity": float(mask.sum()) / max((width + 1) * (height + 1), 1.0),
+              "sun_elevation_deg": float(sun_elevation_deg), "default_rise": default_roof_rise(half_span)}
+    return np.array([values[name] for name in FEATURES], dtype=np.float64)
+
+
+def networks(members: int):
+    import torch
+
+    return [torch.nn.Sequential(torch.nn.Linear(len(FEATURES), HIDDEN), torch.nn.SiLU(),
+                                torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.SiLU(), torch.nn.Linear(HIDDEN, 2))
+            for _ in range(members)]
+
+
+class HeightCorrection:
+    """The bundled (or a given) correction: :meth:`error` of readings, :meth:`apply` to one."""
+
+    def __init__(self, checkpoint=DEFAULT_CHECKPOINT):
+        import torch
+
+        path = Path(checkpoint)
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except (OSError, RuntimeError, ValueError) as error:
+            raise EngineError(f"cannot read the height correction {path}: {error}; use --height-correction none "
+                              f"or restore the file") from None
+        if list(data.get("features", [])) != list(FEATURES):
+            raise EngineError(f"the height correction {path} was trained on other features: retrain it with "
+                              f"bench/experiments/height_correction.py --write")
+        self.mean, self.scale = data["mean"].double().numpy(), data["scale"].double().numpy()
+        self.members = networks(len(data["members"]))
+        for network, state in zip(self.members, data["members"]):
+            network.load_state_dict(state)
+            network.eval()
+        self.trained_on = data.get("trained_on")
+
+    def error(self, features: np.ndarray) -> np.ndarray:
+        """The reader's expected error (true minus read; eave, top in metres) for rows of :data:`FEATURES`."""
+        import torch
+
+        inputs = torch.tensor((np.atleast_2d(features) - self.mean) / self.scale, dtype=torch.float32)
+        with torch.no_grad():
+            return np.mean([network(inputs).numpy() for network in self.members], axis=0).astype(np.float64)
+
+    def apply(self, reading, rgb, mask, gsd: float, sun_elevation_deg: float):
+        """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set); others as they are."""
+        if reading is None or reading.reason is not None:
+            return reading
+        delta = self.error(correction_features(reading, rgb, mask, gsd, sun_elevation_deg))[0]
+        eave = max(reading.eave + float(delta[0]), MIN_EAVE_M)
+        return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), corrected=True)
+
+
+@lru_cache(maxsize=2)
+def bundled_correction(checkpoint=DEFAULT_CHECKPOINT) -> HeightCorrection:
+    return HeightCorrection(checkpoint)
