@@ -142,13 +142,14 @@ def rmse(predicted, truth) -> float:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.experiments.height_correction",
                                      description=__doc__.split("\n\n")[0])
-    parser.add_argument("--train", type=Path, required=True)
+    parser.add_argument("--train", type=Path, nargs="+", required=True, help="generator folders to train on")
     parser.add_argument("--test", type=Path, required=True)
     parser.add_argument("--out", type=Path, default=Path("runs/height_correction"))
     parser.add_argument("--write", type=Path, help="also write the chosen MLP ensemble, trained on the whole "
                                                    "training set, here (engine/models/height_correction.pt)")
     args = parser.parse_args(argv)
-    train = table(args.train, args.out / "train.npz")
+    parts = [table(folder, args.out / f"train_{folder.name}.npz") for folder in args.train]
+    train = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
     rng = np.random.default_rng(0)
     order = rng.permutation(len(train["x"]))
     held = order[: len(order) // 5]
