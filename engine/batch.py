@@ -298,10 +298,9 @@ def batch_view(photo, found, settings: Settings, sun, footprints: Footprints | N
         leans = [read_lean(crop, mask, photo.gsd, view) for _, _, _, crop, mask in sample]
         shadows = [shadow_reading(polygon, photo, bounds, 0.0, sun, footprints, index, lean.offset_m)
                    for (index, polygon, bounds, _, _), lean in zip(sample, leans)]
-        angle = solve_off_nadir(leans, [s.eave if s.reason is None else None for s in shadows])
+        angle, why = solve_off_nadir(leans, [s.eave if s.reason is None else None for s in shadows])
         if angle is None:
-            return None, {**facts, "why": "no building shows both a lean and a shadow to scale the view's angle: "
-                                          "give --view-off-nadir"}
+            return None, {**facts, "why": why}
         facts.update(off_nadir_deg=round(angle, 2), off_nadir_from="image",
                      off_nadir_buildings=sum(s.reason is None and lean.offset_m is not None
                                              for s, lean in zip(shadows, leans)))

@@ -5,6 +5,7 @@ The fixture ``tests/data/lean_block`` holds ten buildings the Blender generator 
 15 degrees off nadir from azimuth 230 and rectified onto the ground, under one sun (azimuth 137, elevation
 35 degrees; ``tests/data/lean_block/make.sh``), with their footprints and true heights."""
 import json
+import math
 
 import cv2
 import numpy as np
@@ -13,7 +14,8 @@ import pytest
 from helpers import REPO, run_engine_cli
 from bench.results.heights import compose_block
 from engine.errors import EngineError
-from engine.geo.lean import View, combine_cues, lean_eave, metadata_view, read_lean, solve_view_azimuth
+from engine.geo.lean import (LeanReading, View, combine_cues, lean_eave, metadata_view, read_lean, solve_off_nadir,
+                             solve_view_azimuth)
 from engine.geo.shadows import ShadowReading
 
 FIXTURE = REPO / "tests" / "data" / "lean_block"
@@ -52,6 +54,16 @@ def test_a_nadir_block_shows_no_lean_and_says_so():
     crops, masks = zip(*(building(name, nadir, "mask") for name in truth))
     fit = solve_view_azimuth(crops, masks, [truth[name]["gsd_m"] for name in truth])
     assert fit.azimuth_deg is None and "nadir" in fit.reason
+
+
+def test_the_view_angle_is_scaled_by_the_shadows_only_where_leans_grow_with_height():
+    leaning = [LeanReading((0.0, math.tan(math.radians(15.0)) * eave), 5.0, 0.1) for eave in (3.0, 6.0, 9.0, 12.0)]
+    angle, why = solve_off_nadir(leaning, [3.0, 6.0, 9.0, 12.0])
+    assert why is None and angle == pytest.approx(15.0)
+    offset = [LeanReading((0.0, 1.5 + 0.1 * k), 5.0, 0.1) for k in range(4)]  # footprints 1.5 m off their roofs
+    angle, why = solve_off_nadir(offset, [12.0, 3.0, 9.0, 6.0])
+    assert angle is None and "do not grow with the buildings' heights" in why
+    assert solve_off_nadir(offset, [None] * 4)[0] is None
 
 
 def test_the_view_is_read_from_a_satellite_images_metadata():

@@ -38,6 +38,8 @@ COMPARED_M = 3.0  # the peak is compared with the median over offsets of at leas
 MIN_PEAK = 1.3  # the best offset's edge strength over the median offset's: less, and no outline stands out
 MIN_LEAN_M = 0.3  # leans shorter than this do not tell the view's azimuth (a pixel or two)
 MIN_EVIDENCE = 0.5  # the solved azimuth's mean evidence below this: no roof leans, or their leans disagree
+MIN_PAIRS = 4  # buildings with a lean and a shadow from which leans are checked to grow with height
+MIN_LEAN_CORRELATION = 0.3
 
 
 @dataclass(frozen=True)
@@ -231,12 +233,24 @@ def solve_view_azimuth(crops, masks, gsds, reach_m: float = 8.0, step_deg: float
     return ViewFit(float(azimuths[best]), float(values[best]), len(maps))
 
 
-def solve_off_nadir(leans, eaves) -> float | None:
+def solve_off_nadir(leans, eaves) -> tuple[float | None, str | None]:
     """The view's off-nadir angle (degrees) from lean readings along its azimuth and the eaves in metres known
-    otherwise (the shadows', None where unknown): the median of lean over eave; None when no pair is known."""
-    ratios = [lean.length_m / eave for lean, eave in zip(leans, eaves)
-              if lean.offset_m is not None and eave is not None and eave > 0]
-    return math.degrees(math.atan(float(np.median(ratios)))) if ratios else None
+    otherwise (the shadows', None where unknown): the median of lean over eave; or (None, why not). A lean
+    grows with the building's height; footprints that sit off their roofs by a constant (traced from another
+    source, shifted) do not, so across ``MIN_PAIRS`` buildings or more the leans must rise with the eaves
+    (correlation at least ``MIN_LEAN_CORRELATION``)."""
+    pairs = np.array([(lean.length_m, eave) for lean, eave in zip(leans, eaves)
+                      if lean.offset_m is not None and eave is not None and eave > 0])
+    if not len(pairs):
+        return None, ("no building shows both a lean and a shadow to scale the view's angle: give "
+                      "--view-off-nadir")
+    if len(pairs) >= MIN_PAIRS and np.ptp(pairs[:, 0]) > 0 and np.ptp(pairs[:, 1]) > 0:
+        correlation = float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1])
+        if correlation < MIN_LEAN_CORRELATION:
+            return None, (f"the roofs' offsets from their footprints do not grow with the buildings' heights "
+                          f"(correlation {correlation:.2f}, at least {MIN_LEAN_CORRELATION}): the footprints sit off "
+                          f"the roofs rather than a view leaning them; give --view-off-nadir if it is one")
+    return math.degrees(math.atan(float(np.median(pairs[:, 0] / pairs[:, 1])))), None
 
 
 def lean_eave(reading: LeanReading, view: View) -> tuple[float | None, float | None, str | None]:
