@@ -172,7 +172,7 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     if mask.sum() < MIN_PIXELS:
         return record(footprint.id, "skipped", f"too small to reconstruct ({int(mask.sum())} pixels, at least "
                       f"{MIN_PIXELS})", centroid=centroid, warnings=warnings)
-    bounds = (low[0], low[1], high[0], high[1])
+    bounds, half_span = (low[0], low[1], high[0], high[1]), roof_half_span(mask, photo.gsd)
     lean = lean_reading(polygon, photo, bounds, view) if sun and view is not None else None
     reading = shadow_reading(polygon, photo, bounds, margin, sun, footprints, index,
                              lean.offset_m if lean is not None else None,
@@ -180,9 +180,9 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
     if lean is not None:
         from .geo.lean import combine_cues, lean_eave
 
-        reading = combine_cues(reading, lean_eave(lean, view), roof_half_span(mask, photo.gsd))
+        reading = combine_cues(reading, lean_eave(lean, view), half_span)
     try:
-        heights = building_heights(roof_half_span(mask, photo.gsd), settings.eave_height, settings.ridge_height,
+        heights = building_heights(half_span, settings.eave_height, settings.ridge_height,
                                    settings.storeys, footprint.attributes, settings.fields, reading, image_reason)
     except EngineError as error:
         return record(footprint.id, "failed", str(error), centroid=centroid, warnings=warnings)

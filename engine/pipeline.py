@@ -230,7 +230,8 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     else the default); without, in source pixels. ``heights``: "image", "default" or None (the image when
     the sun's elevation is known); ``sun``: the sun as ``engine.geo.sun.given_sun`` gives it (its azimuth
     solved from the shadow where None); ``height_correction``: "learned" moves the shadow's reading by
-``engine.nets.height_correction``, "none" keeps it; what decided, and the sun, go into the result's settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
+    ``engine.nets.height_correction``, "none" keeps it; what decided, and the sun, go into the result's
+    settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
     from .geo.sun import check_image_heights
     from .nets.camera_fit import fit_camera  # scipy: Powell's method

@@ -209,9 +209,8 @@ def worker_environment() -> dict:
 def forwarded(args) -> list[str]:
     """The arguments a worker needs to make the same buildings as this run."""
     argv = ["--out", args.out, "--seed", str(args.seed), "--roofs", args.roofs, "--footprints", args.footprints,
-            "--points", str(args.points), "--samples", str(args.samples), "--threads", str(args.threads),
-            ] + (["--whole-shadow"] if args.whole_shadow else []) \
-        + (["--orthorectify"] if args.orthorectify else [])
+            "--points", str(args.points), "--samples", str(args.samples), "--threads", str(args.threads)]
+    argv += [flag for flag, on in (("--whole-shadow", args.whole_shadow), ("--orthorectify", args.orthorectify)) if on]
     for flag, values in (("--gsd", args.gsd), ("--eave", args.eave), ("--pitch", args.pitch),
                          ("--sun-elevation", args.sun_elevation), ("--sun-azimuth", args.sun_azimuth),
                          ("--off-nadir", args.off_nadir), ("--off-nadir-azimuth", args.off_nadir_azimuth)):

@@ -27,8 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..errors import EngineError
-from .shadows import luminance
+from .shadows import check_crop, coarsened, luminance
 
 READ_GSD_M = 0.15  # finer crops are read at this pixel size (a lean of 0.15 m is 1 m of eave at 8.5°)
 MAX_OFF_NADIR_DEG = 30.0  # a lean is searched up to this view angle where the view is unknown
@@ -70,18 +69,6 @@ class LeanReading:
     @property
     def length_m(self) -> float:
         return float(math.hypot(*self.offset_m)) if self.offset_m else 0.0
-
-
-def _at_read_gsd(rgb, mask, gsd: float):
-    """The crop and footprint brought to READ_GSD_M where finer (area averaging), with their GSD."""
-    rgb, mask = np.asarray(rgb)[..., :3], np.asarray(mask).astype(bool)
-    if gsd < READ_GSD_M:
-        scale = gsd / READ_GSD_M
-        size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
-        gsd = gsd * mask.shape[1] / size[0]
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
-    return rgb, mask, gsd
 
 
 class OutlineEdges:
@@ -135,14 +122,8 @@ def _lean_scores(rgb, mask, gsd: float, reach_m: float):
     """The crop at the reading GSD and its outline's edges (:class:`OutlineEdges`) over offsets up to
     ``reach_m`` (and at least ``COMPARED_M``, the offsets the peak is compared with): (edges, gsd) or a
     reason."""
-    rgb, mask = np.asarray(rgb), np.asarray(mask).astype(bool)
-    if rgb.ndim != 3 or rgb.shape[2] < 3:
-        raise EngineError(f"the lean reader takes an RGB crop (H, W, 3), not an array of shape {rgb.shape}")
-    if mask.shape != rgb.shape[:2]:
-        raise EngineError(f"the footprint mask {mask.shape} must have the crop's size {rgb.shape[:2]}")
-    if not (math.isfinite(gsd) and gsd > 0):
-        raise EngineError(f"the lean reader needs the ground sampling distance in metres per pixel, not {gsd}")
-    rgb, mask, gsd = _at_read_gsd(rgb, mask, gsd)
+    rgb, mask = check_crop(rgb, mask, gsd, "the lean reader")
+    rgb, mask, gsd, _ = coarsened(rgb, mask, gsd, READ_GSD_M)
     if mask.sum() < 16:
         return None, gsd, "the footprint is too small in this crop to read its lean"
     reach = int(math.ceil(min(max(reach_m, COMPARED_M) / gsd, max(mask.shape))))

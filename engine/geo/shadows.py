@@ -113,22 +113,42 @@ def inside_distance(mask: np.ndarray) -> np.ndarray:
     return np.maximum(distance - 0.5, 0.0)
 
 
-def check_inputs(rgb, mask, gsd: float, sun: Sun) -> tuple:
+def check_crop(rgb, mask, gsd: float, reader: str) -> tuple:
+    """An RGB crop and its building mask as a reader (``reader``: "the shadow reader", "the lean reader")
+    takes them, or one EngineError naming what is wrong."""
     rgb, mask = np.asarray(rgb), np.asarray(mask).astype(bool)
     if rgb.ndim != 3 or rgb.shape[2] < 3:
-        raise EngineError(f"the shadow reader takes an RGB crop (H, W, 3), not an array of shape {rgb.shape}")
+        raise EngineError(f"{reader} takes an RGB crop (H, W, 3), not an array of shape {rgb.shape}")
     if mask.shape != rgb.shape[:2]:
         raise EngineError(f"the building mask {mask.shape} must have the crop's size {rgb.shape[:2]}: give a mask "
                           f"at the crop's resolution")
     if not (math.isfinite(gsd) and gsd > 0):
-        raise EngineError(f"the shadow reader needs the ground sampling distance in metres per pixel, not {gsd}")
+        raise EngineError(f"{reader} needs the ground sampling distance in metres per pixel, not {gsd}")
+    return rgb[..., :3], mask
+
+
+def check_inputs(rgb, mask, gsd: float, sun: Sun) -> tuple:
+    rgb, mask = check_crop(rgb, mask, gsd, "the shadow reader")
     if sun.elevation_deg is None or not math.isfinite(sun.elevation_deg) or not 0 < sun.elevation_deg < 90:
         raise EngineError(f"the sun's elevation must be given in degrees above the horizon (0..90), not "
                           f"{sun.elevation_deg}: use --sun-elevation or --sun-time")
     if not math.isfinite(sun.azimuth_deg):
         raise EngineError(f"the sun's azimuth must be a number of degrees clockwise from north, not "
                           f"{sun.azimuth_deg}")
-    return rgb[..., :3], mask
+    return rgb, mask
+
+
+def coarsened(rgb, mask, gsd: float, coarsest: float) -> tuple:
+    """The crop and its mask brought to ``coarsest`` metres per pixel where finer (area averaging; a pixel is
+    in the mask when over half of it was), with their pixel size and the new (width, height), or None where
+    nothing changed."""
+    if gsd >= coarsest:
+        return rgb, mask, gsd, None
+    scale = gsd / coarsest
+    size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
+    return (cv2.resize(rgb, size, interpolation=cv2.INTER_AREA),
+            cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5,
+            gsd * mask.shape[1] / size[0], size)
 
 
 def shadow_ends(lum: np.ndarray, last: np.ndarray, threshold: float, rim: int, gap: int) -> tuple:
@@ -188,12 +208,9 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     if others.shape != mask.shape:
         raise EngineError(f"the other buildings' mask {others.shape} must have the crop's size {mask.shape}")
     others &= ~mask
-    if gsd < READ_GSD_M:  # finer pixels add cost, not height: a pixel of 0.15 m is under 0.15 m of height at 45°
-        scale = gsd / READ_GSD_M
-        size = (max(int(round(mask.shape[1] * scale)), 1), max(int(round(mask.shape[0] * scale)), 1))
-        gsd = gsd * mask.shape[1] / size[0]
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+    # finer pixels add cost, not height: a pixel of 0.15 m is under 0.15 m of height at 45°
+    rgb, mask, gsd, size = coarsened(rgb, mask, gsd, READ_GSD_M)
+    if size is not None:
         others = cv2.resize(others.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.0
     elevation = sun.elevation_deg
     if elevation > MAX_ELEVATION_DEG:

@@ -39,15 +39,9 @@ def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float
     resolution, metres per pixel), as the network takes them: the crop's measured at ``FEATURE_GSD_M``
     (brought there where finer), so that they are the same at any zoom users bring."""
     from ..geo.heights import default_roof_rise, roof_half_span
-    from ..geo.shadows import luminance
+    from ..geo.shadows import coarsened, luminance
 
-    mask, rgb = np.asarray(mask).astype(bool), np.asarray(rgb)[..., :3]
-    if gsd < FEATURE_GSD_M:
-        size = (max(int(round(mask.shape[1] * gsd / FEATURE_GSD_M)), 1),
-                max(int(round(mask.shape[0] * gsd / FEATURE_GSD_M)), 1))
-        gsd = gsd * mask.shape[1] / size[0]
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+    rgb, mask, gsd, _ = coarsened(np.asarray(rgb)[..., :3], np.asarray(mask).astype(bool), gsd, FEATURE_GSD_M)
     if mask.sum() < 4:
         mask = np.zeros_like(mask)
         mask[mask.shape[0] // 2, mask.shape[1] // 2] = True
