@@ -207,7 +207,7 @@ def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Fo
     if corrected:
         from .nets.height_correction import bundled_correction
 
-        reading = bundled_correction().apply(reading, crop, mask, photo.gsd, sun.elevation_deg)
+        reading = bundled_correction().apply(reading, crop, mask, photo.gsd, sun, lean_m=lean_m)
     return reading
 
 

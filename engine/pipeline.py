@@ -278,7 +278,7 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         if reading is not None and height_correction == "learned":
             from .nets.height_correction import bundled_correction
 
-            reading = bundled_correction().apply(reading, rgb, result.mask, gsd, found_sun.elevation_deg)
+            reading = bundled_correction().apply(reading, rgb, result.mask, gsd, found_sun, pipeline.roofnet)
     decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,
                                image_reason=reason)
     metric = metric_reconstruction(result, gsd, decided)

@@ -217,8 +217,9 @@ def test_reconstruct_takes_its_heights_from_the_shadow_and_says_so(tmp_path):
 
     points, _ = read_ply(out)
     assert points[:, 2].max() == pytest.approx(TRUTH[name]["top_m"], rel=0.10)
-    corrected = run_engine_cli(*command)  # by default the learned correction moves the reading, and says so
-    assert corrected.returncode == 0 and "from image (shadow+correction)" in corrected.stdout
+    # by default the learned correction moves the reading, with the roof's shading, and says so
+    corrected = run_engine_cli(*command)
+    assert corrected.returncode == 0 and "from image (shadow+shading+correction)" in corrected.stdout
 
 
 @pytest.mark.slow
@@ -306,13 +307,13 @@ def test_the_learned_correction_is_data_and_moves_a_flat_roofs_top_towards_its_e
     rgb, mask = building(name)
     truth, gsd = TRUTH[name], TRUTH[name]["gsd_m"]
     reading = read_shadow(rgb, mask, gsd, SUN)
-    corrected = bundled_correction().apply(reading, rgb, mask, gsd, SUN.elevation_deg)
-    assert corrected.corrected and corrected.cues == "shadow+correction" and corrected.top >= corrected.eave
+    corrected = bundled_correction().apply(reading, rgb, mask, gsd, SUN)
+    assert corrected.corrected and corrected.top >= corrected.eave
+    assert corrected.cues == "shadow+shading+correction" and corrected.shading_pitch_deg <= 5.0  # it reads flat
     assert abs(corrected.top - truth["top_m"]) < abs(reading.top - truth["top_m"])
     large = cv2.resize(rgb, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
     large_mask = cv2.resize(mask.astype(np.uint8), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) > 0
-    again = bundled_correction().apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2,
-                                       SUN.elevation_deg)
+    again = bundled_correction().apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2, SUN)
     assert again.top == pytest.approx(corrected.top, rel=0.05) and again.eave == pytest.approx(corrected.eave, rel=0.05)
     unread = ShadowReading(None, None, reason="no dark band")
-    assert bundled_correction().apply(unread, rgb, mask, gsd, 35.0) is unread
+    assert bundled_correction().apply(unread, rgb, mask, gsd, SUN) is unread

@@ -3,15 +3,16 @@
     python -m aim2pc_addon.datagen --count 900 --seed 51 --workers 2 --threads 1 --points 200 --samples 8 \\
         --whole-shadow --out data/heights_train                         # the training set (nadir)
     python -m bench.experiments.height_correction --train data/heights_train \\
-        --test data/heights_heldout [--out runs/height_correction]
+        [--test data/heights_heldout] [--out runs/height_correction] [--write engine/models/height_correction.pt]
 
 The geometric reader (``engine.geo.shadows.read_shadow``, each building read with its neighbours'
 footprints as ``batch`` reads it) is right to half a metre for most buildings and metres off for a minority
 (a mansard's break taken for its eave, a shed's high wall, a flat roof given the default's rise). This asks
 whether what the reading and the crop show can tell those apart: a model learns the reader's error (true
 minus read, eave and top) from features of the reading (eave, top, their uncertainties, rays, the top's
-cue, the slope), of the roof as seen (its shading's spread and brightness against the ground) and of the
-footprint (area, half span, compactness), with the sun's elevation and the GSD. Two models: ridge
+cue, the slope), of the roof as seen (its shading's spread and brightness against the ground, and the pitch
+and rise its faces' shading shows, ``engine.roof.rise``) and of the footprint (area, half span,
+compactness), with the sun's elevation. Two models: ridge
 regression (closed form) and a small MLP (torch, 2 x 64, Huber loss; the mean of five seeds); the ridge's
 strength and the MLP's steps are chosen on a validation fifth of the training set, never on the test set; the test set is read
 once, with the choice. Printed: eave and top RMSE, bias and median absolute error of the reader and of
@@ -37,19 +38,24 @@ def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
     building read as batch reads it, or None where no shadow was read."""
     from engine.nets.height_correction import correction_features
     from engine.geo.shadows import Sun, read_shadow
+    from engine.roof.rise import read_roof_rise
 
-    reading = read_shadow(rgb, mask, gsd, Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"]),
-                          others=neighbour_footprints(meta, mask.shape))
+    sun = Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"])
+    reading = read_shadow(rgb, mask, gsd, sun, others=neighbour_footprints(meta, mask.shape))
     if reading.reason is not None:
         return None
-    return correction_features(reading, rgb, mask, gsd, meta["sun_elevation_deg"])
+    return correction_features(reading, rgb, mask, gsd, sun.elevation_deg, read_roof_rise(rgb, mask, gsd, sun))
 
 
 def table(folder: Path, cache: Path) -> dict:
-    """Features, truth and names of every building of a generator folder whose shadow was read (cached)."""
+    """Features, truth and names of every building of a generator folder whose shadow was read (cached, with
+    the feature list it was read with: another list reads it again)."""
+    from engine.nets.height_correction import FEATURES
+
     if cache.is_file():
         with np.load(cache, allow_pickle=False) as arrays:
-            return {key: arrays[key] for key in arrays.files}
+            if arrays["features"].tolist() == list(FEATURES):
+                return {key: arrays[key] for key in arrays.files if key != "features"}
     rows, truth, names, roofs = [], [], [], []
     started = time.monotonic()
     for path in sorted(folder.glob("meta/*.json")):
@@ -65,7 +71,7 @@ def table(folder: Path, cache: Path) -> dict:
     data = {"x": np.array(rows, np.float64), "y": np.array(truth, np.float64), "names": np.array(names),
             "roofs": np.array(roofs)}
     cache.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(cache, **data)
+    np.savez(cache, features=np.array(FEATURES), **data)
     return data
 
 
@@ -90,12 +96,12 @@ def ensemble(x, y, steps: int, members: int = ENSEMBLE):
 def mlp(x, y, steps: int, seed: int = 0):
     import torch
 
-    from engine.nets.height_correction import networks
+    from engine.nets.height_correction import networks, standardised
 
     torch.manual_seed(seed)
     mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
-    net = networks(1)[0]
-    inputs = torch.tensor((x - mean) / scale, dtype=torch.float32)
+    net = networks(1, x.shape[1])[0]
+    inputs = torch.tensor(standardised(x, mean, scale), dtype=torch.float32)
     targets = torch.tensor(y, dtype=torch.float32)
     optimiser = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
     for _ in range(steps):
@@ -106,7 +112,7 @@ def mlp(x, y, steps: int, seed: int = 0):
 
     def predict(new):
         with torch.no_grad():
-            return net(torch.tensor((new - mean) / scale, dtype=torch.float32)).numpy().astype(np.float64)
+            return net(torch.tensor(standardised(new, mean, scale), dtype=torch.float32)).numpy().astype(np.float64)
     predict.parts = (mean, scale, net)
     return predict
 
@@ -143,7 +149,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.experiments.height_correction",
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--train", type=Path, nargs="+", required=True, help="generator folders to train on")
-    parser.add_argument("--test", type=Path, required=True)
+    parser.add_argument("--test", type=Path, help="the held-out set, read after the choice (leave it out while "
+                                                  "choosing: it is read once, with the final choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/height_correction"))
     parser.add_argument("--write", type=Path, help="also write the chosen MLP ensemble, trained on the whole "
                                                    "training set, here (engine/models/height_correction.pt)")
@@ -177,6 +184,8 @@ def main(argv=None) -> int:
             raise SystemExit("the ridge was chosen: engine.nets.height_correction takes an MLP ensemble")
         write_checkpoint(args.write, model, train["names"], setting)
         print(f"wrote {args.write}")
+    if args.test is None:
+        return 0
     test = table(args.test, args.out / "test.npz")
     read = test["x"][:, :2]
     corrected = read + model(test["x"])

@@ -20,7 +20,11 @@ top RMSE and bias (metres) of:
   (``neighbour_footprints``), as ``batch --sun-elevation`` reads each building with the block's other
   footprints: a shadow that runs into a neighbour's lit roof is read on its other rays.
 - ``rule, corrected``: that rule with the shadow's reading moved by the learned correction
-  (``engine.nets.height_correction``), as ``batch`` and ``reconstruct`` do by default.
+  (``engine.nets.height_correction``, which takes the roof's shading among its inputs), as ``batch`` and
+  ``reconstruct`` do by default.
+
+Then the roof's rise (top less eave) on its own: the default rule's and the one its shading shows
+(``engine.roof.rise``, the roof network telling the faces, the true sun).
 
 Then the zoom check: each view at most 0.125 m/px read again at twice and four times its pixel size.
 
@@ -67,6 +71,7 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
     from engine.nets.height_correction import bundled_correction
     from engine.geo.heights import building_heights, roof_half_span
     from engine.geo.shadows import Sun, read_shadow
+    from engine.roof.rise import read_roof_rise
 
     correction = bundled_correction()
     rows = []
@@ -83,7 +88,7 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
         rule = building_heights(roof_half_span(mask, gsd), image=reading)
         rule_beside = building_heights(roof_half_span(mask, gsd), image=beside)
         learned = building_heights(roof_half_span(mask, gsd),
-                                   image=correction.apply(beside, rgb, mask, gsd, sun.elevation_deg))
+                                   image=correction.apply(beside, rgb, mask, gsd, sun))
         rows.append({"name": meta["name"], "roof": meta["roof"], "gsd": gsd, "elevation": meta["sun_elevation_deg"],
                      "eave": meta["levels"]["eave_m"], "top": meta["levels"]["top_m"],
                      "default": (default.eave, default.ridge), "rule": (rule.eave, rule.ridge),
@@ -91,7 +96,9 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
                      "top_cue": reading.top_cue, "reason": reading.reason,
                      "rule_beside": (rule_beside.eave, rule_beside.ridge),
                      "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None,
-                     "rule_learned": (learned.eave, learned.ridge)})
+                     "rule_learned": (learned.eave, learned.ridge),
+                     "rises": {"default": default.ridge - default.eave,
+                               "shading": read_roof_rise(rgb, mask, gsd, sun).rise_m}})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
     return rows
 
@@ -129,6 +136,16 @@ def print_generated(rows: list[dict]) -> dict:
             line = summary(chosen, key)
             print(f"{group:18s} {label:20s} {line}")
             report.setdefault(group, {})[label] = line.strip()
+    print("group              roof's rise (top less eave) RMSE, median |e| (m): the default rule's, the shading's")
+    for group, members in groups.items():
+        parts = []
+        for cue in ("default", "shading"):
+            error = np.array([row["rises"][cue] - (row["top"] - row["eave"]) for row in members
+                              if row["rises"][cue] is not None])
+            parts.append(f"{cue} {len(error):4d} {math.sqrt((error ** 2).mean()):5.2f} {np.median(np.abs(error)):5.2f}"
+                         if len(error) else f"{cue}    -")
+        print(f"{group:18s} " + "   ".join(parts))
+        report[group]["rise"] = "   ".join(parts)
     reasons = {}
     for row in rows:
         if row["reason"]:
@@ -163,7 +180,7 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
             gsd = meta["gsd_m"] * mask.shape[1] / size[0]
             reading = read_shadow(small, small_mask, gsd, sun)
             readings["read"].append(reading)
-            readings["corrected"].append(correction.apply(reading, small, small_mask, gsd, sun.elevation_deg))
+            readings["corrected"].append(correction.apply(reading, small, small_mask, gsd, sun))
         for kind, found in readings.items():
             if all(reading.reason is None for reading in found):
                 eaves, tops = (np.array([getattr(r, key) for r in found]) for key in ("eave", "top"))

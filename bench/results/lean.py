@@ -53,7 +53,7 @@ def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
         lean = lean_eave(reading, view)
         leaning = read_shadow(rgb, footprint, gsd, sun, lean_m=reading.offset_m)  # past the leaning roof
         both = combine_cues(leaning, lean, half_span)
-        learned = combine_cues(correction.apply(leaning, rgb, footprint, gsd, sun.elevation_deg), lean, half_span)
+        learned = combine_cues(correction.apply(leaning, rgb, footprint, gsd, sun, lean_m=reading.offset_m), lean, half_span)
         default = building_heights(half_span)
         lean_only = combine_cues(None, lean, half_span)
         rows.append({"name": name, "roof": meta["roof"], "gsd": gsd, "tilt": meta["off_nadir_deg"],

@@ -167,6 +167,14 @@ def read_lean(rgb, mask, gsd: float, view: View, tallest_m: float = TALLEST_LEAN
     return LeanReading((float(offset[0]), float(offset[1])), peak, float(sigma_px * gsd))
 
 
+def leaning_roof(mask, lean_m, gsd: float) -> np.ndarray:
+    """The footprint moved by its roof's lean (east, north metres): the roof's outline as an off-nadir
+    orthophoto shows it."""
+    mask = np.asarray(mask).astype(np.uint8)
+    shift = np.float32([[1, 0, lean_m[0] / gsd], [0, 1, -lean_m[1] / gsd]])
+    return cv2.warpAffine(mask, shift, mask.shape[::-1], flags=cv2.INTER_NEAREST) > 0
+
+
 @dataclass(frozen=True)
 class ViewFit:
     """The view's azimuth solved from the buildings' leans (None where none shows): ``evidence``, the mean

@@ -69,10 +69,12 @@ class ShadowReading:
     top_cue: str | None = None
     slope_deg: float | None = None
     corrected: bool = False  # the eave and top moved by the learned correction (engine.nets.height_correction)
+    shading_pitch_deg: float | None = None  # the roof's pitch its shading showed the correction (engine.roof.rise)
 
     @property
     def cues(self) -> str:
-        return "shadow+correction" if self.corrected else "shadow"
+        return "shadow" + ("+shading" if self.shading_pitch_deg is not None else "") + \
+            ("+correction" if self.corrected else "")
 
 
 

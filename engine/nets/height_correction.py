@@ -4,8 +4,9 @@ The geometric reader (``engine.geo.shadows.read_shadow``) is right to half a met
 metres off for a minority: a flat roof given the default's rise (a shadow cannot tell a flat roof from a roof
 less steep than the sun), a mansard's break taken for its eave, a shed's high wall. A small network learns
 the reader's error, true minus read, of the eave and of the top, from :data:`FEATURES`: the reading's own
-figures, the roof's shading as seen, the footprint's size and shape and the sun's elevation; none that
-depends on the pixel size, so that a building is corrected alike at any zoom.
+figures, the roof's shading as seen, the pitch and rise that its faces' shading shows under the sun
+(``engine.roof.rise``, the roof network telling the faces), the footprint's size and shape and the sun's
+elevation; none that depends on the pixel size, so that a building is corrected alike at any zoom.
 
 Trained on generated buildings only (``bench/experiments/height_correction.py``, which writes the bundled
 ``engine/models/height_correction.pt``: five MLPs of 2 x 64, their mean): the Blender generator's roofs,
@@ -28,16 +29,22 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "height_co
 # None depends on the pixel size (the GSD, a count of rays, the reading's pixel-bound uncertainty): the same
 # building at another zoom is corrected alike.
 FEATURES = ("eave", "top", "slope_deg", "cue_shadow", "shading_spread", "roof_brightness", "area_m2", "half_span_m",
-            "rectangularity", "sun_elevation_deg", "default_rise")
+            "rectangularity", "sun_elevation_deg", "default_rise", "shading_pitch_deg", "shading_rise_m",
+            "shading_contrast", "sloped_share")
 FEATURE_GSD_M = 0.5  # the crop's features are measured at this pixel size: the coarsest users bring
 HIDDEN = 64
+# Inputs are standardised by the training set's mean and spread and held within this many spreads: a crop unlike
+# the generator's (a drawn roof of one colour, real imagery) is taken at the edge of what was learned, not
+# extrapolated into metres of correction.
+INPUT_CLIP = 4.0
 MIN_EAVE_M = 1.0  # a corrected eave is never put below this
 
 
-def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float) -> np.ndarray:
-    """:data:`FEATURES` of a read ``ShadowReading`` and its crop (RGB, the footprint's mask at its
-    resolution, metres per pixel), as the network takes them: the crop's measured at ``FEATURE_GSD_M``
-    (brought there where finer), so that they are the same at any zoom users bring."""
+def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float, rise) -> np.ndarray:
+    """:data:`FEATURES` of a read ``ShadowReading``, its crop (RGB, the footprint's mask at its resolution,
+    metres per pixel) and the roof's ``engine.roof.rise.RiseReading``, as the network takes them: the crop's
+    measured at ``FEATURE_GSD_M`` (brought there where finer), so that they are the same at any zoom users
+    bring."""
     from ..geo.heights import default_roof_rise, roof_half_span
     from ..geo.shadows import coarsened, luminance
 
@@ -60,14 +67,20 @@ def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float
               "roof_brightness": float(median / max(np.percentile(ground, 75), 1.0)),
               "area_m2": math.log(area), "half_span_m": half_span,
               "rectangularity": float(mask.sum()) / max((width + 1) * (height + 1), 1.0),
-              "sun_elevation_deg": float(sun_elevation_deg), "default_rise": default_roof_rise(half_span)}
+              "sun_elevation_deg": float(sun_elevation_deg), "default_rise": default_roof_rise(half_span),
+              "shading_pitch_deg": rise.pitch_deg or 0.0,
+              "shading_rise_m": rise.rise_m or 0.0, "shading_contrast": rise.contrast, "sloped_share": rise.sloped_share}
     return np.array([values[name] for name in FEATURES], dtype=np.float64)
 
 
-def networks(members: int):
+def standardised(features, mean, scale) -> np.ndarray:
+    return np.clip((np.atleast_2d(features) - mean) / scale, -INPUT_CLIP, INPUT_CLIP)
+
+
+def networks(members: int, inputs: int = len(FEATURES)):
     import torch
 
-    return [torch.nn.Sequential(torch.nn.Linear(len(FEATURES), HIDDEN), torch.nn.SiLU(),
+    return [torch.nn.Sequential(torch.nn.Linear(inputs, HIDDEN), torch.nn.SiLU(),
                                 torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.SiLU(), torch.nn.Linear(HIDDEN, 2))
             for _ in range(members)]
 
@@ -98,17 +111,28 @@ class HeightCorrection:
         """The reader's expected error (true minus read; eave, top in metres) for rows of :data:`FEATURES`."""
         import torch
 
-        inputs = torch.tensor((np.atleast_2d(features) - self.mean) / self.scale, dtype=torch.float32)
+        inputs = torch.tensor(standardised(features, self.mean, self.scale), dtype=torch.float32)
         with torch.no_grad():
             return np.mean([network(inputs).numpy() for network in self.members], axis=0).astype(np.float64)
 
-    def apply(self, reading, rgb, mask, gsd: float, sun_elevation_deg: float):
-        """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set); others as they are."""
+    def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None):
+        """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set, and ``shading_pitch_deg``
+        where the roof's shading was read, by ``roofnet`` or the bundled roof network); others as they are.
+        ``sun``: the ``engine.geo.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
+        from the footprint (east, north metres), where the roof's shading is read."""
+        from ..roof.rise import read_roof_rise
+
         if reading is None or reading.reason is not None:
             return reading
-        delta = self.error(correction_features(reading, rgb, mask, gsd, sun_elevation_deg))[0]
+        if lean_m is not None:
+            from ..geo.lean import leaning_roof
+
+            mask = leaning_roof(mask, lean_m, gsd)
+        rise = read_roof_rise(rgb, mask, gsd, sun, roofnet)
+        delta = self.error(correction_features(reading, rgb, mask, gsd, sun.elevation_deg, rise))[0]
         eave = max(reading.eave + float(delta[0]), MIN_EAVE_M)
-        return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), corrected=True)
+        return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), corrected=True,
+                       shading_pitch_deg=rise.pitch_deg)
 
 
 @lru_cache(maxsize=2)

@@ -1,0 +1,52 @@
+"""The roof's rise read from its shading (engine.roof.rise), on the Blender generator's buildings of
+``tests/data/shadow_block`` (one sun: azimuth 137, elevation 35 degrees), with the bundled roof network."""
+import numpy as np
+import pytest
+
+from engine.geo.shadows import Sun
+from engine.roof.rise import read_roof_rise
+from test_shadows import SUN, TRUTH, building
+
+PITCHED = ("syn44_000000", "syn44_000003", "syn44_000004")  # a gable (rise 2.82 m) and two hips (1.14, 3.76 m)
+FLAT = ("syn44_000002", "syn44_000005", "syn44_000009")
+
+
+@pytest.mark.parametrize("name", PITCHED)
+def test_a_pitched_roofs_rise_is_read_from_its_faces_shading_within_a_quarter(name):
+    rgb, mask = building(name)
+    truth = TRUTH[name]
+    reading = read_roof_rise(rgb, mask, truth["gsd_m"], SUN)
+    assert reading.reason is None and 5.0 < reading.pitch_deg < 50.0
+    assert reading.rise_m == pytest.approx(truth["top_m"] - truth["eave_m"], rel=0.25)
+
+
+@pytest.mark.parametrize("name", FLAT)
+def test_a_flat_roof_reads_as_flat(name):
+    rgb, mask = building(name)
+    reading = read_roof_rise(rgb, mask, TRUTH[name]["gsd_m"], SUN)
+    assert reading.reason is None and reading.pitch_deg <= 5.0 and reading.rise_m < 0.5
+
+
+def test_the_reading_follows_the_sun_in_the_image_frame():
+    """The building and its sun turned a quarter (image up to the left, the sun's azimuth 90 degrees less) read
+    alike; the same roof under the sun from the opposite side does not (its lit faces are then the wrong ones)."""
+    name = "syn44_000004"
+    rgb, mask = building(name)
+    gsd = TRUTH[name]["gsd_m"]
+    reading = read_roof_rise(rgb, mask, gsd, SUN)
+    turned = read_roof_rise(np.ascontiguousarray(np.rot90(rgb)), np.ascontiguousarray(np.rot90(mask)), gsd,
+                            Sun(SUN.azimuth_deg - 90.0, SUN.elevation_deg))
+    assert turned.pitch_deg == pytest.approx(reading.pitch_deg, abs=2.0)
+    assert turned.rise_m == pytest.approx(reading.rise_m, rel=0.1)
+    opposite = read_roof_rise(rgb, mask, gsd, Sun(SUN.azimuth_deg + 180.0, SUN.elevation_deg))
+    assert abs(opposite.pitch_deg - reading.pitch_deg) > 10.0
+
+
+def test_a_roof_of_one_brightness_shows_no_pitch_and_an_empty_footprint_says_why():
+    name = "syn44_000000"
+    rgb, mask = building(name)
+    painted = rgb.copy()
+    painted[mask] = rgb[mask].mean(axis=0).astype(np.uint8)  # a shed, or a flat roof: one plane, one brightness
+    assert read_roof_rise(painted, mask, TRUTH[name]["gsd_m"], SUN).pitch_deg == 0.0
+    empty = read_roof_rise(rgb, np.zeros_like(mask), TRUTH[name]["gsd_m"], SUN)
+    assert empty.rise_m is None and "empty" in empty.reason
