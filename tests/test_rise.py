@@ -49,4 +49,33 @@ def test_a_roof_of_one_brightness_shows_no_pitch_and_an_empty_footprint_says_why
     painted[mask] = rgb[mask].mean(axis=0).astype(np.uint8)  # a shed, or a flat roof: one plane, one brightness
     assert read_roof_rise(painted, mask, TRUTH[name]["gsd_m"], SUN).pitch_deg == 0.0
     empty = read_roof_rise(rgb, np.zeros_like(mask), TRUTH[name]["gsd_m"], SUN)
-    assert empty.rise_m is None and "empty" in empty.reason
+    assert empty.rise_m is None and "covers 0 pixels" in empty.reason
+
+
+def test_a_grey_or_16_bit_crop_is_read_like_its_rgb_and_a_tiny_or_blank_roof_says_why():
+    from test_shadows import shadow_on_a_neighbour
+
+    name = "syn44_000004"
+    rgb, mask = building(name)
+    gsd = TRUTH[name]["gsd_m"]
+    # 16-bit: stretched to 8-bit as image files are (2nd to 98th percentile), which bends the faces' brightness
+    # ratios, so only read, not compared (docs/city-blocks.md says so)
+    assert read_roof_rise(rgb.astype(np.uint16) * 257, mask, gsd, SUN).reason is None
+    grey = read_roof_rise(rgb.mean(axis=2).astype(np.uint8), mask, gsd, SUN)
+    assert grey.reason is None and 5.0 < grey.pitch_deg < 50.0
+    tiny = np.zeros_like(mask)
+    tiny[mask.shape[0] // 2, mask.shape[1] // 2] = True
+    assert "fewer than the" in read_roof_rise(rgb, tiny, gsd, SUN).reason
+    drawn, house, _ = shadow_on_a_neighbour()  # one flat colour: the network sees no faces
+    blank = read_roof_rise(drawn, house, 0.2, Sun(180.0, 45.0))
+    assert blank.rise_m is None and "fewer than two roof faces" in blank.reason
+
+
+def test_the_leaning_roof_is_the_footprint_moved_east_and_north():
+    from engine.geo.lean import leaning_roof
+
+    footprint = np.zeros((40, 40), bool)
+    footprint[10:20, 10:20] = True
+    moved = leaning_roof(footprint, (2.0, 1.0), 0.5)  # 4 pixels east (columns), 2 north (up the rows)
+    rows, cols = np.nonzero(moved)
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (8, 17, 14, 23)

@@ -54,7 +54,7 @@ def table(folder: Path, cache: Path) -> dict:
 
     if cache.is_file():
         with np.load(cache, allow_pickle=False) as arrays:
-            if arrays["features"].tolist() == list(FEATURES):
+            if "features" in arrays.files and arrays["features"].tolist() == list(FEATURES):
                 return {key: arrays[key] for key in arrays.files if key != "features"}
     rows, truth, names, roofs = [], [], [], []
     started = time.monotonic()

@@ -119,7 +119,8 @@ class HeightCorrection:
         """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set, and ``shading_pitch_deg``
         where the roof's shading was read, by ``roofnet`` or the bundled roof network); others as they are.
         ``sun``: the ``engine.geo.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
-        from the footprint (east, north metres), where the roof's shading is read."""
+        from the footprint (east, north metres): the roof's features (its shading among them) are read on the
+        footprint moved by it, where the view shows the roof."""
         from ..roof.rise import read_roof_rise
 
         if reading is None or reading.reason is not None:

@@ -32,6 +32,7 @@ MIN_FACE_PIXELS = 20  # of the network's square: fewer make no face
 # hips' and pyramids' rise RMSE 0.93, 0.86, 0.82, 0.79, 0.83 and 0.89 m (the default rule's: 1.19 m).
 SKY_SHARE = 0.25
 ERODE_PX = 2  # of the square: the outline's pixels mix the roof with walls and ground
+MIN_ROOF_PIXELS = 64  # of the crop: a smaller footprint, letterboxed to the network's square, is a blur
 
 
 @dataclass(frozen=True)
@@ -71,10 +72,10 @@ def bundled_roofnet():
     return load_roofnet()
 
 
-def roof_fields(rgb, mask, gsd: float, roofnet=None, device="cpu") -> RoofFields:
-    """The roof network's reading (``roofnet``, default the bundled one) of the building in a crop (RGB uint8,
-    its footprint mask, metres per pixel), framed as ``batch`` frames it: a square ``MARGIN_SHARE`` wider than
-    the footprint, the footprint given."""
+def roof_fields(rgb, mask, gsd: float, roofnet=None) -> RoofFields:
+    """The roof network's reading (``roofnet``, default the bundled one, on its own device) of the building in
+    a crop (RGB uint8, its footprint mask, metres per pixel), framed as the network was trained: a square
+    ``MARGIN_SHARE`` wider than the footprint, the footprint given."""
     import torch
 
     from ..core.imaging import framed_square, letterbox_image, letterbox_mask, square_crop
@@ -82,6 +83,7 @@ def roof_fields(rgb, mask, gsd: float, roofnet=None, device="cpu") -> RoofFields
     from ..settings import MARGIN_SHARE
 
     roofnet = bundled_roofnet() if roofnet is None else roofnet
+    device = next(roofnet.parameters()).device
     mask = np.asarray(mask).astype(bool)
     rows, cols = np.nonzero(mask)
     top, left, side = framed_square(rows.min(), cols.min(), np.ptp(rows) + 1, np.ptp(cols) + 1, MARGIN_SHARE)
@@ -140,7 +142,16 @@ def read_rise(fields: RoofFields, sun, sky_share: float = SKY_SHARE) -> RiseRead
 
 
 def read_roof_rise(rgb, mask, gsd: float, sun, roofnet=None) -> RiseReading:
-    """:func:`read_rise` of a crop (RGB uint8, the footprint's mask, metres per pixel) under a known sun."""
-    if not np.asarray(mask).any():
-        return RiseReading(None, reason="the footprint is empty in this crop")
+    """:func:`read_rise` of a crop (RGB, grey or more bands, 8-bit or wider: brought to RGB uint8 as images are
+    read, ``engine.core.imaging.to_rgb8``; the footprint's mask; metres per pixel) under a known sun."""
+    from ..core.imaging import to_rgb8
+
+    rgb = np.asarray(rgb)
+    rgb = rgb[..., None] if rgb.ndim == 2 else rgb
+    if rgb.dtype != np.uint8 or rgb.shape[-1] != 3:
+        rgb = to_rgb8(np.moveaxis(rgb, -1, 0))
+    pixels = int(np.asarray(mask).astype(bool).sum())
+    if pixels < MIN_ROOF_PIXELS:
+        return RiseReading(None, reason=f"the footprint covers {pixels} pixels of the crop, fewer than the "
+                                        f"{MIN_ROOF_PIXELS} that show its faces")
     return read_rise(roof_fields(rgb, mask, gsd, roofnet), sun)
