@@ -160,7 +160,8 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
     """The same building at three zooms: each generated view at most ``finest`` m/px read as it is and
     shrunk to twice and four times its pixel size (area averaging); the largest spread of the three eave and
     top readings over their mean, per building where all three read a shadow: as read, and moved by the
-    learned correction (whose inputs include the GSD and the roof's shading at it)."""
+    learned correction (whose inputs are measured at 0.5 m per pixel, the roof's shading on the network's
+    letterboxed square)."""
     from engine.nets.height_correction import bundled_correction
     from engine.geo.shadows import Sun, read_shadow
 
