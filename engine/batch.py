@@ -4,7 +4,7 @@
 margin (as the training crops have), rasterises the footprint as its mask,
 reconstructs the crops several at a time (a ``ReconstructionPipeline`` call)
 in worker processes, maps each cloud onto its metric heights
-(``engine.geo.heights``) and writes, each file atomically:
+(``engine.heights.rule``) and writes, each file atomically:
 
 - ``OUT/buildings/ID.ply``: x, y in the image's CRS minus the block's origin, z above the ground (metres);
 - ``OUT/buildings/ID.json``: the building's record (what resume reads), written after its files, with
@@ -50,7 +50,7 @@ import numpy as np
 
 from .errors import EngineError
 from .geo.footprints import clean_polygon, rasterise, read_footprints
-from .geo.heights import Heights, building_heights, metric_points, roof_half_span
+from .heights.rule import Heights, building_heights, metric_points, roof_half_span
 from .geo.orthophoto import read_orthophoto
 from .core.files import (STAGING_PREFIX, atomic_path, check_output_folder, file_facts, matches, move_file, move_files,
                          read_ply, write_ply)
@@ -115,7 +115,7 @@ def window_mask(polygon, photo, window) -> np.ndarray:
 
 class Footprints:
     """The run's footprints, to find the other buildings in one building's shadow window: a shadow that runs
-    into a neighbour ends on its lit roof (engine.geo.shadows.read_shadow's ``others``)."""
+    into a neighbour ends on its lit roof (engine.heights.shadows.read_shadow's ``others``)."""
 
     def __init__(self, found):
         from shapely import STRtree
@@ -144,8 +144,8 @@ class Footprints:
 def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_reason: str | None = None,
             footprints: Footprints | None = None, view=None):
     """A Task, or the record of a footprint that cannot be reconstructed (skipped or failed) and why. With
-    ``sun`` (an ``engine.geo.shadows.Sun``), the image's shadow is read for its heights, with the other
-    ``footprints`` where given, and with ``view`` (an ``engine.geo.lean.View`` whose angle is known) the roof's
+    ``sun`` (an ``engine.heights.shadows.Sun``), the image's shadow is read for its heights, with the other
+    ``footprints`` where given, and with ``view`` (an ``engine.heights.lean.View`` whose angle is known) the roof's
     lean too; ``image_reason``: why the image was not consulted (the rule's record)."""
     from shapely.geometry import box
 
@@ -178,7 +178,7 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
                              lean.offset_m if lean is not None else None,
                              settings.height_correction == "learned") if sun else None
     if lean is not None:
-        from .geo.lean import combine_cues, lean_eave
+        from .heights.lean import combine_cues, lean_eave
 
         reading = combine_cues(reading, lean_eave(lean, view), half_span)
     try:
@@ -193,11 +193,11 @@ def prepare(footprint, index: int, photo, settings: Settings, sun=None, image_re
 
 def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Footprints | None = None,
                    index: int = -1, lean_m=None, corrected: bool = False):
-    """What the building's shadow says (``engine.geo.shadows.read_shadow``), read in a window of the
+    """What the building's shadow says (``engine.heights.shadows.read_shadow``), read in a window of the
     orthophoto that reaches past the crop on the shadow's side, with the run's other ``footprints`` there
     (all but footprint ``index``) where given, past the roof's ``lean_m`` where read; ``corrected``: moved
-    by the learned correction (``engine.nets.height_correction``)."""
-    from .geo.shadows import read_shadow, reading_window
+    by the learned correction (``engine.heights.correction``)."""
+    from .heights.shadows import read_shadow, reading_window
 
     window = reading_window(bounds_px, sun, photo.gsd, margin, photo.rgb.shape)
     col0, row0, col1, row1 = window
@@ -205,7 +205,7 @@ def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Fo
     reading = read_shadow(crop, mask, photo.gsd, sun, footprints.others(index, photo, window) if footprints else None,
                           lean_m)
     if corrected:
-        from .nets.height_correction import bundled_correction
+        from .heights.correction import bundled_correction
 
         reading = bundled_correction().apply(reading, crop, mask, photo.gsd, sun, lean_m=lean_m)
     return reading
@@ -213,8 +213,8 @@ def shadow_reading(polygon, photo, bounds_px, margin: float, sun, footprints: Fo
 
 def lean_reading(polygon, photo, bounds_px, view, margin_m: float = 2.0):
     """How far the building's roof outline sits off its footprint along the view's lean
-    (``engine.geo.lean.read_lean``), read in a window that holds the lean of the tallest building read."""
-    from .geo.lean import COMPARED_M, TALLEST_LEAN_M, read_lean
+    (``engine.heights.lean.read_lean``), read in a window that holds the lean of the tallest building read."""
+    from .heights.lean import COMPARED_M, TALLEST_LEAN_M, read_lean
 
     reach = max(TALLEST_LEAN_M * math.tan(math.radians(view.off_nadir_deg or 0.0)), COMPARED_M) + margin_m
     around = window(np.asarray(bounds_px[:2]), np.asarray(bounds_px[2:]), reach / photo.gsd, photo.rgb.shape)
@@ -251,12 +251,12 @@ SUN_MARGIN_M = 15.0  # ground around each of them that the azimuth is solved on
 def batch_sun(photo, found, settings: Settings) -> tuple:
     """The sun for the image's heights and the rule's record: (Sun or None, the manifest's ``sun``, why
     the image gives no heights or None). The elevation from the user, the time or the image's metadata
-    (``engine.geo.sun.given_sun``); the azimuth too, or solved from the shadows of the first footprints in the
-    image (``engine.geo.shadows.image_sun``)."""
+    (``engine.heights.sun.given_sun``); the azimuth too, or solved from the shadows of the first footprints in the
+    image (``engine.heights.shadows.image_sun``)."""
     from shapely.geometry import box
 
-    from .geo.shadows import image_sun
-    from .geo.sun import given_sun
+    from .heights.shadows import image_sun
+    from .heights.sun import given_sun
 
     if settings.heights == "default":
         return None, {"heights": "default", "why": "--heights default"}, None
@@ -275,10 +275,10 @@ VIEW_REACH_M = 8.0  # the longest lean looked for when solving the azimuth (a 20
 
 def batch_view(photo, found, settings: Settings, sun, footprints: Footprints | None) -> tuple:
     """The view for reading heights from the roofs' lean, and the manifest's ``view``: (View or None, facts).
-    Its azimuth and off-nadir angle from the user or the image's metadata (``engine.geo.lean.given_view``);
+    Its azimuth and off-nadir angle from the user or the image's metadata (``engine.heights.lean.given_view``);
     the azimuth else solved from the first footprints' leans, the angle from their leans against their
     shadows' eaves. Read only where the image gives heights (``sun``: the shadows are the lean's scale)."""
-    from .geo.lean import View, given_view, read_lean, solve_off_nadir, solve_view_azimuth
+    from .heights.lean import View, given_view, read_lean, solve_off_nadir, solve_view_azimuth
 
     if sun is None:
         return None, {"why": "no heights are read from the image"}
@@ -352,7 +352,7 @@ def reconstruct_tasks(pipeline, tasks: list[Task], settings: Settings, seed: int
 def block_solid(task: Task, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
     """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
     bottom where the building starts (its heights' base: OSM's min_height)."""
-    from .geo.heights import roof_metres
+    from .heights.rule import roof_metres
     from .lod2.solid import build_solid
 
     a, _, c, _, e, f = transform

@@ -226,14 +226,14 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
 
     ``pipeline``: the models to use (default: one built from ``checkpoint`` and ``roof_checkpoint``, each
     the bundled one when None). With ``gsd`` the cloud is in metres, its heights from
-    ``engine.geo.heights.building_heights`` (the eave and ridge or storeys given here, else the image's shadow,
+    ``engine.heights.rule.building_heights`` (the eave and ridge or storeys given here, else the image's shadow,
     else the default); without, in source pixels. ``heights``: "image", "default" or None (the image when
-    the sun's elevation is known); ``sun``: the sun as ``engine.geo.sun.given_sun`` gives it (its azimuth
+    the sun's elevation is known); ``sun``: the sun as ``engine.heights.sun.given_sun`` gives it (its azimuth
     solved from the shadow where None); ``height_correction``: "learned" moves the shadow's reading by
-    ``engine.nets.height_correction``, "none" keeps it; what decided, and the sun, go into the result's
+    ``engine.heights.correction``, "none" keeps it; what decided, and the sun, go into the result's
     settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
-    from .geo.sun import check_image_heights
+    from .heights.sun import check_image_heights
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
 
     ReconstructSettings(points=points, sampler=sampler, steps=steps, seed=seed, device=device, roof=roof, gsd=gsd,
@@ -265,18 +265,18 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                   "gsd": None, "roof": roof, "mask": "network" if given is None else "given"})
     if gsd is None:
         return result
-    from .geo.heights import building_heights, metric_reconstruction, roof_half_span
+    from .heights.rule import building_heights, metric_reconstruction, roof_half_span
 
     reading, reason, facts = None, None, {"heights": "default", "why": "--heights default"}
     if heights != "default":
-        from .geo.shadows import image_sun, read_shadow
+        from .heights.shadows import image_sun, read_shadow
 
         empty = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": None, "elevation_from": None}
         found_sun, facts, reason = image_sun(sun or empty, [rgb], [result.mask], [gsd])
         facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
         reading = read_shadow(rgb, result.mask, gsd, found_sun) if found_sun else None
         if reading is not None and height_correction == "learned":
-            from .nets.height_correction import bundled_correction
+            from .heights.correction import bundled_correction
 
             reading = bundled_correction().apply(reading, rgb, result.mask, gsd, found_sun, pipeline.roofnet)
     decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,

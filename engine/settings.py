@@ -121,7 +121,7 @@ def flag_of(settings_class, name: str) -> str:
     return settings_class.__dataclass_fields__[name].metadata["setting"].flag
 
 
-# The user's heights in metres, for reconstruct and batch (engine.geo.heights.building_heights: these win over
+# The user's heights in metres, for reconstruct and batch (engine.heights.rule.building_heights: these win over
 # all else); checked here, before any building, by UserHeights.
 def eave_height():
     return setting(None, "--eave-height", "eave height in metres (needs a GSD)", up_to(MAX_HEIGHT, positive),
@@ -138,7 +138,7 @@ def storeys():
                    type=float)
 
 
-# Heights from the image (engine.geo.shadows): the rule's choice and the sun, for reconstruct and batch; checked
+# Heights from the image (engine.heights.shadows): the rule's choice and the sun, for reconstruct and batch; checked
 # together by ImageHeights.
 HEIGHT_RULES = ("image", "default")
 
@@ -165,7 +165,7 @@ def sun_elevation():
 def check_sun_time(value):
     if value is None:
         return None
-    from .geo.sun import parse_time
+    from .heights.sun import parse_time
 
     try:
         parse_time(value)
@@ -312,7 +312,7 @@ class BatchSettings(ImageHeights):
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
         at_least(0), type=float, metavar="PX")
     fields: dict = field(default_factory=dict)  # the footprint properties to read heights from (the --*-field flags)
-    view_azimuth: float | None = view_azimuth()  # the lean of an off-nadir orthophoto (engine.geo.lean)
+    view_azimuth: float | None = view_azimuth()  # the lean of an off-nadir orthophoto (engine.heights.lean)
     view_off_nadir: float | None = view_off_nadir()
     batch_size: int = setting(BATCH_SIZE, "--batch-size", "buildings per network call", at_least(1), type=int)
     mesh: bool = setting(False, "--mesh", "also write each building's LoD2 solid (buildings/ID.glb) and the "

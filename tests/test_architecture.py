@@ -22,7 +22,8 @@ ENGINE = REPO / "engine"
 BLENDER_MODULES = {"bpy", "bmesh", "mathutils", "bpy_extras", "gpu", "gpu_extras", "bl_math", "blf", "aud",
                    "freestyle", "idprop", "imbuf", "bl_ui", "bl_operators", "addon_utils"}
 ADDON = "aim2pc_addon"
-TORCH_FREE = ("engine.core", "engine.geo", "engine.lod2", "engine.errors")
+TORCH_FREE = ("engine.core", "engine.geo", "engine.lod2", "engine.errors", "engine.heights.rule", "engine.heights.sun",
+              "engine.heights.shadows", "engine.heights.lean")
 
 
 def module_name(path: Path) -> str:
@@ -116,7 +117,7 @@ def test_the_graph_sees_lazy_relative_and_package_imports():
     prior = dict(GRAPH["engine.roof.prior"])
     assert "engine.nets.camera_fit" in prior, "roof.prior's lazy import of nets.camera_fit (inside a method)"
     assert "engine.nets" in prior, "importing nets.camera_fit runs nets/__init__ first"
-    assert "engine.core.frame" in dict(GRAPH["engine.geo.heights"])
+    assert "engine.core.frame" in dict(GRAPH["engine.heights.rule"])
     assert chain_to("engine.roof.prior", lambda module: top_level(module) == "torch"), "roof.prior reaches torch"
     assert "engine.cli.batch" in dict(GRAPH["engine.cli"]), "the CLI's command table (from . import batch, ...)"
 

@@ -98,7 +98,7 @@ def test_every_image_file_is_read_or_refused_in_one_line(tmp_path_factory, data)
 def test_the_issue_s_inputs_get_their_own_line(root, tmp_path):
     """The cases issue 30 lists, each with the line it now gets."""
     from engine.geo.orthophoto import write_geotiff
-    from engine.geo.heights import building_heights
+    from engine.heights.rule import building_heights
 
     ortho = tmp_path / "ortho.tif"
     write_geotiff(ortho, np.zeros((96, 96, 3), np.uint8), (0.1, 0, cases.ORIGIN[0], 0, -0.1, cases.ORIGIN[1]), None)

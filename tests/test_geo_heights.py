@@ -5,7 +5,7 @@ import pytest
 
 from helpers import EXAMPLE_IMAGE, EXAMPLE_MASK, run_engine_cli
 from engine.errors import EngineError
-from engine.geo.heights import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
+from engine.heights.rule import (DEFAULT_STOREYS, MAX_ROOF_RISE, STOREY_HEIGHT, Heights, building_heights,
                                 edited_heights, metric_points, metric_z, model_z, rescaled_z, roof_metres)
 from engine.core.files import read_ply
 from engine.pipeline import reconstruct

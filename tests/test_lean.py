@@ -14,9 +14,9 @@ import pytest
 from helpers import REPO, run_engine_cli
 from bench.results.heights import compose_block
 from engine.errors import EngineError
-from engine.geo.lean import (LeanReading, View, combine_cues, lean_eave, metadata_view, read_lean, solve_off_nadir,
+from engine.heights.lean import (LeanReading, View, combine_cues, lean_eave, metadata_view, read_lean, solve_off_nadir,
                              solve_view_azimuth)
-from engine.geo.shadows import ShadowReading
+from engine.heights.shadows import ShadowReading
 
 FIXTURE = REPO / "tests" / "data" / "lean_block"
 TRUTH = json.loads((FIXTURE / "truth.json").read_text())

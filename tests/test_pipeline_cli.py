@@ -52,7 +52,7 @@ def test_ground_sampling_distance_gives_metres(tiny_checkpoint):
     pixels = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, checkpoint=tiny_checkpoint, points=500, steps=2)
     metres = reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, checkpoint=tiny_checkpoint, points=500, steps=2, gsd=0.1)
     np.testing.assert_allclose(metres.points[:, :2], pixels.points[:, :2] * 0.1, rtol=1e-5, atol=1e-4)
-    # Heights are metres from engine.geo.heights (here the default), not pixels times the GSD.
+    # Heights are metres from engine.heights.rule (here the default), not pixels times the GSD.
     assert metres.points[:, 2].max() == pytest.approx(metres.settings["top_height"], rel=1e-5)
     assert 3.0 < metres.settings["top_height"] < 20.0
 

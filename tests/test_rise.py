@@ -1,10 +1,10 @@
-"""The roof's rise read from its shading (engine.roof.rise), on the Blender generator's buildings of
+"""The roof's rise read from its shading (engine.heights.rise), on the Blender generator's buildings of
 ``tests/data/shadow_block`` (one sun: azimuth 137, elevation 35 degrees), with the bundled roof network."""
 import numpy as np
 import pytest
 
-from engine.geo.shadows import Sun
-from engine.roof.rise import read_roof_rise
+from engine.heights.shadows import Sun
+from engine.heights.rise import read_roof_rise
 from test_shadows import SUN, TRUTH, building
 
 PITCHED = ("syn44_000000", "syn44_000003", "syn44_000004")  # a gable (rise 2.82 m) and two hips (1.14, 3.76 m)
@@ -72,7 +72,7 @@ def test_a_grey_or_16_bit_crop_is_read_like_its_rgb_and_a_tiny_or_blank_roof_say
 
 
 def test_the_leaning_roof_is_the_footprint_moved_east_and_north():
-    from engine.geo.lean import leaning_roof
+    from engine.heights.lean import leaning_roof
 
     footprint = np.zeros((40, 40), bool)
     footprint[10:20, 10:20] = True

@@ -13,9 +13,9 @@ import pytest
 from helpers import REPO, run_engine_cli
 from bench.results.heights import compose_block
 from engine.errors import EngineError
-from engine.geo.heights import building_heights, roof_half_span
-from engine.geo.shadows import ShadowReading, Sun, read_shadow, solve_sun_azimuth
-from engine.geo.sun import solar_position
+from engine.heights.rule import building_heights, roof_half_span
+from engine.heights.shadows import ShadowReading, Sun, read_shadow, solve_sun_azimuth
+from engine.heights.sun import solar_position
 
 FIXTURE = REPO / "tests" / "data" / "shadow_block"
 TRUTH = json.loads((FIXTURE / "truth.json").read_text())
@@ -142,7 +142,7 @@ def test_the_solar_position_matches_the_nrel_spa_reference():
 def test_the_images_metadata_tells_the_sun_after_the_users_flags():
     from types import SimpleNamespace
 
-    from engine.geo.sun import given_sun, metadata_sun
+    from engine.heights.sun import given_sun, metadata_sun
 
     maxar = {"IMD:IMAGE_1.meanSunAz": " 154.3;", "IMD:IMAGE_1.meanSunEl": "41.2;",
              "IMD:IMAGE_1.firstLineTime": "2013-05-30T10:43:39.123456Z;", "TIFFTAG_DATETIME": "2020:01:01 03:00:00"}
@@ -299,7 +299,7 @@ def test_the_learned_correction_is_data_and_moves_a_flat_roofs_top_towards_its_e
     the same building at half the zoom is corrected alike (no input depends on the pixel size)."""
     import torch
 
-    from engine.nets.height_correction import DEFAULT_CHECKPOINT, FEATURES, bundled_correction
+    from engine.heights.correction import DEFAULT_CHECKPOINT, FEATURES, bundled_correction
 
     data = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
     assert data["features"] == list(FEATURES) and len(data["members"]) == 5

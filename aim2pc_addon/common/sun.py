@@ -1,5 +1,5 @@
 """The sun when the photo was taken, as the Reconstruct and Import City Block settings give it: the heights are
-read from the shadows (engine.geo.shadows). 0 and -1 stand for "not known" because Blender's properties have
+read from the shadows (engine.heights.shadows). 0 and -1 stand for "not known" because Blender's properties have
 no None; ``given_sun_values`` turns them into the engine's None."""
 from __future__ import annotations
 

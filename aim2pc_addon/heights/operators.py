@@ -53,7 +53,7 @@ roofs from the eave to the top (planar faces stay planar), the source becomes "u
 
     def execute(self, context):
         buildings = chosen_buildings(context)  # poll: at least one
-        heights = bridge.engine("geo.heights")
+        heights = bridge.engine("heights.rule")
         planned = []  # every building checked before any changes, so a refusal leaves all as they were
         for obj in buildings:
             old = carried(heights, obj)

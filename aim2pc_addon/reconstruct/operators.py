@@ -122,10 +122,10 @@ def outline_polygons(obj, gsd: float = 1.0):
 
 
 def given_sun(azimuth: float | None, elevation: float | None) -> dict:
-    """The panel's sun as the engine takes it (``engine.geo.sun.given_sun``)."""
+    """The panel's sun as the engine takes it (``engine.heights.sun.given_sun``)."""
     from types import SimpleNamespace
 
-    return bridge.engine("geo.sun").given_sun(SimpleNamespace(sun_azimuth=azimuth, sun_elevation=elevation,
+    return bridge.engine("heights.sun").given_sun(SimpleNamespace(sun_azimuth=azimuth, sun_elevation=elevation,
                                                               sun_time=None, latitude=None, longitude=None))
 
 

@@ -86,14 +86,14 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     setup_camera: BoolProperty(name="Set Up Camera and Render", default=False,
                                description="Make the fitted camera the scene's and set the render size to the "
                                            "image's (off: the scene's camera and render settings stay as they are)")
-    # Metric heights with True Size (engine.geo.heights.building_heights; 0: the engine's default).
+    # Metric heights with True Size (engine.heights.rule.building_heights; 0: the engine's default).
     eave_height: FloatProperty(name="Eave Height", default=0.0, min=0.0, soft_max=100.0, unit="LENGTH",
                                description="Eave height in metres (0: from the storeys, or the default: two storeys)")
     ridge_height: FloatProperty(name="Ridge Height", default=0.0, min=0.0, soft_max=150.0, unit="LENGTH",
                                 description="Roof top height in metres (0: the eave plus a typical roof)")
     storeys: IntProperty(name="Storeys", default=0, min=0, soft_max=40,
                          description="Number of storeys, 3 m each (0: the eave height, or the default)")
-    # The sun when the photo was taken: heights read from the building's shadow (engine.geo.shadows).
+    # The sun when the photo was taken: heights read from the building's shadow (engine.heights.shadows).
     sun_elevation: sun_elevation_property("photo", "the heights are read from the building's shadow")
     sun_azimuth: sun_azimuth_property(", image up", "the shadow")
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,

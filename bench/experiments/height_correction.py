@@ -5,13 +5,13 @@
     python -m bench.experiments.height_correction --train data/heights_train \\
         [--test data/heights_heldout] [--out runs/height_correction] [--write engine/models/height_correction.pt]
 
-The geometric reader (``engine.geo.shadows.read_shadow``, each building read with its neighbours'
+The geometric reader (``engine.heights.shadows.read_shadow``, each building read with its neighbours'
 footprints as ``batch`` reads it) is right to half a metre for most buildings and metres off for a minority
 (a mansard's break taken for its eave, a shed's high wall, a flat roof given the default's rise). This asks
 whether what the reading and the crop show can tell those apart: a model learns the reader's error (true
 minus read, eave and top) from features of the reading (eave, top, their uncertainties, rays, the top's
 cue, the slope), of the roof as seen (its shading's spread and brightness against the ground, and the pitch
-and rise its faces' shading shows, ``engine.roof.rise``) and of the footprint (area, half span,
+and rise its faces' shading shows, ``engine.heights.rise``) and of the footprint (area, half span,
 compactness), with the sun's elevation. Two models: ridge
 regression (closed form) and a small MLP (torch, 2 x 64, Huber loss; the mean of five seeds); the ridge's
 strength and the MLP's steps are chosen on a validation fifth of the training set, never on the test set; the test set is read
@@ -34,11 +34,11 @@ ENSEMBLE = 5
 
 
 def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
-    """The reading's and the crop's features (``engine.nets.height_correction.FEATURES``) of one generated
+    """The reading's and the crop's features (``engine.heights.correction.FEATURES``) of one generated
     building read as batch reads it, or None where no shadow was read."""
-    from engine.nets.height_correction import correction_features
-    from engine.geo.shadows import Sun, read_shadow
-    from engine.roof.rise import read_roof_rise
+    from engine.heights.correction import correction_features
+    from engine.heights.shadows import Sun, read_shadow
+    from engine.heights.rise import read_roof_rise
 
     sun = Sun(meta["sun_azimuth_deg"], meta["sun_elevation_deg"])
     reading = read_shadow(rgb, mask, gsd, sun, others=neighbour_footprints(meta, mask.shape))
@@ -50,7 +50,7 @@ def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
 def table(folder: Path, cache: Path) -> dict:
     """Features, truth and names of every building of a generator folder whose shadow was read (cached, with
     the feature list it was read with: another list reads it again)."""
-    from engine.nets.height_correction import FEATURES
+    from engine.heights.correction import FEATURES
 
     if cache.is_file():
         with np.load(cache, allow_pickle=False) as arrays:
@@ -96,7 +96,7 @@ def ensemble(x, y, steps: int, members: int = ENSEMBLE):
 def mlp(x, y, steps: int, seed: int = 0):
     import torch
 
-    from engine.nets.height_correction import networks, standardised
+    from engine.heights.correction import networks, standardised
 
     torch.manual_seed(seed)
     mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
@@ -122,7 +122,7 @@ def write_checkpoint(path: Path, model, names, steps: int) -> None:
     import torch
 
     from engine.core.files import atomic_path
-    from engine.nets.height_correction import FEATURES
+    from engine.heights.correction import FEATURES
 
     mean, scale, nets = model.parts
     data = {"features": list(FEATURES), "mean": torch.tensor(mean), "scale": torch.tensor(scale),
@@ -181,7 +181,7 @@ def main(argv=None) -> int:
     model = (ridge(train["x"], residual, setting) if kind == "ridge" else ensemble(train["x"], residual, setting))
     if args.write:
         if kind != "mlp":
-            raise SystemExit("the ridge was chosen: engine.nets.height_correction takes an MLP ensemble")
+            raise SystemExit("the ridge was chosen: engine.heights.correction takes an MLP ensemble")
         write_checkpoint(args.write, model, train["names"], setting)
         print(f"wrote {args.write}")
     if args.test is None:

@@ -1,10 +1,10 @@
-"""The roof's rise read from its shading (engine.roof.rise) against the generator's, per roof type and sky share.
+"""The roof's rise read from its shading (engine.heights.rise) against the generator's, per roof type and sky share.
 
     python -m bench.experiments.roof_rise --generated data/heights_dev [--cache runs/roof_rise_dev.pkl] \\
         [--sky 0.1 0.15 0.2 0.25 0.3 0.35]
 
 Per generated nadir building: the roof network's reading of its crop framed as batch frames it
-(``engine.roof.rise.roof_fields``, cached), then ``read_rise`` under the true sun with each sky share asked.
+(``engine.heights.rise.roof_fields``, cached), then ``read_rise`` under the true sun with each sky share asked.
 Printed: the rise RMSE and median error (metres) of the default rule (30 degrees, at most 5 m) and of the
 reading, and the pitch's RMSE and bias (degrees), per roof type and for the pitched ones (gable, hip, pyramid)
 together. The generator's pitch of a flat roof means nothing; a mansard's is its upper slope's.
@@ -24,8 +24,8 @@ PITCHED = ("gable", "hip", "pyramid")
 
 def network_fields(folder: Path) -> list:
     from bench.results.heights import read_building
-    from engine.geo.heights import roof_half_span
-    from engine.roof.rise import roof_fields
+    from engine.heights.rule import roof_half_span
+    from engine.heights.rise import roof_fields
 
     rows = []
     for path in sorted(folder.glob("meta/*.json")):
@@ -41,9 +41,9 @@ def rmse(values) -> float:
 
 
 def main(argv=None) -> int:
-    from engine.geo.heights import default_roof_rise
-    from engine.geo.shadows import Sun
-    from engine.roof.rise import SKY_SHARE, read_rise
+    from engine.heights.rule import default_roof_rise
+    from engine.heights.shadows import Sun
+    from engine.heights.rise import SKY_SHARE, read_rise
 
     parser = argparse.ArgumentParser(prog="python -m bench.experiments.roof_rise", description=__doc__.splitlines()[0])
     parser.add_argument("--generated", type=Path, required=True)

@@ -1,4 +1,4 @@
-"""Heights from the image against the truth: the shadow reader (engine.geo.shadows) and the default rule.
+"""Heights from the image against the truth: the shadow reader (engine.heights.shadows) and the default rule.
 
     python -m aim2pc_addon.datagen --count 320 --seed 42 --workers 1 --points 200 --samples 8 --whole-shadow \\
         --out data/heights_test                                   # the generated set (crops hold whole shadows)
@@ -20,11 +20,11 @@ top RMSE and bias (metres) of:
   (``neighbour_footprints``), as ``batch --sun-elevation`` reads each building with the block's other
   footprints: a shadow that runs into a neighbour's lit roof is read on its other rays.
 - ``rule, corrected``: that rule with the shadow's reading moved by the learned correction
-  (``engine.nets.height_correction``, which takes the roof's shading among its inputs), as ``batch`` and
+  (``engine.heights.correction``, which takes the roof's shading among its inputs), as ``batch`` and
   ``reconstruct`` do by default.
 
 Then the roof's rise (top less eave) on its own: the default rule's and the one its shading shows
-(``engine.roof.rise``, the roof network telling the faces, the true sun).
+(``engine.heights.rise``, the roof network telling the faces, the true sun).
 
 Then the zoom check: each view at most 0.125 m/px read again at twice and four times its pixel size.
 
@@ -68,10 +68,10 @@ def neighbour_footprints(meta: dict, shape) -> np.ndarray:
 
 
 def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
-    from engine.nets.height_correction import bundled_correction
-    from engine.geo.heights import building_heights, roof_half_span
-    from engine.geo.shadows import Sun, read_shadow
-    from engine.roof.rise import read_roof_rise
+    from engine.heights.correction import bundled_correction
+    from engine.heights.rule import building_heights, roof_half_span
+    from engine.heights.shadows import Sun, read_shadow
+    from engine.heights.rise import read_roof_rise
 
     correction = bundled_correction()
     rows = []
@@ -162,8 +162,8 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
     top readings over their mean, per building where all three read a shadow: as read, and moved by the
     learned correction (whose inputs are measured at 0.5 m per pixel, the roof's shading on the network's
     letterboxed square)."""
-    from engine.nets.height_correction import bundled_correction
-    from engine.geo.shadows import Sun, read_shadow
+    from engine.heights.correction import bundled_correction
+    from engine.heights.shadows import Sun, read_shadow
 
     correction = bundled_correction()
     spreads = {"read": [], "corrected": []}
@@ -199,7 +199,7 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
 
 
 def block_azimuth(folder: Path) -> dict:
-    from engine.geo.shadows import solve_sun_azimuth
+    from engine.heights.shadows import solve_sun_azimuth
 
     truth = json.loads((folder / "truth.json").read_text())
     crops, masks = [], []

@@ -9,10 +9,10 @@ down, what a footprint layer gives; ``meta``: its eave and top, the sun and ``le
 true sun and view: per roof type, GSD band and tilt band, eave and top RMSE and bias (metres) of the default
 rule, the shadow alone, the shadow read past the leaning roof (``read_shadow``'s ``lean_m``, the lean
 read), the lean alone (its top: the eave plus the default rise) and both combined
-(``engine.geo.lean.combine_cues``, with the shadow read past the roof), each over the buildings it read
+(``engine.heights.lean.combine_cues``, with the shadow read past the roof), each over the buildings it read
 (n); the shadow rule is the shadow alone where read, else the default (what ``batch`` did before it read
 leans), the image rule the combination where a cue was read, else the default, and "rule, corrected" the
-same with the shadow's reading moved by the learned correction (``engine.nets.height_correction``, trained on
+same with the shadow's reading moved by the learned correction (``engine.heights.correction``, trained on
 nadir views), as ``batch`` does by default. Tilts under ``NADIR_DEG`` are
 counted apart: there a lean of a pixel is metres of height.
 """
@@ -32,10 +32,10 @@ TILT_BANDS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0))
 
 
 def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
-    from engine.geo.heights import building_heights, roof_half_span
-    from engine.geo.lean import View, combine_cues, lean_eave, read_lean
-    from engine.nets.height_correction import bundled_correction
-    from engine.geo.shadows import Sun, read_shadow
+    from engine.heights.rule import building_heights, roof_half_span
+    from engine.heights.lean import View, combine_cues, lean_eave, read_lean
+    from engine.heights.correction import bundled_correction
+    from engine.heights.shadows import Sun, read_shadow
 
     correction = bundled_correction()
     rows = []

@@ -8,7 +8,7 @@ seed 0), as a user with true heights gets it: ``reconstruct`` in source pixels
 on the training data's levels (the start alone, ``--steps 0``, and with the
 refinement's step, ``--steps 1``), then its heights put on the building's own
 eave and top (from meta/NAME.json) by the mapping that ``--gsd`` with
-``--eave-height``/``--ridge-height`` applies (``engine.geo.heights.metric_z``).
+``--eave-height``/``--ridge-height`` applies (``engine.heights.rule.metric_z``).
 Prints F@0.001, CD and F@0.02 per roof type for both, and the step minus the
 start paired over the buildings, with a 95 % bootstrap interval.
 """
@@ -23,7 +23,7 @@ import numpy as np
 
 from engine.core.camera import Letterbox
 from engine.data.dataset import PreparedDataset
-from engine.geo.heights import Heights, metric_z
+from engine.heights.rule import Heights, metric_z
 from engine.pipeline import ReconstructionPipeline
 from engine.roof.truth import building_levels
 from engine.training.metrics import cloud_metrics, mean_metrics

@@ -79,9 +79,9 @@ def run(args) -> int:
 
 def given_sun_of(settings, photo):
     """The sun the options give (``settings``: the parsed flags, named as ReconstructSettings' fields;
-    ``engine.geo.sun.given_sun``), the place for --sun-time from a georeferenced image's centre when
+    ``engine.heights.sun.given_sun``), the place for --sun-time from a georeferenced image's centre when
     --latitude and --longitude are not given, the rest from a GeoTIFF's metadata."""
-    from ..geo.sun import given_sun
+    from ..heights.sun import given_sun
 
     if photo is None:
         return given_sun(settings)
@@ -149,8 +149,8 @@ def georeference(image, force_gsd: bool = False):
 
 def plausibility_warnings(settings: dict) -> list[str]:
     """What looks wrong in a reconstruction's GSD and heights (engine.settings.PLAUSIBLE_GSD,
-    engine.geo.heights.PLAUSIBLE_HEIGHTS); the outputs are written all the same."""
-    from ..geo.heights import Heights, implausible_heights
+    engine.heights.rule.PLAUSIBLE_HEIGHTS); the outputs are written all the same."""
+    from ..heights.rule import Heights, implausible_heights
     from ..settings import implausible_gsd
 
     if settings.get("gsd") is None:
@@ -161,7 +161,7 @@ def plausibility_warnings(settings: dict) -> list[str]:
 
 def ply_comments(settings: dict) -> list[str]:
     """What a PLY's numbers mean: its units and, in metres, the heights used and where they came from."""
-    from ..geo.heights import PIXEL_UNITS_NOTE
+    from ..heights.rule import PIXEL_UNITS_NOTE
 
     if settings.get("gsd") is None:
         return [PIXEL_UNITS_NOTE]

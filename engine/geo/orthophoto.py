@@ -32,7 +32,7 @@ class Orthophoto:
     path: str
     # GDAL's metadata of a GeoTIFF (its default, IMAGERY and IMD domains, "DOMAIN:KEY" but the default's;
     # GDAL fills the last two from a satellite product's sidecar files): where the acquisition's sun or time
-    # may be told (engine.geo.sun.metadata_sun). Empty for an image with a world file.
+    # may be told (engine.heights.sun.metadata_sun). Empty for an image with a world file.
     metadata: dict = field(default_factory=dict)
 
     @property

@@ -5,8 +5,6 @@
 - ``reading``: what the roof network reads from a photo (``centre_buildings``: the mask of the building at
   its centre, at the photo's pixels, in two reads; ``read_roofs``: the relative roof field) and its
   source-resolution forms;
-- ``rise``: the roof's pitch and rise in metres from its faces' shading under a known sun, the faces told by
-  the network's downhill field (``read_roof_rise``);
 - ``truth``: the true roof height and downhill direction per letterboxed pixel, rasterised from a mesh.
 
 The network itself is ``engine.nets.roofnet``; its training ``engine.training.roofnet``.

@@ -22,7 +22,7 @@ from ..data.dataset import CombinedDatasets, PreparedDataset
 from ..diffusion.samplers import Scheduler
 from ..diffusion.schedules import NoiseSchedule, centre
 from ..errors import EngineError
-from ..geo.heights import Heights, model_z
+from ..heights.rule import Heights, model_z
 from ..nets.checkpoints import save_checkpoint
 from ..nets.denoiser import build_model
 from ..nets.device import resolve_device

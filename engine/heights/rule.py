@@ -14,9 +14,9 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
    configurable). Values are OSM's: metres with or without a unit ("12",
    "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
    these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
-3. the image: the eave and top its cast shadow shows (``engine.geo.shadows.read_shadow``, a
+3. the image: the eave and top its cast shadow shows (``engine.heights.shadows.read_shadow``, a
    ``ShadowReading``), with their uncertainty, when the caller read one and it says a shadow was seen; or
-   the shadow and the roof's lean off its footprint together (``engine.geo.lean.ImageReading``);
+   the shadow and the roof's lean off its footprint together (``engine.heights.lean.ImageReading``);
 4. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
@@ -137,7 +137,7 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
                      fields: dict | None = None, image=None, image_reason: str | None = None) -> Heights:
     """The one rule for a building's heights in metres (module docstring); ``half_span`` from
     :func:`roof_half_span`. User values (eave, ridge, storeys) win over attributes, which win over the
-    image (``image``: an ``engine.geo.shadows.ShadowReading``), which wins over the default; an attribute that
+    image (``image``: an ``engine.heights.shadows.ShadowReading``), which wins over the default; an attribute that
     cannot be used is ignored, and ``notes`` says why (with implausible heights). Where the image was
     consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
     check_positive((("eave height", eave), ("ridge height", ridge), ("storeys", storeys)))

@@ -10,7 +10,7 @@ climbs from 0 at the eaves to 1 at the ridge, so its steepness per metre is tan(
 
 What it cannot tell: a roof of one plane (a shed, a flat roof) shows one brightness, whatever its pitch, and
 reads as flat; a mansard's steep skirt is not in the network's field (it learned the dataset's roofs). The
-learned height correction (``engine.nets.height_correction``) takes the reading as an input with the others,
+learned height correction (``engine.heights.correction``) takes the reading as an input with the others,
 and learned where to trust it; on its own it is measured in docs/results.md (heights, the roof's shading).
 """
 from __future__ import annotations
@@ -124,7 +124,7 @@ def faces(fields: RoofFields, sun_azimuth_deg: float) -> tuple:
 
 
 def read_rise(fields: RoofFields, sun, sky_share: float = SKY_SHARE) -> RiseReading:
-    """The rise and pitch that the roof's shading shows under ``sun`` (an ``engine.geo.shadows.Sun``), by the
+    """The rise and pitch that the roof's shading shows under ``sun`` (an ``engine.heights.shadows.Sun``), by the
     module's model; or why it shows none."""
     centres, brightness, counts, sloped, share = faces(fields, sun.azimuth_deg)
     if len(centres) < 2:

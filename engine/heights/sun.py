@@ -3,7 +3,7 @@ Solar Calculator, after Meeus' "Astronomical Algorithms"; about 0.01 degree from
 of an orthophoto from its CRS.
 
 Azimuth clockwise from north, elevation above the horizon with the standard atmospheric refraction, degrees:
-what ``engine.geo.shadows.Sun`` takes.
+what ``engine.heights.shadows.Sun`` takes.
 """
 from __future__ import annotations
 

@@ -15,13 +15,13 @@ roof's rise is modelled as the hip-roof prior's, ``slope`` times the distance to
 roof), and the eave and slope are fitted to every ray at once (the eave as the median over rays of what each
 ray says for a slope, the slope as the one whose rays agree best). A roof that is less steep than the sun
 casts no shadow beyond its eaves' (its ridge's shadow falls on the roof), so the shadow bounds the slope
-from above only; then the rise is the default's (``engine.geo.heights.default_roof_rise``) clipped to
+from above only; then the rise is the default's (``engine.heights.rule.default_roof_rise``) clipped to
 what the shadow allows, and ``top_cue`` says so.
 
 :func:`solve_sun_azimuth` finds one azimuth for many buildings of one image: the direction along which each
 footprint, swept by some length, best matches the dark pixels around it (correlation), summed over buildings.
 The elevation cannot be told from the height by shadows alone: it comes from the user or from the date,
-time and place (:mod:`engine.geo.sun`).
+time and place (:mod:`engine.heights.sun`).
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from .heights import default_roof_rise
+from .rule import default_roof_rise
 
 MIN_ELEVATION_DEG = 5.0  # below this, shadows are longer than any crop and smeared
 MAX_ELEVATION_DEG = 80.0  # above this, a shadow is a pixel or two wide at any GSD users bring
@@ -68,8 +68,8 @@ class ShadowReading:
     reason: str | None = None
     top_cue: str | None = None
     slope_deg: float | None = None
-    corrected: bool = False  # the eave and top moved by the learned correction (engine.nets.height_correction)
-    shading_pitch_deg: float | None = None  # the roof's pitch its shading showed the correction (engine.roof.rise)
+    corrected: bool = False  # the eave and top moved by the learned correction (engine.heights.correction)
+    shading_pitch_deg: float | None = None  # the roof's pitch its shading showed the correction (engine.heights.rise)
 
     @property
     def cues(self) -> str:
@@ -203,7 +203,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     ``others``: where known, the other buildings' footprints in the crop (bool, the crop's size). Their
     roofs are not ground, and a ray whose shadow runs into one ends on a lit roof, not where the shadow
     would: it is left out. ``lean_m``: in an off-nadir orthophoto, the roof's offset from the footprint
-    (east, north metres; ``engine.geo.lean.read_lean``): the building then covers the ground from its
+    (east, north metres; ``engine.heights.lean.read_lean``): the building then covers the ground from its
     footprint to its leaning roof, and its shadow is looked for beyond that."""
     rgb, mask = check_inputs(rgb, mask, gsd, sun)
     others = np.zeros_like(mask) if others is None else np.asarray(others).astype(bool)
@@ -399,7 +399,7 @@ MAX_REACH_PX = 800  # and at most this many pixels of it
 
 def image_sun(given: dict, crops, masks, gsds) -> tuple[Sun | None, dict, str | None]:
     """The sun for reading heights from these buildings' shadows (one image): the ``given`` one
-    (``engine.geo.sun.given_sun``), its azimuth solved from the crops where not given. Returns the Sun
+    (``engine.heights.sun.given_sun``), its azimuth solved from the crops where not given. Returns the Sun
     (None when no elevation is known or no azimuth can be solved), what the record says of it, and why
     the image cannot give heights (None when it can)."""
     facts = dict(given)

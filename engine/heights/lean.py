@@ -256,7 +256,7 @@ def lean_eave(reading: LeanReading, view: View) -> tuple[float | None, float | N
 
 @dataclass(frozen=True)
 class ImageReading:
-    """The image's heights from its cues together: what ``engine.geo.heights.building_heights`` takes as
+    """The image's heights from its cues together: what ``engine.heights.rule.building_heights`` takes as
     ``image`` (like a ``ShadowReading``); ``cues`` names those that were read ("shadow", "lean" or both, the
     shadow's with "+correction" where the learned correction moved it)."""
 
@@ -272,7 +272,7 @@ def combine_cues(shadow, lean: tuple, half_span: float) -> ImageReading:
     """A building's eave and top from its shadow (a ``ShadowReading`` or None) and its lean (``lean_eave``'s
     (eave, sigma, reason)): the eaves weighted by their inverse variances; the top is that eave plus the
     shadow's rise, or the default's (``default_roof_rise``) where the lean alone was read."""
-    from .heights import default_roof_rise
+    from .rule import default_roof_rise
 
     lean_value, lean_sigma, lean_reason = lean
     shadow_read = shadow is not None and shadow.reason is None

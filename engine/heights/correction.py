@@ -1,11 +1,11 @@
 """A learned correction of the shadow reader's heights: what its reading and the crop show of its error.
 
-The geometric reader (``engine.geo.shadows.read_shadow``) is right to half a metre for most buildings and
+The geometric reader (``engine.heights.shadows.read_shadow``) is right to half a metre for most buildings and
 metres off for a minority: a flat roof given the default's rise (a shadow cannot tell a flat roof from a roof
 less steep than the sun), a mansard's break taken for its eave, a shed's high wall. A small network learns
 the reader's error, true minus read, of the eave and of the top, from :data:`FEATURES`: the reading's own
 figures, the roof's shading as seen, the pitch and rise that its faces' shading shows under the sun
-(``engine.roof.rise``, the roof network telling the faces), the footprint's size and shape and the sun's
+(``engine.heights.rise``, the roof network telling the faces), the footprint's size and shape and the sun's
 elevation; none that depends on the pixel size, so that a building is corrected alike at any zoom.
 
 Trained on generated buildings only (``bench/experiments/height_correction.py``, which writes the bundled
@@ -42,11 +42,11 @@ MIN_EAVE_M = 1.0  # a corrected eave is never put below this
 
 def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float, rise) -> np.ndarray:
     """:data:`FEATURES` of a read ``ShadowReading``, its crop (RGB, the footprint's mask at its resolution,
-    metres per pixel) and the roof's ``engine.roof.rise.RiseReading``, as the network takes them: the crop's
+    metres per pixel) and the roof's ``engine.heights.rise.RiseReading``, as the network takes them: the crop's
     measured at ``FEATURE_GSD_M`` (brought there where finer), so that they are the same at any zoom users
     bring."""
-    from ..geo.heights import default_roof_rise, roof_half_span
-    from ..geo.shadows import coarsened, luminance
+    from .rule import default_roof_rise, roof_half_span
+    from .shadows import coarsened, luminance
 
     rgb, mask, gsd, _ = coarsened(np.asarray(rgb)[..., :3], np.asarray(mask).astype(bool), gsd, FEATURE_GSD_M)
     if mask.sum() < 4:
@@ -118,15 +118,15 @@ class HeightCorrection:
     def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None):
         """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set, and ``shading_pitch_deg``
         where the roof's shading was read, by ``roofnet`` or the bundled roof network); others as they are.
-        ``sun``: the ``engine.geo.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
+        ``sun``: the ``engine.heights.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
         from the footprint (east, north metres): the roof's features (its shading among them) are read on the
         footprint moved by it, where the view shows the roof."""
-        from ..roof.rise import read_roof_rise
+        from .rise import read_roof_rise
 
         if reading is None or reading.reason is not None:
             return reading
         if lean_m is not None:
-            from ..geo.lean import leaning_roof
+            from .lean import leaning_roof
 
             mask = leaning_roof(mask, lean_m, gsd)
         rise = read_roof_rise(rgb, mask, gsd, sun, roofnet)
