@@ -65,6 +65,7 @@ def presence(probability: np.ndarray, component: np.ndarray) -> float:
 class RoofReading:
     square_mask: np.ndarray  # (S, S) bool: the building in the letterbox (given or found)
     relative: np.ndarray  # (S, S) relative roof height (0 eaves, 1 ridge), 0 off the mask
+    downhill: np.ndarray | None = None  # (2, S, S) the roof's downhill direction (d column, d row): its faces
 
 
 def no_building(name: str, why: str = "") -> EngineError:
@@ -204,9 +205,11 @@ def read_roofs(roofnet, squares: list[np.ndarray], square_masks: list[np.ndarray
         masks = torch.from_numpy(np.stack(square_masks).astype(np.float32))[:, None].to(device)
         outputs = roofnet(network_inputs(images, masks, roofnet.config.resolution))
     relative = outputs["relative_height"][:, 0].cpu().numpy()
+    downhill = outputs["downhill"].cpu().numpy()
     # The network's own height is the field: on 48 validation buildings it is off by 3.4 source pixels on
     # average where planes fitted to its downhill directions were off by 4.7 and the hip rule by 5.4.
-    return [RoofReading(mask, np.where(mask, np.clip(r, 0.0, 1.0), 0.0)) for mask, r in zip(square_masks, relative)]
+    return [RoofReading(mask, np.where(mask, np.clip(r, 0.0, 1.0), 0.0), d)
+            for mask, r, d in zip(square_masks, relative, downhill)]
 
 
 def source_roof_heights(relative: np.ndarray, mask: np.ndarray, letterbox: Letterbox) -> np.ndarray:
