@@ -55,6 +55,7 @@ def main(argv=None) -> int:
     else:
         rows = network_fields(args.generated)
         if args.cache:
+            args.cache.parent.mkdir(parents=True, exist_ok=True)
             args.cache.write_bytes(pickle.dumps(rows))
     for sky in args.sky:
         groups = {}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -110,6 +111,7 @@ def main(argv=None) -> int:
                 "yellow: mask outline   (RoofGraphDataset, Ren et al. 2021, CC BY-NC 4.0)",
                 (6, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     page = np.concatenate([legend] + rows, axis=0)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(args.out, page):
         print(f"error: cannot write {args.out}", file=sys.stderr)
         return 2

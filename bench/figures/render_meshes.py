@@ -57,6 +57,7 @@ def main(argv=None) -> int:
         padded[:, :photo.shape[1]] = photo
         lines.append(np.hstack([padded, np.full((args.height, 8, 3), 255, np.uint8), render]))
     gallery = np.vstack([np.vstack([line, np.full((8, line.shape[1], 3), 255, np.uint8)]) for line in lines])[:-8]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.out), gallery)
     print(f"wrote {args.out}: {', '.join(names)}")
     return 0

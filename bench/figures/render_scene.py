@@ -131,6 +131,7 @@ def render_cycles(scene, samples: int, out, blend=None) -> None:
     bpy.ops.render.render(write_still=True)
     print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
     if blend:
+        Path(blend).parent.mkdir(parents=True, exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=str(Path(blend).resolve()))
 
 

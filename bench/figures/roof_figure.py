@@ -110,6 +110,7 @@ def main(argv=None) -> int:
             row.append(tile)
         tiles.append(np.concatenate(row, axis=1))
         print(f"{name}: rendered")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(Path(args.out)), np.concatenate(tiles, axis=0))
     print(f"wrote {args.out} ({', '.join(names)})")
     return 0

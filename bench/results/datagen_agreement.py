@@ -87,6 +87,7 @@ def main() -> int:
     print(f"  CD x 10^-3, engine vs engine sample (two-sample ceiling): mean {cd_e.mean():.3f} "
           f"(median {np.median(cd_e):.3f})")
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1))
     return 0
 

@@ -60,6 +60,7 @@ def main(argv=None) -> None:
     print(f"{len(rows)} solids: median ratio {np.median(ratios):.4f} (min {ratios.min():.4f}, max {ratios.max():.4f}); "
           f"median |ratio - 1| {np.median(np.abs(ratios - 1)):.2%}")
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1))
 
 

@@ -123,6 +123,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     out = report(rows_of(args.generated, args.limit))
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1))
     return 0
 

@@ -64,6 +64,7 @@ def main(argv=None) -> int:
         meta = json.loads((Path(args.source) / "meta" / f"{item['name']}.json").read_text())
         rows.append({"name": str(item["name"]), "roof": meta["roof"], **scores(pipeline, item, args.points)})
     if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=1))
     print(f"{len(rows)} generated buildings, {args.points} points, seed 0, rendered masks")
     print("| roof (buildings) | start F@0.001 / CD x 10^-3 / F@0.02 | refined | refined - start (95 % interval) |")

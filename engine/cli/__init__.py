@@ -1,5 +1,6 @@
-"""``python -m engine COMMAND``: one module per command (``engine/cli/COMMAND.py``: ``HELP``,
-``add_arguments(parser)``, ``run(args)``), none importing torch until it runs, so that ``--help`` is quick.
+"""``python -m engine COMMAND`` (``aim2pc COMMAND`` after ``pip install .``): one module per command
+(``engine/cli/COMMAND.py``: ``HELP``, ``add_arguments(parser)``, ``run(args)``), none importing torch until it
+runs, so that ``--help`` is quick.
 
 Bad input ends with one line on stderr naming the input and the fix, exit
 status 2, and nothing written; a setting's is named by its flag.
@@ -25,8 +26,8 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (see {self.prog} --help)\n")
 
 
-def main(argv=None) -> int:
-    parser = Parser(prog="python -m engine", description="AIM2PC: aerial image to building point cloud")
+def main(argv=None, prog: str = "python -m engine") -> int:
+    parser = Parser(prog=prog, description="AIM2PC: aerial image to building point cloud")
     commands = parser.add_subparsers(dest="command", required=True)
     for name, module in COMMANDS.items():
         module.add_arguments(commands.add_parser(name, help=module.HELP, description=module.HELP))
@@ -39,6 +40,15 @@ def main(argv=None) -> int:
             raise EngineError(error.named(flag_for(error.setting))) from None
 
     return exit_status(run, EngineError, "interrupted")
+
+
+def aim2pc() -> int:
+    """The ``aim2pc`` command that ``pip install .`` installs (pyproject.toml): ``python -m engine`` by its own name."""
+    try:
+        return main(prog="aim2pc")
+    except KeyboardInterrupt:  # Ctrl-C before the command's own handling (parsing): as engine/__main__.py says it
+        print("interrupted", file=sys.stderr)
+        return 130
 
 
 def exit_status(command, errors, interrupted: str) -> int:
