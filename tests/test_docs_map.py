@@ -27,8 +27,7 @@ def engine_tree() -> tuple[set[str], dict[str, set[str]]]:
     """Top-level modules (``engine/NAME.py``) and packages (``engine/PKG/`` -> its modules' file names)."""
     top = {f"engine/{p.name}" for p in ENGINE.glob("*.py") if p.name != "__init__.py"}
     packages = {}
-    for init in ENGINE.rglob("__init__.py"):
-        folder = init.parent
+    for folder in {module.parent for module in ENGINE.rglob("*.py")}:  # with an __init__.py or not
         if folder == ENGINE or "__pycache__" in folder.parts:
             continue
         key = folder.relative_to(ROOT).as_posix() + "/"
