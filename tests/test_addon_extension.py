@@ -644,6 +644,7 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     # is in the collection; given back as the panel's Mask Image, it is used as it is.
     example_truth = np.asarray(__import__("cv2").imread(inputs["example_mask"], 0) > 127)
     automatic = {}
+    found_image = found_mask = None  # the automatic case's, which the passed_back case gives back
     for case in ("automatic", "passed_back", "outline"):
         configure(image=inputs["example"] if case != "outline" else inputs["image"], mask=None)
         settings = bpy.context.scene.aim2pc

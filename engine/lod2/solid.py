@@ -553,7 +553,6 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
         warnings.append("too few roof heights over the footprint to fit roof planes")
     else:
         heights = np.asarray(roof_heights, dtype=np.float64)
-        on_roof = heights[mask]
         tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
         lowest = base + MIN_WALL_SHARE * (median - base)
         fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
