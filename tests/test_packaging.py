@@ -71,7 +71,7 @@ def test_pip_install_gives_the_aim2pc_command_with_the_models(tmp_path):
     (wheel,) = (tmp_path / "dist").glob("aim2pc-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     models = {path.relative_to(source).as_posix() for path in (source / "engine" / "models").rglob("*")
-              if path.is_file()}
+              if path.is_file() and not path.name.startswith(".")}  # .gitattributes and such: git's, not models
     assert nested_card.as_posix() in models and len(models) >= 3
     assert models <= names, f"models missing from the wheel: {sorted(models - names)}"
     packaged = {name.split("/")[0] for name in names}
