@@ -11,7 +11,11 @@ from shapely.affinity import rotate
 from shapely.geometry import Polygon, box, shape
 
 from helpers import REPO
-from engine.batch import Settings, block_solid, prepare, run_batch
+from engine.batch import Settings, run_batch
+from engine.batch.buildings import Building
+from engine.batch.cues import building_heights_read
+from engine.batch.plan import cut, plan_building
+from engine.batch.writers import block_solid
 from engine.core.files import read_ply
 from engine.errors import EngineError
 from engine.geo.footprints import rasterise, read_footprints
@@ -121,17 +125,17 @@ def test_osm_tags_reach_the_heights_and_min_height_the_solid(formats, tmp_path):
     found = read_footprints(osm, photo.crs, id_field="name")
     assert [footprint.id for footprint in found] == ["a", "b", "c"]
     assert found[0].attributes["roof:shape"] == "Hipped" and found[0].attributes["osm_way_id"] == "100"
-    tasks = [prepare(footprint, index, photo, Settings()) for index, footprint in enumerate(found)]
-    a, b, c = (task.heights for task in tasks)
+    plans = [plan_building(footprint, index, photo, Settings()) for index, footprint in enumerate(found)]
+    pixels = [cut(plan, photo) for plan in plans]
+    a, b, c = (building_heights_read(plan, cut_out, photo.gsd, Settings(), None) for plan, cut_out in zip(plans, pixels))
     assert (a.base, a.ridge, a.roof_shape, a.source) == (3.0, 12.0, "hipped", "attributes")
     assert b.ridge == pytest.approx(40 * 0.3048)
     assert c.eave == 9.0 and c.notes == ("height='12;14' not used: several values (OSM's ';'): give one",)
-    assert any("height='12;14' not used" in warning for warning in tasks[2].warnings)
     # The solid of "a" from a roof raster as the roof network gives it (source pixels): walls from 3 m.
-    task = tasks[0]
-    roof_pixels = np.where(task.mask, 120.0, 0.0)
+    building = Building(plans[0].id, plans[0].crop[:2], pixels[0].mask, a, plans[0].centroid, None)
+    roof_pixels = np.where(building.mask, 120.0, 0.0)
     cloud = np.array([[0.0, 0.0, 0.0], [1.0, -1.0, 145.0]])
-    solid = block_solid(task, cloud, roof_pixels, photo.transform, (0.0, 0.0))
+    solid = block_solid(building, cloud, roof_pixels, photo.transform, (0.0, 0.0))
     assert solid.vertices[:, 2].min() == pytest.approx(3.0) and solid.vertices[:, 2].max() <= 12.0 + 1e-6
 
 

@@ -16,7 +16,7 @@ from bench.results.heights import compose_block
 from engine.errors import EngineError
 from engine.heights.lean import (LeanReading, View, combine_cues, lean_eave, metadata_view, read_lean, solve_off_nadir,
                              solve_view_azimuth)
-from engine.heights.shadows import ShadowReading
+from engine.heights.rule import ImageReading
 
 FIXTURE = REPO / "tests" / "data" / "lean_block"
 TRUTH = json.loads((FIXTURE / "truth.json").read_text())
@@ -75,13 +75,13 @@ def test_the_view_is_read_from_a_satellite_images_metadata():
 
 
 def test_the_cues_combine_by_their_uncertainty_and_say_which_were_read():
-    shadow = ShadowReading(6.0, 9.0, 0.5, 1.0, rays=30, top_cue="shadow")
+    shadow = ImageReading(6.0, 9.0, 0.5, 1.0, rays=30, top_cue="shadow", cues="shadow")
     both = combine_cues(shadow, (8.0, 1.0, None), half_span=5.0)
     assert both.cues == "shadow+lean" and both.eave == pytest.approx(6.4)  # weights 4 : 1
     assert both.top == pytest.approx(9.4) and both.eave_sigma < 0.5
-    lean_only = combine_cues(ShadowReading(None, None, reason="no dark band"), (8.0, 1.0, None), half_span=5.0)
+    lean_only = combine_cues(ImageReading(None, None, reason="no dark band"), (8.0, 1.0, None), half_span=5.0)
     assert (lean_only.cues, lean_only.eave, lean_only.reason) == ("lean", 8.0, None) and lean_only.top > 8.0
-    neither = combine_cues(ShadowReading(None, None, reason="no dark band"), (None, None, "the view is nadir"), 5.0)
+    neither = combine_cues(ImageReading(None, None, reason="no dark band"), (None, None, "the view is nadir"), 5.0)
     assert neither.eave is None and neither.reason == "shadow: no dark band; lean: the view is nadir"
 
 

@@ -14,7 +14,8 @@ from helpers import REPO, run_engine_cli
 from bench.results.heights import compose_block
 from engine.errors import EngineError
 from engine.heights.rule import building_heights, roof_half_span
-from engine.heights.shadows import ShadowReading, Sun, read_shadow, solve_sun_azimuth
+from engine.heights.rule import ImageReading
+from engine.heights.shadows import Sun, read_shadow, solve_sun_azimuth
 from engine.heights.sun import solar_position
 
 FIXTURE = REPO / "tests" / "data" / "shadow_block"
@@ -115,7 +116,7 @@ def test_the_sun_on_the_wrong_side_finds_no_shadow_there():
 
 
 def test_the_rule_is_user_then_attributes_then_image_then_default_and_each_building_records_which():
-    image = ShadowReading(eave=7.5, top=10.0, eave_sigma=0.3, top_sigma=0.8, rays=40)
+    image = ImageReading(eave=7.5, top=10.0, eave_sigma=0.3, top_sigma=0.8, rays=40)
     half_span = 5.0
     assert building_heights(half_span, eave=4.0, image=image).source == "user"
     by_attributes = building_heights(half_span, attributes={"height": "12"}, image=image)
@@ -315,5 +316,5 @@ def test_the_learned_correction_is_data_and_moves_a_flat_roofs_top_towards_its_e
     large_mask = cv2.resize(mask.astype(np.uint8), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) > 0
     again = bundled_correction().apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2, SUN)
     assert again.top == pytest.approx(corrected.top, rel=0.05) and again.eave == pytest.approx(corrected.eave, rel=0.05)
-    unread = ShadowReading(None, None, reason="no dark band")
+    unread = ImageReading(None, None, reason="no dark band")
     assert bundled_correction().apply(unread, rgb, mask, gsd, SUN) is unread

@@ -216,13 +216,15 @@ def block_azimuth(folder: Path) -> dict:
 
 
 def bresse(folder: Path) -> dict:
-    """ign_bresse through batch's own steps (``engine.batch.batch_sun`` and ``prepare``): the azimuth solved
+    """ign_bresse through batch's own steps (``engine.batch.cues.batch_sun`` and its plan): the azimuth solved
     from the orthophoto; with no elevation known, the default heights against the LiDAR; and, as a check,
     each house's eave shadow read at an elevation of 45 degrees (where a height reads as its shadow's
     length) with the elevation that its LiDAR eave would imply."""
-    from engine.batch import Task, batch_sun, prepare
+    from engine.batch.cues import BlockCues, batch_sun
     from engine.geo.footprints import read_footprints
     from engine.geo.orthophoto import read_orthophoto
+    from engine.heights.correction import HeightCorrection
+    from engine.nets.checkpoints import load_roofnet
     from engine.settings import BatchSettings
 
     photo = read_orthophoto(folder / "image.tif")
@@ -235,18 +237,20 @@ def bresse(folder: Path) -> dict:
           f"(score {at_45.get('azimuth_score')}); no acquisition time in its metadata, so batch keeps the "
           f"default heights: {reason}")
     rows = []
+    correction, roofnet = HeightCorrection(), load_roofnet()
     for index, footprint in enumerate(found):
         entry = truth[footprint.id]
-        default = prepare(footprint, index, photo, unknown, None, reason)
-        shadow = prepare(footprint, index, photo, BatchSettings(sun_elevation=45.0), sun, None) if sun else None
-        length = shadow.heights.eave if isinstance(shadow, Task) and shadow.heights.source == "image" else None
+        default = planned_heights(footprint, index, photo, unknown, BlockCues(image_reason=reason))
+        shadow = planned_heights(footprint, index, photo, BatchSettings(sun_elevation=45.0), BlockCues(sun),
+                                 correction, roofnet) if sun else None
+        length = shadow.eave if shadow is not None and shadow.source == "image" else None
         implied = math.degrees(math.atan2(entry["eave_height_proxy_m"], length)) if length else None
         rows.append({"name": footprint.id, "lidar_top": entry["roof_height_p95_m"],
-                     "lidar_eave": entry["eave_height_proxy_m"], "default_top": default.heights.ridge,
-                     "default_eave": default.heights.eave, "source": default.heights.source,
+                     "lidar_eave": entry["eave_height_proxy_m"], "default_top": default.ridge,
+                     "default_eave": default.eave, "source": default.source,
                      "shadow_length_m": length, "implied_elevation_deg": implied})
         print(f"  {footprint.id}: LiDAR top {entry['roof_height_p95_m']:5.2f} eave {entry['eave_height_proxy_m']:5.2f} | "
-              f"{default.heights.source} top {default.heights.ridge:5.2f} eave {default.heights.eave:5.2f} | eave "
+              f"{default.source} top {default.ridge:5.2f} eave {default.eave:5.2f} | eave "
               f"shadow {'-' if length is None else f'{length:5.2f} m'}, LiDAR eave implies elevation "
               f"{'-' if implied is None else f'{implied:4.1f} deg'}")
     top = np.array([row["default_top"] - row["lidar_top"] for row in rows])
@@ -254,6 +258,18 @@ def bresse(folder: Path) -> dict:
     print(f"  default against LiDAR: top RMSE {math.sqrt((top ** 2).mean()):.2f} m, eave RMSE "
           f"{math.sqrt((eave ** 2).mean()):.2f} m")
     return {"sun": facts, "solved": at_45, "buildings": rows}
+
+
+def planned_heights(footprint, index: int, photo, settings, cues, correction=None, roofnet=None):
+    """A footprint's heights as batch reads them (``engine.batch.plan`` and ``cues``), without the network's
+    reconstruction (the shading, where corrected, read by ``roofnet``); None where batch would not build it."""
+    from engine.batch.cues import building_heights_read
+    from engine.batch.plan import BuildingPlan, Footprints, cut, plan_building
+
+    plan = plan_building(footprint, index, photo, settings, cues, Footprints([footprint]) if cues.sun else None)
+    if not isinstance(plan, BuildingPlan):
+        return None
+    return building_heights_read(plan, cut(plan, photo), photo.gsd, settings, cues, correction, roofnet)
 
 
 def compose_block(fixture: Path, folder: Path, gsd: float = 0.4, outline: str = "mask") -> tuple:
@@ -290,12 +306,12 @@ def compose_block(fixture: Path, folder: Path, gsd: float = 0.4, outline: str = 
 
 
 def reader_speed(fixture: Path, repeats: int = 5) -> dict:
-    """What reading heights from the image adds to batch's preparation of a building (``engine.batch.prepare``,
+    """What reading heights from the image adds to batch's preparation of a building (``engine.batch.plan``,
     before the network, whose time is the same either way), on the fixture composed into one orthophoto:
     with the default heights, and reading each shadow under the given sun; and solving the sun's azimuth."""
     import tempfile
 
-    from engine.batch import batch_sun, prepare
+    from engine.batch.cues import BlockCues, batch_sun
     from engine.geo.footprints import read_footprints
     from engine.geo.orthophoto import read_orthophoto
     from engine.settings import BatchSettings
@@ -314,7 +330,7 @@ def reader_speed(fixture: Path, repeats: int = 5) -> dict:
         started = time.monotonic()
         for _ in range(repeats):
             for index, footprint in enumerate(found):
-                prepare(footprint, index, photo, settings, sun, reason)
+                planned_heights(footprint, index, photo, settings, BlockCues(sun, reason))
         timings[label] = {"sun_s": solved, "per_building_s": (time.monotonic() - started) / repeats / len(found)}
     extra = timings["image"]["per_building_s"] - timings["default"]["per_building_s"]
     print(f"{len(found)} buildings at 0.4 m/px, {repeats} times: preparing one takes "

@@ -73,14 +73,15 @@ def main(argv=None) -> int:
     with registered_addon() as aim2pc_addon:
         from aim2pc_addon.block import operators
 
-        from engine import batch, pipeline
+        from engine import pipeline
+        from engine.batch import buildings, run
 
         stages = Stages()
         stages.wrap(pipeline, "read_roofs", "roof network")
         stages.wrap(pipeline.ReconstructionPipeline, "sample", "refinement (reverse process)")
-        stages.wrap(batch, "block_solid", "LoD2 solids")
-        stages.wrap(batch, "write_building", "building files")
-        stages.wrap(batch, "write_block", "block files")
+        stages.wrap(buildings, "block_solid", "LoD2 solids")
+        stages.wrap(buildings, "write_building", "building files")
+        stages.wrap(run, "write_block", "block files")
         stages.wrap(operators, "load_block", "read back")
         stages.wrap(operators.scene_builder, "build_block", "scene")
         profiler = cProfile.Profile() if args.profile else None

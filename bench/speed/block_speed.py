@@ -54,20 +54,25 @@ def network_only(block: dict, points: int, batch_size: int = 8) -> float:
     """Buildings per second through the network alone (one thread, the block's first crops, one batch)."""
     import torch
 
-    from engine.batch import Settings, Task, prepare, reconstruct_tasks
+    from engine.batch import Settings
+    from engine.batch.buildings import reconstruct
+    from engine.batch.plan import BuildingPlan, cut, plan_building
     from engine.geo.footprints import read_footprints
     from engine.geo.orthophoto import read_orthophoto
+    from engine.pipeline import ReconstructionPipeline
 
     torch.set_num_threads(1)
     photo = read_orthophoto(block["tif"])
     settings = Settings(points=points)
-    tasks = [task for task in (prepare(f, i, photo, settings) for i, f in
+    plans = [plan for plan in (plan_building(f, i, photo, settings) for i, f in
                                enumerate(read_footprints(block["geojson"], photo.crs)[:batch_size]))
-             if isinstance(task, Task)]
-    reconstruct_tasks(tasks[:1], settings, 0)  # load the model, warm up
+             if isinstance(plan, BuildingPlan)]
+    pixels = [cut(plan, photo) for plan in plans]
+    pipeline = ReconstructionPipeline.from_checkpoints()
+    reconstruct(pipeline, pixels[:1], points, 0)  # warm up
     started = time.monotonic()
-    reconstruct_tasks(tasks, settings, 0)
-    return len(tasks) / (time.monotonic() - started)
+    reconstruct(pipeline, pixels, points, 0)
+    return len(pixels) / (time.monotonic() - started)
 
 
 def main() -> int:

@@ -33,7 +33,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..batch import distributed, run_batch
+    from ..batch import run_batch
+    from ..batch.runner import distributed
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
                              "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",

@@ -22,11 +22,12 @@ others), so the roof's outline wins wherever the walls are taller than a pixel o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
+from .rule import ImageReading, default_roof_rise
 from .shadows import check_crop, coarsened, luminance
 
 READ_GSD_M = 0.15  # finer crops are read at this pixel size (a lean of 0.15 m is 1 m of eave at 8.5°)
@@ -254,26 +255,10 @@ def lean_eave(reading: LeanReading, view: View) -> tuple[float | None, float | N
     return reading.length_m / tangent, reading.sigma_m / tangent, None
 
 
-@dataclass(frozen=True)
-class ImageReading:
-    """The image's heights from its cues together: what ``engine.heights.rule.building_heights`` takes as
-    ``image`` (like a ``ShadowReading``); ``cues`` names those that were read ("shadow", "lean" or both, the
-    shadow's with "+correction" where the learned correction moved it)."""
-
-    eave: float | None
-    top: float | None
-    eave_sigma: float | None = None
-    top_sigma: float | None = None
-    reason: str | None = None
-    cues: str | None = None
-
-
 def combine_cues(shadow, lean: tuple, half_span: float) -> ImageReading:
-    """A building's eave and top from its shadow (a ``ShadowReading`` or None) and its lean (``lean_eave``'s
+    """A building's eave and top from its shadow (its ``ImageReading``, or None) and its lean (``lean_eave``'s
     (eave, sigma, reason)): the eaves weighted by their inverse variances; the top is that eave plus the
     shadow's rise, or the default's (``default_roof_rise``) where the lean alone was read."""
-    from .rule import default_roof_rise
-
     lean_value, lean_sigma, lean_reason = lean
     shadow_read = shadow is not None and shadow.reason is None
     if not shadow_read and lean_value is None:
@@ -285,13 +270,13 @@ def combine_cues(shadow, lean: tuple, half_span: float) -> ImageReading:
         return ImageReading(lean_value, lean_value + rise, lean_sigma, math.hypot(lean_sigma, max(rise / 2.0, 1.0)),
                             cues="lean")
     if lean_value is None:
-        return ImageReading(shadow.eave, shadow.top, shadow.eave_sigma, shadow.top_sigma, cues=shadow.cues)
+        return shadow
     weights = np.array([1.0 / shadow.eave_sigma ** 2, 1.0 / lean_sigma ** 2])
     eave = float(weights @ [shadow.eave, lean_value] / weights.sum())
     eave_sigma = float(1.0 / math.sqrt(weights.sum()))
     rise_sigma = math.sqrt(max(shadow.top_sigma ** 2 - shadow.eave_sigma ** 2, 0.0))
-    return ImageReading(eave, eave + shadow.top - shadow.eave, eave_sigma, math.hypot(eave_sigma, rise_sigma),
-                        cues=f"{shadow.cues}+lean")
+    return replace(shadow, eave=eave, top=eave + shadow.top - shadow.eave, eave_sigma=eave_sigma,
+                   top_sigma=math.hypot(eave_sigma, rise_sigma), cues=f"{shadow.cues}+lean")
 
 
 METADATA_VIEW_AZIMUTH_KEYS = ("MEANSATAZ", "SATAZIMUTH", "SATELLITE_AZIMUTH", "VIEW_AZIMUTH")

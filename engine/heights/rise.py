@@ -97,6 +97,17 @@ def roof_fields(rgb, mask, gsd: float, roofnet=None) -> RoofFields:
                       outputs["relative_height"][0, 0].cpu().numpy(), gsd * side / box.size)
 
 
+def fields_from_reading(crop, reading, letterbox, gsd: float) -> RoofFields:
+    """The rise reader's fields from the reconstruction's own roof network reading (an
+    ``engine.roof.reading.RoofReading`` of ``crop``, letterboxed by ``letterbox``; ``gsd``: the crop's metres per
+    pixel), so that the network runs once per building."""
+    from ..core.imaging import letterbox_image
+
+    square, _ = letterbox_image(np.asarray(crop)[..., :3], letterbox.size)
+    return RoofFields(linear_luminance(square), reading.square_mask, reading.downhill, reading.relative,
+                      gsd / letterbox.scale)
+
+
 def direct_light(pitch_rad: np.ndarray, relative_azimuth_rad: np.ndarray, elevation_rad: float) -> np.ndarray:
     """The sun's direct light on a face of a pitch whose downhill looks ``relative_azimuth`` off the sun's."""
     return np.maximum(np.cos(pitch_rad) * math.sin(elevation_rad) +
@@ -141,9 +152,10 @@ def read_rise(fields: RoofFields, sun, sky_share: float = SKY_SHARE) -> RiseRead
                        float(np.ptp(brightness) / max(brightness.mean(), 1e-6)))
 
 
-def read_roof_rise(rgb, mask, gsd: float, sun, roofnet=None) -> RiseReading:
+def read_roof_rise(rgb, mask, gsd: float, sun, roofnet=None, fields: RoofFields | None = None) -> RiseReading:
     """:func:`read_rise` of a crop (RGB, grey or more bands, 8-bit or wider: brought to RGB uint8 as images are
-    read, ``engine.core.imaging.to_rgb8``; the footprint's mask; metres per pixel) under a known sun."""
+    read, ``engine.core.imaging.to_rgb8``; the footprint's mask; metres per pixel) under a known sun; ``fields``:
+    the roof network's reading of it already made (:func:`fields_from_reading`), else ``roofnet`` reads it."""
     from ..core.imaging import to_rgb8
 
     rgb = np.asarray(rgb)
@@ -154,4 +166,4 @@ def read_roof_rise(rgb, mask, gsd: float, sun, roofnet=None) -> RiseReading:
     if pixels < MIN_ROOF_PIXELS:
         return RiseReading(None, reason=f"the footprint covers {pixels} pixels of the crop, fewer than the "
                                         f"{MIN_ROOF_PIXELS} that show its faces")
-    return read_rise(roof_fields(rgb, mask, gsd, roofnet), sun)
+    return read_rise(fields if fields is not None else roof_fields(rgb, mask, gsd, roofnet), sun)

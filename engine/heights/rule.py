@@ -15,8 +15,8 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
    "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
    these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
 3. the image: the eave and top its cast shadow shows (``engine.heights.shadows.read_shadow``, a
-   ``ShadowReading``), with their uncertainty, when the caller read one and it says a shadow was seen; or
-   the shadow and the roof's lean off its footprint together (``engine.heights.lean.ImageReading``);
+   :class:`ImageReading`), with their uncertainty, when the caller read one and it says a shadow was seen; or
+   the shadow and the roof's lean off its footprint together (``engine.heights.lean.combine_cues``);
 4. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
@@ -71,6 +71,32 @@ class Heights:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
                 "height_source": self.source, "eave_sigma": self.eave_sigma, "top_sigma": self.top_sigma,
                 "height_reason": self.reason, "height_cues": self.cues}
+
+
+@dataclass(frozen=True)
+class ImageReading:
+    """What the image says of a building's heights, from one cue (the shadow) or several together (the shadow,
+    the roof's shading through the learned correction, the lean): what :func:`building_heights` takes as
+    ``image``. ``reason`` is None when it was read; else why not (eave and top None). ``cues`` names what was
+    read ("shadow", "shadow+shading+correction", "lean", "shadow+lean", ...). The shadow's own facts:
+    ``rays`` read, ``top_cue`` ("shadow" where the shadow fixed the roof's slope, "prior" where it only bounded
+    it) and ``slope_deg``; ``shading_pitch_deg``: the pitch the roof's shading showed the correction."""
+
+    eave: float | None
+    top: float | None
+    eave_sigma: float | None = None
+    top_sigma: float | None = None
+    rays: int = 0
+    reason: str | None = None
+    top_cue: str | None = None
+    slope_deg: float | None = None
+    cues: str | None = None
+    shading_pitch_deg: float | None = None
+
+    @property
+    def corrected(self) -> bool:
+        """Whether the learned correction (engine.heights.correction) moved the eave and top."""
+        return "correction" in (self.cues or "")
 
 
 def roof_half_span(mask: np.ndarray, gsd: float) -> float:
@@ -137,7 +163,7 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
                      fields: dict | None = None, image=None, image_reason: str | None = None) -> Heights:
     """The one rule for a building's heights in metres (module docstring); ``half_span`` from
     :func:`roof_half_span`. User values (eave, ridge, storeys) win over attributes, which win over the
-    image (``image``: an ``engine.heights.shadows.ShadowReading``), which wins over the default; an attribute that
+    image (``image``: an :class:`ImageReading`), which wins over the default; an attribute that
     cannot be used is ignored, and ``notes`` says why (with implausible heights). Where the image was
     consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
     check_positive((("eave height", eave), ("ridge height", ridge), ("storeys", storeys)))

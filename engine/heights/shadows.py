@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from .rule import default_roof_rise
+from .rule import ImageReading, default_roof_rise
 
 MIN_ELEVATION_DEG = 5.0  # below this, shadows are longer than any crop and smeared
 MAX_ELEVATION_DEG = 80.0  # above this, a shadow is a pixel or two wide at any GSD users bring
@@ -53,29 +53,6 @@ class Sun:
 
     azimuth_deg: float
     elevation_deg: float | None = None
-
-
-@dataclass(frozen=True)
-class ShadowReading:
-    """What a building's shadow says. ``reason`` is None when it was read; else why not (eave and top None).
-    ``top_cue``: "shadow" when the shadow fixed the roof's slope, "prior" when it only bounded it."""
-
-    eave: float | None
-    top: float | None
-    eave_sigma: float | None = None
-    top_sigma: float | None = None
-    rays: int = 0
-    reason: str | None = None
-    top_cue: str | None = None
-    slope_deg: float | None = None
-    corrected: bool = False  # the eave and top moved by the learned correction (engine.heights.correction)
-    shading_pitch_deg: float | None = None  # the roof's pitch its shading showed the correction (engine.heights.rise)
-
-    @property
-    def cues(self) -> str:
-        return "shadow" + ("+shading" if self.shading_pitch_deg is not None else "") + \
-            ("+correction" if self.corrected else "")
-
 
 
 def shadow_direction(azimuth_deg: float) -> np.ndarray:
@@ -196,7 +173,7 @@ def swept(mask: np.ndarray, lean_px) -> np.ndarray:
     return seen
 
 
-def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> ShadowReading:
+def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> ImageReading:
     """The eave and top heights (metres above the ground) that the building's cast shadow shows (module
     docstring), each with an uncertainty (one standard deviation, metres); or, with ``reason``, why the
     crop shows none (high or low sun, no dark band beside the outline, a shadow that leaves the crop).
@@ -216,13 +193,13 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
         others = cv2.resize(others.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.0
     elevation = sun.elevation_deg
     if elevation > MAX_ELEVATION_DEG:
-        return ShadowReading(None, None, reason=f"the sun is too high ({elevation:.0f}° above the horizon, at most "
+        return ImageReading(None, None, reason=f"the sun is too high ({elevation:.0f}° above the horizon, at most "
                                                 f"{MAX_ELEVATION_DEG:.0f}°) for a shadow to show a height")
     if elevation < MIN_ELEVATION_DEG:
-        return ShadowReading(None, None, reason=f"the sun is too low ({elevation:.0f}°, at least "
+        return ImageReading(None, None, reason=f"the sun is too low ({elevation:.0f}°, at least "
                                                 f"{MIN_ELEVATION_DEG:.0f}°): shadows are longer than the crop")
     if mask.sum() < 16:
-        return ShadowReading(None, None, reason="the footprint is too small in this crop to read a shadow")
+        return ImageReading(None, None, reason="the footprint is too small in this crop to read a shadow")
     seen = swept(mask, np.asarray(lean_m) / gsd) if lean_m is not None else mask
     others &= ~seen
     blurred = cv2.GaussianBlur(luminance(rgb), (0, 0), 1.0)  # render and JPEG noise would cut a shadow's runs
@@ -230,7 +207,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     ring = max(3.0 / gsd, 6.0)  # pixels: the ground around the outline that tells what lit ground looks like
     ground = (around > 1.0) & (around <= ring) & ~others
     if ground.sum() < 20:
-        return ShadowReading(None, None, reason="the crop holds too little ground around the building to compare "
+        return ImageReading(None, None, reason="the crop holds too little ground around the building to compare "
                                                 "its shadow side with the lit ground")
     frame = AlongShadow(mask.shape, sun.azimuth_deg)
     lum = frame.warp(blurred)
@@ -240,7 +217,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     rows = np.arange(frame.size)[:, None]
     rays = np.flatnonzero(inside.any(axis=0))
     if len(rays) < MIN_RAYS + 2:
-        return ShadowReading(None, None, reason="the footprint is too narrow across the shadow to read it")
+        return ImageReading(None, None, reason="the footprint is too narrow across the shadow to read it")
     rays = rays[1:-1]  # the outermost columns graze a corner: their shadow edge is a mixed pixel
     column = inside[:, rays]
     last = frame.size - 1 - np.argmax(column[::-1], axis=0)  # the footprint's: where its shadow is cast from
@@ -256,13 +233,13 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     rim = max(3, int(round(RIM_M / gsd)))  # a footprint a little off the roof leaves a lit rim before the shadow
     beyond = (rows > last_seen) & (rows <= last_seen + rim + max(2.0, 0.5 / gsd)) & np.isfinite(lum)
     if beyond.sum() < 10:
-        return ShadowReading(None, None, rays=len(rays), reason="the crop ends at the building's shadow side")
+        return ImageReading(None, None, rays=len(rays), reason="the crop ends at the building's shadow side")
     beyond &= ~elsewhere
     if beyond.sum() < 10:
-        return ShadowReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
+        return ImageReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
     dark = float(np.percentile(lum[beyond], 30))
     if not lit > 0 or dark > MIN_CONTRAST * lit:
-        return ShadowReading(None, None, reason=f"no dark band on the shadow side (ground there is "
+        return ImageReading(None, None, reason=f"no dark band on the shadow side (ground there is "
                                                 f"{dark / max(lit, 1e-6):.0%} as bright as the lit ground; a "
                                                 f"shadow is below {MIN_CONTRAST:.0%}): overcast, or the shadow "
                                                 f"falls on something else")
@@ -273,14 +250,14 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     # a ray that meets another building before its shadow has ended (and a lit gap passed) says nothing
     blocked = ((rows > last_seen) & (rows <= end[None] + gap) & elsewhere).any(axis=0)
     if (shaded & ~blocked).sum() < MIN_RAYS and blocked.any():
-        return ShadowReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
+        return ImageReading(None, None, rays=len(rays), reason=NEIGHBOUR_SHADOW)
     shaded, censored = shaded & ~blocked, censored & ~blocked
     shaded_share, censored_share = shaded.sum() / (~blocked).sum(), censored.sum() / (~blocked).sum()
     if shaded_share < 0.5:
-        return ShadowReading(None, None, rays=len(rays), reason=f"no dark band along most of the shadow side "
+        return ImageReading(None, None, rays=len(rays), reason=f"no dark band along most of the shadow side "
                                                                 f"({shaded_share:.0%} of rays find one)")
     if censored_share > MAX_CENSORED_SHARE:
-        return ShadowReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored_share:.0%} "
+        return ImageReading(None, None, rays=len(rays), reason=f"the shadow leaves the crop ({censored_share:.0%} "
                                                                 f"of rays reach its edge in shadow): give a wider crop")
     cotangent = 1.0 / math.tan(math.radians(elevation))
     footprint = column & (rows <= last)
@@ -310,7 +287,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
         rise_sigma = max((high - low) * span / 2.0, 0.05 * span)
     eave_px = float(eave_lengths[index])
     if not math.isfinite(eave_px):
-        return ShadowReading(None, None, rays=len(rays), reason="the shadow leaves the crop: give a wider crop")
+        return ImageReading(None, None, rays=len(rays), reason="the shadow leaves the crop: give a wider crop")
     metres = gsd * math.tan(math.radians(elevation))  # shadow pixels to height metres
     usable = np.isfinite(said[index])  # neither censored nor shadowless
     scatter = 1.4826 * float(spread[index]) / math.sqrt(max(usable.sum(), 1))
@@ -318,8 +295,8 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Sh
     eave_sigma = math.hypot(scatter, 0.5) * metres
     top = eave + rise
     top_sigma = math.hypot(eave_sigma, rise_sigma)
-    return ShadowReading(eave, top, eave_sigma, top_sigma, int(usable.sum()), None, cue,
-                         math.degrees(math.atan(rise / span)) if span > 0 else 0.0)
+    return ImageReading(eave, top, eave_sigma, top_sigma, int(usable.sum()), None, cue,
+                        math.degrees(math.atan(rise / span)) if span > 0 else 0.0, cues="shadow")
 
 
 def azimuth_score(darkness: np.ndarray, mask: np.ndarray, ground: np.ndarray, azimuth_deg: float,

@@ -1,0 +1,139 @@
+"""``run_batch``: the orchestration of a block (engine.batch's docstring says what it writes)."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..core.files import STAGING_PREFIX, check_output_folder
+from ..errors import Cancelled, EngineError
+from ..geo.footprints import read_footprints
+from ..geo.orthophoto import read_orthophoto
+from ..settings import BatchRun, SettingError, check_gsd, implausible_gsd
+from ..settings import BatchSettings as Settings
+from .buildings import BlockContext, Job
+from .cues import block_cues
+from .plan import BuildingPlan, Footprints, plan_building
+from .runner import Runner, distributed
+from .store import check_commit, commit, remove_leftovers, resumed_entry, stored_entry
+from .writers import write_block
+
+
+def run_batch(image, footprints, out, *, id_field: str | None = None, settings: Settings | None = None,
+              workers: int | None = None, limit: int | None = None, device: str = "cpu", force_gsd: bool = False,
+              progress=None, cancel=None, pipeline=None) -> dict:
+    """Reconstruct every footprint (engine.batch's docstring); returns the manifest (written only by rank 0).
+
+    ``pipeline``: the models for work in this process (one worker or torchrun; default: built from
+    ``settings.checkpoint``); worker processes build their own. ``force_gsd`` takes an orthophoto whose pixel
+    size is outside the plausible range (engine.settings.check_gsd).
+    """
+    from ..nets.checkpoints import read_checkpoint
+    from ..nets.device import resolve_device
+
+    settings = settings or Settings()
+    started = time.monotonic()
+    out = Path(out)
+    # Everything that can stop the whole run is checked before any work or any file (the settings when made).
+    BatchRun(limit=limit, workers=workers, device=device, force_gsd=force_gsd)
+    resolve_device(device)
+    if settings.checkpoint is not None:
+        read_checkpoint(settings.checkpoint)
+    photo = read_orthophoto(image)
+    try:
+        check_gsd(photo.gsd, force_gsd)
+    except SettingError as error:
+        raise EngineError(f"orthophoto {image}: its pixel size {error.problem}") from None
+    warnings = implausible_gsd(photo.gsd)  # the run's, in the manifest
+    found = read_footprints(footprints, photo.crs, id_field)
+    if not found:
+        raise EngineError(f"footprints {footprints} hold no features: give a GeoJSON FeatureCollection of building "
+                          f"polygons")
+    if limit is not None:
+        found = found[:limit]
+    check_output_folder(out)
+    origin = block_origin(found, photo, image, footprints)
+    rank, world = distributed()
+    requested = 1 if world > 1 else workers or os.cpu_count() or 1  # torchrun runs a process per share already
+    pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
+    # The pool starts first: its workers load their models while this process plans the block.
+    with Runner(photo, settings, device, pool_size, pipeline, one_thread=requested > 1) as runner:
+        footprints_around = Footprints(found) if settings.heights != "default" else None
+        cues = block_cues(photo, found, settings, footprints_around)
+        entries: dict[str, dict] = {}
+        plans: list[BuildingPlan] = []
+        for index, footprint in enumerate(found):
+            planned = plan_building(footprint, index, photo, settings, cues, footprints_around)
+            if isinstance(planned, BuildingPlan):
+                plans.append(planned)
+            else:
+                entries[footprint.id] = planned
+        stage = out / STAGING_PREFIX
+        if rank == 0:
+            remove_leftovers(out, stage)
+        if world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()  # no rank writes before the leftovers are gone
+        context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
+        jobs, batches, roots = [], {}, {}
+        for number, start in enumerate(range(0, len(plans), settings.batch_size)):
+            batch = plans[start:start + settings.batch_size]
+            plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
+            for item in batch:
+                batches[item.id] = plan
+                found_entry = resumed_entry((stage, out), item.id, settings, plan)
+                if found_entry is not None:
+                    entries[item.id], roots[item.id] = found_entry
+            todo = [item.id for item in batch if item.id not in roots]
+            if number % world == rank and todo:
+                jobs.append(Job(batch, todo, plan, context))
+        resumed = len(roots)
+        total, finished = len(plans), resumed
+        if progress is not None:
+            progress(finished, total)
+        for batch_entries in runner.results(jobs):
+            for entry in batch_entries:
+                entries[entry["id"]], roots[entry["id"]] = entry, stage
+            finished += len(batch_entries)
+            if progress is not None:
+                progress(finished, total)
+            if cancel is not None and cancel.is_set():
+                raise Cancelled("batch cancelled; a re-run resumes from the buildings already written")
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        if rank != 0:
+            return {}
+        for item in plans:  # the other ranks' buildings, from their records
+            if item.id not in roots:
+                found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
+                if found_entry is None:  # failed on another rank
+                    found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
+                entries[item.id], roots[item.id] = found_entry
+    buildings = [entries[f.id] for f in found if f.id in entries]
+    check_commit(out, footprints, buildings)
+    manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
+                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts)
+    commit(out, stage, buildings, roots)
+    return manifest
+
+
+def block_origin(found, photo, image, footprints) -> tuple:
+    """The block frame's origin: the centre of the footprints that touch the orthophoto, rounded to metres;
+    none touching it is refused."""
+    from shapely.geometry import box
+
+    image_box = box(*photo.bounds)
+    touching = [f for f in found if f.geometry is not None and not f.geometry.is_empty
+                and f.geometry.intersects(image_box)]
+    if not touching:
+        raise EngineError(f"no footprint of {footprints} intersects the orthophoto {image} "
+                          f"(bounds {tuple(round(v, 1) for v in photo.bounds)} in its CRS): check both cover the "
+                          f"same place and the footprints' CRS")
+    left, bottom, right, top = np.array([f.geometry.bounds for f in touching]).T
+    return float(round((left.min() + right.max()) / 2.0)), float(round((bottom.min() + top.max()) / 2.0))

@@ -1,0 +1,128 @@
+"""A run's records on disk: each building's record, what resume reads back, the staging folder and the commit.
+
+Stage, then commit: a run writes its buildings and block files into ``OUT/.staging`` and moves them into OUT
+only at its end (the manifest last), removing the files of buildings it did not do. A run that did no
+building, or fewer than the earlier run in OUT because some failed, commits nothing (:func:`check_commit`).
+A building's record is written after its files, with their sizes and sha256; resume takes a done record made
+with the same settings in the same batch whose files still match it (:func:`resumed_entry`).
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+
+from ..core.files import atomic_path, matches, move_file, move_files
+from ..errors import EngineError
+
+MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
+RUN_FIELDS = ("version", "settings", "batch")  # what a building's record holds beyond its manifest entry
+
+
+def record(building_id, status, reason=None, ply=None, centroid=None, heights=None, warnings=(),
+           files: dict | None = None) -> dict:
+    """A building's manifest entry; ``heights``: its ``engine.heights.rule.Heights`` where decided."""
+    return {"id": building_id, "status": status, "reason": reason, "ply": ply,
+            "centroid": list(centroid) if centroid is not None else None,
+            "base_height": heights.base if heights else None,
+            "eave_height": heights.eave if heights else None, "top_height": heights.ridge if heights else None,
+            "height_source": heights.source if heights else None,
+            "eave_sigma": heights.eave_sigma if heights else None, "top_sigma": heights.top_sigma if heights else None,
+            "height_reason": heights.reason if heights else None,
+            "height_cues": heights.cues if heights else None,
+            "roof_shape": heights.roof_shape if heights else None, "warnings": list(warnings), "files": files}
+
+
+def write_json(path: Path, data) -> None:
+    with atomic_path(path) as temporary:
+        temporary.write_text(json.dumps(data, indent=1))
+
+
+def write_record(root: Path, entry: dict, settings, plan: dict) -> dict:
+    """A building's record (in OUT or its staging folder), written after its files; returns the entry."""
+    write_json(root / f"buildings/{entry['id']}.json",
+               {**entry, "version": MANIFEST_VERSION, "settings": asdict(settings), "batch": plan})
+    return entry
+
+
+def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | None:
+    """A building's record in ``root`` (OUT or its staging folder), without the run's fields, if it is of
+    this version and was made with these settings in this batch; else None."""
+    try:
+        entry = json.loads((root / f"buildings/{building_id}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(entry, dict) or entry.get("version") != MANIFEST_VERSION \
+            or entry.get("settings") != asdict(settings) or entry.get("batch") != plan:
+        return None
+    for name in RUN_FIELDS:
+        entry.pop(name)
+    return entry
+
+
+def resumed_entry(roots, building_id: str, settings, plan: dict):
+    """(entry, root) of the first of ``roots`` holding a done record of the building (stored_entry) whose
+    files still have the record's sizes and sha256; None if none does."""
+    for root in roots:
+        entry = stored_entry(root, building_id, settings, plan)
+        if entry is not None and entry["status"] == "done" and entry.get("files") \
+                and all(matches(root / name, facts) for name, facts in entry["files"].items()):
+            return entry, root
+    return None
+
+
+def remove_leftovers(out: Path, stage: Path) -> None:
+    """What a stopped run left: temporaries of files in writing, and staged block files (a run stopped during
+    its commit); its staged buildings stay, for this run to resume."""
+    for folder in (out / "buildings", stage / "buildings"):
+        for leftover in folder.glob(".*.part"):
+            leftover.unlink(missing_ok=True)
+    for leftover in stage.glob("*"):
+        if leftover.is_file():
+            leftover.unlink()
+
+
+def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
+    """Refuse a run that would replace OUT's block by an empty one or by one that lost buildings to errors
+    (module docstring): one line, with the first failure (or skip) and what to do."""
+    failed = [entry for entry in buildings if entry["status"] == "failed"]
+    done = sum(entry["status"] == "done" for entry in buildings)
+    first = (failed or [entry for entry in buildings if entry["status"] == "skipped"] or [None])[0]
+    why = f" (first: {first['id']}: {first['reason']})" if first else ""
+    if not done:
+        raise EngineError(f"no building of {footprints} was reconstructed: {len(failed)} failed, "
+                          f"{len(buildings) - len(failed)} skipped{why}; nothing written to {out}")
+    try:
+        earlier = int(json.loads((out / "manifest.json").read_text())["done"])
+    except (OSError, ValueError, TypeError, KeyError):
+        earlier = 0
+    if failed and earlier > done:
+        raise EngineError(f"kept the earlier run in {out} ({earlier} buildings done): this run did {done} and "
+                          f"{len(failed)} failed{why}; fix that, or remove {out / 'manifest.json'} to write this "
+                          f"run's block instead (a re-run resumes its buildings)")
+
+
+def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
+    """Put the staged run in place of OUT's: for each building done in this run, OUT's old record goes, its
+    files move into OUT/buildings, then its record (so a record in OUT always matches its files); the files
+    of buildings not done in this run go; then the block files move, the manifest last. Each move is atomic:
+    a run stopped here leaves every file whole, and the next run completes it."""
+    kept = set()
+    (out / "buildings").mkdir(parents=True, exist_ok=True)
+    for entry in buildings:
+        if entry["status"] == "done":
+            record_name = f"buildings/{entry['id']}.json"
+            kept.update([*entry["files"], record_name])
+            if roots[entry["id"]] == stage:
+                (out / record_name).unlink(missing_ok=True)
+                for name in [*entry["files"], record_name]:
+                    move_file(stage / name, out / name)
+    for path in (out / "buildings").iterdir():
+        if path.is_file() and f"buildings/{path.name}" not in kept:
+            path.unlink()
+    for name in ("block.glb", "block.city.json"):  # an earlier run's, with --mesh or --cityjson
+        if not (stage / name).exists():
+            (out / name).unlink(missing_ok=True)
+    move_files(stage, out, last=["manifest.json"])
+    shutil.rmtree(stage)

@@ -1,0 +1,174 @@
+"""A batch's files: each building's PLY, solid (GLB, its faces) and CityJSON, and the block's PLY, LAS, GLB,
+CityJSON, orthophoto and manifest, each written atomically; and a building's cloud and solid in the block frame
+(x, y: the image's CRS minus the block's origin, z above the ground, metres)."""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..core.files import atomic_path, file_facts, read_ply, write_ply
+from ..heights.rule import metric_points
+from .store import MANIFEST_VERSION, record, write_json, write_record
+
+
+def to_block_frame(building, pixel_points: np.ndarray, transform, origin) -> np.ndarray:
+    """A crop's pixel-height cloud (x = col, y = -row) -> metres: CRS x, y minus the block origin, z on heights."""
+    a, _, c, _, e, f = transform
+    metric = metric_points(pixel_points, abs(a), building.heights)
+    metric[:, 0] = c + a * (building.origin[0] + pixel_points[:, 0]) - origin[0]
+    metric[:, 1] = f + e * (building.origin[1] - pixel_points[:, 1]) - origin[1]
+    return metric
+
+
+def block_solid(building, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
+    """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
+    bottom where the building starts (its heights' base: OSM's min_height)."""
+    from ..heights.rule import roof_metres
+    from ..lod2.solid import build_solid
+
+    a, _, c, _, e, f = transform
+    gsd = abs(a)
+    roof = roof_metres(roof_pixels, building.heights, float(pixel_points[:, 2].max()))
+    solid = build_solid(building.mask, gsd, roof_heights=roof, base=building.heights.base)  # walls from min_height
+    # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
+    return solid.moved((a / gsd, -e / gsd),
+                       (c + a * building.origin[0] - origin[0], f + e * building.origin[1] - origin[1]))
+
+
+def write_building(root: Path, building, points: np.ndarray, crs, origin, settings, plan: dict,
+                   solid=None) -> dict:
+    """A done building's files (its PLY, with ``settings.mesh`` its GLB and faces, with ``settings.cityjson`` its
+    CityJSON) in ``root``, then its record; returns the entry."""
+    name = f"buildings/{building.id}.ply"
+    names = [name]
+    if solid is not None and settings.mesh:
+        from ..lod2.export import write_mesh
+        from ..lod2.solid import save_solid
+
+        names += [f"buildings/{building.id}.glb", f"buildings/{building.id}.solid.npz"]
+        write_mesh(solid, root / names[-2])
+        save_solid(solid, root / names[-1])  # for readers that need its faces (Blender)
+    if solid is not None and settings.cityjson:
+        names.append(f"buildings/{building.id}.city.json")
+        write_building_cityjson(root / names[-1], building, solid, crs, origin)
+    write_ply(root / name, points, {"height": points[:, 2]},
+              comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
+                        f"z: above the ground", f"crs: {crs_name(crs)}",
+                        f"heights: base {building.heights.base:.3f} m, eave {building.heights.eave:.3f} m, "
+                        f"top {building.heights.ridge:.3f} m (from {building.heights.source})"])
+    files = {written: file_facts(root / written) for written in names}
+    warnings = building.warnings + (list(solid.warnings) if solid is not None else [])
+    return write_record(root, record(building.id, "done", building.reason, name, building.centroid,
+                                     building.heights, warnings, files), settings, plan)
+
+
+def crs_name(crs) -> str:
+    if crs is None:
+        return "unknown (the orthophoto carries none)"
+    from pyproj import CRS
+
+    parsed = CRS.from_user_input(crs)
+    authority = parsed.to_authority()
+    return ":".join(authority) if authority else parsed.name
+
+
+def write_block_glb(path: Path, parts: dict) -> None:
+    """block.glb: every done building's solid (id -> its buildings/ID.glb, block frame), a node per building
+    and kind."""
+    import trimesh
+
+    scene = trimesh.Scene()
+    for building_id, glb in parts.items():
+        part = trimesh.load(glb, force="scene")
+        for name, geometry in part.geometry.items():
+            scene.add_geometry(geometry, node_name=f"{building_id} {name}", geom_name=f"{building_id} {name}")
+    with atomic_path(path) as temporary:
+        temporary.write_bytes(scene.export(file_type="glb"))
+
+
+def write_building_cityjson(path: Path, building, solid, crs, origin) -> None:
+    """buildings/ID.city.json: the building's solid in the CRS (the block frame plus the origin), its heights."""
+    from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
+
+    write_cityjson({building.id: solid}, path, reference_system=reference_system_url(crs),
+                   offset=(origin[0], origin[1], 0.0),
+                   attributes={building.id: height_attributes(building.heights.as_dict())})
+
+
+def write_block_cityjson(path: Path, parts: list[Path]) -> None:
+    """block.city.json: every done building's CityJSON (its buildings/ID.city.json) in one document."""
+    from ..lod2.cityjson import merge_city_json, write_document
+
+    write_document(merge_city_json([json.loads(part.read_text()) for part in parts]), path)
+
+
+def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings,
+                resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None) -> dict:
+    """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
+    and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
+    into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
+    read in, and how each was found (``batch_sun``, ``batch_view``)."""
+    import cv2
+
+    done = [entry for entry in buildings if entry["status"] == "done"]
+    clouds, indices = [], []
+    for number, entry in enumerate(buildings):
+        if entry["status"] == "done":
+            points, _ = read_ply(roots[entry["id"]] / entry["ply"])
+            clouds.append(points)
+            indices.append(np.full(len(points), number, np.int32))
+    points = np.concatenate(clouds)
+    index = np.concatenate(indices)
+    comments = [f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
+                f"z: above the ground", f"crs: {crs_name(photo.crs)}",
+                "building: index into manifest.json's buildings"]
+    write_ply(folder / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
+    write_las(folder / "block.las", points, index, origin, photo.crs)
+    if settings.mesh:
+        write_block_glb(folder / "block.glb",
+                        {entry["id"]: roots[entry["id"]] / f"buildings/{entry['id']}.glb" for entry in done})
+    if settings.cityjson:
+        write_block_cityjson(folder / "block.city.json",
+                             [roots[entry["id"]] / f"buildings/{entry['id']}.city.json" for entry in done])
+    encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
+    with atomic_path(folder / "orthophoto.png") as temporary:
+        temporary.write_bytes(png.tobytes())
+    counts = {status: sum(1 for b in buildings if b["status"] == status) for status in ("done", "skipped", "failed")}
+    manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
+                "crs_wkt": photo.crs, "origin": list(origin), "gsd": photo.gsd, **counts, "resumed": resumed,
+                "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
+                "footprints": str(Path(footprints).resolve()),
+                "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
+                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view,
+                "buildings": buildings}
+    write_json(folder / "manifest.json", manifest)
+    return manifest
+
+
+def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) -> None:
+    """LAS 1.4 in CRS coordinates (millimetre steps), the CRS in the header as the WKT1 that LAS 1.4 asks for
+    (OGC 01-009, GDAL's flavour), building index per point."""
+    import laspy
+    from laspy.vlrs.known import WktCoordinateSystemVlr
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.add_extra_dim(laspy.ExtraBytesParams(name="building", type=np.int32,
+                                                description="index into manifest buildings"))
+    header.offsets = np.array([origin[0], origin[1], 0.0])
+    header.scales = np.array([0.001, 0.001, 0.001])
+    if crs is not None:
+        from pyproj import CRS
+
+        # laspy's add_crs writes pyproj's default, WKT2
+        header.vlrs.append(WktCoordinateSystemVlr(CRS.from_user_input(crs).to_wkt(version="WKT1_GDAL")))
+        header.global_encoding.wkt = True
+    las = laspy.LasData(header)
+    las.x = points[:, 0].astype(np.float64) + origin[0]
+    las.y = points[:, 1].astype(np.float64) + origin[1]
+    las.z = points[:, 2].astype(np.float64)
+    las.building = index
+    with atomic_path(path) as temporary:
+        las.write(str(temporary))
