@@ -65,21 +65,26 @@ def run_job(worker, job: Job) -> list[dict]:
     reconstruct it whole, then each building of ``todo``: heights, solid, files, record. Returns their
     records."""
     settings = job.context.settings
-    pixels = [cut(plan, worker.photo) for plan in job.plans]
+    results, pixels = {}, {}
+    for plan in job.plans:
+        try:
+            pixels[plan.id] = cut(plan, worker.photo)
+        except Exception as error:  # noqa: BLE001 - a building that cannot be cut fails alone
+            results[plan.id] = f"its pixels could not be cut: {error}"
+    cut_out = [plan for plan in job.plans if plan.id in pixels]
     try:
-        results = reconstruct(worker.pipeline, pixels, settings.points, job.batch["seed"])
+        results.update(zip((plan.id for plan in cut_out),
+                           reconstruct(worker.pipeline, [pixels[plan.id] for plan in cut_out], settings.points,
+                                       job.batch["seed"])))
     except Exception:  # noqa: BLE001 - retry one at a time, so one bad building fails alone
-        results = []
-        for plan, item in zip(job.plans, pixels):
+        for plan in cut_out:
             try:
-                results.append(reconstruct(worker.pipeline, [item], settings.points, job.batch["seed"])[0])
+                results[plan.id] = reconstruct(worker.pipeline, [pixels[plan.id]], settings.points,
+                                               job.batch["seed"])[0]
             except Exception as error:  # noqa: BLE001
-                results.append(f"reconstruction failed: {error}")
-    entries = []
-    for plan, item, result in zip(job.plans, pixels, results):
-        if plan.id in job.todo:
-            entries.append(finish(worker, plan, item, result, job))
-    return entries
+                results[plan.id] = f"reconstruction failed: {error}"
+    return [finish(worker, plan, pixels.get(plan.id), results[plan.id], job)
+            for plan in job.plans if plan.id in job.todo]
 
 
 def finish(worker, plan: BuildingPlan, pixels, result, job: Job) -> dict:
