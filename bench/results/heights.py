@@ -20,8 +20,10 @@ top RMSE and bias (metres) of:
   (``neighbour_footprints``), as ``batch --sun-elevation`` reads each building with the block's other
   footprints: a shadow that runs into a neighbour's lit roof is read on its other rays.
 - ``rule, corrected``: that rule with the shadow's reading moved by the learned correction
-  (``engine.heights.correction``, which takes the roof's shading among its inputs), as ``batch`` and
-  ``reconstruct`` do by default.
+  (``engine.heights.correction``, which takes the roof's shading among its inputs), the shading read by the
+  roof network on a square framed around the footprint (as the correction was trained);
+- ``rule, corrected, batch``: the same with the shading read from the roof network's one reading that
+  ``batch`` makes for the reconstruction (the footprint's bounds and margin, letterboxed).
 
 Then the roof's rise (top less eave) on its own: the default rule's and the one its shading shows
 (``engine.heights.rise``, the roof network telling the faces, the true sun).
@@ -67,13 +69,33 @@ def neighbour_footprints(meta: dict, shape) -> np.ndarray:
     return found.astype(bool)
 
 
+def batch_roof_fields(rgb, mask, gsd: float, roofnet):
+    """The roof network's reading of a building as ``batch`` makes it once for its reconstruction (the
+    footprint's bounds and batch's margin, letterboxed, the footprint given), as the shading read's fields."""
+    from engine.core.imaging import letterbox_image, letterbox_mask
+    from engine.heights.rise import fields_from_reading
+    from engine.roof.reading import read_roofs
+    from engine.settings import MARGIN_SHARE
+
+    rows, cols = np.nonzero(mask)
+    margin = MARGIN_SHARE * max(np.ptp(rows) + 1, np.ptp(cols) + 1)
+    row0, col0 = max(int(math.floor(rows.min() - margin)), 0), max(int(math.floor(cols.min() - margin)), 0)
+    row1 = min(int(math.ceil(rows.max() + 1 + margin)), mask.shape[0])
+    col1 = min(int(math.ceil(cols.max() + 1 + margin)), mask.shape[1])
+    crop, crop_mask = rgb[row0:row1, col0:col1], mask[row0:row1, col0:col1]
+    square, letterbox = letterbox_image(crop)
+    (reading,) = read_roofs(roofnet, [square], [letterbox_mask(crop_mask)])
+    return fields_from_reading(crop, reading, letterbox, gsd)
+
+
 def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
-    from engine.heights.correction import bundled_correction
+    from engine.heights.correction import HeightCorrection
     from engine.heights.rule import building_heights, roof_half_span
     from engine.heights.shadows import Sun, read_shadow
     from engine.heights.rise import read_roof_rise
+    from engine.nets.checkpoints import load_roofnet
 
-    correction = bundled_correction()
+    correction, roofnet = HeightCorrection(), load_roofnet()
     rows = []
     metas = sorted(folder.glob("meta/*.json"))[:limit]
     started = time.monotonic()
@@ -88,7 +110,9 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
         rule = building_heights(roof_half_span(mask, gsd), image=reading)
         rule_beside = building_heights(roof_half_span(mask, gsd), image=beside)
         learned = building_heights(roof_half_span(mask, gsd),
-                                   image=correction.apply(beside, rgb, mask, gsd, sun))
+                                   image=correction.apply(beside, rgb, mask, gsd, sun, roofnet))
+        once = building_heights(roof_half_span(mask, gsd), image=correction.apply(
+            beside, rgb, mask, gsd, sun, roof_fields=batch_roof_fields(rgb, mask, gsd, roofnet)))
         rows.append({"name": meta["name"], "roof": meta["roof"], "gsd": gsd, "elevation": meta["sun_elevation_deg"],
                      "eave": meta["levels"]["eave_m"], "top": meta["levels"]["top_m"],
                      "default": (default.eave, default.ridge), "rule": (rule.eave, rule.ridge),
@@ -96,7 +120,7 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
                      "top_cue": reading.top_cue, "reason": reading.reason,
                      "rule_beside": (rule_beside.eave, rule_beside.ridge),
                      "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None,
-                     "rule_learned": (learned.eave, learned.ridge),
+                     "rule_learned": (learned.eave, learned.ridge), "rule_learned_once": (once.eave, once.ridge),
                      "rises": {"default": default.ridge - default.eave,
                                "shading": read_roof_rise(rgb, mask, gsd, sun).rise_m}})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
@@ -132,7 +156,8 @@ def print_generated(rows: list[dict]) -> dict:
                                    ("shadow", "shadow", members), ("shadow top", "shadow_top", shadow_top),
                                    ("rule, others known", "rule_beside", members),
                                    ("shadow, others known", "shadow_beside", members),
-                                   ("rule, corrected", "rule_learned", members)):
+                                   ("rule, corrected", "rule_learned", members),
+                                   ("rule, corrected, batch", "rule_learned_once", members)):
             line = summary(chosen, key)
             print(f"{group:18s} {label:20s} {line}")
             report.setdefault(group, {})[label] = line.strip()
