@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from helpers import REPO, run_engine_cli
-from bench.robustness.kill_resume import batch_command, building_written, compare, kill_and_resume
+from bench.robustness.kill_resume import (FinishedFirst, batch_command, building_written, compare,
+                                          kill_and_resume)
 from engine.batch import Settings, run_batch
 from engine.errors import EngineError
 from engine.core.files import read_ply
@@ -346,15 +347,30 @@ def test_a_truncated_building_is_redone_and_a_shorter_run_removes_the_dropped_bu
 
 @pytest.mark.slow
 @pytest.mark.bench
-def test_a_run_killed_twice_then_resumed_equals_an_uninterrupted_one(block, tmp_path):
+def test_a_run_killed_twice_then_resumed_equals_an_uninterrupted_one(tmp_path):
     """SIGKILL to the run's process once a building is staged, then SIGINT to its process group (Ctrl-C) once
-    another is; bench/robustness/kill_resume.py does this 20 times at random moments."""
-    reference, killed = tmp_path / "reference", tmp_path / "killed"
+    another is, each while a batch is not even begun (so the run cannot end before the signal, whatever the
+    load); bench/robustness/kill_resume.py does this 20 times at random moments. A run that still ends first
+    (its folder whole: nothing left to kill) is tried again on a block twice as large, then fails, saying so."""
     options = (200, 2, 2)  # points, workers, batch size
-    assert subprocess.run(batch_command(block, reference, *options), cwd=REPO, timeout=600).returncode == 0
-    result = kill_and_resume(batch_command(block, killed, *options), killed,
-                             [("SIGKILL", lambda: building_written(killed)),
-                              ("SIGINT", lambda: building_written(killed))])
+    in_hand = options[1] * options[2]  # buildings the workers may be reconstructing at once
+    failures = []
+    for count in (12, 24):
+        block = make_block(tmp_path / f"block{count}", count=count)
+        reference, killed = tmp_path / f"reference{count}", tmp_path / f"killed{count}"
+        assert subprocess.run(batch_command(block, reference, *options), cwd=REPO, timeout=600).returncode == 0
+
+        def state(killed=killed, count=count):
+            return building_written(killed, total=count, left=in_hand + 1)
+
+        try:
+            result = kill_and_resume(batch_command(block, killed, *options), killed,
+                                     [("SIGKILL", state), ("SIGINT", state)])
+            break
+        except FinishedFirst as error:
+            failures.append(f"{count} buildings: {error}")
+    else:
+        pytest.fail("no run could be killed in its state:\n" + "\n".join(failures))
     runs = result["runs"]
     assert [run["killed"] for run in runs] == [True, True] and not any(run["orphans"] for run in runs)
     assert runs[0]["returncode"] == -signal.SIGKILL and runs[1]["returncode"] == 130

@@ -10,7 +10,7 @@ time) with a random one of the three signals: SIGINT to the run's process group,
 SIGKILL to the run's process, as ``kill`` does. After each kill it checks that no file there is
 half-written (every file under its final name reads whole, and every building record in OUT/buildings
 matches its files' sizes and sha256) and that no process of the run is left. After the given number of
-kills (runs that finished before their kill do not count) it resumes the run to the end and compares the
+kills (runs that finished before their kill do not count, nor those that exit 0 although signalled) it resumes the run to the end and compares the
 two folders: every file byte for byte, the manifests without their timing fields (``seconds``,
 ``resumed``), and no temporary (``.part``) or staging file left. It prints the runs, the kills by signal,
 the mismatches and the half-written files found, and exits 1 if any check failed. Kill delays are drawn
@@ -76,13 +76,18 @@ def kill_run(command: list[str], signal_name: str, moment) -> dict:
         while process.poll() is None and time.monotonic() < deadline \
                 and (isinstance(moment, (int, float)) or not moment()):
             time.sleep(0.02)
-        killed = process.poll() is None
-        if killed:
+        signalled = process.poll() is None
+        if signalled:
             if signal_name == "SIGINT":
                 os.killpg(process.pid, signal.SIGINT)  # Ctrl-C: the whole foreground process group
             else:
                 os.kill(process.pid, SIGNALS[signal_name])
+        signal_at = time.monotonic()
         returncode = process.wait(timeout=600)
+        after_signal = time.monotonic() - signal_at
+        # A run that exits 0 although signalled ended on its own before the signal could act (or ignored it):
+        # it was not killed.
+        killed = signalled and returncode != 0
         waited = time.monotonic() + 60
         while group_alive(process.pid) and time.monotonic() < waited:
             time.sleep(0.05)
@@ -90,8 +95,9 @@ def kill_run(command: list[str], signal_name: str, moment) -> dict:
         if orphans:
             os.killpg(process.pid, signal.SIGKILL)
         stderr.seek(0)
-        return {"killed": killed, "signal": signal_name, "returncode": returncode, "stderr": stderr.read(),
-                "orphans": orphans, "seconds": time.monotonic() - started}
+        return {"killed": killed, "signalled": signalled, "signal": signal_name, "returncode": returncode,
+                "stderr": stderr.read(), "orphans": orphans, "seconds": time.monotonic() - started,
+                "after_signal_s": after_signal if signalled else None}
 
 
 def is_temporary(path: Path, root: Path) -> bool:
@@ -163,26 +169,44 @@ def compare(reference: Path, resumed: Path) -> dict:
     return {"mismatches": mismatches, "leftovers": leftovers}
 
 
+class FinishedFirst(RuntimeError):
+    """A run to be killed in a given state (a moment that is a function, e.g. building_written) ended on its
+    own first: the state was never reached, or the run ended before the signal acted. Its folder is then
+    whole, and another try would find nothing left to do: the caller must start again with more work."""
+
+
 def kill_and_resume(command: list[str], out: Path, kills: list, runs: list | None = None) -> dict:
-    """``kills``: (signal name, when) per kill, ``when()`` giving one try's moment (kill_run); a run that ends
-    before its kill is run again with the same kill. Then the run is resumed to the end. Returns every run's
-    report (also appended to ``runs`` as they end) and the files found half-written after each kill and at
-    the end."""
+    """``kills``: (signal name, when) per kill, ``when()`` giving one try's moment (kill_run). A run that ends
+    before a kill at a delay is run again with the same kill; one that ends before a kill in a state (a
+    moment that is a function) raises FinishedFirst, saying how. Then the run is resumed to the end. Returns
+    every run's report (also appended to ``runs`` as they end) and the files found half-written after each
+    kill and at the end."""
     runs, broken = runs if runs is not None else [], []
     for signal_name, when in kills:
         while True:
-            report = kill_run(command, signal_name, when())
+            moment = when()
+            report = kill_run(command, signal_name, moment)
             runs.append(report)
             broken += half_written(out) if out.exists() else []
             if report["killed"]:
                 break
+            if callable(moment):
+                how = (f"was sent {signal_name} in the state it waited for, but exited "
+                       f"{report['returncode']} {report['after_signal_s']:.2f} s later" if report["signalled"] else
+                       f"exited {report['returncode']} before reaching the state its {signal_name} waited for")
+                raise FinishedFirst(f"run {len(runs)} {how}: it finished its work first; give it more work "
+                                    f"(a larger block). Its stderr: {report['stderr'][-500:]!r}")
     run_to_end(command)
     broken += half_written(out)
     return {"runs": runs, "half_written": broken}
 
 
-def building_written(out: Path):
-    """A moment for kill_run: once one more building record is staged in ``out`` than now."""
+def building_written(out: Path, total: int | None = None, left: int = 0):
+    """A moment for kill_run: once one more building record is staged in ``out`` than now, and, given the
+    ``total`` of buildings the run does, while at least ``left`` of them are not staged yet. With ``left``
+    over the buildings the workers have in hand at once (workers x batch size), a batch is not even begun
+    when the signal goes: the run cannot finish in between, whatever the load. A run that stages past the
+    state never meets it (kill_and_resume then raises FinishedFirst)."""
     from engine.core.files import STAGING_PREFIX
 
     staged = out / STAGING_PREFIX / "buildings"
@@ -191,7 +215,14 @@ def building_written(out: Path):
         return len(list(staged.glob("*.json"))) if staged.is_dir() else 0
 
     before = count()
-    return lambda: count() > before
+    if total is None:
+        return lambda: count() > before
+
+    def reached() -> bool:
+        now = count()
+        return before < now <= total - left
+
+    return reached
 
 
 def main() -> int:
@@ -244,6 +275,10 @@ def main() -> int:
           f"{args.batch_size}; uninterrupted run {reference_seconds:.1f} s (kills drawn from 0 to that)")
     print(f"runs: {len(runs) + 2} ({len(killed)} killed, {len(runs) - len(killed)} finished before their kill, "
           f"the uninterrupted one, the final resume)")
+    late = [run for run in runs if run["signalled"] and not run["killed"]]
+    if late:  # a long wait from the signal to the exit would be a signal ignored, not one come too late
+        print(f"  of those, signalled but exited 0 (the run ended before the signal acted): {len(late)}, "
+              f"{max(run['after_signal_s'] for run in late):.2f} s at most from the signal to the exit")
     print("kills by signal: " + ", ".join(f"{name} {count}" for name, count in by_signal.items()))
     print(f"mismatches with the uninterrupted run: {len(compared['mismatches'])}")
     for name, why in compared["mismatches"].items():
