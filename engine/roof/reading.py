@@ -5,8 +5,11 @@ the first on the whole photo letterboxed (or, with a known GSD, on a CONTEXT_WIN
 centre) finds the component under the centre, or the nearest one close to it; where that component
 fills less than REFRAME_BELOW of the network's square, the photo is cropped again around it in the
 training framing (settings.MARGIN_SHARE) and read a second time, so that a house 15 px across is read
-at the network's full resolution; its mask comes back at the photo's pixels, with its ``presence`` (how sure
-the network is: a network's ``config.presence_threshold`` refuses an unsure one). ``read_roofs`` reads the
+at the network's full resolution. The second read replaces the first only where the network is at least as
+sure of it (its ``presence``): zoomed onto a part of a house, it takes the part for the whole. The mask comes
+back at the photo's pixels, with its ``presence`` (how sure the network is: a network's
+``config.presence_threshold`` refuses an unsure one). Every read averages the building probability over the
+square's eight symmetries (AVERAGED_SYMMETRIES). ``read_roofs`` reads the
 roof with each mask given (finding the missing ones on the letterboxed squares).
 ``python -m engine segment IMAGE --out mask.png`` writes the automatic mask.
 """
@@ -39,8 +42,16 @@ CONTEXT_WINDOW_M = 80.0
 # A building the first read found filling at least this share of the square's side (on its larger side) is
 # already near the training framing (204 of 224 px, 0.91): its mask is kept. A smaller one is read again. On 80
 # validation buildings shrunk into a black square, the second read lifts the mean IoU from 0.958 to 0.964 where
-# they fill 0.73 of it, 0.949 to 0.962 at 0.61, 0.918 to 0.960 at 0.46, 0.296 to 0.917 at 0.18.
+# they fill 0.73 of it, 0.949 to 0.962 at 0.61, 0.918 to 0.960 at 0.46, 0.296 to 0.917 at 0.18. On real
+# single-house crops it helps where the house is small in the crop and hurts where the house fills it; kept only
+# where it is at least as sure as the first, it costs little in either case
+# (docs/experiments/2026-12-24-automatic-mask-real-crops.md).
 REFRAME_BELOW = 0.75
+# The square's eight symmetries: 0 to 3 quarter turns, without and with a mirror. The building probability
+# averaged over all eight lifts real single-house crops' mean IoU by 0.01 to 0.03 (a mirror alone or the four
+# turns alone about as much where the house fills the crop), for eight passes of the network instead of one.
+DIHEDRAL = tuple((turns, mirror) for mirror in (False, True) for turns in range(4))
+AVERAGED_SYMMETRIES = DIHEDRAL
 
 
 def shows_nothing(square: np.ndarray) -> bool:
@@ -96,12 +107,33 @@ def centre_component(probability: np.ndarray, name: str = "the image", strict: b
     return labels == best
 
 
-def building_probabilities(roofnet, squares: list[np.ndarray], device="cpu") -> np.ndarray:
-    """The network's building probability (B, S, S) for letterboxed photos, no mask given."""
+def turned(images: torch.Tensor, symmetry: tuple[int, bool]) -> torch.Tensor:
+    """(..., S, S) turned by one of the square's symmetries: ``turns`` quarter turns, then a mirror or not."""
+    turns, mirror = symmetry
+    images = torch.rot90(images, turns, dims=(-2, -1))
+    return torch.flip(images, dims=(-1,)) if mirror else images
+
+
+def turned_back(images: torch.Tensor, symmetry: tuple[int, bool]) -> torch.Tensor:
+    """The inverse of ``turned``: the mirror undone, then the turns."""
+    turns, mirror = symmetry
+    images = torch.flip(images, dims=(-1,)) if mirror else images
+    return torch.rot90(images, -turns, dims=(-2, -1))
+
+
+def building_probabilities(roofnet, squares: list[np.ndarray], device="cpu",
+                           symmetries: tuple[tuple[int, bool], ...] = AVERAGED_SYMMETRIES) -> np.ndarray:
+    """The network's building probability (B, S, S) for letterboxed photos, no mask given, averaged over
+    ``symmetries`` of the square (each photo turned, read, and its probability turned back). Only the mask is
+    averaged: the roof's downhill field would have to turn with it."""
     images = image_batch(squares).to(device)
+    batch = torch.cat([turned(images, symmetry) for symmetry in symmetries])
     with torch.no_grad():
-        outputs = roofnet(network_inputs(images, None, roofnet.config.resolution))
-    return torch.sigmoid(outputs["mask"])[:, 0].cpu().numpy()
+        outputs = roofnet(network_inputs(batch, None, roofnet.config.resolution))
+    probabilities = torch.sigmoid(outputs["mask"])[:, 0].reshape(len(symmetries), len(squares),
+                                                                 *outputs["mask"].shape[-2:])
+    averaged = sum(turned_back(probability, symmetry) for probability, symmetry in zip(probabilities, symmetries))
+    return (averaged / len(symmetries)).cpu().numpy()
 
 
 def context_window(image: np.ndarray, gsd: float | None) -> tuple[int, int, int, int]:
@@ -170,8 +202,10 @@ def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None]
                 if strict:
                     raise
                 continue  # the nearest building however far: the first read's stands
-            found[index] = FoundBuilding(placed(soft_mask(component, probability, letterbox), top, left,
-                                                images[index].shape[:2]), presence(probability, component))
+            second_read = FoundBuilding(placed(soft_mask(component, probability, letterbox), top, left,
+                                               images[index].shape[:2]), presence(probability, component))
+            if second_read.presence >= found[index].presence:  # else the zoomed read locked onto a part
+                found[index] = second_read
     for building, name in zip(found, names):
         if strict and building.presence < min_presence:
             raise no_building(name, f" (the roof network is unsure of what it sees there: {building.presence:.2f}, "
