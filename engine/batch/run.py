@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from ..core.files import STAGING_PREFIX, check_output_folder
 from ..errors import Cancelled, EngineError
 from ..geo.footprints import read_footprints
 from ..geo.orthophoto import read_orthophoto
+from ..heights.surface import file_identity, open_surface_model, surface_files
 from ..settings import BatchRun, SettingError, check_gsd, implausible_gsd
 from ..settings import BatchSettings as Settings
 from .buildings import BlockContext, Job
@@ -55,22 +57,30 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     if limit is not None:
         found = found[:limit]
     check_output_folder(out)
+    files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
+    settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
     origin = block_origin(found, photo, image, footprints)
     rank, world = distributed()
     requested = 1 if world > 1 else workers or os.cpu_count() or 1  # torchrun runs a process per share already
     pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
     # The pool starts first: its workers load their models while this process plans the block.
-    with Runner(photo, settings, device, pool_size, pipeline, one_thread=requested > 1) as runner:
+    with Runner(photo, settings, device, pool_size, pipeline) as runner:
         footprints_around = Footprints(found) if settings.heights != "default" else None
         cues = block_cues(photo, found, settings, footprints_around)
         entries: dict[str, dict] = {}
         plans: list[BuildingPlan] = []
-        for index, footprint in enumerate(found):
-            planned = plan_building(footprint, index, photo, settings, cues, footprints_around)
-            if isinstance(planned, BuildingPlan):
-                plans.append(planned)
-            else:
-                entries[footprint.id] = planned
+        surface_model = open_surface_model(files, photo.crs, photo.bounds)
+        try:
+            for index, footprint in enumerate(found):
+                planned = plan_building(footprint, index, photo, settings, cues, footprints_around, surface_model)
+                if isinstance(planned, BuildingPlan):
+                    plans.append(planned)
+                else:
+                    entries[footprint.id] = planned
+        finally:
+            if surface_model is not None:
+                surface_model.close()
+        surface_facts = surface_model.facts() if surface_model is not None else None
         stage = out / STAGING_PREFIX
         if rank == 0:
             remove_leftovers(out, stage)
@@ -118,7 +128,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     buildings = [entries[f.id] for f in found if f.id in entries]
     check_commit(out, footprints, buildings)
     manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
-                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts)
+                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts)
     commit(out, stage, buildings, roots)
     return manifest
 

@@ -74,17 +74,21 @@ def run_worker_job(job) -> list[dict]:
 
 
 class Runner:
-    """Runs jobs inline (``workers`` 1) or in a pool of ``workers`` processes, one torch thread each (the workers
-    share the cores). ``one_thread``: inline too, with one torch thread, as a worker has (a run asked for
-    several workers that has fewer jobs than that): sums over other thread counts give other last digits. Use as
-    a context manager; :meth:`results` yields each job's records as it ends."""
+    """Runs jobs inline (``workers`` 1) or in a pool of ``workers`` processes. Every process of the run, this
+    one too while the runner is open, reconstructs with one torch thread, so that a block's result does not
+    depend on the worker count or the machine's cores: above one thread torch sends 1x1 convolutions of small
+    batches to oneDNN (ATen's ``use_mkldnn``), whose sums give other last digits, and the refinement can grow
+    them to centimetres. Use as a context manager; :meth:`results` yields each job's records as it ends."""
 
-    def __init__(self, photo, settings, device: str, workers: int, pipeline=None, one_thread: bool = False):
+    def __init__(self, photo, settings, device: str, workers: int, pipeline=None):
         self.photo, self.settings, self.device, self.workers = photo, settings, device, workers
-        self.pipeline, self.pool, self.photo_file, self.inline = pipeline, None, None, None
-        self.one_thread, self.threads = one_thread, None
+        self.pipeline, self.pool, self.photo_file, self.inline, self.threads = pipeline, None, None, None, None
 
     def __enter__(self):
+        import torch
+
+        self.threads = torch.get_num_threads()
+        torch.set_num_threads(1)
         if self.workers > 1:
             import multiprocessing
 
@@ -104,11 +108,6 @@ class Runner:
             return
         if jobs and self.inline is None:
             self.inline = build_worker(self.settings, self.device, self.photo, self.pipeline)
-        if jobs and self.one_thread:
-            import torch
-
-            self.threads = torch.get_num_threads()
-            torch.set_num_threads(1)
         for job in jobs:
             yield run_job(self.inline, job)
 
@@ -118,10 +117,9 @@ class Runner:
             self.pool.join()
         if self.photo_file is not None:
             os.unlink(self.photo_file)
-        if self.threads is not None:
-            import torch
+        import torch
 
-            torch.set_num_threads(self.threads)
+        torch.set_num_threads(self.threads)
         return False
 
 
