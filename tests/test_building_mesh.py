@@ -123,6 +123,20 @@ def test_l_shaped_hip_house_has_six_planes_and_ridges_down_each_wing():
     assert solid.roof_plane_distance() < 3.0
 
 
+@pytest.mark.parametrize("boxes, planes", [([(3, 19, 3, 23)], 4), ([(3, 17, 3, 29)], 4),
+                                           ([(3, 13, 3, 27), (3, 25, 17, 27)], 6)])
+def test_a_hip_house_of_satellite_pixels_keeps_its_pitched_roof(boxes, planes):
+    """At 0.5 m/px a 10 x 8 m house is 20 x 16 px, a hip face a few dozen: fitted on a finer grid it keeps its
+    planes (on its own pixels 57 of 100 drawn hip houses fell back to a flat roof)."""
+    mask = boxes_mask((30, 32), boxes)
+    rows, cols = np.mgrid[0:30, 0:32] + 0.5
+    heights = np.where(mask, hip_heights(rows, cols, boxes) / 5.0 - 9.0, 0.0)  # metres: eaves at 6, 30 degrees
+    solid = build_solid(mask, 0.5, roof_heights=heights)
+    assert not solid.flat_fallback and len(solid.planes) == planes, solid.warnings
+    assert_closed(solid)
+    assert solid.vertices[:, 2].max() - solid.vertices[np.unique(solid.part(ROOF)[1]), 2].min() > 0.3
+
+
 def test_exact_height_raster_gives_exactly_planar_faces():
     wings = [(40, 80, 40, 240), (40, 240, 40, 80)]
     mask = boxes_mask((300, 300), wings)

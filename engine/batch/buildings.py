@@ -12,7 +12,7 @@ import numpy as np
 from .cues import BlockCues, building_heights_read
 from .plan import BuildingPlan, cut
 from .store import record, write_record
-from .writers import block_solid, to_block_frame, write_building
+from .writers import block_solid, heights_of_solid, to_block_frame, write_building
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,7 @@ def finish(worker, plan: BuildingPlan, pixels, result, job: Job) -> dict:
     if settings.mesh or settings.cityjson:
         try:
             solid = block_solid(building, cloud, roof, context.transform, context.origin)
+            building.heights = heights_of_solid(heights, solid)  # the record says what the solid is
         except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
             return failed(f"mesh failed: {error}", heights)
     return write_building(stage, building, to_block_frame(building, cloud, context.transform, context.origin),

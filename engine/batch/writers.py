@@ -10,8 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.files import atomic_path, file_facts, read_ply, write_ply
+from ..core.frame import EAVE_HEIGHT, RIDGE_HEIGHT
 from ..heights.rule import metric_points
 from .store import MANIFEST_VERSION, record, write_json, write_record
+
+FLAT_READ_SHARE = 0.1  # a roof read rising less than this share of a full roof (the network's 0 to 1) is flat
 
 
 def to_block_frame(building, pixel_points: np.ndarray, transform, origin) -> np.ndarray:
@@ -25,17 +28,36 @@ def to_block_frame(building, pixel_points: np.ndarray, transform, origin) -> np.
 
 def block_solid(building, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
     """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
-    bottom where the building starts (its heights' base: OSM's min_height)."""
+    bottom where the building starts (its heights' base: OSM's min_height), its roof moved exactly onto its
+    heights: the lowest roof vertex (where the walls end) at the eave, the highest at the top. A roof the network
+    read flat (rising less than FLAT_READ_SHARE of a full roof, eaves to ridge, over its pixels), or one no plane
+    could be fitted to, is flat at the top (:func:`heights_of_solid` records its eave there)."""
     from ..heights.rule import roof_metres
     from ..lod2.solid import build_solid
 
     a, _, c, _, e, f = transform
     gsd = abs(a)
-    roof = roof_metres(roof_pixels, building.heights, float(pixel_points[:, 2].max()))
-    solid = build_solid(building.mask, gsd, roof_heights=roof, base=building.heights.base)  # walls from min_height
+    heights = building.heights
+    read = roof_pixels[building.mask & (roof_pixels > 0)]
+    if len(read) and np.ptp(np.percentile(read, [2, 98])) <= FLAT_READ_SHARE * (RIDGE_HEIGHT - EAVE_HEIGHT):
+        roof = np.where(building.mask, heights.ridge, 0.0)
+    else:
+        roof = roof_metres(roof_pixels, heights, float(pixel_points[:, 2].max()))
+    solid = build_solid(building.mask, gsd, roof_heights=roof, base=heights.base)  # walls from min_height
+    solid = solid.roof_between(heights.eave, heights.ridge)
     # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
     return solid.moved((a / gsd, -e / gsd),
                        (c + a * building.origin[0] - origin[0], f + e * building.origin[1] - origin[1]))
+
+
+def heights_of_solid(heights, solid):
+    """``heights`` as the solid built on them (:func:`block_solid`) has them: a flat roof has its eave at its top."""
+    from dataclasses import replace
+
+    from ..lod2.solid import solid_heights
+
+    _, eave, top = solid_heights(solid)
+    return replace(heights, eave=heights.ridge) if top == eave else heights
 
 
 def write_building(root: Path, building, points: np.ndarray, crs, origin, settings, plan: dict,

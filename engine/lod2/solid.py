@@ -44,6 +44,10 @@ GROUND, WALL, ROOF = 0, 1, 2
 KINDS = ("ground", "wall", "roof")
 PLANE_TOLERANCE_SHARE = 0.02  # default plane tolerance: this share of the footprint's longer side
 MIN_WALL_SHARE = 0.02  # no roof vertex lower than this share of the median roof's height over the base (upright walls)
+# A footprint of fewer pixels than this has its planes fitted on a grid that many times finer (its raster resampled):
+# the fit's erosion, smoothing and band test count pixels, and at satellite GSD (0.5 m/px, a house 20 x 16 px) a
+# hip face is too few pixels for them, so 57 of 100 drawn hip houses fell back to a flat roof.
+FIT_PIXELS = 5000
 
 
 @dataclass
@@ -91,6 +95,23 @@ class BuildingSolid:
         a, b, c = np.asarray(self.planes, dtype=np.float64).reshape(-1, 3).T
         planes = np.column_stack([a / sx, b / sy, c - a * dx / sx - b * dy / sy])
         return replace(self, vertices=vertices, planes=planes)
+
+    def roof_between(self, eave: float, top: float) -> "BuildingSolid":
+        """The solid with its roof moved exactly onto ``eave`` .. ``top``: each roof vertex (the walls' tops are
+        roof vertices) mapped affinely in z, the lowest onto ``eave``, the highest onto ``top``, so planar faces stay
+        planar and walls vertical; the ground stays. A roof of one height (a flat one) goes to ``top``."""
+        from dataclasses import replace
+
+        roof = np.unique(self.faces[self.face_kinds == ROOF])
+        vertices = np.asarray(self.vertices, dtype=np.float64).copy()
+        low, high = float(vertices[roof, 2].min()), float(vertices[roof, 2].max())
+        flat = high - low < 1e-9 * max(abs(high), 1.0)
+        scale = 0.0 if flat else (top - eave) / (high - low)
+        start = top if flat else eave
+        vertices[roof, 2] = start + (vertices[roof, 2] - low) * scale
+        a, b, c = np.asarray(self.planes, dtype=np.float64).reshape(-1, 3).T
+        return replace(self, vertices=vertices, planes=np.column_stack([a * scale, b * scale,
+                                                                        start + (c - low) * scale]))
 
     def roof_plane_distance(self) -> float:
         """The largest distance of a roof face's vertex from its plane (0 for a perfectly planar roof)."""
@@ -552,20 +573,20 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
         median = float(np.median(lifted)) if len(lifted) else base + 1.0
         warnings.append("too few roof heights over the footprint to fit roof planes")
     else:
-        heights = np.asarray(roof_heights, dtype=np.float64)
+        heights, grid, size = fitting_grid(polygons, np.asarray(roof_heights, dtype=np.float64), mask, pixel_size)
         tolerance = PLANE_TOLERANCE_SHARE * extent if plane_tolerance is None else float(plane_tolerance)
         lowest = base + MIN_WALL_SHARE * (median - base)
-        fit = fit_planes(heights, mask, pixel_size, tolerance, min_face_share, seed=seed)
+        fit = fit_planes(heights, grid, size, tolerance, min_face_share, seed=seed)
         if len(fit.planes) and fit.support.sum() < 0.5 * fit.samples:
             warnings.append(f"the roof planes explain only {fit.support.sum() / fit.samples:.0%} of the roof")
         if not len(fit.planes):
             warnings.append("no roof plane could be fitted")
         else:
             try:
-                labels = label_pixels(heights, mask, pixel_size, fit.planes)
+                labels = label_pixels(heights, grid, size, fit.planes)
                 pairs = _plane_pairs(labels, len(fit.planes))
-                parts = [(polygon, [(plane, face, _face_range(face, heights, mask, pixel_size, tolerance, lowest))
-                                    for plane, face in roof_faces(polygon, fit.planes, pairs, labels, pixel_size)])
+                parts = [(polygon, [(plane, face, _face_range(face, heights, grid, size, tolerance, lowest))
+                                    for plane, face in roof_faces(polygon, fit.planes, pairs, labels, size)])
                          for polygon in polygons]
                 # Exactly planar faces with steps where neighbours disagree, or else one height per vertex.
                 for same_height in ((tolerance / 2,) if roof_steps else ()) + (None,):
@@ -585,6 +606,34 @@ def build_solid(mask, pixel_size: float = 1.0, roof_heights=None, points=None, p
     if problem is not None:
         raise EngineError(f"the footprint could not be meshed ({problem}): check the mask")
     return solid
+
+
+def solid_heights(solid: BuildingSolid) -> tuple[float, float, float]:
+    """(base, eave, top) of a solid: its ground face's height, its lowest roof vertex (where its walls end) and its
+    highest."""
+    ground = solid.vertices[np.unique(solid.faces[solid.face_kinds == GROUND]), 2]
+    roof = solid.vertices[np.unique(solid.faces[solid.face_kinds == ROOF]), 2]
+    return float(ground.min()), float(roof.min()), float(roof.max())
+
+
+def fitting_grid(polygons: list, heights: np.ndarray, mask: np.ndarray, pixel_size: float):
+    """(heights, mask, pixel size) to fit the roof planes on: the raster as it is, or for a footprint of fewer than
+    FIT_PIXELS pixels resampled onto a grid that many times finer (bilinear, its pixels off the mask filled from the
+    nearest first, so the outline does not pull it down), its mask the footprint polygons there. The finer grid
+    covers the same frame (x = column * size, y = -row * size)."""
+    factor = int(np.ceil(np.sqrt(FIT_PIXELS / max(int(mask.sum()), 1))))
+    if factor <= 1:
+        return heights, mask, pixel_size
+    import cv2
+    from scipy import ndimage
+
+    _, (rows, cols) = ndimage.distance_transform_edt(~mask, return_indices=True)
+    filled = heights[rows, cols].astype(np.float32)
+    shape = (mask.shape[0] * factor, mask.shape[1] * factor)
+    fine = cv2.resize(filled, shape[::-1], interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    size = pixel_size / factor
+    inside = shapely.contains_xy(unary_union(polygons), *pixel_centres(shape, size))
+    return np.where(inside, fine, 0.0), inside, size
 
 
 def solid_problem(solid: BuildingSolid) -> str | None:
