@@ -2,6 +2,7 @@
 and the time to import a block into Blender (the bpy module, headless).
 
     nice -n 19 python -m bench.speed.block_speed --count 100 --points 10000 --blender-count 500
+    python -m bench.speed.block_speed --count 100 --workers 2 --sun-elevation 40 --skip-torchrun --blender-count 0
 
 Each figure is printed with its setting. On a machine that other work shares, the figures are lower
 bounds. The blocks are drawn by examples/make_block.py in a scratch folder.
@@ -21,9 +22,9 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "examples"))
 
 
-def batch(block: dict, out: Path, points: int, torchrun: bool) -> dict:
+def batch(block: dict, out: Path, points: int, torchrun: bool, extra=()) -> dict:
     command = ["-m", "engine", "batch", "--image", block["tif"], "--footprints", block["geojson"], "--out", str(out),
-               "--points", str(points), "--quiet"]
+               "--points", str(points), "--quiet", *extra]
     if torchrun:
         command = ["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"] + command
     env = dict(os.environ, OMP_NUM_THREADS="1") if torchrun else dict(os.environ)
@@ -81,15 +82,20 @@ def main() -> int:
     parser.add_argument("--points", type=int, default=10000)
     parser.add_argument("--blender-count", type=int, default=500, help="buildings in the Blender import (0: skip)")
     parser.add_argument("--skip-torchrun", action="store_true")
+    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="batch's --workers (all cores)")
+    parser.add_argument("--sun-elevation", type=float, help="batch's --sun-elevation: heights read from the image")
     args = parser.parse_args()
+    extra = ["--workers", str(args.workers)] + (["--sun-elevation", str(args.sun_elevation)] if args.sun_elevation
+                                                 else [])
     from make_block import make_block
 
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_block_bench_"))
     block = make_block(scratch / "block", count=args.count)
     print(f"network only, 1 thread, batches of 8 at {args.points} points: "
           f"{network_only(block, args.points):.2f} buildings/s")
-    one = batch(block, scratch / "one", args.points, torchrun=False)
-    print(f"batch, 1 process ({os.cpu_count()} workers): {one['done']} buildings at {args.points} points in "
+    one = batch(block, scratch / "one", args.points, torchrun=False, extra=extra)
+    print(f"batch, 1 process ({args.workers} workers, {' '.join(extra[2:]) or 'no sun'}): {one['done']} buildings at "
+          f"{args.points} points in "
           f"{one['wall_s']:.1f} s wall ({one['done'] / one['wall_s']:.2f} buildings/s; "
           f"{one['done'] / one['engine_s']:.2f} buildings/s after start-up)")
     if not args.skip_torchrun:
