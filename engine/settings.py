@@ -213,6 +213,43 @@ def longitude():
                    type=float, metavar="DEG")
 
 
+# A surface model for the heights (engine.heights.surface), for batch (and reconstruct with a georeferenced image):
+# one of an nDSM, a DSM with its DTM, or a LiDAR cloud (check_surface_model).
+def ndsm():
+    return setting(None, "--ndsm", "a raster of heights above the ground (nDSM, GeoTIFF): each building's eave and "
+                   "top read inside its footprint, before the attributes and the image", metavar="FILE")
+
+
+def dsm():
+    return setting(None, "--dsm", "a raster of the surface's altitudes (DSM), with --dtm: heights are their "
+                   "difference, and the DTM gives each building's ground altitude", metavar="FILE")
+
+
+def dtm():
+    return setting(None, "--dtm", "the ground's altitudes (DTM) for --dsm", metavar="FILE")
+
+
+def lidar():
+    return setting(None, "--lidar", "a LiDAR cloud (LAS/LAZ; classified ground 2, building 6, or ground-filtered "
+                   "from its lowest returns): heights and ground altitudes from its points", metavar="FILE")
+
+
+def heights_above_ground():
+    return setting(False, "--heights-above-ground", "write LAS and CityJSON z as heights above the ground even "
+                   "where a DTM or LiDAR gives the ground's altitude (PLY z is always above the ground)",
+                   action="store_true")
+
+
+def check_surface_model(settings) -> None:
+    """One surface model: an nDSM, a DSM with its DTM, or a LiDAR cloud (SettingError otherwise)."""
+    if (settings.dsm is None) != (settings.dtm is None):
+        raise SettingError("dsm" if settings.dsm is None else "dtm",
+                           "is needed with the other: give both --dsm and --dtm (or an nDSM with --ndsm)")
+    given = [name for name in ("ndsm", "dsm", "lidar") if getattr(settings, name) is not None]
+    if len(given) > 1:
+        raise SettingError(given[1], f"and --{given[0]} both give a surface model: give one of them")
+
+
 class Checked:
     """Settings checked when made."""
 
@@ -320,6 +357,18 @@ class BatchSettings(ImageHeights):
     cityjson: bool = setting(False, "--cityjson", "also write each building's LoD2 solid as CityJSON 2.0 in the "
                              "image's CRS (buildings/ID.city.json) and the block's (block.city.json)",
                              action="store_true")
+    ndsm: str | None = ndsm()
+    dsm: str | None = dsm()
+    dtm: str | None = dtm()
+    lidar: str | None = lidar()
+    # the surface model's files as run_batch found them (engine.heights.surface.file_identity): resume redoes a
+    # building whose model changed
+    surface_identity: dict = field(default_factory=dict)
+    heights_above_ground: bool = heights_above_ground()
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_surface_model(self)
 
 
 @dataclass

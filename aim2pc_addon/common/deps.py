@@ -36,6 +36,7 @@ REQUIREMENTS = {
     "shapely": "shapely==2.0.6",
     "pyproj": "pyproj>=3.6.1,<3.8",
     "laspy": "laspy==2.5.4",
+    "lazrs": "lazrs==0.6.3",  # laspy's LAZ backend: a surface model given as a LAZ cloud
     "pyogrio": "pyogrio==0.13.0",  # footprints as GeoPackage, Shapefile, OpenStreetMap: GDAL's drivers
     "mapbox_earcut": "mapbox-earcut==1.0.3",  # the LoD2 solid: triangulating its faces
 }

@@ -102,10 +102,10 @@ def building_heights_read(plan, pixels, gsd: float, settings, cues: BlockCues | 
                           roofnet=None, roof_fields=None):
     """A planned building's heights (``engine.heights.reading.read_heights``) from its cut ``pixels`` and the
     block's ``cues``; ``correction``, ``roofnet``, ``roof_fields``: the worker's learned correction, roof
-    network and the network's reading of this building."""
+    network and the network's reading of this building; the surface model's reading is the plan's."""
     cues = cues or BlockCues()
     return read_heights(pixels.heights, gsd, eave=settings.eave_height, ridge=settings.ridge_height,
                         storeys=settings.storeys, attributes=plan.attributes, fields=settings.fields, sun=cues.sun,
                         view=cues.view, image_reason=cues.image_reason,
                         correction=correction if settings.height_correction == "learned" else None,
-                        roofnet=roofnet, roof_fields=roof_fields)
+                        roofnet=roofnet, roof_fields=roof_fields, surface=plan.surface)

@@ -108,6 +108,7 @@ class BuildingPlan:
     shadow: tuple | None = None  # where its shadow is read, with the sun known
     lean: tuple | None = None  # where its roof's lean is read, off nadir
     neighbours: list = field(default_factory=list)  # the other footprints in its shadow's window
+    surface: object = None  # engine.heights.rule.SurfaceReading: what the surface model says, where one is given
 
     @property
     def window(self) -> tuple:
@@ -115,11 +116,13 @@ class BuildingPlan:
         return union(self.crop, self.shadow, self.lean)
 
 
-def plan_building(footprint, index: int, photo, settings, cues=None, footprints: Footprints | None = None):
+def plan_building(footprint, index: int, photo, settings, cues=None, footprints: Footprints | None = None,
+                  surface_model=None):
     """A BuildingPlan, or the record of a footprint that cannot be reconstructed (skipped or failed) and why.
     With ``cues`` (``engine.batch.cues.BlockCues``) whose sun is known, the shadow's window is planned (and the
-    lean's, with the view), with the other ``footprints`` there. Bad user values or attributes fail here,
-    before any network runs."""
+    lean's, with the view), with the other ``footprints`` there; with ``surface_model``
+    (``engine.heights.surface``) its reading of the footprint (a window of the model: cheap, so read here).
+    Bad user values or attributes fail here, before any network runs."""
     from shapely.geometry import box
 
     polygon, notes = clean_polygon(footprint.geometry)
@@ -150,6 +153,8 @@ def plan_building(footprint, index: int, photo, settings, cues=None, footprints:
     except EngineError as error:
         return record(footprint.id, "failed", str(error), centroid=centroid, warnings=warnings)
     plan = BuildingPlan(footprint.id, index, polygon, footprint.attributes, centroid, notes, warnings, crop)
+    if surface_model is not None:
+        plan.surface = surface_model.read(polygon)
     sun = cues.sun if cues is not None else None
     if sun is not None:
         from ..heights.shadows import reading_window

@@ -31,7 +31,9 @@ def record(building_id, status, reason=None, ply=None, centroid=None, heights=No
             "eave_sigma": heights.eave_sigma if heights else None, "top_sigma": heights.top_sigma if heights else None,
             "height_reason": heights.reason if heights else None,
             "height_cues": heights.cues if heights else None,
-            "roof_shape": heights.roof_shape if heights else None, "warnings": list(warnings), "files": files}
+            "roof_shape": heights.roof_shape if heights else None,
+            "base_altitude": heights.base_altitude if heights else None,  # the ground's, from a surface model
+            "warnings": list(warnings), "files": files}
 
 
 def write_json(path: Path, data) -> None:

@@ -1,6 +1,8 @@
 """A batch's files: each building's PLY, solid (GLB, its faces) and CityJSON, and the block's PLY, LAS, GLB,
 CityJSON, orthophoto and manifest, each written atomically; and a building's cloud and solid in the block frame
-(x, y: the image's CRS minus the block's origin, z above the ground, metres)."""
+(x, y: the image's CRS minus the block's origin, z above the ground, metres). LAS and CityJSON z are altitudes
+(z plus the building's ``base_altitude``) where a surface model gave the ground's altitude, unless
+``--heights-above-ground``; PLY z is always above the ground."""
 from __future__ import annotations
 
 import json
@@ -75,12 +77,14 @@ def write_building(root: Path, building, points: np.ndarray, crs, origin, settin
         save_solid(solid, root / names[-1])  # for readers that need its faces (Blender)
     if solid is not None and settings.cityjson:
         names.append(f"buildings/{building.id}.city.json")
-        write_building_cityjson(root / names[-1], building, solid, crs, origin)
+        write_building_cityjson(root / names[-1], building, solid, crs, origin, settings)
     write_ply(root / name, points, {"height": points[:, 2]},
               comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                         f"z: above the ground", f"crs: {crs_name(crs)}",
                         f"heights: base {building.heights.base:.3f} m, eave {building.heights.eave:.3f} m, "
-                        f"top {building.heights.ridge:.3f} m (from {building.heights.source})"])
+                        f"top {building.heights.ridge:.3f} m (from {building.heights.source})"]
+              + ([f"ground altitude: {building.heights.base_altitude:.3f} m"]
+                 if building.heights.base_altitude is not None else []))
     files = {written: file_facts(root / written) for written in names}
     warnings = building.warnings + (list(solid.warnings) if solid is not None else [])
     return write_record(root, record(building.id, "done", building.reason, name, building.centroid,
@@ -111,12 +115,18 @@ def write_block_glb(path: Path, parts: dict) -> None:
         temporary.write_bytes(scene.export(file_type="glb"))
 
 
-def write_building_cityjson(path: Path, building, solid, crs, origin) -> None:
-    """buildings/ID.city.json: the building's solid in the CRS (the block frame plus the origin), its heights."""
+def altitude_offset(base_altitude, settings) -> float:
+    """What LAS and CityJSON add to a building's z: its ground's altitude where known and wanted, else 0."""
+    return 0.0 if base_altitude is None or settings.heights_above_ground else float(base_altitude)
+
+
+def write_building_cityjson(path: Path, building, solid, crs, origin, settings) -> None:
+    """buildings/ID.city.json: the building's solid in the CRS (the block frame plus the origin, z plus its
+    ground's altitude: :func:`altitude_offset`), its heights."""
     from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
 
     write_cityjson({building.id: solid}, path, reference_system=reference_system_url(crs),
-                   offset=(origin[0], origin[1], 0.0),
+                   offset=(origin[0], origin[1], altitude_offset(building.heights.base_altitude, settings)),
                    attributes={building.id: height_attributes(building.heights.as_dict())})
 
 
@@ -128,27 +138,34 @@ def write_block_cityjson(path: Path, parts: list[Path]) -> None:
 
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings,
-                resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None) -> dict:
+                resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None,
+                surface: dict | None = None) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
     into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
-    read in, and how each was found (``batch_sun``, ``batch_view``)."""
+    read in, and how each was found (``batch_sun``, ``batch_view``); ``surface``: the surface model's facts
+    (``engine.heights.surface.SurfaceModel.facts``)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
-    clouds, indices = [], []
+    clouds, indices, altitudes = [], [], []
     for number, entry in enumerate(buildings):
         if entry["status"] == "done":
             points, _ = read_ply(roots[entry["id"]] / entry["ply"])
             clouds.append(points)
             indices.append(np.full(len(points), number, np.int32))
+            altitudes.append(np.full(len(points), altitude_offset(entry.get("base_altitude"), settings)))
     points = np.concatenate(clouds)
     index = np.concatenate(indices)
+    unplaced = [entry["id"] for entry in done if entry.get("base_altitude") is None]
+    if not settings.heights_above_ground and len(unplaced) < len(done) and unplaced:
+        warnings = [*warnings, f"{len(unplaced)} of {len(done)} buildings have no ground altitude (the DTM does not "
+                               f"cover them; first: {unplaced[0]}): their LAS and CityJSON z are above the ground"]
     comments = [f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
                 f"z: above the ground", f"crs: {crs_name(photo.crs)}",
                 "building: index into manifest.json's buildings"]
     write_ply(folder / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
-    write_las(folder / "block.las", points, index, origin, photo.crs)
+    write_las(folder / "block.las", points, index, origin, photo.crs, np.concatenate(altitudes))
     if settings.mesh:
         write_block_glb(folder / "block.glb",
                         {entry["id"]: roots[entry["id"]] / f"buildings/{entry['id']}.glb" for entry in done})
@@ -164,15 +181,16 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
                 "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
-                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view,
+                "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view, "surface": surface,
                 "buildings": buildings}
     write_json(folder / "manifest.json", manifest)
     return manifest
 
 
-def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) -> None:
+def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs, altitudes=None) -> None:
     """LAS 1.4 in CRS coordinates (millimetre steps), the CRS in the header as the WKT1 that LAS 1.4 asks for
-    (OGC 01-009, GDAL's flavour), building index per point."""
+    (OGC 01-009, GDAL's flavour), building index per point; z plus ``altitudes`` per point (the buildings'
+    ground altitudes, :func:`altitude_offset`) where given."""
     import laspy
     from laspy.vlrs.known import WktCoordinateSystemVlr
 
@@ -190,7 +208,7 @@ def write_las(path: Path, points: np.ndarray, index: np.ndarray, origin, crs) ->
     las = laspy.LasData(header)
     las.x = points[:, 0].astype(np.float64) + origin[0]
     las.y = points[:, 1].astype(np.float64) + origin[1]
-    las.z = points[:, 2].astype(np.float64)
+    las.z = points[:, 2].astype(np.float64) + (0.0 if altitudes is None else altitudes)
     las.building = index
     with atomic_path(path) as temporary:
         las.write(str(temporary))

@@ -30,6 +30,7 @@ def add_arguments(parser) -> None:
     add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_settings(parser, BatchSettings, "mesh", "cityjson")
+    add_settings(parser, BatchSettings, "ndsm", "dsm", "dtm", "lidar", "heights_above_ground")
 
 
 def run(args) -> int:
@@ -38,7 +39,8 @@ def run(args) -> int:
 
     settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
                              "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
-                             "view_azimuth", "view_off_nadir", fields={"height": args.height_field, "min_height": args.min_height_field,
+                             "view_azimuth", "view_off_nadir", "ndsm", "dsm", "dtm", "lidar", "heights_above_ground",
+                             fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()

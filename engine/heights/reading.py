@@ -2,9 +2,10 @@
 
 ``reconstruct`` (one image) and ``batch`` (a block's footprints) both call :func:`read_heights` with what
 each knows: the pixels around the building (:class:`HeightWindow`), its footprint there, the GSD, the user's
-values and the footprint's attributes, the sun, the view, the neighbours' footprints, the learned correction
+values, the surface model's reading and the footprint's attributes, the sun, the view, the neighbours' footprints, the learned correction
 and the roof network's reading made for the reconstruction. The rule (``engine.heights.rule``) decides; the
-image is read only where the rule would consult it (neither the user nor the attributes decide).
+image is read only where the rule would consult it (neither the user, the surface model nor the attributes
+decide).
 """
 from __future__ import annotations
 
@@ -39,16 +40,17 @@ class HeightWindow:
 def read_heights(window: HeightWindow, gsd: float, *, eave: float | None = None, ridge: float | None = None,
                  storeys: float | None = None, attributes: dict | None = None, fields: dict | None = None,
                  sun=None, view=None, image_reason: str | None = None, correction=None, roofnet=None,
-                 roof_fields=None) -> Heights:
-    """The building's heights by the rule: the user's ``eave``/``ridge``/``storeys``, else its ``attributes``
+                 roof_fields=None, surface=None) -> Heights:
+    """The building's heights by the rule: the user's ``eave``/``ridge``/``storeys``, else the ``surface`` model's
+    reading (an ``engine.heights.rule.SurfaceReading``, read by the caller), else its ``attributes``
     (``fields`` renames their keys), else the image (its shadow under ``sun``, an ``engine.heights.shadows.Sun``,
     read past the ``others``; off nadir, with ``view`` an ``engine.heights.lean.View`` whose angle is known, the
     roof's lean too; moved by ``correction``, an ``engine.heights.correction.HeightCorrection``, which reads the
     roof's shading from ``roof_fields`` or with ``roofnet``), else the default. ``image_reason``: why the image
     is not consulted (no sun), for the record. Bad user values or attributes raise EngineError."""
     half_span = roof_half_span(window.mask, gsd)
-    decided = building_heights(half_span, eave, ridge, storeys, attributes, fields, None, image_reason)
-    if sun is None or decided.source in ("user", "attributes"):
+    decided = building_heights(half_span, eave, ridge, storeys, attributes, fields, None, image_reason, surface)
+    if sun is None or decided.source in ("user", "surface", "attributes"):
         return decided
     lean = None
     if view is not None:
@@ -67,4 +69,4 @@ def read_heights(window: HeightWindow, gsd: float, *, eave: float | None = None,
         from .lean import combine_cues, lean_eave
 
         reading = combine_cues(reading, lean_eave(lean, view), half_span)
-    return building_heights(half_span, eave, ridge, storeys, attributes, fields, reading, image_reason)
+    return building_heights(half_span, eave, ridge, storeys, attributes, fields, reading, image_reason, surface)

@@ -7,17 +7,20 @@ the image's zoom: CONVENTIONS.md). The metres come from elsewhere, decided in
 :func:`building_heights` alone, in this order:
 
 1. the user: eave and ridge heights in metres, or a number of storeys;
-2. a footprint's attributes, as OpenStreetMap uses them: ``height`` (top of
+2. a surface model (an nDSM, a DSM and DTM, a LiDAR cloud: ``engine.heights.surface``): the eave and top it
+   shows inside the footprint, with their spread (a :class:`SurfaceReading`), when it covers the footprint;
+   its ground altitude is the building's ``base_altitude`` whichever rule decides;
+3. a footprint's attributes, as OpenStreetMap uses them: ``height`` (top of
    the roof), ``min_height`` (where the building part starts above the
    ground), ``roof:height``, ``building:levels`` and ``roof:shape`` (``flat``:
    no roof rise; the shape is kept for later stages) (field names
    configurable). Values are OSM's: metres with or without a unit ("12",
    "12.5 m"), or feet and inches ("40'", "40'6\""); a value that is none of
    these ("12;14", "3,5", "tall") is not used, and :attr:`Heights.notes` says why;
-3. the image: the eave and top its cast shadow shows (``engine.heights.shadows.read_shadow``, a
+4. the image: the eave and top its cast shadow shows (``engine.heights.shadows.read_shadow``, a
    :class:`ImageReading`), with their uncertainty, when the caller read one and it says a shadow was seen; or
    the shadow and the roof's lean off its footprint together (``engine.heights.lean.combine_cues``);
-4. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
+5. the default: ``DEFAULT_STOREYS`` storeys of ``STOREY_HEIGHT`` metres, and a
    roof rising at ``DEFAULT_PITCH_DEGREES`` from the outline to the point
    farthest inside the footprint (the hip-roof prior's rule), capped at
    ``MAX_ROOF_RISE`` so that wide buildings do not get towering roofs.
@@ -59,18 +62,35 @@ class Heights:
     eave: float
     ridge: float
     base: float = 0.0
-    source: str = "default"  # which rule decided the eave and ridge: user, attributes, image or default
+    source: str = "default"  # which rule decided the eave and ridge: user, surface, attributes, image or default
     roof_shape: str | None = None
     notes: tuple = ()  # what was ignored or looks wrong (attributes that could not be used, implausible heights)
-    eave_sigma: float | None = None  # metres, one standard deviation: the image's reading only
+    eave_sigma: float | None = None  # metres, one standard deviation: the surface model's or the image's reading
     top_sigma: float | None = None
-    reason: str | None = None  # why the image did not decide, when it was consulted and the default did
+    # why the surface model (whoever decided after it) or the image (when the default decided) did not decide
+    reason: str | None = None
     cues: str | None = None  # the image's cues that were read, where the image decided: shadow, lean or both
+    base_altitude: float | None = None  # the ground's altitude under the building (a surface model's DTM), metres
 
     def as_dict(self) -> dict:
         return {"base_height": self.base, "eave_height": self.eave, "top_height": self.ridge,
                 "height_source": self.source, "eave_sigma": self.eave_sigma, "top_sigma": self.top_sigma,
-                "height_reason": self.reason, "height_cues": self.cues}
+                "height_reason": self.reason, "height_cues": self.cues, "base_altitude": self.base_altitude}
+
+
+@dataclass(frozen=True)
+class SurfaceReading:
+    """What a surface model says of a building (``engine.heights.surface``): its eave and top above the ground
+    with their sigmas, the ground's altitude under it (None without a DTM), the share of its footprint the model
+    covers, and why its heights are not used (None: they are; eave and top are None)."""
+
+    eave: float | None
+    top: float | None
+    eave_sigma: float | None = None
+    top_sigma: float | None = None
+    base_altitude: float | None = None
+    coverage: float = 1.0
+    reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -160,12 +180,24 @@ def check_eave_above_base(eave: float, base: float) -> None:
 
 def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
                      storeys: float | None = None, attributes: dict | None = None,
-                     fields: dict | None = None, image=None, image_reason: str | None = None) -> Heights:
+                     fields: dict | None = None, image=None, image_reason: str | None = None,
+                     surface: SurfaceReading | None = None) -> Heights:
     """The one rule for a building's heights in metres (module docstring); ``half_span`` from
-    :func:`roof_half_span`. User values (eave, ridge, storeys) win over attributes, which win over the
-    image (``image``: an :class:`ImageReading`), which wins over the default; an attribute that
-    cannot be used is ignored, and ``notes`` says why (with implausible heights). Where the image was
-    consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
+    :func:`roof_half_span`. User values (eave, ridge, storeys) win over the surface model (``surface``: a
+    :class:`SurfaceReading`), which wins over attributes, which win over the image (``image``: an
+    :class:`ImageReading`), which wins over the default; an attribute that cannot be used is ignored, and
+    ``notes`` says why (with implausible heights). Where the surface model was given and did not decide, or the
+    image was consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
+    decided = rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface)
+    if surface is None:
+        return decided
+    why = f"surface model: {surface.reason or f'its eave {surface.eave:.1f} m is not above the base'}"
+    reason = decided.reason if decided.source == "surface" else "; ".join(filter(None, (why, decided.reason)))
+    return replace(decided, base_altitude=surface.base_altitude, reason=None if decided.source == "user" else reason)
+
+
+def rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface) -> Heights:
+    """:func:`building_heights` but the surface model's reason and ground altitude."""
     check_positive((("eave height", eave), ("ridge height", ridge), ("storeys", storeys)))
     check_top_not_below_eave(ridge, eave)
     names = {**DEFAULT_FIELDS, **(fields or {})}
@@ -185,6 +217,11 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
 
     if storeys is not None and eave is None:
         eave = base + storeys * STOREY_HEIGHT
+    if not user and surface is not None and surface.reason is None and surface.eave > base:
+        top = surface.eave if roof_shape == "flat" else max(surface.top, surface.eave)
+        heights = Heights(eave=float(surface.eave), ridge=float(top), base=float(base), source="surface",
+                          roof_shape=roof_shape, eave_sigma=surface.eave_sigma, top_sigma=surface.top_sigma)
+        return replace(heights, notes=tuple(notes + implausible_heights(heights)))
     if eave is None and ridge is None:
         top, roof, levels = found["height"], found["roof_height"], found["levels"]
         if top is not None and top <= base:

@@ -20,7 +20,9 @@ origin, an image's transform) and ``reference_system`` names it
 projected reference system in metres: reconstruct with a ground sampling
 distance for true sizes; without one the coordinates are source pixels, said
 so in each building's ``aim2pc_units`` attribute. Heights are above the ground
-(the ground face at z = 0 plus the building's base height).
+(the ground face at z = 0 plus the building's base height), or altitudes where
+the caller's ``offset`` adds the ground's altitude (a batch with a DTM: each
+building's ``aim2pc_base_altitude``).
 
 Attributes, as the 3D BAG gives them (under the ``aim2pc_`` prefix): units,
 heights and their source (``height_attributes``), the roof type
@@ -64,7 +66,7 @@ def height_attributes(heights: dict) -> dict:
                   "aim2pc_eave_height": round(float(heights["eave_height"]), 3),
                   "aim2pc_top_height": round(float(heights["top_height"]), 3),
                   "aim2pc_height_source": heights["height_source"]}
-    for key in ("eave_sigma", "top_sigma"):
+    for key in ("eave_sigma", "top_sigma", "base_altitude"):
         if heights.get(key) is not None:
             attributes[f"aim2pc_{key}"] = round(float(heights[key]), 3)
     return attributes

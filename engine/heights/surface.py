@@ -1,0 +1,422 @@
+"""Heights from a surface model: each building's eave, top and ground altitude from an nDSM, a DSM and a DTM, or
+a LiDAR cloud, inside its footprint.
+
+A model is opened once per run (:func:`open_surface_model`) in the orthophoto's CRS and read per building
+(:meth:`SurfaceModel.read`, a ``engine.heights.rule.SurfaceReading``):
+
+- ``ndsm``: one raster of heights above the ground (no ground altitude, so no ``base_altitude``);
+- ``dsm`` + ``dtm``: the surface's and the ground's altitudes; heights are their difference on the DSM's
+  grid, the ground altitude the DTM's median under the footprint;
+- ``lidar``: a LAS/LAZ cloud, classified (ground 2, building 6) or not. Its ground (class 2, or for a cloud
+  without ground points the lowest returns that a morphological opening keeps: :func:`ground_cells`) is
+  gridded at ``GROUND_CELL_M`` and interpolated under the buildings; a building's heights are its points'
+  altitudes above that ground: its class-6 points, or every point but ground, vegetation, water and noise
+  where class 6 covers too little of it.
+
+Rasters are read in windows around each footprint (a country-sized raster is never loaded whole), their
+nodata respected; a raster in another CRS is warped to the orthophoto's on the fly (``WarpedVRT``, nearest
+cell for the surface so roofs and ground do not blend, bilinear for the ground). A LiDAR cloud is read in
+chunks, keeping the points over the block only.
+
+Per building: ``top`` is the ``TOP_PERCENTILE`` of its roof's heights (a chimney, an antenna or an overhanging
+tree's few cells do not make it); ``eave`` the ``EAVE_PERCENTILE`` of the roof within ``EAVE_BAND_M`` of the outline (the
+roof's lowest band); each sigma the spread (1.4826 x MAD) of the values it came from, at least
+``SIGMA_FLOOR_M``. Heights below ``ROOF_FLOOR_M`` are ground seen inside an offset footprint, not roof. A
+footprint the model covers on less than ``MIN_COVERAGE`` of its area, or where it shows no roof, gets a
+reading with the reason, and the rule falls to its next source.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import EngineError
+from ..geo.footprints import rasterise
+from .rule import SurfaceReading
+
+# Chosen on ../shared/realworld (bench/results/real_heights.py prints each choice's RMSE against the LiDAR).
+TOP_PERCENTILE = 95.0
+EAVE_BAND_M = 1.0  # the roof's lowest band: within this of the outline
+EAVE_PERCENTILE = 25.0  # of the band: robust to trees and higher roof parts over the outline (an nDSM has them)
+ROOF_FLOOR_M = 1.0  # heights below are the ground (or a footprint's offset edge), not roof
+MIN_COVERAGE = 0.5  # share of the footprint the model must cover with data for its heights to be used
+SIGMA_FLOOR_M = 0.1  # LiDAR HD's stated vertical accuracy: no reading is surer than this
+MAD_TO_SIGMA = 1.4826
+# LiDAR: the ground grid, and the lowest-return ground filter for a cloud without ground points.
+GROUND_CELL_M = 1.0
+OPENING_WINDOW_M = 31.0  # wider than the buildings: an opening this wide removes them from the lowest returns
+GROUND_TOLERANCE_M = 0.5  # a cell whose lowest return is within this of the opened surface is ground
+LIDAR_CELL_M = 1.0  # the grid a footprint's LiDAR coverage is counted on
+GROUND_CLASS, BUILDING_CLASS = 2, 6
+NOT_BUILDING = (2, 3, 4, 5, 7, 9, 18)  # ground, vegetation, noise, water, high noise (ASPRS)
+LIDAR_CHUNK = 2_000_000  # points read at a time
+KINDS = ("ndsm", "dsm", "lidar")
+
+
+def file_identity(path) -> dict:
+    """What resume compares of a model file: its resolved path, size and modification time."""
+    stat = os.stat(path)
+    return {"path": str(Path(path).resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+
+
+def surface_files(ndsm=None, dsm=None, dtm=None, lidar=None) -> dict:
+    """The given model files by role, each checked to exist (EngineError naming the flag otherwise)."""
+    given = {role: path for role, path in (("ndsm", ndsm), ("dsm", dsm), ("dtm", dtm), ("lidar", lidar)) if path}
+    for role, path in given.items():
+        if not Path(path).is_file():
+            raise EngineError(f"--{role} {path}: no such file: give the surface model's path")
+    return given
+
+
+def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, base_altitude, name: str,
+                 top_percentile: float = TOP_PERCENTILE, eave_percentile: float = EAVE_PERCENTILE):
+    """The reading of a footprint from its model's samples inside it (cell centres or points, ``xy`` in the
+    orthophoto's CRS, ``heights`` above the ground), ``coverage`` the share of the footprint they cover."""
+    import shapely
+
+    if coverage < MIN_COVERAGE:
+        return SurfaceReading(None, None, base_altitude=base_altitude, coverage=coverage,
+                              reason=f"the {name} covers {coverage:.0%} of the footprint (at least "
+                                     f"{MIN_COVERAGE:.0%} needed)")
+    roof = heights >= ROOF_FLOOR_M
+    if not roof.any():
+        return SurfaceReading(None, None, base_altitude=base_altitude, coverage=coverage,
+                              reason=f"the {name} shows no roof {ROOF_FLOOR_M:g} m or more above the ground in the "
+                                     f"footprint")
+    xy, heights = xy[roof], heights[roof]
+    top = float(np.percentile(heights, top_percentile))
+    upper = heights[heights >= np.percentile(heights, 90.0)]
+    near_outline = shapely.distance(shapely.points(xy), polygon.exterior) <= EAVE_BAND_M
+    band = heights[near_outline] if near_outline.any() else heights[heights <= np.percentile(heights, 10.0)]
+    eave = min(float(np.percentile(band, eave_percentile)), top)
+    return SurfaceReading(eave, top, spread(band), spread(upper), base_altitude=base_altitude, coverage=coverage)
+
+
+def spread(values: np.ndarray) -> float:
+    return max(MAD_TO_SIGMA * float(np.median(np.abs(values - np.median(values)))), SIGMA_FLOOR_M)
+
+
+class SurfaceModel:
+    """A surface model opened in the orthophoto's CRS; :meth:`read` gives a footprint's reading."""
+
+    name = "surface model"
+    files: dict = {}  # role (ndsm, dsm, dtm, lidar) -> path, set by open_surface_model
+    ground_from: str | None = None
+    percentiles = (TOP_PERCENTILE, EAVE_PERCENTILE)  # the top's and the eave's (bench/results/real_heights.py varies them)
+
+    def read(self, polygon) -> SurfaceReading:
+        raise NotImplementedError
+
+    def facts(self) -> dict:
+        """The manifest's ``surface``: the model, its files and where its ground came from."""
+        return {"model": self.name, "files": {role: str(Path(path).resolve()) for role, path in self.files.items()},
+                "ground_from": self.ground_from}
+
+    def close(self) -> None:
+        pass
+
+
+def apply(transform, x, y) -> tuple:
+    """An affine ``transform`` applied to arrays of x and y (affine's ``*`` on arrays is deprecated)."""
+    a, b, c, d, e, f = tuple(transform)[:6]
+    return a * x + b * y + c, d * x + e * y + f
+
+
+def raster_crs_problem(dataset, path, target_crs):
+    if dataset.crs is None and target_crs is not None:
+        return (f"surface model {path} has no CRS: give a GeoTIFF with its CRS (gdal_edit.py -a_srs EPSG:xxxx)")
+    return None
+
+
+class RasterModel(SurfaceModel):
+    """An nDSM, or a DSM with its DTM: GeoTIFFs (any GDAL raster), windowed reads in the orthophoto's CRS."""
+
+    def __init__(self, surface_path, ground_path, target_crs, above_ground: bool):
+        import rasterio
+        from rasterio.enums import Resampling
+        from rasterio.errors import RasterioError
+
+        from rasterio.crs import CRS
+
+        target_crs = CRS.from_user_input(target_crs) if target_crs is not None else None
+        self.above_ground = above_ground
+        self.name = "nDSM" if above_ground else "DSM"
+        self.opened = []
+        try:
+            self.surface = self.warped(rasterio.open(surface_path), surface_path, target_crs, Resampling.nearest)
+            self.ground = None
+            if ground_path is not None:
+                ground = rasterio.open(ground_path)
+                self.opened.append(ground)
+                problem = raster_crs_problem(ground, ground_path, target_crs)
+                if problem:
+                    raise EngineError(problem)
+                self.ground = ground if self.same_grid(ground) else self.vrt(ground, Resampling.bilinear,
+                                                                            target_crs, self.surface)
+        except RasterioError as error:
+            self.close()
+            raise EngineError(f"cannot read surface model {surface_path if ground_path is None else ground_path}: "
+                              f"{error}") from None
+
+    def warped(self, dataset, path, target_crs, resampling):
+        self.opened.append(dataset)
+        problem = raster_crs_problem(dataset, path, target_crs)
+        if problem:
+            self.close()
+            raise EngineError(problem)
+        if dataset.count < 1:
+            raise EngineError(f"surface model {path} has no band")
+        if target_crs is None or dataset.crs is None or dataset.crs == target_crs:
+            return dataset
+        return self.vrt(dataset, resampling, target_crs)
+
+    def vrt(self, dataset, resampling, target_crs, like=None):
+        from rasterio.vrt import WarpedVRT
+
+        grid = {} if like is None else {"transform": like.transform, "width": like.width, "height": like.height}
+        warped = WarpedVRT(dataset, crs=target_crs, resampling=resampling, **grid)
+        self.opened.append(warped)
+        return warped
+
+    def same_grid(self, dataset) -> bool:
+        return (dataset.crs == self.surface.crs and dataset.transform == self.surface.transform
+                and dataset.shape == self.surface.shape)
+
+    def cells(self, polygon):
+        """(window bounds col0, row0, col1, row1 on the surface's grid, the footprint's cells there)."""
+        transform = self.surface.transform
+        inverse = ~transform
+        x0, y0, x1, y1 = polygon.bounds
+        cols, rows = apply(inverse, np.array([x0, x1, x0, x1]), np.array([y0, y0, y1, y1]))
+        col0, row0 = int(math.floor(cols.min())), int(math.floor(rows.min()))
+        col1, row1 = int(math.ceil(cols.max())), int(math.ceil(rows.max()))
+
+        def to_pixels(xy):
+            c, r = apply(inverse, xy[:, 0], xy[:, 1])
+            return np.column_stack([c, r])
+
+        return (col0, row0, col1, row1), rasterise(polygon, to_pixels, (col0, row0), (row1 - row0, col1 - col0))
+
+    def read_band(self, dataset, bounds) -> np.ndarray:
+        """The window ``bounds`` of band 1 as float64, NaN where it has no data or lies off the raster."""
+        from rasterio.windows import Window
+
+        col0, row0, col1, row1 = bounds
+        found = np.full((row1 - row0, col1 - col0), np.nan)
+        c0, r0 = max(col0, 0), max(row0, 0)
+        c1, r1 = min(col1, dataset.width), min(row1, dataset.height)
+        if c1 > c0 and r1 > r0:
+            values = dataset.read(1, window=Window(c0, r0, c1 - c0, r1 - r0), masked=True)
+            found[r0 - row0:r1 - row0, c0 - col0:c1 - col0] = np.ma.filled(values.astype(np.float64), np.nan)
+        return found
+
+    def read(self, polygon) -> SurfaceReading:
+        bounds, inside = self.cells(polygon)
+        if not inside.any():
+            return SurfaceReading(None, None, coverage=0.0, reason=f"the footprint is smaller than one cell of "
+                                                                   f"the {self.name}")
+        values = self.read_band(self.surface, bounds)
+        base_altitude = None
+        if self.ground is not None:
+            ground = self.read_band(self.ground, bounds)
+            values = values - ground
+            under = ground[inside & np.isfinite(ground)]
+            base_altitude = float(np.median(under)) if under.size else None
+        valid = inside & np.isfinite(values)
+        rows, cols = np.nonzero(valid)
+        x, y = apply(self.surface.transform, cols + bounds[0] + 0.5, rows + bounds[1] + 0.5)
+        return roof_summary(polygon, np.column_stack([x, y]), values[valid], valid.sum() / inside.sum(),
+                            base_altitude, self.name, *self.percentiles)
+
+    def close(self) -> None:
+        for dataset in reversed(self.opened):
+            dataset.close()
+        self.opened = []
+
+
+@dataclass
+class Grid:
+    """A north-up grid in the orthophoto's CRS: top-left corner (x0, y0), cell size, shape (rows, cols)."""
+
+    x0: float
+    y0: float
+    cell: float
+    shape: tuple
+
+    def index(self, xy: np.ndarray) -> tuple:
+        cols = np.floor((xy[:, 0] - self.x0) / self.cell).astype(np.int64)
+        rows = np.floor((self.y0 - xy[:, 1]) / self.cell).astype(np.int64)
+        return rows, cols
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        return np.column_stack([(xy[:, 0] - self.x0) / self.cell, (self.y0 - xy[:, 1]) / self.cell])
+
+
+def lowest(grid: Grid, xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Each cell's lowest altitude (NaN where no point falls)."""
+    rows, cols = grid.index(xy)
+    found = np.full(grid.shape[0] * grid.shape[1], np.inf)
+    np.minimum.at(found, rows * grid.shape[1] + cols, z)
+    found[np.isinf(found)] = np.nan
+    return found.reshape(grid.shape)
+
+
+def ground_cells(lowest_z: np.ndarray, cell: float) -> np.ndarray:
+    """The cells of a lowest-return grid that are ground: within GROUND_TOLERANCE_M of its grey opening
+    OPENING_WINDOW_M wide (which removes anything narrower than the window: buildings, trees)."""
+    from scipy import ndimage
+
+    filled = np.where(np.isfinite(lowest_z), lowest_z, np.nanmax(lowest_z))
+    size = max(int(round(OPENING_WINDOW_M / cell)) | 1, 3)
+    opened = ndimage.grey_opening(filled, size=(size, size))
+    return np.isfinite(lowest_z) & (lowest_z - opened <= GROUND_TOLERANCE_M)
+
+
+def interpolated(values: np.ndarray) -> np.ndarray:
+    """A grid's NaN cells filled linearly from the others (nearest outside their hull), as a TIN would."""
+    from scipy.interpolate import griddata
+
+    known = np.isfinite(values)
+    if known.all():
+        return values
+    rows, cols = np.nonzero(known)
+    missing = np.nonzero(~known)
+    filled = values.copy()
+    filled[missing] = griddata((rows, cols), values[known], missing, method="linear")
+    still = np.isnan(filled)
+    if still.any():
+        filled[still] = griddata((rows, cols), values[known], np.nonzero(still), method="nearest")
+    return filled
+
+
+class LidarModel(SurfaceModel):
+    """A LAS/LAZ cloud over the block: its ground gridded, its points indexed for each footprint."""
+
+    name = "LiDAR cloud"
+
+    def __init__(self, path, target_crs, area):
+        from scipy.spatial import cKDTree
+
+        xyz, classes, self.crs_note = read_lidar(path, target_crs, area)
+        if len(xyz) < 3:
+            raise EngineError(f"--lidar {path}: it has {len(xyz)} points over the orthophoto: give a cloud that "
+                              f"covers the block (in its CRS, or with its CRS in the header)")
+        x0, y0 = math.floor(xyz[:, 0].min()), math.ceil(xyz[:, 1].max())
+        shape = (int(math.ceil((y0 - xyz[:, 1].min()) / GROUND_CELL_M)) + 1,
+                 int(math.ceil((xyz[:, 0].max() - x0) / GROUND_CELL_M)) + 1)
+        self.grid = Grid(x0, y0, GROUND_CELL_M, shape)
+        ground_points = classes == GROUND_CLASS
+        if ground_points.sum() >= 3:
+            self.ground_from = "its ground class (2)"
+            ground = lowest(self.grid, xyz[ground_points, :2], xyz[ground_points, 2])
+            candidates = ~ground_points
+        else:
+            self.ground_from = "its lowest returns (the cloud has no ground class: ground-filtered)"
+            lowest_z = lowest(self.grid, xyz[:, :2], xyz[:, 2])
+            ground = np.where(ground_cells(lowest_z, GROUND_CELL_M), lowest_z, np.nan)
+            candidates = np.ones(len(xyz), bool)
+        if np.isfinite(ground).sum() < 3:
+            raise EngineError(f"--lidar {path}: too few ground cells to make its terrain ({self.ground_from})")
+        self.ground = interpolated(ground)
+        keep = candidates & ~np.isin(classes, NOT_BUILDING)
+        self.xyz, self.building = xyz[keep], classes[keep] == BUILDING_CLASS
+        self.heights = self.xyz[:, 2] - self.ground_at(self.xyz[:, :2])
+        self.tree = cKDTree(self.xyz[:, :2])
+
+    def ground_at(self, xy: np.ndarray) -> np.ndarray:
+        """The ground's altitude at ``xy``, bilinear between the grid's cell centres."""
+        from scipy import ndimage
+
+        pixels = self.grid.to_pixels(xy) - 0.5
+        return ndimage.map_coordinates(self.ground, [pixels[:, 1], pixels[:, 0]], order=1, mode="nearest")
+
+    def read(self, polygon) -> SurfaceReading:
+        import shapely
+
+        x0, y0, x1, y1 = polygon.bounds
+        near = self.tree.query_ball_point(((x0 + x1) / 2, (y0 + y1) / 2), math.hypot(x1 - x0, y1 - y0) / 2 + 1e-6)
+        near = np.asarray(near, dtype=np.int64)
+        inside = near[shapely.contains_xy(polygon, self.xyz[near, 0], self.xyz[near, 1])] if near.size else near
+        local = Grid(math.floor(x0), math.ceil(y1), LIDAR_CELL_M,
+                     (int(math.ceil(y1 - math.floor(y0))) + 1, int(math.ceil(math.ceil(x1) - math.floor(x0))) + 1))
+        cells = rasterise(polygon, local.to_pixels, (0, 0), local.shape)
+        rows, cols = np.nonzero(cells)
+        centres = np.column_stack([local.x0 + (cols + 0.5) * local.cell, local.y0 - (rows + 0.5) * local.cell])
+        base_altitude = float(np.median(self.ground_at(centres))) if len(centres) else None
+        if not cells.any():
+            return SurfaceReading(None, None, base_altitude=base_altitude, coverage=0.0,
+                                  reason=f"the footprint is smaller than one {LIDAR_CELL_M:g} m cell of the LiDAR")
+
+        def coverage(chosen):
+            hit = np.zeros(local.shape, bool)
+            r, c = local.index(self.xyz[chosen, :2])
+            hit[np.clip(r, 0, local.shape[0] - 1), np.clip(c, 0, local.shape[1] - 1)] = True
+            return float((hit & cells).sum() / cells.sum())
+
+        building = inside[self.building[inside]]
+        chosen = building if coverage(building) >= MIN_COVERAGE else inside  # class 6 covers too little: all
+        return roof_summary(polygon, self.xyz[chosen, :2], self.heights[chosen], coverage(chosen), base_altitude,
+                            self.name, *self.percentiles)
+
+
+def read_lidar(path, target_crs, area) -> tuple:
+    """(xyz in the orthophoto's CRS, classes, how the CRS was taken) of a LAS/LAZ's points over ``area``
+    (left, bottom, right, top in the orthophoto's CRS), read in chunks."""
+    import laspy
+    from pyproj import CRS, Transformer
+
+    try:
+        reader = laspy.open(str(path))
+    except Exception as error:  # noqa: BLE001 - laspy raises its own and the LAZ backend's types
+        raise EngineError(f"cannot read --lidar {path}: {error} (a LAZ needs a laspy backend: pip install lazrs)") \
+            from None
+    with reader:
+        try:
+            crs = reader.header.parse_crs()
+        except Exception:  # noqa: BLE001 - a header's CRS record laspy cannot parse
+            crs = None
+        transformer, note = None, "the cloud's CRS"
+        if crs is None:
+            note = "no CRS in the cloud's header: taken to be the orthophoto's"
+        elif target_crs is not None and CRS.from_user_input(crs) != CRS.from_user_input(target_crs):
+            transformer = Transformer.from_crs(target_crs, crs, always_xy=True)
+        left, bottom, right, top = area
+        if transformer is not None:
+            xs, ys = transformer.transform([left, right, left, right], [bottom, bottom, top, top])
+            left, bottom, right, top = min(xs), min(ys), max(xs), max(ys)
+        kept, classes = [], []
+        try:
+            for chunk in reader.chunk_iterator(LIDAR_CHUNK):
+                x, y = np.asarray(chunk.x), np.asarray(chunk.y)
+                over = (x >= left) & (x <= right) & (y >= bottom) & (y <= top)
+                kept.append(np.column_stack([x[over], y[over], np.asarray(chunk.z)[over]]))
+                classes.append(np.asarray(chunk.classification)[over])
+        except Exception as error:  # noqa: BLE001 - the LAZ backend's errors
+            raise EngineError(f"cannot read --lidar {path}: {error} (a LAZ needs a laspy backend: pip install "
+                              f"lazrs)") from None
+    xyz = np.concatenate(kept) if kept else np.zeros((0, 3))
+    if transformer is not None and len(xyz):
+        back = Transformer.from_crs(crs, target_crs, always_xy=True)
+        xyz[:, 0], xyz[:, 1] = back.transform(xyz[:, 0], xyz[:, 1])
+    return xyz, np.concatenate(classes) if classes else np.zeros(0, np.uint8), note
+
+
+def open_surface_model(files: dict, target_crs, area) -> SurfaceModel | None:
+    """The model of ``files`` (:func:`surface_files`: ``ndsm``, ``dsm`` + ``dtm`` or ``lidar``) in the
+    orthophoto's CRS ``target_crs``; ``area``: the orthophoto's bounds (a LiDAR cloud is kept there). None
+    without one."""
+    if not files:
+        return None
+    if "lidar" in files:
+        model = LidarModel(files["lidar"], target_crs, area)
+    elif "ndsm" in files:
+        model = RasterModel(files["ndsm"], None, target_crs, above_ground=True)
+    else:
+        model = RasterModel(files["dsm"], files["dtm"], target_crs, above_ground=False)
+        model.ground_from = "the DTM"
+    model.files = dict(files)
+    return model
