@@ -118,3 +118,26 @@ def test_worse_beyond_noise_is_the_whole_interval_on_the_worse_side():
     assert worse_beyond_noise(compare(report(0, 0), report(0, 0), "start")) == []
     assert worse_beyond_noise(compare(report(0, 0), report(-0.01, 0), "start")) == ["f_0.001"]
     assert worse_beyond_noise(compare(report(0, 0), report(0.01, 1e-4), "start")) == ["cd"]
+
+
+@pytest.mark.slow
+def test_the_real_crops_row_runs_on_a_few_houses(tmp_path):
+    """bench.results.real_crops on two houses of each held-out source (and every realworld house): each source
+    has its row per way, each house its IoU, and the reading beats the no-look disc on the centred crops."""
+    from bench.results.real_crops import WAYS
+
+    if not (REPO.parent / "shared" / "realworld-train" / "index.csv").is_file():
+        pytest.skip("../shared/realworld-train is not beside this checkout")
+    done = subprocess.run([sys.executable, "-m", "bench.results.real_crops", "--limit", "2", "--out", tmp_path],
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "real_crops.json").read_text())
+    held_out = ("spacenet1-rio-wv2", "whu-aerial-christchurch", "oam-kampala-drone")
+    assert [row["source"] for row in report["per_house"]].count(held_out[0]) == 2
+    assert set(held_out) | {"all"} <= set(report["tables"])
+    for way in WAYS:
+        assert all(0.0 <= row[way] <= 1.0 for row in report["per_house"])
+        assert report["tables"]["all"][way]["reading"]["count"] == len(report["per_house"])
+    centred = report["tables"]["all"][WAYS[1]]
+    assert centred["reading"]["mean_iou"] > centred["baseline"]["mean_iou"]
+    assert "| all | centred, no GSD |" in done.stdout

@@ -21,6 +21,9 @@ it: what to write into a new checkpoint). A refused building's IoU counts 0. The
 - the bundled example's variants (bench.results.mask_robustness: grey, 16-bit, smaller), read from files;
 - ``../shared/realworld/ign_bresse``'s houses: its crops with their masks, and a 60 m window of the
   0.3 m orthophoto centred on each house with the GSD given (the footprint rasterised as the target);
+- real single-house crops (bench.results.real_crops: the houses of ``../shared/realworld`` and of the held-out
+  sources, ``--real-crops`` of each, centred and off-centre), per source and way, beside the no-look centred disc
+  (its presence counted 1);
 - no-building images: NEGATIVES generated ones of each kind (engine.data.realworld.synthetic_negatives) and
   NEGATIVES crops of the real tiles with no building near their centre (``negative_crops``, any source): the
   share refused (all should be).
@@ -41,6 +44,7 @@ import cv2
 import numpy as np
 
 from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, variants
+from bench.results.real_crops import DEFAULT_LIMIT, WAYS, cases, centred_disc, iou, real_houses
 from engine.core.files import atomic_path
 from engine.core.imaging import read_image, square_crop, to_rgb8
 from engine.core.masks import read_mask
@@ -92,10 +96,6 @@ def degrade(name: str, image: np.ndarray, mask: np.ndarray, rng) -> tuple[np.nda
         hazy = image.astype(np.float64) * (1 - HAZE) + np.array(AIRLIGHT) * HAZE
         return np.clip(hazy.round(), 0, 255).astype(np.uint8), mask
     raise ValueError(name)
-
-
-def iou(found: np.ndarray, truth: np.ndarray) -> float:
-    return float((found & truth).sum() / max(1, (found | truth).sum()))
 
 
 def found_building(roofnet, image: np.ndarray, gsd: float | None = None):
@@ -224,6 +224,8 @@ def main(argv=None) -> int:
                         help="add the label-mask reconstruction per degradation (minutes each)")
     parser.add_argument("--realworld", default=str(SHARED / "realworld-train"))
     parser.add_argument("--ign", default=str(SHARED / "realworld" / "ign_bresse"))
+    parser.add_argument("--real-crops", type=int, default=DEFAULT_LIMIT,
+                        help="houses per held-out source in the real single-house crops")
     args = parser.parse_args(argv)
     roofnet = load_roofnet(args.roof_checkpoint)
     dataset = PreparedDataset(args.data, split="val", limit=args.limit)
@@ -248,6 +250,18 @@ def main(argv=None) -> int:
         sets["ign_bresse"] = {"crops": read(roofnet, ((crop, mask, None) for _, crop, mask, _, _, _ in houses)),
                               f"{IGN_WINDOW_M:g} m windows, GSD given": read(
                                   roofnet, ((window, mask, gsd) for *_, window, mask, gsd in houses))}
+    single_houses = list(real_houses(args.real_crops, ign.parent, realworld))
+    if single_houses:
+        sets["real_crops"] = {}
+        for way in WAYS:
+            chosen = [case for house in single_houses for case in cases(house) if case[0] == way]
+            for source in dict.fromkeys(house[0] for house in single_houses):
+                sets["real_crops"][f"{source}, {way}"] = read(roofnet, (case[1:] for case, house in
+                                                                        zip(chosen, single_houses)
+                                                                        if house[0] == source))
+            sets["real_crops"][f"all, {way}: the centred disc, no look"] = {
+                "ious": [round(iou(centred_disc(truth.shape), truth), 4) for _, _, truth, _ in chosen],
+                "presences": [1.0] * len(chosen)}
     negatives = {}
     for kind, image in synthetic_negatives(NEGATIVES, SEED):
         negatives.setdefault(kind, []).append(image)
@@ -265,6 +279,7 @@ def main(argv=None) -> int:
               "realworld_held_out": "The held-out sources of realworld-train, one crop per whole building",
               "example": "The bundled example's variants",
               "ign_bresse": "ign_bresse's houses (b00..b04)",
+              "real_crops": "Real single-house crops (bench.results.real_crops), per source and way",
               "no_building": "Images with no building (all should be refused; IoU means nothing here)"}
     report["tables"] = {name: table(titles[name], rows, thresholds) for name, rows in sets.items()}
     if args.label_tables:
