@@ -386,6 +386,37 @@ def test_the_panel_lists_the_engines_roof_types():
     assert tuple(item[0] for item in ROOF_ITEMS) == ROOFS
 
 
+def test_the_panel_gives_the_generator_the_settings_the_command_line_gives(tmp_path):
+    """Generate Dataset's arguments from the panel's float32 properties parse to the same run settings (so
+    the same files) as the command line typed with the same values."""
+    import argparse
+
+    import bpy
+    from bpy.props import PointerProperty
+
+    from aim2pc_addon.datagen import cli
+    from aim2pc_addon.datagen.operators import generate_arguments
+    from aim2pc_addon.reconstruct.properties import AIM2PCSettings
+
+    bpy.utils.register_class(AIM2PCSettings)
+    bpy.types.Scene.aim2pc_generator_test = PointerProperty(type=AIM2PCSettings)
+    scene = bpy.data.scenes.new("generator arguments")
+    try:
+        settings = scene.aim2pc_generator_test
+        settings.generate_seed, settings.generate_gsd_min, settings.generate_gsd_max = 7, 0.05, 0.3
+        assert settings.generate_gsd_min != 0.05  # Blender keeps it as a float32
+        panel = generate_arguments(settings, str(tmp_path), ["gable", "hip"])
+    finally:
+        bpy.data.scenes.remove(scene)
+        del bpy.types.Scene.aim2pc_generator_test
+        bpy.utils.unregister_class(AIM2PCSettings)
+    typed = ["--out", str(tmp_path), "--count", "100", "--seed", "7", "--workers", "1", "--roofs", "gable,hip",
+             "--gsd", "0.05", "0.3", "--points", "10000", "--samples", "16"]
+    parser = cli.add_arguments(argparse.ArgumentParser())
+    assert panel == typed
+    assert cli.settings_of(parser.parse_args(panel)) == cli.settings_of(parser.parse_args(typed))
+
+
 @pytest.mark.slow
 def test_the_panels_job_shows_progress_and_cancel_stops_the_generator(tmp_path):
     """What Generate Dataset runs: the generator as a subprocess, its progress on the job, Cancel ending it."""

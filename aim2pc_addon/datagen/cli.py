@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import importlib
 import json
 import os
 import queue
@@ -35,6 +36,27 @@ REPOSITORY_ROOT = str(Path(__file__).resolve().parents[2])  # holds aim2pc_addon
 RUN_VERSION = 4  # 2: sloped roofs show tile courses (spec.course_m); 3: flat roofs carry plant (spec.plant);
 # 4: an off-nadir view's label, OBJ and points are the building as the view shows it (render.as_seen)
 NADIR_SAME_SINCE = 3  # a nadir run of this version or later makes the files this version makes
+
+
+# What the generator imports beyond bpy and its numpy: the engine's file writers (PLY) and the progress bar.
+PACKAGES = ("plyfile", "tqdm")
+
+
+def missing_packages() -> str:
+    """One line saying what to install where the generator's packages do not import ('' when they all do)."""
+    from ..common.deps import REQUIREMENTS
+
+    missing = []
+    for name in PACKAGES:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            missing.append(name)
+    if not missing:
+        return ""
+    pins = " ".join(f"'{REQUIREMENTS[name]}'" for name in missing)  # quoted: a shell reads > as a redirect
+    return (f"python -m aim2pc_addon.datagen needs {', '.join(missing)} beside bpy: pip install {pins} "
+            f"(or pip install -r requirements.txt, everything the engine uses)")
 
 
 class UsageError(Exception):
@@ -418,5 +440,9 @@ def main(argv=None) -> int:
     parser = add_arguments(argparse.ArgumentParser(prog="python -m aim2pc_addon.datagen",
                                                    description="Make training buildings in headless Blender."))
     args = parser.parse_args(argv)
+    missing = missing_packages()
+    if missing:
+        print(f"error: {missing}", file=sys.stderr)
+        return 2
     return engine("cli").exit_status(lambda: run(args), UsageError,
                                      "interrupted: finished buildings are kept, a re-run resumes")

@@ -67,6 +67,20 @@ def run_datagen(argv: list[str], job: jobs.Job) -> dict:
     return counts
 
 
+def typed(value: float) -> str:
+    """A panel's float as the user typed it: Blender keeps it as a float32 (0.05 reads back as
+    0.05000000074505806), which would give the generator other settings than the command line's 0.05."""
+    return repr(round(float(value), 6))
+
+
+def generate_arguments(settings, folder: str, roofs: list[str]) -> list[str]:
+    """The generator's command line for the panel's settings (``scene.aim2pc``), as a user would type it."""
+    return ["--out", folder, "--count", str(settings.generate_count), "--seed", str(settings.generate_seed),
+            "--workers", str(settings.generate_workers), "--roofs", ",".join(roofs),
+            "--gsd", typed(settings.generate_gsd_min), typed(settings.generate_gsd_max),
+            "--points", str(settings.generate_points), "--samples", str(settings.generate_samples)]
+
+
 def describe(counts: dict, what: str, folder: str) -> tuple[str, str]:
     text = f"{what} {counts['done']} building(s) into {folder}"
     if counts["resumed"]:
@@ -130,11 +144,7 @@ Blender process; a re-run into the same folder resumes"""
             return self.fail("Choose at least one roof type")
         if settings.generate_gsd_min > settings.generate_gsd_max:
             return self.fail("The smallest metres per pixel is larger than the largest")
-        argv = ["--out", folder, "--count", str(settings.generate_count), "--seed", str(settings.generate_seed),
-                "--workers", str(settings.generate_workers), "--roofs", ",".join(roofs),
-                "--gsd", str(settings.generate_gsd_min), str(settings.generate_gsd_max),
-                "--points", str(settings.generate_points), "--samples", str(settings.generate_samples)]
-        return self.launch(GENERATE_LABEL, argv, "Generated", folder)
+        return self.launch(GENERATE_LABEL, generate_arguments(settings, folder, roofs), "Generated", folder)
 
 
 class AIM2PC_OT_export_dataset(_DatagenOperator, bpy.types.Operator):
@@ -161,7 +171,7 @@ class AIM2PC_OT_export_dataset(_DatagenOperator, bpy.types.Operator):
             shutil.rmtree(staging, ignore_errors=True)
             return self.fail(f"Could not save a copy of the scene for the export: {error}")
         argv = ["--from-blend", blend, "--scene", context.scene.name, "--out", folder,
-                "--gsd", str(settings.export_gsd), "--margin", str(settings.export_margin),
+                "--gsd", typed(settings.export_gsd), "--margin", str(settings.export_margin),
                 "--samples", str(settings.export_samples), "--points", str(settings.export_points), "--objects", *names]
         return self.launch(EXPORT_LABEL, argv, "Exported", folder,
                            cleanup=lambda: shutil.rmtree(staging, ignore_errors=True))
