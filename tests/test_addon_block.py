@@ -106,6 +106,28 @@ def test_the_panel_imports_textured_lod2_solids_standing_on_their_footprints(rep
         assert solid["source"] in ("user", "attributes", "default") and solid["has_warnings"], name
 
 
+def test_an_import_into_an_empty_scene_brings_one_sun_the_photos_where_known(report):
+    lights = report["lights"]
+    unknown, known = lights["unknown"], lights["known"]
+    assert known["returned"] == ["FINISHED"]
+    # Not known (no sun given, the default heights): one soft sun straight down.
+    assert unknown["sun"] == {"azimuth_deg": None, "elevation_deg": None}
+    assert [(lamp["type"], lamp["kind"]) for lamp in unknown["lamps"]] == [("SUN", "overhead")]
+    assert unknown["lamps"][0]["shines"] == pytest.approx([0.0, 0.0, -1.0], abs=1e-6)
+    # Known: the one sun shines from the manifest's azimuth (clockwise from north, +y) and elevation.
+    assert known["sun"] == {"azimuth_deg": 124.0, "elevation_deg": 48.0}
+    assert [(lamp["type"], lamp["kind"]) for lamp in known["lamps"]] == [("SUN", "photo")]
+    a, e = np.radians(124.0), np.radians(48.0)
+    assert known["lamps"][0]["shines"] == pytest.approx([-np.sin(a) * np.cos(e), -np.cos(a) * np.cos(e), -np.sin(e)],
+                                                         abs=1e-6)
+    for scene in (unknown, known):  # the add-on's own sky draws no second sun; the photo keeps its colours
+        assert scene["sun_discs"] == [False] and scene["view_transform"] == "Standard"
+    # The startup scene has its own lamp and world: no sun added, its colour management kept.
+    startup = lights["startup"]
+    assert [lamp["name"] for lamp in startup["lamps"]] == ["Light"] and startup["sun_discs"] == []
+    assert startup["view_transform"] == "AgX"
+
+
 def test_set_building_heights_moves_walls_and_roof_onto_the_new_heights(report):
     moved = report["set_heights"]
     assert "Select a building" in moved["not_a_building"][0], moved["not_a_building"]
@@ -128,7 +150,7 @@ def test_set_building_heights_moves_walls_and_roof_onto_the_new_heights(report):
     stretch = max(1.0, (12.0 - 4.0) / rise) if not flat else 1.0
     assert moved["roof_offplane"] <= stretch * moved["old_roof_offplane"] + 1e-4
     assert moved["source"] == "user" and not moved["sigma_kept"]
-    assert moved["undone"]
+    assert moved["undone"] and moved["block_kept"]  # one undo: the heights back, the block still there
 
 
 def bpy_path(path: str, directory: str) -> str:
@@ -139,6 +161,7 @@ def bpy_path(path: str, directory: str) -> str:
 def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear script of scenarios
     import bpy
     import numpy as np
+    from mathutils import Vector
 
     bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
     addon = importlib.import_module(f"{MODULE}.aim2pc_addon")
@@ -300,9 +323,31 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                       "directory": str(Path(manifest_path).parent), "gsd": manifest["gsd"],
                       "orthophoto": str(Path(manifest_path).parent / manifest["orthophoto"]["file"])}
 
+    def lights(scene, manifest: dict) -> dict:
+        """The scene's lamps, its sky's sun disc and view transform, and the manifest's sun."""
+        return {"lamps": [{"type": obj.data.type, "name": obj.name, "kind": obj.get("aim2pc_sun"),
+                           "shines": list(obj.rotation_euler.to_matrix() @ Vector((0.0, 0.0, -1.0)))}
+                          for obj in scene.objects if obj.type == "LIGHT"],
+                "sun_discs": [node.sun_disc for node in scene.world.node_tree.nodes
+                              if node.bl_idname == "ShaderNodeTexSky"] if scene.world else None,
+                "view_transform": scene.view_settings.view_transform,
+                "sun": {key: manifest["sun"].get(key) for key in ("azimuth_deg", "elevation_deg")}}
+
+    # The lights of the imports into empty scenes: the panel's (no sun given, none known) above, and one
+    # with the photo's sun given; and of the first import, into the startup scene with its own lamp.
+    result["lights"] = {"unknown": lights(lod2_scene, manifest)}
+    sunny_scene = bpy.data.scenes.new("Sunny")
+    with bpy.context.temp_override(scene=sunny_scene):
+        sunny = sorted(bpy.ops.aim2pc.import_block("EXEC_DEFAULT", True, image=tif, footprints=geojson,
+                                                   points=POINTS, limit=1, sun_elevation=48.0, sun_azimuth=124.0,
+                                                   directory=str(Path(work) / "out_sunny")))
+    result["lights"]["known"] = {"returned": sunny, **lights(sunny_scene, json.loads(
+        (Path(work) / "out_sunny" / "manifest.json").read_text()))}
+    result["lights"]["startup"] = lights(bpy.data.scenes["Scene"], {"sun": {}})
+
     # Set Building Heights on one solid (its panel's button, with the dialog's values): refused heights
     # change nothing; then walls and roof move onto the new eave and top, the source becomes "user", and
-    # undo puts the mesh back.
+    # one undo puts the mesh and its heights back (after imports into two other scenes since).
     target = next(obj for obj in collection.objects if obj.get("aim2pc_id") == "H0001")
 
     def vertex_z():
@@ -325,14 +370,14 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
             not_a_building = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=4.0, top_height=9.0))
         except RuntimeError as error:
             not_a_building = [str(error)]
-    bpy.ops.ed.undo_push(message="before heights")
     with bpy.context.temp_override(scene=lod2_scene, active_object=target, selected_objects=[target]):
         try:
             refused = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=5.0, top_height=4.0))
         except RuntimeError as error:
             refused = [f"raised: {error}"]
         unchanged = bool(np.array_equal(vertex_z(), old["z"])) and target["aim2pc_eave_height"] == old["eave"]
-        returned = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", eave_height=4.0, top_height=12.0))
+        # As docs/addon.md's script calls it: undo=True pushes the step, as the panel's button does.
+        returned = sorted(bpy.ops.aim2pc.set_heights("EXEC_DEFAULT", True, eave_height=4.0, top_height=12.0))
     moved = vertex_z()
     heights_set = {"not_a_building": not_a_building, "refused": refused, "refused_unchanged": unchanged, "returned": returned,
                    "old_eave": old["eave"], "old_top": old["top"],
@@ -341,10 +386,12 @@ def driver(zip_path, tif, geojson, work, out) -> int:  # noqa: C901 - one linear
                    "eave": target["aim2pc_eave_height"], "top_height": target["aim2pc_top_height"],
                    "source": target["aim2pc_height_source"], "sigma_kept": "aim2pc_eave_sigma" in target,
                    "roof_offplane": roof_offplane(), "old_roof_offplane": old["roof_offplane"]}
-    target_name = target.name
+    target_name, collection_name = target.name, collection.name
     bpy.ops.ed.undo()  # the Python references die with the undo: found again by name
     target = bpy.data.objects[target_name]
     heights_set["undone"] = bool(np.allclose(vertex_z(), old["z"])) and target["aim2pc_eave_height"] == old["eave"]
+    heights_set["block_kept"] = collection_name in bpy.data.collections and \
+        target.name in bpy.data.collections[collection_name].objects
     result["set_heights"] = heights_set
 
     # A scene georeferenced in another CRS refuses the block and stays as it was.

@@ -1,7 +1,7 @@
 """A city block built into the scene: one collection, the orthophoto plane, the buildings as LoD2 solids
 (roofs textured with the orthophoto seen from above, plain walls and ground) and/or point clouds (the height
-material), one object each or joined into one, a sun and sky where the scene has none, and the scene's
-georeference (``common.georef``).
+material), one object each or joined into one, a sun (the photo's, where the manifest knows it) and a sky
+where the scene has none, and the scene's georeference (``common.georef``).
 
 Every object stands at its CRS coordinates minus the scene's origin. A scene that already has an origin
 in the same CRS keeps it; one in another CRS is refused.
@@ -16,8 +16,8 @@ import numpy as np
 
 from ..common.georef import read_georeference, same_crs, write_georeference
 from ..common.scene import (Builder, cloud_mesh, ground_plane, height_material, light_the_scene, load_image,
-                            photo_material, point_radius, points_node_group, set_modifier_input, solid_materials,
-                            solid_mesh, unique_name)
+                            photo_material, photo_sun, point_radius, points_node_group, set_modifier_input,
+                            show_photo_colours, solid_materials, solid_mesh, unique_name)
 
 MERGE_ABOVE = 300  # buildings: above this, Automatic joins them into one object (keeps the viewport and undo fast)
 
@@ -141,7 +141,7 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
                     building_properties(obj, entry)
         collection["aim2pc_manifest"] = os.path.join(directory, "manifest.json")
         scene.collection.children.link(collection)
-        light_the_scene(builder, scene, collection)
+        lit = light_the_scene(builder, scene, collection, photo_sun(manifest.get("sun")))
         # Georeferenced as BlenderGIS reads it (a block without a CRS in a scene without one: not); the
         # keys are checked before any is set, so a failure here leaves them as they were.
         crs = manifest["crs"] or read_georeference(scene).crs
@@ -150,4 +150,5 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
     except BaseException:
         builder.discard()
         raise
+    show_photo_colours(scene, lit)
     return {"collection": collection, "plane": plane, "buildings": objects}

@@ -1,6 +1,6 @@
 """Scene building that every feature shares: datablocks made so a failure removes exactly them, the photo,
 height and LoD2 materials (roofs textured with the photo seen from above), the points node group, cloud
-meshes, LoD2 solid meshes, ground planes, and a sun and sky for a scene that has neither.
+meshes, LoD2 solid meshes, ground planes, and one sun (the photo's) and a sky for a scene that has neither.
 
 Blender's world frame is the engine's building frame (CONVENTIONS.md): x = pixel column, y = minus pixel
 row, z = height, in source pixels or metres.
@@ -67,6 +67,8 @@ def load_image(builder: Builder, path: str):
     image = find_image(path)
     if image is None:
         image = builder.keep(bpy.data.images.load(path, check_existing=False))
+        # A photo's pixels are display colours: a 16-bit or float file would otherwise be read as linear.
+        image.colorspace_settings.name = "sRGB"
     if tuple(image.size) == (0, 0):
         raise ValueError(f"Blender cannot read the image {path}")
     return image
@@ -110,7 +112,10 @@ def height_material(builder: Builder, name: str, low: float, high: float):
     return material
 
 
-def photo_material(builder: Builder, name: str, image, emission: float = 0.5, roughness: float = 1.0):
+PHOTO_GLOW = 0.3  # of the photo's own colour: a photo plane or roof reads in any light
+
+
+def photo_material(builder: Builder, name: str, image, emission: float = PHOTO_GLOW, roughness: float = 1.0):
     """The image through the mesh's UV map, glowing a little (``emission``) so a photo plane reads in any light."""
     material = builder.keep(bpy.data.materials.new(name))
     enable_nodes(material)
@@ -224,8 +229,8 @@ def plain_material(builder: Builder, name: str, colour) -> object:
 
 
 def roof_material(builder: Builder, name: str, image):
-    """The aerial photo as the roof's texture, lit by the scene alone (the photo seen from above)."""
-    material = photo_material(builder, name, image, emission=0.0, roughness=0.9)
+    """The aerial photo as the roof's texture (the photo seen from above), glowing as the photo plane does."""
+    material = photo_material(builder, name, image, roughness=0.9)
     material.diffuse_color = (0.55, 0.35, 0.28, 1.0)  # Solid mode: a roof-tile colour
     return material
 
@@ -291,16 +296,49 @@ def solid_mesh(builder: Builder, name: str, solids, materials, uv_frame, offset=
     return mesh
 
 
-def light_the_scene(builder: Builder, scene, collection) -> list:
-    """A sun (in ``collection``) where the scene has no light, and a sky where it has no world; what was added.
+# A level surface with the photo on it renders in the photo's own colours: its glow (PHOTO_GLOW), the sun's
+# share (SUN_SHARE, whatever the sun's elevation) and the sky's (about 0.25 at SKY_STRENGTH) add up to about one,
+# and a shadow keeps the glow and the sky's, about half.
+SUN_SHARE = 0.45
+SKY_STRENGTH = 0.06
+PHOTO_ANGLE = 1.0  # degrees: the sun's disc is half a degree; a little wider softens the shadows' edges
+OVERHEAD_ANGLE = 20.0  # degrees: the unknown sun's disc, wide, so its shadows are soft
+PHOTO_VIEW_TRANSFORM = "Standard"  # the display shows the photo's own sRGB colours (AgX and Filmic wash them)
+
+
+def photo_sun(record: dict | None) -> tuple[float, float] | None:
+    """The photo's sun, (azimuth clockwise from north, elevation) in degrees, from a record's ``sun`` (the batch
+    manifest's, a reconstruction's settings: given, solved or from the image's metadata); None where either
+    angle is not known."""
+    azimuth, elevation = (record or {}).get("azimuth_deg"), (record or {}).get("elevation_deg")
+    if azimuth is None or elevation is None:
+        return None
+    return float(azimuth) % 360.0, float(elevation)
+
+
+def sun_rotation(azimuth: float, elevation: float) -> tuple:
+    """A SUN lamp's XYZ Euler rotation (radians) for a sun at ``azimuth`` (degrees clockwise from north, +y)
+    and ``elevation``: the lamp's +Z turned onto the direction to the sun, (sin a cos e, cos a cos e, sin e),
+    so its light (-Z) falls away from it and shadows point to azimuth + 180°."""
+    return (math.radians(90.0 - elevation), 0.0, math.radians(180.0 - azimuth))
+
+
+def light_the_scene(builder: Builder, scene, collection, sun: tuple[float, float] | None = None) -> list:
+    """One sun (in ``collection``) where the scene has no light, and a sky where it has no world; what was added.
+    The sun is the photo's (``sun`` = (azimuth, elevation), ``photo_sun``), so rendered shadows fall where the
+    photo's do; unknown, a soft light straight down. The sky draws no sun disc of its own (one sun, not two).
     A scene's own lighting is left as it is."""
     added = []
     if not any(obj.type == "LIGHT" for obj in scene.objects):
-        sun = builder.keep(bpy.data.lights.new("AIM2PC sun", "SUN"))
-        sun.energy = 3.0
-        sun.angle = math.radians(2.0)
-        obj = builder.keep(bpy.data.objects.new("AIM2PC sun", sun))
-        obj.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))  # from the south-west, 50° up
+        lamp = builder.keep(bpy.data.lights.new("AIM2PC sun", "SUN"))
+        obj = builder.keep(bpy.data.objects.new("AIM2PC sun", lamp))
+        elevation = sun[1] if sun is not None else 90.0  # unknown: straight down, shadows under the buildings
+        lamp.energy = SUN_SHARE * math.pi / max(math.sin(math.radians(elevation)), 0.1)  # irradiance, W/m²
+        lamp.angle = math.radians(PHOTO_ANGLE if sun is not None else OVERHEAD_ANGLE)
+        obj.rotation_euler = sun_rotation(*sun) if sun is not None else (0.0, 0.0, 0.0)
+        if sun is not None:
+            obj["aim2pc_sun_azimuth"], obj["aim2pc_sun_elevation"] = sun
+        obj["aim2pc_sun"] = "photo" if sun is not None else "overhead"
         collection.objects.link(obj)
         added.append(obj)
     if scene.world is None:
@@ -309,9 +347,33 @@ def light_the_scene(builder: Builder, scene, collection) -> list:
         tree = world.node_tree
         background = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeBackground")
         sky = tree.nodes.new("ShaderNodeTexSky")
-        sky.location = (-300, 300)
-        tree.links.new(sky.outputs["Color"], background.inputs["Color"])
-        background.inputs["Strength"].default_value = 0.3
+        sky.location = (-700, 300)
+        sky.sun_disc = False  # the lamp is the one sun
+        # The sky's glow as high as the photo's sun (a low default sun tints everything orange).
+        sky.sun_elevation = math.radians(sun[1] if sun is not None else 90.0)
+        # Seen, the sky is blue; as light, its brightness alone, so grey imagery stays grey.
+        neutral = tree.nodes.new("ShaderNodeRGBToBW")
+        neutral.location = (-500, 200)
+        seen = tree.nodes.new("ShaderNodeLightPath")
+        seen.location = (-500, 600)
+        mix = tree.nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.location = (-250, 300)
+        tree.links.new(sky.outputs["Color"], neutral.inputs["Color"])
+        socket = {item.identifier: item for item in (*mix.inputs, *mix.outputs)}  # names repeat per data type
+        tree.links.new(seen.outputs["Is Camera Ray"], socket["Factor_Float"])
+        tree.links.new(neutral.outputs["Val"], socket["A_Color"])
+        tree.links.new(sky.outputs["Color"], socket["B_Color"])
+        tree.links.new(socket["Result_Color"], background.inputs["Color"])
+        background.inputs["Strength"].default_value = SKY_STRENGTH
         scene.world = world
         added.append(world)
     return added
+
+
+def show_photo_colours(scene, added: list) -> None:
+    """A scene the add-on set up itself (it had no world: ``light_the_scene`` added one) shows the photo's own
+    colours: the Standard view transform, no look. A scene with its own world keeps its colour management."""
+    if scene.world is not None and scene.world in added:
+        scene.view_settings.view_transform = PHOTO_VIEW_TRANSFORM
+        scene.view_settings.look = "None"

@@ -20,8 +20,9 @@ import numpy as np
 from ..common.georef import read_georeference, same_crs, srid, write_georeference
 from ..common.heights import copy_heights
 from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, ground_plane, height_material, interface_input,
-                            light_the_scene, load_image, material_and_output, photo_material, point_radius,
-                            points_node_group, set_modifier_input, solid_materials, solid_mesh, unique_name)
+                            light_the_scene, load_image, material_and_output, photo_material, photo_sun,
+                            point_radius, points_node_group, set_modifier_input, show_photo_colours,
+                            solid_materials, solid_mesh, unique_name)
 
 IMAGE_SIZE = 224.0  # the engine's letterbox square (engine.core.camera.IMAGE_SIZE)
 FOCAL = 224.0  # engine.core.camera's FOCAL: orthographic gain F / tz pixels per normalised unit
@@ -254,13 +255,17 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         objects["camera"] = camera
 
         scene.collection.children.link(collection)
-        light_the_scene(builder, scene, collection)
+        # The photo's sun as the reconstruction recorded it (given, or its azimuth solved from the shadow),
+        # north being image up (+y).
+        lit = light_the_scene(builder, scene, collection,
+                              photo_sun((getattr(result, "settings", None) or {}).get("sun")))
         if georeference is not None:
             place_on_georeference(scene, collection, *georeference)
     except BaseException:
         builder.discard()
         raise
 
+    show_photo_colours(scene, lit)
     # Nothing below can fail: asked to, the scene now looks through the fitted camera at the image's resolution.
     if set_scene_camera:
         scene.camera = camera

@@ -7,8 +7,8 @@
 It registers the add-on from this repository with the bpy module, calls
 ``bpy.ops.aim2pc.import_block`` exactly as a ``blender --background`` script
 would (LoD2 solids with the orthophoto on their roofs unless ``--geometry``
-says otherwise), prints how long the import took, adds a sun, a sky and an
-oblique camera over the block and renders (Cycles on the CPU).
+says otherwise), prints how long the import took, adds an oblique camera over
+the block and renders (Cycles on the CPU) under the add-on's own sun and sky.
 """
 from __future__ import annotations
 
@@ -19,8 +19,7 @@ import time
 from pathlib import Path
 
 
-from bench.figures.render_scene import (add_bench_camera, add_render_arguments, add_sky_and_sun, registered_addon,
-                          render_cycles)
+from bench.figures.render_scene import add_bench_camera, add_render_arguments, registered_addon, render_cycles
 
 
 def main(argv=None) -> int:
@@ -47,8 +46,6 @@ def main(argv=None) -> int:
         print(f"scene georeference: SRID {scene.get('SRID')}, crs x {scene.get('crs x')}, crs y {scene.get('crs y')}")
         collection = next(c for c in scene.collection.children if c.name.startswith("Block"))
         plane = next(o for o in collection.objects if o.name.endswith("orthophoto"))
-
-        add_sky_and_sun(scene)
 
         size = max(plane.dimensions.x, plane.dimensions.y)
         centre = plane.matrix_world @ plane.data.vertices[0].co

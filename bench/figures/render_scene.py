@@ -1,13 +1,18 @@
-"""Render what the Blender add-on builds, headless with Cycles on the CPU, to a PNG.
+"""Render what the Blender add-on builds, headless with Cycles on the CPU, to a PNG (a JPEG for .jpg).
 
     python -m bench.figures.render_scene --image house.jpg --mask house_mask.png --out docs/scene.png
+    python -m bench.figures.render_scene --image ../shared/realworld/ign_bresse/image.tif \
+        --footprints ../shared/realworld/ign_bresse/footprints.geojson --id-field name \
+        --sun-azimuth 124 --sun-elevation 48 --width 800 --height 500 --out docs/block_bresse.jpg
 
-It registers the add-on from this repository with the bpy module, runs
-Reconstruct exactly as the panel does (synchronously: there is no event loop),
-then adds a sun, a sky and a viewing camera of its own and renders. ``--view
-fitted`` renders through the add-on's fitted camera instead (a top view that
-should show the cloud exactly on its building). ``--roofgraph NAME`` takes the
-image and its roof-label mask from ../shared/datasets/RoofGraphDataset.
+It registers the add-on from this repository with the bpy module in an empty scene and runs Reconstruct
+exactly as the panel does (synchronously: there is no event loop), or, given ``--footprints``, Import City
+Block as LoD2 solids on the orthophoto. The add-on lights the empty scene itself: one sun, the photo's where
+``--sun-azimuth`` and ``--sun-elevation`` give it (or the engine solved it), a sky without a sun disc, the
+Standard view transform. A viewing camera of its own looks at the result obliquely and Cycles renders. ``--view
+fitted`` renders through Reconstruct's fitted camera instead (a top view that should show the cloud exactly
+on its building). ``--roofgraph NAME`` takes the image and its roof-label mask from
+../shared/datasets/RoofGraphDataset.
 """
 from __future__ import annotations
 
@@ -82,24 +87,6 @@ def look_at(camera, target, azimuth_deg: float, elevation_deg: float, distance: 
     camera.rotation_euler = (-offset).to_track_quat("-Z", "Y").to_euler()
 
 
-def add_sky_and_sun(scene) -> None:
-    import bpy
-
-    from aim2pc_addon.common.scene import enable_nodes
-
-    world = bpy.data.worlds.new("AIM2PC bench sky")
-    enable_nodes(world)
-    background = world.node_tree.nodes["Background"]
-    background.inputs["Color"].default_value = (0.55, 0.62, 0.75, 1.0)
-    background.inputs["Strength"].default_value = 0.8
-    scene.world = world
-    sun = bpy.data.objects.new("AIM2PC bench sun", bpy.data.lights.new("AIM2PC bench sun", "SUN"))
-    sun.data.energy = 3.0
-    sun.data.angle = math.radians(5.0)
-    sun.rotation_euler = (math.radians(40.0), 0.0, math.radians(30.0))
-    scene.collection.objects.link(sun)
-
-
 def add_bench_camera(scene, target, lens: float, clip_end: float, azimuth_deg: float, elevation_deg: float,
                      distance: float, resolution: tuple[int, int]) -> None:
     """A camera looking at ``target`` from the given direction and distance, made the scene's camera."""
@@ -126,7 +113,6 @@ def render_cycles(scene, samples: int, out, blend=None) -> None:
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "JPEG" if Path(out).suffix.lower() in (".jpg", ".jpeg") else "PNG"
     scene.render.filepath = str(Path(out).resolve())
-    scene.view_settings.view_transform = "Standard"
     started = time.monotonic()
     bpy.ops.render.render(write_still=True)
     print(f"rendered {scene.render.filepath} in {time.monotonic() - started:.1f} s")
@@ -144,10 +130,44 @@ def add_render_arguments(parser: argparse.ArgumentParser, width: int, height: in
     parser.add_argument("--blend", help="also save the scene as this .blend")
 
 
+def render_block(args) -> None:
+    """Import City Block of ``args.image`` and ``args.footprints`` (LoD2 solids) and render it obliquely."""
+    import bpy
+
+    with registered_addon() as aim2pc_addon:
+        scene = bpy.context.scene
+        started = time.monotonic()
+        directory = args.directory or tempfile.mkdtemp(prefix="aim2pc_block_")
+        sun = {"sun_elevation": args.sun_elevation or 0.0,
+               "sun_azimuth": args.sun_azimuth if args.sun_azimuth is not None else -1.0}
+        result = bpy.ops.aim2pc.import_block(image=str(Path(args.image).resolve()),
+                                             footprints=str(Path(args.footprints).resolve()),
+                                             directory=str(Path(directory).resolve()), points=args.points,
+                                             id_field=args.id_field or "", **sun)
+        print(f"imported in {time.monotonic() - started:.1f} s ({sorted(result)}): "
+              f"{aim2pc_addon.common.jobs.status.text}")
+        collection = next(c for c in scene.collection.children if c.name.startswith("Block"))
+        plane = next(o for o in collection.objects if o.name.endswith("orthophoto"))
+        lamps = [(o.name, o.get("aim2pc_sun"), o.get("aim2pc_sun_azimuth"), o.get("aim2pc_sun_elevation"))
+                 for o in scene.objects if o.type == "LIGHT"]
+        print(f"lights: {lamps}; view transform {scene.view_settings.view_transform}")
+        size = max(plane.dimensions.x, plane.dimensions.y)
+        corner = plane.matrix_world @ plane.data.vertices[0].co  # the orthophoto's top-left
+        target = (corner.x + plane.dimensions.x / 2, corner.y - plane.dimensions.y / 2, 2.0)
+        add_bench_camera(scene, target, lens=35.0, clip_end=20.0 * size, azimuth_deg=25.0, elevation_deg=40.0,
+                         distance=1.05 * size, resolution=(args.width, args.height))
+        render_cycles(scene, args.samples, args.out, args.blend)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image")
     parser.add_argument("--mask")
+    parser.add_argument("--footprints", help="a block: Import City Block of --image (an orthophoto) and these")
+    parser.add_argument("--id-field", help="with --footprints: the footprint property naming each building")
+    parser.add_argument("--directory", help="with --footprints: the batch's output folder (default: a scratch one)")
+    parser.add_argument("--sun-azimuth", type=float, help="the photo's sun, degrees clockwise from north")
+    parser.add_argument("--sun-elevation", type=float, help="the photo's sun, degrees above the horizon")
     parser.add_argument("--roofgraph", metavar="NAME", help="a RoofGraphDataset building instead of --image/--mask")
     parser.add_argument("--checkpoint", help="default: the bundled engine/models checkpoint")
     parser.add_argument("--points", type=int, default=10000)
@@ -161,6 +181,11 @@ def main(argv=None) -> int:
     parser.add_argument("--view", choices=("oblique", "fitted"), default="oblique")
     add_render_arguments(parser, width=320, height=240, out="scene.png")
     args = parser.parse_args(argv)
+    if args.footprints:
+        if not args.image:
+            parser.error("--footprints needs --image, the orthophoto")
+        render_block(args)
+        return 0
 
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_render_"))
     if args.roofgraph:
@@ -180,6 +205,8 @@ def main(argv=None) -> int:
         settings.use_gsd = args.gsd is not None
         settings.gsd = args.gsd or 0.1
         settings.make_mesh = args.mesh
+        settings.sun_elevation = args.sun_elevation or 0.0
+        settings.sun_azimuth = args.sun_azimuth if args.sun_azimuth is not None else -1.0
         settings.setup_camera = True  # the figure looks through the fitted camera at the image's size
         started = time.monotonic()
         if args.prior:
@@ -195,8 +222,6 @@ def main(argv=None) -> int:
         fitted = next(o for o in collection.objects if o.type == "CAMERA")
         if args.mesh:
             cloud.hide_render = True  # show the mesh on its own
-
-        add_sky_and_sun(scene)
 
         if args.view == "fitted":
             scene.camera = fitted
