@@ -1,9 +1,12 @@
 """The reconstruction pipeline: image and mask in, building point cloud out.
 
 ``ReconstructionPipeline`` composes the pieces the way a diffusers pipeline
-does: it holds the roof network, the refinement model and its scheduler, and
-one call takes crops (with their masks, or none to find them) through every
-stage:
+does: it holds the roof network, the refinement model, its scheduler settings
+and the height correction, is saved and loaded whole as a folder
+(``save_pretrained``, ``from_pretrained``: an index naming each component's
+file, sha256 and model card, ``engine.nets.checkpoints``; the shipped one is
+``engine/models/aim2pc/``), and one call takes crops (with their masks, or
+none to find them) through every stage:
 
 1. letterboxing (``core.imaging``) into the networks' square;
 2. the roof network (``roof.reading``) finds the mask where none is given (at the crop's own pixels,
@@ -24,6 +27,7 @@ the GSD is known.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -33,7 +37,9 @@ from .core.imaging import letterbox_image, letterbox_mask, masked_sobel, read_im
 from .core.masks import building_mask
 from .diffusion.samplers import Scheduler, make_scheduler
 from .errors import Cancelled, EngineError
-from .nets.checkpoints import load_model, load_roofnet
+from .nets.checkpoints import (CARDS, COMPONENTS, FILES, SchedulerSettings, atomic_folder, load_model, read_index,
+                               read_roofnet, read_scheduler, save_checkpoint, save_roofnet, write_index,
+                               write_scheduler)
 from .nets.denoiser import image_tensors
 from .nets.device import resolve_device
 from .roof.prior import PRIOR_SEED, BuildingPrior
@@ -90,34 +96,100 @@ class PipelineOutput:
 
 
 class ReconstructionPipeline:
-    """The roof network, the refinement model and its scheduler, composed."""
+    """The roof network, the refinement model, its scheduler settings and the height correction, composed."""
 
     def __init__(self, model, roofnet=None, scheduler: Scheduler | None = None, device="cpu",
-                 checkpoint_extra: dict | None = None):
+                 checkpoint_extra: dict | None = None, *, scheduler_settings: SchedulerSettings | None = None,
+                 height_correction=None, roofnet_extra: dict | None = None, cards: dict | None = None):
         self.device = resolve_device(str(device))
         self.checkpoint_extra = checkpoint_extra or {}  # what the checkpoint says of its training (its step)
+        self.roofnet_extra = roofnet_extra or {}  # what the roof network's checkpoint says of its training
         self.model = model
         self.roofnet = roofnet
         self.config = model.config
-        # None: the checkpoint's own sampler and steps, built per call (see scheduler_for)
+        # The sampler and steps a call takes unless told (default: the refinement configuration's own)
+        self.scheduler_settings = scheduler_settings or SchedulerSettings.of_config(model.config)
+        # None: a scheduler of the settings, built per call (see scheduler_for); a Scheduler: a sweep's, every call
         self.scheduler = scheduler
+        self.height_correction = height_correction  # an engine.heights.correction.HeightCorrection, or None
+        self.cards = dict(cards or {})  # component -> its model card (Markdown), as save_pretrained writes it
+
+    @classmethod
+    def from_pretrained(cls, folder=None, device="cpu", *, checkpoint=None, roof_checkpoint=None,
+                        roof_network: bool = True) -> "ReconstructionPipeline":
+        """The pipeline saved in ``folder`` (None: the shipped one, ``engine/models/aim2pc/``): every component
+        its index names, each file's sha256 checked first; a missing file, a changed one or a malformed index
+        is refused in one EngineError naming the file and the fix.
+
+        ``checkpoint`` and ``roof_checkpoint``: a refinement and a roof network of one's own in place of the
+        folder's (a refinement given so brings its configuration's sampler and steps); ``roof_network`` False
+        loads no roof network (the hip rule with given masks)."""
+        from .heights.correction import HeightCorrection
+
+        index = read_index(folder)
+        torch_device = resolve_device(str(device))
+        cards = {}
+        if checkpoint is None:
+            model, payload = load_model(index.verified("refinement"), torch_device)
+            scheduler_settings = read_scheduler(index.verified("scheduler"))
+            cards.update(refinement=index.card_text("refinement"), scheduler=index.card_text("scheduler"))
+        else:
+            model, payload = load_model(checkpoint, torch_device)
+            scheduler_settings = SchedulerSettings.of_config(model.config)
+            cards.update(refinement=given_card("refinement", checkpoint), scheduler=given_card("scheduler", checkpoint))
+        roofnet, roof_payload = None, {}
+        if roof_network:
+            roofnet, roof_payload = read_roofnet(roof_checkpoint or index.verified("roofnet"), torch_device)
+            cards["roofnet"] = index.card_text("roofnet") if roof_checkpoint is None else \
+                given_card("roofnet", roof_checkpoint)
+        correction = HeightCorrection(index.verified("height_correction"))
+        cards["height_correction"] = index.card_text("height_correction")
+        return cls(model, roofnet, device=torch_device, checkpoint_extra=payload.get("extra"),
+                   scheduler_settings=scheduler_settings, height_correction=correction,
+                   roofnet_extra=roof_payload.get("extra"), cards={k: v for k, v in cards.items() if v})
 
     @classmethod
     def from_checkpoints(cls, checkpoint=None, roof_checkpoint=None, device="cpu", roof_network: bool = True):
-        """Load the refinement (default: bundled) and the roof network (default: bundled; skipped when
+        """The shipped pipeline with the refinement ``checkpoint`` and the roof network ``roof_checkpoint`` in
+        place of its own where given (``from_pretrained`` of the shipped folder; the roof network skipped when
         ``roof_network`` is False, for the hip rule with given masks)."""
-        torch_device = resolve_device(str(device))
-        model, payload = load_model(checkpoint, torch_device)
-        roofnet = load_roofnet(roof_checkpoint, torch_device) if roof_network else None
-        return cls(model, roofnet, device=torch_device, checkpoint_extra=payload.get("extra"))
+        return cls.from_pretrained(None, device, checkpoint=checkpoint, roof_checkpoint=roof_checkpoint,
+                                   roof_network=roof_network)
+
+    def save_pretrained(self, folder) -> Path:
+        """Write the pipeline whole into ``folder``, as ``from_pretrained`` loads it: each component's file, its
+        model card and the index with their sha256. Atomic: it is written into a temporary folder beside
+        ``folder``, which then takes its place (an existing pipeline folder is replaced; another folder with
+        files is refused). A sweep's ``scheduler`` is not saved: the scheduler settings are."""
+        folder = Path(folder)
+        missing = [COMPONENTS[name] for name, part in (("roofnet", self.roofnet),
+                                                        ("height_correction", self.height_correction)) if part is None]
+        if missing:
+            raise EngineError(f"cannot save the pipeline to {folder}: it lacks {' and '.join(missing)} (load it "
+                              f"with every component: from_pretrained without roof_network=False)")
+        with atomic_folder(folder) as temporary:
+            save_roofnet(temporary / FILES["roofnet"], self.roofnet, self.roofnet_extra)
+            save_checkpoint(temporary / FILES["refinement"], self.model, self.config, self.checkpoint_extra)
+            write_scheduler(temporary / FILES["scheduler"], self.scheduler_settings)
+            write_height_correction(temporary / FILES["height_correction"], self.height_correction)
+            for name in COMPONENTS:
+                (temporary / CARDS[name]).write_text(self.cards.get(name) or given_card(name, None), encoding="utf-8")
+            write_index(temporary, {name: {"file": FILES[name], "card": CARDS[name]} for name in COMPONENTS})
+        return folder
+
+    @property
+    def sampling_config(self):
+        """The refinement's configuration with the pipeline's scheduler settings as its sampler and steps."""
+        settings = self.scheduler_settings
+        return replace(self.config, sampler=settings.sampler, sampler_steps=settings.steps)
 
     def scheduler_for(self, sampler: str | None, steps: int | None) -> Scheduler | None:
         """The scheduler of one call: the pipeline's own when it was given one (a sweep's), else the
-        checkpoint's sampler and steps or those asked for; None when no reverse step is taken (0 steps
+        scheduler settings' sampler and steps or those asked for; None when no reverse step is taken (0 steps
         from a prior start)."""
         if self.scheduler is not None:
             return self.scheduler
-        config = self.config
+        config = self.sampling_config
         sampler = sampler or config.sampler
         if config.start == "prior" and sampler == "ddim" and (config.sampler_steps if steps is None else steps) == 0:
             return None
@@ -161,7 +233,7 @@ class ReconstructionPipeline:
                               letterboxes=letterboxes, cameras=cameras,
                               steps=len(scheduler.timesteps) if scheduler else 0,
                               start_t=scheduler.timesteps[0] + 1 if scheduler else None,
-                              sampler=(sampler or self.config.sampler) if self.scheduler is None else
+                              sampler=(sampler or self.scheduler_settings.sampler) if self.scheduler is None else
                               type(self.scheduler).__name__.removesuffix("Scheduler").lower())
 
     def check_roofnet(self) -> None:
@@ -216,21 +288,23 @@ class ReconstructionPipeline:
 
 
 def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: ReconstructionPipeline | None = None,
-                checkpoint=None, roof_checkpoint=None, points: int = 10000, sampler: str | None = None,
-                steps: int | None = None, seed: int = 0, device: str = "cpu", roof: str = "network",
+                pipeline_folder=None, checkpoint=None, roof_checkpoint=None, points: int = 10000,
+                sampler: str | None = None, steps: int | None = None, seed: int = 0, device: str = "cpu",
+                roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
                 force_gsd: bool = False, heights: str | None = None, sun: dict | None = None,
                 height_correction: str = "learned", progress=None, cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).
 
-    ``pipeline``: the models to use (default: one built from ``checkpoint`` and ``roof_checkpoint``, each
-    the bundled one when None). With ``gsd`` the cloud is in metres, its heights from
-    ``engine.heights.rule.building_heights`` (the eave and ridge or storeys given here, else the image's shadow,
-    else the default); without, in source pixels. ``heights``: "image", "default" or None (the image when
-    the sun's elevation is known); ``sun``: the sun as ``engine.heights.sun.given_sun`` gives it (its azimuth
-    solved from the shadow where None); ``height_correction``: "learned" moves the shadow's reading by
-    ``engine.heights.correction``, "none" keeps it; what decided, and the sun, go into the result's
+    ``pipeline``: the models to use (default: ``ReconstructionPipeline.from_pretrained`` of ``pipeline_folder``,
+    None for the shipped one, with ``checkpoint`` and ``roof_checkpoint`` in place of its own where given).
+    With ``gsd`` the cloud is in metres, its heights from ``engine.heights.rule.building_heights`` (the eave
+    and ridge or storeys given here, else the image's shadow, else the default); without, in source pixels.
+    ``heights``: "image", "default" or None (the image when the sun's elevation is known); ``sun``: the sun
+    as ``engine.heights.sun.given_sun`` gives it (its azimuth solved from the shadow where None);
+    ``height_correction``: "learned" moves the shadow's reading by the pipeline's height correction
+    (``engine.heights.correction``), "none" keeps it; what decided, and the sun, go into the result's
     settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
     """
     from .heights.sun import check_image_heights
@@ -244,8 +318,9 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     rgb = read_image(image) if not isinstance(image, np.ndarray) else image
     given = building_mask(mask, rgb.shape[:2])
     if pipeline is None:
-        pipeline = ReconstructionPipeline.from_checkpoints(checkpoint, roof_checkpoint, device,
-                                                           roof_network=roof == "network" or given is None)
+        pipeline = ReconstructionPipeline.from_pretrained(pipeline_folder, device, checkpoint=checkpoint,
+                                                          roof_checkpoint=roof_checkpoint,
+                                                          roof_network=roof == "network" or given is None)
     name = "the image" if isinstance(image, np.ndarray) else str(image)
     (found,) = pipeline.find_masks([rgb], [given], [gsd], [name])
     output = pipeline([rgb], [found], points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
@@ -276,10 +351,33 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
         reading = read_shadow(rgb, result.mask, gsd, found_sun) if found_sun else None
         if reading is not None and height_correction == "learned":
-            from .heights.correction import bundled_correction
-
-            reading = bundled_correction().apply(reading, rgb, result.mask, gsd, found_sun, pipeline.roofnet)
+            if pipeline.height_correction is None:
+                raise EngineError("the learned height correction needs the pipeline's height correction: load the "
+                                  "pipeline with ReconstructionPipeline.from_pretrained, or use --height-correction "
+                                  "none")
+            reading = pipeline.height_correction.apply(reading, rgb, result.mask, gsd, found_sun, pipeline.roofnet)
     decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,
                                image_reason=reason)
     metric = metric_reconstruction(result, gsd, decided)
     return replace(metric, settings={**metric.settings, "sun": facts})
+
+
+def given_card(name: str, source) -> str:
+    """The model card of a component that came without one: what it is and where it was loaded from."""
+    what = COMPONENTS[name]
+    origin = f"Loaded from `{source}`" if source is not None else "Built in code"
+    return (f"# {what[0].upper()}{what[1:]} (`{FILES[name]}`)\n\n"
+            f"{origin}; it came with no model card. Say here what it was trained on, how it was "
+            f"measured and its limits (the shipped cards in engine/models/aim2pc/ show the form).\n")
+
+
+def write_height_correction(path, correction) -> None:
+    """A HeightCorrection as the checkpoint its constructor loads (tensors and lists), atomically."""
+    from .core.files import atomic_path
+    from .heights.correction import FEATURES
+
+    data = {"features": list(FEATURES), "mean": torch.from_numpy(np.array(correction.mean, np.float64)),
+            "scale": torch.from_numpy(np.array(correction.scale, np.float64)),
+            "members": [network.state_dict() for network in correction.members], **correction.extra}
+    with atomic_path(path) as temporary:
+        torch.save(data, temporary)

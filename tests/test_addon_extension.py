@@ -129,18 +129,41 @@ def scenario(extension_zip, tmp_path_factory) -> dict:
     return data
 
 
-def test_zip_holds_only_the_addon_the_engine_and_the_default_checkpoint(extension_zip):
+def test_zip_holds_only_the_addon_and_the_engine_with_every_model(extension_zip):
     names = zipfile.ZipFile(extension_zip).namelist()
     assert "__init__.py" in names and "blender_manifest.toml" in names
     assert "aim2pc_addon/__init__.py" in names and "engine/pipeline.py" in names
     for name in names:
         assert name in ("__init__.py", "blender_manifest.toml") or name.startswith(("aim2pc_addon/", "engine/")), name
         assert "__pycache__" not in name and not name.endswith(".pyc"), name
-        if name.startswith("engine/models/"):
-            assert name in ("engine/models/aim2pc_default.pt", "engine/models/roofnet_default.pt"), name
-    default = REPO / "engine" / "models" / "aim2pc_default.pt"
-    if default.is_file():
-        assert "engine/models/aim2pc_default.pt" in names
+    # Everything under engine/models/ goes in (once only two of the three models did, and the installed
+    # extension could not read heights): every file there but hidden ones (.gitattributes, half-written ones).
+    models = REPO / "engine" / "models"
+    present = [path.relative_to(REPO).as_posix() for path in models.rglob("*") if path.is_file()
+               and not any(part.startswith(".") or part == "__pycache__" for part in path.relative_to(models).parts)]
+    assert sorted(n for n in names if n.startswith("engine/models/") and not n.endswith("/")) == sorted(present)
+
+
+def test_zip_holds_the_shipped_pipeline_whole(extension_zip):
+    """Every component the shipped pipeline's index names is in the zip, byte for byte (its sha256), with its
+    model card; so is the index. The release build checks the same (tools/build_extension.models_problems)."""
+    import hashlib
+
+    folder = REPO / "engine" / "models" / "aim2pc"
+    index = json.loads((folder / "model_index.json").read_text())
+    assert sorted(index["components"]) == ["height_correction", "refinement", "roofnet", "scheduler"]
+    with zipfile.ZipFile(extension_zip) as archive:
+        names = set(archive.namelist())
+        assert archive.read("engine/models/aim2pc/model_index.json") == (folder / "model_index.json").read_bytes()
+        for name, entry in index["components"].items():
+            member = f"engine/models/aim2pc/{entry['file']}"
+            assert member in names, name
+            assert hashlib.sha256(archive.read(member)).hexdigest() == entry["sha256"], member
+            assert f"engine/models/aim2pc/{entry['card']}" in names, name
+    spec = importlib.util.spec_from_file_location("build_extension_for_test", REPO / "tools" / "build_extension.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.models_problems(extension_zip) == []
 
 
 def test_zip_validates(extension_zip):
@@ -158,13 +181,35 @@ def test_manifest_excludes_everything_else():
     assert manifest["blender_version_min"] == "4.2.0"
     match = blender_ext.PathPatternMatch(manifest["build"]["paths_exclude_pattern"])
     excluded = ["tests/", "bench/", "docs/", "data/", "runs/", "README.md", "requirements.txt", ".git/",
-                "engine/__pycache__/", "aim2pc_addon/__pycache__/", "engine/models/notes.txt",
-                "engine/models/run.log", "engine/models/other_run.pt", "aim2pc_addon/x.pyc", "pytest.ini",
-                "engine/__pycache__/camera.cpython-311.pyc"]
+                "engine/__pycache__/", "aim2pc_addon/__pycache__/", "aim2pc_addon/x.pyc", "pytest.ini",
+                "engine/__pycache__/camera.cpython-311.pyc", "engine/models/.gitattributes",
+                "engine/models/.aim2pc.x1y2.part/", "engine/models/aim2pc/.model_index.json.x1y2.part"]
+    # Everything under engine/models/: the shipped pipeline folder whole, and any other a user saves there.
     included = ["__init__.py", "aim2pc_addon/", "aim2pc_addon/scene.py", "engine/", "engine/pipeline.py",
-                "engine/models/", "engine/models/aim2pc_default.pt", "engine/models/roofnet_default.pt"]
+                "engine/models/", "engine/models/aim2pc/", "engine/models/aim2pc/model_index.json",
+                "engine/models/aim2pc/aim2pc_default.pt", "engine/models/aim2pc/roofnet_default.pt",
+                "engine/models/aim2pc/height_correction.pt", "engine/models/aim2pc/scheduler.json",
+                "engine/models/aim2pc/height_correction.md", "engine/models/mine/model_index.json"]
     assert [p for p in excluded if not match.test_path(p)] == []
     assert [p for p in included if match.test_path(p)] == []
+
+
+def test_the_shipped_pipeline_loads_whole_from_the_installed_extension(scenario):
+    shipped = scenario["shipped_pipeline"]
+    assert shipped["folder"].startswith(scenario["install"]["extension_dir"])
+    assert shipped["refinement"].startswith(shipped["folder"])
+    assert shipped["roofnet"] and shipped["height_correction"]
+    assert shipped["scheduler"] == ["ddim", 1]
+    assert shipped["cards"] == ["height_correction", "refinement", "roofnet", "scheduler"]
+
+
+def test_reconstruct_with_a_sun_elevation_reads_and_corrects_the_heights(scenario):
+    """The installed extension holds the height correction: a Sun Elevation at true size reads the example's
+    heights from its shadow and moves them by the correction (it once failed: "cannot read the height
+    correction")."""
+    case = scenario["sun_heights"]
+    assert case["raised"] is None and case["result"] == ["FINISHED"], case
+    assert case["source"] == "image" and "correction" in case["cues"], case
 
 
 def test_installs_and_enables(scenario):
@@ -374,10 +419,18 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         "engine_file": engine_pipeline.__file__,
     }
 
-    default_checkpoint = Path(extension_dir) / "engine" / "models" / "aim2pc_default.pt"
-    trained = default_checkpoint.is_file()
     config = importlib.import_module(f"{MODULE}.engine.nets.config")
     checkpoints = importlib.import_module(f"{MODULE}.engine.nets.checkpoints")
+    default_checkpoint = checkpoints.DEFAULT_CHECKPOINT  # the installed pipeline folder's, as its index names it
+    trained = default_checkpoint.is_file()
+    # The shipped pipeline loads whole from the installed extension: every component, its hash checked.
+    shipped = engine_pipeline.ReconstructionPipeline.from_pretrained()
+    report["shipped_pipeline"] = {
+        "folder": str(checkpoints.SHIPPED), "refinement": str(default_checkpoint),
+        "roofnet": shipped.roofnet is not None, "height_correction": shipped.height_correction is not None,
+        "scheduler": [shipped.scheduler_settings.sampler, shipped.scheduler_settings.steps],
+        "cards": sorted(shipped.cards)}
+    del shipped
     if trained:
         # The bundled model takes one reverse step; cancelling mid-run needs several, so the scenarios run
         # its weights as a denoiser from t = STEPS (a configuration that takes 0 to STEPS steps).
@@ -674,6 +727,20 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         settings.mask_image, settings.mask_object = None, None
         automatic[case] = row
     report["automatic"] = automatic
+
+    # At true size with the sun's elevation: the example's heights are read from its shadow and moved by the
+    # shipped pipeline's height correction, which the installed extension holds.
+    configure(image=inputs["example"], mask=inputs["example_mask"], gsd=0.1)
+    settings = bpy.context.scene.aim2pc
+    settings.sun_elevation = 40.0
+    names = set(bpy.data.collections.keys())
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    settings.sun_elevation = 0.0
+    made = [bpy.data.collections[n] for n in set(bpy.data.collections.keys()) - names]
+    cloud = next((o for c in made for o in c.objects if o.name.endswith(" cloud")), None)
+    report["sun_heights"] = {"result": returned, "raised": raised, "status": status(),
+                             "source": cloud.get("aim2pc_height_source") if cloud else None,
+                             "cues": cloud.get("aim2pc_height_cues") if cloud else None}
 
     # Dependencies: the installer runs Blender's Python's pip into the extension's user folder.
     prefs = bpy.context.preferences.addons[MODULE].preferences

@@ -12,7 +12,9 @@
 3. The builder (``blender_ext.py build --split-platforms`` from the bpy module) on a staged copy of the
    extension (``__init__.py``, ``aim2pc_addon``, ``engine``, the wheels and that manifest), so the checkout
    is never changed: its own manifest lists no wheels, and stays buildable without them (the tests build it).
-4. ``blender_ext.py validate`` on every zip; each zip must hold exactly its platform's wheels; their sizes.
+4. ``blender_ext.py validate`` on every zip; each zip must hold exactly its platform's wheels, and every
+   pipeline folder under ``engine/models/`` whole (``model_index.json`` and each file and card it names, the
+   files with the index's sha256: ``models_problems``); their sizes.
 
 The pins are the newest releases with a wheel for all four platforms for Python 3.11 that allow numpy 1.26,
 each within ``requirements.txt``'s range (tests/test_release.py checks both without a network).
@@ -20,6 +22,7 @@ each within ``requirements.txt``'s range (tests/test_release.py checks both with
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import os
@@ -160,6 +163,26 @@ def stage(folder: Path, wheels_folder: Path, manifest: str) -> None:
     (folder / "blender_manifest.toml").write_text(manifest)
 
 
+def models_problems(path: Path) -> list[str]:
+    """What the zip at ``path`` lacks of the pipeline folders under the checkout's engine/models/ ([] when
+    nothing): each folder's model_index.json, every file and card it names, each file with its sha256."""
+    problems = []
+    with zipfile.ZipFile(path) as archive:
+        names = set(archive.namelist())
+        for index in sorted((REPO / "engine" / "models").glob("*/model_index.json")):
+            folder = index.parent.relative_to(REPO).as_posix()
+            if f"{folder}/model_index.json" not in names:
+                problems.append(f"{folder}/model_index.json is not in the zip")
+            for name, entry in json.loads(index.read_text())["components"].items():
+                for key in ("file", "card"):
+                    if f"{folder}/{entry[key]}" not in names:
+                        problems.append(f"{folder}/{entry[key]} ({name}'s {key}) is not in the zip")
+                member = f"{folder}/{entry['file']}"
+                if member in names and hashlib.sha256(archive.read(member)).hexdigest() != entry["sha256"]:
+                    problems.append(f"{member} in the zip does not match its sha256 in {folder}/model_index.json")
+    return problems
+
+
 def run_blender_ext(*args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(blender_ext_path()), *args], capture_output=True, text=True)
 
@@ -186,6 +209,9 @@ def build(out: Path, wheels_folder: Path) -> dict[str, Path]:
         expected = platform_wheels(wheels, platform, ext)
         if inside != expected:
             raise SystemExit(f"{path.name} holds {inside}, not its platform's wheels {expected}")
+        problems = models_problems(path)
+        if problems:
+            raise SystemExit(f"{path.name} does not hold the shipped models whole:\n" + "\n".join(problems))
         pure = sum(1 for w in inside if w.endswith("-any.whl"))
         print(f"{path.name}: {path.stat().st_size / 2**20:.1f} MiB, {len(inside)} wheels ({pure} pure Python), "
               f"validates")

@@ -1,9 +1,10 @@
 """The sampler steps a checkpoint can take, for the panel's Sampler Steps and the operator's check.
 
 A checkpoint's configuration says which steps it can sample (``ModelConfig.supported_steps``): the
-shipped refinement takes 1, or 0 for its start alone. Reading it needs the engine (torch), so it is read
-once per checkpoint file (path, size and modification time) and only where the engine's packages are
-found. bpy-free.
+shipped refinement takes 1, or 0 for its start alone; what it takes when not told is the shipped pipeline's
+scheduler settings (``engine/models/aim2pc/scheduler.json``), a checkpoint of one's own its configuration's.
+Reading it needs the engine (torch), so it is read once per checkpoint file (path, size and modification
+time) and only where the engine's packages are found. bpy-free.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ MENU_SIZE = 8  # a checkpoint with at most this many step counts offers them in 
 @dataclass(frozen=True)
 class CheckpointSteps:
     supported: range  # the step counts the checkpoint can sample
-    own: int  # what it samples when not told (its configuration's sampler_steps)
+    own: int  # what it samples when not told (the shipped pipeline's scheduler settings, or its configuration's)
 
     @property
     def menu(self) -> bool:
@@ -40,23 +41,28 @@ _read: dict = {}  # (path, size, mtime) -> CheckpointSteps, or None for a file t
 
 
 def checkpoint_steps(checkpoint: str | None) -> CheckpointSteps | None:
-    """The steps of ``checkpoint`` (None: the bundled default); None when it cannot be read here (the engine
-    then says why when it runs)."""
+    """The steps of ``checkpoint`` (None: the shipped pipeline's refinement); None when it cannot be read here
+    (the engine then says why when it runs)."""
     try:
         checkpoints = bridge.engine("nets.checkpoints")
-        path = os.fspath(checkpoint or checkpoints.DEFAULT_CHECKPOINT)
+        errors = bridge.engine("errors")
+    except ImportError:
+        return None
+    try:
+        index = None if checkpoint else checkpoints.read_index()
+        path = os.fspath(checkpoint or index.file("refinement"))
         status = os.stat(path)
-    except (ImportError, OSError):
+    except (OSError, errors.EngineError):
         return None
     key = (path, status.st_size, status.st_mtime_ns)
     if key not in _read:
-        errors = bridge.engine("errors")
         try:
             config = bridge.engine("nets.config").ModelConfig.from_dict(checkpoints.read_checkpoint(path)["config"])
+            own = config.sampler_steps if index is None else checkpoints.read_scheduler(index.file("scheduler")).steps
         except errors.EngineError:
             _read[key] = None
         else:
-            _read[key] = CheckpointSteps(config.supported_steps, int(config.sampler_steps))
+            _read[key] = CheckpointSteps(config.supported_steps, int(own))
     return _read[key]
 
 

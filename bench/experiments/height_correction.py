@@ -3,7 +3,7 @@
     python -m aim2pc_addon.datagen --count 900 --seed 51 --workers 2 --threads 1 --points 200 --samples 8 \\
         --whole-shadow --out data/heights_train                         # the training set (nadir)
     python -m bench.experiments.height_correction --train data/heights_train \\
-        [--test data/heights_heldout] [--out runs/height_correction] [--write engine/models/height_correction.pt]
+        [--test data/heights_heldout] [--out runs/height_correction] [--write engine/models/aim2pc/height_correction.pt]
 
 The geometric reader (``engine.heights.shadows.read_shadow``, each building read with its neighbours'
 footprints as ``batch`` reads it) is right to half a metre for most buildings and metres off for a minority
@@ -153,7 +153,8 @@ def main(argv=None) -> int:
                                                   "choosing: it is read once, with the final choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/height_correction"))
     parser.add_argument("--write", type=Path, help="also write the chosen MLP ensemble, trained on the whole "
-                                                   "training set, here (engine/models/height_correction.pt)")
+                                                   "training set, here (engine/models/aim2pc/height_correction.pt: "
+                                                   "its sha256 goes into the pipeline's model_index.json)")
     args = parser.parse_args(argv)
     parts = [table(folder, args.out / f"train_{folder.name}.npz") for folder in args.train]
     train = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
@@ -183,7 +184,10 @@ def main(argv=None) -> int:
         if kind != "mlp":
             raise SystemExit("the ridge was chosen: engine.heights.correction takes an MLP ensemble")
         write_checkpoint(args.write, model, train["names"], setting)
-        print(f"wrote {args.write}")
+        from engine.nets.checkpoints import record_file
+
+        recorded = record_file(args.write)  # a pipeline folder's file: its index takes the new sha256
+        print(f"wrote {args.write}" + (f" (the {recorded} of the pipeline beside it)" if recorded else ""))
     if args.test is None:
         return 0
     test = table(args.test, args.out / "test.npz")

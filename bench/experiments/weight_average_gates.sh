@@ -9,7 +9,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 run=$1; shift
-base=${BASE:-engine/models/roofnet_default.pt}
+base=${BASE:-engine/models/aim2pc/roofnet_default.pt}
 for share in "$@"; do
   out="${run}_average_${share}"
   python3 -m bench.reproduce.10_weight_average --base "$base" --fine-tuned "$run/roofnet.pt" --share "$share" \

@@ -13,7 +13,8 @@ buildings: the candidate minus the shipped one, with a 95 % bootstrap interval (
 The rule: the candidate may replace the shipped model only when it is no worse beyond noise, that is when no
 compared figure, with either kind of mask, has its whole interval on the worse side of 0. Without --write
 this only says so (exit status 0: it would be promoted, 1: refused); with --write an accepted candidate is
-copied over engine/models/ (atomically), a refused one never. The validation split is where settings are
+copied over the shipped pipeline's file in engine/models/aim2pc/ (atomically) and its sha256 recorded in the
+folder's model_index.json, a refused one never. The validation split is where settings are
 chosen; say in the commit what the candidate gives up elsewhere (docs/models.md).
 """
 from __future__ import annotations
@@ -24,7 +25,7 @@ import sys
 from pathlib import Path
 
 from engine.core.files import atomic_path
-from engine.nets.checkpoints import DEFAULT_CHECKPOINT, DEFAULT_ROOFNET
+from engine.nets.checkpoints import DEFAULT_CHECKPOINT, DEFAULT_ROOFNET, record_file
 from engine.settings import MASK_SOURCES
 from engine.training.evaluate import evaluate
 from engine.training.statistics import compare, comparison_lines, worse_beyond_noise
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
     parser.add_argument("--kind", required=True, choices=sorted(KINDS), help="which shipped model it would replace")
     parser.add_argument("--data", default="data/roofgraph", help="the prepared RoofGraphDataset")
     parser.add_argument("--limit", type=int, help="the first N validation buildings only (a smoke run)")
-    parser.add_argument("--write", action="store_true", help="copy an accepted candidate into engine/models/")
+    parser.add_argument("--write", action="store_true", help="copy an accepted candidate into engine/models/aim2pc/")
     args = parser.parse_args(argv)
     shipped, rows = KINDS[args.kind]
     worse = []
@@ -66,6 +67,7 @@ def main(argv=None) -> int:
         return 0
     with atomic_path(shipped) as temporary:
         shutil.copyfile(args.candidate, temporary)
+    record_file(shipped)  # the pipeline's index takes its sha256, or the engine refuses the changed file
     print(f"accepted and written: {Path(args.candidate)} -> {shipped}")
     return 0
 

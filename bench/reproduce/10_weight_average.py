@@ -1,7 +1,7 @@
 """Step 10 of the chain: a roof network whose weights are the average of the shipped one and a fine-tune of it.
 
     python -m bench.reproduce.10_weight_average --fine-tuned runs/roofnet_real_gentle/roofnet.pt --share 0.5 \
-        --out runs/roofnet_real_gentle_average/roofnet.pt [--base engine/models/roofnet_default.pt]
+        --out runs/roofnet_real_gentle_average/roofnet.pt [--base engine/models/aim2pc/roofnet_default.pt]
 
 Each weight is (1 - share) times the base network's plus ``share`` times the fine-tune's (WiSE-FT: Wortsman
 et al., "Robust fine-tuning of zero-shot models", 2022). A fine-tune of a network stays in the same basin, so

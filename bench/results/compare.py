@@ -2,7 +2,7 @@
 
     python -m bench.results.compare --data data/roofgraph --out runs/compare --steps 1000 --limit 24 \
         --extra "aim2pc, start t=1=runs/compare/aim2pc/model.pt:1000:8:1:1" \
-                "default model=engine/models/aim2pc_default.pt:5500:49"
+                "default model=engine/models/aim2pc/aim2pc_default.pt:5500:49"
 
 Each configuration trains for --steps steps at --batch (resumable: a re-run
 continues unfinished runs and skips finished evaluations), then is evaluated

@@ -15,8 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("image", help="the aerial image (JPEG or PNG)")
     parser.add_argument("--mask", help="the building's footprint mask, white on black, same size as the image "
                                        "(default: found by the roof network)")
-    parser.add_argument("--checkpoint", help="a model checkpoint (default: the bundled model)")
-    parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint (default: the bundled one)")
+    parser.add_argument("--pipeline", help="a pipeline folder, every model in it (as ReconstructionPipeline."
+                                           "save_pretrained writes one; default: the shipped engine/models/aim2pc/)")
+    parser.add_argument("--checkpoint", help="a refinement checkpoint in place of the pipeline's (default: its own)")
+    parser.add_argument("--roof-checkpoint", help="a roof-network checkpoint in place of the pipeline's (default: its "
+                                                  "own)")
     add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
                  "force_gsd", "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time",
                  "latitude", "longitude")
@@ -46,9 +49,10 @@ def run(args) -> int:
     args.gsd = gsd
     sun = given_sun_of(args, photo)
     with ProgressBar(desc="reverse diffusion", unit="step") as progress:
-        result = reconstruct(args.image, mask=args.mask, gsd=gsd, checkpoint=args.checkpoint,
-                             roof_checkpoint=args.roof_checkpoint, points=args.points, sampler=args.sampler,
-                             steps=args.steps, seed=args.seed, device=args.device, roof=args.roof,
+        result = reconstruct(args.image, mask=args.mask, gsd=gsd, pipeline_folder=args.pipeline,
+                             checkpoint=args.checkpoint, roof_checkpoint=args.roof_checkpoint, points=args.points,
+                             sampler=args.sampler, steps=args.steps, seed=args.seed, device=args.device,
+                             roof=args.roof,
                              eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
                              force_gsd=args.force_gsd, heights=args.heights, sun=sun,
                              height_correction=args.height_correction, progress=progress)

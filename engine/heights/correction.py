@@ -8,10 +8,10 @@ figures, the roof's shading as seen, the pitch and rise that its faces' shading 
 (``engine.heights.rise``, the roof network telling the faces), the footprint's size and shape and the sun's
 elevation; none that depends on the pixel size, so that a building is corrected alike at any zoom.
 
-Trained on generated buildings only (``bench/experiments/height_correction.py``, which writes the bundled
-``engine/models/height_correction.pt``: five MLPs of 2 x 64, their mean): the Blender generator's roofs,
-materials and eaves of 3 to 20 m; measured there ([docs/results.md], heights), not on real imagery. The
-checkpoint is data (tensors and lists), loaded with ``weights_only=True``.
+Trained on generated buildings only (``bench/experiments/height_correction.py``, which writes the shipped
+pipeline's ``engine/models/aim2pc/height_correction.pt``: five MLPs of 2 x 64, their mean): the Blender
+generator's roofs, materials and eaves of 3 to 20 m; measured there ([docs/results.md], heights), not on real
+imagery. The checkpoint is data (tensors and lists), loaded with ``weights_only=True``.
 """
 from __future__ import annotations
 
@@ -25,7 +25,17 @@ import numpy as np
 
 from ..errors import EngineError
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "models" / "height_correction.pt"
+
+def __getattr__(name: str) -> Path:
+    """``DEFAULT_CHECKPOINT``: the shipped pipeline's height correction, as its index names it
+    (``engine.nets.checkpoints``; a path, read when asked for)."""
+    if name != "DEFAULT_CHECKPOINT":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from ..nets.checkpoints import read_index
+
+    return read_index().file("height_correction")
+
+
 # None depends on the pixel size (the GSD, a count of rays, the reading's pixel-bound uncertainty): the same
 # building at another zoom is corrected alike.
 FEATURES = ("eave", "top", "slope_deg", "cue_shadow", "shading_spread", "roof_brightness", "area_m2", "half_span_m",
@@ -41,7 +51,7 @@ MIN_EAVE_M = 1.0  # a corrected eave is never put below this
 
 
 def correction_features(reading, rgb, mask, gsd: float, sun_elevation_deg: float, rise) -> np.ndarray:
-    """:data:`FEATURES` of a read ``ShadowReading``, its crop (RGB, the footprint's mask at its resolution,
+    """:data:`FEATURES` of a read shadow (an ``engine.heights.rule.ImageReading``), its crop (RGB, the footprint's mask at its resolution,
     metres per pixel) and the roof's ``engine.heights.rise.RiseReading``, as the network takes them: the crop's
     measured at ``FEATURE_GSD_M`` (brought there where finer), so that they are the same at any zoom users
     bring."""
@@ -86,11 +96,16 @@ def networks(members: int, inputs: int = len(FEATURES)):
 
 
 class HeightCorrection:
-    """The bundled (or a given) correction: :meth:`error` of readings, :meth:`apply` to one."""
+    """The shipped (or a given) correction: :meth:`error` of readings, :meth:`apply` to one. ``checkpoint``:
+    its file (None: the shipped pipeline's, its sha256 checked against the pipeline's index)."""
 
-    def __init__(self, checkpoint=DEFAULT_CHECKPOINT):
+    def __init__(self, checkpoint=None):
         import torch
 
+        if checkpoint is None:
+            from ..nets.checkpoints import shipped
+
+            checkpoint = shipped("height_correction")
         path = Path(checkpoint)
         try:
             data = torch.load(path, map_location="cpu", weights_only=True)
@@ -106,6 +121,7 @@ class HeightCorrection:
             network.load_state_dict(state)
             network.eval()
         self.trained_on = data.get("trained_on")
+        self.extra = {key: value for key, value in data.items() if key not in ("features", "mean", "scale", "members")}
 
     def error(self, features: np.ndarray) -> np.ndarray:
         """The reader's expected error (true minus read; eave, top in metres) for rows of :data:`FEATURES`."""
@@ -115,27 +131,30 @@ class HeightCorrection:
         with torch.no_grad():
             return np.mean([network(inputs).numpy() for network in self.members], axis=0).astype(np.float64)
 
-    def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None):
-        """A read ``ShadowReading`` with its eave and top corrected (``corrected`` set, and ``shading_pitch_deg``
+    def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None, roof_fields=None):
+        """A read shadow (``ImageReading``) with its eave and top corrected (``cues`` say so, and ``shading_pitch_deg``
         where the roof's shading was read, by ``roofnet`` or the bundled roof network); others as they are.
         ``sun``: the ``engine.heights.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
         from the footprint (east, north metres): the roof's features (its shading among them) are read on the
-        footprint moved by it, where the view shows the roof."""
+        footprint moved by it, where the view shows the roof. ``roof_fields``: the roof network's reading of the
+        building made already (``engine.heights.rise.fields_from_reading``), used where the roof is on its
+        footprint (no lean); else ``roofnet`` reads it."""
         from .rise import read_roof_rise
 
         if reading is None or reading.reason is not None:
             return reading
-        if lean_m is not None:
+        if lean_m is not None:  # the network must see the roof where the view puts it, off the footprint
             from .lean import leaning_roof
 
-            mask = leaning_roof(mask, lean_m, gsd)
-        rise = read_roof_rise(rgb, mask, gsd, sun, roofnet)
+            mask, roof_fields = leaning_roof(mask, lean_m, gsd), None
+        rise = read_roof_rise(rgb, mask, gsd, sun, roofnet, roof_fields)
         delta = self.error(correction_features(reading, rgb, mask, gsd, sun.elevation_deg, rise))[0]
         eave = max(reading.eave + float(delta[0]), MIN_EAVE_M)
-        return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), corrected=True,
+        cues = reading.cues + ("+shading" if rise.pitch_deg is not None else "") + "+correction"
+        return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), cues=cues,
                        shading_pitch_deg=rise.pitch_deg)
 
 
 @lru_cache(maxsize=2)
-def bundled_correction(checkpoint=DEFAULT_CHECKPOINT) -> HeightCorrection:
+def bundled_correction(checkpoint=None) -> HeightCorrection:
     return HeightCorrection(checkpoint)
