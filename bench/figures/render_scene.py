@@ -154,8 +154,10 @@ def render_block(args) -> None:
         size = max(plane.dimensions.x, plane.dimensions.y)
         corner = plane.matrix_world @ plane.data.vertices[0].co  # the orthophoto's top-left
         target = (corner.x + plane.dimensions.x / 2, corner.y - plane.dimensions.y / 2, 2.0)
-        add_bench_camera(scene, target, lens=35.0, clip_end=20.0 * size, azimuth_deg=25.0, elevation_deg=40.0,
-                         distance=1.05 * size, resolution=(args.width, args.height))
+        # From the south-south-east, steep and close enough that the orthophoto fills the frame (below the
+        # horizon the sky is black).
+        add_bench_camera(scene, target, lens=35.0, clip_end=20.0 * size, azimuth_deg=20.0, elevation_deg=58.0,
+                         distance=1.0 * size, resolution=(args.width, args.height))
         render_cycles(scene, args.samples, args.out, args.blend)
 
 
