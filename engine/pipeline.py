@@ -320,7 +320,9 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     if pipeline is None:
         pipeline = ReconstructionPipeline.from_pretrained(pipeline_folder, device, checkpoint=checkpoint,
                                                           roof_checkpoint=roof_checkpoint,
-                                                          roof_network=roof == "network" or given is None)
+                                                          roof_network=roof == "network" or given is None or (
+                                                              gsd is not None and heights != "default"
+                                                              and height_correction == "learned"))
     name = "the image" if isinstance(image, np.ndarray) else str(image)
     (found,) = pipeline.find_masks([rgb], [given], [gsd], [name])
     output = pipeline([rgb], [found], points=points, roof=roof, sampler=sampler, steps=steps, seed=seed,
@@ -340,24 +342,31 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                   "gsd": None, "roof": roof, "mask": "network" if given is None else "given"})
     if gsd is None:
         return result
-    from .heights.rule import building_heights, metric_reconstruction, roof_half_span
+    from .heights.reading import HeightWindow, read_heights
+    from .heights.rule import metric_reconstruction
 
-    reading, reason, facts = None, None, {"heights": "default", "why": "--heights default"}
+    found_sun, reason, facts = None, None, {"heights": "default", "why": "--heights default"}
+    correction = None
     if heights != "default":
-        from .heights.shadows import image_sun, read_shadow
+        from .heights.shadows import image_sun
 
         empty = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": None, "elevation_from": None}
         found_sun, facts, reason = image_sun(sun or empty, [rgb], [result.mask], [gsd])
         facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
-        reading = read_shadow(rgb, result.mask, gsd, found_sun) if found_sun else None
-        if reading is not None and height_correction == "learned":
+        if found_sun is not None and height_correction == "learned":
             if pipeline.height_correction is None:
                 raise EngineError("the learned height correction needs the pipeline's height correction: load the "
                                   "pipeline with ReconstructionPipeline.from_pretrained, or use --height-correction "
                                   "none")
-            reading = pipeline.height_correction.apply(reading, rgb, result.mask, gsd, found_sun, pipeline.roofnet)
-    decided = building_heights(roof_half_span(result.mask, gsd), eave_height, ridge_height, storeys, image=reading,
-                               image_reason=reason)
+            correction = pipeline.height_correction
+    roof_fields = None
+    if correction is not None and output.readings[0] is not None:  # the roof network's one reading, reused
+        from .heights.rise import fields_from_reading
+
+        roof_fields = fields_from_reading(rgb, output.readings[0], letterbox, gsd)
+    decided = read_heights(HeightWindow(rgb, result.mask), gsd, eave=eave_height, ridge=ridge_height, storeys=storeys,
+                           sun=found_sun, image_reason=reason, correction=correction, roofnet=pipeline.roofnet,
+                           roof_fields=roof_fields)
     metric = metric_reconstruction(result, gsd, decided)
     return replace(metric, settings={**metric.settings, "sun": facts})
 

@@ -345,6 +345,8 @@ class BatchSettings(ImageHeights):
     points: int = setting(10000, "--points", check=in_range(MIN_POINTS, MAX_POINTS), type=int)
     seed: int = setting(0, "--seed", check=in_range(0, MAX_SEED), type=int)
     checkpoint: str | None = setting(None, "--checkpoint", "a model checkpoint (default: the bundled model)")
+    pipeline: str | None = setting(None, "--pipeline", "a pipeline folder (default: the shipped one, "
+                                   "engine/models/aim2pc/)", metavar="FOLDER")
     margin: float | None = setting(  # None: MARGIN_SHARE of its larger side; %%: argparse %-formats help
         None, "--margin", f"pixels around each footprint (default: {MARGIN_SHARE * 100:.0f}%% of its larger side)",
         at_least(0), type=float, metavar="PX")

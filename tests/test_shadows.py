@@ -294,27 +294,29 @@ def test_the_generators_whole_shadow_crop_holds_every_shadow_and_changes_nothing
 
 
 def test_the_learned_correction_is_data_and_moves_a_flat_roofs_top_towards_its_eave():
-    """engine/models/height_correction.pt (bench/experiments/height_correction.py): tensors and lists that
+    """The shipped height correction (engine/models/aim2pc/height_correction.pt, bench/experiments/height_correction.py): tensors and lists that
     weights_only loading takes; on the fixture's flat roof, whose shadow cannot tell it from a roof less steep
     than the sun (the reader gives it the default's rise), the correction brings the top nearer the truth;
     the same building at half the zoom is corrected alike (no input depends on the pixel size)."""
     import torch
 
-    from engine.heights.correction import DEFAULT_CHECKPOINT, FEATURES, bundled_correction
+    from engine.heights.correction import FEATURES, HeightCorrection
+    from engine.nets.checkpoints import load_roofnet, shipped
 
-    data = torch.load(DEFAULT_CHECKPOINT, weights_only=True)
+    data = torch.load(shipped("height_correction"), weights_only=True)
     assert data["features"] == list(FEATURES) and len(data["members"]) == 5
     name = "syn44_000002"  # flat: eave 3.41 m, top 4.49 m (its parapet), at 0.48 m per pixel
     rgb, mask = building(name)
     truth, gsd = TRUTH[name], TRUTH[name]["gsd_m"]
     reading = read_shadow(rgb, mask, gsd, SUN)
-    corrected = bundled_correction().apply(reading, rgb, mask, gsd, SUN)
+    correction, roofnet = HeightCorrection(), load_roofnet()
+    corrected = correction.apply(reading, rgb, mask, gsd, SUN, roofnet)
     assert corrected.corrected and corrected.top >= corrected.eave
     assert corrected.cues == "shadow+shading+correction" and corrected.shading_pitch_deg <= 5.0  # it reads flat
     assert abs(corrected.top - truth["top_m"]) < abs(reading.top - truth["top_m"])
     large = cv2.resize(rgb, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
     large_mask = cv2.resize(mask.astype(np.uint8), None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST) > 0
-    again = bundled_correction().apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2, SUN)
+    again = correction.apply(read_shadow(large, large_mask, gsd / 2, SUN), large, large_mask, gsd / 2, SUN, roofnet)
     assert again.top == pytest.approx(corrected.top, rel=0.05) and again.eave == pytest.approx(corrected.eave, rel=0.05)
     unread = ImageReading(None, None, reason="no dark band")
-    assert bundled_correction().apply(unread, rgb, mask, gsd, SUN) is unread
+    assert correction.apply(unread, rgb, mask, gsd, SUN, roofnet) is unread

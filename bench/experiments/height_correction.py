@@ -33,9 +33,9 @@ from bench.results.heights import neighbour_footprints, read_building
 ENSEMBLE = 5
 
 
-def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
+def building_features(rgb, mask, gsd: float, meta: dict, roofnet) -> np.ndarray | None:
     """The reading's and the crop's features (``engine.heights.correction.FEATURES``) of one generated
-    building read as batch reads it, or None where no shadow was read."""
+    building read as batch reads it (the shading by ``roofnet``), or None where no shadow was read."""
     from engine.heights.correction import correction_features
     from engine.heights.shadows import Sun, read_shadow
     from engine.heights.rise import read_roof_rise
@@ -44,7 +44,7 @@ def building_features(rgb, mask, gsd: float, meta: dict) -> np.ndarray | None:
     reading = read_shadow(rgb, mask, gsd, sun, others=neighbour_footprints(meta, mask.shape))
     if reading.reason is not None:
         return None
-    return correction_features(reading, rgb, mask, gsd, sun.elevation_deg, read_roof_rise(rgb, mask, gsd, sun))
+    return correction_features(reading, rgb, mask, gsd, sun.elevation_deg, read_roof_rise(rgb, mask, gsd, sun, roofnet))
 
 
 def table(folder: Path, cache: Path) -> dict:
@@ -56,12 +56,15 @@ def table(folder: Path, cache: Path) -> dict:
         with np.load(cache, allow_pickle=False) as arrays:
             if "features" in arrays.files and arrays["features"].tolist() == list(FEATURES):
                 return {key: arrays[key] for key in arrays.files if key != "features"}
+    from engine.nets.checkpoints import load_roofnet
+
+    roofnet = load_roofnet()
     rows, truth, names, roofs = [], [], [], []
     started = time.monotonic()
     for path in sorted(folder.glob("meta/*.json")):
         meta = json.loads(path.read_text())
         rgb, mask = read_building(folder, meta)
-        found = building_features(rgb, mask, meta["gsd_m"], meta)
+        found = building_features(rgb, mask, meta["gsd_m"], meta, roofnet)
         if found is not None:
             rows.append(found)
             truth.append([meta["levels"]["eave_m"], meta["levels"]["top_m"]])

@@ -26,13 +26,15 @@ def network_fields(folder: Path) -> list:
     from bench.results.heights import read_building
     from engine.heights.rule import roof_half_span
     from engine.heights.rise import roof_fields
+    from engine.nets.checkpoints import load_roofnet
 
+    roofnet = load_roofnet()
     rows = []
     for path in sorted(folder.glob("meta/*.json")):
         meta = json.loads(path.read_text())
         if meta.get("off_nadir_deg", 0.0) == 0.0:
             rgb, mask = read_building(folder, meta)
-            rows.append((meta, roof_fields(rgb, mask, meta["gsd_m"]), roof_half_span(mask, meta["gsd_m"])))
+            rows.append((meta, roof_fields(rgb, mask, meta["gsd_m"], roofnet), roof_half_span(mask, meta["gsd_m"])))
     return rows
 
 

@@ -122,7 +122,7 @@ def generated_rows(folder: Path, limit: int | None = None) -> list[dict]:
                      "shadow_beside": (beside.eave, beside.top) if beside.reason is None else None,
                      "rule_learned": (learned.eave, learned.ridge), "rule_learned_once": (once.eave, once.ridge),
                      "rises": {"default": default.ridge - default.eave,
-                               "shading": read_roof_rise(rgb, mask, gsd, sun).rise_m}})
+                               "shading": read_roof_rise(rgb, mask, gsd, sun, roofnet).rise_m}})
     print(f"{len(rows)} buildings read in {time.monotonic() - started:.1f} s")
     return rows
 
@@ -187,10 +187,11 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
     top readings over their mean, per building where all three read a shadow: as read, and moved by the
     learned correction (whose inputs are measured at 0.5 m per pixel, the roof's shading on the network's
     letterboxed square)."""
-    from engine.heights.correction import bundled_correction
+    from engine.heights.correction import HeightCorrection
+    from engine.nets.checkpoints import load_roofnet
     from engine.heights.shadows import Sun, read_shadow
 
-    correction = bundled_correction()
+    correction, roofnet = HeightCorrection(), load_roofnet()
     spreads = {"read": [], "corrected": []}
     for path in sorted(folder.glob("meta/*.json")):
         meta = json.loads(path.read_text())
@@ -206,7 +207,7 @@ def zoom_check(folder: Path, finest: float = 0.125) -> dict:
             gsd = meta["gsd_m"] * mask.shape[1] / size[0]
             reading = read_shadow(small, small_mask, gsd, sun)
             readings["read"].append(reading)
-            readings["corrected"].append(correction.apply(reading, small, small_mask, gsd, sun))
+            readings["corrected"].append(correction.apply(reading, small, small_mask, gsd, sun, roofnet))
         for kind, found in readings.items():
             if all(reading.reason is None for reading in found):
                 eaves, tops = (np.array([getattr(r, key) for r in found]) for key in ("eave", "top"))

@@ -34,10 +34,11 @@ TILT_BANDS = ((0.0, 5.0), (5.0, 15.0), (15.0, 30.0))
 def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
     from engine.heights.rule import building_heights, roof_half_span
     from engine.heights.lean import View, combine_cues, lean_eave, read_lean
-    from engine.heights.correction import bundled_correction
+    from engine.heights.correction import HeightCorrection
+    from engine.nets.checkpoints import load_roofnet
     from engine.heights.shadows import Sun, read_shadow
 
-    correction = bundled_correction()
+    correction, roofnet = HeightCorrection(), load_roofnet()
     rows = []
     started = time.monotonic()
     for path in sorted(folder.glob("meta/*.json"))[:limit]:
@@ -53,7 +54,8 @@ def rows_of(folder: Path, limit: int | None = None) -> list[dict]:
         lean = lean_eave(reading, view)
         leaning = read_shadow(rgb, footprint, gsd, sun, lean_m=reading.offset_m)  # past the leaning roof
         both = combine_cues(leaning, lean, half_span)
-        learned = combine_cues(correction.apply(leaning, rgb, footprint, gsd, sun, lean_m=reading.offset_m), lean, half_span)
+        learned = combine_cues(correction.apply(leaning, rgb, footprint, gsd, sun, roofnet,
+                                                    lean_m=reading.offset_m), lean, half_span)
         default = building_heights(half_span)
         lean_only = combine_cues(None, lean, half_span)
         rows.append({"name": name, "roof": meta["roof"], "gsd": gsd, "tilt": meta["off_nadir_deg"],

@@ -33,7 +33,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     ``settings.checkpoint``); worker processes build their own. ``force_gsd`` takes an orthophoto whose pixel
     size is outside the plausible range (engine.settings.check_gsd).
     """
-    from ..nets.checkpoints import read_checkpoint
+    from ..nets.checkpoints import read_checkpoint, read_index
     from ..nets.device import resolve_device
 
     settings = settings or Settings()
@@ -42,6 +42,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     # Everything that can stop the whole run is checked before any work or any file (the settings when made).
     BatchRun(limit=limit, workers=workers, device=device, force_gsd=force_gsd)
     resolve_device(device)
+    read_index(settings.pipeline)
     if settings.checkpoint is not None:
         read_checkpoint(settings.checkpoint)
     photo = read_orthophoto(image)

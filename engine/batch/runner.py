@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..errors import EngineError
 from .buildings import run_job
 
 
@@ -32,17 +33,18 @@ class Worker:
 
 
 def build_worker(settings, device, photo, pipeline=None) -> Worker:
-    """A Worker for this process: ``pipeline`` where the caller holds one, else built from
-    ``settings.checkpoint``."""
+    """A Worker for this process: ``pipeline`` where the caller holds one, else loaded whole from
+    ``settings.pipeline`` (None: the shipped folder), with ``settings.checkpoint`` as its refinement if given."""
     from ..pipeline import ReconstructionPipeline
 
     if pipeline is None:
-        pipeline = ReconstructionPipeline.from_checkpoints(settings.checkpoint, device=device)
+        pipeline = ReconstructionPipeline.from_pretrained(settings.pipeline, device, checkpoint=settings.checkpoint)
     correction = None
     if settings.height_correction == "learned" and settings.heights != "default":
-        from ..heights.correction import HeightCorrection
-
-        correction = HeightCorrection()
+        correction = pipeline.height_correction
+        if correction is None:
+            raise EngineError("the learned height correction needs the pipeline's height correction: load the "
+                              "pipeline with ReconstructionPipeline.from_pretrained, or use --height-correction none")
     return Worker(pipeline, correction, photo)
 
 

@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
     add_settings(parser, BatchRun, "limit")
-    add_settings(parser, BatchSettings, "checkpoint", "seed")
+    add_settings(parser, BatchSettings, "pipeline", "checkpoint", "seed")
     add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_settings(parser, BatchSettings, "mesh", "cityjson")
@@ -37,7 +37,7 @@ def run(args) -> int:
     from ..batch import run_batch
     from ..batch.runner import distributed
 
-    settings = settings_from(args, BatchSettings, "points", "seed", "checkpoint", "margin", "eave_height",
+    settings = settings_from(args, BatchSettings, "points", "seed", "pipeline", "checkpoint", "margin", "eave_height",
                              "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
                              "view_azimuth", "view_off_nadir", "ndsm", "dsm", "dtm", "lidar", "heights_above_ground",
                              fields={"height": args.height_field, "min_height": args.min_height_field,

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -133,7 +132,7 @@ class HeightCorrection:
 
     def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None, roof_fields=None):
         """A read shadow (``ImageReading``) with its eave and top corrected (``cues`` say so, and ``shading_pitch_deg``
-        where the roof's shading was read, by ``roofnet`` or the bundled roof network); others as they are.
+        where the roof's shading was read, by ``roofnet``); others as they are.
         ``sun``: the ``engine.heights.shadows.Sun`` it was read under; ``lean_m``: off nadir, the roof's offset
         from the footprint (east, north metres): the roof's features (its shading among them) are read on the
         footprint moved by it, where the view shows the roof. ``roof_fields``: the roof network's reading of the
@@ -153,8 +152,3 @@ class HeightCorrection:
         cues = reading.cues + ("+shading" if rise.pitch_deg is not None else "") + "+correction"
         return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), cues=cues,
                        shading_pitch_deg=rise.pitch_deg)
-
-
-@lru_cache(maxsize=2)
-def bundled_correction(checkpoint=None) -> HeightCorrection:
-    return HeightCorrection(checkpoint)

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
+
+from ..errors import EngineError
 
 PITCHES_DEG = np.arange(0.0, 70.5, 1.0)
 SLOPED = 0.5  # a downhill field this long (of 1) marks a sloped roof pixel
@@ -65,15 +66,8 @@ def linear_luminance(rgb: np.ndarray) -> np.ndarray:
     return linear @ np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
-@lru_cache(maxsize=1)
-def bundled_roofnet():
-    from ..nets.checkpoints import load_roofnet
-
-    return load_roofnet()
-
-
-def roof_fields(rgb, mask, gsd: float, roofnet=None) -> RoofFields:
-    """The roof network's reading (``roofnet``, default the bundled one, on its own device) of the building in
+def roof_fields(rgb, mask, gsd: float, roofnet) -> RoofFields:
+    """The roof network's reading (``roofnet``, on its own device) of the building in
     a crop (RGB uint8, its footprint mask, metres per pixel), framed as the network was trained: a square
     ``MARGIN_SHARE`` wider than the footprint, the footprint given."""
     import torch
@@ -82,7 +76,8 @@ def roof_fields(rgb, mask, gsd: float, roofnet=None) -> RoofFields:
     from ..nets.roofnet import image_batch, network_inputs
     from ..settings import MARGIN_SHARE
 
-    roofnet = bundled_roofnet() if roofnet is None else roofnet
+    if roofnet is None:
+        raise EngineError("reading the roof's shading needs the roof network: pass the pipeline's (roofnet=)")
     device = next(roofnet.parameters()).device
     mask = np.asarray(mask).astype(bool)
     rows, cols = np.nonzero(mask)
