@@ -148,6 +148,29 @@ def test_a_footprint_the_model_does_not_cover_falls_back_with_the_share_covered(
     assert outside.source == "default" and "covers 0%" in outside.reason
 
 
+def test_a_tree_over_a_roof_is_left_out_where_the_orthophoto_shows_it_green(block, tmp_path):
+    from dataclasses import replace
+
+    from engine.geo.orthophoto import read_orthophoto
+
+    photo = read_orthophoto(block["tif"])
+    polygon = block["polygons"][0]
+    x0, _, _, y1 = polygon.bounds
+    centre = (x0 + 1.0, y1 - 1.0)  # a 3 m crown over the house's north-west corner
+    ndsm = block["ndsm"].copy()
+    rows, cols = np.mgrid[0:ndsm.shape[0], 0:ndsm.shape[1]]
+    crown = np.hypot(ORIGIN[0] + (cols + 0.5) * CELL - centre[0], ORIGIN[1] - (rows + 0.5) * CELL - centre[1]) < 3.0
+    ndsm[crown] = 12.0
+    rgb = photo.rgb.copy()
+    rows, cols = np.mgrid[0:rgb.shape[0], 0:rgb.shape[1]]
+    rgb[np.hypot(ORIGIN[0] + (cols + 0.5) * GSD - centre[0], ORIGIN[1] - (rows + 0.5) * GSD - centre[1]) < 3.0] = \
+        (60, 120, 50)
+    model = open_surface_model({"ndsm": write_raster(tmp_path / "tree.tif", ndsm)}, CRS, bounds(block))
+    eave, top = known_heights(0)
+    assert abs(model.read(polygon, replace(photo, rgb=rgb)).top - top) <= 0.2
+    assert model.read(polygon).top > top + 3.0  # heights alone cannot tell the crown from the roof
+
+
 def drawn_cloud(block, path, classified: bool, spacing: float = 0.35):
     """A LAZ of the drawn block: points jittered on a ``spacing`` grid at the ground's altitude plus the nDSM;
     classes ground 2 and building 6, or all 1 (never classified)."""
@@ -174,7 +197,8 @@ def drawn_cloud(block, path, classified: bool, spacing: float = 0.35):
 def test_a_classified_laz_gives_the_heights_and_the_ground_altitude(block, tmp_path):
     found, model = readings(block, {"lidar": drawn_cloud(block, tmp_path / "classified.laz", classified=True)})
     assert "ground class" in model.ground_from
-    check_heights(found, top_within=0.2, flat_eave_within=0.2, pitched_eave_within=0.5)
+    # a cloud's eave is its band's median: half the 1 m band up a 45 degree roof
+    check_heights(found, top_within=0.2, flat_eave_within=0.2, pitched_eave_within=0.7)
     for reading, polygon in zip(found, block["polygons"]):
         assert abs(reading.base_altitude - (GROUND + GROUND_SLOPE * (polygon.centroid.x - ORIGIN[0]))) < 0.2
 
@@ -182,7 +206,7 @@ def test_a_classified_laz_gives_the_heights_and_the_ground_altitude(block, tmp_p
 def test_a_laz_without_classes_is_ground_filtered_from_its_lowest_returns(block, tmp_path):
     found, model = readings(block, {"lidar": drawn_cloud(block, tmp_path / "unclassified.laz", classified=False)})
     assert "ground-filtered" in model.ground_from
-    check_heights(found, top_within=0.3, flat_eave_within=0.3, pitched_eave_within=0.6)
+    check_heights(found, top_within=0.3, flat_eave_within=0.3, pitched_eave_within=0.8)
 
 
 def test_a_laz_over_another_place_is_refused_with_the_reason(block, tmp_path):

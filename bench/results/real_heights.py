@@ -9,15 +9,17 @@ Per set and building (its ``buildings.json``: ``roof_height_p95_m`` the top, ``e
 
 - ``default``: nothing given (the rule's default, 2 storeys and a 30 degree roof);
 - ``ndsm``, ``dsm+dtm``, ``lidar``: the set's nDSM, its DSM with its DTM, its LAZ tile
-  (``engine.heights.surface``), the rule falling to the default where the model does not cover a footprint;
+  (``engine.heights.surface``, with the orthophoto, whose green pixels are not roof, as ``batch`` reads them),
+  the rule falling to the default where the model does not cover a footprint;
+- ``ndsm, heights alone``: the nDSM without the orthophoto (trees over roofs kept);
 - ``lidar 3/m2``: the LAZ thinned at random to about 3 points per square metre (the density the issue's
   target names), seed 0;
 - ``lidar unclassified``: the LAZ with every class set to 1, so its ground is filtered from its lowest returns.
 
 Printed: each building's values, then per rule the top, eave and ground-altitude RMSE over every building with
-truth, how many the model decided, and the mean sigma it gave. Then the percentile choices on the nDSM (the
-top's: p90, p95, p98; the eave's within the band: p25, p50), which is where engine.heights.surface's were
-chosen. The truth is the same LiDAR's, so these are consistency checks of the reading, not of the LiDAR.
+truth, how many the model decided, and the mean sigma it gave. Then the percentile choices on the nDSM and on the LAZ
+(the top's: p90, p95, p98; the eave's within the band: p25, p50), which is where engine.heights.surface's
+were chosen. The truth is the same LiDAR's, so these are consistency checks of the reading, not of the LiDAR.
 """
 from __future__ import annotations
 
@@ -57,7 +59,7 @@ def thinned_laz(source: Path, out: Path, density: float | None, unclassified: bo
 def models(folder: Path, scratch: Path) -> dict:
     """Rule name -> the surface files ``engine.heights.surface.open_surface_model`` takes."""
     laz = laz_of(folder)
-    return {"ndsm": {"ndsm": folder / "ndsm_0.5m.tif"},
+    return {"ndsm": {"ndsm": folder / "ndsm_0.5m.tif"}, "ndsm, heights alone": {"ndsm": folder / "ndsm_0.5m.tif"},
             "dsm+dtm": {"dsm": folder / "dsm_0.5m.tif", "dtm": folder / "dtm_0.5m.tif"},
             "lidar": {"lidar": laz},
             "lidar 3/m2": {"lidar": thinned_laz(laz, scratch / f"{folder.name}_thin.laz", THIN_DENSITY)},
@@ -75,8 +77,9 @@ def half_span(polygon, photo) -> float:
     return roof_half_span(mask, photo.gsd)
 
 
-def read_set(folder: Path, scratch: Path, choices=None) -> list[dict]:
-    """Each building's truth and, per rule, its heights (``choices``: percentiles to set on every model)."""
+def read_set(folder: Path, scratch: Path, choices=None, only=None) -> list[dict]:
+    """Each building's truth and, per rule, its heights (``choices``: percentiles to set on every model;
+    ``only``: that rule's model alone)."""
     from engine.geo.footprints import clean_polygon, read_footprints
     from engine.geo.orthophoto import read_orthophoto
     from engine.heights.rule import building_heights
@@ -91,12 +94,14 @@ def read_set(folder: Path, scratch: Path, choices=None) -> list[dict]:
              "rules": {"default": building_heights(half_span(polygon, photo))}}
             for name, polygon in polygons.items() if truth.get(name, {}).get("height_valid")]
     for rule, files in models(folder, scratch).items():
+        if only is not None and rule != only:
+            continue
         model = open_surface_model(files, photo.crs, photo.bounds)
         if choices is not None:
             model.percentiles = choices
         for row in rows:
             polygon = polygons[row["id"]]
-            row["rules"][rule] = building_heights(half_span(polygon, photo), surface=model.read(polygon))
+            row["rules"][rule] = building_heights(half_span(polygon, photo), surface=model.read(polygon, None if rule.endswith("heights alone") else photo))
         model.close()
     return rows
 
@@ -157,13 +162,14 @@ def main(argv=None) -> int:
         found = summary(rows)
         print_summary(found)
         choices = {}
-        print("\npercentile choices on the nDSM (top RMSE / eave RMSE, m):")
-        for top in (90.0, 95.0, 98.0):
-            for eave in (25.0, 50.0):
-                chosen = [row for folder in folders for row in read_set(folder, Path(scratch), (top, eave))]
-                ndsm = next(item for item in summary(chosen) if item["rule"] == "ndsm")
-                choices[f"top p{top:g}, eave p{eave:g}"] = ndsm
-                print(f"  top p{top:g}, eave p{eave:g}: {ndsm['top_rmse']:.2f} / {ndsm['eave_rmse']:.2f}")
+        for rule in ("ndsm", "lidar"):
+            print(f"\npercentile choices on the {rule} (top RMSE / eave RMSE, m):")
+            for top in (90.0, 95.0, 98.0):
+                for eave in (25.0, 50.0):
+                    chosen = [row for folder in folders for row in read_set(folder, Path(scratch), (top, eave), rule)]
+                    found = next(item for item in summary(chosen) if item["rule"] == rule)
+                    choices[f"{rule}: top p{top:g}, eave p{eave:g}"] = found
+                    print(f"  top p{top:g}, eave p{eave:g}: {found['top_rmse']:.2f} / {found['eave_rmse']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"rules": found, "choices": choices}, indent=1))
     return 0

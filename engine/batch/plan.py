@@ -154,7 +154,7 @@ def plan_building(footprint, index: int, photo, settings, cues=None, footprints:
         return record(footprint.id, "failed", str(error), centroid=centroid, warnings=warnings)
     plan = BuildingPlan(footprint.id, index, polygon, footprint.attributes, centroid, notes, warnings, crop)
     if surface_model is not None:
-        plan.surface = surface_model.read(polygon)
+        plan.surface = surface_model.read(polygon, photo)
     sun = cues.sun if cues is not None else None
     if sun is not None:
         from ..heights.shadows import reading_window

@@ -18,10 +18,15 @@ nodata respected; a raster in another CRS is warped to the orthophoto's on the f
 cell for the surface so roofs and ground do not blend, bilinear for the ground). A LiDAR cloud is read in
 chunks, keeping the points over the block only.
 
-Per building: ``top`` is the ``TOP_PERCENTILE`` of its roof's heights (a chimney, an antenna or an overhanging
-tree's few cells do not make it); ``eave`` the ``EAVE_PERCENTILE`` of the roof within ``EAVE_BAND_M`` of the outline (the
-roof's lowest band); each sigma the spread (1.4826 x MAD) of the values it came from, at least
-``SIGMA_FLOOR_M``. Heights below ``ROOF_FLOOR_M`` are ground seen inside an offset footprint, not roof. A
+Per building: ``top`` is a high percentile of its roof's heights (a chimney, an antenna or an overhanging
+tree's few cells do not make it); ``eave`` a percentile of the roof within ``EAVE_BAND_M`` of the outline (the
+roof's lowest band): of a cloud's points, ``TOP_PERCENTILE`` and ``EAVE_PERCENTILE``; of a raster's cells, lower
+ones (``CELL_PERCENTILES``), since a DSM cell holds its highest return, so its heights sit above its points';
+each sigma the spread (1.4826 x MAD) of the values it came from, at least
+``SIGMA_FLOOR_M``. Heights below ``ROOF_FLOOR_M`` are ground seen inside an offset footprint, not roof. With
+the orthophoto, the samples its pixels show green (:func:`vegetation_at`: a tree over the roof, which an nDSM,
+a DSM or an unclassified cloud cannot tell from roof by its height) are left out, unless they are most of the
+roof (a green roof). A
 footprint the model covers on less than ``MIN_COVERAGE`` of its area, or where it shows no roof, gets a
 reading with the reason, and the rule falls to its next source.
 """
@@ -38,13 +43,21 @@ from ..errors import EngineError
 from ..geo.footprints import rasterise
 from .rule import SurfaceReading
 
-# Chosen on ../shared/realworld (bench/results/real_heights.py prints each choice's RMSE against the LiDAR).
-TOP_PERCENTILE = 95.0
+# Chosen on ../shared/realworld (bench/results/real_heights.py prints each choice's RMSE against the LiDAR truth,
+# itself the p95 and the band's median of the class-6 points): top p90/p95/p98 of the nDSM's cells 0.14/0.35/1.06 m,
+# eave p25/p50 0.45/0.83 m; of the LAZ's points top p95, eave p50 (docs/results.md).
+TOP_PERCENTILE = 95.0  # of a cloud's points
 EAVE_BAND_M = 1.0  # the roof's lowest band: within this of the outline
-EAVE_PERCENTILE = 25.0  # of the band: robust to trees and higher roof parts over the outline (an nDSM has them)
+EAVE_PERCENTILE = 50.0  # of the band's points
+CELL_PERCENTILES = (90.0, 25.0)  # the top's and the eave's, of a raster's cells
 ROOF_FLOOR_M = 1.0  # heights below are the ground (or a footprint's offset edge), not roof
 MIN_COVERAGE = 0.5  # share of the footprint the model must cover with data for its heights to be used
 SIGMA_FLOOR_M = 0.1  # LiDAR HD's stated vertical accuracy: no reading is surer than this
+# Vegetation in the orthophoto: excess green 2g - r - b of the chromatic coordinates (Woebbecke et al. 1995) above
+# this. ign_montpellier's tree over b00: 0.11 (median of its cells above 5 m); the roofs of both shared sets: -0.07
+# to 0.00 (tree left out: b00's top 10.43 -> 2.58 m, truth 2.61; no other building's top moves by 0.05 m).
+VEGETATION_EXCESS_GREEN = 0.05
+VEGETATION_MAX_SHARE = 0.5  # more of the roof green than this: a green roof, kept
 MAD_TO_SIGMA = 1.4826
 # LiDAR: the ground grid, and the lowest-return ground filter for a cloud without ground points.
 GROUND_CELL_M = 1.0
@@ -72,10 +85,24 @@ def surface_files(ndsm=None, dsm=None, dtm=None, lidar=None) -> dict:
     return given
 
 
+def vegetation_at(photo, xy: np.ndarray) -> np.ndarray:
+    """Whether the orthophoto's pixel at each of ``xy`` (its CRS) is vegetation (VEGETATION_EXCESS_GREEN);
+    False off the image."""
+    pixels = np.floor(photo.to_pixels(xy)).astype(np.int64)
+    height, width = photo.rgb.shape[:2]
+    seen = (pixels[:, 0] >= 0) & (pixels[:, 1] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] < height)
+    rgb = photo.rgb[pixels[seen, 1], pixels[seen, 0]].astype(np.float64)
+    red, green, blue = (rgb / np.maximum(rgb.sum(axis=1, keepdims=True), 1.0)).T
+    found = np.zeros(len(xy), bool)
+    found[seen] = 2.0 * green - red - blue > VEGETATION_EXCESS_GREEN
+    return found
+
+
 def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, base_altitude, name: str,
-                 top_percentile: float = TOP_PERCENTILE, eave_percentile: float = EAVE_PERCENTILE):
+                 top_percentile: float = TOP_PERCENTILE, eave_percentile: float = EAVE_PERCENTILE, photo=None):
     """The reading of a footprint from its model's samples inside it (cell centres or points, ``xy`` in the
-    orthophoto's CRS, ``heights`` above the ground), ``coverage`` the share of the footprint they cover."""
+    orthophoto's CRS, ``heights`` above the ground), ``coverage`` the share of the footprint they cover; with
+    the orthophoto ``photo``, its green samples left out (module docstring)."""
     import shapely
 
     if coverage < MIN_COVERAGE:
@@ -83,6 +110,10 @@ def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, 
                               reason=f"the {name} covers {coverage:.0%} of the footprint (at least "
                                      f"{MIN_COVERAGE:.0%} needed)")
     roof = heights >= ROOF_FLOOR_M
+    if photo is not None and roof.any():
+        green = roof & vegetation_at(photo, xy)
+        if green.sum() <= VEGETATION_MAX_SHARE * roof.sum():
+            roof &= ~green
     if not roof.any():
         return SurfaceReading(None, None, base_altitude=base_altitude, coverage=coverage,
                               reason=f"the {name} shows no roof {ROOF_FLOOR_M:g} m or more above the ground in the "
@@ -108,7 +139,9 @@ class SurfaceModel:
     ground_from: str | None = None
     percentiles = (TOP_PERCENTILE, EAVE_PERCENTILE)  # the top's and the eave's (bench/results/real_heights.py varies them)
 
-    def read(self, polygon) -> SurfaceReading:
+    def read(self, polygon, photo=None) -> SurfaceReading:
+        """The footprint's reading (``polygon`` in the orthophoto's CRS); with the orthophoto ``photo``, its
+        green pixels are not roof."""
         raise NotImplementedError
 
     def facts(self) -> dict:
@@ -134,6 +167,8 @@ def raster_crs_problem(dataset, path, target_crs):
 
 class RasterModel(SurfaceModel):
     """An nDSM, or a DSM with its DTM: GeoTIFFs (any GDAL raster), windowed reads in the orthophoto's CRS."""
+
+    percentiles = CELL_PERCENTILES
 
     def __init__(self, surface_path, ground_path, target_crs, above_ground: bool):
         import rasterio
@@ -214,7 +249,7 @@ class RasterModel(SurfaceModel):
             found[r0 - row0:r1 - row0, c0 - col0:c1 - col0] = np.ma.filled(values.astype(np.float64), np.nan)
         return found
 
-    def read(self, polygon) -> SurfaceReading:
+    def read(self, polygon, photo=None) -> SurfaceReading:
         bounds, inside = self.cells(polygon)
         if not inside.any():
             return SurfaceReading(None, None, coverage=0.0, reason=f"the footprint is smaller than one cell of "
@@ -230,7 +265,7 @@ class RasterModel(SurfaceModel):
         rows, cols = np.nonzero(valid)
         x, y = apply(self.surface.transform, cols + bounds[0] + 0.5, rows + bounds[1] + 0.5)
         return roof_summary(polygon, np.column_stack([x, y]), values[valid], valid.sum() / inside.sum(),
-                            base_altitude, self.name, *self.percentiles)
+                            base_altitude, self.name, *self.percentiles, photo=photo)
 
     def close(self) -> None:
         for dataset in reversed(self.opened):
@@ -277,19 +312,22 @@ def ground_cells(lowest_z: np.ndarray, cell: float) -> np.ndarray:
 
 
 def interpolated(values: np.ndarray) -> np.ndarray:
-    """A grid's NaN cells filled linearly from the others (nearest outside their hull), as a TIN would."""
+    """A grid's NaN cells filled linearly from the others (nearest outside their hull), as a TIN would: a TIN of
+    the known cells that border a gap, which are all a gap's triangles reach (and far fewer than all)."""
+    from scipy import ndimage
     from scipy.interpolate import griddata
 
     known = np.isfinite(values)
     if known.all():
         return values
-    rows, cols = np.nonzero(known)
+    rim = known & ndimage.binary_dilation(~known)
+    rows, cols = np.nonzero(rim)
     missing = np.nonzero(~known)
     filled = values.copy()
-    filled[missing] = griddata((rows, cols), values[known], missing, method="linear")
+    filled[missing] = griddata((rows, cols), values[rim], missing, method="linear")
     still = np.isnan(filled)
     if still.any():
-        filled[still] = griddata((rows, cols), values[known], np.nonzero(still), method="nearest")
+        filled[still] = griddata((rows, cols), values[rim], np.nonzero(still), method="nearest")
     return filled
 
 
@@ -334,7 +372,7 @@ class LidarModel(SurfaceModel):
         pixels = self.grid.to_pixels(xy) - 0.5
         return ndimage.map_coordinates(self.ground, [pixels[:, 1], pixels[:, 0]], order=1, mode="nearest")
 
-    def read(self, polygon) -> SurfaceReading:
+    def read(self, polygon, photo=None) -> SurfaceReading:
         import shapely
 
         x0, y0, x1, y1 = polygon.bounds
@@ -358,9 +396,10 @@ class LidarModel(SurfaceModel):
             return float((hit & cells).sum() / cells.sum())
 
         building = inside[self.building[inside]]
-        chosen = building if coverage(building) >= MIN_COVERAGE else inside  # class 6 covers too little: all
+        classified = coverage(building) >= MIN_COVERAGE
+        chosen = building if classified else inside  # class 6 covers too little: every point left, trees may be
         return roof_summary(polygon, self.xyz[chosen, :2], self.heights[chosen], coverage(chosen), base_altitude,
-                            self.name, *self.percentiles)
+                            self.name, *self.percentiles, photo=None if classified else photo)
 
 
 def read_lidar(path, target_crs, area) -> tuple:
