@@ -246,8 +246,26 @@ def test_the_ground_altitude_reaches_the_record_the_las_and_the_cityjson(block, 
         city = json.loads((tmp_path / "out/buildings" / f"{entry['id']}.city.json").read_text())
         vertices = np.asarray(city["vertices"]) * city["transform"]["scale"] + city["transform"]["translate"]
         assert abs(vertices[:, 2].min() - entry["base_altitude"]) < 0.05  # the ground face at the altitude
+    assert manifest["surface"]["model"] == "DSM" and manifest["surface"]["ground_from"] == "the DTM"
+    again = run_batch(block["tif"], block["geojson"], tmp_path / "out", settings=settings, workers=1)
+    assert again["resumed"] == 4  # the same model: nothing redone
     kept = run_batch(block["tif"], block["geojson"], tmp_path / "above", workers=1,
                      settings=Settings(points=200, dsm=str(block["dsm_file"]), dtm=str(block["dtm_file"]),
                                        heights_above_ground=True))
     las = laspy.read(str(tmp_path / "above/block.las"))
     assert abs(float(np.max(las.z)) - max(entry["top_height"] for entry in kept["buildings"])) < 0.05
+
+
+@pytest.mark.slow
+def test_a_changed_surface_model_redoes_the_buildings_on_resume(block, tmp_path):
+    from engine.batch import Settings, run_batch
+
+    dtm = write_raster(tmp_path / "dtm.tif", block["ground"])
+    settings = Settings(points=200, dsm=str(block["dsm_file"]), dtm=str(dtm))
+    first = run_batch(block["tif"], block["geojson"], tmp_path / "out", settings=settings, workers=1)
+    write_raster(dtm, block["ground"] - 1.0)  # the same path, another ground: 1 m lower, so heights 1 m more
+    again = run_batch(block["tif"], block["geojson"], tmp_path / "out", settings=settings, workers=1)
+    assert again["resumed"] == 0
+    for before, after in zip(first["buildings"], again["buildings"]):
+        assert abs(after["base_altitude"] - (before["base_altitude"] - 1.0)) < 0.05
+        assert abs(after["top_height"] - (before["top_height"] + 1.0)) < 0.05
