@@ -62,6 +62,11 @@ def write_inputs(folder: Path) -> dict:
     write_probe_wheel(paths["wheels"])
     paths["example"] = REPO / "examples" / "l_house.jpg"  # a photo the roof network reads (automatic mask)
     paths["example_mask"] = REPO / "examples" / "l_house_mask.png"
+    # Ten generated houses under one sun (azimuth 137, elevation 35 degrees) with their shadows, as one block
+    from bench.results.heights import compose_block
+
+    paths["shadow_block"], paths["shadow_footprints"] = compose_block(REPO / "tests" / "data" / "shadow_block",
+                                                                      folder / "shadow_block")
     return {key: str(value) for key, value in paths.items()}
 
 
@@ -210,6 +215,17 @@ def test_reconstruct_with_a_sun_elevation_reads_and_corrects_the_heights(scenari
     case = scenario["sun_heights"]
     assert case["raised"] is None and case["result"] == ["FINISHED"], case
     assert case["source"] == "image" and "correction" in case["cues"], case
+
+
+def test_import_city_block_with_a_sun_elevation_reads_heights_from_the_installed_extension(scenario):
+    """Import City Block with a Sun Elevation from the installed extension: the azimuth solved from the block's
+    shadows, most buildings' heights read from the image and corrected (it once failed: "cannot read the height
+    correction")."""
+    case = scenario["block_sun_heights"]
+    assert case["raised"] is None and case["result"] == ["FINISHED"], case
+    assert case["sun"]["azimuth_from"] == "image" and abs(case["sun"]["azimuth_deg"] - 137.0) < 5.0, case
+    read = [cues for source, cues in zip(case["sources"], case["cues"]) if source == "image"]
+    assert len(read) >= 7 and all("correction" in cues for cues in read), case
 
 
 def test_installs_and_enables(scenario):
@@ -741,6 +757,20 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     report["sun_heights"] = {"result": returned, "raised": raised, "status": status(),
                              "source": cloud.get("aim2pc_height_source") if cloud else None,
                              "cues": cloud.get("aim2pc_height_cues") if cloud else None}
+
+    # Import City Block with a Sun Elevation from the installed extension: the block's azimuth is solved from
+    # its shadows and its buildings' heights read from the image, corrected by the shipped pipeline.
+    block_scene = bpy.data.scenes.new("Sunny block")
+    with bpy.context.temp_override(scene=block_scene):
+        returned, raised = call(lambda: bpy.ops.aim2pc.import_block(
+            "EXEC_DEFAULT", True, image=inputs["shadow_block"], footprints=inputs["shadow_footprints"], points=200,
+            sun_elevation=35.0, directory=str(work / "sunny_block")))
+    manifest_path = work / "sunny_block" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    report["block_sun_heights"] = {"result": returned, "raised": raised, "status": status(),
+                                   "sun": manifest.get("sun"),
+                                   "sources": [b["height_source"] for b in manifest.get("buildings", [])],
+                                   "cues": [b["height_cues"] for b in manifest.get("buildings", [])]}
 
     # Dependencies: the installer runs Blender's Python's pip into the extension's user folder.
     prefs = bpy.context.preferences.addons[MODULE].preferences
