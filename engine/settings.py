@@ -243,8 +243,8 @@ def heights_above_ground():
 def check_surface_model(settings) -> None:
     """One surface model: an nDSM, a DSM with its DTM, or a LiDAR cloud (SettingError otherwise)."""
     if (settings.dsm is None) != (settings.dtm is None):
-        raise SettingError("dsm" if settings.dsm is None else "dtm",
-                           "is needed with the other: give both --dsm and --dtm (or an nDSM with --ndsm)")
+        missing, given = ("dsm", "--dtm") if settings.dsm is None else ("dtm", "--dsm")
+        raise SettingError(missing, f"is needed with {given}: give both --dsm and --dtm (or an nDSM with --ndsm)")
     given = [name for name in ("ndsm", "dsm", "lidar") if getattr(settings, name) is not None]
     if len(given) > 1:
         raise SettingError(given[1], f"and --{given[0]} both give a surface model: give one of them")
