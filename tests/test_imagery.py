@@ -1,6 +1,6 @@
 """The roof network on the imagery users bring: a degraded photo is still read, the scale is the ground's (not the
 image's), an image with no building is refused, a given mask never is. With the shipped roof network
-(engine/models/roofnet_default.pt) and real files; the figures are bench.robustness.imagery's."""
+(engine/models/aim2pc/roofnet_default.pt) and real files; the figures are bench.robustness.imagery's."""
 import os
 import subprocess
 import sys
