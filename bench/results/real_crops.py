@@ -55,7 +55,7 @@ HOUSE_SIDES_M = (6.0, 40.0)
 HOUSE_SIDES_PX = (12, 120)
 # The no-look baseline: a disc at the window's centre covering this share of it.
 BASELINE_SHARE = 0.25
-DEFAULT_LIMIT = 40  # houses per held-out source (in tile order, every n-th), so a run takes minutes
+DEFAULT_LIMIT = 25  # houses per held-out source (in tile order, every n-th), so a run takes minutes
 
 
 def iou(found: np.ndarray, truth: np.ndarray) -> float:
@@ -76,7 +76,7 @@ def single_band_16bit(image: np.ndarray, rng) -> np.ndarray:
     return to_rgb8(np.clip(wide.round(), 0, 65535).astype(np.uint16)[None])
 
 
-def house_windows(image, labels, numbers, gsd, rng, allow_outside=False):
+def house_windows(image, labels, numbers, rng, allow_outside=False):
     """(number, centred, off-centre) windows per house (label ``number`` of ``labels``), each a (image, truth)
     pair; a house whose windows leave the image is skipped unless ``allow_outside``."""
     height, width = labels.shape
@@ -109,7 +109,7 @@ def realworld_houses(folder: Path):
     instances = cv2.imread(str(folder / "footprint_instances.png"), cv2.IMREAD_UNCHANGED)
     names = [building["name"] for building in facts["buildings"]]
     rng = np.random.default_rng([SEED, len(names)])
-    for number, centred, off in house_windows(image, instances, range(1, len(names) + 1), gsd, rng,
+    for number, centred, off in house_windows(image, instances, range(1, len(names) + 1), rng,
                                               allow_outside=True):
         yield folder.name, names[number - 1], gsd, centred, off
 
@@ -126,7 +126,7 @@ def held_out_houses(root: Path, limit: int | None):
                        if low <= max(stats[label, cv2.CC_STAT_WIDTH], stats[label, cv2.CC_STAT_HEIGHT]) <= high]
             rng = np.random.default_rng([SEED, tile])
             houses += [(source, f"{tile}:{number}", gsd, centred, off)
-                       for number, centred, off in house_windows(image, labels, numbers, gsd, rng)]
+                       for number, centred, off in house_windows(image, labels, numbers, rng)]
         step = max(1, len(houses) // limit) if limit else 1
         yield from houses[::step][:limit]
 
