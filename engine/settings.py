@@ -337,6 +337,16 @@ class ReconstructSettings(ImageHeights):
                                       "distance (metres per pixel) or a georeferenced image")
 
 
+MESH_FORMATS = ("glb", "obj", "ply")  # batch --mesh-formats
+
+
+def mesh_formats_check(value):
+    names = [name.strip().lower() for name in str(value).split(",")]
+    unknown = [name for name in names if name not in MESH_FORMATS]
+    return f"{value!r} names {', '.join(map(repr, unknown))}: use any of {', '.join(MESH_FORMATS)}" if unknown \
+        else None
+
+
 @dataclass
 class BatchSettings(ImageHeights):
     """What a batch building's result depends on (``engine.batch.Settings``); resume redoes a building whose
@@ -356,9 +366,14 @@ class BatchSettings(ImageHeights):
     batch_size: int = setting(BATCH_SIZE, "--batch-size", "buildings per network call", at_least(1), type=int)
     mesh: bool = setting(False, "--mesh", "also write each building's LoD2 solid (buildings/ID.glb) and the "
                          "block's (block.glb)", action="store_true")
-    cityjson: bool = setting(False, "--cityjson", "also write each building's LoD2 solid as CityJSON 2.0 in the "
-                             "image's CRS (buildings/ID.city.json) and the block's (block.city.json)",
-                             action="store_true")
+    mesh_formats: str = setting("glb", "--mesh-formats", "with --mesh, the solids' files: any of glb, obj (with its "
+                                ".mtl), ply (ID.solid.ply: ID.ply is the cloud), comma-separated",
+                                mesh_formats_check, metavar="LIST")
+    cityjson: bool = setting(False, "--cityjson", "also write each building's LoD 1.2 and LoD2 solids as CityJSON "
+                             "2.0 in the image's CRS (buildings/ID.city.json) and the block's (block.city.json, "
+                             "and as CityJSONSeq: block.city.jsonl)", action="store_true")
+    skip_edge: bool = setting(False, "--skip-edge", "leave out the footprints the image's edge cuts (default: "
+                              "reconstruct the part inside, with a warning)", action="store_true")
     ndsm: str | None = ndsm()
     dsm: str | None = dsm()
     dtm: str | None = dtm()
@@ -371,6 +386,13 @@ class BatchSettings(ImageHeights):
     def __post_init__(self):
         super().__post_init__()
         check_surface_model(self)
+        if self.mesh_formats != "glb" and not self.mesh:
+            raise SettingError("mesh_formats", f"{self.mesh_formats!r} is for the solids: give --mesh with it")
+
+    @property
+    def mesh_suffixes(self) -> tuple:
+        """The solids' formats asked for, in the order given, each once."""
+        return tuple(dict.fromkeys(name.strip().lower() for name in self.mesh_formats.split(",")))
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """The exports as other tools read them: GLB and OBJ +Y up, PLY z up, each imported into Blender standing on its
-footprint over its cloud; the Khronos glTF validator; CityJSON 2.0 in the image's CRS with planar polygons,
+footprint over its cloud (batch's OBJ too); the Khronos glTF validator; CityJSON 2.0 in the image's CRS with planar polygons,
 through cjio; the LAS's CRS as WKT1."""
 import json
 import shutil
@@ -41,8 +41,8 @@ def gable_solid(height=8.0):
 def block_run(tmp_path_factory):
     block = make_block(tmp_path_factory.mktemp("block"), count=6, world_file=True)
     out = tmp_path_factory.mktemp("block_run")
-    manifest = run_batch(block["tif"], block["geojson"], out, settings=Settings(points=1000, mesh=True, cityjson=True),
-                         workers=1, limit=3)
+    manifest = run_batch(block["tif"], block["geojson"], out, workers=1, limit=3,
+                         settings=Settings(points=1000, mesh=True, mesh_formats="glb,obj", cityjson=True))
     return out, manifest
 
 
@@ -252,11 +252,11 @@ def test_every_export_stands_upright_in_blender_over_its_cloud(house, block_run)
     out, manifest = block_run
     done = [b for b in manifest["buildings"] if b["status"] == "done"]
     bounds = blender_bounds([folder / name for name in ("cloud.ply", "house.glb", "house.obj", "house.ply")]
-                            + [out / "block.ply", out / "block.glb"]
-                            + [out / f"buildings/{b['id']}.{suffix}" for b in done for suffix in ("ply", "glb")])
+                            + [out / "block.ply", out / "block.glb", out / "block.obj"]
+                            + [out / f"buildings/{b['id']}.{suffix}" for b in done for suffix in ("ply", "glb", "obj")])
     pairs = [("cloud.ply", name, 0.5) for name in ("house.glb", "house.obj", "house.ply")]
-    pairs += [("block.ply", "block.glb", 1.0)]
-    pairs += [(f"buildings/{b['id']}.ply", f"buildings/{b['id']}.glb", 1.0) for b in done]
+    pairs += [("block.ply", name, 1.0) for name in ("block.glb", "block.obj")]
+    pairs += [(f"buildings/{b['id']}.ply", f"buildings/{b['id']}.{suffix}", 1.0) for b in done for suffix in ("glb", "obj")]
     for cloud, solid, tolerance in pairs:
         low, high = bounds[solid]
         # Upright: standing on the ground along Blender's z, as tall as the cloud...

@@ -208,3 +208,52 @@ def test_a_solid_with_a_base_stands_on_it():
         assert solid.to_trimesh().volume == pytest.approx(30 * 20 * 7, rel=0.05)
     flat = build_solid(mask, 0.5, roof_heights=np.where(mask, 3.0, 0.0), base=4.0)  # a roof below the base
     assert flat.flat_fallback and solid_problem(flat) is None and flat.vertices[:, 2].min() == 4.0
+
+
+def write_features(path, features, **member):
+    path.write_text(json.dumps({"type": "FeatureCollection", **member, "features": features}))
+    return path
+
+
+def square_feature(number, properties, **member):
+    x = 500000.0 + 20 * number
+    ring = [[x, 5539990.0], [x + 10, 5539990.0], [x + 10, 5539980.0], [x, 5539980.0], [x, 5539990.0]]
+    return {"type": "Feature", **member, "properties": properties, "geometry": {"type": "Polygon", "coordinates": [ring]}}
+
+
+@pytest.mark.parametrize("features, expected, choice", [
+    # The features' own ids, where each has one, no two alike.
+    ([square_feature(0, {"osm_id": 7}, id="w/1"), square_feature(1, {"osm_id": 8}, id="w/2")],
+     ["w_1", "w_2"], (None, "feature")),
+    # Else the first id-like property naming each once: osm_id before name, whatever their order in the file.
+    ([square_feature(0, {"name": "a", "osm_id": 7}), square_feature(1, {"name": "b", "osm_id": 8})],
+     ["7", "8"], ("osm_id", "detected")),
+    # osm_id given twice (and a feature id missing): name it is; a measurement never names a building.
+    ([square_feature(0, {"area": 1.5, "osm_id": 7, "name": "a"}, id=3), square_feature(1, {"area": 2.5, "osm_id": 7,
+                                                                                         "name": "b"})],
+     ["a", "b"], ("name", "detected")),
+    # An empty value is no id: ref, an id-like name, is empty on one; levels, unique, is no id-like name.
+    ([square_feature(0, {"ref": "", "levels": 2}), square_feature(1, {"ref": "r2", "levels": 3})],
+     ["building_00000", "building_00001"], (None, "order")),
+])
+def test_ids_come_from_the_features_or_the_first_property_naming_each_once(tmp_path, features, expected, choice):
+    path = write_features(tmp_path / "f.geojson", features, crs={"type": "name", "properties": {"name": CRS}})
+    found = read_footprints(path, CRS)
+    assert [footprint.id for footprint in found] == expected
+    assert (found.ids.field, found.ids.source) == choice
+
+
+def test_the_id_field_overrides_the_detected_ids_and_ogr_layers_detect_theirs(formats):
+    found = read_footprints(formats["geojson"], CRS)  # make_block's features carry their own ids
+    assert [footprint.id for footprint in found] == ["H0000", "H0001", "H0002", "H0003"]
+    assert found.ids.as_dict() == {"id_field": None, "id_from": "feature"}
+    named = read_footprints(formats["geojson"], CRS, id_field="name")
+    assert [footprint.id for footprint in named] == ["house_0", "house_1", "house_2", "house_3"]
+    assert named.ids.as_dict() == {"id_field": "name", "id_from": "given"}
+    # A GeoPackage's feature ids number its rows: its id column (the GeoJSON's feature ids) is found instead.
+    layer = read_footprints(formats["gpkg"], CRS)
+    assert [footprint.id for footprint in layer] == ["H0000", "H0001", "H0002", "H0003"]
+    assert layer.ids.as_dict() == {"id_field": "id", "id_from": "detected"}
+    osm = read_footprints(formats["osm"], CRS)  # OpenStreetMap's own: way/N
+    assert [footprint.id for footprint in osm] == ["way_100", "way_101", "way_102", "way_103"]
+    assert osm.ids.source == "feature"

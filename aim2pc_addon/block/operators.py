@@ -16,7 +16,7 @@ import traceback
 from dataclasses import dataclass
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..common import bridge, deps, jobs
 from ..common.errors import error_text
@@ -53,6 +53,7 @@ class BlockRequest:
     geometry: str = "SOLID"
     sun_elevation: float | None = None  # degrees; None: not known (no heights from the shadows)
     sun_azimuth: float | None = None  # degrees clockwise from north; None: solved from the shadows
+    skip_edge: bool = False  # leave out the footprints the orthophoto's edge cuts
 
     @property
     def solids(self) -> bool:
@@ -83,7 +84,7 @@ def run_block(request: BlockRequest, job: jobs.Job):
     settings = batch.Settings(points=request.points, checkpoint=request.checkpoint, eave_height=request.eave_height,
                               fields={"height": request.height_field, "levels": request.levels_field},
                               mesh=request.solids, sun_elevation=request.sun_elevation,
-                              sun_azimuth=request.sun_azimuth)
+                              sun_azimuth=request.sun_azimuth, skip_edge=request.skip_edge)
     job.detail("Reading the orthophoto and footprints")
     try:
         manifest = batch.run_batch(request.image, request.footprints, request.directory, id_field=request.id_field,
@@ -123,11 +124,20 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     notes = f"; {warned} solids with warnings ({flat} flat-roof fallbacks: see each object's aim2pc_warnings)" \
         if warned else ""
     text = (f"Imported {manifest['done']} buildings of {name} as {what} into '{built['collection'].name}' "
-            f"({manifest['skipped']} skipped, {manifest['failed']} failed{notes}) in {job.elapsed:.0f} s; "
-            f"files in {request.directory}")
+            f"({manifest['skipped']} skipped, {manifest['failed']} failed{notes}; {id_note(manifest)}) in "
+            f"{job.elapsed:.0f} s; files in {request.directory}")
     level = "WARNING" if manifest["failed"] else "INFO"
     announce(report, level, text)
     return True
+
+
+def id_note(manifest: dict) -> str:
+    """Where the objects' names came from (the batch's id choice), for the report."""
+    field, source = manifest.get("id_field"), manifest.get("id_from")
+    return {"given": f"named by the Id Field '{field}'",
+            "detected": f"named by the footprints' '{field}' (found: each names one footprint; Id Field to choose)",
+            "feature": "named by the footprints' own ids"}.get(
+        source, "named by the footprints' order: no property names each one; set the Id Field")
 
 
 def absolute(path: str) -> str:
@@ -161,6 +171,9 @@ class BlockInputs:
     sun_elevation: sun_elevation_property("orthophoto", "heights read from each building's shadow where neither "
                                                          "you nor its attributes give them")
     sun_azimuth: sun_azimuth_property("", "the buildings' shadows")
+    skip_edge: BoolProperty(name="Skip Edge Footprints", default=False,
+                            description="Leave out the footprints the orthophoto's edge cuts (off: build the part "
+                                        "inside, with an 'image edge' warning on its object)")
 
 
 class AIM2PC_OT_import_block(BlockInputs, JobOperator, bpy.types.Operator):
@@ -183,7 +196,8 @@ size and place (on a background thread)"""
         return BlockRequest(context.scene.name, image, footprints, directory, self.id_field.strip() or None,
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
-                            checkpoint, self.geometry, *given_sun_values(self.sun_elevation, self.sun_azimuth)), ""
+                            checkpoint, self.geometry, *given_sun_values(self.sun_elevation, self.sun_azimuth),
+                            self.skip_edge), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

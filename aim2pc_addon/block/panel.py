@@ -9,7 +9,7 @@ from .operators import BlockInputs
 
 # The operator's inputs, in the panel's order; the button passes each on.
 FIELDS = ("image", "footprints", "directory", "geometry", "merge", "id_field", "height_field", "levels_field",
-          "eave_height", "sun_elevation", "sun_azimuth", "points", "limit", "checkpoint")
+          "eave_height", "sun_elevation", "sun_azimuth", "skip_edge", "points", "limit", "checkpoint")
 
 
 class AIM2PCBlockSettings(BlockInputs, bpy.types.PropertyGroup):

@@ -34,7 +34,8 @@ def scene_origin(scene, manifest: dict) -> tuple:
 
 
 def building_properties(obj, entry: dict, solid=None) -> None:
-    """What a building object carries: its id, heights and their source, its centroid and every warning."""
+    """What a building object carries: its id, heights and their source, its centroid and every warning (its
+    record's and its solid's)."""
     obj["aim2pc_id"] = entry["id"]
     obj["aim2pc_base_height"] = float(entry.get("base_height") or 0.0)  # where its walls start (min_height)
     obj["aim2pc_eave_height"] = float(entry["eave_height"])
@@ -48,11 +49,12 @@ def building_properties(obj, entry: dict, solid=None) -> None:
     if entry.get("height_cues"):  # which of the image's cues gave them: shadow, lean or both
         obj["aim2pc_height_cues"] = entry["height_cues"]
     obj["aim2pc_centroid"] = [float(v) for v in entry["centroid"]]
-    warnings = [entry["reason"]] if entry.get("reason") else []
+    # The record's warnings hold its footprint's (cut by the image edge...), its heights' and its solid's.
+    warnings = ([entry["reason"]] if entry.get("reason") else []) + list(entry.get("warnings") or ())
     if solid is not None:
         obj["aim2pc_roof_planes"] = int(len(solid.planes))
         obj["aim2pc_flat_fallback"] = bool(solid.flat_fallback)
-        warnings += list(solid.warnings)
+        warnings += [warning for warning in solid.warnings if warning not in warnings]
     obj["aim2pc_warnings"] = "; ".join(warnings)
 
 

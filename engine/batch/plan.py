@@ -21,6 +21,7 @@ from .store import record
 MIN_PIXELS = 64  # a footprint smaller than this many pixels is too small to reconstruct
 PLAUSIBLE_AREA = (10.0, 10000.0)  # square metres: footprints outside are built but warned of
 LEAN_MARGIN_M = 2.0  # ground read around the lean of the tallest building looked for
+EDGE_SHARE = 0.999  # a footprint with less of its area inside the image is cut by its edge
 
 
 def window(low, high, margin: float, shape) -> tuple:
@@ -119,6 +120,8 @@ class BuildingPlan:
 def plan_building(footprint, index: int, photo, settings, cues=None, footprints: Footprints | None = None,
                   surface_model=None):
     """A BuildingPlan, or the record of a footprint that cannot be reconstructed (skipped or failed) and why.
+    A footprint the image's edge cuts is planned as its part inside the image, warned of ("cut by the image
+    edge"), or skipped with ``settings.skip_edge``.
     With ``cues`` (``engine.batch.cues.BlockCues``) whose sun is known, the shadow's window is planned (and the
     lean's, with the view), with the other ``footprints`` there; with ``surface_model``
     (``engine.heights.surface``) its reading of the footprint (a window of the model: cheap, so read here).
@@ -133,12 +136,21 @@ def plan_building(footprint, index: int, photo, settings, cues=None, footprints:
     if not low <= polygon.area <= high:
         warnings.append(f"footprint of {polygon.area:.6g} m² is outside the plausible {low:g}..{high:g} m²")
     centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
-    inside = polygon.intersection(box(*photo.bounds)).area / polygon.area if polygon.area > 0 else 0.0
+    image_box = box(*photo.bounds)
+    inside = polygon.intersection(image_box).area / polygon.area if polygon.area > 0 else 0.0
     if inside <= 0:
         return record(footprint.id, "skipped", "outside the image", centroid=centroid, warnings=warnings)
-    if inside < 0.999:
-        return record(footprint.id, "skipped", f"partly outside the image ({inside:.0%} inside): its crop would cut "
-                      f"the building", centroid=centroid, warnings=warnings)
+    if inside < EDGE_SHARE:
+        if settings.skip_edge:
+            return record(footprint.id, "skipped", f"cut by the image edge ({inside:.0%} inside; --skip-edge)",
+                          centroid=centroid, warnings=warnings)
+        # What the image shows of it: the part inside, its largest where a concave footprint leaves several.
+        clipped = polygon.intersection(image_box)
+        parts = [part for part in getattr(clipped, "geoms", [clipped]) if part.geom_type == "Polygon" and part.area]
+        polygon = max(parts, key=lambda part: part.area)
+        centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
+        warnings.append(f"cut by the image edge: {inside:.0%} of the footprint is inside, that part reconstructed"
+                        + (f" (the largest of its {len(parts)} parts)" if len(parts) > 1 else ""))
     pixels = photo.to_pixels(np.asarray(polygon.exterior.coords)[:, :2])
     low, high = pixels.min(axis=0), pixels.max(axis=0)
     margin = settings.margin if settings.margin is not None else MARGIN_SHARE * float((high - low).max())

@@ -52,6 +52,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         raise EngineError(f"orthophoto {image}: its pixel size {error.problem}") from None
     warnings = implausible_gsd(photo.gsd)  # the run's, in the manifest
     found = read_footprints(footprints, photo.crs, id_field)
+    ids = found.ids  # where their ids came from, for the manifest
     if not found:
         raise EngineError(f"footprints {footprints} hold no features: give a GeoJSON FeatureCollection of building "
                           f"polygons")
@@ -129,7 +130,8 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     buildings = [entries[f.id] for f in found if f.id in entries]
     check_commit(out, footprints, buildings)
     manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
-                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts)
+                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts,
+                           ids.as_dict())
     commit(out, stage, buildings, roots)
     return manifest
 

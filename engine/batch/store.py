@@ -17,7 +17,8 @@ from ..core.files import atomic_path, matches, move_file, move_files
 from ..errors import EngineError
 
 MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
-RUN_FIELDS = ("version", "settings", "batch")  # what a building's record holds beyond its manifest entry
+RUN_FIELDS = ("version", "settings", "batch")
+OPTIONAL_BLOCK_FILES = ("block.glb", "block.obj", "block.mtl", "block.solid.ply", "block.city.json", "block.city.jsonl")  # what a building's record holds beyond its manifest entry
 
 
 def record(building_id, status, reason=None, ply=None, centroid=None, heights=None, warnings=(),
@@ -123,7 +124,7 @@ def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
     for path in (out / "buildings").iterdir():
         if path.is_file() and f"buildings/{path.name}" not in kept:
             path.unlink()
-    for name in ("block.glb", "block.city.json"):  # an earlier run's, with --mesh or --cityjson
+    for name in OPTIONAL_BLOCK_FILES:  # an earlier run's, with --mesh (--mesh-formats) or --cityjson
         if not (stage / name).exists():
             (out / name).unlink(missing_ok=True)
     move_files(stage, out, last=["manifest.json"])

@@ -62,19 +62,28 @@ def heights_of_solid(heights, solid):
     return replace(heights, eave=heights.ridge) if top == eave else heights
 
 
+def mesh_files(stem: str, suffix: str) -> list:
+    """The files of a solid written as ``suffix`` (glb, obj, ply: --mesh-formats), the mesh first: an OBJ's
+    .mtl beside it, a PLY named .solid.ply (``stem``.ply is the cloud)."""
+    return {"glb": [f"{stem}.glb"], "obj": [f"{stem}.obj", f"{stem}.mtl"], "ply": [f"{stem}.solid.ply"]}[suffix]
+
+
 def write_building(root: Path, building, points: np.ndarray, crs, origin, settings, plan: dict,
                    solid=None) -> dict:
-    """A done building's files (its PLY, with ``settings.mesh`` its GLB and faces, with ``settings.cityjson`` its
-    CityJSON) in ``root``, then its record; returns the entry."""
+    """A done building's files (its PLY, with ``settings.mesh`` its solid in each of ``settings.mesh_formats``
+    and its faces, with ``settings.cityjson`` its CityJSON) in ``root``, then its record; returns the entry."""
     name = f"buildings/{building.id}.ply"
     names = [name]
     if solid is not None and settings.mesh:
         from ..lod2.export import write_mesh
         from ..lod2.solid import save_solid
 
-        names += [f"buildings/{building.id}.glb", f"buildings/{building.id}.solid.npz"]
-        write_mesh(solid, root / names[-2])
-        save_solid(solid, root / names[-1])  # for readers that need its faces (Blender)
+        for suffix in settings.mesh_suffixes:
+            written = mesh_files(f"buildings/{building.id}", suffix)
+            write_mesh(solid, root / written[0])
+            names += written
+        names.append(f"buildings/{building.id}.solid.npz")
+        save_solid(solid, root / names[-1])  # for readers that need its faces (Blender) and the block's files
     if solid is not None and settings.cityjson:
         names.append(f"buildings/{building.id}.city.json")
         write_building_cityjson(root / names[-1], building, solid, crs, origin, settings)
@@ -101,18 +110,15 @@ def crs_name(crs) -> str:
     return ":".join(authority) if authority else parsed.name
 
 
-def write_block_glb(path: Path, parts: dict) -> None:
-    """block.glb: every done building's solid (id -> its buildings/ID.glb, block frame), a node per building
-    and kind."""
-    import trimesh
+def write_block_meshes(folder: Path, parts: dict, settings) -> None:
+    """block.glb, block.obj, block.solid.ply (``settings.mesh_formats``): every done building's solid (id ->
+    its buildings/ID.solid.npz, block frame) in one file, an object (node, face index) per building."""
+    from ..lod2.export import write_merged
+    from ..lod2.solid import load_solid
 
-    scene = trimesh.Scene()
-    for building_id, glb in parts.items():
-        part = trimesh.load(glb, force="scene")
-        for name, geometry in part.geometry.items():
-            scene.add_geometry(geometry, node_name=f"{building_id} {name}", geom_name=f"{building_id} {name}")
-    with atomic_path(path) as temporary:
-        temporary.write_bytes(scene.export(file_type="glb"))
+    solids = {building_id: load_solid(path) for building_id, path in parts.items()}
+    for suffix in settings.mesh_suffixes:
+        write_merged(solids, folder / mesh_files("block", suffix)[0])
 
 
 def altitude_offset(base_altitude, settings) -> float:
@@ -130,21 +136,25 @@ def write_building_cityjson(path: Path, building, solid, crs, origin, settings) 
                    attributes={building.id: height_attributes(building.heights.as_dict())})
 
 
-def write_block_cityjson(path: Path, parts: list[Path]) -> None:
-    """block.city.json: every done building's CityJSON (its buildings/ID.city.json) in one document."""
-    from ..lod2.cityjson import merge_city_json, write_document
+def write_block_cityjson(folder: Path, parts: list[Path]) -> None:
+    """block.city.json: every done building's CityJSON (its buildings/ID.city.json) in one document, and
+    block.city.jsonl: the same as CityJSONSeq, a building a line."""
+    from ..lod2.cityjson import merge_city_json, write_document, write_seq
 
-    write_document(merge_city_json([json.loads(part.read_text()) for part in parts]), path)
+    document = write_document(merge_city_json([json.loads(part.read_text()) for part in parts]),
+                              folder / "block.city.json")
+    write_seq(document, folder / "block.city.jsonl")
 
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings,
                 resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None,
-                surface: dict | None = None) -> dict:
+                surface: dict | None = None, ids: dict | None = None) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
     into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
     read in, and how each was found (``batch_sun``, ``batch_view``); ``surface``: the surface model's facts
-    (``engine.heights.surface.SurfaceModel.facts``)."""
+    (``engine.heights.surface.SurfaceModel.facts``); ``ids``: where the buildings' ids came from
+    (``engine.geo.footprints.IdChoice.as_dict``)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
@@ -167,11 +177,10 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
     write_ply(folder / "block.ply", points, {"height": points[:, 2], "building": index}, comments=comments)
     write_las(folder / "block.las", points, index, origin, photo.crs, np.concatenate(altitudes))
     if settings.mesh:
-        write_block_glb(folder / "block.glb",
-                        {entry["id"]: roots[entry["id"]] / f"buildings/{entry['id']}.glb" for entry in done})
+        write_block_meshes(folder, {entry["id"]: roots[entry["id"]] / f"buildings/{entry['id']}.solid.npz"
+                                    for entry in done}, settings)
     if settings.cityjson:
-        write_block_cityjson(folder / "block.city.json",
-                             [roots[entry["id"]] / f"buildings/{entry['id']}.city.json" for entry in done])
+        write_block_cityjson(folder, [roots[entry["id"]] / f"buildings/{entry['id']}.city.json" for entry in done])
     encoded, png = cv2.imencode(".png", cv2.cvtColor(photo.rgb, cv2.COLOR_RGB2BGR))
     with atomic_path(folder / "orthophoto.png") as temporary:
         temporary.write_bytes(png.tobytes())
@@ -179,7 +188,7 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
     manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
                 "crs_wkt": photo.crs, "origin": list(origin), "gsd": photo.gsd, **counts, "resumed": resumed,
                 "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
-                "footprints": str(Path(footprints).resolve()),
+                "footprints": str(Path(footprints).resolve()), **(ids or {}),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
                 "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view, "surface": surface,
                 "buildings": buildings}

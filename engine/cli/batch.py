@@ -16,20 +16,21 @@ def add_arguments(parser) -> None:
                         help="building footprints: GeoJSON, GeoPackage (.gpkg), Shapefile (.shp) or OpenStreetMap "
                              "(.osm, .pbf)")
     parser.add_argument("--out", required=True, help="the folder to write (re-run to resume)")
-    parser.add_argument("--id-field", help="the footprint property that names a building (default: the feature id)")
+    parser.add_argument("--id-field", help="the footprint property that names a building (default: the features' own "
+                                           "ids, else the first property such as osm_id or name that names each once)")
     parser.add_argument("--height-field", default="height", help="total height in metres (OSM: height)")
     parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
     add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
-                 "view_azimuth", "view_off_nadir", "points", "margin")
+                 "view_azimuth", "view_off_nadir", "points", "margin", "skip_edge")
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
     add_settings(parser, BatchRun, "limit")
     add_settings(parser, BatchSettings, "pipeline", "checkpoint", "seed")
     add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_settings(parser, BatchSettings, "mesh", "cityjson")
+    add_settings(parser, BatchSettings, "mesh", "mesh_formats", "cityjson")
     add_settings(parser, BatchSettings, "ndsm", "dsm", "dtm", "lidar", "heights_above_ground")
 
 
@@ -38,7 +39,7 @@ def run(args) -> int:
     from ..batch.runner import distributed
 
     settings = settings_from(args, BatchSettings, "points", "seed", "pipeline", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", "cityjson", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+                             "ridge_height", "storeys", "mesh", "mesh_formats", "cityjson", "skip_edge", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
                              "view_azimuth", "view_off_nadir", "ndsm", "dsm", "dtm", "lidar", "heights_above_ground",
                              fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
@@ -61,10 +62,23 @@ def run(args) -> int:
     if rank == 0:
         print_warnings(manifest)
     if rank == 0 and not args.quiet:
+        print(ids_summary(manifest))
         print(heights_summary(manifest))
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
     return 0
+
+
+def ids_summary(manifest: dict) -> str:
+    """One line: where the buildings' ids came from (engine.geo.footprints.choose_ids)."""
+    field, source = manifest.get("id_field"), manifest.get("id_from")
+    if source == "given":
+        return f"ids: from the footprints' {field!r} (--id-field)"
+    if source == "detected":
+        return f"ids: from the footprints' {field!r}, the first property naming each once (--id-field to choose)"
+    if source == "feature":
+        return "ids: the footprints' own feature ids"
+    return "ids: the footprints' order (building_00000...): no property names each once; give --id-field"
 
 
 def heights_summary(manifest: dict) -> str:

@@ -19,6 +19,13 @@ layer (closed ways and multipolygon relations), keeping those tagged
 ``building=*`` (not ``building=no``), with every tag among their attributes
 (GDAL's ``other_tags`` unpacked).
 
+Ids (:func:`choose_ids`): the ``id_field`` given; else the features' own ids (GeoJSON's feature ``id``,
+OSM's ``way/N``) where every feature has one and no two are alike; else the first id-like property
+(``ID_PROPERTIES``, then any other named like an id, in the file's order) whose values are so (``osm_id``,
+``name``...); else the own ids where there are some and the feature's order elsewhere (``building_00000``).
+A GeoPackage's or Shapefile's feature id numbers its rows, so it is no id. Each id is made file-name-safe
+(:func:`safe_id`); the list read says where they came from (``FootprintList.ids``).
+
 A footprint is kept as it comes; :func:`clean_polygon` decides what batch
 does with one: an invalid polygon is repaired with shapely's ``make_valid``,
 of a multipolygon the largest part is kept (said in the building's reason),
@@ -47,6 +54,71 @@ class Footprint:
     warnings: list = field(default_factory=list)  # what was wrong with the rest of the feature (ignored)
 
 
+# Properties that name a feature, the most telling first (lower case; compared so).
+ID_PROPERTIES = ("id", "osm_id", "@id", "osm_way_id", "fid", "gml_id", "cleabs", "uuid", "guid", "identifier",
+                 "building_id", "ref", "name")
+ID_NAME = re.compile(r"(^|[_:@.\s-])id([_:@.\s-]|$)|^(objectid|gid|ogc_fid|uid)$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class IdChoice:
+    """Where a footprint file's ids came from: ``field``, the property read (None: the features' own ids or
+    their order), and ``source``: "given" (the id field asked for), "feature" (the features' own ids),
+    "detected" (a property whose values name every feature once) or "order" (building_00000...)."""
+
+    field: str | None
+    source: str
+
+    def as_dict(self) -> dict:
+        return {"id_field": self.field, "id_from": self.source}
+
+
+class FootprintList(list):
+    """:func:`read_footprints`' footprints in the file's order, and ``ids``: where their ids came from."""
+
+    def __init__(self, footprints, ids: IdChoice):
+        super().__init__(footprints)
+        self.ids = ids
+
+
+def id_text(value) -> str:
+    """A value as an id: a string's text or a whole number's digits; "" for anything else (empty, a
+    measurement, a boolean, a list)."""
+    if isinstance(value, str) or isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return str(value).strip()
+    return ""
+
+
+def names_every_feature(values) -> bool:
+    texts = [id_text(value) for value in values]
+    return bool(texts) and all(texts) and len(set(texts)) == len(texts)
+
+
+def choose_ids(attributes: list, own: list, id_field: str | None = None) -> tuple[list, IdChoice]:
+    """Each feature's raw id (its ``attributes``, its ``own`` id or None) and where they came from
+    (module docstring)."""
+    if id_field:
+        return [properties.get(id_field) for properties in attributes], IdChoice(id_field, "given")
+    if names_every_feature(own):
+        return own, IdChoice(None, "feature")
+    names = list(dict.fromkeys(name for properties in attributes for name in properties))
+    known = sorted((name for name in names if name.lower() in ID_PROPERTIES),
+                   key=lambda name: ID_PROPERTIES.index(name.lower()))
+    for name in known + [name for name in names if name not in known and ID_NAME.search(name)]:
+        values = [properties.get(name) for properties in attributes]
+        if names_every_feature(values):
+            return values, IdChoice(name, "detected")
+    return own, IdChoice(None, "feature" if any(id_text(value) for value in own) else "order")
+
+
+def named(footprints: list, raw_ids: list) -> list:
+    """The footprints with their safe, unique ids (:func:`safe_id`) of ``raw_ids``."""
+    taken: set = set()
+    for index, (footprint, raw_id) in enumerate(zip(footprints, raw_ids)):
+        footprint.id = safe_id(raw_id, index, taken)
+    return footprints
+
+
 def safe_id(value, index: int, taken: set) -> str:
     """A file-name-safe, unique building id (the id field's value, else the feature's index)."""
     text = re.sub(r"[^A-Za-z0-9._-]+", "_", str(value)).strip("._") if value not in (None, "") else ""
@@ -73,9 +145,9 @@ def geojson_crs(document: dict, path) -> str | None:
     return f"EPSG:{match.group(1)}" if match else name
 
 
-def read_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
-    """Every feature of a footprint file, its geometry in ``target_crs``: GeoJSON here, the ``OGR_FORMATS``
-    through :func:`read_ogr_footprints`; one EngineError for a file that cannot be used at all (missing,
+def read_footprints(path, target_crs: str | None, id_field: str | None = None) -> FootprintList:
+    """Every feature of a footprint file, its geometry in ``target_crs``, its id (:func:`choose_ids`): GeoJSON
+    here, the ``OGR_FORMATS`` through :func:`read_ogr_footprints`; one EngineError for a file that cannot be used at all (missing,
     not GeoJSON, a CRS that cannot be reprojected)."""
     path = Path(path)
     if path.suffix.lower() in OGR_FORMATS:
@@ -95,8 +167,7 @@ def read_footprints(path, target_crs: str | None, id_field: str | None = None) -
         raise EngineError(f"footprints {path}: 'features' is a {json_kind(features)}, not a list of features")
     source_crs = geojson_crs(document, path)
     transform = reprojection(source_crs, target_crs, path)
-    taken: set = set()
-    footprints = []
+    footprints, own = [], []
     for index, feature in enumerate(features):
         warnings = []
         if not isinstance(feature, dict):
@@ -106,13 +177,14 @@ def read_footprints(path, target_crs: str | None, id_field: str | None = None) -
         if not isinstance(properties, (dict, type(None))):
             warnings.append(f"its properties are a {json_kind(properties)}, not an object: no attribute is read")
         properties = dict(properties) if isinstance(properties, dict) else {}
-        raw_id = properties.get(id_field) if id_field else feature.get("id", properties.get("id"))
+        own.append(feature.get("id"))
         geometry, problem = read_geometry(feature.get("geometry"), transform)
         if warnings and problem == "the feature has no geometry":
             problem = warnings.pop()
-        footprints.append(Footprint(id=safe_id(raw_id, index, taken), geometry=geometry, attributes=properties,
-                                    problem=problem, warnings=warnings))
-    return footprints
+        footprints.append(Footprint(id="", geometry=geometry, attributes=properties, problem=problem,
+                                    warnings=warnings))
+    raw_ids, ids = choose_ids([footprint.attributes for footprint in footprints], own, id_field)
+    return FootprintList(named(footprints, raw_ids), ids)
 
 
 # Suffix -> (format, the layer to read: None for the first layer of polygons), read with GDAL's drivers.
@@ -129,11 +201,10 @@ def osm_tags(other_tags: str | None) -> dict:
     return {unescape(key): unescape(value) for key, value in pairs}
 
 
-def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = None) -> list[Footprint]:
+def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = None) -> FootprintList:
     """The features of a GeoPackage, Shapefile or OpenStreetMap file (``OGR_FORMATS``; module docstring),
-    read with GDAL's driver through pyogrio, as :func:`read_footprints` gives them: the id from
-    ``id_field``, else an ``id`` attribute, else the feature id (OSM: ``way/N`` or ``relation/N``); the
-    attributes (OSM: the tags); the geometry (2-D) in ``target_crs``. One EngineError for a file that
+    read with GDAL's driver through pyogrio, as :func:`read_footprints` gives them: the id as
+    :func:`choose_ids` finds it (OSM's own: ``way/N`` or ``relation/N``); the attributes (OSM: the tags); the geometry (2-D) in ``target_crs``. One EngineError for a file that
     cannot be read, a layer without polygons, a CRS that is missing or cannot be reprojected."""
     import pyogrio
     import pyogrio.raw
@@ -154,7 +225,7 @@ def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = Non
                                   f"polygons")
             layer = polygons[0]
         info = pyogrio.read_info(path, layer=layer)
-        _, fids, geometries, columns = pyogrio.raw.read(path, layer=layer, return_fids=True)[:4]
+        _, _, geometries, columns = pyogrio.raw.read(path, layer=layer)[:4]
     except (DataSourceError, DataLayerError) as error:
         raise EngineError(f"footprints {path} cannot be read as {kind} ({error})") from None
     source_crs, names = info["crs"], list(info["fields"])
@@ -165,9 +236,8 @@ def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = Non
         raise EngineError(f"the orthophoto has no CRS (a world file without .prj) and footprints {path} are "
                           f"OpenStreetMap's WGS 84: put the image's .prj beside it")
     transform = reprojection(source_crs, target_crs, path)
-    taken: set = set()
-    footprints = []
-    for index, (fid, wkb) in enumerate(zip(fids, geometries)):
+    footprints, own = [], []
+    for index, wkb in enumerate(geometries):
         attributes = {name: value.item() if isinstance(value, np.generic) else value
                       for name, value in zip(names, (column[index] for column in columns))}
         if kind == "OpenStreetMap":
@@ -175,11 +245,10 @@ def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = Non
                           if value is not None and name != "other_tags"} | osm_tags(attributes.get("other_tags"))
             if attributes.get("building", "no") == "no":
                 continue  # land use, parks, building parts: not building outlines
-            own_id = f"way/{attributes['osm_way_id']}" if attributes.get("osm_way_id") else \
-                f"relation/{attributes.get('osm_id')}"
+            own.append(f"way/{attributes['osm_way_id']}" if attributes.get("osm_way_id") else
+                       f"relation/{attributes.get('osm_id')}")
         else:
-            own_id = attributes.get("id", fid)
-        raw_id = attributes.get(id_field) if id_field else own_id
+            own.append(None)  # a GeoPackage's or Shapefile's feature id numbers its rows
         geometry = None
         try:
             if wkb is not None:
@@ -190,13 +259,13 @@ def read_ogr_footprints(path, target_crs: str | None, id_field: str | None = Non
                     geometry = shapely.transform(geometry, transform)
         except (ValueError, TypeError, shapely.errors.GEOSException):
             geometry = None  # recorded by batch as "not a polygon"
-        footprints.append(Footprint(id=safe_id(raw_id, len(footprints), taken), geometry=geometry,
-                                    attributes=attributes))
+        footprints.append(Footprint(id="", geometry=geometry, attributes=attributes))
     if not footprints:
         tagged = " tagged building=*" if kind == "OpenStreetMap" else ""
         raise EngineError(f"footprints {path} have no features{tagged} in layer {layer!r}: give a file of "
                           f"building outlines")
-    return footprints
+    raw_ids, ids = choose_ids([footprint.attributes for footprint in footprints], own, id_field)
+    return FootprintList(named(footprints, raw_ids), ids)
 
 
 def json_kind(value) -> str:

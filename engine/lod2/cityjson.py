@@ -1,7 +1,11 @@
 """CityJSON 2.0 of building solids: LoD2 Solids with semantic surfaces, for the urban-modelling tools.
 
-Each building is a ``Building`` city object with one ``Solid`` geometry (lod
-"2.2": planar roof faces, no overhangs). Its shell lists every planar face as
+Each building is a ``Building`` city object with two ``Solid`` geometries: lod
+"2.2" (planar roof faces, no overhangs), then lod "1.2", its block (Biljecki et
+al.'s LoD 1.2, as CityJSON and the 3D BAG use the LoDs: a flat-topped prism on
+the footprint): the LoD2 solid's ground face extruded from its base to its top
+(the recorded top height), so the block holds the LoD2 solid. The 3D BAG's
+LoD 1.2 stops at the roof's 70th height percentile instead. Its shell lists every planar face as
 a polygon (outer ring counter-clockwise seen from outside, then holes), and
 ``semantics`` names each face GroundSurface, WallSurface or RoofSurface.
 Vertices are integers under ``transform`` (CityJSON's compression), at
@@ -25,7 +29,8 @@ the caller's ``offset`` adds the ground's altitude (a batch with a DTM: each
 building's ``aim2pc_base_altitude``).
 
 Attributes, as the 3D BAG gives them (under the ``aim2pc_`` prefix): units,
-heights and their source (``height_attributes``), the roof type
+heights, their source, their sigmas and whether they are the default's
+(``height_attributes``), the roof type
 (``roof_type``), and the quality: the solid's warnings, whether it fell back
 to a flat roof, its roof planes, how far its roof is from them and how many
 faces were written triangulated (``aim2pc_off_plane``: the largest distance
@@ -43,6 +48,7 @@ from .solid import BuildingSolid, GROUND, ROOF, WALL
 
 SEMANTIC_TYPES = {GROUND: "GroundSurface", WALL: "WallSurface", ROOF: "RoofSurface"}
 LOD = "2.2"
+BLOCK_LOD = "1.2"
 PLANARITY_TOLERANCE = 0.01  # metres: what val3dity's planarity check allows by default
 HORIZONTAL_SLOPE = 0.02  # a roof plane rising less than 2 cm a metre (about 1 degree) is flat
 
@@ -60,12 +66,14 @@ def reference_system_url(crs) -> str | None:
 
 def height_attributes(heights: dict) -> dict:
     """The attributes of a building's heights in metres (``Heights.as_dict()``, or a reconstruction's
-    settings): base, eave and top height and the rule that gave them, with the image's uncertainty where it
-    gave them."""
+    settings): base, eave and top height, the rule that gave them and whether it was the default (two storeys
+    and the hip-roof prior's rise: no reading of this building), with the surface model's or the image's
+    uncertainty where they gave them."""
     attributes = {"aim2pc_base_height": round(float(heights["base_height"]), 3),
                   "aim2pc_eave_height": round(float(heights["eave_height"]), 3),
                   "aim2pc_top_height": round(float(heights["top_height"]), 3),
-                  "aim2pc_height_source": heights["height_source"]}
+                  "aim2pc_height_source": heights["height_source"],
+                  "aim2pc_default_heights": heights["height_source"] == "default"}
     for key in ("eave_sigma", "top_sigma", "base_altitude"):
         if heights.get(key) is not None:
             attributes[f"aim2pc_{key}"] = round(float(heights[key]), 3)
@@ -120,6 +128,36 @@ def _shell(solid: BuildingSolid, written: np.ndarray, base: int):
     return surfaces, kinds, triangulated, worst
 
 
+def _block_shell(solid: BuildingSolid, written: np.ndarray, base: int):
+    """The LoD 1.2 block of a solid (module docstring) as CityJSON surfaces and kinds, and its top's vertices
+    (``written``: the solid's vertices as written; the top's are numbered after them, from ``base``): the
+    ground face as it is, a wall on each of its outer edges, the top the ground turned over."""
+    top = written[:, 2].max()
+    grounds = [surface.rings for surface in solid.surfaces if surface.kind == GROUND]
+    edges = {(ring[k], ring[(k + 1) % len(ring)]) for rings in grounds for ring in rings for k in range(len(ring))}
+    used = sorted({int(v) for rings in grounds for ring in rings for v in ring})
+    lifted = {vertex: base + len(written) + number for number, vertex in enumerate(used)}
+    surfaces = [[[int(v) + base for v in ring] for ring in rings] for rings in grounds]
+    kinds = [GROUND] * len(grounds)
+    for a, b in sorted(edges):
+        if (b, a) not in edges:  # an edge between two ground faces has no wall
+            # The ground runs a -> b seen from below; the wall runs b -> a along its foot, seen from outside.
+            surfaces.append([[int(b) + base, int(a) + base, lifted[int(a)], lifted[int(b)]]])
+            kinds.append(WALL)
+    surfaces += [[[lifted[int(v)] for v in reversed(ring)] for ring in rings] for rings in grounds]
+    kinds += [ROOF] * len(grounds)
+    tops = written[used].copy()
+    tops[:, 2] = top
+    return surfaces, kinds, tops
+
+
+def _solid_geometry(lod: str, shell: list, surface_kinds: list) -> dict:
+    kinds = sorted(SEMANTIC_TYPES)
+    return {"type": "Solid", "lod": lod, "boundaries": [shell],
+            "semantics": {"surfaces": [{"type": SEMANTIC_TYPES[k]} for k in kinds],
+                          "values": [[kinds.index(kind) for kind in surface_kinds]]}}
+
+
 def city_json(solids: dict, units: str = "metres", precision: float = 0.001, reference_system: str | None = None,
               offset=(0.0, 0.0, 0.0), attributes: dict | None = None) -> dict:
     """The CityJSON document of solids (name -> BuildingSolid), moved by ``offset`` (say, a block's origin in
@@ -136,10 +174,10 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
     # A translate on the grid of the scale: documents merge (merge_city_json) by whole steps, exactly.
     translate = _decimal(np.floor(everything.min(axis=0) / precision) * precision, precision)
     objects, vertices, base = {}, [], 0
-    kinds = sorted(SEMANTIC_TYPES)
     for name, solid in solids.items():
         quantised = np.round((solid.vertices + offset - translate) / precision).astype(np.int64)
         shell, surface_kinds, triangulated, worst = _shell(solid, quantised * precision, base)
+        block, block_kinds, tops = _block_shell(solid, quantised, base)
         objects[str(name)] = {
             "type": "Building",
             "attributes": {"aim2pc_units": units, **(attributes or {}).get(name, {}),
@@ -148,12 +186,10 @@ def city_json(solids: dict, units: str = "metres", precision: float = 0.001, ref
                            "aim2pc_warnings": [str(warning) for warning in solid.warnings],
                            "aim2pc_off_plane": round(worst, 4),
                            "aim2pc_triangulated_faces": triangulated},
-            "geometry": [{"type": "Solid", "lod": LOD, "boundaries": [shell],
-                          "semantics": {"surfaces": [{"type": SEMANTIC_TYPES[k]} for k in kinds],
-                                        "values": [[kinds.index(kind) for kind in surface_kinds]]}}],
+            "geometry": [_solid_geometry(LOD, shell, surface_kinds), _solid_geometry(BLOCK_LOD, block, block_kinds)],
         }
-        vertices.append(quantised)
-        base += len(solid.vertices)
+        vertices += [quantised, tops]
+        base += len(quantised) + len(tops)
     return _document(objects, np.concatenate(vertices), translate, precision, reference_system)
 
 
@@ -175,9 +211,10 @@ def _document(objects: dict, quantised: np.ndarray, translate, precision: float,
             "metadata": metadata, "CityObjects": objects, "vertices": quantised.tolist()}
 
 
-def _renumber(boundaries, base: int):
+def _renumber(boundaries, base):
+    """Boundaries with each vertex index moved by ``base`` (a number) or mapped by it (a dict)."""
     if isinstance(boundaries, int):
-        return boundaries + base
+        return base[boundaries] if isinstance(base, dict) else boundaries + base
     return [_renumber(part, base) for part in boundaries]
 
 
@@ -204,6 +241,36 @@ def merge_city_json(documents: list) -> dict:
             objects[name] = {**city_object, "geometry": geometry}
         base += len(vertices[-1])
     return _document(objects, np.concatenate(vertices), translate, precision, systems.pop())
+
+
+def city_json_seq(document: dict) -> list:
+    """A document as CityJSONSeq (CityJSON 2.0, as cjio and the 3D BAG stream it): first the document without
+    its city objects and vertices (its transform and metadata), then one ``CityJSONFeature`` per city object,
+    each with its own vertices (numbered from 0, under the first line's transform)."""
+    vertices = np.asarray(document["vertices"], dtype=np.int64).reshape(-1, 3)
+    lines = [{**document, "CityObjects": {}, "vertices": []}]
+    for name, city_object in document["CityObjects"].items():
+        used = sorted({vertex for part in city_object["geometry"] for vertex in _flat(part["boundaries"])})
+        local = {vertex: number for number, vertex in enumerate(used)}
+        geometry = [{**part, "boundaries": _renumber(part["boundaries"], local)} for part in city_object["geometry"]]
+        lines.append({"type": "CityJSONFeature", "id": name, "CityObjects": {name: {**city_object, "geometry": geometry}},
+                      "vertices": vertices[used].tolist()})
+    return lines
+
+
+def _flat(boundaries) -> list:
+    if isinstance(boundaries, int):
+        return [boundaries]
+    return [vertex for part in boundaries for vertex in _flat(part)]
+
+
+def write_seq(document: dict, path) -> list:
+    """Write :func:`city_json_seq` of a document to ``path`` (atomically), one JSON text a line; returns the
+    lines."""
+    lines = city_json_seq(document)
+    with atomic_path(path) as temporary:
+        temporary.write_text("".join(json.dumps(line, separators=(",", ":")) + "\n" for line in lines))
+    return lines
 
 
 def write_document(document: dict, path) -> dict:

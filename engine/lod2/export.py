@@ -9,8 +9,9 @@ Y up, so both are written with the engine's z-up frame turned by ``y_up``:
 (x, y, z) -> (x, z, -y). Their importers turn that back, so every format
 opens upright, standing where its PLY cloud stands.
 
-``write_merged_glb`` puts many solids (a city block) into one GLB, a node per
-building and kind. Every file is written atomically.
+``write_merged`` puts many solids (a city block) into one file of any of the
+three: an OBJ object, GLB nodes or a PLY ``building`` face index per building.
+Every file is written atomically.
 """
 from __future__ import annotations
 
@@ -59,13 +60,18 @@ def _kind_meshes(solid: BuildingSolid):
     return parts
 
 
-def _write_obj(solid: BuildingSolid, path: Path, temporary: Path) -> None:
+def _write_obj(solids: dict, path: Path, temporary: Path) -> None:
+    """OBJ of solids (name -> BuildingSolid): an object per solid, a group and material per kind in it."""
     library = path.with_suffix(".mtl")
-    lines = ["# Y up: x, then the height, then minus the engine's y", f"mtllib {library.name}", "o building"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in y_up(solid.vertices)]
-    for kind, name in enumerate(KINDS):
-        lines += [f"g {name}", f"usemtl {name}"]
-        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in solid.faces[solid.face_kinds == kind]]
+    lines = ["# Y up: x, then the height, then minus the engine's y", f"mtllib {library.name}"]
+    first = 1  # OBJ counts vertices from 1, over the whole file
+    for building, solid in solids.items():
+        lines.append(f"o {building}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in y_up(solid.vertices)]
+        for kind, name in enumerate(KINDS):
+            lines += [f"g {name}", f"usemtl {name}"]
+            lines += [f"f {a + first} {b + first} {c + first}" for a, b, c in solid.faces[solid.face_kinds == kind]]
+        first += len(solid.vertices)
     materials = []
     for name, colour in KIND_COLOURS.items():
         materials += [f"newmtl {name}", "Kd {:.3f} {:.3f} {:.3f}".format(*colour), "Ka 0 0 0", "d 1", ""]
@@ -74,40 +80,59 @@ def _write_obj(solid: BuildingSolid, path: Path, temporary: Path) -> None:
     temporary.write_text("\n".join(lines) + "\n")
 
 
-def write_mesh(solid: BuildingSolid, path) -> Path:
-    """Write a solid as OBJ (with its .mtl), PLY or GLB, chosen by the file name; returns the path."""
+def _ply_bytes(solids: dict, merged: bool) -> bytes:
+    """Binary PLY of solids in one mesh, z up: a ``kind`` per face, and merged a ``building`` (the solid's index
+    in ``solids``)."""
     import trimesh
 
-    path = Path(path)
+    parts = list(solids.values())
+    starts = np.cumsum([0] + [len(solid.vertices) for solid in parts])[:-1]
+    mesh = trimesh.Trimesh(np.concatenate([solid.vertices for solid in parts]),
+                           np.concatenate([solid.faces + start for solid, start in zip(parts, starts)]), process=False)
+    mesh.face_attributes["kind"] = np.concatenate([solid.face_kinds for solid in parts]).astype(np.uint8)
+    if merged:
+        mesh.face_attributes["building"] = np.concatenate(
+            [np.full(len(solid.faces), number, np.int32) for number, solid in enumerate(parts)])
+    return mesh.export(file_type="ply", encoding="binary")
+
+
+def _write(solids: dict, path: Path, merged: bool) -> Path:
+    """Solids (name -> BuildingSolid, one frame) in one file of the format its name says; ``merged``: a node
+    (GLB) or a ``building`` face index (PLY) per solid."""
+    import trimesh
+
     suffix = _format_of(path)
     with atomic_path(path) as temporary:
         if suffix == ".obj":
-            _write_obj(solid, path, temporary)
+            _write_obj(solids, path, temporary)
         elif suffix == ".ply":
-            mesh = solid.to_trimesh()
-            mesh.face_attributes["kind"] = solid.face_kinds.astype(np.uint8)
-            temporary.write_bytes(mesh.export(file_type="ply", encoding="binary"))
+            temporary.write_bytes(_ply_bytes(solids, merged))
         else:
             scene = trimesh.Scene()
-            for name, mesh in _kind_meshes(solid):
-                scene.add_geometry(mesh, node_name=name, geom_name=name)
+            for building, solid in solids.items():
+                for name, mesh in _kind_meshes(solid):
+                    label = f"{building} {name}" if merged else name
+                    scene.add_geometry(mesh, node_name=label, geom_name=label)
             temporary.write_bytes(scene.export(file_type="glb"))
     return path
 
 
-def write_merged_glb(solids: dict, path) -> Path:
-    """One GLB of many solids (name -> BuildingSolid, all in one frame), a node per building and kind."""
-    import trimesh
+def write_mesh(solid: BuildingSolid, path) -> Path:
+    """Write a solid as OBJ (with its .mtl), PLY or GLB, chosen by the file name; returns the path."""
+    return _write({"building": solid}, Path(path), merged=False)
 
+
+def write_merged(solids: dict, path) -> Path:
+    """Many solids (name -> BuildingSolid, all in one frame: a city block) in one OBJ (an object per solid, with
+    its .mtl), PLY (a ``building`` index per face) or GLB (a node per solid and kind), chosen by the name."""
+    if not solids:
+        raise EngineError("no building solids to merge into a block")
+    return _write(solids, Path(path), merged=True)
+
+
+def write_merged_glb(solids: dict, path) -> Path:
+    """:func:`write_merged` into a file that must be a GLB."""
     path = Path(path)
     if _format_of(path) != ".glb":
         raise EngineError(f"a merged block is written as GLB: name it .glb, not {path.name}")
-    if not solids:
-        raise EngineError("no building solids to merge into a block")
-    scene = trimesh.Scene()
-    for building, solid in solids.items():
-        for name, mesh in _kind_meshes(solid):
-            scene.add_geometry(mesh, node_name=f"{building} {name}", geom_name=f"{building} {name}")
-    with atomic_path(path) as temporary:
-        temporary.write_bytes(scene.export(file_type="glb"))
-    return path
+    return write_merged(solids, path)
