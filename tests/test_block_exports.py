@@ -5,6 +5,7 @@ solids as GLB, OBJ and PLY, and CityJSON with LoD 1.2 beside 2.2 and its quality
 import json
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import jsonschema
@@ -85,6 +86,34 @@ def test_a_footprint_the_edge_cuts_is_kept_flagged_and_reconstructed_inside(edge
     assert solid.bounds[0, 0] == pytest.approx(left, abs=0.2)
     assert solid.bounds[1, 0] == pytest.approx(left + EDGE_INSIDE_M, abs=0.3)
     assert cut["centroid"][0] == pytest.approx(ORIGIN[0] + EDGE_INSIDE_M / 2, abs=0.3)  # the inside part's
+
+
+BLOCK_SCENE = textwrap.dedent("""
+    import json, os, sys
+    import bpy
+    from aim2pc_addon.block.operators import load_block
+    from aim2pc_addon.block.scene import build_block
+
+    out = sys.argv[1]
+    manifest = json.load(open(os.path.join(out, "manifest.json")))
+    clouds, solids = load_block(out, manifest, clouds=False, solids=True)
+    built = build_block(bpy.context.scene, manifest, clouds, out, "SEPARATE", solids)
+    print("REPORT" + json.dumps({obj.name: obj["aim2pc_warnings"] for obj in built["buildings"]}), flush=True)
+    os._exit(0)  # the bpy module's teardown is no part of the test
+""")
+
+
+@pytest.mark.blender
+@pytest.mark.slow
+def test_the_edge_warning_reaches_the_buildings_blender_object(edge_block):
+    _, _, out, _ = edge_block
+    done = subprocess.run([sys.executable, "-c", BLOCK_SCENE, str(out)], capture_output=True, text=True, timeout=300,
+                          cwd=REPO)
+    assert done.returncode == 0, done.stderr[-2000:]
+    warnings = json.loads(done.stdout.split("REPORT", 1)[1])
+    assert sorted(warnings) == ["4101", "4102", "4103", "4104"]
+    assert "image edge" in warnings["4101"]
+    assert not any("image edge" in text for name, text in warnings.items() if name != "4101")
 
 
 @pytest.mark.slow
