@@ -113,3 +113,37 @@ def test_split_platform_build_gives_valid_zips_with_their_platforms_wheels(tmp_p
         assert f"platforms = [\"{platform}\"]" in zipfile.ZipFile(path).read("blender_manifest.toml").decode()
     assert capsys.readouterr().out.count("validates") == 4
     assert not list((tmp_path / "dist").glob("aim2pc_release_*"))  # the staged copy is gone
+
+
+def test_host_platform_names_a_built_zip():
+    assert tool.host_platform("linux", "x86_64") == "linux-x64"
+    assert tool.host_platform("win32", "AMD64") == "windows-x64"
+    assert tool.host_platform("darwin", "arm64") == "macos-arm64"
+    assert tool.host_platform("darwin", "x86_64") == "macos-x64"
+    with pytest.raises(SystemExit, match="linux-arm64"):
+        tool.host_platform("linux", "aarch64")
+
+
+# Two real pins: a binary wheel for each platform and a pure one (which pulls in numpy, dropped). The full set
+# is 558 MB of wheels, too much for a test: `python tools/build_extension.py dist/ --install-check` builds it.
+SMALL_BUNDLE = ("mapbox-earcut==1.0.3", "plyfile==1.1")
+
+
+@pytest.mark.slow
+def test_real_wheels_build_every_platforms_zip_and_the_hosts_installs_and_enables(tmp_path, capsys):
+    """Needs PyPI: the fetch downloads each platform's wheels of SMALL_BUNDLE (about 0.5 MB)."""
+    tool.fetch(tmp_path / "wheels", SMALL_BUNDLE)
+    names = sorted(path.name for path in (tmp_path / "wheels").glob("*.whl"))
+    assert [name for name in names if name.startswith("plyfile")] == ["plyfile-1.1-py3-none-any.whl"]
+    assert len([name for name in names if name.startswith("mapbox_earcut-1.0.3-cp311-")]) == 4, names
+    zips = tool.build(tmp_path / "dist", tmp_path / "wheels", SMALL_BUNDLE)
+    assert sorted(zips) == sorted(tool.PLATFORMS)
+    assert capsys.readouterr().out.count("validates") == 4
+    for platform, path in zips.items():
+        inside = sorted(Path(n).name for n in zipfile.ZipFile(path).namelist() if n.endswith(".whl"))
+        assert len(inside) == 2 and "plyfile-1.1-py3-none-any.whl" in inside, (platform, inside)
+        assert inside == tool.platform_wheels(names, platform)
+    report = tool.install_check(zips[tool.host_platform()], SMALL_BUNDLE)
+    assert report["enabled"] and sorted(report["found"]) == ["mapbox_earcut", "plyfile"]
+    assert all(origin.startswith(report["local"]) for origin in report["found"].values()), report
+    assert "installed, enabled at the next start; 2 packages import from its bundled wheels" in capsys.readouterr().out

@@ -2,9 +2,12 @@
 
     python tools/build_extension.py dist/                 # fetch, build, validate, list
     python tools/build_extension.py dist/ --no-fetch      # the wheels already in wheels/
-    python tools/build_extension.py dist/ --install-check # and install the Linux zip into a scratch Blender
+    python tools/build_extension.py dist/ --install-check # and install this machine's zip into a scratch Blender
+    python tools/build_extension.py dist/ --wheels small/ --requirements plyfile==1.1 mapbox-earcut==1.0.3
+                                                          # a bundle of those alone (tests/test_release.py)
 
-1. ``fetch``: ``pip download --only-binary :all: --platform ... --python-version 3.11`` of ``BUNDLED`` and
+1. ``fetch``: ``pip download --only-binary :all: --platform ... --python-version 3.11`` of ``BUNDLED`` (or the
+   pins given with ``--requirements``) and
    their dependencies, with numpy held at 1.26 (Blender 4.2 and 5.0 ship it), for each of ``PLATFORMS``,
    into ``wheels/`` (ignored by git); numpy's own wheels are dropped (Blender provides it).
 2. ``release_manifest``: the repository's ``blender_manifest.toml`` plus ``platforms`` and ``wheels``
@@ -39,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 # platform below; requirements.txt's ranges allow each (tests/test_release.py).
 BUNDLED = ("opencv-python-headless==4.10.0.84", "plyfile==1.1", "scipy==1.13.1", "trimesh==4.5.3", "tqdm==4.67.1",
            "rasterio==1.4.1", "shapely==2.0.6", "pyproj==3.6.1", "laspy==2.5.4", "pyogrio==0.13.0",
-           "mapbox-earcut==1.0.3")
+           "mapbox-earcut==1.0.3", "lazrs==0.6.3")
 NUMPY = "numpy==1.26.4"  # what Blender 4.2 to 5.0 ship: the bundle must install beside it
 # Blender's platform -> pip's --platform tags (the oldest OS each wheel may ask for: macOS 12, glibc 2.28).
 PLATFORMS = {
@@ -80,15 +83,15 @@ def distribution(wheel: str) -> str:
     return normalised(wheel.split("-")[0])
 
 
-def fetch(folder: Path) -> None:
-    """Download the bundled wheels and their dependencies for every platform into ``folder``."""
+def fetch(folder: Path, requirements=BUNDLED) -> None:
+    """Download the wheels of ``requirements`` and their dependencies for every platform into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     for platform, tags in PLATFORMS.items():
         with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as constraints:
             constraints.write(NUMPY + "\n")
         command = [sys.executable, "-m", "pip", "download", "-q", "--disable-pip-version-check", "--only-binary",
                    ":all:", *[f"--platform={tag}" for tag in tags], "--python-version", "3.11", "-c",
-                   constraints.name, "-d", str(folder), *BUNDLED]
+                   constraints.name, "-d", str(folder), *requirements]
         print(f"fetching the wheels for {platform}", flush=True)
         try:
             result = subprocess.run(command, capture_output=True, text=True)
@@ -106,9 +109,10 @@ def platform_wheels(wheels, platform: str, ext=None) -> list[str]:
     return sorted(w for w in wheels if ext.blender_platform_compatible_with_wheel_platform_from_filepath(platform, w))
 
 
-def check_wheels(wheels: list[str], ext=None) -> list[str]:
+def check_wheels(wheels: list[str], ext=None, requirements=BUNDLED) -> list[str]:
     """What is wrong with this set of wheels as the bundle ([] when nothing): every platform needs one wheel of
-    each distribution, for CPython 3.11, and every bundled pin and its dependencies at the pinned versions."""
+    each distribution, for CPython 3.11, and every pin of ``requirements`` and its dependencies at the pinned
+    versions."""
     ext = ext or blender_ext()
     problems = []
     for wheel in wheels:
@@ -118,7 +122,7 @@ def check_wheels(wheels: list[str], ext=None) -> list[str]:
         if distribution(wheel) == "numpy":
             problems.append(f"{wheel}: Blender provides numpy")
     everywhere = {distribution(w) for w in wheels}
-    pinned = {normalised(pin.split("==")[0]): pin.split("==")[1] for pin in BUNDLED}
+    pinned = {normalised(pin.split("==")[0]): pin.split("==")[1] for pin in requirements}
     for platform in PLATFORMS:
         names = [distribution(w) for w in platform_wheels(wheels, platform, ext)]
         for name in sorted(everywhere | set(pinned)):
@@ -131,11 +135,11 @@ def check_wheels(wheels: list[str], ext=None) -> list[str]:
     return problems
 
 
-def release_manifest(manifest: str, wheels: list[str], ext=None) -> str:
+def release_manifest(manifest: str, wheels: list[str], ext=None, requirements=BUNDLED) -> str:
     """The repository's manifest (TOML text) with the release's ``platforms`` and ``wheels`` (paths under
     ``./wheels/``), placed among the top-level keys before its first table; raises ValueError naming what is
     wrong with the wheels."""
-    problems = check_wheels(wheels, ext)
+    problems = check_wheels(wheels, ext, requirements)
     if problems:
         raise ValueError("the bundled wheels are incomplete:\n" + "\n".join(problems))
     if re.search(r"^\s*(platforms|wheels)\s*=", manifest, re.M):
@@ -187,11 +191,12 @@ def run_blender_ext(*args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(blender_ext_path()), *args], capture_output=True, text=True)
 
 
-def build(out: Path, wheels_folder: Path) -> dict[str, Path]:
-    """Build, validate and check the zips of every platform into ``out``; returns platform -> zip."""
+def build(out: Path, wheels_folder: Path, requirements=BUNDLED) -> dict[str, Path]:
+    """Build, validate and check the zips of every platform into ``out`` from the wheels of ``requirements``;
+    returns platform -> zip."""
     ext = blender_ext()
     wheels = sorted(w.name for w in wheels_folder.glob("*.whl"))
-    manifest = release_manifest((REPO / "blender_manifest.toml").read_text(), wheels, ext)
+    manifest = release_manifest((REPO / "blender_manifest.toml").read_text(), wheels, ext, requirements)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="aim2pc_release_", dir=out) as source:
         stage(Path(source), wheels_folder, manifest)
@@ -227,42 +232,60 @@ bpy.ops.wm.save_userpref()
 print(sorted(result))
 """
 # A second start of Blender, as a user's next session: its extensions' wheel folder is on sys.path ahead of
-# every other site-packages.
+# every other site-packages. It imports the engine's packages whose distributions (argv[1], JSON) are bundled.
 CHECK = """
-import importlib, importlib.util, json, os, sys
+import importlib, importlib.util, json, os, re, sys
 import bpy
 bpy.ops.preferences.addon_enable(module="bl_ext.user_default.aim2pc")
 addon = importlib.import_module("bl_ext.user_default.aim2pc.aim2pc_addon")
 local = os.path.realpath(bpy.utils.user_resource("EXTENSIONS", path=".local"))
+bundled = set(json.loads(sys.argv[1]))
 found = {}
-for name in addon.common.deps.REQUIREMENTS:
-    spec = importlib.util.find_spec(name)
-    found[name] = None if spec is None else os.path.realpath(spec.origin)
-    if name != "torch":
+for name, requirement in addon.common.deps.REQUIREMENTS.items():
+    if re.sub(r"[-_.]+", "-", re.split(r"[=<>!~ ]", requirement)[0]).lower() in bundled:
+        spec = importlib.util.find_spec(name)
+        found[name] = None if spec is None else os.path.realpath(spec.origin)
         importlib.import_module(name)  # the bundled build imports beside Blender's numpy
 print(json.dumps({"enabled": "bl_ext.user_default.aim2pc" in bpy.context.preferences.addons, "local": local,
-                  "found": found, "numpy": importlib.import_module("numpy").__version__}))
+                  "found": found, "numpy": importlib.import_module("numpy").__version__,
+                  "torch": getattr(importlib.util.find_spec("torch"), "origin", None)}))
 """
 
 
-def install_check(path: Path) -> None:
+def host_platform(platform: str = sys.platform, machine: str | None = None) -> str:
+    """This machine's entry of ``PLATFORMS`` (Blender's platform name)."""
+    import platform as platform_module
+
+    machine = (machine or platform_module.machine()).lower()
+    arch = "arm64" if machine in ("arm64", "aarch64") else "x64"
+    system = {"linux": "linux", "win32": "windows", "darwin": "macos"}.get(platform, platform)
+    name = f"{system}-{arch}"
+    if name not in PLATFORMS:
+        raise SystemExit(f"no release zip is built for {name}")
+    return name
+
+
+def install_check(path: Path, requirements=BUNDLED) -> dict:
     """Install ``path`` into a scratch Blender user folder (the bpy module), start Blender again, enable it
-    and check that every engine package but torch imports from the extensions' wheel folder."""
+    and check that the engine packages of ``requirements`` import from the extensions' wheel folder; returns
+    what the second start found."""
+    bundled = sorted(normalised(pin.split("==")[0]) for pin in requirements)
     with tempfile.TemporaryDirectory(prefix="aim2pc_install_") as user:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user, PYTHONPATH="")
-        for script, argument in ((INSTALL, str(path)), (CHECK, "")):
+        for script, argument in ((INSTALL, str(path)), (CHECK, json.dumps(bundled))):
             result = subprocess.run([sys.executable, "-c", script, argument], capture_output=True, text=True,
                                     env=env, cwd=user)
             if result.returncode != 0:
                 raise SystemExit(f"installing {path.name} failed:\n{result.stdout[-3000:]}{result.stderr[-3000:]}")
         report = json.loads(result.stdout.strip().splitlines()[-1])
     outside = {name: origin for name, origin in report["found"].items()
-               if name != "torch" and not (origin or "").startswith(report["local"])}
-    if not report["enabled"] or outside:
+               if not (origin or "").startswith(report["local"])}
+    if not report["enabled"] or outside or not report["found"]:
         raise SystemExit(f"{path.name}: enabled {report['enabled']}, not from the bundled wheels: {outside}")
-    print(f"{path.name}: installed, enabled at the next start; {len(report['found']) - 1} packages import "
+    print(f"{path.name}: installed, enabled at the next start; {len(report['found'])} packages import "
           f"from its bundled wheels ({report['local']}) beside Blender's numpy {report['numpy']}; torch: "
-          f"{report['found']['torch'] or 'not found (the preferences install it)'}")
+          f"{report['torch'] or 'not found (the preferences install it)'}")
+    return report
 
 
 def main(argv=None) -> int:
@@ -270,13 +293,16 @@ def main(argv=None) -> int:
     parser.add_argument("out", type=Path, help="where the zips go")
     parser.add_argument("--wheels", type=Path, default=REPO / "wheels", help="the wheel folder (default: wheels/)")
     parser.add_argument("--no-fetch", action="store_true", help="build from the wheels already there")
-    parser.add_argument("--install-check", action="store_true", help="install the Linux zip into a scratch Blender")
+    parser.add_argument("--install-check", action="store_true",
+                        help="install this machine's zip into a scratch Blender and enable it")
+    parser.add_argument("--requirements", nargs="+", default=list(BUNDLED), metavar="PIN",
+                        help="bundle these pins (name==version) instead of every engine package but torch")
     args = parser.parse_args(argv)
     if not args.no_fetch:
-        fetch(args.wheels)
-    zips = build(args.out.resolve(), args.wheels)
+        fetch(args.wheels, args.requirements)
+    zips = build(args.out.resolve(), args.wheels, args.requirements)
     if args.install_check:
-        install_check(zips["linux-x64"])
+        install_check(zips[host_platform()], args.requirements)
     return 0
 
 

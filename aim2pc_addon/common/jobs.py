@@ -10,7 +10,8 @@ touches bpy data (the ``on_finish`` callback, redraws, listeners) runs there.
 Without an event loop (``blender --background``, the bpy module) the same job
 runs synchronously: ``start`` calls ``work`` in place and returns after
 ``on_finish``. Tests set ``FORCE_ASYNC`` to use the thread and then call
-``poll`` themselves, as the timer would.
+``poll`` themselves, as the timer would. While a job runs on its thread, Blender's status bar shows it
+(``draw_status_bar``): its progress, what it is doing and a Cancel button.
 """
 from __future__ import annotations
 
@@ -135,6 +136,8 @@ def start(label: str, work, on_finish, sync: bool | None = None) -> Job:
         return job
     job.thread = threading.Thread(target=_run, args=(job,), name=f"AIM2PC {label}", daemon=True)
     job.thread.start()
+    if draw_status_bar not in bpy.types.STATUSBAR_HT_header._dyn_ui_initialize():
+        bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
     if not bpy.app.timers.is_registered(poll):
         bpy.app.timers.register(poll, first_interval=POLL_INTERVAL, persistent=True)
     return job
@@ -192,6 +195,7 @@ def _drain(job: Job) -> bool:
             continue
         if _current is job:
             _current = None
+        bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
         try:
             job.on_finish(job, kind, payload)
         except Exception:  # noqa: BLE001
@@ -215,6 +219,22 @@ def poll():
 _last_redraw = 0.0
 
 
+def summary(job: Job) -> str:
+    """The job in one line: how far it is (when it counts) and what it is doing."""
+    parts = [f"{job.fraction * 100:.0f}%" if job.total else "", job.text or job.label]
+    return " ".join(part for part in parts if part)
+
+
+def draw_status_bar(self, context) -> None:
+    """Blender's status bar while a job runs on its thread: its label, progress and a Cancel button."""
+    job = _current
+    if job is None:
+        return
+    row = self.layout.row(align=True)
+    row.progress(factor=job.fraction, type="BAR", text=f"AIM2PC {job.label}: {summary(job)}"[:90])
+    row.operator("aim2pc.cancel", text="", icon="CANCEL")
+
+
 def redraw() -> None:
     """Redraw the areas that show the job (3D Viewport sidebar, preferences)."""
     global _last_redraw
@@ -227,7 +247,7 @@ def redraw() -> None:
         if screen is None:
             continue
         for area in screen.areas:
-            if area.type in {"VIEW_3D", "PREFERENCES"}:
+            if area.type in {"VIEW_3D", "PREFERENCES", "STATUSBAR"}:
                 area.tag_redraw()
 
 
@@ -241,4 +261,5 @@ def shutdown(timeout: float = 5.0) -> None:
             job.thread.join(timeout)
     if bpy.app.timers.is_registered(poll):
         bpy.app.timers.unregister(poll)
+    bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
     listeners.clear()

@@ -6,11 +6,13 @@ or point "Existing Python Packages" at a site-packages folder that has them.
 """
 from __future__ import annotations
 
+import os
+
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from . import bridge, deps, jobs
-from .ui import draw_wrapped
+from .ui import clock, draw_wrapped
 
 
 def _paths_changed(self, context) -> None:
@@ -41,10 +43,17 @@ class AIM2PCPreferences(bpy.types.AddonPreferences):
             draw_wrapped(box, refusal, 60, "ERROR", alert=True)
         job = jobs.current()
         if job is not None and job.label == INSTALL_LABEL:
-            box.progress(factor=0.0, type="BAR", text=f"Installing ({job.elapsed:.0f} s): {job.text}"[:100])
-            box.operator("aim2pc.cancel", icon="CANCEL")
+            box.progress(factor=job.fraction, type="BAR", text=jobs.summary(job)[:100])
+            box.label(text=f"{clock(job.elapsed)} elapsed, {clock(job.remaining)} left", icon="TIME")
+            row = box.row()
+            row.enabled = not job.cancelling
+            row.operator("aim2pc.cancel", text="Cancelling..." if job.cancelling else "Cancel", icon="CANCEL")
         else:
+            draw_wrapped(box, install_estimate(self.torch_build), 60, "INFO")
             box.operator("aim2pc.install_dependencies", icon="IMPORT")
+        log = deps.log_path()
+        if log and (job is not None and job.label == INSTALL_LABEL or os.path.isfile(log)):
+            box.label(text=f"pip's output: {log}", icon="TEXT")
         box = layout.box()
         box.label(text="Or use the packages of an existing Python 3.11 environment:")
         box.prop(self, "python_path")
@@ -63,8 +72,14 @@ def draw_dependency_status(layout) -> bool:
 INSTALL_LABEL = "Installing packages"
 
 
+def install_estimate(torch_build: str) -> str:
+    """What Install Engine Packages will download, and for how long, before it starts."""
+    absent = deps.missing_names()
+    return deps.estimate_text(absent or list(deps.REQUIREMENTS), torch_build)
+
+
 class AIM2PC_OT_install_dependencies(bpy.types.Operator):
-    """Install torch, OpenCV, plyfile and SciPy with Blender's Python into the extension's user folder (downloads ~200 MB+)"""
+    """Install the engine's missing packages (torch, OpenCV, SciPy...) with Blender's Python into the extension's user folder (the preferences state the download's size and time)"""
 
     bl_idname = "aim2pc.install_dependencies"
     bl_label = "Install Engine Packages"
@@ -86,29 +101,32 @@ class AIM2PC_OT_install_dependencies(bpy.types.Operator):
                                    "Install from Disk) or set Existing Python Packages instead")
             return {"CANCELLED"}
         prefs = deps.preferences()
+        torch_build = prefs.torch_build if prefs is not None else "CPU"
         # Only what is missing: a release build bundles every package but torch. With nothing missing, all
         # of them again (a reinstall).
         absent = deps.missing_names()
-        command = deps.install_command(target, prefs.torch_build if prefs is not None else "CPU",
-                                       deps.platform_requirements(names=absent) if absent else None)
+        requirements = deps.platform_requirements(names=absent) if absent else None
+        expected_mb = sum(deps.download_estimate(absent or list(deps.REQUIREMENTS), torch_build).values())
+        log = deps.log_path()
         outcome = {}
 
         def work(job):
-            deps.run_pip(job, command)
+            return deps.install(job, target, lambda folder: deps.install_command(folder, torch_build, requirements),
+                                expected_mb, log)
 
         def on_finish(job, kind, payload):
             outcome["kind"] = kind
             if kind == "done":
-                removed = deps.remove_shadowing(target)
                 deps.apply_paths()
                 still = deps.missing()
                 if still:
                     jobs.set_status("ERROR", f"pip finished but {', '.join(still)} still cannot be found in {target}")
                 else:
-                    note = " (Blender's numpy kept)" if removed else ""
-                    jobs.set_status("INFO", f"Installed the engine's packages into {target}{note}")
+                    note = " (Blender's numpy kept)" if payload else ""
+                    jobs.set_status("INFO", f"Installed the engine's packages into {target} in "
+                                            f"{clock(job.elapsed)}{note}")
             elif kind == "cancelled":
-                jobs.set_status("WARNING", "Package installation cancelled")
+                jobs.set_status("WARNING", "Package installation cancelled: nothing was installed")
             else:
                 jobs.set_status("ERROR", f"Package installation failed: {payload}")
             if not job.synchronous:
@@ -116,11 +134,12 @@ class AIM2PC_OT_install_dependencies(bpy.types.Operator):
 
                 report_from_timer(jobs.status.level, jobs.status.text)
 
-        print("AIM2PC: running", " ".join(command))
+        estimate = install_estimate(torch_build)
+        print(f"AIM2PC: installing the engine's packages. {estimate}. pip's output: {log}")
         job = jobs.start(INSTALL_LABEL, work, on_finish)
         if job.synchronous:
             level = jobs.status.level
             self.report({level}, jobs.status.text)
             return {"FINISHED"} if outcome.get("kind") == "done" else {"CANCELLED"}
-        self.report({"INFO"}, "Installing the engine's packages in the background (see the system console)")
+        self.report({"INFO"}, f"Installing the engine's packages in the background. {estimate}")
         return {"FINISHED"}
