@@ -128,13 +128,13 @@ def test_each_bad_footprint_is_recorded_and_the_run_goes_on(block, tmp_path):
     entries = {entry["id"]: entry for entry in manifest["buildings"]}
     assert entries["good"]["status"] == "done" and entries["good"]["reason"] is None
     assert entries["bowtie"]["status"] == "done" and "make_valid" in entries["bowtie"]["reason"]
-    assert entries["edge"]["status"] == "skipped" and "partly outside" in entries["edge"]["reason"]
+    assert entries["edge"]["status"] == "done" and any("image edge" in w for w in entries["edge"]["warnings"])
     assert entries["away"]["status"] == "skipped" and entries["away"]["reason"] == "outside the image"
     assert entries["tiny"]["status"] == "skipped" and "too small" in entries["tiny"]["reason"]
     assert entries["two"]["status"] == "done" and "largest of its 2 parts" in entries["two"]["reason"]
     assert entries["yard"]["status"] == "done" and "courtyard" in entries["yard"]["reason"]
     assert entries["point"]["status"] == "failed" and "Point" in entries["point"]["reason"]
-    assert (manifest["done"], manifest["skipped"], manifest["failed"]) == (4, 3, 1)
+    assert (manifest["done"], manifest["skipped"], manifest["failed"]) == (5, 2, 1)
     # The courtyard stays open: no roof over it.
     yard, _ = read_ply(tmp_path / "out" / entries["yard"]["ply"])
     local = yard[:, :2] + np.array(manifest["origin"]) - np.array([x0, y0])

@@ -58,3 +58,23 @@ def test_two_workers_map_one_orthophoto_file_and_remove_it(block, tmp_path):
                          workers=2)
     assert manifest["done"] == 3
     assert set(Path(tempfile.gettempdir()).glob("aim2pc-orthophoto-*")) == before
+
+
+@pytest.mark.slow
+def test_workers_that_cannot_load_their_models_end_the_run_with_why_not_a_hang(block, tmp_path):
+    """A checkpoint whose header reads but whose weights do not fit its network fails in the workers' start: the
+    run ends with that one line (a pool restarts an initializer that raises, forever)."""
+    import torch
+
+    from engine.errors import EngineError
+    from engine.nets.checkpoints import shipped
+
+    data = torch.load(shipped("refinement"), weights_only=True)
+    name = next(iter(data["model"]))
+    data["model"][name] = torch.zeros(3)  # a tensor of another shape
+    broken = tmp_path / "broken.pt"
+    torch.save(data, broken)
+    with pytest.raises(EngineError, match="broken.pt"):
+        run_batch(block["tif"], block["geojson"], tmp_path / "out", workers=2,
+                  settings=Settings(points=300, batch_size=1, checkpoint=str(broken)))
+    assert not (tmp_path / "out" / "manifest.json").exists()

@@ -10,9 +10,11 @@ in worker processes, maps each cloud onto its metric heights
 - ``OUT/buildings/ID.json``: the building's record (what resume reads), written after its files, with
   their sizes and sha256;
 - ``OUT/block.ply`` (local coordinates, a ``building`` index per point) and ``OUT/block.las`` (CRS
-  coordinates, the CRS in its header, a ``building`` extra dimension);
-- with ``--mesh``: ``OUT/buildings/ID.glb`` and ``OUT/block.glb`` (the solids, block frame, +Y up as glTF is);
-- with ``--cityjson``: ``OUT/buildings/ID.city.json`` and ``OUT/block.city.json`` (CityJSON 2.0 in the CRS);
+  coordinates, the CRS in its header, a ``building`` extra dimension; altitudes where a ground is known);
+- with ``--mesh``: the solids as ``OUT/buildings/ID.glb`` and ``OUT/block.glb`` (block frame, +Y up as glTF
+  is), and by ``--mesh-formats`` as OBJ (``ID.obj``, ``block.obj``) and PLY (``ID.solid.ply``, ``block.solid.ply``);
+- with ``--cityjson``: ``OUT/buildings/ID.city.json``, ``OUT/block.city.json`` (CityJSON 2.0 in the CRS, LoD 1.2
+  and 2.2) and ``OUT/block.city.jsonl`` (CityJSONSeq);
 - ``OUT/orthophoto.png``: the 8-bit RGB the network saw, for the Blender import;
 - ``OUT/manifest.json``: the run (docs/city-blocks.md).
 

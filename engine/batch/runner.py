@@ -49,12 +49,13 @@ def build_worker(settings, device, photo, pipeline=None) -> Worker:
 
 
 _worker: Worker | None = None  # a worker process's own, built by its pool initializer
+_worker_error: Exception | None = None  # why it could not be built: its jobs raise it
 
 
 def start_worker(settings, device, threads, parent: int, photo_file: str, photo) -> None:
     """Pool initializer: this worker process's signals, torch threads, models and view of the orthophoto
     (``photo`` without its pixels, which are in ``photo_file``)."""
-    global _worker
+    global _worker, _worker_error
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         import ctypes
@@ -67,11 +68,16 @@ def start_worker(settings, device, threads, parent: int, photo_file: str, photo)
     if threads:
         torch.set_num_threads(threads)
     pixels = np.memmap(photo_file, dtype=np.uint8, mode="r", shape=photo.rgb)
-    _worker = build_worker(settings, device, replace(photo, rgb=pixels))
+    try:
+        _worker = build_worker(settings, device, replace(photo, rgb=pixels))
+    except Exception as error:  # noqa: BLE001 - an initializer that raises is restarted by the pool forever
+        _worker_error = error
 
 
 def run_worker_job(job) -> list[dict]:
-    """One job in a worker process."""
+    """One job in a worker process; a worker that could not be built raises why, which ends the run."""
+    if _worker_error is not None:
+        raise _worker_error
     return run_job(_worker, job)
 
 
