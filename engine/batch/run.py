@@ -34,17 +34,17 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     size is outside the plausible range (engine.settings.check_gsd).
     """
     from ..nets.checkpoints import read_checkpoint, read_index
-    from ..nets.device import resolve_device
 
     settings = settings or Settings()
     started = time.monotonic()
     out = Path(out)
     # Everything that can stop the whole run is checked before any work or any file (the settings when made).
     BatchRun(limit=limit, workers=workers, device=device, force_gsd=force_gsd)
-    resolve_device(device)
+    if device != "cpu":  # whether torch sees the GPU; the CPU needs no torch in this process
+        from ..nets.device import resolve_device
+
+        resolve_device(device)
     read_index(settings.pipeline)
-    if settings.checkpoint is not None:
-        read_checkpoint(settings.checkpoint)
     photo = read_orthophoto(image)
     try:
         check_gsd(photo.gsd, force_gsd)
@@ -67,6 +67,8 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
     # The pool starts first: its workers load their models while this process plans the block.
     with Runner(photo, settings, device, pool_size, pipeline) as runner:
+        if settings.checkpoint is not None:  # read while the workers start (torch.load)
+            read_checkpoint(settings.checkpoint)
         footprints_around = Footprints(found) if settings.heights != "default" else None
         cues = block_cues(photo, found, settings, footprints_around)
         entries: dict[str, dict] = {}

@@ -82,8 +82,8 @@ def run_worker_job(job) -> list[dict]:
 
 
 class Runner:
-    """Runs jobs inline (``workers`` 1) or in a pool of ``workers`` processes. Every process of the run, this
-    one too while the runner is open, reconstructs with one torch thread, so that a block's result does not
+    """Runs jobs inline (``workers`` 1) or in a pool of ``workers`` processes. Every process that reconstructs,
+    this one too while the runner is open, does so with one torch thread, so that a block's result does not
     depend on the worker count or the machine's cores: above one thread torch sends 1x1 convolutions of small
     batches to oneDNN (ATen's ``use_mkldnn``), whose sums give other last digits, and the refinement can grow
     them to centimetres. Use as a context manager; :meth:`results` yields each job's records as it ends."""
@@ -93,10 +93,11 @@ class Runner:
         self.pipeline, self.pool, self.photo_file, self.inline, self.threads = pipeline, None, None, None, None
 
     def __enter__(self):
-        import torch
+        if self.workers <= 1:  # this process reconstructs; a pool's parent needs no torch
+            import torch
 
-        self.threads = torch.get_num_threads()
-        torch.set_num_threads(1)
+            self.threads = torch.get_num_threads()
+            torch.set_num_threads(1)
         if self.workers > 1:
             import multiprocessing
 
@@ -125,9 +126,10 @@ class Runner:
             self.pool.join()
         if self.photo_file is not None:
             os.unlink(self.photo_file)
-        import torch
+        if self.threads is not None:
+            import torch
 
-        torch.set_num_threads(self.threads)
+            torch.set_num_threads(self.threads)
         return False
 
 

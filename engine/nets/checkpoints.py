@@ -22,13 +22,16 @@ import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from ..core.files import FILE_MODE, atomic_path, file_facts, write_error
 from ..errors import EngineError
 from .config import ModelConfig
-from .roofnet import RoofNet, RoofNetConfig
+
+if TYPE_CHECKING:  # torch is imported where weights are read or written: the index alone needs none
+    import torch
+
+    from .roofnet import RoofNet
 
 MODELS = Path(__file__).resolve().parents[1] / "models"  # the shipped pipeline folders (engine/models/)
 SHIPPED = MODELS / "aim2pc"  # the shipped pipeline
@@ -248,6 +251,8 @@ def shipped(name: str) -> Path:
 
 def write_weights(path, file_format: str, model: torch.nn.Module, config: dict, extra: dict | None = None) -> None:
     """A model's weights, its configuration and ``extra`` as a checkpoint of ``file_format``, atomically."""
+    import torch
+
     payload = {"format": file_format, "version": 1, "config": config,
                "model": {key: value.detach().cpu() for key, value in model.state_dict().items()},
                "extra": extra or {}}
@@ -261,6 +266,8 @@ def read_weights(path, file_format: str, what: str, kind: str, missing_fix: str,
 
     ``what`` names the file in messages ("checkpoint"), ``kind`` what it must be ("an AIM2PC checkpoint").
     """
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"{what} not found: {path} ({missing_fix})")
@@ -317,6 +324,8 @@ def load_roofnet(path=None, device="cpu") -> RoofNet:
 
 def read_roofnet(path=None, device="cpu"):
     """:func:`load_roofnet`'s network and its checkpoint's payload (what it says of its training in ``extra``)."""
+    from .roofnet import RoofNet, RoofNetConfig
+
     path = shipped("roofnet") if path is None else Path(path)
     payload = read_weights(path, ROOFNET_FORMAT, "roof network", "a roof-network checkpoint",
                            "train one with `python -m engine train-roof` or omit it for the bundled one")
