@@ -105,3 +105,16 @@ def test_set_building_heights_moves_a_solid_exactly_onto_the_new_eave_and_top():
         moved = moved_solid(solid, heights, new)
         assert solid_heights(moved) == pytest.approx((0.0, eave, top), abs=1e-9)
         assert solid_problem(moved) is None
+
+
+def test_a_reconstructed_buildings_solid_has_the_heights_it_states():
+    """``reconstruct --mesh-out`` (and the add-on's Mesh the Result): the solid of one building at true size
+    tops out at its stated top and its walls end at its stated eave, as a batch's solids do."""
+    from engine.lod2.solid import solid_from_reconstruction, solid_heights
+    from engine.pipeline import reconstruct
+
+    result = reconstruct(REPO / "examples" / "l_house.jpg", mask=REPO / "examples" / "l_house_mask.png", gsd=0.1,
+                         eave_height=5.0, ridge_height=8.5, points=1000)
+    base, eave, top = solid_heights(solid_from_reconstruction(result))
+    assert (base, eave, top) == pytest.approx((0.0, 5.0, 8.5), abs=0.01)
+    assert (result.settings["eave_height"], result.settings["top_height"]) == (5.0, 8.5)

@@ -661,11 +661,16 @@ def solid_problem(solid: BuildingSolid) -> str | None:
 
 def solid_from_reconstruction(result, roof_heights=None, **options) -> BuildingSolid:
     """The solid of an engine Reconstruction: its mask and units, and its ``roof_heights`` field when it has one
-    (the roof network's), else the heights of its cloud."""
+    (the roof network's), else the heights of its cloud; at true size its roof moved exactly onto the eave and
+    top the reconstruction states (``settings``), as a batch's solids are onto their records."""
     if roof_heights is None:
         roof_heights = getattr(result, "roof_heights", None)
-    return build_solid(result.mask, float(result.units_per_pixel), roof_heights=roof_heights,
-                       points=None if roof_heights is not None else result.points, **options)
+    solid = build_solid(result.mask, float(result.units_per_pixel), roof_heights=roof_heights,
+                        points=None if roof_heights is not None else result.points, **options)
+    stated = getattr(result, "settings", None) or {}
+    if stated.get("eave_height") is not None and stated.get("top_height") is not None:
+        solid = solid.roof_between(float(stated["eave_height"]), float(stated["top_height"]))
+    return solid
 
 
 def save_solid(solid: BuildingSolid, path) -> None:
