@@ -11,6 +11,7 @@ No torch here (numpy at most): ``python -m engine COMMAND --help`` builds its fl
 from __future__ import annotations
 
 import math
+from datetime import datetime, timezone
 from dataclasses import dataclass, field, fields
 from typing import Callable
 
@@ -162,11 +163,19 @@ def sun_elevation():
                    f"must lie between 0 and 90 degrees, not {value}", type=float, metavar="DEG")
 
 
+def parse_time(text: str) -> datetime:
+    """An ISO 8601 date and time ("2021-06-14T10:32:00Z", "2021-06-14 10:32"; UTC unless it carries an offset)."""
+    try:
+        when = datetime.fromisoformat(str(text).strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise EngineError(f"sun time {text!r} is not an ISO date and time: give it as 2021-06-14T10:32:00Z "
+                          f"(UTC)") from None
+    return when.replace(tzinfo=timezone.utc) if when.tzinfo is None else when.astimezone(timezone.utc)
+
+
 def check_sun_time(value):
     if value is None:
         return None
-    from .heights.sun import parse_time
-
     try:
         parse_time(value)
     except EngineError:

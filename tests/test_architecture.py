@@ -177,6 +177,23 @@ def test_the_import_graph_has_no_cycles():
     assert not cycles, "import cycles in engine/:\n" + "\n".join(cycles)
 
 
+def test_no_two_parts_of_the_engine_import_each_other():
+    """The packages (engine/PKG/) and top-level modules of engine/, each a part: no two import each other, lazily
+    or not (the roof and the networks once did, and the settings and the heights)."""
+    def part(module: str) -> str:
+        return ".".join(module.split(".")[:2])
+
+    uses = {}
+    for name, imported in GRAPH.items():
+        for module, line in imported:
+            if module in MODULES and part(module) not in (part(name), "engine"):
+                uses.setdefault(part(name), {}).setdefault(part(module), f"{module} (line {line} of {name})")
+    both = [f"{a} imports {b} ({uses[a][b]}) and {b} imports {a} ({uses[b][a]})"
+            for a in sorted(uses) for b in sorted(uses[a]) if a < b and a in uses.get(b, {})]
+    assert len(uses) >= 10, uses
+    assert not both, "parts of the engine that import each other:\n" + "\n".join(both)
+
+
 def requirement_name(requirement: str) -> str:
     for separator in "=<>!~;[ ":
         requirement = requirement.split(separator)[0]

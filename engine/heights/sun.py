@@ -11,16 +11,7 @@ import math
 from datetime import datetime, timezone
 
 from ..errors import EngineError
-
-
-def parse_time(text: str) -> datetime:
-    """An ISO 8601 date and time ("2021-06-14T10:32:00Z", "2021-06-14 10:32"; UTC unless it carries an offset)."""
-    try:
-        when = datetime.fromisoformat(str(text).strip().replace("Z", "+00:00"))
-    except ValueError:
-        raise EngineError(f"sun time {text!r} is not an ISO date and time: give it as 2021-06-14T10:32:00Z "
-                          f"(UTC)") from None
-    return when.replace(tzinfo=timezone.utc) if when.tzinfo is None else when.astimezone(timezone.utc)
+from ..settings import parse_time
 
 
 def solar_position(when: datetime, latitude: float, longitude: float) -> tuple[float, float]:
