@@ -1,9 +1,6 @@
 """engine.roof.reading on real photos with the shipped roof network: the probability averaged over the square's
 symmetries, and the second read kept only where it earns its place (bench.results.real_crops measures both)."""
-import json
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import torch

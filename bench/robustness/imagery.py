@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, variants
-from bench.results.real_crops import DEFAULT_LIMIT, WAYS, cases, centred_disc, iou, real_houses
+from bench.results.real_crops import DEFAULT_LIMIT, WAYS, centred_disc, iou, real_houses
 from engine.core.files import atomic_path
 from engine.core.imaging import read_image, square_crop, to_rgb8
 from engine.core.masks import read_mask
