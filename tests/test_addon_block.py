@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_addon_extension import MODULE, REPO, run_blender_ext
+from test_addon_extension import MODULE, REPO, build_extension
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and drives the extension
 
@@ -27,9 +27,7 @@ POINTS = 800
 @pytest.fixture(scope="module")
 def report(tmp_path_factory) -> dict:
     work = tmp_path_factory.mktemp("block_addon")
-    extension = work / "aim2pc.zip"
-    built = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(extension))
-    assert built.returncode == 0, built.stdout + built.stderr
+    extension = build_extension(work / "aim2pc.zip")
     sys.path.insert(0, str(REPO / "examples"))
     from make_block import make_block
 

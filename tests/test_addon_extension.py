@@ -41,6 +41,13 @@ def run_blender_ext(*args, cwd=None) -> subprocess.CompletedProcess:
                           text=True, timeout=120)
 
 
+def build_extension(path: Path) -> Path:
+    """The extension zip built from this checkout with Blender's own builder, at ``path``."""
+    built = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(path))
+    assert built.returncode == 0, built.stdout + built.stderr
+    return path
+
+
 def write_inputs(folder: Path) -> dict:
     """A small synthetic aerial photo of an L-shaped building, its mask, an empty mask, a probe wheel."""
     import cv2
@@ -103,10 +110,7 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and dri
 
 @pytest.fixture(scope="module")
 def extension_zip(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("build") / "aim2pc.zip"
-    result = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(out))
-    assert result.returncode == 0, result.stdout + result.stderr
-    return out
+    return build_extension(tmp_path_factory.mktemp("build") / "aim2pc.zip")
 
 
 def run_driver(script: str, extension_zip: Path, work: Path) -> dict:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_addon_extension import run_blender_ext
+from test_addon_extension import build_extension
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -191,9 +191,7 @@ def test_the_docs_script_installs_imports_edits_and_undoes_in_a_bpy_only_python(
     sys.path.insert(0, str(REPO / "examples"))
     from make_block import make_block
 
-    extension = tmp_path / "aim2pc-0.1.0.zip"
-    built = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(extension))
-    assert built.returncode == 0, built.stdout + built.stderr
+    extension = build_extension(tmp_path / "aim2pc-0.1.0.zip")
     block = make_block(tmp_path / "block", count=3)
     script = tmp_path / "aim2pc_script.py"
     script.write_text(from_a_script())

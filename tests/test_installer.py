@@ -141,12 +141,10 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]  # builds, installs and dri
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> dict:
-    from test_addon_extension import run_blender_ext
+    from test_addon_extension import build_extension
 
     work = tmp_path_factory.mktemp("installer")
-    extension_zip = work / "aim2pc.zip"
-    built = run_blender_ext("build", "--source-dir", str(REPO), "--output-filepath", str(extension_zip))
-    assert built.returncode == 0, built.stdout + built.stderr
+    extension_zip = build_extension(work / "aim2pc.zip")
     (work / "user").mkdir()
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(work / "user"), PYTHONPATH="")
     result = subprocess.run([sys.executable, __file__, "--zip", str(extension_zip), "--wheels", str(work / "wheels"),
