@@ -20,7 +20,7 @@ from .buildings import BlockContext, Job
 from .cues import block_cues
 from .plan import BuildingPlan, Footprints, plan_building
 from .runner import Runner, distributed
-from .store import check_commit, commit, remove_leftovers, resumed_entry, stored_entry
+from .store import check_commit, check_folders, commit, remove_leftovers, resumed_entry, stored_entry
 from .writers import write_block
 
 
@@ -59,6 +59,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     if limit is not None:
         found = found[:limit]
     check_output_folder(out)
+    check_folders(out, out / STAGING_PREFIX, [footprint.id for footprint in found])
     files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
     origin = block_origin(found, photo, image, footprints)

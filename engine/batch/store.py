@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 from dataclasses import asdict
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from ..core.files import atomic_path, matches, move_file, move_files
 from ..errors import EngineError
@@ -19,6 +19,73 @@ from ..errors import EngineError
 MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
 RUN_FIELDS = ("version", "settings", "batch")
 OPTIONAL_BLOCK_FILES = ("block.glb", "block.obj", "block.mtl", "block.solid.ply", "block.city.json", "block.city.jsonl")  # what a building's record holds beyond its manifest entry
+
+
+BUILDING_SUFFIXES = (".json", ".ply", ".solid.ply", ".solid.npz", ".glb", ".obj", ".mtl", ".city.json")  # ID + these: a building's files
+
+
+def confined(root: Path, name) -> Path | None:
+    """``root / name`` where ``name`` is a path a record of ours can hold: ``buildings/FILE``, relative, no
+    ``..``, no link on the way; else None (a record naming anything else was not written by this project)."""
+    if not isinstance(name, str) or "\\" in name:
+        return None
+    parts = PurePosixPath(name).parts
+    if len(parts) != 2 or parts[0] != "buildings" or parts[1] in (".", "..") or "/".join(parts) != name:
+        return None
+    path = root
+    for part in parts:
+        path = path / part
+        if path.is_symlink():
+            return None
+    return path
+
+
+def record_paths_confined(root: Path, entry: dict) -> bool:
+    """Whether a done record's ``files`` (a dict of file facts) and ``ply`` (one of them) are all :func:`confined`
+    in ``root``."""
+    files = entry.get("files")
+    return isinstance(files, dict) and bool(files) and isinstance(entry.get("ply"), str) and entry["ply"] in files \
+        and all(isinstance(facts, dict) and confined(root, name) is not None for name, facts in files.items())
+
+
+def refuse_link(path: Path) -> None:
+    """One line for a link where the run writes, moves or removes (it would reach outside OUT)."""
+    if path.is_symlink():
+        raise EngineError(f"{path} is a symbolic link: a run writes only inside its output folder; remove the link "
+                          f"(or give another --out)")
+
+
+def check_folders(out: Path, stage: Path, building_ids) -> None:
+    """Refuse links in place of the folders a run writes in, and of the files of ``building_ids`` it may
+    replace or remove, before any work."""
+    for folder in (out / "buildings", stage, stage / "buildings"):
+        refuse_link(folder)
+    for folder in (out / "buildings", stage / "buildings"):
+        if folder.is_dir():
+            for path in building_files(folder, building_ids):
+                refuse_link(path)
+
+
+def building_files(folder: Path, building_ids) -> list[Path]:
+    """The files in ``folder`` (OUT/buildings) that are a building's of ``building_ids``: its id and one of
+    BUILDING_SUFFIXES. Nothing else there is ours to remove."""
+    names = {f"{building_id}{suffix}" for building_id in building_ids for suffix in BUILDING_SUFFIXES}
+    return [path for path in folder.iterdir() if path.name in names and (path.is_file() or path.is_symlink())]
+
+
+def record_ids(folder: Path) -> list[str]:
+    """The ids of the building records of ours in ``folder`` (OUT/buildings): ID.json holding our fields and id."""
+    found = []
+    for path in folder.glob("*.json"):
+        if path.is_symlink() or not path.is_file():
+            continue
+        try:
+            entry = json.loads(path.read_text())
+        except (OSError, ValueError, RecursionError):
+            continue
+        if isinstance(entry, dict) and entry.get("id") == path.name[:-len(".json")] and "version" in entry:
+            found.append(entry["id"])
+    return found
 
 
 def record(building_id, status, reason=None, ply=None, centroid=None, heights=None, warnings=(),
@@ -54,7 +121,7 @@ def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | N
     this version and was made with these settings in this batch; else None."""
     try:
         entry = json.loads((root / f"buildings/{building_id}.json").read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(entry, dict) or entry.get("version") != MANIFEST_VERSION \
             or entry.get("settings") != asdict(settings) or entry.get("batch") != plan:
@@ -66,10 +133,10 @@ def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | N
 
 def resumed_entry(roots, building_id: str, settings, plan: dict):
     """(entry, root) of the first of ``roots`` holding a done record of the building (stored_entry) whose
-    files still have the record's sizes and sha256; None if none does."""
+    files are all :func:`confined` and still have the record's sizes and sha256; None if none does."""
     for root in roots:
         entry = stored_entry(root, building_id, settings, plan)
-        if entry is not None and entry["status"] == "done" and entry.get("files") \
+        if entry is not None and entry["status"] == "done" and record_paths_confined(root, entry) \
                 and all(matches(root / name, facts) for name, facts in entry["files"].items()):
             return entry, root
     return None
@@ -108,21 +175,33 @@ def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
 
 def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
     """Put the staged run in place of OUT's: for each building done in this run, OUT's old record goes, its
-    files move into OUT/buildings, then its record (so a record in OUT always matches its files); the files
-    of buildings not done in this run go; then the block files move, the manifest last. Each move is atomic:
-    a run stopped here leaves every file whole, and the next run completes it."""
-    kept = set()
+    files move into OUT/buildings, then its record (so a record in OUT always matches its files); the other
+    files of this run's buildings and of OUT's earlier buildings go (only those: :func:`building_files`); then
+    the block files move, the manifest last. Each move is atomic: a run stopped here leaves every file whole,
+    and the next run completes it. Every file to be replaced is checked not to be a link before any moves."""
+    kept, moves = set(), {}  # id -> (staged, target) of its files, its record last
     (out / "buildings").mkdir(parents=True, exist_ok=True)
     for entry in buildings:
         if entry["status"] == "done":
+            root = roots[entry["id"]]
+            if not record_paths_confined(root, entry):  # resumed_entry checked those it took; this run wrote the rest
+                raise EngineError(f"the record of building {entry['id']} in {root} names files outside "
+                                  f"{root / 'buildings'}: remove {root / 'buildings' / (entry['id'] + '.json')}")
             record_name = f"buildings/{entry['id']}.json"
             kept.update([*entry["files"], record_name])
-            if roots[entry["id"]] == stage:
-                (out / record_name).unlink(missing_ok=True)
-                for name in [*entry["files"], record_name]:
-                    move_file(stage / name, out / name)
-    for path in (out / "buildings").iterdir():
-        if path.is_file() and f"buildings/{path.name}" not in kept:
+            if root == stage:
+                moves[entry["id"]] = [(stage / name, out / name) for name in [*entry["files"], record_name]]
+    block_files = [path.name for path in sorted(stage.iterdir()) if path.is_file()]
+    targets = [target for pairs in moves.values() for _, target in pairs]
+    for target in targets + [out / name for name in [*block_files, *OPTIONAL_BLOCK_FILES]]:
+        refuse_link(target)
+    for building_id, pairs in moves.items():
+        (out / f"buildings/{building_id}.json").unlink(missing_ok=True)
+        for source, target in pairs:
+            move_file(source, target)
+    known = {entry["id"] for entry in buildings} | set(record_ids(out / "buildings"))
+    for path in building_files(out / "buildings", known):
+        if f"buildings/{path.name}" not in kept:
             path.unlink()
     for name in OPTIONAL_BLOCK_FILES:  # an earlier run's, with --mesh (--mesh-formats) or --cityjson
         if not (stage / name).exists():

@@ -1,0 +1,126 @@
+"""A batch touches only what it made, inside its output folder (issue 39): links where it writes are refused,
+records naming paths elsewhere are never followed, and files it did not write are never removed. Decoys are
+checked byte for byte."""
+import hashlib
+import json
+import shutil
+import sys
+
+import pytest
+
+from helpers import REPO
+from engine.batch import Settings, run_batch
+from engine.errors import EngineError
+
+sys.path.insert(0, str(REPO / "examples"))
+from make_block import make_block  # noqa: E402
+
+SETTINGS = Settings(points=300, batch_size=2)
+
+
+@pytest.fixture(scope="module")
+def block(tmp_path_factory):
+    return make_block(tmp_path_factory.mktemp("block"), count=2)
+
+
+@pytest.fixture(scope="module")
+def finished(block, tmp_path_factory):
+    """A finished run, copied by the tests that tamper with it."""
+    out = tmp_path_factory.mktemp("finished") / "out"
+    run_batch(block["tif"], block["geojson"], out, settings=SETTINGS, workers=1)
+    return out
+
+
+def run(block, out, footprints=None, **options):
+    return run_batch(block["tif"], footprints or block["geojson"], out, settings=SETTINGS, workers=1, **options)
+
+
+def decoy(folder):
+    """A folder outside OUT with a file whose bytes the tests check."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "victim.txt").write_bytes(b"the user's own file\n")
+    return folder / "victim.txt"
+
+
+def copy_of(finished, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(finished, out)
+    return out
+
+
+@pytest.mark.parametrize("name", [".staging", "buildings", ".staging/buildings"])
+def test_a_link_in_place_of_a_folder_the_run_writes_in_is_refused_and_its_target_untouched(block, tmp_path, name):
+    victim = decoy(tmp_path / "elsewhere")
+    out = tmp_path / "out"
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    (out / name).symlink_to(victim.parent, target_is_directory=True)
+    with pytest.raises(EngineError, match="symbolic link") as refused:
+        run(block, out)
+    assert "\n" not in str(refused.value) and name.split("/")[-1] in str(refused.value)
+    assert sorted(victim.parent.iterdir()) == [victim] and victim.read_bytes() == b"the user's own file\n"
+
+
+def test_a_link_in_place_of_a_building_file_is_refused_before_any_work(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    victim = decoy(tmp_path / "elsewhere")
+    ply = out / "buildings/H0000.ply"
+    ply.unlink()
+    ply.symlink_to(victim)
+    before = (out / "manifest.json").read_bytes()
+    with pytest.raises(EngineError, match="symbolic link"):
+        run(block, out)
+    assert victim.read_bytes() == b"the user's own file\n" and (out / "manifest.json").read_bytes() == before
+    assert not (out / ".staging").exists()
+
+
+def test_records_naming_files_outside_out_are_redone_never_followed(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    victim = decoy(tmp_path / "elsewhere")
+    facts = {"bytes": victim.stat().st_size, "sha256": hashlib.sha256(victim.read_bytes()).hexdigest()}
+    outside = "../../elsewhere/victim.txt"
+    # A committed record and a staged one (what a stopped run leaves) whose files name the decoy.
+    committed = json.loads((out / "buildings/H0000.json").read_text())
+    committed.update(files={outside: facts}, ply=outside)
+    (out / "buildings/H0000.json").write_text(json.dumps(committed))
+    staged = json.loads((out / "buildings/H0001.json").read_text())
+    staged.update(files={**staged["files"], outside: facts})
+    (out / ".staging/buildings").mkdir(parents=True)
+    (out / ".staging/buildings/H0001.json").write_text(json.dumps(staged))
+    manifest = run(block, out)
+    assert (manifest["done"], manifest["resumed"]) == (2, 1)  # H0000 redone; H0001 resumed from OUT's record
+    for entry in manifest["buildings"]:
+        assert entry["ply"] == f"buildings/{entry['id']}.ply" and all(name.startswith("buildings/")
+                                                                      for name in entry["files"])
+    assert sorted(victim.parent.iterdir()) == [victim] and victim.read_bytes() == b"the user's own file\n"
+
+
+def test_a_staged_building_file_linked_elsewhere_is_refused_before_any_work(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    # The same bytes, through a link: the record's facts match, but the file is not one inside OUT.
+    (out / ".staging/buildings").mkdir(parents=True)
+    for name in ("H0000.json", "H0000.ply"):
+        shutil.copy(out / "buildings" / name, outside / name)
+    (out / ".staging/buildings/H0000.ply").symlink_to(outside / "H0000.ply")
+    shutil.copy(outside / "H0000.json", out / ".staging/buildings/H0000.json")
+    with pytest.raises(EngineError, match="symbolic link"):
+        run(block, out)
+    assert (outside / "H0000.ply").read_bytes() == (out / "buildings/H0000.ply").read_bytes()
+
+
+def test_files_in_buildings_the_project_did_not_write_are_never_removed(block, finished, tmp_path):
+    out = tmp_path / "fresh"
+    (out / "buildings").mkdir(parents=True)
+    mine = {"survey.xlsx": b"PK\x03\x04 a spreadsheet", "H0000.notes.txt": b"my notes on H0000",
+            "H0000.JSON.bak": b"a backup", "old.json": json.dumps({"id": "other"}).encode()}
+    for name, data in mine.items():
+        (out / "buildings" / name).write_bytes(data)
+    manifest = run(block, out)
+    assert manifest["done"] == 2
+    for name, data in mine.items():
+        assert (out / "buildings" / name).read_bytes() == data, name
+    # A second run over it (resumed) leaves them too.
+    run(block, out)
+    for name, data in mine.items():
+        assert (out / "buildings" / name).read_bytes() == data, name
