@@ -1,7 +1,11 @@
 """A building's heights in metres: every cue, the rule that decides, and the cloud mapped onto them.
 
-- ``rule``: ``building_heights`` (user -> attributes -> image -> default), ``Heights`` and the mapping of a
-  pixel-height cloud onto them (``metric_points``, ``metric_reconstruction``, ``roof_metres``);
+- ``reading``: ``read_heights(HeightWindow, gsd, ...)``, the one call ``reconstruct`` and ``batch`` make with
+  what each knows; it consults a cue only where the rule would use it;
+- ``rule``: ``building_heights`` (user -> surface model -> attributes -> image -> default), ``Heights``, the
+  image's ``ImageReading`` and the mapping of a pixel-height cloud onto them (``metric_points``,
+  ``metric_reconstruction``, ``roof_metres``);
+- ``surface``: the eave, top and ground altitude inside a footprint from an nDSM, a DSM and DTM, or LiDAR;
 - ``sun``: the sun from the user, the time or the image's metadata;
 - ``shadows``: the eave and top a building's cast shadow shows (``read_shadow``), the sun's azimuth solved
   from a block's shadows (``image_sun``);
