@@ -5,6 +5,7 @@ import hashlib
 import json
 import shutil
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -20,7 +21,7 @@ SETTINGS = Settings(points=300, batch_size=2)
 
 @pytest.fixture(scope="module")
 def block(tmp_path_factory):
-    return make_block(tmp_path_factory.mktemp("block"), count=2)
+    return make_block(tmp_path_factory.mktemp("block"), count=2, world_file=True)
 
 
 @pytest.fixture(scope="module")
@@ -124,3 +125,47 @@ def test_files_in_buildings_the_project_did_not_write_are_never_removed(block, f
     run(block, out)
     for name, data in mine.items():
         assert (out / "buildings" / name).read_bytes() == data, name
+
+
+def snapshot(folder):
+    return {path: path.read_bytes() for path in sorted(folder.rglob("*")) if path.is_file()}
+
+
+@pytest.mark.parametrize("place", ["the image's folder", "the footprints' folder", "the image itself",
+                                   "a folder above the footprints"])
+def test_an_out_that_is_or_holds_an_input_is_refused_with_one_line_and_nothing_written(block, tmp_path, capsys,
+                                                                                       place):
+    from engine.cli import main
+
+    inputs = tmp_path / "inputs"
+    (inputs / "buildings").mkdir(parents=True)
+    image = shutil.copy(block["png"], inputs / "orthophoto.png")
+    for suffix in (".pgw", ".prj"):
+        shutil.copy(Path(block["png"]).with_suffix(suffix), inputs / f"orthophoto{suffix}")
+    footprints = shutil.copy(block["geojson"], inputs / "buildings/footprints.geojson")
+    out = {"the image's folder": inputs, "the footprints' folder": inputs / "buildings",
+           "the image itself": image, "a folder above the footprints": tmp_path}[place]
+    before = snapshot(tmp_path)
+    code = main(["batch", "--image", str(image), "--footprints", str(footprints), "--out", str(out), "--quiet"])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and "never writes over its inputs" in lines[0], lines
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("flag, given, name", [("--out", None, "house.png"), ("--cityjson-out", None, "house.png"),
+                                              ("--mesh-out", "--mask", "mask.glb")])
+def test_reconstruct_refuses_an_output_that_is_its_input(tmp_path, capsys, flag, given, name):
+    from engine.cli import main
+
+    photo = tmp_path / "house.png"
+    photo.write_bytes(b"\x89PNG not really, but never read")
+    arguments = ["reconstruct", str(photo)] + (["--out", str(tmp_path / "house.ply")] if flag != "--out" else [])
+    if given:
+        (tmp_path / name).write_bytes(b"the mask, never read")
+        arguments += [given, str(tmp_path / name)]
+    arguments += [flag, str(tmp_path / name)]
+    before = snapshot(tmp_path)
+    code = main(arguments)
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and "never writes over its inputs" in lines[0] and flag in lines[0], lines
+    assert snapshot(tmp_path) == before

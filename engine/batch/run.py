@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.files import STAGING_PREFIX, check_output_folder
+from ..core.files import STAGING_PREFIX, check_output_folder, refuse_inputs_as_output
 from ..errors import Cancelled, EngineError
 from ..geo.footprints import read_footprints
-from ..geo.orthophoto import read_orthophoto
+from ..geo.orthophoto import read_orthophoto, world_file
 from ..heights.surface import file_identity, open_surface_model, surface_files
 from ..settings import BatchRun, SettingError, check_gsd, implausible_gsd
 from ..settings import BatchSettings as Settings
@@ -58,9 +58,12 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                           f"polygons")
     if limit is not None:
         found = found[:limit]
+    files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
+    refuse_inputs_as_output(out, {"orthophoto": image, "orthophoto's world file": world_file(Path(image)),
+                                  "footprints": footprints, **{f"--{role} file": path for role, path in files.items()}},
+                            "--out", folder=True)
     check_output_folder(out)
     check_folders(out, out / STAGING_PREFIX, [footprint.id for footprint in found])
-    files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
     origin = block_origin(found, photo, image, footprints)
     rank, world = distributed()

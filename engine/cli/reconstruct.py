@@ -108,10 +108,12 @@ def heights_line(settings: dict) -> str:
 
 def check_outputs(args) -> dict:
     """The outputs asked for (flag's name -> path), refused in one line before any work if one cannot be
-    written: a mesh name without its format, two outputs on one file, a folder that cannot be written."""
+    written: a mesh name without its format, two outputs on one file, an output that is an input, a folder that
+    cannot be written."""
     from pathlib import Path
 
-    from ..core.files import check_output_file
+    from ..core.files import check_output_file, refuse_inputs_as_output
+    from ..geo.orthophoto import world_file
     from ..lod2.export import MESH_FORMATS
 
     if args.mesh_out and not args.mesh_out.lower().endswith(MESH_FORMATS):
@@ -124,6 +126,9 @@ def check_outputs(args) -> dict:
             raise EngineError(f"{flags[name]} {path} is also {flags[seen[path.absolute()]]}: give each output "
                               f"its own file")
         seen[path.absolute()] = name
+        refuse_inputs_as_output(path, {"image": args.image, "image's world file": world_file(Path(args.image)),
+                                       "mask": args.mask, "checkpoint": args.checkpoint,
+                                       "roof checkpoint": args.roof_checkpoint}, flags[name])
         check_output_file(path, flags[name])
     return outputs
 

@@ -122,6 +122,20 @@ def check_output_folder(folder, name: str | None = None) -> None:
         raise EngineError(f"cannot write {name}: {error.strerror or error} in {existing}") from None
 
 
+def refuse_inputs_as_output(output, inputs: dict, flag: str, folder: bool = False) -> None:
+    """One line, before any work, for an output that is one of ``inputs`` (what each is called -> its path,
+    or None) or, with ``folder`` (an output folder, whose files a run replaces and removes), that holds one."""
+    target = Path(output).resolve()
+    for name, path in inputs.items():
+        if path is None:
+            continue
+        source = Path(path).resolve()
+        if source == target or folder and target in source.parents:
+            raise EngineError(f"{flag} {output} {'is' if source == target else 'holds'} the {name} {path}: a run "
+                              f"never writes over its inputs; give {flag} a {'folder' if folder else 'file'} "
+                              f"elsewhere")
+
+
 def check_output_file(path, name: str = "the output") -> None:
     """check_output_folder for a file's folder; a folder where the file should be is refused too."""
     path = Path(path)
