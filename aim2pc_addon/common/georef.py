@@ -84,12 +84,12 @@ def image_georeference(path) -> ImageGeoreference | None:
         suffix = os.path.splitext(path)[1].lower()
         found = None
         if orthophoto.world_file(Path(path)) is not None or suffix in (".tif", ".tiff"):
-            try:
-                photo = orthophoto.read_orthophoto(path)
+            try:  # the headers alone: an orthophoto of any size answers at once
+                georeference = orthophoto.read_orthophoto_header(path)
             except bridge.engine("errors").EngineError:
-                photo = None  # a TIFF without a georeference: a plain photo
-            if photo is not None:
-                a, _, c, _, _, f = photo.transform
-                found = ImageGeoreference(photo.gsd, photo.crs, (float(c), float(f)))
+                georeference = None  # a TIFF without a georeference: a plain photo
+            if georeference is not None:
+                a, _, c, _, _, f = georeference.transform
+                found = ImageGeoreference(georeference.gsd, georeference.crs, (float(c), float(f)))
         _images[key] = found
     return _images[key]

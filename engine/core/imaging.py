@@ -1,6 +1,7 @@
 """Images: reading any 8- or 16-bit file as RGB, letterboxing, and the masked Sobel map."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -10,10 +11,66 @@ from ..errors import EngineError
 from .camera import IMAGE_SIZE, Letterbox
 
 
+# The most pixels an image may have unless the user allows more (AIM2PC_MAX_PIXELS). Reading an 8-bit RGB
+# orthophoto peaks at 7.6 bytes a pixel (measured: read_orthophoto on a 6,000 x 6,000 GeoTIFF, peak resident
+# memory), so 20,000 x 20,000 (4.0e8 pixels, 3 GB) is read and 30,000 x 30,000 (9.0e8, 6.9 GB beside the workers'
+# 320 MB each) is refused; a 16-bit one peaks at 70 bytes a pixel (to_rgb8's float copies), 28 GB at 20,000.
+MAX_PIXELS = 500_000_000
+MAX_PIXELS_VARIABLE = "AIM2PC_MAX_PIXELS"
+
+
+def pixel_budget() -> int:
+    """MAX_PIXELS, or the number the environment's AIM2PC_MAX_PIXELS gives (EngineError if it is not one)."""
+    text = os.environ.get(MAX_PIXELS_VARIABLE)
+    if text is None:
+        return MAX_PIXELS
+    try:
+        budget = int(text)
+    except ValueError:
+        budget = 0
+    if budget < 1:
+        raise EngineError(f"{MAX_PIXELS_VARIABLE}={text!r} is not a positive whole number of pixels: set it to "
+                          f"one (e.g. {MAX_PIXELS * 2}) or unset it")
+    return budget
+
+
+def check_pixel_budget(width: int, height: int, what: str, path) -> None:
+    """EngineError for an image of more pixels than the budget, before any of them is read."""
+    budget = pixel_budget()
+    if width * height > budget:
+        raise EngineError(f"{what} {path} is {width:,} x {height:,} pixels, over the limit of {budget:,}: crop it or "
+                          f"scale it down, or raise the limit with {MAX_PIXELS_VARIABLE}={width * height} (an 8-bit "
+                          f"image needs about {width * height * 8 / 1e9:.0f} GB of memory)")
+
+
+def header_size(path) -> tuple[int, int] | None:
+    """(width, height) from a PNG's or JPEG's header, without decoding it; None for another format."""
+    with open(path, "rb") as file:
+        head = file.read(24)
+        if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
+            return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        if not head.startswith(b"\xff\xd8"):
+            return None
+        file.seek(2)
+        while True:  # JPEG segments until the start of frame, which holds the size
+            marker = file.read(4)
+            if len(marker) < 4 or marker[0] != 0xFF:
+                return None
+            kind, length = marker[1], int.from_bytes(marker[2:4], "big")
+            if 0xC0 <= kind <= 0xCF and kind not in (0xC4, 0xC8, 0xCC):  # SOFn; C4, C8 and CC are not frames
+                frame = file.read(5)
+                return (int.from_bytes(frame[3:5], "big"), int.from_bytes(frame[1:3], "big")) if len(frame) == 5 \
+                    else None
+            file.seek(length - 2, os.SEEK_CUR)
+
+
 def read_pixels(path, flags, what: str, missing_fix: str, unreadable_fix: str) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"{what} not found: {path} ({missing_fix})")
+    size = header_size(path)
+    if size is not None:
+        check_pixel_budget(*size, what, path)
     try:
         pixels = cv2.imread(str(path), flags)
     except cv2.error:  # OpenCV refuses images over its size limit (2**30 pixels) by raising

@@ -11,6 +11,7 @@ half a pixel when read. Only north-up images (b = d = 0) are taken.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import EngineError
-from ..core.imaging import read_pixels, to_rgb8
+from ..core.imaging import check_pixel_budget, header_size, read_pixels, to_rgb8
 
 WORLD_FILE_SUFFIXES = {".png": (".pgw", ".pngw"), ".jpg": (".jgw", ".jpgw"), ".jpeg": (".jgw", ".jpegw"),
                        ".tif": (".tfw", ".tifw"), ".tiff": (".tfw", ".tiffw")}
@@ -71,6 +72,9 @@ def check_crs(crs: str | None, path) -> None:
 
 
 def check_north_up(transform, path) -> None:
+    if not all(math.isfinite(value) for value in transform):
+        raise EngineError(f"orthophoto {path} has a georeference that is not finite ({', '.join(map(str, transform))}"
+                          f"): fix its transform or its world file")
     a, b, _, d, e, _ = transform
     if b != 0 or d != 0:
         raise EngineError(f"orthophoto {path} is rotated in its georeference: warp it north-up first (gdalwarp)")
@@ -97,26 +101,57 @@ def read_world_file(path: Path) -> tuple:
     return a, b, c - a / 2.0 - b / 2.0, d, e, f - d / 2.0 - e / 2.0
 
 
-def read_orthophoto(path) -> Orthophoto:
-    """The image as 8-bit RGB with its transform and CRS, or one EngineError naming the file and the fix."""
+@dataclass
+class OrthophotoHeader:
+    """Where an orthophoto lies and its size, read from its headers alone (none of its pixels)."""
+
+    transform: tuple  # GDAL affine (a, b, c, d, e, f), pixel corners
+    crs: str | None
+    width: int
+    height: int
+    geotiff: bool  # the georeference is the GeoTIFF's own (no world file beside it)
+
+    @property
+    def gsd(self) -> float:
+        return float(abs(self.transform[0]))
+
+
+def read_orthophoto_header(path) -> OrthophotoHeader:
+    """The orthophoto's georeference and size, checked as :func:`read_orthophoto` checks them, without reading
+    its pixels (the add-on's panel asks on every redraw)."""
     path = Path(path)
     if not path.is_file():
         raise EngineError(f"orthophoto not found: {path} (give a GeoTIFF, or a PNG/JPEG with its world file)")
-    if path.suffix.lower() in (".tif", ".tiff") and world_file(path) is None:
-        return read_geotiff(path)
     world = world_file(path)
+    tiff = path.suffix.lower() in (".tif", ".tiff")
+    if tiff:
+        import rasterio
+        from rasterio.errors import RasterioError
+
+        try:
+            with rasterio.open(path) as source:
+                transform = tuple(source.transform)[:6]
+                crs = source.crs.to_wkt() if source.crs else None
+                georeferenced = source.crs is not None or not source.transform.is_identity
+                width, height = source.width, source.height
+        except RasterioError as error:
+            raise EngineError(f"cannot read orthophoto {path}: {error}") from None
+        if world is None:
+            if not georeferenced:
+                raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF with its transform and "
+                                  f"CRS, or a world file (.tfw) beside it")
+            check_north_up(transform, path)
+            check_crs(crs, path)
+            return OrthophotoHeader(transform, crs, width, height, geotiff=True)
     if world is None:
         names = "/".join([*WORLD_FILE_SUFFIXES.get(path.suffix.lower(), ()), ".wld"])
         raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF, or put a world file ({names}) "
                           f"beside it")
-    pixels = read_pixels(path, cv2.IMREAD_UNCHANGED, "orthophoto", "give a GeoTIFF, or a PNG/JPEG with its world file",
-                         "not a readable PNG, JPEG or TIFF")
-    if pixels.ndim == 2:
-        bands = pixels[None]
-    else:
-        order = [2, 1, 0, 3][:pixels.shape[2]] if pixels.shape[2] >= 3 else list(range(pixels.shape[2]))
-        bands = np.moveaxis(pixels[..., order], -1, 0)  # OpenCV's BGR(A) -> RGB(A)
-    valid = bands[3] > 0 if bands.shape[0] == 4 else None
+    if not tiff:
+        size = header_size(path)
+        if size is None:
+            raise EngineError(f"cannot read orthophoto {path}: not a readable PNG, JPEG or TIFF")
+        width, height = size
     transform = read_world_file(world)
     prj = next((p for p in (path.with_suffix(".prj"), path.with_suffix(".PRJ")) if p.is_file()), None)
     crs = None
@@ -130,19 +165,36 @@ def read_orthophoto(path) -> Orthophoto:
             raise EngineError(f"cannot read the CRS in {prj}: {error}") from None
     check_north_up(transform, path)
     check_crs(crs, path)
-    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path))
+    return OrthophotoHeader(transform, crs, width, height, geotiff=False)
 
 
-def read_geotiff(path: Path) -> Orthophoto:
+def read_orthophoto(path) -> Orthophoto:
+    """The image as 8-bit RGB with its transform and CRS, or one EngineError naming the file and the fix; an
+    image over the pixel budget (engine.core.imaging.check_pixel_budget) is refused from its header."""
+    path = Path(path)
+    header = read_orthophoto_header(path)
+    check_pixel_budget(header.width, header.height, "orthophoto", path)
+    if header.geotiff:
+        return read_geotiff(path, header)
+    pixels = read_pixels(path, cv2.IMREAD_UNCHANGED, "orthophoto", "give a GeoTIFF, or a PNG/JPEG with its world file",
+                         "not a readable PNG, JPEG or TIFF")
+    if pixels.ndim == 2:
+        bands = pixels[None]
+    else:
+        order = [2, 1, 0, 3][:pixels.shape[2]] if pixels.shape[2] >= 3 else list(range(pixels.shape[2]))
+        bands = np.moveaxis(pixels[..., order], -1, 0)  # OpenCV's BGR(A) -> RGB(A)
+    valid = bands[3] > 0 if bands.shape[0] == 4 else None
+    return Orthophoto(rgb=to_rgb8(bands, valid), transform=header.transform, crs=header.crs,
+                      path=str(path))
+
+
+def read_geotiff(path: Path, header: OrthophotoHeader) -> Orthophoto:
     import rasterio
     from rasterio.errors import RasterioError
 
     try:
         with rasterio.open(path) as source:
             bands = source.read()
-            transform = tuple(source.transform)[:6]
-            crs = source.crs.to_wkt() if source.crs else None
-            georeferenced = source.crs is not None or not source.transform.is_identity
             metadata = dict(source.tags())
             for domain in ("IMAGERY", "IMD"):
                 metadata.update({f"{domain}:{key}": value for key, value in source.tags(ns=domain).items()})
@@ -153,12 +205,8 @@ def read_geotiff(path: Path) -> Orthophoto:
                 valid = bands[3] > 0
     except RasterioError as error:
         raise EngineError(f"cannot read orthophoto {path}: {error}") from None
-    if not georeferenced:
-        raise EngineError(f"orthophoto {path} has no georeference: give a GeoTIFF with its transform and CRS, or a "
-                          f"world file (.tfw) beside it")
-    check_north_up(transform, path)
-    check_crs(crs, path)
-    return Orthophoto(rgb=to_rgb8(bands, valid), transform=transform, crs=crs, path=str(path), metadata=metadata)
+    return Orthophoto(rgb=to_rgb8(bands, valid), transform=header.transform, crs=header.crs,
+                      path=str(path), metadata=metadata)
 
 
 def write_geotiff(path, rgb: np.ndarray, transform, crs, tags: dict | None = None) -> None:

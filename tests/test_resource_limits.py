@@ -1,0 +1,115 @@
+"""Resources and bad values refused up front, in one line (issue 39, items 7 and 8), on real crafted files:
+images over the pixel budget from their headers, transforms that are not finite."""
+import subprocess
+import sys
+import time
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+import rasterio
+from affine import Affine
+
+from engine.core.imaging import MAX_PIXELS_VARIABLE, header_size, read_image
+from engine.errors import EngineError
+from engine.geo.orthophoto import read_orthophoto, read_orthophoto_header, write_geotiff
+from helpers import REPO
+
+UTM = "EPSG:32631"
+TRANSFORM = (0.1, 0.0, 500000.0, 0.0, -0.1, 5000000.0)
+
+
+def png_header(path, width: int, height: int) -> None:
+    """A PNG whose header states width x height, with one tiny (too short) image data chunk after it."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(kind + data).to_bytes(4, "big")
+
+    ihdr = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 2, 0, 0, 0])
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16))
+                     + chunk(b"IEND", b""))
+
+
+def empty_geotiff(path, width: int, height: int) -> None:
+    """A GeoTIFF of width x height pixels none of whose tiles is written (a few kB on disk)."""
+    with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=3, dtype="uint8", crs=UTM,
+                       transform=Affine(*TRANSFORM), tiled=True, compress="deflate", sparse_ok=True, bigtiff="yes"):
+        pass
+
+
+def world(path, values=(0.1, 0.0, 0.0, -0.1, 500000.05, 4999999.95)) -> None:
+    path.with_suffix(".pgw").write_text("\n".join(map(str, values)) + "\n")
+
+
+def test_header_sizes_are_those_of_the_decoded_images(tmp_path):
+    image = np.random.default_rng(0).integers(0, 255, (37, 53, 3)).astype(np.uint8)
+    for suffix in (".png", ".jpg"):
+        cv2.imwrite(str(tmp_path / f"photo{suffix}"), image)
+        assert header_size(tmp_path / f"photo{suffix}") == (53, 37)
+    (tmp_path / "photo.bmp").write_bytes(cv2.imencode(".bmp", image)[1].tobytes())
+    assert header_size(tmp_path / "photo.bmp") is None  # another format: OpenCV's own limit holds
+
+
+def test_a_geotiff_whose_header_says_100000_squared_is_refused_before_any_allocation(tmp_path):
+    path = tmp_path / "huge.tif"
+    empty_geotiff(path, 100_000, 100_000)
+    started = time.monotonic()
+    with pytest.raises(EngineError, match=f"100,000 x 100,000 pixels.*{MAX_PIXELS_VARIABLE}") as refused:
+        read_orthophoto(path)
+    assert time.monotonic() - started < 5
+    assert "\n" not in str(refused.value)
+    header = read_orthophoto_header(path)  # what the add-on's panel reads on every redraw: the header only
+    assert (header.width, header.height, header.transform) == (100_000, 100_000, TRANSFORM)
+
+
+def test_the_budget_refuses_30000_squared_and_takes_20000_squared(tmp_path):
+    for side in (30_000, 20_000):
+        png_header(tmp_path / f"side{side}.png", side, side)
+        world(tmp_path / f"side{side}.png")
+    with pytest.raises(EngineError, match="30,000 x 30,000 pixels, over the limit"):
+        read_orthophoto(tmp_path / "side30000.png")
+    with pytest.raises(EngineError, match="30,000 x 30,000 pixels, over the limit"):
+        read_image(tmp_path / "side30000.png")
+    # 20,000 x 20,000 passes the budget: what stops it is its truncated data, as OpenCV finds
+    with pytest.raises(EngineError, match="not a readable"):
+        read_orthophoto(tmp_path / "side20000.png")
+
+
+def test_the_environment_raises_the_budget_and_a_bad_value_is_one_line(tmp_path, monkeypatch):
+    png_header(tmp_path / "big.png", 30_000, 30_000)
+    monkeypatch.setenv(MAX_PIXELS_VARIABLE, str(30_000 * 30_000))
+    with pytest.raises(EngineError, match="not a readable"):  # past the budget, to OpenCV
+        read_image(tmp_path / "big.png")
+    monkeypatch.setenv(MAX_PIXELS_VARIABLE, "lots")
+    with pytest.raises(EngineError, match=f"{MAX_PIXELS_VARIABLE}='lots' is not a positive whole number"):
+        read_image(tmp_path / "big.png")
+
+
+def test_reconstruct_refuses_an_image_over_the_budget_in_one_line_and_writes_nothing(tmp_path):
+    png_header(tmp_path / "big.png", 40_000, 30_000)
+    out = tmp_path / "out.ply"
+    result = subprocess.run([sys.executable, "-m", "engine", "reconstruct", str(tmp_path / "big.png"), "--out",
+                             str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and MAX_PIXELS_VARIABLE in result.stderr, result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_a_world_file_that_is_not_finite_is_refused_in_one_line(tmp_path, bad):
+    path = tmp_path / "photo.png"
+    cv2.imwrite(str(path), np.full((8, 8, 3), 90, np.uint8))
+    for index in (0, 4, 5):
+        values = [0.1, 0.0, 0.0, -0.1, 500000.05, 4999999.95]
+        values[index] = bad
+        world(path, values)
+        with pytest.raises(EngineError, match="georeference that is not finite") as refused:
+            read_orthophoto(path)
+        assert "\n" not in str(refused.value)
+
+
+def test_a_geotiff_whose_transform_is_not_finite_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "photo.tif"
+    write_geotiff(path, np.full((8, 8, 3), 90, np.uint8), (0.1, 0.0, float("nan"), 0.0, -0.1, 5000000.0), UTM)
+    with pytest.raises(EngineError, match="georeference that is not finite"):
+        read_orthophoto(path)
