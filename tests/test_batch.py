@@ -328,19 +328,18 @@ def test_an_output_folder_that_cannot_be_written_is_one_line_before_any_work(blo
 
 
 @pytest.mark.slow
-def test_a_truncated_building_is_redone_and_a_shorter_run_removes_the_dropped_buildings(block, tif_run,
-                                                                                        earlier_run):
+def test_a_truncated_building_is_redone_and_a_shorter_run_leaves_the_other_buildings(block, tif_run, earlier_run):
     settings = Settings(points=POINTS, batch_size=4, fields=CLI_FIELDS)  # tif_run's
     ply = earlier_run / "buildings/H0005.ply"
     ply.write_bytes(ply.read_bytes()[:2000])
     manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
     assert (manifest["done"], manifest["resumed"]) == (6, 5)
     np.testing.assert_allclose(read_ply(ply)[0], read_ply(tif_run[0] / "buildings/H0005.ply")[0], atol=1e-4)
-    # --limit 4: the first batch of 4, all resumed; the other buildings' files go.
+    # --limit 4: the first batch of 4, all resumed; the other buildings' files stay (a subset never prunes).
     manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1, limit=4)
-    assert (manifest["done"], manifest["resumed"]) == (4, 4)
+    assert (manifest["done"], manifest["resumed"], len(manifest["buildings"])) == (4, 4, 4)
     assert sorted(path.name for path in (earlier_run / "buildings").iterdir()) == [
-        f"H000{number}.{kind}" for number in range(4) for kind in ("json", "ply")]
+        f"H000{number}.{kind}" for number in range(6) for kind in ("json", "ply")]
     assert sorted(path.name for path in earlier_run.iterdir()) == ["block.las", "block.ply", "buildings",
                                                                     "manifest.json", "orthophoto.png"]
 

@@ -169,3 +169,42 @@ def test_reconstruct_refuses_an_output_that_is_its_input(tmp_path, capsys, flag,
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert code == 2 and len(lines) == 1 and "never writes over its inputs" in lines[0] and flag in lines[0], lines
     assert snapshot(tmp_path) == before
+
+
+def one_footprint(block, path):
+    document = json.loads(Path(block["geojson"]).read_text())
+    document["features"] = document["features"][:1]
+    path.write_text(json.dumps(document))
+    return path
+
+
+def test_a_subset_leaves_the_other_buildings_alone_and_prune_removes_them_saying_how_many(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    other = {path.name: path.read_bytes() for path in (out / "buildings").glob("H0001.*")}
+    assert {"H0001.json", "H0001.ply"} <= set(other)
+    manifest = run(block, out, limit=1)
+    assert [entry["id"] for entry in manifest["buildings"]] == ["H0000"] and manifest["pruned"] == 0
+    assert {path.name: path.read_bytes() for path in (out / "buildings").glob("H0001.*")} == other
+    shorter = one_footprint(block, tmp_path / "shorter.geojson")
+    manifest = run(block, out, footprints=shorter)
+    assert [entry["id"] for entry in manifest["buildings"]] == ["H0000"]
+    assert {path.name: path.read_bytes() for path in (out / "buildings").glob("H0001.*")} == other
+    # --limit with --prune: H0001 is still in the file, so it stays.
+    run(block, out, limit=1, prune=True)
+    assert {path.name: path.read_bytes() for path in (out / "buildings").glob("H0001.*")} == other
+    (out / "buildings/survey.xlsx").write_bytes(b"mine")
+    manifest = run(block, out, footprints=shorter, prune=True)
+    assert manifest["pruned"] == 1 and not list((out / "buildings").glob("H0001.*"))
+    assert (out / "buildings/survey.xlsx").read_bytes() == b"mine"
+    assert json.loads((out / "manifest.json").read_text())["pruned"] == 1
+
+
+def test_the_batch_command_says_how_many_it_pruned(block, finished, tmp_path, capsys):
+    from engine.cli import main
+
+    out = copy_of(finished, tmp_path)
+    shorter = one_footprint(block, tmp_path / "shorter.geojson")
+    code = main(["batch", "--image", str(block["tif"]), "--footprints", str(shorter), "--out", str(out), "--points",
+                 str(SETTINGS.points), "--batch-size", str(SETTINGS.batch_size), "--workers", "1", "--prune"])
+    assert code == 0
+    assert "removed 1 buildings no longer in the footprints (--prune)" in capsys.readouterr().out

@@ -20,18 +20,21 @@ from .buildings import BlockContext, Job
 from .cues import block_cues
 from .plan import BuildingPlan, Footprints, plan_building
 from .runner import Runner, distributed
-from .store import check_commit, check_folders, commit, remove_leftovers, resumed_entry, stored_entry
+from .store import (check_commit, check_folders, commit, record_ids, remove_leftovers, resumed_entry,
+                    stored_entry)
 from .writers import write_block
 
 
 def run_batch(image, footprints, out, *, id_field: str | None = None, settings: Settings | None = None,
               workers: int | None = None, limit: int | None = None, device: str = "cpu", force_gsd: bool = False,
-              progress=None, cancel=None, pipeline=None) -> dict:
+              prune: bool = False, progress=None, cancel=None, pipeline=None) -> dict:
     """Reconstruct every footprint (engine.batch's docstring); returns the manifest (written only by rank 0).
 
     ``pipeline``: the models for work in this process (one worker or torchrun; default: built from
     ``settings.checkpoint``); worker processes build their own. ``force_gsd`` takes an orthophoto whose pixel
-    size is outside the plausible range (engine.settings.check_gsd).
+    size is outside the plausible range (engine.settings.check_gsd). ``prune``: remove the records and files
+    of OUT's buildings no longer in the footprints (the manifest's ``pruned`` counts them); without, a run over
+    a subset (``limit``, a shorter file) leaves the others alone.
     """
     from ..nets.checkpoints import read_checkpoint, read_index
 
@@ -56,6 +59,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     if not found:
         raise EngineError(f"footprints {footprints} hold no features: give a GeoJSON FeatureCollection of building "
                           f"polygons")
+    every_id = {footprint.id for footprint in found}  # before limit: prune takes what the file no longer names
     if limit is not None:
         found = found[:limit]
     files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
@@ -135,10 +139,12 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                 entries[item.id], roots[item.id] = found_entry
     buildings = [entries[f.id] for f in found if f.id in entries]
     check_commit(out, footprints, buildings)
+    pruned = [building_id for building_id in record_ids(out / "buildings") if building_id not in every_id] \
+        if prune and (out / "buildings").is_dir() else []
     manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
                            time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts,
-                           ids.as_dict())
-    commit(out, stage, buildings, roots)
+                           ids.as_dict(), len(pruned))
+    commit(out, stage, buildings, roots, pruned)
     return manifest
 
 

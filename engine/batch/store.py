@@ -1,7 +1,8 @@
 """A run's records on disk: each building's record, what resume reads back, the staging folder and the commit.
 
 Stage, then commit: a run writes its buildings and block files into ``OUT/.staging`` and moves them into OUT
-only at its end (the manifest last), removing the files of buildings it did not do. A run that did no
+only at its end (the manifest last), removing the old files of its buildings it did not do; other buildings'
+records in OUT stay unless pruned (``--prune``: those no longer in the footprints). A run that did no
 building, or fewer than the earlier run in OUT because some failed, commits nothing (:func:`check_commit`).
 A building's record is written after its files, with their sizes and sha256; resume takes a done record made
 with the same settings in the same batch whose files still match it (:func:`resumed_entry`).
@@ -173,10 +174,11 @@ def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
                           f"run's block instead (a re-run resumes its buildings)")
 
 
-def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
+def commit(out: Path, stage: Path, buildings: list[dict], roots: dict, pruned=()) -> None:
     """Put the staged run in place of OUT's: for each building done in this run, OUT's old record goes, its
     files move into OUT/buildings, then its record (so a record in OUT always matches its files); the other
-    files of this run's buildings and of OUT's earlier buildings go (only those: :func:`building_files`); then
+    files of this run's buildings and every file of the ``pruned`` ones go (only those: :func:`building_files`;
+    OUT's other buildings stay, a subset never prunes); then
     the block files move, the manifest last. Each move is atomic: a run stopped here leaves every file whole,
     and the next run completes it. Every file to be replaced is checked not to be a link before any moves."""
     kept, moves = set(), {}  # id -> (staged, target) of its files, its record last
@@ -199,7 +201,7 @@ def commit(out: Path, stage: Path, buildings: list[dict], roots: dict) -> None:
         (out / f"buildings/{building_id}.json").unlink(missing_ok=True)
         for source, target in pairs:
             move_file(source, target)
-    known = {entry["id"] for entry in buildings} | set(record_ids(out / "buildings"))
+    known = {entry["id"] for entry in buildings} | set(pruned)
     for path in building_files(out / "buildings", known):
         if f"buildings/{path.name}" not in kept:
             path.unlink()

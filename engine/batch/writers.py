@@ -148,13 +148,14 @@ def write_block_cityjson(folder: Path, parts: list[Path]) -> None:
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings,
                 resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None,
-                surface: dict | None = None, ids: dict | None = None) -> dict:
+                surface: dict | None = None, ids: dict | None = None, pruned: int = 0) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
     into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
     read in, and how each was found (``batch_sun``, ``batch_view``); ``surface``: the surface model's facts
     (``engine.heights.surface.SurfaceModel.facts``); ``ids``: where the buildings' ids came from
-    (``engine.geo.footprints.IdChoice.as_dict``)."""
+    (``engine.geo.footprints.IdChoice.as_dict``); ``pruned``: how many buildings no longer in the footprints
+    the commit removes (--prune)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
@@ -187,7 +188,7 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
     counts = {status: sum(1 for b in buildings if b["status"] == status) for status in ("done", "skipped", "failed")}
     manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
                 "crs_wkt": photo.crs, "origin": list(origin), "gsd": photo.gsd, **counts, "resumed": resumed,
-                "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
+                "pruned": pruned, "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()), **(ids or {}),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
                 "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view, "surface": surface,

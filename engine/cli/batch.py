@@ -27,6 +27,9 @@ def add_arguments(parser) -> None:
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
     add_settings(parser, BatchRun, "limit")
+    parser.add_argument("--prune", action="store_true",
+                        help="remove the buildings in --out no longer in the footprints (default: a run over fewer "
+                             "footprints, or --limit, leaves the others' files and records alone)")
     add_settings(parser, BatchSettings, "pipeline", "checkpoint", "seed")
     add_settings(parser, BatchRun, "device", "force_gsd")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -53,7 +56,7 @@ def run(args) -> int:
         with ProgressBar(desc="buildings", unit="building", disable=args.quiet or rank != 0) as progress:
             manifest = run_batch(args.image, args.footprints, args.out, id_field=args.id_field, settings=settings,
                                  workers=options.workers, limit=options.limit, device=options.device,
-                                 force_gsd=options.force_gsd, progress=progress)
+                                 force_gsd=options.force_gsd, prune=args.prune, progress=progress)
     finally:
         if world > 1:
             import torch.distributed as dist
@@ -66,6 +69,8 @@ def run(args) -> int:
         print(heights_summary(manifest))
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
+        if args.prune:
+            print(f"removed {manifest['pruned']} buildings no longer in the footprints (--prune)")
     return 0
 
 
