@@ -259,6 +259,35 @@ def check_surface_model(settings) -> None:
         raise SettingError(given[1], f"and --{given[0]} both give a surface model: give one of them")
 
 
+def torchrun_environment() -> tuple[int, int]:
+    """(rank, world size) as torchrun sets them (RANK, WORLD_SIZE; (0, 1) without), checked with what joining
+    its process group needs (MASTER_ADDR, MASTER_PORT), so that a hand-set environment is one line, not
+    torch's traceback at the group's start."""
+    import os
+
+    def whole(name: str, default: str, low: int) -> int:
+        text = os.environ.get(name, default)
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low:
+            raise EngineError(f"{name}={text!r} must be a whole number, at least {low}: run under torchrun, which "
+                              f"sets it, or unset it")
+        return value
+
+    world, rank = whole("WORLD_SIZE", "1", 1), whole("RANK", "0", 0)
+    whole("LOCAL_RANK", "0", 0)
+    if rank >= world:
+        raise EngineError(f"RANK={rank} must be below WORLD_SIZE={world}: run under torchrun, which sets both, or "
+                          f"unset them")
+    missing = [name for name in ("MASTER_ADDR", "MASTER_PORT") if world > 1 and not os.environ.get(name)]
+    if missing:
+        raise EngineError(f"WORLD_SIZE={world} needs {' and '.join(missing)}, where its processes meet: run under "
+                          f"torchrun, which sets them, or set them")
+    return rank, world
+
+
 class Checked:
     """Settings checked when made."""
 

@@ -1,5 +1,6 @@
 """Resources and bad values refused up front, in one line (issue 39, items 7 and 8), on real crafted files:
-images over the pixel budget from their headers, transforms that are not finite."""
+images over the pixel budget from their headers, transforms that are not finite, torchrun's environment."""
+import os
 import subprocess
 import sys
 import time
@@ -14,6 +15,7 @@ from affine import Affine
 from engine.core.imaging import MAX_PIXELS_VARIABLE, header_size, read_image
 from engine.errors import EngineError
 from engine.geo.orthophoto import read_orthophoto, read_orthophoto_header, write_geotiff
+from engine.settings import torchrun_environment
 from helpers import REPO
 
 UTM = "EPSG:32631"
@@ -113,3 +115,40 @@ def test_a_geotiff_whose_transform_is_not_finite_is_refused_in_one_line(tmp_path
     write_geotiff(path, np.full((8, 8, 3), 90, np.uint8), (0.1, 0.0, float("nan"), 0.0, -0.1, 5000000.0), UTM)
     with pytest.raises(EngineError, match="georeference that is not finite"):
         read_orthophoto(path)
+
+
+TORCHRUN_VARIABLES = ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT")
+
+
+@pytest.mark.parametrize("environment, refusal", [
+    ({"WORLD_SIZE": "2", "RANK": "0"}, "WORLD_SIZE=2 needs MASTER_ADDR and MASTER_PORT"),
+    ({"WORLD_SIZE": "2", "RANK": "1", "MASTER_ADDR": "127.0.0.1"}, "WORLD_SIZE=2 needs MASTER_PORT"),
+    ({"WORLD_SIZE": "abc"}, "WORLD_SIZE='abc' must be a whole number, at least 1"),
+    ({"WORLD_SIZE": "0"}, "WORLD_SIZE='0' must be a whole number, at least 1"),
+    ({"WORLD_SIZE": "2", "RANK": "2", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "29500"},
+     "RANK=2 must be below WORLD_SIZE=2"),
+    ({"RANK": "-1"}, "RANK='-1' must be a whole number, at least 0"),
+    ({"WORLD_SIZE": "2", "RANK": "0", "LOCAL_RANK": "x"}, "LOCAL_RANK='x' must be a whole number"),
+])
+@pytest.mark.parametrize("command", ["batch", "train"])
+def test_an_environment_torchrun_would_not_set_is_refused_in_one_line(tmp_path, environment, refusal, command):
+    """Before any input is read (the inputs named here do not exist), and nothing is written."""
+    env = {key: value for key, value in os.environ.items() if key not in TORCHRUN_VARIABLES} | environment
+    arguments = {"batch": ["batch", "--image", str(tmp_path / "photo.tif"), "--footprints",
+                           str(tmp_path / "footprints.geojson"), "--out"],
+                 "train": ["train", "--data", str(tmp_path / "data"), "--out"]}[command]
+    result = subprocess.run([sys.executable, "-m", "engine", *arguments, str(tmp_path / "out")], cwd=REPO,
+                            capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and refusal in result.stderr, result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_torchrun_environments_give_their_rank_and_world(monkeypatch):
+    for name in TORCHRUN_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    assert torchrun_environment() == (0, 1)
+    for name, value in {"WORLD_SIZE": "4", "RANK": "3", "LOCAL_RANK": "1", "MASTER_ADDR": "127.0.0.1",
+                        "MASTER_PORT": "29500"}.items():
+        monkeypatch.setenv(name, value)
+    assert torchrun_environment() == (3, 4)

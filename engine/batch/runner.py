@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import EngineError
+from ..settings import torchrun_environment
 from .buildings import run_job
 
 
@@ -149,5 +150,6 @@ def sigint_ignored():
 
 
 def distributed() -> tuple[int, int]:
-    """(rank, world size) under torchrun (RANK, WORLD_SIZE in the environment), else (0, 1)."""
-    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+    """(rank, world size) under torchrun (RANK, WORLD_SIZE in the environment), else (0, 1); an environment
+    torchrun would not set is refused in one line (engine.settings.torchrun_environment)."""
+    return torchrun_environment()

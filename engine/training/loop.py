@@ -25,6 +25,7 @@ import torch.distributed as dist
 
 from ..core.files import atomic_path
 from ..errors import EngineError
+from ..settings import torchrun_environment
 from .settings import Training
 
 STATE_FILE = "state.pt"
@@ -55,7 +56,7 @@ def run_state(out: Path) -> tuple[int, int]:
 def process_group(device_name: str) -> tuple[bool, int, int]:
     """(distributed, rank, world) of this process: under torchrun the process group joined (gloo on the CPU,
     nccl on GPUs), else (False, 0, 1)."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+    if torchrun_environment()[1] <= 1:
         return False, 0, 1
     if not dist.is_initialized():
         dist.init_process_group("nccl" if device_name == "cuda" else "gloo")
