@@ -3,7 +3,10 @@ records naming paths elsewhere are never followed, and files it did not write ar
 checked byte for byte."""
 import hashlib
 import json
+import os
 import shutil
+import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -208,3 +211,49 @@ def test_the_batch_command_says_how_many_it_pruned(block, finished, tmp_path, ca
                  str(SETTINGS.points), "--batch-size", str(SETTINGS.batch_size), "--workers", "1", "--prune"])
     assert code == 0
     assert "removed 1 buildings no longer in the footprints (--prune)" in capsys.readouterr().out
+
+
+def test_a_second_run_into_the_same_folder_is_refused_naming_the_first(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    refusals = []
+
+    def second_run(done, total):  # called by the first run while it holds OUT
+        if not refusals:
+            before = snapshot(out)
+            with pytest.raises(EngineError) as refused:
+                run(block, out)
+            refusals.append(str(refused.value))
+            assert snapshot(out) == before
+
+    manifest = run_batch(block["tif"], block["geojson"], out, settings=SETTINGS, workers=1, progress=second_run)
+    assert manifest["done"] == 2 and len(refusals) == 1 and "\n" not in refusals[0]
+    assert f"another run is writing {out} (pid {os.getpid()} on {socket.gethostname()}" in refusals[0]
+    assert not (out / ".run.lock").exists()
+
+
+def test_a_lock_of_a_live_process_or_another_host_is_refused_and_kept(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    sleeper = subprocess.Popen(["sleep", "60"])
+    try:
+        for lock in ({"pid": sleeper.pid, "host": socket.gethostname(), "started": "2026-01-01T00:00:00+0000"},
+                     {"pid": 1, "host": "another-machine", "started": "2026-01-01T00:00:00+0000"}):
+            (out / ".run.lock").write_text(json.dumps(lock))
+            before = snapshot(out)
+            with pytest.raises(EngineError, match=f"pid {lock['pid']} on {lock['host']}"):
+                run(block, out)
+            assert snapshot(out) == before
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_a_killed_runs_lock_is_taken_over_with_a_note(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    (out / ".run.lock").write_text(json.dumps({"pid": gone.pid, "host": socket.gethostname(),
+                                               "started": "2026-01-01T00:00:00+0000"}))
+    manifest = run(block, out)
+    assert manifest["done"] == 2 and not (out / ".run.lock").exists()
+    assert any(f"took over the lock of a run that stopped without finishing (pid {gone.pid}" in warning
+               for warning in manifest["warnings"])

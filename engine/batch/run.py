@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from .cues import block_cues
 from .plan import BuildingPlan, Footprints, plan_building
 from .runner import Runner, distributed
 from .store import (check_commit, check_folders, commit, record_ids, remove_leftovers, resumed_entry,
-                    stored_entry)
+                    run_lock, stored_entry)
 from .writers import write_block
 
 
@@ -71,81 +72,85 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
     origin = block_origin(found, photo, image, footprints)
     rank, world = distributed()
-    requested = 1 if world > 1 else workers or os.cpu_count() or 1  # torchrun runs a process per share already
-    pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
-    # The pool starts first: its workers load their models while this process plans the block.
-    with Runner(photo, settings, device, pool_size, pipeline) as runner:
-        if settings.checkpoint is not None:  # read while the workers start (torch.load)
-            read_checkpoint(settings.checkpoint)
-        footprints_around = Footprints(found) if settings.heights != "default" else None
-        cues = block_cues(photo, found, settings, footprints_around)
-        entries: dict[str, dict] = {}
-        plans: list[BuildingPlan] = []
-        surface_model = open_surface_model(files, photo.crs, photo.bounds)
-        try:
-            for index, footprint in enumerate(found):
-                planned = plan_building(footprint, index, photo, settings, cues, footprints_around, surface_model)
-                if isinstance(planned, BuildingPlan):
-                    plans.append(planned)
-                else:
-                    entries[footprint.id] = planned
-        finally:
-            if surface_model is not None:
-                surface_model.close()
-        surface_facts = surface_model.facts() if surface_model is not None else None
-        stage = out / STAGING_PREFIX
-        if rank == 0:
-            remove_leftovers(out, stage)
+    # One run per folder (torchrun: rank 0 holds it for all); a killed run's lock is taken over, said in warnings.
+    with run_lock(out) if rank == 0 else nullcontext() as taken_over:
+        if taken_over is not None:
+            warnings = [*warnings, taken_over]
+        requested = 1 if world > 1 else workers or os.cpu_count() or 1  # torchrun runs a process per share already
+        pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
+        # The pool starts first: its workers load their models while this process plans the block.
+        with Runner(photo, settings, device, pool_size, pipeline) as runner:
+            if settings.checkpoint is not None:  # read while the workers start (torch.load)
+                read_checkpoint(settings.checkpoint)
+            footprints_around = Footprints(found) if settings.heights != "default" else None
+            cues = block_cues(photo, found, settings, footprints_around)
+            entries: dict[str, dict] = {}
+            plans: list[BuildingPlan] = []
+            surface_model = open_surface_model(files, photo.crs, photo.bounds)
+            try:
+                for index, footprint in enumerate(found):
+                    planned = plan_building(footprint, index, photo, settings, cues, footprints_around, surface_model)
+                    if isinstance(planned, BuildingPlan):
+                        plans.append(planned)
+                    else:
+                        entries[footprint.id] = planned
+            finally:
+                if surface_model is not None:
+                    surface_model.close()
+            surface_facts = surface_model.facts() if surface_model is not None else None
+            stage = out / STAGING_PREFIX
+            if rank == 0:
+                remove_leftovers(out, stage)
+            if world > 1:
+                import torch.distributed as dist
+
+                dist.barrier()  # no rank writes before the leftovers are gone
+            context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
+            jobs, batches, roots = [], {}, {}
+            for number, start in enumerate(range(0, len(plans), settings.batch_size)):
+                batch = plans[start:start + settings.batch_size]
+                plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
+                for item in batch:
+                    batches[item.id] = plan
+                    found_entry = resumed_entry((stage, out), item.id, settings, plan)
+                    if found_entry is not None:
+                        entries[item.id], roots[item.id] = found_entry
+                todo = [item.id for item in batch if item.id not in roots]
+                if number % world == rank and todo:
+                    jobs.append(Job(batch, todo, plan, context))
+            resumed = len(roots)
+            total, finished = len(plans), resumed
+            if progress is not None:
+                progress(finished, total)
+            for batch_entries in runner.results(jobs):
+                for entry in batch_entries:
+                    entries[entry["id"]], roots[entry["id"]] = entry, stage
+                finished += len(batch_entries)
+                if progress is not None:
+                    progress(finished, total)
+                if cancel is not None and cancel.is_set():
+                    raise Cancelled("batch cancelled; a re-run resumes from the buildings already written")
         if world > 1:
             import torch.distributed as dist
 
-            dist.barrier()  # no rank writes before the leftovers are gone
-        context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
-        jobs, batches, roots = [], {}, {}
-        for number, start in enumerate(range(0, len(plans), settings.batch_size)):
-            batch = plans[start:start + settings.batch_size]
-            plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
-            for item in batch:
-                batches[item.id] = plan
-                found_entry = resumed_entry((stage, out), item.id, settings, plan)
-                if found_entry is not None:
+            dist.barrier()
+            if rank != 0:
+                return {}
+            for item in plans:  # the other ranks' buildings, from their records
+                if item.id not in roots:
+                    found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
+                    if found_entry is None:  # failed on another rank
+                        found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
                     entries[item.id], roots[item.id] = found_entry
-            todo = [item.id for item in batch if item.id not in roots]
-            if number % world == rank and todo:
-                jobs.append(Job(batch, todo, plan, context))
-        resumed = len(roots)
-        total, finished = len(plans), resumed
-        if progress is not None:
-            progress(finished, total)
-        for batch_entries in runner.results(jobs):
-            for entry in batch_entries:
-                entries[entry["id"]], roots[entry["id"]] = entry, stage
-            finished += len(batch_entries)
-            if progress is not None:
-                progress(finished, total)
-            if cancel is not None and cancel.is_set():
-                raise Cancelled("batch cancelled; a re-run resumes from the buildings already written")
-    if world > 1:
-        import torch.distributed as dist
-
-        dist.barrier()
-        if rank != 0:
-            return {}
-        for item in plans:  # the other ranks' buildings, from their records
-            if item.id not in roots:
-                found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
-                if found_entry is None:  # failed on another rank
-                    found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
-                entries[item.id], roots[item.id] = found_entry
-    buildings = [entries[f.id] for f in found if f.id in entries]
-    check_commit(out, footprints, buildings)
-    pruned = [building_id for building_id in record_ids(out / "buildings") if building_id not in every_id] \
-        if prune and (out / "buildings").is_dir() else []
-    manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
-                           time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts,
-                           ids.as_dict(), len(pruned))
-    commit(out, stage, buildings, roots, pruned)
-    return manifest
+        buildings = [entries[f.id] for f in found if f.id in entries]
+        check_commit(out, footprints, buildings)
+        pruned = [building_id for building_id in record_ids(out / "buildings") if building_id not in every_id] \
+            if prune and (out / "buildings").is_dir() else []
+        manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
+                               time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts,
+                               ids.as_dict(), len(pruned))
+        commit(out, stage, buildings, roots, pruned)
+        return manifest
 
 
 def block_origin(found, photo, image, footprints) -> tuple:

@@ -10,11 +10,15 @@ with the same settings in the same batch whose files still match it (:func:`resu
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import socket
+import time
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path, PurePosixPath
 
-from ..core.files import atomic_path, matches, move_file, move_files
+from ..core.files import FILE_MODE, atomic_path, matches, move_file, move_files
 from ..errors import EngineError
 
 MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
@@ -87,6 +91,53 @@ def record_ids(folder: Path) -> list[str]:
         if isinstance(entry, dict) and entry.get("id") == path.name[:-len(".json")] and "version" in entry:
             found.append(entry["id"])
     return found
+
+
+LOCK_NAME = ".run.lock"  # in OUT while a run writes it: its pid, host and start
+
+
+def running(pid) -> bool:
+    """Whether a process of this host has the pid (one we may not signal is running)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextmanager
+def run_lock(out: Path):
+    """Hold OUT for this run: a lock file naming this process, made exclusively, removed at the end. Another
+    run's lock is refused with one line naming it; one whose process is gone from this host (a killed run) is
+    taken over. Yields the note to report when it was (else None)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK_NAME
+    refuse_link(path)
+    mine = {"pid": os.getpid(), "host": socket.gethostname(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    note = None
+    try:
+        handle = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
+    except FileExistsError:
+        try:
+            other = json.loads(path.read_text())
+            pid, host, started = int(other["pid"]), str(other["host"]), str(other["started"])
+        except (OSError, ValueError, TypeError, KeyError, RecursionError):
+            raise EngineError(f"{path} is not a lock this project wrote: if no run is writing {out}, remove "
+                              f"it") from None
+        if host != mine["host"] or running(pid):
+            raise EngineError(f"another run is writing {out} (pid {pid} on {host}, started {started}): wait for "
+                              f"it, or give another --out; if it is gone, remove {path}")
+        note = f"took over the lock of a run that stopped without finishing (pid {pid} on {host}, started {started})"
+        handle = os.open(path, os.O_WRONLY | os.O_TRUNC)
+    with os.fdopen(handle, "w") as written:
+        json.dump(mine, written)
+    try:
+        yield note
+    finally:
+        path.unlink(missing_ok=True)
 
 
 def record(building_id, status, reason=None, ply=None, centroid=None, heights=None, warnings=(),
