@@ -257,3 +257,54 @@ def test_a_killed_runs_lock_is_taken_over_with_a_note(block, finished, tmp_path)
     assert manifest["done"] == 2 and not (out / ".run.lock").exists()
     assert any(f"took over the lock of a run that stopped without finishing (pid {gone.pid}" in warning
                for warning in manifest["warnings"])
+
+
+def renamed(block, path, names):
+    document = json.loads(Path(block["geojson"]).read_text())
+    for feature, name in zip(document["features"], names):
+        feature["id"] = name
+    path.write_text(json.dumps(document))
+    return path
+
+
+def test_ids_become_file_names_that_cannot_collide(tmp_path):
+    from engine.geo.footprints import MAX_ID_LENGTH, read_footprints
+
+    long = "x" * 240
+    names = ["H", "h", "H.city", "H_city", long, long[:-1] + "y", "con", "a/b\\c"]
+    document = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "id": name, "properties": {},
+         "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]]}}
+        for name in names]}
+    (tmp_path / "ids.geojson").write_text(json.dumps(document))
+    ids = [footprint.id for footprint in read_footprints(tmp_path / "ids.geojson", "EPSG:4326")]
+    assert len({building_id.lower() for building_id in ids}) == len(names)
+    assert all("." not in building_id and "/" not in building_id and "\\" not in building_id for building_id in ids)
+    assert ids[:2] == ["H", "h_2"] and ids[2] != ids[3]
+    assert all(len(building_id) <= MAX_ID_LENGTH for building_id in ids) and ids[4] != ids[5]
+    assert ids[6].upper() != "CON"
+
+
+def test_ids_that_would_share_files_each_get_their_own(block, tmp_path):
+    footprints = renamed(block, tmp_path / "clash.geojson", ["H", "H.city"])
+    out = tmp_path / "out"
+    manifest = run_batch(block["tif"], footprints, out, settings=Settings(points=300, batch_size=2, cityjson=True),
+                         workers=1)
+    assert manifest["done"] == 2
+    first, second = manifest["buildings"]
+    assert not set(first["files"]) & set(second["files"])
+    for entry in manifest["buildings"]:
+        for name, facts in entry["files"].items():
+            assert hashlib.sha256((out / name).read_bytes()).hexdigest() == facts["sha256"], name
+
+
+def test_a_building_whose_file_cannot_be_written_fails_alone(block, tmp_path):
+    out = tmp_path / "out"
+    # A folder where H0000's cloud goes: os.replace cannot put a file there.
+    (out / ".staging/buildings/H0000.ply").mkdir(parents=True)
+    (out / ".staging/buildings/H0000.ply/inside.txt").write_bytes(b"kept")
+    manifest = run(block, out)
+    entries = {entry["id"]: entry for entry in manifest["buildings"]}
+    assert entries["H0000"]["status"] == "failed" and "could not be written" in entries["H0000"]["reason"]
+    assert entries["H0001"]["status"] == "done" and (out / "buildings/H0001.ply").is_file()
+    assert not (out / "buildings/H0000.ply").exists()

@@ -71,30 +71,35 @@ def mesh_files(stem: str, suffix: str) -> list:
 def write_building(root: Path, building, points: np.ndarray, crs, origin, settings, plan: dict,
                    solid=None) -> dict:
     """A done building's files (its PLY, with ``settings.mesh`` its solid in each of ``settings.mesh_formats``
-    and its faces, with ``settings.cityjson`` its CityJSON) in ``root``, then its record; returns the entry."""
+    and its faces, with ``settings.cityjson`` its CityJSON) in ``root``, then its record; returns the entry. A file
+    that cannot be written fails this building alone (its record says why)."""
     name = f"buildings/{building.id}.ply"
     names = [name]
-    if solid is not None and settings.mesh:
-        from ..lod2.export import write_mesh
-        from ..lod2.solid import save_solid
+    try:
+        if solid is not None and settings.mesh:
+            from ..lod2.export import write_mesh
+            from ..lod2.solid import save_solid
 
-        for suffix in settings.mesh_suffixes:
-            written = mesh_files(f"buildings/{building.id}", suffix)
-            write_mesh(solid, root / written[0])
-            names += written
-        names.append(f"buildings/{building.id}.solid.npz")
-        save_solid(solid, root / names[-1])  # for readers that need its faces (Blender) and the block's files
-    if solid is not None and settings.cityjson:
-        names.append(f"buildings/{building.id}.city.json")
-        write_building_cityjson(root / names[-1], building, solid, crs, origin, settings)
-    write_ply(root / name, points, {"height": points[:, 2]},
-              comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
-                        f"z: above the ground", f"crs: {crs_name(crs)}",
-                        f"heights: base {building.heights.base:.3f} m, eave {building.heights.eave:.3f} m, "
-                        f"top {building.heights.ridge:.3f} m (from {building.heights.source})"]
-              + ([f"ground altitude: {building.heights.base_altitude:.3f} m"]
-                 if building.heights.base_altitude is not None else []))
-    files = {written: file_facts(root / written) for written in names}
+            for suffix in settings.mesh_suffixes:
+                written = mesh_files(f"buildings/{building.id}", suffix)
+                write_mesh(solid, root / written[0])
+                names += written
+            names.append(f"buildings/{building.id}.solid.npz")
+            save_solid(solid, root / names[-1])  # for readers that need its faces (Blender) and the block's files
+        if solid is not None and settings.cityjson:
+            names.append(f"buildings/{building.id}.city.json")
+            write_building_cityjson(root / names[-1], building, solid, crs, origin, settings)
+        write_ply(root / name, points, {"height": points[:, 2]},
+                  comments=[f"units: metres; x, y: CRS coordinates minus the block origin {origin[0]:.3f} {origin[1]:.3f}; "
+                            f"z: above the ground", f"crs: {crs_name(crs)}",
+                            f"heights: base {building.heights.base:.3f} m, eave {building.heights.eave:.3f} m, "
+                            f"top {building.heights.ridge:.3f} m (from {building.heights.source})"]
+                  + ([f"ground altitude: {building.heights.base_altitude:.3f} m"]
+                     if building.heights.base_altitude is not None else []))
+        files = {written: file_facts(root / written) for written in names}
+    except Exception as error:  # noqa: BLE001 - one building's files fail that building alone (a name, a disk)
+        return write_record(root, record(building.id, "failed", f"its files could not be written: {error}", None,
+                                         building.centroid, building.heights, building.warnings), settings, plan)
     warnings = building.warnings + (list(solid.warnings) if solid is not None else [])
     return write_record(root, record(building.id, "done", building.reason, name, building.centroid,
                                      building.heights, warnings, files), settings, plan)

@@ -33,6 +33,7 @@ and holes stay holes (courtyards stay courtyards in the mask).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from dataclasses import dataclass, field
@@ -119,15 +120,27 @@ def named(footprints: list, raw_ids: list) -> list:
     return footprints
 
 
+MAX_ID_LENGTH = 100  # a file name's limit is 255 bytes: room for the longest suffix and a temporary's
+RESERVED_NAMES = {"CON", "PRN", "AUX", "NUL", *(f"{kind}{n}" for kind in ("COM", "LPT") for n in range(1, 10))}
+
+
 def safe_id(value, index: int, taken: set) -> str:
-    """A file-name-safe, unique building id (the id field's value, else the feature's index)."""
-    text = re.sub(r"[^A-Za-z0-9._-]+", "_", str(value)).strip("._") if value not in (None, "") else ""
+    """A building id that is a file name everywhere and unique (the id field's value, else the feature's
+    index): letters, digits, ``_`` and ``-`` only (no ``.``, so no id and suffix can meet another's: ``H`` with
+    ``.city.json`` and ``H.city`` with ``.json``); unique ignoring case (macOS and Windows file systems);
+    shortened with a hash of the whole past MAX_ID_LENGTH; never a Windows device name. ``taken``: the
+    lower-cased ids already given."""
+    text = re.sub(r"[^A-Za-z0-9_-]+", "_", str(value)).strip("_") if value not in (None, "") else ""
     text = text or f"building_{index:05d}"
+    if len(text) > MAX_ID_LENGTH:
+        text = f"{text[:MAX_ID_LENGTH - 13]}_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+    if text.upper() in RESERVED_NAMES:
+        text += "_"
     unique, suffix = text, 1
-    while unique in taken:
+    while unique.lower() in taken:
         suffix += 1
         unique = f"{text}_{suffix}"
-    taken.add(unique)
+    taken.add(unique.lower())
     return unique
 
 
