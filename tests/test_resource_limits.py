@@ -1,6 +1,8 @@
 """Resources and bad values refused up front, in one line (issue 39, items 7 and 8), on real crafted files:
-images over the pixel budget from their headers, transforms that are not finite, torchrun's environment."""
+images over the pixel budget from their headers, transforms that are not finite, torchrun's environment,
+checkpoint configurations, training values that overflow."""
 import os
+import re
 import subprocess
 import sys
 import time
@@ -10,13 +12,16 @@ import cv2
 import numpy as np
 import pytest
 import rasterio
+import torch
 from affine import Affine
 
 from engine.core.imaging import MAX_PIXELS_VARIABLE, header_size, read_image
 from engine.errors import EngineError
 from engine.geo.orthophoto import read_orthophoto, read_orthophoto_header, write_geotiff
+from engine.nets.checkpoints import CHECKPOINT_FORMAT, ROOFNET_FORMAT, load_model, read_roofnet
+from engine.nets.config import RoofNetConfig, get_config
 from engine.settings import torchrun_environment
-from helpers import REPO
+from helpers import EXAMPLE_IMAGE, REPO
 
 UTM = "EPSG:32631"
 TRANSFORM = (0.1, 0.0, 500000.0, 0.0, -0.1, 5000000.0)
@@ -152,3 +157,75 @@ def test_torchrun_environments_give_their_rank_and_world(monkeypatch):
                         "MASTER_PORT": "29500"}.items():
         monkeypatch.setenv(name, value)
     assert torchrun_environment() == (3, 4)
+
+
+def crafted_checkpoint(path, file_format: str, config) -> None:
+    """A checkpoint with a valid header and ``config``, and no weights (the configuration is read first)."""
+    torch.save({"format": file_format, "version": 1, "config": config, "model": {}, "extra": {}}, path)
+
+
+@pytest.mark.parametrize("change, refusal", [
+    ({"width": 10**6}, "width must lie in 1..512, not 1000000"),
+    ({"width": "32"}, "width must be a whole number, not '32'"),
+    ({"voxel_resolution": [16, 16]}, "voxel_resolution must be a whole number"),
+    ({"beta_end": float("nan")}, "beta_end must be a finite number, not nan"),
+    ({"conditioning": "features"}, "conditioning must be a list of names, not 'features'"),
+    ({"conditioning": [3]}, "conditioning must be a list of names"),
+    ({"blocks": True}, "blocks must be a whole number, not True"),
+])
+def test_a_checkpoint_config_is_checked_field_by_field_in_one_line(tmp_path, change, refusal):
+    path = tmp_path / "crafted.pt"
+    crafted_checkpoint(path, CHECKPOINT_FORMAT, {**get_config("aim2pc").to_dict(), **change})
+    with pytest.raises(EngineError, match=re.escape(refusal)) as refused:
+        load_model(path)
+    assert str(path) in str(refused.value) and "\n" not in str(refused.value)
+
+
+@pytest.mark.parametrize("config", [[1, 2], "aim2pc", {"width": 32}, None])
+def test_a_checkpoint_whose_config_is_no_configuration_is_refused(tmp_path, config):
+    path = tmp_path / "crafted.pt"
+    crafted_checkpoint(path, CHECKPOINT_FORMAT, config)
+    with pytest.raises(EngineError, match="is not a configuration"):
+        load_model(path)
+
+
+@pytest.mark.parametrize("change, refusal", [
+    ({"widths": [24, 10**6]}, "widths must lie in 1..1024"),
+    ({"widths": "wide"}, "widths must be a list of numbers, not 'wide'"),
+    ({"groups": 0}, "groups must lie in 1..1024, not 0"),
+    ({"widths": [24, 44]}, "widths [24, 44] must each be a multiple of groups 8"),
+    ({"resolution": 1.5}, "resolution must be a whole number, not 1.5"),
+])
+def test_a_roof_network_config_is_checked_field_by_field_in_one_line(tmp_path, change, refusal):
+    path = tmp_path / "crafted.pt"
+    crafted_checkpoint(path, ROOFNET_FORMAT, {**RoofNetConfig().to_dict(), **change})
+    with pytest.raises(EngineError, match=re.escape(refusal)):
+        read_roofnet(path)
+
+
+def test_reconstruct_refuses_a_crafted_checkpoint_in_one_line(tmp_path):
+    path = tmp_path / "crafted.pt"
+    crafted_checkpoint(path, CHECKPOINT_FORMAT, {**get_config("aim2pc").to_dict(), "width": 10**6})
+    out = tmp_path / "out.ply"
+    result = subprocess.run([sys.executable, "-m", "engine", "reconstruct", str(EXAMPLE_IMAGE), "--checkpoint",
+                             str(path), "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and "width must lie in 1..512" in result.stderr, result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("flag, value, refusal", [
+    ("--lr", "1e308", "--lr must be at most 10.0, not 1e+308"),
+    ("--seed", str(2**32), "--seed must be at most 4294967295"),
+    ("--seed", "-1", "--seed must be at least 0"),
+    ("--batch", str(10**8), "--batch must be at most 4096"),
+    ("--steps", str(10**12), "--steps must be at most 1000000000"),
+    ("--validate-buildings", str(10**9), "--validate-buildings must be at most 1000000"),
+])
+def test_training_values_that_would_overflow_are_refused_in_one_line(tmp_path, flag, value, refusal):
+    result = subprocess.run([sys.executable, "-m", "engine", "train", "--data", str(tmp_path / "data"), "--out",
+                             str(tmp_path / "out"), flag, value], cwd=REPO, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and refusal in result.stderr, result.stderr
+    assert not (tmp_path / "out").exists()

@@ -301,7 +301,11 @@ def load_model(path=None, device="cpu"):
 
     path = shipped("refinement") if path is None else Path(path)
     payload = read_checkpoint(path)
-    config = ModelConfig.from_dict(payload["config"])
+    try:
+        config = ModelConfig.from_dict(payload.get("config"))
+    except EngineError as error:
+        raise EngineError(f"checkpoint {path} has a configuration that cannot be built ({error}): re-train it or "
+                          f"give another") from None
     model = build_model(config)
     try:
         model.load_state_dict(payload["model"])
@@ -329,7 +333,12 @@ def read_roofnet(path=None, device="cpu"):
     path = shipped("roofnet") if path is None else Path(path)
     payload = read_weights(path, ROOFNET_FORMAT, "roof network", "a roof-network checkpoint",
                            "train one with `python -m engine train-roof` or omit it for the bundled one")
-    model = RoofNet(RoofNetConfig.from_dict(payload["config"]))
+    try:
+        config = RoofNetConfig.from_dict(payload.get("config"))
+    except EngineError as error:
+        raise EngineError(f"roof network {path} has a configuration that cannot be built ({error}): re-train it or "
+                          f"give another") from None
+    model = RoofNet(config)
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as error:

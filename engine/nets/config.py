@@ -19,12 +19,52 @@ flags to match what was trained.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+import math
+import reprlib
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 
 from ..errors import EngineError
 
 CONDITIONING_CHANNELS = ("features", "mask", "sobel", "rgb", "prior_height")
 OBJECTIVES = ("denoise", "prior_projection", "chamfer")
+# Each number's range, inclusive: a checkpoint's configuration is read from its file, and a crafted one (a width of
+# 10**6) would ask terabytes before any weight is read. Far beyond what any configuration here trains with.
+MODEL_LIMITS = {"start_t": (1, 100_000), "start_noise": (0.0, 1.0), "timesteps": (1, 100_000),
+                "beta_start": (0.0, 1.0), "beta_end": (0.0, 1.0), "width": (1, 512), "voxel_resolution": (1, 64),
+                "blocks": (1, 32), "feature_channels": (1, 512), "condition_size": (8, 1024), "splat_radius": (0, 16),
+                "depth_tolerance": (0.0, 10.0), "train_points": (1, 1_000_000), "sampler_steps": (0, 100_000)}
+ROOFNET_LIMITS = {"resolution": (8, 1024), "widths": (1, 1024), "groups": (1, 1024), "output_size": (8, 4096),
+                  "presence_threshold": (0.0, 1.0)}
+
+
+def check_config_fields(config, limits: dict, what: str) -> None:
+    """One EngineError naming the first field of ``config`` that is not of its default's kind (a whole number,
+    a number, text, a list of them) or outside its ``limits``; a list's items are checked each."""
+    for item in fields(config):
+        value, default = getattr(config, item.name), item.default
+        kind = str if default is MISSING else type(default)
+        values, items = (value, type(default[0])) if kind is tuple else ((value,), kind)
+        if kind is tuple and not isinstance(value, tuple):
+            problem = f"must be a list of {'names' if items is str else 'numbers'}"
+        elif items is int and not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            problem = "must be a whole number" + ("s" if kind is tuple else "")
+        elif items is float and not all(isinstance(v, (int, float)) and not isinstance(v, bool) and
+                                        math.isfinite(v) for v in values):
+            problem = "must be a finite number"
+        elif items is str and not all(isinstance(v, str) for v in values):
+            problem = "must be text" if kind is str else "must be a list of names"
+        elif item.name in limits and not all(limits[item.name][0] <= v <= limits[item.name][1] for v in values):
+            low, high = limits[item.name]
+            problem = f"must lie in {low}..{high}"
+        else:
+            continue
+        raise EngineError(f"{what}: {item.name} {problem}, not {reprlib.repr(value)}")
+
+
+def listed(value):
+    """A list from a stored configuration as the dataclass keeps it (a tuple); anything else as it is, for the
+    field check to name."""
+    return tuple(value) if isinstance(value, list) else value
 
 
 @dataclass(frozen=True)
@@ -58,6 +98,7 @@ class ModelConfig:
     sampler_steps: int = 50
 
     def __post_init__(self):
+        check_config_fields(self, MODEL_LIMITS, f"config {self.name}")
         if self.diffusion not in ("ddpm", "cdpm"):
             raise EngineError(f"config {self.name}: diffusion must be ddpm or cdpm, not {self.diffusion!r}")
         if self.prediction not in ("epsilon", "x0"):
@@ -97,10 +138,10 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
+        if not isinstance(data, dict) or not isinstance(data.get("name"), str):
+            raise EngineError(f"config {reprlib.repr(data)} is not a configuration with its name")
         known = {f.name for f in fields(cls)}
-        values = {key: value for key, value in data.items() if key in known}
-        values["conditioning"] = tuple(values.get("conditioning", ("features",)))
-        return cls(**values)
+        return cls(**{key: listed(value) for key, value in data.items() if key in known})
 
 
 CONFIGS = {
@@ -134,10 +175,17 @@ class RoofNetConfig:
     # from real imagery of other sources (ign_bresse's houses score 0.68 to 0.95, grass and roads 0.68 to 0.83).
     presence_threshold: float = 0.0
 
+    def __post_init__(self):
+        check_config_fields(self, ROOFNET_LIMITS, "roof network config")
+        if not self.widths or any(width % self.groups for width in self.widths):
+            raise EngineError(f"roof network config: widths {list(self.widths)} must each be a multiple of groups "
+                              f"{self.groups}")
+
     def to_dict(self) -> dict:
         return {key: list(value) if isinstance(value, tuple) else value for key, value in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: dict) -> "RoofNetConfig":
-        known = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
+        if not isinstance(data, dict):
+            raise EngineError(f"roof network config {reprlib.repr(data)} is not a configuration")
+        return cls(**{key: listed(value) for key, value in data.items() if key in cls.__dataclass_fields__})

@@ -45,12 +45,15 @@ class Training:
         return cls(**data)
 
 
-# Each number's range: (lowest, highest, whether the lowest itself is allowed); NaN and infinity never are.
-RANGES = {"steps": (1, None, True), "batch_size": (1, None, True), "lr": (0.0, None, True),
-          "warmup": (0, None, True), "ema_decay": (0.0, 1.0, True), "clip": (0.0, None, False),
-          "validate_minutes": (0.0, None, False), "validate_buildings": (0, None, True),
+# Each number's range: (lowest, highest, whether the lowest itself is allowed); NaN and infinity never are. The
+# highest keep a run's arithmetic finite: a learning rate of 1e308 makes the weights infinite at the first step
+# (none above 10 trains), a seed feeds the generator of each step (seed * 1_000_003 + step, under 2**64) and
+# numpy's (under 2**32), a batch of 10**9 buildings is an allocation no machine makes.
+RANGES = {"steps": (1, 10**9, True), "batch_size": (1, 4096, True), "lr": (0.0, 10.0, True),
+          "warmup": (0, 10**9, True), "ema_decay": (0.0, 1.0, True), "clip": (0.0, None, False),
+          "seed": (0, 2**32 - 1, True), "validate_minutes": (0.0, None, False), "validate_buildings": (0, 10**6, True),
           "mask_given": (0.0, 1.0, True), "real_share": (0.0, 1.0, True), "negative_share": (0.0, 1.0, True),
-          "degrade": (0.0, 1.0, True), "validate_real": (0, None, True)}
+          "degrade": (0.0, 1.0, True), "validate_real": (0, 10**6, True)}
 
 
 def check_numbers(settings) -> None:
