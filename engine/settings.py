@@ -433,12 +433,43 @@ class BatchSettings(ImageHeights):
         return tuple(dict.fromkeys(name.strip().lower() for name in self.mesh_formats.split(",")))
 
 
+# A batch worker's resident memory: its pipeline and height correction loaded, reconstructing (issue 39's measure,
+# about 320 MB each); the orthophoto's pixels are shared between workers (engine.batch.runner), not counted here.
+WORKER_MEMORY = 320 * 2**20
+
+
+def machine_memory() -> int | None:
+    """This machine's physical memory in bytes (os.sysconf), None where the system does not tell it."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # Windows has no sysconf
+        return None
+
+
+def most_workers() -> int | None:
+    """The most batch workers this machine's memory holds (physical memory // WORKER_MEMORY, at least 1), None
+    where its memory is not known."""
+    memory = machine_memory()
+    return None if memory is None else max(1, memory // WORKER_MEMORY)
+
+
+def workers_check(value):
+    """At least 1, and no more than this machine's memory holds: past it the system swaps or kills workers."""
+    bound = most_workers()
+    return at_least(1)(value) or (None if value is None or bound is None or value <= bound else
+                                  f"must be at most {bound} on this machine ({machine_memory() / 2**30:.0f} GiB of "
+                                  f"memory, about {WORKER_MEMORY // 2**20} MB a worker), not {value}: give fewer")
+
+
 @dataclass
 class BatchRun(Checked):
     """How ``engine.batch.run_batch`` runs, beside what its buildings depend on (``BatchSettings``)."""
 
     limit: int | None = setting(None, "--limit", "the first K footprints only", at_least(1), type=int)
-    workers: int | None = setting(None, "--workers", "worker processes (default: all cores)", at_least(1), type=int)
+    workers: int | None = setting(None, "--workers", "worker processes (default: all cores; at most one per "
+                                  f"{WORKER_MEMORY // 2**20} MB of the machine's memory)", workers_check, type=int)
     device: str = setting("cpu", "--device", check=one_of(DEVICES), choices=DEVICES)
     force_gsd: bool = setting(False, "--force-gsd", f"allow an orthophoto whose pixel size is outside "
                               f"{GSD_RANGE[0]:g}..{GSD_RANGE[1]:g} m", action="store_true")

@@ -20,7 +20,8 @@ from engine.errors import EngineError
 from engine.geo.orthophoto import read_orthophoto, read_orthophoto_header, write_geotiff
 from engine.nets.checkpoints import CHECKPOINT_FORMAT, ROOFNET_FORMAT, load_model, read_roofnet
 from engine.nets.config import RoofNetConfig, get_config
-from engine.settings import torchrun_environment
+from engine.settings import (WORKER_MEMORY, BatchRun, SettingError, machine_memory, most_workers,
+                             torchrun_environment)
 from helpers import EXAMPLE_IMAGE, REPO
 
 UTM = "EPSG:32631"
@@ -228,4 +229,18 @@ def test_training_values_that_would_overflow_are_refused_in_one_line(tmp_path, f
                             timeout=300)
     assert result.returncode == 2, result.stderr
     assert result.stderr.count("\n") == 1 and refusal in result.stderr, result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_workers_are_bounded_by_the_machines_memory(tmp_path):
+    memory, bound = machine_memory(), most_workers()
+    assert bound * WORKER_MEMORY <= memory < (bound + 1) * WORKER_MEMORY or bound == 1
+    assert BatchRun(workers=bound).workers == bound
+    with pytest.raises(SettingError, match=f"workers must be at most {bound} on this machine"):
+        BatchRun(workers=bound + 1)
+    result = subprocess.run([sys.executable, "-m", "engine", "batch", "--image", str(tmp_path / "photo.tif"),
+                             "--footprints", str(tmp_path / "footprints.geojson"), "--out", str(tmp_path / "out"),
+                             "--workers", str(10**6)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and f"--workers must be at most {bound}" in result.stderr, result.stderr
     assert not (tmp_path / "out").exists()
