@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 import time
+import tracemalloc
 import zlib
 
 import cv2
@@ -15,7 +16,7 @@ import rasterio
 import torch
 from affine import Affine
 
-from engine.core.imaging import MAX_PIXELS_VARIABLE, header_size, read_image
+from engine.core.imaging import MAX_PIXELS_VARIABLE, header_size, read_image, to_rgb8
 from engine.errors import EngineError
 from engine.geo.orthophoto import read_orthophoto, read_orthophoto_header, write_geotiff
 from engine.nets.checkpoints import CHECKPOINT_FORMAT, ROOFNET_FORMAT, load_model, read_roofnet
@@ -244,3 +245,16 @@ def test_workers_are_bounded_by_the_machines_memory(tmp_path):
     assert result.returncode == 2, result.stderr
     assert result.stderr.count("\n") == 1 and f"--workers must be at most {bound}" in result.stderr, result.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_16_bit_image_is_made_8_bit_holding_one_float_band_at_a_time():
+    """to_rgb8's peak beyond its input: the 8-bit output, one float64 band and the percentile's copy of it
+    (19 bytes a pixel; with all three bands as floats at once it was 59)."""
+    bands = np.random.default_rng(0).integers(0, 4000, (3, 1000, 1500)).astype(np.uint16)
+    tracemalloc.start()
+    try:
+        to_rgb8(bands)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak / bands[0].size < 20

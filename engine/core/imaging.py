@@ -14,7 +14,7 @@ from .camera import IMAGE_SIZE, Letterbox
 # The most pixels an image may have unless the user allows more (AIM2PC_MAX_PIXELS). Reading an 8-bit RGB
 # orthophoto peaks at 7.6 bytes a pixel (measured: read_orthophoto on a 6,000 x 6,000 GeoTIFF, peak resident
 # memory), so 20,000 x 20,000 (4.0e8 pixels, 3 GB) is read and 30,000 x 30,000 (9.0e8, 6.9 GB beside the workers'
-# 320 MB each) is refused; a 16-bit one peaks at 70 bytes a pixel (to_rgb8's float copies), 28 GB at 20,000.
+# 320 MB each) is refused; a 16-bit one peaks at 30 bytes a pixel (to_rgb8's float band), 12 GB at 20,000.
 MAX_PIXELS = 500_000_000
 MAX_PIXELS_VARIABLE = "AIM2PC_MAX_PIXELS"
 
@@ -111,14 +111,21 @@ def to_rgb8(bands: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     if chosen.dtype == np.uint8:
         return np.ascontiguousarray(np.moveaxis(chosen, 0, -1))
     out = np.empty(chosen.shape[1:] + (3,), np.uint8)
-    for index, band in enumerate(chosen.astype(np.float64)):
-        band = np.where(np.isfinite(band), band, np.nan)  # NaN and infinity (float no-data): black
+    for index in range(3):  # a band at a time, in place: a large 16-bit image holds one float copy, not six
+        band = chosen[index].astype(np.float64)
+        if chosen.dtype.kind == "f":
+            band[~np.isfinite(band)] = np.nan  # NaN and infinity (float no-data): black
         sample = band[valid] if valid is not None and valid.any() else band.ravel()
-        sample = sample[np.isfinite(sample)]
+        if chosen.dtype.kind == "f":
+            sample = sample[np.isfinite(sample)]
         low, high = np.percentile(sample, STRETCH_PERCENTILES) if sample.size else (0.0, 0.0)
-        band = np.nan_to_num(band, nan=low)
+        del sample
+        np.nan_to_num(band, copy=False, nan=low)
         scale = 255.0 / (high - low) if high > low else 0.0
-        out[..., index] = np.clip((band - low) * scale, 0, 255).round().astype(np.uint8)
+        band -= low
+        band *= scale
+        np.clip(band, 0, 255, out=band)
+        out[..., index] = np.round(band, out=band)
     return out
 
 
