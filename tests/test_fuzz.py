@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
@@ -16,7 +17,7 @@ from engine.errors import EngineError
 from engine.geo.footprints import clean_polygon, read_footprints, read_geometry
 from engine.geo.orthophoto import read_orthophoto
 from engine.core.imaging import read_image
-from helpers import REPO
+from helpers import EXAMPLE_IMAGE, REPO
 
 FAST = settings(derandomize=True, max_examples=25, deadline=None, database=None,
                 suppress_health_check=list(HealthCheck))
@@ -93,6 +94,48 @@ def test_every_image_file_is_read_or_refused_in_one_line(tmp_path_factory, data)
             continue
         rgb = getattr(pixels, "rgb", pixels)
         assert rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3
+
+
+@FAST
+@given(st.lists(st.one_of(st.floats(), st.floats(-1e6, 1e6)), min_size=6, max_size=6),
+       st.integers(0, 200_000), st.integers(0, 200_000))
+def test_every_world_file_and_header_size_is_read_or_refused_in_one_line(tmp_path_factory, values, width, height):
+    """Any six numbers of a world file (NaN and infinity among them) beside a PNG whose header states any size
+    (over the pixel budget: refused before OpenCV allocates)."""
+    from test_resource_limits import png_header, world
+
+    folder = tmp_path_factory.mktemp("world")
+    png_header(folder / "photo.png", width, height)
+    world(folder / "photo.png", values)
+    try:
+        photo = read_orthophoto(folder / "photo.png")
+    except EngineError as error:
+        assert "\n" not in str(error)
+        return
+    assert photo.rgb.shape[:2] == (height, width) and all(np.isfinite(photo.transform))
+
+
+def test_a_world_file_that_is_not_finite_is_one_line_from_batch_and_reconstruct(root, tmp_path):
+    """Issue 39: a GEOS traceback from batch, and NaN written into reconstruct's CityJSON (a JSON that is not)."""
+    image = tmp_path / "ortho.png"
+    cv2.imwrite(str(image), np.full((96, 96, 3), 90, np.uint8))
+    image.with_suffix(".pgw").write_text("0.1\n0\n0\n-0.1\nnan\n5700000\n")
+    square = {"type": "Polygon", "coordinates": cases.square(cases.ORIGIN[0] + 1, cases.ORIGIN[1] - 1, 3)}
+    footprints = tmp_path / "f.geojson"
+    footprints.write_text(json.dumps({"type": "FeatureCollection", "features": [{"type": "Feature",
+                                                                                 "geometry": square}]}))
+    earlier = cases.earlier_run(tmp_path / "earlier", folder=True)
+    refused = assert_clean(["batch", "--image", str(image), "--footprints", str(footprints), "--out", str(earlier)],
+                           earlier, [earlier / "manifest.json"])
+    assert refused.kind == "refused" and "not finite" in refused.stderr, refused.stderr
+    house = tmp_path / "house.jpg"
+    house.write_bytes(EXAMPLE_IMAGE.read_bytes())
+    house.with_suffix(".jgw").write_text("0.05\n0\n0\n-0.05\n500000\ninf\n")
+    city = tmp_path / "x.city.json"
+    assert_clean(["reconstruct", str(house), "--out", str(tmp_path / "x.ply"), "--cityjson-out", str(city)], earlier,
+                 [])
+    if city.exists():  # reconstruct takes an image it cannot georeference in pixel units: JSON all the same
+        json.loads(city.read_text(), parse_constant=lambda constant: pytest.fail(f"{constant} in {city}"))
 
 
 def test_the_issue_s_inputs_get_their_own_line(root, tmp_path):
