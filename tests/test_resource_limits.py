@@ -55,8 +55,35 @@ def test_header_sizes_are_those_of_the_decoded_images(tmp_path):
     for suffix in (".png", ".jpg"):
         cv2.imwrite(str(tmp_path / f"photo{suffix}"), image)
         assert header_size(tmp_path / f"photo{suffix}") == (53, 37)
+    cv2.imwrite(str(tmp_path / "photo.tif"), image)
+    assert header_size(tmp_path / "photo.tif") == (53, 37)
     (tmp_path / "photo.bmp").write_bytes(cv2.imencode(".bmp", image)[1].tobytes())
     assert header_size(tmp_path / "photo.bmp") is None  # another format: OpenCV's own limit holds
+
+
+def test_tiff_header_sizes_in_either_byte_order_and_as_bigtiff(tmp_path):
+    for big in (True, False):
+        with rasterio.open(tmp_path / "wide.tif", "w", driver="GTiff", width=70_000, height=300, count=1,
+                           dtype="uint8", crs=UTM, transform=Affine(*TRANSFORM), tiled=True, sparse_ok=True,
+                           bigtiff="yes" if big else "no"):
+            pass
+        assert header_size(tmp_path / "wide.tif") == (70_000, 300)
+    # Motorola byte order, written by hand: ImageWidth a SHORT, ImageLength a LONG
+    entries = (256).to_bytes(2, "big") + (3).to_bytes(2, "big") + (1).to_bytes(4, "big") + (53).to_bytes(2, "big") \
+        + bytes(2) + (257).to_bytes(2, "big") + (4).to_bytes(2, "big") + (1).to_bytes(4, "big") \
+        + (37).to_bytes(4, "big")
+    (tmp_path / "motorola.tif").write_bytes(b"MM\0*" + (8).to_bytes(4, "big") + (2).to_bytes(2, "big") + entries
+                                            + bytes(4))
+    assert header_size(tmp_path / "motorola.tif") == (53, 37)
+
+
+@pytest.mark.filterwarnings("ignore::rasterio.errors.NotGeoreferencedWarning")  # a plain TIFF, as meant
+def test_a_plain_tiff_over_the_budget_is_refused_from_its_header(tmp_path):
+    with rasterio.open(tmp_path / "plain.tif", "w", driver="GTiff", width=30_000, height=30_000, count=3,
+                       dtype="uint8", tiled=True, sparse_ok=True):
+        pass
+    with pytest.raises(EngineError, match="30,000 x 30,000 pixels, over the limit"):
+        read_image(tmp_path / "plain.tif")
 
 
 def test_a_geotiff_whose_header_says_100000_squared_is_refused_before_any_allocation(tmp_path):

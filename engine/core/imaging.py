@@ -43,12 +43,36 @@ def check_pixel_budget(width: int, height: int, what: str, path) -> None:
                           f"image needs about {width * height * 8 / 1e9:.0f} GB of memory)")
 
 
+def tiff_size(file, head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a TIFF's (or BigTIFF's) first directory: its ImageWidth and ImageLength tags."""
+    order = "little" if head[:2] == b"II" else "big"
+    big = int.from_bytes(head[2:4], order) == 43
+    number = lambda data: int.from_bytes(data, order)  # noqa: E731 - the file's byte order, once
+    file.seek(number(head[8:16]) if big else number(head[4:8]))
+    count_size, entry_size, value_at = (8, 20, 12) if big else (2, 12, 8)
+    count = number(file.read(count_size))
+    found = {}
+    for _ in range(min(count, 4096)):
+        entry = file.read(entry_size)
+        if len(entry) < entry_size:
+            return None
+        tag, kind = number(entry[:2]), number(entry[2:4])
+        if tag in (256, 257):  # ImageWidth, ImageLength: SHORT (3) or LONG (4), or BigTIFF's LONG8 (16)
+            width = {3: 2, 4: 4, 16: 8}.get(kind)
+            if width is None:
+                return None
+            found[tag] = number(entry[value_at:value_at + width])
+    return (found[256], found[257]) if len(found) == 2 else None
+
+
 def header_size(path) -> tuple[int, int] | None:
-    """(width, height) from a PNG's or JPEG's header, without decoding it; None for another format."""
+    """(width, height) from a PNG's, JPEG's or TIFF's header, without decoding it; None for another format."""
     with open(path, "rb") as file:
         head = file.read(24)
         if head.startswith(b"\x89PNG\r\n\x1a\n") and head[12:16] == b"IHDR":
             return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        if head[:4] in (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"):
+            return tiff_size(file, head)
         if not head.startswith(b"\xff\xd8"):
             return None
         file.seek(2)
