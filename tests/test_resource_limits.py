@@ -285,3 +285,15 @@ def test_a_16_bit_image_is_made_8_bit_holding_one_float_band_at_a_time():
     finally:
         tracemalloc.stop()
     assert peak / bands[0].size < 20
+
+
+def test_the_panel_georeferences_a_100000_squared_geotiff_from_its_header_at_once(tmp_path):
+    """The add-on's reconstruct panel asks on every redraw (draw()): the headers only, never the pixels."""
+    from aim2pc_addon.common.georef import image_georeference
+
+    path = tmp_path / "huge.tif"
+    empty_geotiff(path, 100_000, 100_000)
+    started = time.monotonic()
+    located = image_georeference(str(path))
+    assert time.monotonic() - started < 5
+    assert located.gsd == pytest.approx(0.1) and located.corner == (500000.0, 5000000.0)
