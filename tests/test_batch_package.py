@@ -78,3 +78,14 @@ def test_workers_that_cannot_load_their_models_end_the_run_with_why_not_a_hang(b
         run_batch(block["tif"], block["geojson"], tmp_path / "out", workers=2,
                   settings=Settings(points=300, batch_size=1, checkpoint=str(broken)))
     assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+def test_a_seed_that_would_overflow_for_a_later_batch_is_refused_before_any_work(block, tmp_path):
+    """Batch k draws its noise with seed + k: a seed whose last batch would pass 2**32 - 1 is one line naming the
+    largest that fits, not three buildings failing late."""
+    from engine.errors import EngineError
+
+    with pytest.raises(EngineError, match=r"--seed 4294967295 is too large .* give --seed 4294967293 or less"):
+        run_batch(block["tif"], block["geojson"], tmp_path / "out", workers=1,
+                  settings=Settings(points=300, batch_size=1, seed=4294967295))
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

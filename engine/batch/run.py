@@ -15,7 +15,7 @@ from ..errors import Cancelled, EngineError
 from ..geo.footprints import read_footprints
 from ..geo.orthophoto import read_orthophoto, world_file
 from ..heights.surface import file_identity, open_surface_model, surface_files
-from ..settings import BatchRun, SettingError, check_gsd, implausible_gsd
+from ..settings import MAX_SEED, BatchRun, SettingError, check_gsd, implausible_gsd, most_workers
 from ..settings import BatchSettings as Settings
 from .buildings import BlockContext, Job
 from .cues import block_cues
@@ -63,6 +63,11 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     every_id = {footprint.id for footprint in found}  # before limit: prune takes what the file no longer names
     if limit is not None:
         found = found[:limit]
+    last_seed = settings.seed + math.ceil(len(found) / settings.batch_size) - 1  # a batch's seed is seed + its number
+    if last_seed > MAX_SEED:
+        raise EngineError(f"--seed {settings.seed} is too large for {len(found)} footprints in batches of "
+                          f"{settings.batch_size}: the last batch's seed would be {last_seed}, past {MAX_SEED}; give "
+                          f"--seed {MAX_SEED - (last_seed - settings.seed)} or less")
     files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
     refuse_inputs_as_output(out, {"orthophoto": image, "orthophoto's world file": world_file(Path(image)),
                                   "footprints": footprints, **{f"--{role} file": path for role, path in files.items()}},
@@ -76,7 +81,8 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     with run_lock(out) if rank == 0 else nullcontext() as taken_over:
         if taken_over is not None:
             warnings = [*warnings, taken_over]
-        requested = 1 if world > 1 else workers or os.cpu_count() or 1  # torchrun runs a process per share already
+        # torchrun runs a process per share already; by default a worker per core, as many as the memory holds
+        requested = 1 if world > 1 else workers or min(os.cpu_count() or 1, most_workers() or os.cpu_count() or 1)
         pool_size = min(requested, math.ceil(len(found) / settings.batch_size))
         # The pool starts first: its workers load their models while this process plans the block.
         with Runner(photo, settings, device, pool_size, pipeline) as runner:
