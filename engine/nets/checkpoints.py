@@ -301,19 +301,27 @@ def load_model(path=None, device="cpu"):
 
     path = shipped("refinement") if path is None else Path(path)
     payload = read_checkpoint(path)
+    model = built_model(path, payload, "checkpoint", ModelConfig, build_model, lambda config, first: (
+        f"checkpoint {path} does not fit the network of its configuration '{config.name}' ({first}); it was saved "
+        f"by another version: re-train it"))
+    return model.to(device).eval(), payload
+
+
+def built_model(path, payload: dict, what: str, config_type, build, misfit):
+    """The network a checkpoint's payload describes, its weights loaded: its configuration checked field by field
+    (``config_type.from_dict``), then built (``build``); one EngineError naming the file where either fails
+    (``misfit(config, first line of torch's error)`` says why the weights do not fit)."""
     try:
-        config = ModelConfig.from_dict(payload.get("config"))
+        config = config_type.from_dict(payload.get("config"))
     except EngineError as error:
-        raise EngineError(f"checkpoint {path} has a configuration that cannot be built ({error}): re-train it or "
+        raise EngineError(f"{what} {path} has a configuration that cannot be built ({error}): re-train it or "
                           f"give another") from None
-    model = build_model(config)
+    model = build(config)
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as error:
-        first = str(error).strip().splitlines()[0]
-        raise EngineError(f"checkpoint {path} does not fit the network of its configuration "
-                          f"'{config.name}' ({first}); it was saved by another version: re-train it") from None
-    return model.to(device).eval(), payload
+        raise EngineError(misfit(config, str(error).strip().splitlines()[0])) from None
+    return model
 
 
 def save_roofnet(path, model: RoofNet, extra: dict | None = None) -> None:
@@ -333,15 +341,6 @@ def read_roofnet(path=None, device="cpu"):
     path = shipped("roofnet") if path is None else Path(path)
     payload = read_weights(path, ROOFNET_FORMAT, "roof network", "a roof-network checkpoint",
                            "train one with `python -m engine train-roof` or omit it for the bundled one")
-    try:
-        config = RoofNetConfig.from_dict(payload.get("config"))
-    except EngineError as error:
-        raise EngineError(f"roof network {path} has a configuration that cannot be built ({error}): re-train it or "
-                          f"give another") from None
-    model = RoofNet(config)
-    try:
-        model.load_state_dict(payload["model"])
-    except RuntimeError as error:
-        raise EngineError(f"roof network {path} does not fit its configuration "
-                          f"({str(error).strip().splitlines()[0]}): re-train it") from None
+    model = built_model(path, payload, "roof network", RoofNetConfig, RoofNet, lambda config, first: (
+        f"roof network {path} does not fit its configuration ({first}): re-train it"))
     return model.to(device).eval(), payload
