@@ -90,20 +90,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                 read_checkpoint(settings.checkpoint)
             footprints_around = Footprints(found) if settings.heights != "default" else None
             cues = block_cues(photo, found, settings, footprints_around)
-            entries: dict[str, dict] = {}
-            plans: list[BuildingPlan] = []
-            surface_model = open_surface_model(files, photo.crs, photo.bounds)
-            try:
-                for index, footprint in enumerate(found):
-                    planned = plan_building(footprint, index, photo, settings, cues, footprints_around, surface_model)
-                    if isinstance(planned, BuildingPlan):
-                        plans.append(planned)
-                    else:
-                        entries[footprint.id] = planned
-            finally:
-                if surface_model is not None:
-                    surface_model.close()
-            surface_facts = surface_model.facts() if surface_model is not None else None
+            plans, entries, surface_facts = plan_block(found, photo, settings, cues, footprints_around, files)
             stage = out / STAGING_PREFIX
             if rank == 0:
                 remove_leftovers(out, stage)
@@ -112,18 +99,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
 
                 dist.barrier()  # no rank writes before the leftovers are gone
             context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
-            jobs, batches, roots = [], {}, {}
-            for number, start in enumerate(range(0, len(plans), settings.batch_size)):
-                batch = plans[start:start + settings.batch_size]
-                plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
-                for item in batch:
-                    batches[item.id] = plan
-                    found_entry = resumed_entry((stage, out), item.id, settings, plan)
-                    if found_entry is not None:
-                        entries[item.id], roots[item.id] = found_entry
-                todo = [item.id for item in batch if item.id not in roots]
-                if number % world == rank and todo:
-                    jobs.append(Job(batch, todo, plan, context))
+            jobs, batches, roots = batch_jobs(plans, context, out, entries, rank, world)
             resumed = len(roots)
             total, finished = len(plans), resumed
             if progress is not None:
@@ -142,12 +118,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             dist.barrier()
             if rank != 0:
                 return {}
-            for item in plans:  # the other ranks' buildings, from their records
-                if item.id not in roots:
-                    found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
-                    if found_entry is None:  # failed on another rank
-                        found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
-                    entries[item.id], roots[item.id] = found_entry
+            gather_ranks(plans, batches, stage, out, settings, entries, roots)
         buildings = [entries[f.id] for f in found if f.id in entries]
         check_commit(out, footprints, buildings)
         pruned = [building_id for building_id in record_ids(out / "buildings") if building_id not in every_id] \
@@ -157,6 +128,55 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                                ids.as_dict(), len(pruned))
         commit(out, stage, buildings, roots, pruned)
         return manifest
+
+
+def plan_block(found, photo, settings, cues, footprints_around, files) -> tuple:
+    """(plans, records of the footprints that cannot be built by id, the surface model's facts or None): each
+    footprint planned in order, its heights from the surface model ``files`` name where given."""
+    plans, entries = [], {}
+    surface_model = open_surface_model(files, photo.crs, photo.bounds)
+    try:
+        for index, footprint in enumerate(found):
+            planned = plan_building(footprint, index, photo, settings, cues, footprints_around, surface_model)
+            if isinstance(planned, BuildingPlan):
+                plans.append(planned)
+            else:
+                entries[footprint.id] = planned
+    finally:
+        if surface_model is not None:
+            surface_model.close()
+    return plans, entries, surface_model.facts() if surface_model is not None else None
+
+
+def batch_jobs(plans, context: BlockContext, out: Path, entries: dict, rank: int, world: int) -> tuple:
+    """(this rank's jobs, each plan's record ``batch`` by id, the root of each resumed building by id): the plans
+    cut into batches, each batch's seed the run's plus its number; a building whose record (staged or in OUT) is
+    done with these settings in this batch is resumed into ``entries``, the rest of its batch is to do."""
+    settings, stage = context.settings, Path(context.stage)
+    jobs, batches, roots = [], {}, {}
+    for number, start in enumerate(range(0, len(plans), settings.batch_size)):
+        batch = plans[start:start + settings.batch_size]
+        plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
+        for item in batch:
+            batches[item.id] = plan
+            found_entry = resumed_entry((stage, out), item.id, settings, plan)
+            if found_entry is not None:
+                entries[item.id], roots[item.id] = found_entry
+        todo = [item.id for item in batch if item.id not in roots]
+        if number % world == rank and todo:
+            jobs.append(Job(batch, todo, plan, context))
+    return jobs, batches, roots
+
+
+def gather_ranks(plans, batches: dict, stage: Path, out: Path, settings, entries: dict, roots: dict) -> None:
+    """Under torchrun, on rank 0: the other ranks' buildings into ``entries`` and ``roots``, from their records
+    (a failed one's staged record)."""
+    for item in plans:
+        if item.id not in roots:
+            found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
+            if found_entry is None:  # failed on another rank
+                found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
+            entries[item.id], roots[item.id] = found_entry
 
 
 def block_origin(found, photo, image, footprints) -> tuple:
