@@ -136,16 +136,15 @@ def plan_building(footprint, index: int, photo, settings, cues=None, footprints:
     if not low <= polygon.area <= high:
         warnings.append(f"footprint of {polygon.area:.6g} m² is outside the plausible {low:g}..{high:g} m²")
     centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
-    image_box = box(*photo.bounds)
-    inside = polygon.intersection(image_box).area / polygon.area if polygon.area > 0 else 0.0
+    clipped = polygon.intersection(box(*photo.bounds))  # what the image shows of it
+    inside = clipped.area / polygon.area if polygon.area > 0 else 0.0
     if inside <= 0:
         return record(footprint.id, "skipped", "outside the image", centroid=centroid, warnings=warnings)
     if inside < EDGE_SHARE:
         if settings.skip_edge:
             return record(footprint.id, "skipped", f"cut by the image edge ({inside:.0%} inside; --skip-edge)",
                           centroid=centroid, warnings=warnings)
-        # What the image shows of it: the part inside, its largest where a concave footprint leaves several.
-        clipped = polygon.intersection(image_box)
+        # The part inside, its largest where a concave footprint leaves several.
         parts = [part for part in getattr(clipped, "geoms", [clipped]) if part.geom_type == "Polygon" and part.area]
         polygon = max(parts, key=lambda part: part.area)
         centroid = (float(polygon.centroid.x), float(polygon.centroid.y))
