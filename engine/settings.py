@@ -189,6 +189,32 @@ def sun_time():
                    metavar="ISO")
 
 
+def parse_date(text: str):
+    """An ISO date ("2021-06-14"): the day the image was taken, its time unknown."""
+    from datetime import date
+
+    try:
+        return date.fromisoformat(str(text).strip())
+    except ValueError:
+        raise EngineError(f"sun date {text!r} is not an ISO date: give it as 2021-06-14") from None
+
+
+def check_sun_date(value):
+    if value is None:
+        return None
+    try:
+        parse_date(value)
+    except EngineError:
+        return f"{value!r} is not an ISO date: give it as 2021-06-14"
+    return None
+
+
+def sun_date():
+    return setting(None, "--sun-date", "the day the image was taken, its time unknown (YYYY-MM-DD): the time is "
+                   "the one at which the sun had the azimuth the shadows show, at the image's place, and so gives "
+                   "the elevation (--sun-elevation wins)", check_sun_date, metavar="DATE")
+
+
 HEIGHT_CORRECTIONS = ("learned", "none")
 
 
@@ -213,12 +239,13 @@ def view_off_nadir():
 
 
 def latitude():
-    return setting(None, "--latitude", "the place, for --sun-time (default: the georeferenced image's centre)",
+    return setting(None, "--latitude", "the place, for --sun-time or --sun-date (default: the georeferenced "
+                   "image's centre)",
                    in_range(-90.0, 90.0), type=float, metavar="DEG")
 
 
 def longitude():
-    return setting(None, "--longitude", "the place, for --sun-time (east positive)", in_range(-180.0, 180.0),
+    return setting(None, "--longitude", "the place, for --sun-time or --sun-date (east positive)", in_range(-180.0, 180.0),
                    type=float, metavar="DEG")
 
 
@@ -247,6 +274,13 @@ def heights_above_ground():
     return setting(False, "--heights-above-ground", "write LAS and CityJSON z as heights above the ground even "
                    "where a DTM or LiDAR gives the ground's altitude (PLY z is always above the ground)",
                    action="store_true")
+
+
+def known_heights():
+    return setting(None, "--known-heights", "a JSON object of the buildings whose heights are known, by id: "
+                   "{\"ID\": {\"eave_height\": M, \"top_height\": M}} (either may be absent); they are the "
+                   "user's heights for those buildings, and calibrate the sun and their neighbours' heights",
+                   metavar="FILE")
 
 
 def check_surface_model(settings) -> None:
@@ -319,6 +353,7 @@ class ImageHeights(UserHeights):
     sun_azimuth: float | None = sun_azimuth()
     sun_elevation: float | None = sun_elevation()
     sun_time: str | None = sun_time()
+    sun_date: str | None = sun_date()
     latitude: float | None = latitude()
     longitude: float | None = longitude()
 
@@ -329,8 +364,12 @@ class ImageHeights(UserHeights):
         if (self.latitude is None) != (self.longitude is None):
             raise SettingError("latitude" if self.latitude is None else "longitude",
                                "is needed with the other: give both --latitude and --longitude")
-        if self.latitude is not None and self.sun_time is None:
-            raise SettingError("latitude", "is only used with --sun-time: give the time the image was taken")
+        if self.sun_date is not None and self.sun_time is not None:
+            raise SettingError("sun_date", "and --sun-time both say when the image was taken: give one of them "
+                                           "(--sun-date where only the day is known)")
+        if self.latitude is not None and self.sun_time is None and self.sun_date is None:
+            raise SettingError("latitude", "is only used with --sun-time or --sun-date: give when the image was "
+                                           "taken")
 
 
 def implausible_gsd(gsd: float | None) -> list[str]:
@@ -420,6 +459,10 @@ class BatchSettings(ImageHeights):
     # building whose model changed
     surface_identity: dict = field(default_factory=dict)
     heights_above_ground: bool = heights_above_ground()
+    known_heights: str | None = known_heights()
+    # the --known-heights file as run_batch found it (engine.heights.surface.file_identity): resume redoes a
+    # building whose known heights may have changed
+    known_heights_identity: dict = field(default_factory=dict)
 
     def __post_init__(self):
         super().__post_init__()

@@ -3,7 +3,9 @@ and the view (for the roofs' lean), each from the user, the image's metadata, or
 shadows and leans; and, per building in its worker, the one call of ``engine.heights.reading``."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+
+import numpy as np
 
 from ..heights.reading import read_heights
 from .plan import Footprints, others_mask, sample_crops, window_mask
@@ -17,14 +19,17 @@ VIEW_REACH_M = 8.0  # the longest lean looked for when solving the azimuth (a 20
 @dataclass(frozen=True)
 class BlockCues:
     """The block's sun (``engine.heights.shadows.Sun``, None: the image gives no heights), why not
-    (``image_reason``), the view whose leans are read (``engine.heights.lean.View`` or None), and how each was
-    found (the manifest's ``sun`` and ``view``)."""
+    (``image_reason``), the view whose leans are read (``engine.heights.lean.View`` or None), how each was
+    found (the manifest's ``sun`` and ``view``), and what the block knows (:func:`block_knowledge`): the
+    buildings' known heights by id and the unknown ones' fallbacks."""
 
     sun: object = None
     image_reason: str | None = None
     view: object = None
     sun_facts: dict | None = None
     view_facts: dict | None = None
+    known: dict = field(default_factory=dict)  # building id -> (eave, top): the --known-heights file's, the user's
+    fallbacks: dict = field(default_factory=dict)  # building id -> engine.heights.rule.Fallback, not the default
 
 
 def block_cues(photo, found, settings, footprints: Footprints | None = None) -> BlockCues:
@@ -46,10 +51,13 @@ def batch_sun(photo, found, settings) -> tuple:
         return None, {"heights": "default", "why": "--heights default"}, None
     left, bottom, right, top = photo.bounds
     given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
+    if given.get("date") is not None and given["elevation_deg"] is None:  # the date's elevation needs the azimuth
+        given = solved_azimuth(given, photo, found)
     solving = given["elevation_deg"] is not None and given["azimuth_deg"] is None
     sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE) if solving else []
     crops, masks = [item[3] for item in sample], [item[4] for item in sample]
     sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
+    reason = given.get("azimuth_why") or reason
     return sun, {"heights": "image" if sun else "default", **facts, **({"why": reason} if reason else {})}, reason
 
 
@@ -104,8 +112,128 @@ def building_heights_read(plan, pixels, gsd: float, settings, cues: BlockCues | 
     block's ``cues``; ``correction``, ``roofnet``, ``roof_fields``: the worker's learned correction, roof
     network and the network's reading of this building; the surface model's reading is the plan's."""
     cues = cues or BlockCues()
-    return read_heights(pixels.heights, gsd, eave=settings.eave_height, ridge=settings.ridge_height,
-                        storeys=settings.storeys, attributes=plan.attributes, fields=settings.fields, sun=cues.sun,
-                        view=cues.view, image_reason=cues.image_reason,
+    eave, ridge = cues.known.get(plan.id, (settings.eave_height, settings.ridge_height))
+    return read_heights(pixels.heights, gsd, eave=eave, ridge=ridge,
+                        storeys=settings.storeys if plan.id not in cues.known else None, attributes=plan.attributes,
+                        fields=settings.fields, sun=cues.sun, view=cues.view, image_reason=cues.image_reason,
                         correction=correction if settings.height_correction == "learned" else None,
-                        roofnet=roofnet, roof_fields=roof_fields, surface=plan.surface)
+                        roofnet=roofnet, roof_fields=roof_fields, surface=plan.surface,
+                        fallback=cues.fallbacks.get(plan.id))
+
+
+def solved_azimuth(given: dict, photo, found) -> dict:
+    """``given`` (``engine.heights.sun.given_sun``'s) with the azimuth solved from the first footprints' shadows
+    where it is not given, as ``engine.heights.shadows.image_sun`` records it, and the elevation then from the
+    date where one is given; with ``azimuth_why`` (and no azimuth) where the shadows agree on none."""
+    from ..errors import EngineError
+    from ..heights.shadows import MIN_AZIMUTH_SCORE, solve_sun_azimuth
+    from ..heights.sun import dated_elevation
+
+    given = dict(given)
+    if given["azimuth_deg"] is None:
+        sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE)
+        try:
+            fit = solve_sun_azimuth([item[3] for item in sample], [item[4] for item in sample],
+                                    [photo.gsd] * len(sample))
+        except EngineError as error:
+            return {**given, "azimuth_why": str(error)}
+        given.update(azimuth_score=round(fit.score, 3), azimuth_buildings=fit.buildings)
+        if fit.score < MIN_AZIMUTH_SCORE:
+            return {**given, "azimuth_why": f"no shadow direction agrees across the buildings (score "
+                                            f"{fit.score:.2f}, at least {MIN_AZIMUTH_SCORE}): give --sun-azimuth"}
+        given.update(azimuth_deg=round(fit.azimuth_deg, 2), azimuth_from="image")
+    if given.get("date") is not None and given["elevation_deg"] is None:
+        given = dated_elevation(given)
+    return given
+
+
+CALIBRATED_FROM = ("date", None)  # an elevation from these is calibrated by known buildings where there are any
+
+
+def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: dict,
+                    footprints: Footprints | None) -> BlockCues:
+    """``cues`` with what the block's known buildings tell (``known_file``: ``--known-heights``' id -> (eave,
+    top); the others known from the user, their attributes or the surface model, by the rule): the sun's
+    elevation calibrated by their shadows (``engine.heights.calibrate``) where neither the user, the time nor
+    the metadata gave it, the view solved again under a new sun, and each unknown building's fallback: its
+    known neighbours' (``engine.heights.neighbours``), else the default as its footprint reads it."""
+    from shapely import STRtree
+
+    from ..heights.neighbours import KnownBuilding, neighbour_heights
+    from ..heights.rule import (DEFAULT_STOREYS, STOREY_HEIGHT, Fallback, building_heights, default_roof_rise,
+                                footprint_default, roof_half_span)
+    from .plan import crop_mask
+
+    known, unknown = [], []
+    spans = {}
+    for plan in plans:
+        spans[plan.id] = roof_half_span(crop_mask(plan.polygon, photo, plan.crop), photo.gsd)
+        eave, ridge = known_file.get(plan.id, (settings.eave_height, settings.ridge_height))
+        storeys = settings.storeys if plan.id not in known_file else None
+        decided = building_heights(spans[plan.id], eave, ridge, storeys, plan.attributes, settings.fields,
+                                   surface=plan.surface)
+        if decided.source in ("user", "surface", "attributes"):
+            # the eave itself known (not the rule's from a top): what its shadow is compared with
+            eave_known = decided.source == "surface" or eave is not None or storeys is not None
+            known.append((plan, decided, eave_known))
+        else:
+            unknown.append(plan)
+    cues = replace(cues, known={plan.id: known_file[plan.id] for plan in plans if plan.id in known_file})
+    if not unknown:
+        return cues
+    if known and settings.heights != "default" and (cues.sun_facts or {}).get("elevation_from") in CALIBRATED_FROM:
+        cues = calibrated_sun(cues, *zip(*known), photo, found, settings, footprints)
+    polygons = [plan.polygon for plan in plans]
+    tree = STRtree(polygons)
+    known_buildings = [KnownBuilding(plan.id, plan.centroid, plan.polygon.area, heights.eave, heights.ridge)
+                       for plan, heights, _ in known]
+    fallbacks = {}
+    for plan in unknown:
+        touching = [polygons[int(at)] for at in tree.query(plan.polygon.buffer(ATTACHED_M))
+                    if polygons[int(at)] is not plan.polygon]
+        largest = max((polygon.area for polygon in touching), default=None)
+        area, span = plan.polygon.area, spans[plan.id]
+        default = footprint_default(span, area, largest)
+        fixed = DEFAULT_STOREYS * STOREY_HEIGHT
+        fallback = neighbour_heights(plan.centroid, area, known_buildings,
+                                     default or Fallback(fixed, fixed + default_roof_rise(span)))
+        if fallback or default:
+            fallbacks[plan.id] = fallback or default
+    return replace(cues, fallbacks=fallbacks)
+
+
+ATTACHED_M = 0.5  # footprints this near touch (a shared wall drawn twice)
+
+
+def calibrated_sun(cues: BlockCues, plans, heights, eaves_known, photo, found, settings, footprints) -> BlockCues:
+    """``cues`` with the sun's elevation from the known buildings (``plans`` with their ``heights``; each one's
+    eave is compared where ``eaves_known`` says it was given or measured, else its top) where their shadows agree
+    on one (the azimuth the given or the shadows' own), the view solved under it; else as they were, the record
+    saying why."""
+    from ..heights.calibrate import ELEVATIONS_DEG, MOST_CALIBRATING, calibrate_elevation
+    from ..heights.shadows import Sun, reading_window
+
+    given = {key: value for key, value in (cues.sun_facts or {}).items() if key not in ("heights", "why")}
+    if given.get("azimuth_deg") is None:
+        given = solved_azimuth({**given, "elevation_deg": None}, photo, found)
+        if given["azimuth_deg"] is None:
+            return replace(cues, sun_facts={**cues.sun_facts, "calibration": given["azimuth_why"]})
+    lowest = Sun(float(given["azimuth_deg"]), float(ELEVATIONS_DEG[0]))  # the longest shadow read
+    buildings = []
+    for plan, decided, measured_eave in list(zip(plans, heights, eaves_known))[:MOST_CALIBRATING]:
+        pixels = photo.to_pixels(np.asarray(plan.polygon.exterior.coords)[:, :2])
+        low, high = pixels.min(axis=0), pixels.max(axis=0)
+        around = reading_window((low[0], low[1], high[0], high[1]), lowest, photo.gsd, 0.0, photo.rgb.shape)
+        col0, row0, col1, row1 = around
+        others = others_mask(footprints.around(plan.index, photo, around), photo, around) if footprints else None
+        buildings.append((photo.rgb[row0:row1, col0:col1], window_mask(plan.polygon, photo, around), others,
+                          photo.gsd, decided.eave if measured_eave else None, decided.ridge))
+    elevation, facts = calibrate_elevation(float(given["azimuth_deg"]), buildings)
+    if elevation is None:
+        why = facts.pop("why")
+        return replace(cues, sun_facts={**cues.sun_facts, **facts, "calibration": why})
+    sun = Sun(float(given["azimuth_deg"]), elevation)
+    sun_facts = {**given, **facts, "heights": "image", "elevation_deg": round(elevation, 2),
+                 "elevation_from": f"{facts['calibrating_buildings']} known buildings"}
+    view, view_facts = batch_view(photo, found, settings, sun, footprints)
+    return replace(cues, sun=sun, image_reason=None, view=view, sun_facts=sun_facts, view_facts=view_facts)

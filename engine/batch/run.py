@@ -14,11 +14,12 @@ from ..core.files import STAGING_PREFIX, check_output_folder, refuse_inputs_as_o
 from ..errors import Cancelled, EngineError
 from ..geo.footprints import read_footprints
 from ..geo.orthophoto import read_orthophoto, world_file
+from ..heights.calibrate import read_known_heights
 from ..heights.surface import file_identity, open_surface_model, surface_files
 from ..settings import MAX_SEED, BatchRun, SettingError, check_gsd, implausible_gsd, most_workers
 from ..settings import BatchSettings as Settings
 from .buildings import BlockContext, Job
-from .cues import block_cues
+from .cues import block_cues, block_knowledge
 from .plan import BuildingPlan, Footprints, plan_building
 from .runner import Runner, distributed
 from .store import (check_commit, check_folders, commit, record_ids, remove_leftovers, resumed_entry,
@@ -70,11 +71,19 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                           f"--seed {MAX_SEED - (last_seed - settings.seed)} or less")
     files = surface_files(settings.ndsm, settings.dsm, settings.dtm, settings.lidar)
     refuse_inputs_as_output(out, {"orthophoto": image, "orthophoto's world file": world_file(Path(image)),
-                                  "footprints": footprints, **{f"--{role} file": path for role, path in files.items()}},
+                                  "footprints": footprints, **{f"--{role} file": path for role, path in files.items()},
+                                  **({"--known-heights file": settings.known_heights} if settings.known_heights else {})},
                             "--out", folder=True)
     check_output_folder(out)
     check_folders(out, out / STAGING_PREFIX, [footprint.id for footprint in found])
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
+    known = read_known_heights(settings.known_heights) if settings.known_heights is not None else {}
+    if settings.known_heights is not None:
+        settings = replace(settings, known_heights_identity=file_identity(settings.known_heights))
+        strangers = sorted(set(known) - every_id)
+        if strangers:
+            warnings = [*warnings, f"--known-heights names {len(strangers)} buildings not among the footprints "
+                                   f"(the first: {', '.join(map(repr, strangers[:3]))}): their heights are not used"]
     origin = block_origin(found, photo, image, footprints)
     rank, world = distributed()
     # One run per folder (torchrun: rank 0 holds it for all); a killed run's lock is taken over, said in warnings.
@@ -91,6 +100,10 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             footprints_around = Footprints(found) if settings.heights != "default" else None
             cues = block_cues(photo, found, settings, footprints_around)
             plans, entries, surface_facts = plan_block(found, photo, settings, cues, footprints_around, files)
+            informed = block_knowledge(cues, plans, photo, found, settings, known, footprints_around)
+            if informed.sun != cues.sun:  # the known buildings gave the sun: the shadows' windows follow it
+                plans, entries, surface_facts = plan_block(found, photo, settings, informed, footprints_around, files)
+            cues = informed
             stage = out / STAGING_PREFIX
             if rank == 0:
                 remove_leftovers(out, stage)

@@ -22,7 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-height-field", default="min_height", help="where the building starts (OSM: min_height)")
     parser.add_argument("--roof-height-field", default="roof:height", help="the roof's height (OSM: roof:height)")
     parser.add_argument("--levels-field", default="building:levels", help="storeys (OSM: building:levels)")
-    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+    add_settings(parser, BatchSettings, "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "sun_date", "latitude", "longitude",
                  "view_azimuth", "view_off_nadir", "points", "margin", "skip_edge")
     add_settings(parser, BatchRun, "workers")
     add_settings(parser, BatchSettings, "batch_size")
@@ -35,6 +35,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_settings(parser, BatchSettings, "mesh", "mesh_formats", "cityjson")
     add_settings(parser, BatchSettings, "ndsm", "dsm", "dtm", "lidar", "heights_above_ground")
+    add_settings(parser, BatchSettings, "known_heights")
 
 
 def run(args) -> int:
@@ -42,9 +43,9 @@ def run(args) -> int:
     from ..batch.runner import distributed
 
     settings = settings_from(args, BatchSettings, "points", "seed", "pipeline", "checkpoint", "margin", "eave_height",
-                             "ridge_height", "storeys", "mesh", "mesh_formats", "cityjson", "skip_edge", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "latitude", "longitude",
+                             "ridge_height", "storeys", "mesh", "mesh_formats", "cityjson", "skip_edge", "batch_size", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time", "sun_date", "latitude", "longitude",
                              "view_azimuth", "view_off_nadir", "ndsm", "dsm", "dtm", "lidar", "heights_above_ground",
-                             fields={"height": args.height_field, "min_height": args.min_height_field,
+                             "known_heights", fields={"height": args.height_field, "min_height": args.min_height_field,
                                      "roof_height": args.roof_height_field, "levels": args.levels_field})
     options = settings_from(args, BatchRun, "limit", "workers", "device", "force_gsd")  # checked before any work
     rank, world = distributed()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rule import Heights, building_heights, roof_half_span
+from .rule import Heights, building_heights, footprint_default, roof_half_span
 
 
 @dataclass(frozen=True)
@@ -40,16 +40,20 @@ class HeightWindow:
 def read_heights(window: HeightWindow, gsd: float, *, eave: float | None = None, ridge: float | None = None,
                  storeys: float | None = None, attributes: dict | None = None, fields: dict | None = None,
                  sun=None, view=None, image_reason: str | None = None, correction=None, roofnet=None,
-                 roof_fields=None, surface=None) -> Heights:
+                 roof_fields=None, surface=None, fallback=None) -> Heights:
     """The building's heights by the rule: the user's ``eave``/``ridge``/``storeys``, else the ``surface`` model's
     reading (an ``engine.heights.rule.SurfaceReading``, read by the caller), else its ``attributes``
     (``fields`` renames their keys), else the image (its shadow under ``sun``, an ``engine.heights.shadows.Sun``,
     read past the ``others``; off nadir, with ``view`` an ``engine.heights.lean.View`` whose angle is known, the
     roof's lean too; moved by ``correction``, an ``engine.heights.correction.HeightCorrection``, which reads the
     roof's shading from ``roof_fields`` or with ``roofnet``), else the default. ``image_reason``: why the image
-    is not consulted (no sun), for the record. Bad user values or attributes raise EngineError."""
+    is not consulted (no sun), for the record; ``fallback`` (an ``engine.heights.rule.Fallback``: the known
+    neighbours', the footprint's default) takes the fixed default's place. Bad user values or attributes raise
+    EngineError."""
     half_span = roof_half_span(window.mask, gsd)
-    decided = building_heights(half_span, eave, ridge, storeys, attributes, fields, None, image_reason, surface)
+    fallback = fallback or footprint_default(half_span, float(window.mask.sum()) * gsd * gsd)
+    decided = building_heights(half_span, eave, ridge, storeys, attributes, fields, None, image_reason, surface,
+                               fallback)
     if sun is None or decided.source in ("user", "surface", "attributes"):
         return decided
     lean = None
@@ -69,4 +73,5 @@ def read_heights(window: HeightWindow, gsd: float, *, eave: float | None = None,
         from .lean import combine_cues, lean_eave
 
         reading = combine_cues(reading, lean_eave(lean, view), half_span)
-    return building_heights(half_span, eave, ridge, storeys, attributes, fields, reading, image_reason, surface)
+    return building_heights(half_span, eave, ridge, storeys, attributes, fields, reading, image_reason, surface,
+                            fallback)

@@ -46,6 +46,10 @@ STOREY_HEIGHT = 3.0  # metres per storey, floor to floor
 DEFAULT_STOREYS = 2
 DEFAULT_PITCH_DEGREES = 30.0
 MAX_ROOF_RISE = 5.0  # metres: the default roof of a wide building (a hall, a block) stops rising here
+# The default as a footprint reads it (footprint_default): a shed, a garage or an annex is one storey.
+SHED_AREA = 30.0  # m²: smaller footprints (a single garage is about 18) are one storey
+ANNEX_SHARE = 1.0 / 3.0  # a footprint touching a building over 3 times its area is its annex
+ANNEX_STOREYS = 1
 
 # OpenStreetMap's keys; batch's --height-field and friends rename them.
 DEFAULT_FIELDS = {"height": "height", "min_height": "min_height", "roof_height": "roof:height",
@@ -119,6 +123,21 @@ class ImageReading:
         return "correction" in (self.cues or "")
 
 
+@dataclass(frozen=True)
+class Fallback:
+    """What a building gets where neither the user, a surface model, its attributes nor the image decide, in
+    place of the fixed default: the heights its block's known buildings suggest (``source`` "neighbours":
+    ``engine.heights.neighbours``) or the default as its footprint reads (``source`` "default"), with their
+    sigmas and why (``reason``)."""
+
+    eave: float
+    top: float
+    source: str = "default"
+    eave_sigma: float | None = None
+    top_sigma: float | None = None
+    reason: str | None = None
+
+
 def roof_half_span(mask: np.ndarray, gsd: float) -> float:
     """Metres from the outline to the point farthest inside the footprint (half a gable's span)."""
     distance = cv2.distanceTransform(np.pad(mask.astype(np.uint8), 1), cv2.DIST_L2, 5)
@@ -127,6 +146,21 @@ def roof_half_span(mask: np.ndarray, gsd: float) -> float:
 
 def default_roof_rise(half_span: float) -> float:
     return min(math.tan(math.radians(DEFAULT_PITCH_DEGREES)) * half_span, MAX_ROOF_RISE)
+
+
+def footprint_default(half_span: float, area: float, attached_area: float | None = None) -> Fallback | None:
+    """The default as the footprint reads it, where it is not the two storeys' (None: it is): a footprint under
+    ``SHED_AREA`` m² (a shed, a garage) or an annex (``attached_area``: the largest building it touches) with
+    under ``ANNEX_SHARE`` of that one's area is ``ANNEX_STOREYS`` storey, its roof the default's."""
+    if area < SHED_AREA:
+        why = f"a footprint of {area:.0f} m² (under {SHED_AREA:g}): one storey"
+    elif attached_area is not None and area < ANNEX_SHARE * attached_area:
+        why = (f"an annex of {area:.0f} m² attached to a {attached_area:.0f} m² building (under "
+               f"{ANNEX_SHARE:.0%} of it): one storey")
+    else:
+        return None
+    eave = ANNEX_STOREYS * STOREY_HEIGHT
+    return Fallback(eave, eave + default_roof_rise(half_span), "default", reason=why)
 
 
 def attribute_number(value) -> float | None:
@@ -181,14 +215,16 @@ def check_eave_above_base(eave: float, base: float) -> None:
 def building_heights(half_span: float, eave: float | None = None, ridge: float | None = None,
                      storeys: float | None = None, attributes: dict | None = None,
                      fields: dict | None = None, image=None, image_reason: str | None = None,
-                     surface: SurfaceReading | None = None) -> Heights:
+                     surface: SurfaceReading | None = None, fallback: Fallback | None = None) -> Heights:
     """The one rule for a building's heights in metres (module docstring); ``half_span`` from
     :func:`roof_half_span`. User values (eave, ridge, storeys) win over the surface model (``surface``: a
     :class:`SurfaceReading`), which wins over attributes, which win over the image (``image``: an
     :class:`ImageReading`), which wins over the default; an attribute that cannot be used is ignored, and
     ``notes`` says why (with implausible heights). Where the surface model was given and did not decide, or the
-    image was consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why."""
-    decided = rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface)
+    image was consulted (or, with ``image_reason``, could not be) and the default decided, ``reason`` says why.
+    ``fallback`` (a :class:`Fallback`) takes the fixed default's place where the default would decide."""
+    decided = rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface,
+                           fallback)
     if surface is None:
         return decided
     why = f"surface model: {surface.reason or f'its eave {surface.eave:.1f} m is not above the base'}"
@@ -196,7 +232,8 @@ def building_heights(half_span: float, eave: float | None = None, ridge: float |
     return replace(decided, base_altitude=surface.base_altitude, reason=None if decided.source == "user" else reason)
 
 
-def rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface) -> Heights:
+def rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, image_reason, surface,
+                 fallback=None) -> Heights:
     """:func:`building_heights` but the surface model's reason and ground altitude."""
     check_positive((("eave height", eave), ("ridge height", ridge), ("storeys", storeys)))
     check_top_not_below_eave(ridge, eave)
@@ -248,11 +285,19 @@ def rule_heights(half_span, eave, ridge, storeys, attributes, fields, image, ima
             return replace(heights, notes=tuple(notes + implausible_heights(heights)))
         else:
             used += ["roof_height"] if roof is not None else []
-            eave = base + DEFAULT_STOREYS * STOREY_HEIGHT
-            ridge = eave + (roof if roof is not None else rise)
             if image is not None or image_reason:
                 image_reason = image_reason or (image.reason if image.reason else
                                                 f"the shadow's eave {image.eave:.1f} m is not above the base")
+            if fallback is not None and fallback.eave > base:  # heights above the ground, as the known ones
+                top = max(fallback.top, fallback.eave) if roof is None else fallback.eave + roof
+                top = fallback.eave if roof_shape == "flat" else top
+                heights = Heights(eave=float(fallback.eave), ridge=float(top), base=float(base),
+                                  source=fallback.source, roof_shape=roof_shape, eave_sigma=fallback.eave_sigma,
+                                  top_sigma=fallback.top_sigma,
+                                  reason="; ".join(filter(None, (image_reason, fallback.reason))) or None)
+                return replace(heights, notes=tuple(notes + implausible_heights(heights)))
+            eave = base + DEFAULT_STOREYS * STOREY_HEIGHT
+            ridge = eave + (roof if roof is not None else rise)
     elif ridge is None:
         ridge = eave + rise
     elif eave is None:

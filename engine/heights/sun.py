@@ -8,10 +8,10 @@ what ``engine.heights.shadows.Sun`` takes.
 from __future__ import annotations
 
 import math
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 
 from ..errors import EngineError
-from ..settings import parse_time
+from ..settings import parse_date, parse_time
 
 
 def solar_position(when: datetime, latitude: float, longitude: float) -> tuple[float, float]:
@@ -52,6 +52,30 @@ def solar_position(when: datetime, latitude: float, longitude: float) -> tuple[f
         azimuth = (deg(math.acos(ratio)) + 180) % 360 if hour_angle > 0 else (540 - deg(math.acos(ratio))) % 360
     elevation = 90 - deg(zenith)
     return azimuth, elevation + refraction(elevation)
+
+
+def date_sun(day, azimuth: float, latitude: float, longitude: float) -> tuple[float, datetime]:
+    """(elevation in degrees, the time, UTC) of the sun on ``day`` (a date) when it stood at ``azimuth``
+    (degrees clockwise from north) seen from (latitude, longitude): the daylight minute whose azimuth is
+    nearest, refined to the second. EngineError where the sun never stands within a degree of that azimuth in
+    daylight that day (a wrong date, or a shadow direction that is not the sun's)."""
+    start = datetime(day.year, day.month, day.day, tzinfo=timezone.utc) - timedelta(hours=longitude / 15.0)
+
+    def gap(when):  # degrees from the azimuth, or inf with the sun below the horizon
+        sun_azimuth, elevation = solar_position(when, latitude, longitude)
+        return abs((sun_azimuth - azimuth + 180.0) % 360.0 - 180.0) if elevation > 0 else math.inf
+
+    minutes = [start + timedelta(minutes=minute) for minute in range(24 * 60)]
+    best = min(minutes, key=gap)
+    step = timedelta(seconds=30)
+    while step >= timedelta(seconds=1):  # halve the step around the best
+        best = min((best - step, best, best + step), key=gap)
+        step /= 2
+    if gap(best) > 1.0:
+        raise EngineError(f"on --sun-date {day.isoformat()} the sun never stands at azimuth {azimuth:.1f} deg in "
+                          f"daylight at latitude {latitude:.4f}, longitude {longitude:.4f}: check the date, or give "
+                          f"--sun-azimuth")
+    return solar_position(best, latitude, longitude)[1], best
 
 
 def refraction(elevation: float) -> float:
@@ -117,8 +141,9 @@ def crs_location(x: float, y: float, crs) -> tuple[float, float]:
 def given_sun(settings, crs=None, centre=None, metadata: dict | None = None) -> dict:
     """The sun as the settings give it (``engine.settings.ImageHeights``), the rest as the image's ``metadata``
     tells it (``metadata_sun``): ``azimuth_deg`` and ``elevation_deg`` (None where nothing gives them) and where
-    each came from, first found: "user" (the angle given), "time" (``sun_time``), "metadata" (the angle
-    told), "metadata time" (the acquisition time told). A time gives both angles from the solar position at
+    each came from, first found: "user" (the angle given), "time" (``sun_time``), "date" (``sun_date`` with
+    the azimuth: :func:`dated_elevation`, also once the azimuth is solved), "metadata" (the angle told),
+    "metadata time" (the acquisition time told). A time gives both angles from the solar position at
     ``settings.latitude/longitude``, else at ``centre`` (x, y) in ``crs``. ``settings.heights == "image"``
     with no elevation found is refused."""
     sun = {"azimuth_deg": settings.sun_azimuth, "azimuth_from": "user" if settings.sun_azimuth is not None else None,
@@ -152,6 +177,15 @@ def given_sun(settings, crs=None, centre=None, metadata: dict | None = None) -> 
                               f"{where[0]:.4f}, longitude {where[1]:.4f}: check the time is UTC and the date")
         sun.update(latitude=where[0], longitude=where[1])
         fill(azimuth, elevation, "time")
+    day = getattr(settings, "sun_date", None)  # a caller's settings may predate --sun-date
+    if day is not None and missing():
+        where = place()
+        if where is None:
+            raise EngineError("--sun-date needs the image's place: the image is not georeferenced, so give "
+                              "--latitude and --longitude")
+        sun.update(latitude=where[0], longitude=where[1], date=day)
+        if sun["azimuth_deg"] is not None and sun["elevation_deg"] is None:
+            dated_elevation(sun)
     fill(told["azimuth_deg"], told["elevation_deg"], "metadata")
     if missing() and told["time"] is not None and (where := place()) is not None:
         azimuth, elevation = solar_position(told["time"], *where)
@@ -159,6 +193,14 @@ def given_sun(settings, crs=None, centre=None, metadata: dict | None = None) -> 
             sun.update(latitude=where[0], longitude=where[1], acquired=told["time"].isoformat())
             fill(azimuth, elevation, "metadata time")
     check_image_heights(getattr(settings, "heights", None), sun)
+    return sun
+
+
+def dated_elevation(sun: dict) -> dict:
+    """``sun`` (:func:`given_sun`'s, with a ``date`` and its azimuth known) given the elevation the date and the
+    azimuth make (:func:`date_sun`), "from the date", and the ``time`` found."""
+    elevation, when = date_sun(parse_date(sun["date"]), sun["azimuth_deg"], sun["latitude"], sun["longitude"])
+    sun.update(elevation_deg=round(elevation, 2), elevation_from="date", time=when.isoformat())
     return sun
 
 
