@@ -113,20 +113,44 @@ def test_a_staged_building_file_linked_elsewhere_is_refused_before_any_work(bloc
     assert (outside / "H0000.ply").read_bytes() == (out / "buildings/H0000.ply").read_bytes()
 
 
-def test_files_in_buildings_the_project_did_not_write_are_never_removed(block, finished, tmp_path):
+MINE = {"survey.xlsx": b"PK\x03\x04 a spreadsheet", "H0000.notes.txt": b"my notes on H0000",
+        "H0000.JSON.bak": b"a backup", "old.json": json.dumps({"id": "other"}).encode()}
+
+
+@pytest.mark.parametrize("folder", ["", "buildings"])
+def test_a_first_run_into_a_folder_of_other_files_is_refused_with_one_line(block, tmp_path, capsys, folder):
+    from engine.cli import main
+
     out = tmp_path / "fresh"
-    (out / "buildings").mkdir(parents=True)
-    mine = {"survey.xlsx": b"PK\x03\x04 a spreadsheet", "H0000.notes.txt": b"my notes on H0000",
-            "H0000.JSON.bak": b"a backup", "old.json": json.dumps({"id": "other"}).encode()}
-    for name, data in mine.items():
+    (out / folder).mkdir(parents=True, exist_ok=True)
+    for name, data in MINE.items():
+        (out / folder / name).write_bytes(data)
+    before = snapshot(tmp_path)
+    code = main(["batch", "--image", str(block["tif"]), "--footprints", str(block["geojson"]), "--out", str(out),
+                 "--quiet"])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and "give an empty folder, or a new sub-folder" in lines[0], lines
+    assert snapshot(tmp_path) == before and sorted(path.name for path in out.iterdir()) == sorted(
+        [folder] if folder else MINE)
+    # A folder holding only what a file browser leaves is empty to a run.
+    (tmp_path / "browsed").mkdir()
+    (tmp_path / "browsed/.DS_Store").write_bytes(b"Bud1")
+    assert run(block, tmp_path / "browsed")["done"] == 2
+    assert (tmp_path / "browsed/.DS_Store").read_bytes() == b"Bud1"
+
+
+def test_files_in_buildings_the_project_did_not_write_are_never_removed(block, finished, tmp_path):
+    out = copy_of(finished, tmp_path)
+    for name, data in MINE.items():
         (out / "buildings" / name).write_bytes(data)
+    (out / "buildings/H0000.json").unlink()  # H0000 is redone, its files replaced
     manifest = run(block, out)
-    assert manifest["done"] == 2
-    for name, data in mine.items():
+    assert manifest["done"] == 2 and manifest["resumed"] == 1
+    for name, data in MINE.items():
         assert (out / "buildings" / name).read_bytes() == data, name
     # A second run over it (resumed) leaves them too.
     run(block, out)
-    for name, data in mine.items():
+    for name, data in MINE.items():
         assert (out / "buildings" / name).read_bytes() == data, name
 
 

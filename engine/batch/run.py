@@ -20,10 +20,10 @@ from ..settings import MAX_SEED, BatchRun, SettingError, check_gsd, implausible_
 from ..settings import BatchSettings as Settings
 from .buildings import BlockContext, Job
 from .cues import block_cues, block_knowledge
-from .plan import BuildingPlan, Footprints, plan_building
+from .plan import BuildingPlan, Footprints, crop_mask, plan_building
 from .runner import Runner, distributed
-from .store import (check_commit, check_folders, commit, record_ids, remove_leftovers, resumed_entry,
-                    run_lock, stored_entry)
+from .store import (building_inputs, check_commit, check_folders, check_ours, commit, record, record_ids,
+                    remove_leftovers, resumed_entry, run_lock, stored_entry)
 from .writers import write_block
 
 
@@ -55,6 +55,9 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
         check_gsd(photo.gsd, force_gsd)
     except SettingError as error:
         raise EngineError(f"orthophoto {image}: its pixel size {error.problem}") from None
+    if photo.valid is not None and not photo.valid.any():
+        raise EngineError(f"orthophoto {image} holds no data: every pixel is nodata (its nodata value, NaN or "
+                          f"transparent); give the image with its pixels")
     warnings = implausible_gsd(photo.gsd)  # the run's, in the manifest
     found = read_footprints(footprints, photo.crs, id_field)
     ids = found.ids  # where their ids came from, for the manifest
@@ -76,6 +79,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                             "--out", folder=True)
     check_output_folder(out)
     check_folders(out, out / STAGING_PREFIX, [footprint.id for footprint in found])
+    check_ours(out)
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
     known = read_known_heights(settings.known_heights) if settings.known_heights is not None else {}
     if settings.known_heights is not None:
@@ -100,6 +104,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             footprints_around = Footprints(found) if settings.heights != "default" else None
             cues = block_cues(photo, found, settings, footprints_around)
             plans, entries, surface_facts = plan_block(found, photo, settings, cues, footprints_around, files)
+            plans = on_data(plans, photo, entries)
             informed = block_knowledge(cues, plans, photo, found, settings, known, footprints_around)
             if informed.sun != cues.sun:  # the known buildings gave the sun: the shadows' windows follow it
                 plans, entries, surface_facts = plan_block(found, photo, settings, informed, footprints_around, files)
@@ -112,7 +117,10 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
 
                 dist.barrier()  # no rank writes before the leftovers are gone
             context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
-            jobs, batches, roots = batch_jobs(plans, context, out, entries, rank, world)
+            image_identity = file_identity(image)
+            inputs = {item.id: building_inputs(found[item.index], item.window, photo, image_identity)
+                      for item in plans}
+            jobs, batches, roots, redone = batch_jobs(plans, inputs, context, out, entries, rank, world)
             resumed = len(roots)
             total, finished = len(plans), resumed
             if progress is not None:
@@ -138,7 +146,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             if prune and (out / "buildings").is_dir() else []
         manifest = write_block(stage, photo, footprints, buildings, roots, origin, settings, resumed,
                                time.monotonic() - started, warnings, cues.sun_facts, cues.view_facts, surface_facts,
-                               ids.as_dict(), len(pruned))
+                               ids.as_dict(), len(pruned), redone)
         commit(out, stage, buildings, roots, pruned)
         return manifest
 
@@ -161,24 +169,52 @@ def plan_block(found, photo, settings, cues, footprints_around, files) -> tuple:
     return plans, entries, surface_model.facts() if surface_model is not None else None
 
 
-def batch_jobs(plans, context: BlockContext, out: Path, entries: dict, rank: int, world: int) -> tuple:
-    """(this rank's jobs, each plan's record ``batch`` by id, the root of each resumed building by id): the plans
-    cut into batches, each batch's seed the run's plus its number; a building whose record (staged or in OUT) is
-    done with these settings in this batch is resumed into ``entries``, the rest of its batch is to do."""
+def on_data(plans, photo, entries: dict) -> list:
+    """The plans whose footprint has pixels holding data in the orthophoto (``photo.valid``), one partly on
+    nodata warned of; each other one fails into ``entries``, saying why (its crop holds nothing to read)."""
+    if photo.valid is None:
+        return plans
+    kept = []
+    for item in plans:
+        col0, row0, col1, row1 = item.crop
+        valid = photo.valid[row0:row1, col0:col1]
+        if not valid.all():
+            footprint = valid[crop_mask(item.polygon, photo, item.crop)]
+            if not footprint.any():
+                entries[item.id] = record(item.id, "failed", "its footprint's pixels in the orthophoto are all "
+                                          "nodata (its nodata value, NaN or transparent): nothing to reconstruct it "
+                                          "from", centroid=item.centroid, warnings=item.warnings)
+                continue
+            if not footprint.all():
+                item.warnings.append(f"{footprint.size - int(footprint.sum())} of its footprint's {footprint.size} "
+                                     f"pixels in the orthophoto are nodata")
+        kept.append(item)
+    return kept
+
+
+def batch_jobs(plans, inputs: dict, context: BlockContext, out: Path, entries: dict, rank: int, world: int) -> tuple:
+    """(this rank's jobs, each plan's batch by id, the root of each resumed building by id, why each building
+    whose done record was not taken is redone, by id): the plans cut into batches, each batch's seed the run's
+    plus its number, with its buildings' ``inputs`` (engine.batch.store.building_inputs, by id); a building whose
+    record (staged or in OUT) is done with these settings in this batch from these inputs is resumed into
+    ``entries``, the rest of its batch is to do."""
     settings, stage = context.settings, Path(context.stage)
-    jobs, batches, roots = [], {}, {}
+    jobs, batches, roots, redone = [], {}, {}, {}
     for number, start in enumerate(range(0, len(plans), settings.batch_size)):
         batch = plans[start:start + settings.batch_size]
-        plan = {"seed": settings.seed + number, "ids": [item.id for item in batch]}
+        plan = {"seed": settings.seed + number, "ids": [item.id for item in batch],
+                "inputs": {item.id: inputs[item.id] for item in batch}}
         for item in batch:
             batches[item.id] = plan
-            found_entry = resumed_entry((stage, out), item.id, settings, plan)
+            found_entry, why = resumed_entry((stage, out), item.id, settings, plan)
             if found_entry is not None:
                 entries[item.id], roots[item.id] = found_entry
+            elif why is not None:
+                redone[item.id] = why
         todo = [item.id for item in batch if item.id not in roots]
         if number % world == rank and todo:
             jobs.append(Job(batch, todo, plan, context))
-    return jobs, batches, roots
+    return jobs, batches, roots, redone
 
 
 def gather_ranks(plans, batches: dict, stage: Path, out: Path, settings, entries: dict, roots: dict) -> None:
@@ -186,7 +222,7 @@ def gather_ranks(plans, batches: dict, stage: Path, out: Path, settings, entries
     (a failed one's staged record)."""
     for item in plans:
         if item.id not in roots:
-            found_entry = resumed_entry((stage, out), item.id, settings, batches[item.id])
+            found_entry, _ = resumed_entry((stage, out), item.id, settings, batches[item.id])
             if found_entry is None:  # failed on another rank
                 found_entry = stored_entry(stage, item.id, settings, batches[item.id]), stage
             entries[item.id], roots[item.id] = found_entry

@@ -4,11 +4,14 @@ Stage, then commit: a run writes its buildings and block files into ``OUT/.stagi
 only at its end (the manifest last), removing the old files of its buildings it did not do; other buildings'
 records in OUT stay unless pruned (``--prune``: those no longer in the footprints). A run that did no
 building, or fewer than the earlier run in OUT because some failed, commits nothing (:func:`check_commit`).
-A building's record is written after its files, with their sizes and sha256; resume takes a done record made
-with the same settings in the same batch whose files still match it (:func:`resumed_entry`).
+A building's record is written after its files, with their sizes and sha256 and what it was made from (its
+``inputs``: :func:`building_inputs`); resume takes a done record made with the same settings in the same batch
+from the same inputs whose files still match it (:func:`resumed_entry`); any other is redone, and why is told
+(:func:`redo_reason`).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -18,11 +21,13 @@ from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path, PurePosixPath
 
-from ..core.files import FILE_MODE, atomic_path, matches, move_file, move_files
+from ..core.files import FILE_MODE, STAGING_PREFIX, atomic_path, matches, move_file, move_files
 from ..errors import EngineError
 
-MANIFEST_VERSION = 2  # 2: a building's record has its files' sizes and sha256 and its batch; older ones are redone
-RUN_FIELDS = ("version", "settings", "batch")
+MANIFEST_VERSION = 3  # 2: a record has its files' sizes and sha256 and its batch; 3: its inputs. Older: redone
+RUN_FIELDS = ("version", "settings", "batch", "inputs")
+OLDER_RELEASE = "made by an older release"  # the reason a record without inputs is redone
+INPUT_CHANGES = {"footprint": "footprint moved", "attributes": "attributes changed", "pixels": "image changed"}
 OPTIONAL_BLOCK_FILES = ("block.glb", "block.obj", "block.mtl", "block.solid.ply", "block.city.json", "block.city.jsonl")  # what a building's record holds beyond its manifest entry
 
 
@@ -94,6 +99,30 @@ def record_ids(folder: Path) -> list[str]:
 
 
 LOCK_NAME = ".run.lock"  # in OUT while a run writes it: its pid, host and start
+OS_LITTER = {".DS_Store", "Thumbs.db", "desktop.ini"}  # what file browsers leave in any folder they show
+
+
+def is_ours(out: Path) -> bool:
+    """Whether OUT holds a run of ours: its manifest, staging folder or lock, or a building record of ours."""
+    try:
+        manifest = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError, RecursionError):
+        manifest = None
+    return isinstance(manifest, dict) and "version" in manifest and isinstance(manifest.get("buildings"), list) \
+        or (out / STAGING_PREFIX).is_dir() or (out / LOCK_NAME).is_file() \
+        or (out / "buildings").is_dir() and bool(record_ids(out / "buildings"))
+
+
+def check_ours(out: Path) -> None:
+    """Refuse, in one line, a first run into a folder that holds files and no run of ours: its files would be
+    mixed with a block's (and the add-on would load whatever manifest is there)."""
+    if not out.is_dir():
+        return
+    names = sorted(path.name for path in out.iterdir() if path.name not in OS_LITTER)
+    if names and not is_ours(out):
+        raise EngineError(f"--out {out} holds {len(names)} files or folders of its own (e.g. {names[0]}) and no run "
+                          f"of this project: give an empty folder, or a new sub-folder (e.g. --out "
+                          f"{out / 'aim2pc-block'})")
 
 
 def running(pid) -> bool:
@@ -161,22 +190,73 @@ def write_json(path: Path, data) -> None:
         temporary.write_text(json.dumps(data, indent=1))
 
 
+def digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def building_inputs(footprint, window: tuple, photo, image_identity: dict) -> dict:
+    """What a building is made from, as its record keeps it: digests of its footprint's geometry (as read, in
+    the image's CRS) and of its attributes, the image's file identity, and a digest of the pixels it is read
+    from (its plan's ``window``: col0, row0, col1, row1) with the image's georeference. The pixels decide for
+    the image: an image re-saved, or changed away from the building, keeps it."""
+    col0, row0, col1, row1 = window
+    pixels = hashlib.sha256(json.dumps([list(photo.transform), photo.crs, list(window)]).encode())
+    pixels.update(photo.rgb[row0:row1, col0:col1].tobytes())
+    return {"footprint": digest(footprint.geometry.wkb),
+            "attributes": digest(json.dumps(footprint.attributes, sort_keys=True, default=str).encode()),
+            "image": image_identity, "pixels": pixels.hexdigest()}
+
+
+def split_batch(plan: dict, building_id: str) -> tuple[dict, dict | None]:
+    """A batch's plan ({"seed", "ids", "inputs": {id: building_inputs}}) as one building's record keeps it: the
+    batch (seed and ids) and that building's inputs."""
+    return {key: value for key, value in plan.items() if key != "inputs"}, plan.get("inputs", {}).get(building_id)
+
+
 def write_record(root: Path, entry: dict, settings, plan: dict) -> dict:
-    """A building's record (in OUT or its staging folder), written after its files; returns the entry."""
+    """A building's record (in OUT or its staging folder), written after its files, with its batch and inputs
+    from its batch's ``plan`` (:func:`split_batch`); returns the entry."""
+    batch, inputs = split_batch(plan, entry["id"])
     write_json(root / f"buildings/{entry['id']}.json",
-               {**entry, "version": MANIFEST_VERSION, "settings": asdict(settings), "batch": plan})
+               {**entry, "version": MANIFEST_VERSION, "settings": asdict(settings), "batch": batch,
+                "inputs": inputs})
     return entry
 
 
-def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | None:
-    """A building's record in ``root`` (OUT or its staging folder), without the run's fields, if it is of
-    this version and was made with these settings in this batch; else None."""
+def read_record(root: Path, building_id: str) -> dict | None:
+    """The building's record in ``root`` (OUT or its staging folder) as stored, or None (none, or not ours)."""
     try:
         entry = json.loads((root / f"buildings/{building_id}.json").read_text())
     except (OSError, ValueError, RecursionError):
         return None
-    if not isinstance(entry, dict) or entry.get("version") != MANIFEST_VERSION \
-            or entry.get("settings") != asdict(settings) or entry.get("batch") != plan:
+    return entry if isinstance(entry, dict) and entry.get("id") == building_id else None
+
+
+def redo_reason(entry: dict, settings, plan: dict) -> str | None:
+    """Why a stored record cannot stand for its building in this run (its batch's ``plan``), or None if it can:
+    made by an older release (no inputs), with other settings (the surface model's identity is one), in
+    another batch, or from other inputs (INPUT_CHANGES)."""
+    batch, inputs = split_batch(plan, entry["id"])
+    if entry.get("version") != MANIFEST_VERSION or not isinstance(entry.get("inputs"), dict):
+        return OLDER_RELEASE
+    stored = entry.get("settings")
+    if stored != asdict(settings):
+        same_else = isinstance(stored, dict) and {**stored, "surface_identity": None} == \
+            {**asdict(settings), "surface_identity": None}
+        return "surface model changed" if same_else else "settings changed"
+    if entry.get("batch") != batch:
+        return "its batch changed"
+    changed = [key for key in INPUT_CHANGES if entry["inputs"].get(key) != (inputs or {}).get(key)]
+    if "footprint" in changed and "pixels" in changed:  # a moved footprint is read from other pixels
+        changed.remove("pixels")
+    return " and ".join(INPUT_CHANGES[key] for key in changed) or None
+
+
+def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | None:
+    """A building's record in ``root``, without the run's fields, if it can stand for the building in this run
+    (:func:`redo_reason`); else None."""
+    entry = read_record(root, building_id)
+    if entry is None or redo_reason(entry, settings, plan) is not None:
         return None
     for name in RUN_FIELDS:
         entry.pop(name)
@@ -184,14 +264,20 @@ def stored_entry(root: Path, building_id: str, settings, plan: dict) -> dict | N
 
 
 def resumed_entry(roots, building_id: str, settings, plan: dict):
-    """(entry, root) of the first of ``roots`` holding a done record of the building (stored_entry) whose
-    files are all :func:`confined` and still have the record's sizes and sha256; None if none does."""
+    """((entry, root) of the first of ``roots`` holding a done record of the building (stored_entry) whose
+    files are all :func:`confined` and still have the record's sizes and sha256, or None; why a done record
+    found was not taken, or None)."""
+    why = None
     for root in roots:
+        stored = read_record(root, building_id)
+        if stored is None or stored.get("status") != "done":
+            continue
         entry = stored_entry(root, building_id, settings, plan)
-        if entry is not None and entry["status"] == "done" and record_paths_confined(root, entry) \
+        if entry is not None and record_paths_confined(root, entry) \
                 and all(matches(root / name, facts) for name, facts in entry["files"].items()):
-            return entry, root
-    return None
+            return (entry, root), None
+        why = why or (redo_reason(stored, settings, plan) or "its files changed")
+    return None, why
 
 
 def remove_leftovers(out: Path, stage: Path) -> None:

@@ -6,6 +6,7 @@ CityJSON, orthophoto and manifest, each written atomically; and a building's clo
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
@@ -28,25 +29,29 @@ def to_block_frame(building, pixel_points: np.ndarray, transform, origin) -> np.
     return metric
 
 
-def block_solid(building, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin):
+def block_solid(building, pixel_points: np.ndarray, roof_pixels: np.ndarray, transform, origin, measured_roof=None):
     """The LoD2 solid of a crop in the block frame: footprint and roof heights in metres, like its cloud, its
     bottom where the building starts (its heights' base: OSM's min_height), its roof moved exactly onto its
     heights: the lowest roof vertex (where the walls end) at the eave, the highest at the top. A roof the network
     read flat (rising less than FLAT_READ_SHARE of a full roof, eaves to ridge, over its pixels), or one no plane
-    could be fitted to, is flat at the top (:func:`heights_of_solid` records its eave there)."""
+    could be fitted to, is flat at the top (:func:`heights_of_solid` records its eave there). ``measured_roof``: a
+    surface model's roof (metres per crop pixel), which the solid follows as it is, steps and all."""
     from ..heights.rule import roof_metres
     from ..lod2.solid import build_solid
 
     a, _, c, _, e, f = transform
     gsd = abs(a)
     heights = building.heights
-    read = roof_pixels[building.mask & (roof_pixels > 0)]
-    if len(read) and np.ptp(np.percentile(read, [2, 98])) <= FLAT_READ_SHARE * (RIDGE_HEIGHT - EAVE_HEIGHT):
-        roof = np.where(building.mask, heights.ridge, 0.0)
+    if measured_roof is not None:
+        solid = build_solid(building.mask, gsd, roof_heights=measured_roof, base=heights.base)
     else:
-        roof = roof_metres(roof_pixels, heights, float(pixel_points[:, 2].max()))
-    solid = build_solid(building.mask, gsd, roof_heights=roof, base=heights.base)  # walls from min_height
-    solid = solid.roof_between(heights.eave, heights.ridge)
+        read = roof_pixels[building.mask & (roof_pixels > 0)]
+        if len(read) and np.ptp(np.percentile(read, [2, 98])) <= FLAT_READ_SHARE * (RIDGE_HEIGHT - EAVE_HEIGHT):
+            roof = np.where(building.mask, heights.ridge, 0.0)
+        else:
+            roof = roof_metres(roof_pixels, heights, float(pixel_points[:, 2].max()))
+        solid = build_solid(building.mask, gsd, roof_heights=roof, base=heights.base)  # walls from min_height
+        solid = solid.roof_between(heights.eave, heights.ridge)
     # crop frame (x = col * gsd, y = -row * gsd) -> block frame; the roof planes move with the vertices
     return solid.moved((a / gsd, -e / gsd),
                        (c + a * building.origin[0] - origin[0], f + e * building.origin[1] - origin[1]))
@@ -101,8 +106,9 @@ def write_building(root: Path, building, points: np.ndarray, crs, origin, settin
         return write_record(root, record(building.id, "failed", f"its files could not be written: {error}", None,
                                          building.centroid, building.heights, building.warnings), settings, plan)
     warnings = building.warnings + (list(solid.warnings) if solid is not None else [])
-    return write_record(root, record(building.id, "done", building.reason, name, building.centroid,
-                                     building.heights, warnings, files), settings, plan)
+    return write_record(root, {**record(building.id, "done", building.reason, name, building.centroid,
+                                        building.heights, warnings, files), "roof_source": building.roof_source},
+                        settings, plan)
 
 
 def crs_name(crs) -> str:
@@ -153,14 +159,16 @@ def write_block_cityjson(folder: Path, parts: list[Path]) -> None:
 
 def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: dict, origin, settings,
                 resumed: int, seconds: float, warnings=(), sun: dict | None = None, view: dict | None = None,
-                surface: dict | None = None, ids: dict | None = None, pruned: int = 0) -> dict:
+                surface: dict | None = None, ids: dict | None = None, pruned: int = 0,
+                redone: dict | None = None) -> dict:
     """Merge the done buildings (each in its root: OUT or the staging folder) into block.ply and block.las,
     and write them, the orthophoto and the manifest (with ``warnings``, the run's plausibility warnings)
     into ``folder``; ``sun`` and ``view``: the sun the heights were read under and the view the leans were
     read in, and how each was found (``batch_sun``, ``batch_view``); ``surface``: the surface model's facts
     (``engine.heights.surface.SurfaceModel.facts``); ``ids``: where the buildings' ids came from
     (``engine.geo.footprints.IdChoice.as_dict``); ``pruned``: how many buildings no longer in the footprints
-    the commit removes (--prune)."""
+    the commit removes (--prune); ``redone``: why each building whose earlier done record was not taken was
+    redone, by id (counted by reason in the manifest's ``redone``)."""
     import cv2
 
     done = [entry for entry in buildings if entry["status"] == "done"]
@@ -193,7 +201,7 @@ def write_block(folder: Path, photo, footprints, buildings: list[dict], roots: d
     counts = {status: sum(1 for b in buildings if b["status"] == status) for status in ("done", "skipped", "failed")}
     manifest = {"version": MANIFEST_VERSION, "crs": crs_name(photo.crs) if photo.crs else None,
                 "crs_wkt": photo.crs, "origin": list(origin), "gsd": photo.gsd, **counts, "resumed": resumed,
-                "pruned": pruned, "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
+                "redone": dict(Counter((redone or {}).values())), "pruned": pruned, "seconds": round(seconds, 3), "image": str(Path(photo.path).resolve()),
                 "footprints": str(Path(footprints).resolve()), **(ids or {}),
                 "orthophoto": {"file": "orthophoto.png", "bounds": list(photo.bounds)},
                 "settings": asdict(settings), "warnings": list(warnings), "sun": sun, "view": view, "surface": surface,

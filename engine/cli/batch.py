@@ -70,9 +70,18 @@ def run(args) -> int:
         print(heights_summary(manifest))
         print(f"{manifest['done']} done ({manifest['resumed']} from an earlier run), {manifest['skipped']} skipped, "
               f"{manifest['failed']} failed in {manifest['seconds']:.1f} s; wrote {Path(args.out) / 'manifest.json'}")
+        if manifest["redone"]:
+            print(redone_summary(manifest))
         if args.prune:
             print(f"removed {manifest['pruned']} buildings no longer in the footprints (--prune)")
     return 0
+
+
+def redone_summary(manifest: dict) -> str:
+    """One line: how many buildings done by an earlier run were redone, and why (their inputs changed...)."""
+    redone = manifest["redone"]
+    reasons = ", ".join(f"{why} ({count})" for why, count in sorted(redone.items(), key=lambda item: -item[1]))
+    return f"{sum(redone.values())} redone: {reasons}"
 
 
 def ids_summary(manifest: dict) -> str:

@@ -168,7 +168,7 @@ def read_footprints(path, target_crs: str | None, id_field: str | None = None) -
     if not path.is_file():
         raise EngineError(f"footprints not found: {path} (give a GeoJSON file of building polygons)")
     try:  # utf-8-sig: a byte-order mark, as some Windows tools write, is no part of the JSON
-        document = json.loads(path.read_text(encoding="utf-8-sig"))
+        document = json.loads(path.read_text(encoding="utf-8-sig"))  # the text is freed once parsed
     except (ValueError, UnicodeDecodeError, RecursionError) as error:
         raise EngineError(f"footprints {path} are not GeoJSON ({str(error).splitlines()[0][:200]})") from None
     except OSError as error:
@@ -181,7 +181,9 @@ def read_footprints(path, target_crs: str | None, id_field: str | None = None) -
     source_crs = geojson_crs(document, path)
     transform = reprojection(source_crs, target_crs, path)
     footprints, own = [], []
-    for index, feature in enumerate(features):
+    features.reverse()  # taken from the end, each feature's JSON freed as its footprint is made: never both whole
+    for index in range(len(features)):
+        feature = features.pop()
         warnings = []
         if not isinstance(feature, dict):
             warnings.append(f"feature {index} is a {json_kind(feature)}, not a GeoJSON Feature")

@@ -35,6 +35,7 @@ class Orthophoto:
     # GDAL fills the last two from a satellite product's sidecar files): where the acquisition's sun or time
     # may be told (engine.heights.sun.metadata_sun). Empty for an image with a world file.
     metadata: dict = field(default_factory=dict)
+    valid: np.ndarray | None = None  # (H, W) bool: where the image holds data (not nodata, NaN, transparent); None: all
 
     @property
     def gsd(self) -> float:
@@ -56,6 +57,10 @@ class Orthophoto:
         return np.column_stack([(xy[:, 0] - c) / a, (xy[:, 1] - f) / e])
 
 
+class NotFiniteGeoreference(EngineError):
+    """A transform holding NaN or infinity: refused wherever a georeference is optional too (never ignored)."""
+
+
 def check_crs(crs: str | None, path) -> None:
     if crs is None:
         return
@@ -73,7 +78,7 @@ def check_crs(crs: str | None, path) -> None:
 
 def check_north_up(transform, path) -> None:
     if not all(math.isfinite(value) for value in transform):
-        raise EngineError(f"orthophoto {path} has a georeference that is not finite ({', '.join(map(str, transform))}"
+        raise NotFiniteGeoreference(f"orthophoto {path} has a georeference that is not finite ({', '.join(map(str, transform))}"
                           f"): fix its transform or its world file")
     a, b, _, d, e, _ = transform
     if b != 0 or d != 0:
@@ -185,7 +190,7 @@ def read_orthophoto(path) -> Orthophoto:
         bands = np.moveaxis(pixels[..., order], -1, 0)  # OpenCV's BGR(A) -> RGB(A)
     valid = bands[3] > 0 if bands.shape[0] == 4 else None
     return Orthophoto(rgb=to_rgb8(bands, valid), transform=header.transform, crs=header.crs,
-                      path=str(path))
+                      path=str(path), valid=where_data(valid))
 
 
 def read_geotiff(path: Path, header: OrthophotoHeader) -> Orthophoto:
@@ -205,8 +210,16 @@ def read_geotiff(path: Path, header: OrthophotoHeader) -> Orthophoto:
                 valid = bands[3] > 0
     except RasterioError as error:
         raise EngineError(f"cannot read orthophoto {path}: {error}") from None
+    if bands.dtype.kind == "f":  # NaN and infinity are float no-data (to_rgb8 leaves them out of its stretch)
+        finite = np.isfinite(bands).all(axis=0)
+        valid = finite if valid is None else valid & finite
     return Orthophoto(rgb=to_rgb8(bands, valid), transform=header.transform, crs=header.crs,
-                      path=str(path), metadata=metadata)
+                      path=str(path), metadata=metadata, valid=where_data(valid))
+
+
+def where_data(valid: np.ndarray | None) -> np.ndarray | None:
+    """An Orthophoto's ``valid``: None where every pixel holds data (nothing kept for the common image)."""
+    return None if valid is None or valid.all() else valid
 
 
 def write_geotiff(path, rgb: np.ndarray, transform, crs, tags: dict | None = None) -> None:
