@@ -13,7 +13,7 @@ import sys
 from ..errors import EngineError
 from ..settings import SettingError
 from . import batch, evaluate, prepare, reconstruct, segment, train, train_roof
-from .common import flag_for
+from .common import add_pixel_budget, flag_for, pixel_budget_of
 
 COMMANDS = {"reconstruct": reconstruct, "prepare": prepare, "train": train, "evaluate": evaluate,
             "train-roof": train_roof, "segment": segment, "batch": batch}
@@ -30,12 +30,15 @@ def main(argv=None, prog: str = "python -m engine") -> int:
     parser = Parser(prog=prog, description="AIM2PC: aerial image to building point cloud")
     commands = parser.add_subparsers(dest="command", required=True)
     for name, module in COMMANDS.items():
-        module.add_arguments(commands.add_parser(name, help=module.HELP, description=module.HELP))
+        command = commands.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(command)
+        add_pixel_budget(command)
     args = parser.parse_args(argv)
 
     def run() -> int:
         try:
-            return COMMANDS[args.command].run(args)
+            with pixel_budget_of(args):
+                return COMMANDS[args.command].run(args)
         except SettingError as error:
             raise EngineError(error.named(flag_for(error.setting))) from None
 

@@ -3,6 +3,8 @@ callbacks draw."""
 from __future__ import annotations
 
 import argparse
+import os
+from contextlib import contextmanager
 
 
 def add_settings(parser: argparse.ArgumentParser, settings_class, *names: str) -> None:
@@ -46,3 +48,35 @@ class ProgressBar:
 
 def flag_for(setting: str) -> str:
     return "--" + setting.replace("_", "-")
+
+
+def add_pixel_budget(parser: argparse.ArgumentParser) -> None:
+    """Every command's --max-pixels: the pixel budget of the images it reads (engine.core.imaging.pixel_budget)."""
+    from ..core.imaging import MAX_PIXELS, MAX_PIXELS_VARIABLE
+
+    def pixels(text: str) -> int:
+        if not text.isdigit() or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a positive whole number of pixels")
+        return int(text)
+
+    parser.add_argument("--max-pixels", type=pixels, help=f"the most pixels an image may have (default "
+                        f"{MAX_PIXELS:,}, or the environment's {MAX_PIXELS_VARIABLE}); each needs about 8 bytes")
+
+
+@contextmanager
+def pixel_budget_of(args):
+    """The command's --max-pixels as the environment's budget while it runs (its worker processes inherit it)."""
+    from ..core.imaging import MAX_PIXELS_VARIABLE
+
+    if getattr(args, "max_pixels", None) is None:
+        yield
+        return
+    before = os.environ.get(MAX_PIXELS_VARIABLE)
+    os.environ[MAX_PIXELS_VARIABLE] = str(args.max_pixels)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(MAX_PIXELS_VARIABLE)
+        else:
+            os.environ[MAX_PIXELS_VARIABLE] = before

@@ -39,8 +39,9 @@ def check_pixel_budget(width: int, height: int, what: str, path) -> None:
     budget = pixel_budget()
     if width * height > budget:
         raise EngineError(f"{what} {path} is {width:,} x {height:,} pixels, over the limit of {budget:,}: crop it or "
-                          f"scale it down, or raise the limit with {MAX_PIXELS_VARIABLE}={width * height} (an 8-bit "
-                          f"image needs about {width * height * 8 / 1e9:.0f} GB of memory)")
+                          f"scale it down, or raise the limit with --max-pixels {width * height} (in the environment: "
+                          f"{MAX_PIXELS_VARIABLE}) (an 8-bit image needs about {width * height * 8 / 1e9:.0f} GB of "
+                          f"memory)")
 
 
 def tiff_size(file, head: bytes) -> tuple[int, int] | None:

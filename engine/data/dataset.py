@@ -48,6 +48,7 @@ class PreparedDataset:
                               f"--out {self.root}` again, which upgrades it in place")
         if split not in SPLITS + (None,):
             raise ValueError(f"unknown split {split!r}; use one of {SPLITS} or None")
+        check_index(index, buildings, index_path)
         self.points = int(index.get("points", 0))
         self.size = int(index.get("size", 0))
         entries = [e for e in buildings if split is None or e.get("split") == split]
@@ -84,6 +85,41 @@ class PreparedDataset:
     def __iter__(self):
         for i in range(len(self)):
             yield self[i]
+
+
+def entry_problem(entry) -> str | None:
+    """What is wrong with one of an index's building entries (what reading it takes: a file name, a split), or
+    None."""
+    from ..geo.footprints import json_kind
+
+    if not isinstance(entry, dict):
+        return f"is a {json_kind(entry)}, not an object"
+    name = entry.get("name")
+    if not isinstance(name, str) or not name or name in (".", "..") or "/" in name or "\\" in name:
+        return f"has no 'name' that is a file name (it is {name!r})"
+    if entry.get("split") not in SPLITS:
+        return f"({name!r}) has 'split' {entry.get('split')!r}, not one of {', '.join(SPLITS)}"
+    return None
+
+
+def check_index(index: dict, buildings, index_path: Path) -> None:
+    """One line naming the first field or building entry of a prepared-dataset index that is missing or of the
+    wrong type (a hand-edited or damaged index), before any building is read."""
+    from ..geo.footprints import json_kind
+
+    for field in ("points", "size"):
+        value = index.get(field, 0)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise EngineError(f"{index_path}: its {field!r} is {value!r}, not a whole number: prepare the dataset "
+                              f"again")
+    if not isinstance(buildings, list):
+        raise EngineError(f"{index_path}: its 'buildings' is a {json_kind(buildings)}, not a list: prepare the "
+                          f"dataset again")
+    for number, entry in enumerate(buildings):
+        problem = entry_problem(entry)
+        if problem is not None:
+            raise EngineError(f"{index_path}: building entry {number} {problem}: fix that entry, or prepare the "
+                              f"dataset again")
 
 
 class CombinedDatasets:
