@@ -293,7 +293,8 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                 roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
                 force_gsd: bool = False, heights: str | None = None, sun: dict | None = None,
-                height_correction: str = "learned", progress=None, cancel=None) -> Reconstruction:
+                height_correction: str = "learned", surface=None, photo=None, progress=None,
+                cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).
 
@@ -306,6 +307,10 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
     ``height_correction``: "learned" moves the shadow's reading by the pipeline's height correction
     (``engine.heights.correction``), "none" keeps it; what decided, and the sun, go into the result's
     settings. ``force_gsd`` takes a GSD outside the plausible range (engine.settings.check_gsd).
+    ``surface``: a surface model (``engine.heights.surface.open_surface_model``) with ``photo``, the image's
+    ``engine.geo.orthophoto.Orthophoto``: the building's mask is its footprint in the image's CRS, the model's
+    reading comes before the image in the rule, and where the model holds its roof (``SurfaceModel.roof_raster``)
+    that roof shapes the cloud and the solid (the settings' ``roof_source``: "surface", else "image").
     """
     from .heights.sun import check_image_heights
     from .nets.camera_fit import fit_camera  # scipy: Powell's method
@@ -364,11 +369,40 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         from .heights.rise import fields_from_reading
 
         roof_fields = fields_from_reading(rgb, output.readings[0], letterbox, gsd)
+    reading, measured = None, None
+    if surface is not None:
+        reading, measured = surface_reading(surface, photo, result.mask)
     decided = read_heights(HeightWindow(rgb, result.mask), gsd, eave=eave_height, ridge=ridge_height, storeys=storeys,
                            sun=found_sun, image_reason=reason, correction=correction, roofnet=pipeline.roofnet,
-                           roof_fields=roof_fields)
+                           roof_fields=roof_fields, surface=reading)
     metric = metric_reconstruction(result, gsd, decided)
-    return replace(metric, settings={**metric.settings, "sun": facts})
+    if decided.source != "surface" or measured is None:
+        return replace(metric, settings={**metric.settings, "sun": facts, "roof_source": "image"})
+    from .heights.surface import roof_shaped_heights
+
+    points = metric.points.copy()
+    points[:, 2] = roof_shaped_heights(result.points, measured, decided.base)
+    return replace(metric, points=points, roof_heights=measured,
+                   settings={**metric.settings, "sun": facts, "roof_source": "surface"})
+
+
+def surface_reading(surface, photo, mask: np.ndarray) -> tuple:
+    """(the surface model's reading of the building, its roof per image pixel or None) with ``mask``, the
+    building's pixels of the georeferenced image ``photo``, as its footprint in the image's CRS."""
+    if photo is None:
+        raise EngineError("a surface model needs the image's georeference: give a GeoTIFF, or a world file beside "
+                          "the image")
+    from affine import Affine
+    from rasterio.features import shapes
+    from shapely.geometry import shape
+
+    parts = [shape(geometry) for geometry, _ in shapes(mask.astype(np.uint8), mask=mask,
+                                                        transform=Affine(*tuple(photo.transform)[:6]))]
+    footprint = max(parts, key=lambda part: part.area)  # the mask's largest part, as the solid's outline
+    reading = surface.read(footprint, photo)
+    if reading.top is None:
+        return reading, None
+    return reading, surface.roof_raster(footprint, photo, (0, 0, mask.shape[1], mask.shape[0]), mask, reading.top)[0]
 
 
 def given_card(name: str, source) -> str:

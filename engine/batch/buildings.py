@@ -50,6 +50,7 @@ class Building:
     centroid: tuple
     reason: str | None
     warnings: list = field(default_factory=list)
+    roof_source: str = "image"  # what shaped its roof: "surface" (the surface model's roof) or "image" (the network's)
 
 
 def reconstruct(pipeline, pixels: list, points: int, seed: int) -> list:
@@ -110,14 +111,20 @@ def finish(worker, plan: BuildingPlan, pixels, result, job: Job) -> dict:
                                         worker.pipeline.roofnet, roof_fields)
     except Exception as error:  # noqa: BLE001 - one building's heights fail that building alone
         return failed(f"height reading failed: {error}")
+    # The surface model's roof shapes the cloud and the solid where it decided the heights and holds the roof.
+    measured = plan.surface_roof if heights.source == "surface" else None
     building = Building(plan.id, plan.crop[:2], pixels.mask, heights, plan.centroid, plan.reason,
-                        plan.warnings + list(heights.notes))
+                        plan.warnings + list(heights.notes), "surface" if measured is not None else "image")
     solid = None
     if settings.mesh or settings.cityjson:
         try:
-            solid = block_solid(building, cloud, roof, context.transform, context.origin)
+            solid = block_solid(building, cloud, roof, context.transform, context.origin, measured)
             building.heights = heights_of_solid(heights, solid)  # the record says what the solid is
         except Exception as error:  # noqa: BLE001 - one building's mesh fails that building alone
             return failed(f"mesh failed: {error}", heights)
-    return write_building(stage, building, to_block_frame(building, cloud, context.transform, context.origin),
-                          context.crs, context.origin, settings, job.batch, solid)
+    points = to_block_frame(building, cloud, context.transform, context.origin)
+    if measured is not None:
+        from ..heights.surface import roof_shaped_heights
+
+        points[:, 2] = roof_shaped_heights(cloud, measured, heights.base)
+    return write_building(stage, building, points, context.crs, context.origin, settings, job.batch, solid)

@@ -110,6 +110,9 @@ class BuildingPlan:
     lean: tuple | None = None  # where its roof's lean is read, off nadir
     neighbours: list = field(default_factory=list)  # the other footprints in its shadow's window
     surface: object = None  # engine.heights.rule.SurfaceReading: what the surface model says, where one is given
+    # the surface model's roof over the crop (metres per pixel, 0 off the footprint), where it holds the roof densely
+    # enough (engine.heights.surface.SurfaceModel.roof_raster): a window the size of the crop, never the model
+    surface_roof: np.ndarray | None = None
 
     @property
     def window(self) -> tuple:
@@ -166,6 +169,8 @@ def plan_building(footprint, index: int, photo, settings, cues=None, footprints:
     plan = BuildingPlan(footprint.id, index, polygon, footprint.attributes, centroid, notes, warnings, crop)
     if surface_model is not None:
         plan.surface = surface_model.read(polygon, photo)
+        if plan.surface.top is not None:
+            plan.surface_roof = surface_model.roof_raster(polygon, photo, crop, mask, plan.surface.top)[0]
     sun = cues.sun if cues is not None else None
     if sun is not None:
         from ..heights.shadows import reading_window

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..errors import EngineError
-from ..settings import ReconstructSettings, SettingError
+from ..settings import BatchSettings, ReconstructSettings, SettingError
 from .common import ProgressBar, add_settings, settings_from
 
 HELP = "reconstruct an image (and its mask) into a building point cloud (PLY)"
@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                   "own)")
     add_settings(parser, ReconstructSettings, "roof", "points", "sampler", "steps", "seed", "device", "gsd",
                  "force_gsd", "eave_height", "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time",
-                 "latitude", "longitude")
+                 "sun_date", "latitude", "longitude")
+    # the surface model, named as batch's (engine.heights.surface): the image must be georeferenced
+    add_settings(parser, BatchSettings, "ndsm", "dsm", "dtm", "lidar", "heights_above_ground")
     parser.add_argument("--out", required=True, help="the PLY file to write")
     parser.add_argument("--mesh-out", help="also write the building's LoD2 solid: .obj, .ply or .glb (faces labelled "
                                            "ground, wall, roof)")
@@ -32,30 +34,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from ..core.files import staged, write_ply
+    from ..heights.surface import open_surface_model, surface_files
     from ..pipeline import reconstruct
+    from ..settings import check_surface_model
     from ..roof.reading import scale_note
 
     names = ("roof", "points", "sampler", "steps", "seed", "device", "gsd", "force_gsd", "eave_height",
              "ridge_height", "storeys", "heights", "height_correction", "sun_azimuth", "sun_elevation", "sun_time",
-             "latitude", "longitude")
+             "sun_date", "latitude", "longitude")
     try:  # every option checked before any file is read
         settings_from(args, ReconstructSettings, *names)
     except SettingError as error:
         if not (error.setting == "gsd" and args.gsd is None):  # a georeferenced image may give it (below)
             raise
-    outputs = check_outputs(args)
+    check_surface_model(args)
+    files = surface_files(args.ndsm, args.dsm, args.dtm, args.lidar)
+    outputs = check_outputs(args, files)
     photo = georeference(args.image, args.force_gsd)
+    if files and photo is None:
+        raise EngineError(f"{args.image} is not georeferenced, so --{next(iter(files))} cannot be laid on it: give "
+                          f"the image as a GeoTIFF, or put its world file (.tfw, .jgw, .pgw) beside it")
     gsd = args.gsd if args.gsd is not None else (photo.gsd if photo else None)
     args.gsd = gsd
     sun = given_sun_of(args, photo)
-    with ProgressBar(desc="reverse diffusion", unit="step") as progress:
-        result = reconstruct(args.image, mask=args.mask, gsd=gsd, pipeline_folder=args.pipeline,
-                             checkpoint=args.checkpoint, roof_checkpoint=args.roof_checkpoint, points=args.points,
-                             sampler=args.sampler, steps=args.steps, seed=args.seed, device=args.device,
-                             roof=args.roof,
-                             eave_height=args.eave_height, ridge_height=args.ridge_height, storeys=args.storeys,
-                             force_gsd=args.force_gsd, heights=args.heights, sun=sun,
-                             height_correction=args.height_correction, progress=progress)
+    surface = open_surface_model(files, photo.crs, photo.bounds) if files else None
+    try:
+        with ProgressBar(desc="reverse diffusion", unit="step") as progress:
+            result = reconstruct(args.image, mask=args.mask, gsd=gsd, pipeline_folder=args.pipeline,
+                                 checkpoint=args.checkpoint, roof_checkpoint=args.roof_checkpoint,
+                                 points=args.points, sampler=args.sampler, steps=args.steps, seed=args.seed,
+                                 device=args.device, roof=args.roof, eave_height=args.eave_height,
+                                 ridge_height=args.ridge_height, storeys=args.storeys, force_gsd=args.force_gsd,
+                                 heights=args.heights, sun=sun, height_correction=args.height_correction,
+                                 surface=surface, photo=photo, progress=progress)
+    finally:
+        if surface is not None:
+            surface.close()
     for warning in plausibility_warnings(result.settings):
         print(f"warning: {warning}", file=sys.stderr)
     note = scale_note(gsd) if args.mask is None else None  # a given mask needs no scale to be found
@@ -67,7 +81,8 @@ def run(args) -> int:
         written = dict(zip(outputs, paths))
         write_ply(written["out"], result.points, {"height": result.heights}, comments=ply_comments(result.settings))
         if solid is not None:
-            write_solid_outputs(result, solid, written.get("mesh_out"), written.get("cityjson_out"), units, photo)
+            write_solid_outputs(result, solid, written.get("mesh_out"), written.get("cityjson_out"), units, photo,
+                                args.heights_above_ground)
     if args.gsd:
         print(heights_line(result.settings))
     print(f"wrote {len(result.points)} points to {args.out} (building frame, {units}; "
@@ -103,13 +118,17 @@ def heights_line(settings: dict) -> str:
         line += f" (± {settings['eave_sigma']:.2f} m and ± {settings['top_sigma']:.2f} m)"
     if settings.get("height_reason"):
         line += f"; the image gave none: {settings['height_reason']}"
+    if settings.get("roof_source") == "surface":
+        line += "; the roof as the surface model measured it"
+    if settings.get("base_altitude") is not None:
+        line += f"; ground altitude {settings['base_altitude']:.2f} m"
     return line
 
 
-def check_outputs(args) -> dict:
+def check_outputs(args, surface: dict | None = None) -> dict:
     """The outputs asked for (flag's name -> path), refused in one line before any work if one cannot be
-    written: a mesh name without its format, two outputs on one file, an output that is an input, a folder that
-    cannot be written."""
+    written: a mesh name without its format, two outputs on one file, an output that is an input (the image, its
+    mask, a checkpoint, a ``surface`` model file: role -> path), a folder that cannot be written."""
     from pathlib import Path
 
     from ..core.files import check_output_file, refuse_inputs_as_output
@@ -128,7 +147,9 @@ def check_outputs(args) -> dict:
         seen[path.absolute()] = name
         refuse_inputs_as_output(path, {"image": args.image, "image's world file": world_file(Path(args.image)),
                                        "mask": args.mask, "checkpoint": args.checkpoint,
-                                       "roof checkpoint": args.roof_checkpoint}, flags[name])
+                                       "roof checkpoint": args.roof_checkpoint,
+                                       **{f"--{role} file": path for role, path in (surface or {}).items()}},
+                                 flags[name])
         check_output_file(path, flags[name])
     return outputs
 
@@ -139,7 +160,7 @@ def georeference(image, force_gsd: bool = False):
     naming the image."""
     from pathlib import Path
 
-    from ..geo.orthophoto import read_orthophoto, world_file
+    from ..geo.orthophoto import NotFiniteGeoreference, read_orthophoto, world_file
     from ..settings import check_gsd
 
     path = Path(image)
@@ -147,6 +168,8 @@ def georeference(image, force_gsd: bool = False):
         return None
     try:
         photo = read_orthophoto(path)
+    except NotFiniteGeoreference:
+        raise
     except EngineError:
         return None  # not georeferenced after all: pixel units, as without --gsd
     try:
@@ -176,7 +199,8 @@ def ply_comments(settings: dict) -> list[str]:
         return [PIXEL_UNITS_NOTE]
     return [f"units: metres (ground sampling distance {settings['gsd']:g} m per pixel)",
             f"heights: base {settings['base_height']:.3f} m, eave {settings['eave_height']:.3f} m, "
-            f"top {settings['top_height']:.3f} m (from {settings['height_source']})"]
+            f"top {settings['top_height']:.3f} m (from {settings['height_source']})"] + (
+        [f"ground altitude: {settings['base_altitude']:.3f} m"] if settings.get("base_altitude") is not None else [])
 
 
 def solid_of(result):
@@ -189,9 +213,11 @@ def solid_of(result):
     return solid
 
 
-def write_solid_outputs(result, solid, mesh_out, cityjson_out, units: str, photo=None) -> None:
+def write_solid_outputs(result, solid, mesh_out, cityjson_out, units: str, photo=None,
+                        heights_above_ground: bool = False) -> None:
     """A reconstruction's solid written as a mesh and/or CityJSON (in ``photo``'s CRS when the image is
-    georeferenced; named by the file the user gave: staged paths keep it)."""
+    georeferenced, its z altitudes where a surface model gave the ground's, unless ``heights_above_ground``;
+    named by the file the user gave: staged paths keep it)."""
     from pathlib import Path
 
     from ..lod2.cityjson import height_attributes, reference_system_url, write_cityjson
@@ -206,6 +232,9 @@ def write_solid_outputs(result, solid, mesh_out, cityjson_out, units: str, photo
         if photo is not None and units == "metres":
             placed = in_crs(solid, photo, float(result.units_per_pixel))
             options["reference_system"] = reference_system_url(photo.crs)
+            altitude = result.settings.get("base_altitude")
+            if altitude is not None and not heights_above_ground:
+                options["offset"] = (0.0, 0.0, float(altitude))
         write_cityjson({name: placed}, cityjson_out, units=units, **options)
 
 

@@ -29,6 +29,13 @@ a DSM or an unclassified cloud cannot tell from roof by its height) are left out
 roof (a green roof). A
 footprint the model covers on less than ``MIN_COVERAGE`` of its area, or where it shows no roof, gets a
 reading with the reason, and the rule falls to its next source.
+
+Where the model is dense enough (data in ``MIN_ROOF_COVERAGE`` of the footprint's cells, a cloud gridded at
+``ROOF_CELL_M`` with each cell's highest point, as a DSM is), its roof shapes the building too
+(:meth:`SurfaceModel.roof_raster`: the roof's height per orthophoto pixel): the cells it shows no roof in (no
+data, green, ground) filled from the nearest roof cell, a median over ``ROOF_MEDIAN_CELLS`` cells so that a
+chimney or an antenna does not rise, and nothing above the reading's top. Below that coverage (a thin LAZ), the
+image's roof is kept, on the model's eave and top.
 """
 from __future__ import annotations
 
@@ -68,6 +75,14 @@ GROUND_CLASS, BUILDING_CLASS = 2, 6
 NOT_BUILDING = (2, 3, 4, 5, 7, 9, 18)  # ground, vegetation, noise, water, high noise (ASPRS)
 LIDAR_CHUNK = 2_000_000  # points read at a time
 KINDS = ("ndsm", "dsm", "lidar")
+# The model's roof shaping the solid: measured on ../shared/realworld (bench/results/real_surface.py prints the
+# roof surface RMSE of each roof against the nDSM, and the LAZ's coverage at each density).
+ROOF_CELL_M = 0.5  # a cloud's roof grid (a raster's own cells are used): an nDSM's usual cell
+# Share of the footprint's cells holding data for the model's roof to shape the solid: between the real LAZ thinned to
+# 1 point/m² (median 0.21; its roof 1.24 m off the nDSM, the image's 1.28) and to 3/m² (min 0.27; 1.18 m, the image's
+# 1.28); an nDSM holds 1.00, the full LAZ 0.86 to 1.00.
+MIN_ROOF_COVERAGE = 0.25
+ROOF_MEDIAN_CELLS = 3  # the median's window: a roof feature narrower than about half of it (a chimney) goes
 
 
 def file_identity(path) -> dict:
@@ -127,6 +142,24 @@ def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, 
     return SurfaceReading(eave, top, spread(band), spread(upper), base_altitude=base_altitude, coverage=coverage)
 
 
+def roof_shaped_heights(pixel_points: np.ndarray, roof: np.ndarray, base: float = 0.0) -> np.ndarray:
+    """The heights in metres of a crop's cloud (x = column, y = -row, z = model height: walls up to
+    ``engine.core.frame.EAVE_HEIGHT``) on the model's roof ``roof`` (metres per crop pixel, 0 off the footprint,
+    :meth:`SurfaceModel.roof_raster`): a roof point takes the roof's height at its x, y (the footprint's nearest
+    pixel), a wall point its share of the wall from ``base`` up to that height (walls run to the roof's edge)."""
+    from scipy import ndimage
+
+    from ..core.frame import EAVE_HEIGHT
+
+    points = np.asarray(pixel_points, dtype=np.float64)
+    _, (near_rows, near_cols) = ndimage.distance_transform_edt(~(roof > 0), return_indices=True)
+    rows = np.clip(np.floor(-points[:, 1]).astype(np.int64), 0, roof.shape[0] - 1)
+    cols = np.clip(np.floor(points[:, 0]).astype(np.int64), 0, roof.shape[1] - 1)
+    at = roof[near_rows[rows, cols], near_cols[rows, cols]].astype(np.float64)
+    share = np.clip(points[:, 2] / EAVE_HEIGHT, 0.0, 1.0)
+    return np.where(points[:, 2] >= EAVE_HEIGHT, at, base + (at - base) * share)
+
+
 def spread(values: np.ndarray) -> float:
     return max(MAD_TO_SIGMA * float(np.median(np.abs(values - np.median(values)))), SIGMA_FLOOR_M)
 
@@ -143,6 +176,46 @@ class SurfaceModel:
         """The footprint's reading (``polygon`` in the orthophoto's CRS); with the orthophoto ``photo``, its
         green pixels are not roof."""
         raise NotImplementedError
+
+    def roof_grid(self, polygon) -> tuple | None:
+        """(heights above the ground per cell, NaN without data; the footprint's cells; the grid's affine
+        transform, cell -> the orthophoto's CRS) of the model around the footprint, None where it has none."""
+        raise NotImplementedError
+
+    def roof_raster(self, polygon, photo, bounds, mask, top: float) -> tuple:
+        """(the model's roof height above the ground at each pixel of ``mask``, 0 elsewhere, or None where the
+        model holds too little of the roof; the share of the footprint's cells it holds data in) over the
+        orthophoto ``photo``'s window ``bounds`` (col0, row0, col1, row1), ``mask`` the footprint there;
+        nothing rises above ``top`` (the reading's robust top). Module docstring."""
+        from affine import Affine
+        from scipy import ndimage
+
+        grid = self.roof_grid(polygon)
+        if grid is None:
+            return None, 0.0
+        heights, inside, transform = grid
+        held = inside & np.isfinite(heights)  # the model's density: a tree or the ground seen is data, filled below
+        coverage = float(held.sum() / max(int(inside.sum()), 1))
+        roof = held & (heights >= ROOF_FLOOR_M)
+        if roof.any():
+            rows, cols = np.nonzero(roof)
+            x, y = apply(transform, cols + 0.5, rows + 0.5)
+            green = vegetation_at(photo, np.column_stack([x, y]))
+            if green.sum() <= VEGETATION_MAX_SHARE * len(green):
+                roof[rows[green], cols[green]] = False
+        if coverage < MIN_ROOF_COVERAGE or not roof.any():
+            return None, coverage
+        _, (near_rows, near_cols) = ndimage.distance_transform_edt(~roof, return_indices=True)
+        smooth = ndimage.median_filter(heights[near_rows, near_cols], size=ROOF_MEDIAN_CELLS, mode="nearest")
+        col0, row0 = bounds[:2]
+        rows, cols = np.nonzero(mask)
+        x, y = apply(photo.transform, cols + col0 + 0.5, rows + row0 + 0.5)
+        grid_cols, grid_rows = apply(~Affine(*tuple(transform)[:6]), x, y)
+        grid_rows = np.clip(np.floor(grid_rows).astype(np.int64), 0, heights.shape[0] - 1)
+        grid_cols = np.clip(np.floor(grid_cols).astype(np.int64), 0, heights.shape[1] - 1)
+        found = np.zeros(mask.shape, np.float32)
+        found[rows, cols] = np.minimum(smooth[grid_rows, grid_cols], top)
+        return found, coverage
 
     def facts(self) -> dict:
         """The manifest's ``surface``: the model, its files and where its ground came from."""
@@ -249,11 +322,10 @@ class RasterModel(SurfaceModel):
             found[r0 - row0:r1 - row0, c0 - col0:c1 - col0] = np.ma.filled(values.astype(np.float64), np.nan)
         return found
 
-    def read(self, polygon, photo=None) -> SurfaceReading:
+    def window_heights(self, polygon) -> tuple:
+        """(window bounds, the footprint's cells, heights above the ground there with NaN, the ground's
+        altitude under the footprint or None) on the surface's grid."""
         bounds, inside = self.cells(polygon)
-        if not inside.any():
-            return SurfaceReading(None, None, coverage=0.0, reason=f"the footprint is smaller than one cell of "
-                                                                   f"the {self.name}")
         values = self.read_band(self.surface, bounds)
         base_altitude = None
         if self.ground is not None:
@@ -261,6 +333,20 @@ class RasterModel(SurfaceModel):
             values = values - ground
             under = ground[inside & np.isfinite(ground)]
             base_altitude = float(np.median(under)) if under.size else None
+        return bounds, inside, values, base_altitude
+
+    def roof_grid(self, polygon) -> tuple | None:
+        bounds, inside, values, _ = self.window_heights(polygon)
+        if not inside.any():
+            return None
+        a, b, c, d, e, f = tuple(self.surface.transform)[:6]
+        return values, inside, (a, b, c + a * bounds[0] + b * bounds[1], d, e, f + d * bounds[0] + e * bounds[1])
+
+    def read(self, polygon, photo=None) -> SurfaceReading:
+        bounds, inside, values, base_altitude = self.window_heights(polygon)
+        if not inside.any():
+            return SurfaceReading(None, None, coverage=0.0, reason=f"the footprint is smaller than one cell of "
+                                                                   f"the {self.name}")
         valid = inside & np.isfinite(values)
         rows, cols = np.nonzero(valid)
         x, y = apply(self.surface.transform, cols + bounds[0] + 0.5, rows + bounds[1] + 0.5)
@@ -372,7 +458,9 @@ class LidarModel(SurfaceModel):
         pixels = self.grid.to_pixels(xy) - 0.5
         return ndimage.map_coordinates(self.ground, [pixels[:, 1], pixels[:, 0]], order=1, mode="nearest")
 
-    def read(self, polygon, photo=None) -> SurfaceReading:
+    def footprint_points(self, polygon) -> tuple:
+        """(the footprint's points that are its roof, their coverage, whether class 6 gave them, the ground's
+        altitude under the footprint or None; None for the points where the footprint is smaller than a cell)."""
         import shapely
 
         x0, y0, x1, y1 = polygon.bounds
@@ -386,8 +474,7 @@ class LidarModel(SurfaceModel):
         centres = np.column_stack([local.x0 + (cols + 0.5) * local.cell, local.y0 - (rows + 0.5) * local.cell])
         base_altitude = float(np.median(self.ground_at(centres))) if len(centres) else None
         if not cells.any():
-            return SurfaceReading(None, None, base_altitude=base_altitude, coverage=0.0,
-                                  reason=f"the footprint is smaller than one {LIDAR_CELL_M:g} m cell of the LiDAR")
+            return None, 0.0, False, base_altitude
 
         def coverage(chosen):
             hit = np.zeros(local.shape, bool)
@@ -398,8 +485,31 @@ class LidarModel(SurfaceModel):
         building = inside[self.building[inside]]
         classified = coverage(building) >= MIN_COVERAGE
         chosen = building if classified else inside  # class 6 covers too little: every point left, trees may be
-        return roof_summary(polygon, self.xyz[chosen, :2], self.heights[chosen], coverage(chosen), base_altitude,
+        return chosen, coverage(chosen), classified, base_altitude
+
+    def read(self, polygon, photo=None) -> SurfaceReading:
+        chosen, covered, classified, base_altitude = self.footprint_points(polygon)
+        if chosen is None:
+            return SurfaceReading(None, None, base_altitude=base_altitude, coverage=0.0,
+                                  reason=f"the footprint is smaller than one {LIDAR_CELL_M:g} m cell of the LiDAR")
+        return roof_summary(polygon, self.xyz[chosen, :2], self.heights[chosen], covered, base_altitude,
                             self.name, *self.percentiles, photo=None if classified else photo)
+
+    def roof_grid(self, polygon) -> tuple | None:
+        chosen = self.footprint_points(polygon)[0]
+        if chosen is None:
+            return None
+        x0, y0, x1, y1 = polygon.bounds
+        grid = Grid(math.floor(x0), math.ceil(y1), ROOF_CELL_M,
+                    (int(math.ceil((math.ceil(y1) - y0) / ROOF_CELL_M)) + 1,
+                     int(math.ceil((x1 - math.floor(x0)) / ROOF_CELL_M)) + 1))
+        heights = np.full(grid.shape[0] * grid.shape[1], -np.inf)
+        rows, cols = grid.index(self.xyz[chosen, :2])
+        kept = (rows >= 0) & (cols >= 0) & (rows < grid.shape[0]) & (cols < grid.shape[1])
+        np.maximum.at(heights, rows[kept] * grid.shape[1] + cols[kept], self.heights[chosen][kept])
+        heights[np.isinf(heights)] = np.nan  # a cell's highest point, as a DSM's
+        inside = rasterise(polygon, grid.to_pixels, (0, 0), grid.shape)
+        return heights.reshape(grid.shape), inside, (grid.cell, 0.0, grid.x0, 0.0, -grid.cell, grid.y0)
 
 
 def read_lidar(path, target_crs, area) -> tuple:

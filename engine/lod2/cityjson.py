@@ -77,6 +77,8 @@ def height_attributes(heights: dict) -> dict:
     for key in ("eave_sigma", "top_sigma", "base_altitude"):
         if heights.get(key) is not None:
             attributes[f"aim2pc_{key}"] = round(float(heights[key]), 3)
+    if heights.get("roof_source") is not None:  # what shaped the roof: the surface model's or the image's
+        attributes["aim2pc_roof_source"] = heights["roof_source"]
     return attributes
 
 

@@ -113,6 +113,26 @@ class BuildingSolid:
         return replace(self, vertices=vertices, planes=np.column_stack([a * scale, b * scale,
                                                                         start + (c - low) * scale]))
 
+    def roof_heights_at(self, xy: np.ndarray) -> np.ndarray:
+        """The roof's height over each of ``xy`` (N, 2; its frame): the highest roof triangle over it, NaN where
+        none is."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        found = np.full(len(xy), np.nan)
+        for triangle in np.asarray(self.vertices, dtype=np.float64)[self.faces[self.face_kinds == ROOF]]:
+            (x0, y0, _), (x1, y1, _), (x2, y2, _) = triangle
+            det = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
+            if abs(det) < 1e-12:
+                continue
+            low, high = triangle[:, :2].min(axis=0) - 1e-9, triangle[:, :2].max(axis=0) + 1e-9
+            near = np.nonzero(((xy >= low) & (xy <= high)).all(axis=1))[0]
+            px, py = xy[near, 0], xy[near, 1]
+            w0 = ((y1 - y2) * (px - x2) + (x2 - x1) * (py - y2)) / det
+            w1 = ((y2 - y0) * (px - x2) + (x0 - x2) * (py - y2)) / det
+            weights = np.column_stack([w0, w1, 1.0 - w0 - w1])
+            over = (weights >= -1e-9).all(axis=1)
+            found[near[over]] = np.fmax(found[near[over]], weights[over] @ triangle[:, 2])
+        return found
+
     def roof_plane_distance(self) -> float:
         """The largest distance of a roof face's vertex from its plane (0 for a perfectly planar roof)."""
         worst = 0.0
@@ -662,12 +682,15 @@ def solid_problem(solid: BuildingSolid) -> str | None:
 def solid_from_reconstruction(result, roof_heights=None, **options) -> BuildingSolid:
     """The solid of an engine Reconstruction: its mask and units, and its ``roof_heights`` field when it has one
     (the roof network's), else the heights of its cloud; at true size its roof moved exactly onto the eave and
-    top the reconstruction states (``settings``), as a batch's solids are onto their records."""
+    top the reconstruction states (``settings``), as a batch's solids are onto their records; a surface model's
+    roof (``roof_source`` "surface") is kept as measured."""
     if roof_heights is None:
         roof_heights = getattr(result, "roof_heights", None)
     solid = build_solid(result.mask, float(result.units_per_pixel), roof_heights=roof_heights,
                         points=None if roof_heights is not None else result.points, **options)
     stated = getattr(result, "settings", None) or {}
+    if stated.get("roof_source") == "surface":
+        return solid
     if stated.get("eave_height") is not None and stated.get("top_height") is not None:
         solid = solid.roof_between(float(stated["eave_height"]), float(stated["top_height"]))
     return solid
