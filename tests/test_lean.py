@@ -103,7 +103,8 @@ def test_batch_solves_one_view_for_the_block_and_records_the_cues_per_building(t
     assert (view["azimuth_from"], view["off_nadir_from"]) == ("image", "image")
     assert abs((view["azimuth_deg"] - 230.0 + 180.0) % 360.0 - 180.0) < 5.0
     assert 5.0 < view["off_nadir_deg"] < 25.0  # scaled by the shadows' eaves
-    assert {entry["height_cues"] for entry in manifest["buildings"]} == {"shadow+shading+correction+lean"}
+    cues = {entry["height_cues"] for entry in manifest["buildings"]}  # corrected where inside its training range
+    assert "shadow+shading+correction+lean" in cues and cues <= {"shadow+shading+correction+lean", "shadow+lean"}
 
     given = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", tmp_path / "given",
                            "--points", 200, "--workers", 1, "--sun-azimuth", 137, "--sun-elevation", 35,

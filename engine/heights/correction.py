@@ -42,9 +42,8 @@ FEATURES = ("eave", "top", "slope_deg", "cue_shadow", "shading_spread", "roof_br
             "shading_contrast", "sloped_share")
 FEATURE_GSD_M = 0.5  # the crop's features are measured at this pixel size: the coarsest users bring
 HIDDEN = 64
-# Inputs are standardised by the training set's mean and spread and held within this many spreads: a crop unlike
-# the generator's (a drawn roof of one colour, real imagery) is taken at the edge of what was learned, not
-# extrapolated into metres of correction.
+# Inputs are standardised by the training set's mean and spread and held within this many spreads (training);
+# a reading with any feature beyond them is outside what was learned and is left uncorrected (apply).
 INPUT_CLIP = 4.0
 MIN_EAVE_M = 1.0  # a corrected eave is never put below this
 
@@ -122,13 +121,22 @@ class HeightCorrection:
         self.trained_on = data.get("trained_on")
         self.extra = {key: value for key, value in data.items() if key not in ("features", "mean", "scale", "members")}
 
-    def error(self, features: np.ndarray) -> np.ndarray:
-        """The reader's expected error (true minus read; eave, top in metres) for rows of :data:`FEATURES`."""
+    def member_errors(self, features: np.ndarray) -> np.ndarray:
+        """Each member's expected error of the reader (true minus read; eave, top in metres) for rows of
+        :data:`FEATURES`: (members, rows, 2)."""
         import torch
 
         inputs = torch.tensor(standardised(features, self.mean, self.scale), dtype=torch.float32)
         with torch.no_grad():
-            return np.mean([network(inputs).numpy() for network in self.members], axis=0).astype(np.float64)
+            return np.stack([network(inputs).numpy() for network in self.members]).astype(np.float64)
+
+    def error(self, features: np.ndarray) -> np.ndarray:
+        """The reader's expected error (true minus read; eave, top in metres): the members' mean."""
+        return self.member_errors(features).mean(axis=0)
+
+    def within_training(self, features: np.ndarray) -> bool:
+        """Whether every feature lies within ``INPUT_CLIP`` spreads of the training set's mean."""
+        return bool((np.abs((np.asarray(features) - self.mean) / self.scale) <= INPUT_CLIP).all())
 
     def apply(self, reading, rgb, mask, gsd: float, sun, roofnet=None, lean_m=None, roof_fields=None):
         """A read shadow (``ImageReading``) with its eave and top corrected (``cues`` say so, and ``shading_pitch_deg``
@@ -137,7 +145,8 @@ class HeightCorrection:
         from the footprint (east, north metres): the roof's features (its shading among them) are read on the
         footprint moved by it, where the view shows the roof. ``roof_fields``: the roof network's reading of the
         building made already (``engine.heights.rise.fields_from_reading``), used where the roof is on its
-        footprint (no lean); else ``roofnet`` reads it."""
+        footprint (no lean); else ``roofnet`` reads it. Only inside its training range (:meth:`within_training`;
+        outside, the reading as it is); the members' disagreement is added to the sigmas."""
         from .rise import read_roof_rise
 
         if reading is None or reading.reason is not None:
@@ -147,8 +156,13 @@ class HeightCorrection:
 
             mask, roof_fields = leaning_roof(mask, lean_m, gsd), None
         rise = read_roof_rise(rgb, mask, gsd, sun, roofnet, roof_fields)
-        delta = self.error(correction_features(reading, rgb, mask, gsd, sun.elevation_deg, rise))[0]
+        features = correction_features(reading, rgb, mask, gsd, sun.elevation_deg, rise)
+        if not self.within_training(features):
+            return reading
+        members = self.member_errors(features)[:, 0]
+        delta, spread = members.mean(axis=0), members.std(axis=0)
         eave = max(reading.eave + float(delta[0]), MIN_EAVE_M)
         cues = reading.cues + ("+shading" if rise.pitch_deg is not None else "") + "+correction"
         return replace(reading, eave=eave, top=max(reading.top + float(delta[1]), eave), cues=cues,
-                       shading_pitch_deg=rise.pitch_deg)
+                       shading_pitch_deg=rise.pitch_deg, eave_sigma=math.hypot(reading.eave_sigma, spread[0]),
+                       top_sigma=math.hypot(reading.top_sigma, spread[1]))

@@ -227,14 +227,18 @@ def solve_off_nadir(leans, eaves) -> tuple[float | None, str | None]:
     """The view's off-nadir angle (degrees) from lean readings along its azimuth and the eaves in metres known
     otherwise (the shadows', None where unknown): the median of lean over eave; or (None, why not). A lean
     grows with the building's height; footprints that sit off their roofs by a constant (traced from another
-    source, shifted) do not, so across ``MIN_PAIRS`` buildings or more the leans must rise with the eaves
-    (correlation at least ``MIN_LEAN_CORRELATION``)."""
+    source, shifted) do not, so the leans must rise with the eaves (correlation at least
+    ``MIN_LEAN_CORRELATION``) across ``MIN_PAIRS`` buildings or more; fewer cannot tell the two apart (on the real
+    Montpellier set one building's offset gave a 25 degree view and a 2.6 m shed 14 m of eave)."""
     pairs = np.array([(lean.length_m, eave) for lean, eave in zip(leans, eaves)
                       if lean.offset_m is not None and eave is not None and eave > 0])
     if not len(pairs):
         return None, ("no building shows both a lean and a shadow to scale the view's angle: give "
                       "--view-off-nadir")
-    if len(pairs) >= MIN_PAIRS and np.ptp(pairs[:, 0]) > 0 and np.ptp(pairs[:, 1]) > 0:
+    if len(pairs) < MIN_PAIRS:
+        return None, (f"only {len(pairs)} building(s) show both a lean and a shadow, at least {MIN_PAIRS} tell a "
+                      f"view's lean from footprints sitting off their roofs: give --view-off-nadir")
+    if np.ptp(pairs[:, 0]) > 0 and np.ptp(pairs[:, 1]) > 0:
         correlation = float(np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1])
         if correlation < MIN_LEAN_CORRELATION:
             return None, (f"the roofs' offsets from their footprints do not grow with the buildings' heights "

@@ -45,6 +45,13 @@ RIM_M = 1.0  # lit ground (or roof) this wide may lie between a footprint and it
 READ_GSD_M = 0.15  # finer crops are read at this pixel size
 NEIGHBOUR_SHADOW = "the shadow falls on a neighbouring building"
 LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gaps: noise, a thin lit object)
+# What the block contradicts (the reading falls back to the default, the reason recorded): on real towns a sun
+# that is plausible but not the image's, a street canyon or a neighbour's shadow read as the building's own put
+# its tops 9-12 m off where the default is 3.6 m (#38).
+SHADED_SURROUNDINGS = 0.85  # the sun side's ground at most this bright against the shadow side's: all is shade
+SHED_AREA_M2 = 30.0  # footprints larger than a garden shed have walls a person stands under ...
+MIN_WALL_M = 2.0  # ... this tall: a lower eave read on one is a shadow cut short
+EDGE_PX = 1.0  # a shadow's end is placed to about a pixel (the threshold, the mixed pixel), whatever the rays say
 
 
 @dataclass(frozen=True)
@@ -226,8 +233,9 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Im
     lum, depth, elsewhere = lum[:, rays], np.nan_to_num(depth[:, rays]), elsewhere[:, rays]
     # Lit ground: the sun side's (never in the building's own shadow), or, where something else shades it (a
     # neighbour, a tree), the brighter quarter of the ground around the building or in the whole crop
-    sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum)
-    lit = max(float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else 0.0,
+    sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum) & ~elsewhere
+    sun_lit = float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else None
+    lit = max(sun_lit or 0.0,
               float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~seen & ~others], 75)))
 
     rim = max(3, int(round(RIM_M / gsd)))  # a footprint a little off the roof leaves a lit rim before the shadow
@@ -243,6 +251,11 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Im
                                                 f"{dark / max(lit, 1e-6):.0%} as bright as the lit ground; a "
                                                 f"shadow is below {MIN_CONTRAST:.0%}): overcast, or the shadow "
                                                 f"falls on something else")
+    if sun_lit is not None and dark > SHADED_SURROUNDINGS * sun_lit:
+        return ImageReading(None, None, rays=len(rays), reason=f"the ground on the sun's side is as dark as on the "
+                                                                f"shadow side ({dark / max(sun_lit, 1e-6):.0%}): the "
+                                                                f"dark band is not the building's own shadow (trees, a "
+                                                                f"street canyon, a neighbour's shadow, or not this sun)")
     threshold = math.sqrt(lit * dark)
 
     gap = max(2, int(round(LIT_GAP_M / gsd)))
@@ -290,9 +303,17 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Im
         return ImageReading(None, None, rays=len(rays), reason="the shadow leaves the crop: give a wider crop")
     metres = gsd * math.tan(math.radians(elevation))  # shadow pixels to height metres
     usable = np.isfinite(said[index])  # neither censored nor shadowless
-    scatter = 1.4826 * float(spread[index]) / math.sqrt(max(usable.sum(), 1))
+    # The rays' spread is the sigma, not divided by the rays' root: neighbouring rays share the error (the
+    # threshold, the ground's texture, the footprint's offset), and on the real sets the divided one covered 4%.
+    scatter = 1.4826 * float(spread[index])
     eave = max(eave_px, 0.0) * metres
-    eave_sigma = math.hypot(scatter, 0.5) * metres
+    area = float(mask.sum()) * gsd * gsd
+    if area > SHED_AREA_M2 and eave < MIN_WALL_M:
+        return ImageReading(None, None, rays=len(rays), reason=f"its shadow says walls of {eave:.1f} m, implausible "
+                                                                f"for a footprint of {area:.0f} m² (over "
+                                                                f"{SHED_AREA_M2:.0f} m², walls are at least "
+                                                                f"{MIN_WALL_M:.0f} m): a shadow cut short or not its own")
+    eave_sigma = math.hypot(scatter, EDGE_PX) * metres
     top = eave + rise
     top_sigma = math.hypot(eave_sigma, rise_sigma)
     return ImageReading(eave, top, eave_sigma, top_sigma, int(usable.sum()), None, cue,
