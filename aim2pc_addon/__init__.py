@@ -34,6 +34,7 @@ CLASSES = (
     reconstruct_operators.AIM2PC_OT_reconstruct,
     block_operators.AIM2PC_OT_import_block,
     heights_operators.AIM2PC_OT_set_heights,
+    heights_operators.AIM2PC_OT_heights_from_selected,
     datagen_operators.AIM2PC_OT_generate_dataset,
     datagen_operators.AIM2PC_OT_export_dataset,
     reconstruct_panels.AIM2PC_PT_reconstruct,

@@ -101,7 +101,7 @@ def test_the_panel_imports_textured_lod2_solids_standing_on_their_footprints(rep
         assert solid["top"] == pytest.approx(solid["top_height"], rel=0.05), name
         # The ground face is the footprint, within a pixel and a half of outline simplification.
         assert solid["bounds_error"] < 1.5 * lod2["gsd"], name
-        assert solid["source"] in ("user", "attributes", "default") and solid["has_warnings"], name
+        assert solid["source"] in ("user", "attributes", "neighbours", "default") and solid["has_warnings"], name
 
 
 def test_an_import_into_an_empty_scene_brings_one_sun_the_photos_where_known(report):

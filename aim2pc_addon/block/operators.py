@@ -11,22 +11,27 @@ resumes).
 """
 from __future__ import annotations
 
+import json
 import os
 import traceback
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
 from ..common import bridge, deps, jobs
 from ..common.errors import error_text
+from ..common.heights import SOURCE_WORDS
 from ..common.operators import JobOperator, announce, start_job
 from ..common.paths import OUTPUT_FOLDER_RULE, output_folder
-from ..common.sun import given_sun_values, sun_azimuth_property, sun_elevation_property
+from ..common.sun import (given_sun_values, sun_azimuth_property, sun_date_property, sun_elevation_property,
+                          sun_time_property, sun_when)
+from ..common.surface import SurfaceInputs, absolute, surface_settings
 from . import scene as scene_builder
 from .scene import MERGE_ABOVE
 
 IMPORT_LABEL = "Importing city block"
+REQUEST_KEY = "aim2pc_block_request"  # the collection's import settings (JSON), for Heights From Selected
 OUTPUT_NAME = "aim2pc_block"
 MERGE_MODES = (("AUTO", "Automatic", f"One object per building up to {MERGE_ABOVE} buildings, one joined above"),
                ("SEPARATE", "Per Building", "One object per building, named by its footprint id"),
@@ -54,6 +59,10 @@ class BlockRequest:
     sun_elevation: float | None = None  # degrees; None: not known (no heights from the shadows)
     sun_azimuth: float | None = None  # degrees clockwise from north; None: solved from the shadows
     skip_edge: bool = False  # leave out the footprints the orthophoto's edge cuts
+    surface: dict = field(default_factory=dict)  # the engine's ndsm, dsm + dtm or lidar (common.surface)
+    at_altitude: bool = False  # each building at its ground's altitude (else on a flat ground)
+    sun_when: dict = field(default_factory=dict)  # the engine's sun_date or sun_time (common.sun.sun_when)
+    known_heights: str | None = None  # a JSON file of the heights the user set (Heights From Selected)
 
     @property
     def solids(self) -> bool:
@@ -84,7 +93,9 @@ def run_block(request: BlockRequest, job: jobs.Job):
     settings = batch.Settings(points=request.points, checkpoint=request.checkpoint, eave_height=request.eave_height,
                               fields={"height": request.height_field, "levels": request.levels_field},
                               mesh=request.solids, sun_elevation=request.sun_elevation,
-                              sun_azimuth=request.sun_azimuth, skip_edge=request.skip_edge)
+                              sun_azimuth=request.sun_azimuth, skip_edge=request.skip_edge, **request.surface,
+                              **request.sun_when,
+                              **({"known_heights": request.known_heights} if request.known_heights else {}))
     job.detail("Reading the orthophoto and footprints")
     try:
         manifest = batch.run_batch(request.image, request.footprints, request.directory, id_field=request.id_field,
@@ -112,7 +123,9 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     try:
         if target is None:
             raise ValueError(f"scene '{request.scene_name}' is gone")
-        built = scene_builder.build_block(target, manifest, clouds, request.directory, request.merge, solids)
+        built = scene_builder.build_block(target, manifest, clouds, request.directory, request.merge, solids,
+                                          request.at_altitude)
+        built["collection"][REQUEST_KEY] = json.dumps(asdict(request))  # what Heights From Selected runs again
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the block {name} failed: {error_text(error)}. The scene is unchanged"
@@ -124,11 +137,28 @@ def finish_block(request: BlockRequest, job: jobs.Job, kind: str, payload, repor
     notes = f"; {warned} solids with warnings ({flat} flat-roof fallbacks: see each object's aim2pc_warnings)" \
         if warned else ""
     text = (f"Imported {manifest['done']} buildings of {name} as {what} into '{built['collection'].name}' "
-            f"({manifest['skipped']} skipped, {manifest['failed']} failed{notes}; {id_note(manifest)}) in "
-            f"{job.elapsed:.0f} s; files in {request.directory}")
+            f"({manifest['skipped']} skipped, {manifest['failed']} failed{notes}; {id_note(manifest)}"
+            f"{heights_note(manifest, request.at_altitude)}) in {job.elapsed:.0f} s; files in {request.directory}")
     level = "WARNING" if manifest["failed"] else "INFO"
     announce(report, level, text)
     return True
+
+
+def heights_note(manifest: dict, at_altitude: bool) -> str:
+    """Where the heights came from, counted, and where the buildings stand, for the report."""
+    done = [entry for entry in manifest["buildings"] if entry["status"] == "done"]
+    counts: dict = {}
+    for entry in done:
+        source = entry.get("height_source") or "unknown"
+        counts[source] = counts.get(source, 0) + 1
+    note = "; heights: " + ", ".join(f"{SOURCE_WORDS.get(source, source)} ({count})"
+                                     for source, count in sorted(counts.items())) if counts else ""
+    if at_altitude:
+        placed = sum(1 for entry in done if entry.get("base_altitude") is not None)
+        note += (f"; {placed} at their ground's altitude" if placed else
+                 "; no ground altitudes known (an nDSM has none: give a DSM with its Terrain, or a LiDAR cloud), "
+                 "so on a flat ground")
+    return note
 
 
 def id_note(manifest: dict) -> str:
@@ -140,11 +170,7 @@ def id_note(manifest: dict) -> str:
         source, "named by the footprints' order: no property names each one; set the Id Field")
 
 
-def absolute(path: str) -> str:
-    return os.path.normpath(bpy.path.abspath(path.strip())) if path.strip() else ""
-
-
-class BlockInputs:
+class BlockInputs(SurfaceInputs):
     """Import City Block's inputs, shared by the operator and the panel's settings (``scene.aim2pc_block``),
     whose button passes each on."""
 
@@ -171,6 +197,8 @@ class BlockInputs:
     sun_elevation: sun_elevation_property("orthophoto", "heights read from each building's shadow where neither "
                                                          "you nor its attributes give them")
     sun_azimuth: sun_azimuth_property("", "the buildings' shadows")
+    sun_date: sun_date_property("orthophoto")
+    sun_time: sun_time_property()
     skip_edge: BoolProperty(name="Skip Edge Footprints", default=False,
                             description="Leave out the footprints the orthophoto's edge cuts (off: build the part "
                                         "inside, with an 'image edge' warning on its object)")
@@ -193,11 +221,16 @@ size and place (on a background thread)"""
                 return None, f"Choose the {label.lower()} first"
             if not os.path.isfile(path):
                 return None, f"{label} not found: {path}"
+        surface, problem = surface_settings(self.surface_kind, absolute(self.surface_model), absolute(self.terrain))
+        when, problem = (None, problem) if surface is None else sun_when(self.sun_date, self.sun_time,
+                                                                         self.sun_elevation)
+        if when is None:
+            return None, problem
         return BlockRequest(context.scene.name, image, footprints, directory, self.id_field.strip() or None,
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
                             checkpoint, self.geometry, *given_sun_values(self.sun_elevation, self.sun_azimuth),
-                            self.skip_edge), ""
+                            self.skip_edge, surface, self.at_altitude, when), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

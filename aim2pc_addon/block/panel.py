@@ -4,12 +4,15 @@ from __future__ import annotations
 import bpy
 
 from ..common.georef import read_georeference
+from ..common.surface import draw_surface_model
 from ..common.ui import SubPanel, idle_column
 from .operators import BlockInputs
 
 # The operator's inputs, in the panel's order; the button passes each on.
 FIELDS = ("image", "footprints", "directory", "geometry", "merge", "id_field", "height_field", "levels_field",
-          "eave_height", "sun_elevation", "sun_azimuth", "skip_edge", "points", "limit", "checkpoint")
+          "eave_height", "surface_model", "surface_kind", "terrain", "at_altitude", "sun_elevation", "sun_azimuth",
+          "sun_date", "sun_time", "skip_edge", "points", "limit", "checkpoint")
+SURFACE_FIELDS = ("surface_model", "surface_kind", "terrain", "at_altitude")
 
 
 class AIM2PCBlockSettings(BlockInputs, bpy.types.PropertyGroup):
@@ -24,7 +27,10 @@ class AIM2PC_PT_city_block(SubPanel, bpy.types.Panel):
         settings = context.scene.aim2pc_block
         column = idle_column(self.layout)
         for name in FIELDS:
-            column.prop(settings, name)
+            if name == "surface_model":
+                draw_surface_model(column, settings)
+            elif name not in SURFACE_FIELDS:
+                column.prop(settings, name)
         georeference = read_georeference(context.scene)
         if georeference.crs is not None:
             x, y = georeference.origin or (0.0, 0.0)

@@ -14,8 +14,10 @@ import os
 import bpy
 import numpy as np
 
+from ..common.errors import panel_words
 from ..common.georef import read_georeference, same_crs, write_georeference
-from ..common.scene import (Builder, cloud_mesh, ground_plane, height_material, light_the_scene, load_image,
+from ..common.heights import READING_PROPERTIES
+from ..common.scene import (Builder, aim_sun, cloud_mesh, ground_plane, height_material, light_the_scene, load_image,
                             photo_material, photo_sun, point_radius, points_node_group, set_modifier_input,
                             show_photo_colours, solid_materials, solid_mesh, unique_name)
 
@@ -41,11 +43,14 @@ def building_properties(obj, entry: dict, solid=None) -> None:
     obj["aim2pc_eave_height"] = float(entry["eave_height"])
     obj["aim2pc_top_height"] = float(entry["top_height"])
     obj["aim2pc_height_source"] = entry.get("height_source") or "unknown"
-    for key in ("eave_sigma", "top_sigma"):  # the shadow's uncertainty, metres
+    for key in (*READING_PROPERTIES, "aim2pc_base_altitude"):  # a building read again keeps none of its last
+        if key in obj:
+            del obj[key]
+    for key in ("eave_sigma", "top_sigma", "base_altitude"):  # the reading's uncertainty; the ground's altitude
         if entry.get(key) is not None:
             obj[f"aim2pc_{key}"] = float(entry[key])
-    if entry.get("height_reason"):  # why the image gave no heights
-        obj["aim2pc_height_reason"] = entry["height_reason"]
+    if entry.get("height_reason"):  # why the surface model or the image gave no heights, in the panel's words
+        obj["aim2pc_height_reason"] = panel_words(entry["height_reason"])
     if entry.get("height_cues"):  # which of the image's cues gave them: shadow, lean or both
         obj["aim2pc_height_cues"] = entry["height_cues"]
     obj["aim2pc_centroid"] = [float(v) for v in entry["centroid"]]
@@ -58,16 +63,54 @@ def building_properties(obj, entry: dict, solid=None) -> None:
     obj["aim2pc_warnings"] = "; ".join(warnings)
 
 
-def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str = "AUTO", solids: dict | None = None
-                ) -> dict:
+class Placement:
+    """Where a block's buildings stand in the scene: x, y at their CRS coordinates minus the scene's origin; z at
+    their ground's altitude (``at_altitude``, where the record has a ``base_altitude``) or on a flat ground at 0.
+    At altitude, the orthophoto (which has no altitude of its own) and a building whose ground is not known
+    stand at the lowest known ground, under every building."""
+
+    def __init__(self, scene, manifest: dict, at_altitude: bool):
+        self.origin = scene_origin(scene, manifest)
+        self.shift = np.array(manifest["origin"], dtype=np.float64) - self.origin  # block frame -> scene frame
+        known = [entry["base_altitude"] for entry in manifest["buildings"]
+                 if entry["status"] == "done" and entry.get("base_altitude") is not None] if at_altitude else []
+        self.at_altitude = bool(known)
+        self.floor = float(min(known)) if known else 0.0
+        left, bottom, right, top = manifest["orthophoto"]["bounds"]
+        self.photo_frame = (left - self.origin[0], bottom - self.origin[1], right - left, top - bottom)
+
+    def ground(self, entry) -> float:
+        altitude = entry.get("base_altitude") if self.at_altitude else None
+        return float(altitude) if altitude is not None else self.floor
+
+    def location(self, entry) -> tuple:
+        return entry["centroid"][0] - self.origin[0], entry["centroid"][1] - self.origin[1], self.ground(entry)
+
+
+def building_solid(builder: Builder, placement: Placement, entry: dict, solid, materials):
+    """A building's solid as its own mesh, standing at its location (its vertices relative to it)."""
+    x, y, _ = placement.location(entry)
+    local = (placement.shift[0] - x, placement.shift[1] - y)
+    return solid_mesh(builder, entry["id"], [(solid, local)], materials, placement.photo_frame, (x, y))
+
+
+def building_cloud(builder: Builder, placement: Placement, label: str, entry: dict, points: np.ndarray):
+    """A building's cloud (block frame, z above its ground) as its own mesh, relative to its location."""
+    location = np.asarray(placement.location(entry))
+    return cloud_mesh(builder, label, points + [*placement.shift, 0.0] - [*location[:2], 0.0], points[:, 2])
+
+
+def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str = "AUTO", solids: dict | None = None,
+                at_altitude: bool = False) -> dict:
     """One collection: orthophoto plane, the buildings' solids (``solids``: id -> BuildingSolid in the block
-    frame) and/or clouds (``clouds``: id -> points), separate or joined; georeference keys.
-    Everything or nothing: on failure what was made is removed and the scene's keys are untouched."""
+    frame) and/or clouds (``clouds``: id -> points), separate or joined, placed as ``Placement`` says;
+    georeference keys. Everything or nothing: on failure what was made is removed and the scene's keys are
+    untouched."""
     solids = solids or {}
     builder = Builder()
     name = unique_name(f"Block {os.path.splitext(os.path.basename(manifest['image']))[0]}")
-    origin = scene_origin(scene, manifest)
-    shift = np.array(manifest["origin"], dtype=np.float64) - origin  # block frame -> scene frame
+    placement = Placement(scene, manifest, at_altitude)
+    origin, shift = placement.origin, placement.shift
     done = [entry for entry in manifest["buildings"] if entry["status"] == "done"]
     merged = merge == "MERGED" or (merge == "AUTO" and len(done) > MERGE_ABOVE)
     both = bool(clouds) and bool(solids)
@@ -79,31 +122,28 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
         plane_material = photo_material(builder, f"{name} orthophoto", image)
         plane = builder.keep(bpy.data.objects.new(f"{name} orthophoto", ground_plane(
             builder, f"{name} orthophoto", right - left, top - bottom, plane_material)))
-        plane.location = (left - origin[0], top - origin[1], 0.0)
+        plane.location = (left - origin[0], top - origin[1], placement.floor)
         collection.objects.link(plane)
         objects = []
 
-        def place(entry) -> tuple:
-            return entry["centroid"][0] - origin[0], entry["centroid"][1] - origin[1], 0.0
+        def stand(entry) -> tuple:  # a joined building's offset from the block frame into the scene
+            return shift[0], shift[1], placement.ground(entry)
 
         if solids:
             materials = solid_materials(builder, name, image)
-            photo_frame = (left - origin[0], bottom - origin[1], right - left, top - bottom)  # scene frame
             built = [entry for entry in done if entry["id"] in solids]
             if merged and built:
-                mesh = solid_mesh(builder, f"{name} solids", [(solids[e["id"]], shift) for e in built], materials,
-                                  photo_frame)
+                mesh = solid_mesh(builder, f"{name} solids", [(solids[e["id"]], stand(e)) for e in built],
+                                  materials, placement.photo_frame)
                 obj = builder.keep(bpy.data.objects.new(f"{name} solids", mesh))
                 obj["aim2pc_building_ids"] = json.dumps([entry["id"] for entry in built])
                 collection.objects.link(obj)
                 objects.append(obj)
             else:
                 for entry in built:
-                    location = place(entry)
-                    local = (shift[0] - location[0], shift[1] - location[1])
-                    obj = builder.keep(bpy.data.objects.new(entry["id"], solid_mesh(
-                        builder, entry["id"], [(solids[entry["id"]], local)], materials, photo_frame, location)))
-                    obj.location = location
+                    obj = builder.keep(bpy.data.objects.new(entry["id"], building_solid(
+                        builder, placement, entry, solids[entry["id"]], materials)))
+                    obj.location = placement.location(entry)
                     building_properties(obj, entry, solids[entry["id"]])
                     collection.objects.link(obj)
                     objects.append(obj)
@@ -116,8 +156,7 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
             radius = point_radius(all_points[0]) if all_points else 0.1
             group = points_node_group(builder, f"{name} points", radius)
 
-            def add_cloud(label: str, points: np.ndarray, location) -> object:
-                mesh = cloud_mesh(builder, label, points - np.asarray(location))
+            def add_cloud(label: str, mesh, location) -> object:
                 obj = builder.keep(bpy.data.objects.new(label, mesh))
                 obj.location = tuple(float(v) for v in location)
                 modifier = obj.modifiers.new("AIM2PC Points", "NODES")
@@ -130,7 +169,10 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
                 return obj
 
             if merged and done:
-                obj = add_cloud(f"{name} buildings", stacked + [*shift, 0.0], (0.0, 0.0, 0.0))
+                raised = np.concatenate([np.tile(stand(entry), (len(points), 1))
+                                         for entry, points in zip(done, all_points)]) if all_points else 0.0
+                obj = add_cloud(f"{name} buildings", cloud_mesh(builder, f"{name} buildings", stacked + raised,
+                                                                stacked[:, 2]), (0.0, 0.0, 0.0))
                 index = np.concatenate([np.full(len(p), i, np.int32) for i, p in enumerate(all_points)])
                 attribute = obj.data.attributes.new("building", "INT", "POINT")
                 attribute.data.foreach_set("value", index)
@@ -138,8 +180,9 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
             else:
                 for entry, points in zip(done, all_points):
                     # Beside its solid, a building's cloud is "<id> cloud"; alone it is the building.
-                    obj = add_cloud(f"{entry['id']} cloud" if both else entry["id"], points + [*shift, 0.0],
-                                    place(entry))
+                    label = f"{entry['id']} cloud" if both else entry["id"]
+                    obj = add_cloud(label, building_cloud(builder, placement, label, entry, points),
+                                    placement.location(entry))
                     building_properties(obj, entry)
         collection["aim2pc_manifest"] = os.path.join(directory, "manifest.json")
         scene.collection.children.link(collection)
@@ -154,3 +197,45 @@ def build_block(scene, manifest: dict, clouds: dict, directory: str, merge: str 
         raise
     show_photo_colours(scene, lit)
     return {"collection": collection, "plane": plane, "buildings": objects}
+
+
+def refresh_buildings(scene, collection, manifest: dict, clouds: dict, solids: dict, keep: set,
+                      at_altitude: bool) -> dict:
+    """The block's building objects read again (``manifest``, ``clouds`` and ``solids`` as ``build_block``
+    takes them), but those whose ids are in ``keep`` (the user's): each gets its new mesh, place and
+    properties; objects, names, modifiers and materials stay. Every mesh is built before any object changes, so
+    a failure leaves the scene as it was. Returns {"updated": ids, "unchanged": ids the batch did not redo}."""
+    placement = Placement(scene, manifest, at_altitude)
+    entries = {entry["id"]: entry for entry in manifest["buildings"] if entry["status"] == "done"}
+    builder = Builder()
+    changes = []
+    try:
+        for obj in collection.objects:
+            building = obj.get("aim2pc_id")
+            entry = entries.get(building)
+            if building is None or building in keep or entry is None:
+                continue
+            if obj.modifiers.get("AIM2PC Points") is not None and building in clouds:
+                mesh = building_cloud(builder, placement, obj.data.name, entry, clouds[building])
+                for material in obj.data.materials:
+                    mesh.materials.append(material)
+                changes.append((obj, mesh, entry, None))
+            elif len(obj.data.polygons) and building in solids:
+                changes.append((obj, building_solid(builder, placement, entry, solids[building],
+                                                    list(obj.data.materials)), entry, solids[building]))
+    except BaseException:
+        builder.discard()
+        raise
+    for obj in collection.objects:
+        if obj.get("aim2pc_sun") is not None:  # the block's own sun: the one the buildings calibrated
+            aim_sun(obj, photo_sun(manifest.get("sun")))
+    for obj, mesh, entry, solid in changes:
+        old = obj.data
+        obj.data = mesh
+        obj.location = placement.location(entry)
+        building_properties(obj, entry, solid)
+        if old.users == 0:
+            bpy.data.meshes.remove(old)
+    updated = sorted({entry["id"] for _, _, entry, _ in changes})
+    others = {obj.get("aim2pc_id") for obj in collection.objects} - keep - set(updated) - {None}
+    return {"updated": updated, "unchanged": sorted(others)}

@@ -10,7 +10,11 @@ from .scene import HEIGHT_ATTRIBUTE, SOLID_KINDS
 READING_PROPERTIES = ("aim2pc_eave_sigma", "aim2pc_top_sigma", "aim2pc_height_reason", "aim2pc_height_cues")
 # What says how high a building is and where that came from; a building object carries the eave and top.
 HEIGHT_PROPERTIES = ("aim2pc_base_height", "aim2pc_eave_height", "aim2pc_top_height", "aim2pc_height_source",
-                     *READING_PROPERTIES)
+                     "aim2pc_base_altitude", *READING_PROPERTIES)
+# The record's height_source (engine.heights.rule) in the panel's words.
+SOURCE_WORDS = {"user": "given by you", "surface": "the surface model", "attributes": "the footprint's attributes",
+                "image": "read from its shadow", "neighbours": "its neighbours with known heights",
+                "default": "the default (2 storeys, 30° roof)"}
 
 
 def carries_heights(obj) -> bool:

@@ -180,12 +180,14 @@ def set_modifier_input(modifier, tree, name: str, value) -> None:
     raise KeyError(name)
 
 
-def cloud_mesh(builder: Builder, name: str, points: np.ndarray):
+def cloud_mesh(builder: Builder, name: str, points: np.ndarray, heights: np.ndarray | None = None):
+    """The points as a mesh's vertices, with the height attribute: ``heights`` above the ground (default: z)."""
     mesh = builder.keep(bpy.data.meshes.new(name))
     mesh.vertices.add(len(points))
     mesh.vertices.foreach_set("co", np.ascontiguousarray(points, dtype=np.float32).ravel())
     attribute = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
-    attribute.data.foreach_set("value", np.ascontiguousarray(points[:, 2], dtype=np.float32))
+    attribute.data.foreach_set("value", np.ascontiguousarray(points[:, 2] if heights is None else heights,
+                                                             dtype=np.float32))
     mesh.update()
     return mesh
 
@@ -261,14 +263,17 @@ def solid_polygons(solid) -> tuple:
 
 
 def solid_mesh(builder: Builder, name: str, solids, materials, uv_frame, offset=(0.0, 0.0)):
-    """LoD2 solids (engine BuildingSolids, each with its vertices shifted by its own (dx, dy)) as one mesh:
-    slots ground, wall, roof; a 'building' index per face where there are several; the height attribute;
+    """LoD2 solids (engine BuildingSolids, each with its vertices shifted by its own (dx, dy) or (dx, dy, dz)) as
+    one mesh: slots ground, wall, roof; a 'building' index per face where there are several; the height
+    attribute (above each building's ground, whatever its dz);
     UVs from each vertex's x, y in the photo's frame ``uv_frame`` = (left, bottom, width, height) in world
     units, the mesh standing at ``offset`` (so a roof shows the photo seen from above)."""
-    vertices, polygons, kinds, owners = [], [], [], []
+    vertices, heights, polygons, kinds, owners = [], [], [], [], []
     start = 0
     for number, (solid, shift) in enumerate(solids):
-        points = np.asarray(solid.vertices, dtype=np.float64) + [shift[0], shift[1], 0.0]
+        points = np.asarray(solid.vertices, dtype=np.float64)
+        heights.append(points[:, 2])
+        points = points + np.pad(np.asarray(shift, dtype=np.float64), (0, 3 - len(shift)))
         faces, face_kinds = solid_polygons(solid)
         vertices.append(points)
         polygons += [[v + start for v in face] for face in faces]
@@ -284,7 +289,7 @@ def solid_mesh(builder: Builder, name: str, solids, materials, uv_frame, offset=
     if len(solids) > 1:
         mesh.attributes.new("building", "INT", "FACE").data.foreach_set("value", np.asarray(owners, np.int32))
     height = mesh.attributes.new(HEIGHT_ATTRIBUTE, "FLOAT", "POINT")
-    height.data.foreach_set("value", np.ascontiguousarray(points[:, 2], dtype=np.float32))
+    height.data.foreach_set("value", np.ascontiguousarray(np.concatenate(heights), dtype=np.float32))
     left, bottom, width, tall = uv_frame
     corner = np.empty(len(mesh.loops), dtype=np.int32)
     mesh.loops.foreach_get("vertex_index", corner)
@@ -323,6 +328,21 @@ def sun_rotation(azimuth: float, elevation: float) -> tuple:
     return (math.radians(90.0 - elevation), 0.0, math.radians(180.0 - azimuth))
 
 
+def aim_sun(obj, sun: tuple[float, float] | None) -> None:
+    """The add-on's sun lamp ``obj`` as the photo's sun (``photo_sun``); unknown, a soft light straight down."""
+    lamp = obj.data
+    elevation = sun[1] if sun is not None else 90.0  # unknown: straight down, shadows under the buildings
+    lamp.energy = SUN_SHARE * math.pi / max(math.sin(math.radians(elevation)), 0.1)  # irradiance, W/m²
+    lamp.angle = math.radians(PHOTO_ANGLE if sun is not None else OVERHEAD_ANGLE)
+    obj.rotation_euler = sun_rotation(*sun) if sun is not None else (0.0, 0.0, 0.0)
+    for key in ("aim2pc_sun_azimuth", "aim2pc_sun_elevation"):
+        if key in obj:
+            del obj[key]
+    if sun is not None:
+        obj["aim2pc_sun_azimuth"], obj["aim2pc_sun_elevation"] = sun
+    obj["aim2pc_sun"] = "photo" if sun is not None else "overhead"
+
+
 def light_the_scene(builder: Builder, scene, collection, sun: tuple[float, float] | None = None) -> list:
     """One sun (in ``collection``) where the scene has no light, and a sky where it has no world; what was added.
     The sun is the photo's (``sun`` = (azimuth, elevation), ``photo_sun``), so rendered shadows fall where the
@@ -332,13 +352,7 @@ def light_the_scene(builder: Builder, scene, collection, sun: tuple[float, float
     if not any(obj.type == "LIGHT" for obj in scene.objects):
         lamp = builder.keep(bpy.data.lights.new("AIM2PC sun", "SUN"))
         obj = builder.keep(bpy.data.objects.new("AIM2PC sun", lamp))
-        elevation = sun[1] if sun is not None else 90.0  # unknown: straight down, shadows under the buildings
-        lamp.energy = SUN_SHARE * math.pi / max(math.sin(math.radians(elevation)), 0.1)  # irradiance, W/m²
-        lamp.angle = math.radians(PHOTO_ANGLE if sun is not None else OVERHEAD_ANGLE)
-        obj.rotation_euler = sun_rotation(*sun) if sun is not None else (0.0, 0.0, 0.0)
-        if sun is not None:
-            obj["aim2pc_sun_azimuth"], obj["aim2pc_sun_elevation"] = sun
-        obj["aim2pc_sun"] = "photo" if sun is not None else "overhead"
+        aim_sun(obj, sun)
         collection.objects.link(obj)
         added.append(obj)
     if scene.world is None:

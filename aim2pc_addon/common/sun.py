@@ -3,7 +3,7 @@ read from the shadows (engine.heights.shadows). 0 and -1 stand for "not known" b
 no None; ``given_sun_values`` turns them into the engine's None."""
 from __future__ import annotations
 
-from bpy.props import FloatProperty
+from bpy.props import FloatProperty, StringProperty
 
 
 def sun_elevation_property(image: str, heights_read: str):
@@ -21,3 +21,40 @@ def sun_azimuth_property(image_up: str, solved_from: str):
 def given_sun_values(elevation: float, azimuth: float) -> tuple[float | None, float | None]:
     """(elevation, azimuth) in degrees, None where the property says "not known"."""
     return (float(elevation) or None), (float(azimuth) if azimuth >= 0 else None)
+
+
+def sun_date_property(image: str):
+    return StringProperty(name="Sun Date", default="",
+                          description=f"The day the {image} was taken, YYYY-MM-DD (empty: not known); without a "
+                                      f"Sun Time, the time is the one at which the sun stood where the shadows "
+                                      f"point, and so gives its elevation")
+
+
+def sun_time_property():
+    return StringProperty(name="Sun Time", default="",
+                          description="The time of day on the Sun Date, HH:MM in UTC (or with its offset, "
+                                      "10:30+02:00; empty: not known): the sun's azimuth and elevation from it and "
+                                      "the place")
+
+
+def sun_when(date: str, time: str, elevation: float) -> "tuple[dict | None, str]":
+    """The engine's ``sun_date`` or ``sun_time`` from the panel's Sun Date and Time, or None and one line naming
+    the field to fix."""
+    import datetime
+
+    date, time = date.strip(), time.strip()
+    if not date:
+        return ({}, "") if not time else (None, "A Sun Time needs its Sun Date (YYYY-MM-DD)")
+    try:
+        datetime.date.fromisoformat(date)
+    except ValueError:
+        return None, f"Sun Date {date!r} is not a date: give it as YYYY-MM-DD, for example 2021-06-14"
+    if not time:
+        return {"sun_date": date}, ""
+    try:
+        datetime.time.fromisoformat(time)
+    except ValueError:
+        return None, f"Sun Time {time!r} is not a time of day: give it as HH:MM in UTC, for example 10:32"
+    if elevation:
+        return None, "Sun Elevation and Sun Time both give the sun's elevation: clear one of them"
+    return {"sun_time": f"{date}T{time}"}, ""

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import bpy
 
-from ..common.heights import carries_heights
+from ..common.heights import SOURCE_WORDS, carries_heights
 from ..common.ui import SubPanel, draw_wrapped, idle_column
 
-SOURCES = {"user": "given by you", "attributes": "the footprint's attributes", "image": "read from its shadow",
-           "default": "the default (2 storeys, 30° roof)"}
 
 
 def metres(obj, key: str, sigma_key: str) -> str:
@@ -34,7 +32,10 @@ class AIM2PC_PT_building_heights(SubPanel, bpy.types.Panel):
             column.label(text=f"Walls start: {obj['aim2pc_base_height']:.2f} m")
         source = str(obj.get("aim2pc_height_source", "unknown"))
         cues = f" ({obj['aim2pc_height_cues']})" if obj.get("aim2pc_height_cues") else ""
-        column.label(text=f"From: {SOURCES.get(source, source)}{cues}")
+        column.label(text=f"From: {SOURCE_WORDS.get(source, source)}{cues}")
+        if obj.get("aim2pc_base_altitude") is not None:
+            column.label(text=f"Ground: {obj['aim2pc_base_altitude']:.2f} m altitude")
         if obj.get("aim2pc_height_reason"):
-            draw_wrapped(column, f"Not from the image: {obj['aim2pc_height_reason']}", 40, "ERROR")
+            draw_wrapped(column, f"Not measured: {obj['aim2pc_height_reason']}", 40, "ERROR")
         column.operator("aim2pc.set_heights", icon="EMPTY_SINGLE_ARROW")
+        column.operator("aim2pc.heights_from_selected", icon="SELECT_SET")

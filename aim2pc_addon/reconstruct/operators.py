@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
@@ -12,7 +12,8 @@ from ..common import bridge, deps, jobs
 from ..common.errors import error_text
 from ..common.georef import image_georeference
 from ..common.operators import JobOperator, start_job
-from ..common.sun import given_sun_values
+from ..common.sun import given_sun_values, sun_when
+from ..common.surface import absolute, surface_settings
 from . import scene as scene_builder
 from .properties import chosen_checkpoint, chosen_steps
 from .steps import checkpoint_steps, steps_problem
@@ -43,6 +44,9 @@ class Request:
     mesh_method: str = "SOLID"
     setup_camera: bool = False
     georeference: "tuple | None" = None  # (crs, top-left corner) of a GeoTIFF or world-file image
+    surface: dict = field(default_factory=dict)  # the engine's ndsm, dsm + dtm or lidar (common.surface)
+    at_altitude: bool = False  # the building at its ground's altitude (else on a flat ground)
+    sun_when: dict = field(default_factory=dict)  # the engine's sun_date or sun_time (common.sun.sun_when)
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -64,6 +68,18 @@ class Request:
             return None, problem
         located = image_georeference(image)
         gsd = (located.gsd if located is not None else float(settings.gsd)) if settings.use_gsd else None
+        surface, when = {}, {}
+        if settings.use_gsd:
+            surface, problem = surface_settings(settings.surface_kind, absolute(settings.surface_model),
+                                                absolute(settings.terrain))
+            when, problem = (None, problem) if surface is None else sun_when(settings.sun_date, settings.sun_time,
+                                                                             settings.sun_elevation)
+            if when is None:
+                return None, problem
+            if (surface or when) and (located is None or located.crs is None):
+                needs = "A Surface Model" if surface else "Sun Date and Sun Time"
+                return None, (f"{needs} needs the aerial image's place: give a GeoTIFF, or a photo with its world "
+                              f"file and .prj beside it")
         outline = None
         if settings.mask_object is not None:
             outline, problem = outline_polygons(settings.mask_object, gsd=gsd or 1.0)
@@ -79,6 +95,7 @@ class Request:
                    device=settings.device, gsd=gsd, make_mesh=bool(settings.make_mesh),
                    mesh_method=settings.mesh_method, setup_camera=bool(settings.setup_camera),
                    georeference=(located.crs, located.corner) if gsd and located and located.crs else None,
+                   surface=surface, at_altitude=bool(settings.at_altitude), sun_when=when,
                    **metric_heights(settings)), ""
 
 
@@ -121,12 +138,15 @@ def outline_polygons(obj, gsd: float = 1.0):
     return (pixels, faces or [list(range(len(pixels)))]), ""
 
 
-def given_sun(azimuth: float | None, elevation: float | None) -> dict:
-    """The panel's sun as the engine takes it (``engine.heights.sun.given_sun``)."""
+def given_sun(request: Request, photo) -> dict:
+    """The panel's sun as the engine takes it (``engine.heights.sun.given_sun``, as ``reconstruct`` calls it: a
+    date or time at the georeferenced image's centre)."""
     from types import SimpleNamespace
 
-    return bridge.engine("heights.sun").given_sun(SimpleNamespace(sun_azimuth=azimuth, sun_elevation=elevation,
-                                                              sun_time=None, latitude=None, longitude=None))
+    settings = SimpleNamespace(sun_azimuth=request.sun_azimuth, sun_elevation=request.sun_elevation,
+                               sun_time=request.sun_when.get("sun_time"), sun_date=request.sun_when.get("sun_date"),
+                               latitude=None, longitude=None)
+    return bridge.engine("cli.reconstruct").given_sun_of(settings, photo)
 
 
 def run_engine(request: Request, job: jobs.Job):
@@ -138,15 +158,24 @@ def run_engine(request: Request, job: jobs.Job):
     mask = request.mask
     if request.outline is not None:
         mask = bridge.engine("core.masks").outline_mask(request.image, *request.outline)
+    photo = surface = None
+    if request.surface or request.sun_when:  # the image's georeference places them (checked in from_scene)
+        photo = bridge.engine("cli.reconstruct").georeference(request.image, force_gsd=True)
+        surface_module = bridge.engine("heights.surface")
+        files = surface_module.surface_files(**request.surface)
+        surface = surface_module.open_surface_model(files, photo.crs, photo.bounds) if files else None
     try:
         result = pipeline.reconstruct(request.image, mask=mask, checkpoint=request.checkpoint,
                                       points=request.points, steps=request.steps, seed=request.seed,
                                       device=request.device, gsd=request.gsd, progress=job.progress,
                                       cancel=job.cancel_event, eave_height=request.eave_height,
                                       ridge_height=request.ridge_height, storeys=request.storeys,
-                                      sun=given_sun(request.sun_azimuth, request.sun_elevation))
+                                      sun=given_sun(request, photo), surface=surface, photo=photo)
     except cancelled:
         raise jobs.Cancelled() from None
+    finally:
+        if surface is not None:
+            surface.close()
     solid = None
     if request.make_mesh and request.mesh_method == "SOLID":
         job.detail("Building the LoD2 solid")
@@ -177,7 +206,8 @@ def finish(request: Request, job: jobs.Job, kind: str, payload, report) -> bool:
     payload, solid = payload
     try:
         objects = scene_builder.build(target, payload, request.image, make_mesh=request.make_mesh, solid=solid,
-                                      set_scene_camera=request.setup_camera, georeference=request.georeference)
+                                      set_scene_camera=request.setup_camera, georeference=request.georeference,
+                                      at_altitude=request.at_altitude)
     except Exception as error:  # noqa: BLE001 - the builder already removed what it made
         traceback.print_exc()
         text = f"Building the scene for {name} failed: {error_text(error)}. The scene is unchanged"

@@ -6,6 +6,7 @@ import bpy
 from ..common import bridge, jobs
 from ..common.georef import image_georeference
 from ..common.preferences import INSTALL_LABEL, draw_dependency_status
+from ..common.surface import draw_surface_model
 from ..common.ui import STATUS_ICONS, SidebarPanel, clock, draw_props, draw_wrapped
 from .operators import RECONSTRUCT_LABEL
 from .properties import chosen_checkpoint, chosen_steps
@@ -58,7 +59,8 @@ class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
             sub.prop(settings, "gsd", text="m/px")
         if settings.use_gsd:
             draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys",
-                       "sun_elevation", "sun_azimuth")
+                       "sun_elevation", "sun_azimuth", "sun_date", "sun_time")
+            draw_surface_model(inputs, settings)
         inputs.prop(settings, "points")
         draw_steps(inputs, settings, ready)
         draw_props(inputs, settings, "seed", "device", "make_mesh")

@@ -6,7 +6,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..common.paths import OUTPUT_FOLDER_RULE
-from ..common.sun import sun_azimuth_property, sun_elevation_property
+from ..common.sun import sun_azimuth_property, sun_date_property, sun_elevation_property, sun_time_property
+from ..common.surface import SurfaceInputs
 from .steps import OWN_STEPS, checkpoint_steps, step_label
 
 PHOTO_GSD = 0.1  # metres per pixel of a plain photo unless the user says otherwise
@@ -63,7 +64,7 @@ def set_step_choice(settings, value: int) -> None:
     settings.steps = value
 
 
-class AIM2PCSettings(bpy.types.PropertyGroup):
+class AIM2PCSettings(SurfaceInputs, bpy.types.PropertyGroup):
     image: StringProperty(name="Aerial Image", subtype="FILE_PATH",
                           description="Top-down aerial photo of the building (JPEG or PNG)")
     mask: StringProperty(name="Building Mask", subtype="FILE_PATH",
@@ -96,6 +97,8 @@ class AIM2PCSettings(bpy.types.PropertyGroup):
     # The sun when the photo was taken: heights read from the building's shadow (engine.heights.shadows).
     sun_elevation: sun_elevation_property("photo", "the heights are read from the building's shadow")
     sun_azimuth: sun_azimuth_property(", image up", "the shadow")
+    sun_date: sun_date_property("photo")
+    sun_time: sun_time_property()
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
     steps: IntProperty(name="Sampler Steps", default=OWN_STEPS, min=OWN_STEPS, soft_max=1000,

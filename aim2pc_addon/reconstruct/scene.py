@@ -17,6 +17,7 @@ import os
 import bpy
 import numpy as np
 
+from ..common.errors import panel_words
 from ..common.georef import read_georeference, same_crs, srid, write_georeference
 from ..common.heights import copy_heights
 from ..common.scene import (HEIGHT_ATTRIBUTE, Builder, cloud_mesh, ground_plane, height_material, interface_input,
@@ -141,7 +142,7 @@ def place_on_georeference(scene, collection, crs, corner) -> None:
 
 
 def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str | None = None,
-          set_scene_camera: bool = False, solid=None, georeference=None) -> dict:
+          set_scene_camera: bool = False, solid=None, georeference=None, at_altitude: bool = False) -> dict:
     """Build ``result`` (an engine Reconstruction) into ``scene``; returns the created objects by role.
 
     With ``make_mesh``, the mesh is ``solid`` (the engine's LoD2 BuildingSolid, its roof textured with the
@@ -149,7 +150,9 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
     only ``set_scene_camera`` makes it the scene's and sets the render size to the image's.
     ``georeference`` (crs, top-left corner) of a GeoTIFF or world-file image georeferences the scene as a
     block does (``common.georef``): a scene without one takes the image's corner as its origin, one in the
-    same CRS keeps its origin and the result is moved onto it, one in another CRS is refused."""
+    same CRS keeps its origin and the result is moved onto it, one in another CRS is refused. With
+    ``at_altitude``, everything stands at the building's ground altitude (the result's ``base_altitude``, from a
+    surface model's terrain) where it is known."""
     builder = Builder()
     name = unique_name(name or os.path.splitext(os.path.basename(image_path))[0] or "AIM2PC")
     points = np.asarray(result.points, dtype=np.float64)
@@ -178,7 +181,7 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         cloud["aim2pc_image"] = image_path
         for key, value in (getattr(result, "settings", None) or {}).items():
             if isinstance(value, (int, float, str)) and not isinstance(value, bool):
-                cloud[f"aim2pc_{key}"] = value
+                cloud[f"aim2pc_{key}"] = panel_words(value) if key == "height_reason" else value
         collection.objects.link(cloud)
         objects = {"collection": collection, "cloud": cloud, "image": image}
 
@@ -254,6 +257,9 @@ def build(scene, result, image_path: str, *, make_mesh: bool = False, name: str 
         collection.objects.link(camera)
         objects["camera"] = camera
 
+        altitude = (getattr(result, "settings", None) or {}).get("base_altitude") if at_altitude else None
+        for obj in collection.objects if altitude is not None else ():
+            obj.location.z += float(altitude)
         scene.collection.children.link(collection)
         # The photo's sun as the reconstruction recorded it (given, or its azimuth solved from the shadow),
         # north being image up (+y).
