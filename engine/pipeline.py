@@ -356,7 +356,12 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
         from .heights.shadows import image_sun
 
         empty = {"azimuth_deg": None, "azimuth_from": None, "elevation_deg": None, "elevation_from": None}
+        if (sun or {}).get("date") is not None and sun["elevation_deg"] is None:  # the date's needs the azimuth
+            from .heights.calibrate import solved_azimuth
+
+            sun = solved_azimuth(sun, [rgb], [result.mask], [gsd])
         found_sun, facts, reason = image_sun(sun or empty, [rgb], [result.mask], [gsd])
+        reason = (sun or {}).get("azimuth_why") or reason
         facts = {"heights": "image" if found_sun else "default", **facts, **({"why": reason} if reason else {})}
         if found_sun is not None and height_correction == "learned":
             if pipeline.height_correction is None:

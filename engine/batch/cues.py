@@ -51,13 +51,17 @@ def batch_sun(photo, found, settings) -> tuple:
         return None, {"heights": "default", "why": "--heights default"}, None
     left, bottom, right, top = photo.bounds
     given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
+    if given["azimuth_deg"] is None and given["elevation_deg"] is None:  # a surface model's shadows may tell it
+        from ..heights.surface_sun import given_surface_sun
+
+        given = given_surface_sun(given, photo, settings)
     if given.get("date") is not None and given["elevation_deg"] is None:  # the date's elevation needs the azimuth
         given = solved_azimuth(given, photo, found)
     solving = given["elevation_deg"] is not None and given["azimuth_deg"] is None
     sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE) if solving else []
     crops, masks = [item[3] for item in sample], [item[4] for item in sample]
     sun, facts, reason = image_sun(given, crops, masks, [photo.gsd] * len(crops))
-    reason = given.get("azimuth_why") or reason
+    reason = given.get("azimuth_why") or given.get("surface_sun_why") or reason
     return sun, {"heights": "image" if sun else "default", **facts, **({"why": reason} if reason else {})}, reason
 
 
@@ -122,29 +126,12 @@ def building_heights_read(plan, pixels, gsd: float, settings, cues: BlockCues | 
 
 
 def solved_azimuth(given: dict, photo, found) -> dict:
-    """``given`` (``engine.heights.sun.given_sun``'s) with the azimuth solved from the first footprints' shadows
-    where it is not given, as ``engine.heights.shadows.image_sun`` records it, and the elevation then from the
-    date where one is given; with ``azimuth_why`` (and no azimuth) where the shadows agree on none."""
-    from ..errors import EngineError
-    from ..heights.shadows import MIN_AZIMUTH_SCORE, solve_sun_azimuth
-    from ..heights.sun import dated_elevation
+    """``given`` with the azimuth solved from the first footprints' shadows where it is not given, and the
+    elevation then from the date (``engine.heights.calibrate.solved_azimuth``)."""
+    from ..heights.calibrate import solved_azimuth as solved
 
-    given = dict(given)
-    if given["azimuth_deg"] is None:
-        sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE)
-        try:
-            fit = solve_sun_azimuth([item[3] for item in sample], [item[4] for item in sample],
-                                    [photo.gsd] * len(sample))
-        except EngineError as error:
-            return {**given, "azimuth_why": str(error)}
-        given.update(azimuth_score=round(fit.score, 3), azimuth_buildings=fit.buildings)
-        if fit.score < MIN_AZIMUTH_SCORE:
-            return {**given, "azimuth_why": f"no shadow direction agrees across the buildings (score "
-                                            f"{fit.score:.2f}, at least {MIN_AZIMUTH_SCORE}): give --sun-azimuth"}
-        given.update(azimuth_deg=round(fit.azimuth_deg, 2), azimuth_from="image")
-    if given.get("date") is not None and given["elevation_deg"] is None:
-        given = dated_elevation(given)
-    return given
+    sample = sample_crops(photo, found, SUN_MARGIN_M, SUN_SAMPLE) if given["azimuth_deg"] is None else []
+    return solved(given, [item[3] for item in sample], [item[4] for item in sample], [photo.gsd] * len(sample))
 
 
 CALIBRATED_FROM = ("date", None)  # an elevation from these is calibrated by known buildings where there are any
@@ -181,35 +168,44 @@ def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: 
     cues = replace(cues, known={plan.id: known_file[plan.id] for plan in plans if plan.id in known_file})
     if not unknown:
         return cues
-    if known and settings.heights != "default" and (cues.sun_facts or {}).get("elevation_from") in CALIBRATED_FROM:
-        cues = calibrated_sun(cues, *zip(*known), photo, found, settings, footprints)
     polygons = [plan.polygon for plan in plans]
     tree = STRtree(polygons)
     known_buildings = [KnownBuilding(plan.id, plan.centroid, plan.polygon.area, heights.eave, heights.ridge)
                        for plan, heights, _ in known]
-    fallbacks = {}
-    for plan in unknown:
+
+    def fallback(plan, among):
+        """The plan's fallback from the known buildings ``among``; None where the fixed default is it."""
         touching = [polygons[int(at)] for at in tree.query(plan.polygon.buffer(ATTACHED_M))
                     if polygons[int(at)] is not plan.polygon]
         largest = max((polygon.area for polygon in touching), default=None)
         area, span = plan.polygon.area, spans[plan.id]
         default = footprint_default(span, area, largest)
         fixed = DEFAULT_STOREYS * STOREY_HEIGHT
-        fallback = neighbour_heights(plan.centroid, area, known_buildings,
-                                     default or Fallback(fixed, fixed + default_roof_rise(span)))
-        if fallback or default:
-            fallbacks[plan.id] = fallback or default
+        return neighbour_heights(plan.centroid, area, among,
+                                 default or Fallback(fixed, fixed + default_roof_rise(span))) or default
+
+    if known and settings.heights != "default" and (cues.sun_facts or {}).get("elevation_from") in CALIBRATED_FROM:
+        # what each known building would get from the others, were it unknown: what the image must beat
+        left_out = []
+        for plan, _, _ in known:
+            found_for = fallback(plan, [other for other in known_buildings if other.id != plan.id])
+            fixed = building_heights(spans[plan.id])
+            left_out.append((found_for.eave, found_for.top) if found_for else (fixed.eave, fixed.ridge))
+        cues = calibrated_sun(cues, *zip(*known), left_out, photo, found, settings, footprints)
+    fallbacks = {plan.id: found for plan in unknown if (found := fallback(plan, known_buildings)) is not None}
     return replace(cues, fallbacks=fallbacks)
 
 
 ATTACHED_M = 0.5  # footprints this near touch (a shared wall drawn twice)
 
 
-def calibrated_sun(cues: BlockCues, plans, heights, eaves_known, photo, found, settings, footprints) -> BlockCues:
+def calibrated_sun(cues: BlockCues, plans, heights, eaves_known, fallbacks, photo, found, settings,
+                   footprints) -> BlockCues:
     """``cues`` with the sun's elevation from the known buildings (``plans`` with their ``heights``; each one's
-    eave is compared where ``eaves_known`` says it was given or measured, else its top) where their shadows agree
-    on one (the azimuth the given or the shadows' own), the view solved under it; else as they were, the record
-    saying why."""
+    eave is compared where ``eaves_known`` says it was given or measured, else its top; ``fallbacks``: the
+    (eave, top) each would get from the others) where their shadows agree on one and read them better than the others
+    do (``engine.heights.calibrate.calibrate_elevation``; the azimuth the given or the shadows' own), the view
+    solved under it; else as they were, the record saying why."""
     from ..heights.calibrate import ELEVATIONS_DEG, MOST_CALIBRATING, calibrate_elevation
     from ..heights.shadows import Sun, reading_window
 
@@ -217,21 +213,24 @@ def calibrated_sun(cues: BlockCues, plans, heights, eaves_known, photo, found, s
     if given.get("azimuth_deg") is None:
         given = solved_azimuth({**given, "elevation_deg": None}, photo, found)
         if given["azimuth_deg"] is None:
-            return replace(cues, sun_facts={**cues.sun_facts, "calibration": given["azimuth_why"]})
+            return replace(cues, sun_facts={**cues.sun_facts, "calibration": given["azimuth_why"]},
+                           image_reason=given["azimuth_why"])
     lowest = Sun(float(given["azimuth_deg"]), float(ELEVATIONS_DEG[0]))  # the longest shadow read
     buildings = []
-    for plan, decided, measured_eave in list(zip(plans, heights, eaves_known))[:MOST_CALIBRATING]:
+    for plan, decided, measured_eave, fallback in list(zip(plans, heights, eaves_known,
+                                                           fallbacks))[:MOST_CALIBRATING]:
         pixels = photo.to_pixels(np.asarray(plan.polygon.exterior.coords)[:, :2])
         low, high = pixels.min(axis=0), pixels.max(axis=0)
         around = reading_window((low[0], low[1], high[0], high[1]), lowest, photo.gsd, 0.0, photo.rgb.shape)
         col0, row0, col1, row1 = around
         others = others_mask(footprints.around(plan.index, photo, around), photo, around) if footprints else None
         buildings.append((photo.rgb[row0:row1, col0:col1], window_mask(plan.polygon, photo, around), others,
-                          photo.gsd, decided.eave if measured_eave else None, decided.ridge))
+                          photo.gsd, decided.eave if measured_eave else None, decided.ridge, fallback))
     elevation, facts = calibrate_elevation(float(given["azimuth_deg"]), buildings)
     if elevation is None:
         why = facts.pop("why")
-        return replace(cues, sun_facts={**cues.sun_facts, **facts, "calibration": why})
+        return replace(cues, sun_facts={**cues.sun_facts, **facts, "calibration": why},
+                       image_reason=cues.image_reason if cues.sun is not None else why)
     sun = Sun(float(given["azimuth_deg"]), elevation)
     sun_facts = {**given, **facts, "heights": "image", "elevation_deg": round(elevation, 2),
                  "elevation_from": f"{facts['calibrating_buildings']} known buildings"}

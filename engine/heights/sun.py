@@ -205,8 +205,9 @@ def dated_elevation(sun: dict) -> dict:
 
 
 def check_image_heights(heights: str | None, sun: dict | None) -> None:
-    """``--heights image`` is refused without the sun's elevation (shadows alone cannot tell it)."""
-    if heights == "image" and (sun or {}).get("elevation_deg") is None:
-        raise EngineError("--heights image needs the sun's elevation: give --sun-elevation DEG or --sun-time "
-                          "(with a georeferenced image, or --latitude and --longitude), or an image whose metadata "
-                          "tells its sun or its acquisition time")
+    """``--heights image`` is refused without the sun's elevation (shadows alone cannot tell it) or the date
+    that gives it with the shadows' azimuth."""
+    if heights == "image" and (sun or {}).get("elevation_deg") is None and (sun or {}).get("date") is None:
+        raise EngineError("--heights image needs the sun's elevation: give --sun-elevation DEG, --sun-time or "
+                          "--sun-date (with a georeferenced image, or --latitude and --longitude), or an image whose "
+                          "metadata tells its sun or its acquisition time")
