@@ -63,3 +63,19 @@ def test_an_engine_error_about_a_setting_names_the_panel_field():
     assert error_text(SettingError("gsd must be positive", "gsd")) == "gsd must be positive (set Metres per Pixel in the panel)"
     assert error_text(EngineError("the mask is empty")) == "the mask is empty"
     assert error_text(KeyError("x")).startswith("KeyError: ")
+
+
+def test_the_engines_surface_model_and_sun_errors_read_in_the_panels_words():
+    from engine.heights.surface import surface_files
+    from engine.settings import BatchSettings
+
+    with pytest.raises(EngineError) as missing:
+        surface_files(ndsm="/no/such/ndsm.tif")
+    assert error_text(missing.value).startswith("the Surface Model /no/such/ndsm.tif: no such file")
+    with pytest.raises(EngineError) as alone:
+        BatchSettings(dsm="dsm.tif")
+    assert error_text(alone.value) == ("Terrain is needed with the Surface Model: give both the Surface Model and "
+                                       "the Terrain (or an nDSM with the Surface Model)")
+    with pytest.raises(EngineError) as late:
+        BatchSettings(sun_time="2021-06-14T25:00")
+    assert error_text(late.value).startswith("Sun Time '2021-06-14T25:00' is not an ISO date and time")

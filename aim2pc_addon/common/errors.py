@@ -56,6 +56,8 @@ def error_text(error: BaseException) -> str:
     """One line for the panel and the Info log; an engine error about a setting names its panel field."""
     if is_engine_error(error):
         label = FIELD_LABELS.get(getattr(error, "setting", None))
+        if label and hasattr(error, "named"):  # a SettingError: its problem after the panel field's name
+            return panel_words(error.named(label))
         return f"{panel_words(str(error))} (set {label} in the panel)" if label else panel_words(str(error))
     if isinstance(error, ImportError):
         return str(error)
