@@ -137,3 +137,18 @@ def test_changed_settings_redo_every_building_saying_why(block, finished, tmp_pa
     out = copy_of(finished, tmp_path)
     manifest = run_batch(block["tif"], block["geojson"], out, settings=replace(SETTINGS, points=301), workers=1)
     assert manifest["redone"] == {"settings changed": 4} and manifest["resumed"] == 0
+
+
+def test_a_record_made_over_another_surface_model_is_redone_as_such(finished):
+    from dataclasses import replace
+
+    from engine.batch.store import redo_reason
+
+    record = json.loads((finished / "buildings/H0001.json").read_text())
+    plan = {**record["batch"], "inputs": {"H0001": record["inputs"]}}
+    assert redo_reason(record, SETTINGS, plan) is None
+    other_model = replace(SETTINGS, surface_identity={"ndsm": {"path": "/data/ndsm.tif", "size": 1, "mtime_ns": 2}})
+    assert redo_reason(record, other_model, plan) == "surface model changed"
+    moved = {**plan, "inputs": {"H0001": {**record["inputs"], "footprint": "0" * 64, "pixels": "1" * 64}}}
+    assert redo_reason(record, SETTINGS, moved) == "footprint moved"  # its pixels moved with it
+    assert redo_reason(record, SETTINGS, {**plan, "seed": plan["seed"] + 1}) == "its batch changed"
