@@ -1,6 +1,7 @@
 """``python -m bench.fuzz.run --cases 2000 --command reconstruct|batch|segment|prepare``: generated inputs
 (bench/fuzz/cases.py) through one command in this process; prints the cases tried, clean refusals, valid
-results, tracebacks and earlier files changed, and the first few cases that were neither."""
+results, tracebacks and earlier files changed, and the first few cases that were neither.
+``--command filesystem --cases 500``: the file-system generator (bench/fuzz/filesystem.py) through batch."""
 from __future__ import annotations
 
 import argparse
@@ -44,12 +45,19 @@ def fuzz(command: str, cases: int, root: Path, network: bool = True, seed: int =
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.fuzz.run", description=__doc__)
-    parser.add_argument("--command", required=True, choices=("reconstruct", "batch", "segment", "prepare"))
+    parser.add_argument("--command", required=True, choices=("reconstruct", "batch", "segment", "prepare", "filesystem"))
     parser.add_argument("--cases", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--show", type=int, default=5, help="bad cases to print in full")
+    parser.add_argument("--first", type=int, default=0, help="filesystem: the first case's number (one case re-runs "
+                                                             "alone with --first K --cases 1)")
     args = parser.parse_args(argv)
     started = time.monotonic()
+    if args.command == "filesystem":
+        from bench.fuzz import filesystem
+
+        with tempfile.TemporaryDirectory(prefix="fuzz-filesystem-") as root:
+            return filesystem.main(args.cases, args.seed, args.show, Path(root), args.first)
     with tempfile.TemporaryDirectory(prefix="fuzz-") as root:
         result = fuzz(args.command, args.cases, Path(root), seed=args.seed)
     counts = result["counts"]
