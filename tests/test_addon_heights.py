@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -80,6 +81,19 @@ def test_a_dsm_with_its_terrain_places_each_building_at_its_ground_altitude(repo
     assert flat["plane_z"] == 0.0
 
 
+def test_a_lidar_cloud_gives_heights_and_altitudes_from_its_points(report):
+    laz = report["laz"]
+    assert laz["returned"] == ["FINISHED"], laz["status"]
+    known = truth()
+    tops = []
+    for name, obj in laz["objects"].items():
+        assert obj["source"] == "surface", (name, obj)
+        assert obj["base_altitude"] == pytest.approx(known[name]["ground_elev_m"], abs=0.3), name
+        assert obj["z"] == pytest.approx(obj["base_altitude"], abs=1e-4), name
+        tops.append(obj["top"] - known[name]["roof_height_p95_m"])
+    assert float(np.sqrt(np.mean(np.square(tops)))) < 0.5
+
+
 def test_a_building_the_surface_model_does_not_cover_says_so_in_the_panels_words(report):
     part = report["part"]
     assert part["returned"] == ["FINISHED"], part["status"]
@@ -129,7 +143,9 @@ def test_reconstruct_reads_its_house_from_the_surface_model_at_its_altitude(repo
 
 def test_heights_from_selected_reads_the_others_again_in_one_undo_step(report):
     again = report["again"]
-    assert again["returned"] == ["FINISHED"], again["status"]
+    # Started on the thread (the operator itself changes nothing), built when the timer saw it finish.
+    assert again["started"] == ["CANCELLED"] and again["running"] == {"busy": True, "unchanged": True}
+    assert again["status"][0] == "INFO" and "Read 3 buildings" in again["status"][1], again["status"]
     assert again["known_file"] == {"b00": {"eave_height": pytest.approx(3.5), "top_height": pytest.approx(6.9)},
                                    "b04": {"eave_height": pytest.approx(5.7), "top_height": pytest.approx(8.9)}}
     for name in ("b00", "b04"):  # the selected ones stay as the user set them
@@ -217,6 +233,8 @@ def driver(zip_path, work, out) -> int:  # noqa: C901 - one linear script of sce
     dsm = {"surface_model": str(BRESSE / "dsm_0.5m.tif"), "terrain": str(BRESSE / "dtm_0.5m.tif")}
     result["dsm"] = imported("dsm", at_altitude=True, **dsm)
     result["dsm_flat"] = imported("dsm", **dsm)
+    # The LiDAR cloud (LAZ), its kind from the extension: heights and ground altitudes from its points.
+    result["laz"] = imported("laz", surface_model=str(next(BRESSE.glob("*.laz"))), at_altitude=True)
     # An nDSM that covers the west half of the block only.
     part = work / "ndsm_west.tif"
     with rasterio.open(BRESSE / "ndsm_0.5m.tif") as source:
@@ -344,8 +362,16 @@ def driver(zip_path, work, out) -> int:  # noqa: C901 - one linear script of sce
     again["failed"] = {"status": status(), "unchanged": heights_now() == before}
     bpy.data.collections[block_name]["aim2pc_block_request"] = stored
 
+    # On the worker thread, as from the panel: nothing changes until the timer builds it as its own undo step.
     bpy.ops.ed.undo_push(message="before Heights From Selected")
-    again["returned"] = from_selected(["b00", "b04"])
+    jobs.FORCE_ASYNC = True
+    again["started"] = from_selected(["b00", "b04"])
+    again["running"] = {"busy": jobs.busy(), "unchanged": heights_now() == before}
+    deadline = time.monotonic() + 300
+    while jobs.busy() and time.monotonic() < deadline:
+        jobs.poll()
+        time.sleep(0.02)
+    jobs.FORCE_ASYNC = False
     again["status"] = status()
     again["after"] = heights_now()
     request = json.loads(bpy.data.collections[block_name]["aim2pc_block_request"])

@@ -3,9 +3,11 @@ and the time to import a block into Blender (the bpy module, headless).
 
     nice -n 19 python -m bench.speed.block_speed --count 100 --points 10000 --blender-count 500
     python -m bench.speed.block_speed --count 100 --workers 2 --sun-elevation 40 --skip-torchrun --blender-count 0
+    python -m bench.speed.block_speed --count 100 --ndsm --skip-torchrun --blender-count 0
 
 Each figure is printed with its setting. On a machine that other work shares, the figures are lower
-bounds. The blocks are drawn by examples/make_block.py in a scratch folder.
+bounds. The blocks are drawn by examples/make_block.py in a scratch folder; with ``--ndsm``, batch reads the
+block's heights and roofs from an nDSM drawn from its houses (:func:`drawn_ndsm`).
 """
 from __future__ import annotations
 
@@ -18,8 +20,41 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "examples"))
+
+
+NDSM_CELL_M = 0.5
+
+
+def drawn_ndsm(block: dict, path: Path) -> Path:
+    """An nDSM (NDSM_CELL_M cells) of the block: each house a hip roof rising at 45 degrees from a 3 m eave to a
+    top 3 m higher."""
+    import cv2
+    import rasterio
+    from shapely.geometry import Polygon
+
+    from engine.geo.footprints import rasterise
+    from engine.geo.orthophoto import read_orthophoto
+    from make_block import CRS, ORIGIN
+
+    photo = read_orthophoto(block["tif"])
+    shape = tuple(int(round(n * photo.gsd / NDSM_CELL_M)) for n in photo.rgb.shape[:2])
+    ndsm = np.zeros(shape, np.float32)
+
+    def to_cells(xy):
+        return np.column_stack([(xy[:, 0] - ORIGIN[0]) / NDSM_CELL_M, (ORIGIN[1] - xy[:, 1]) / NDSM_CELL_M])
+
+    for house in block["houses"]:
+        inside = rasterise(Polygon(house["outline"]), to_cells, (0, 0), shape)
+        rise = cv2.distanceTransform(np.pad(inside.astype(np.uint8), 1), cv2.DIST_L2, 5)[1:-1, 1:-1] * NDSM_CELL_M
+        ndsm[inside] = np.minimum(3.0 + rise, 6.0)[inside]
+    with rasterio.open(path, "w", driver="GTiff", width=shape[1], height=shape[0], count=1, dtype="float32", crs=CRS,
+                       transform=rasterio.Affine(NDSM_CELL_M, 0, ORIGIN[0], 0, -NDSM_CELL_M, ORIGIN[1])) as out:
+        out.write(ndsm, 1)
+    return path
 
 
 def batch(block: dict, out: Path, points: int, torchrun: bool, extra=()) -> dict:
@@ -84,6 +119,8 @@ def main() -> int:
     parser.add_argument("--skip-torchrun", action="store_true")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="batch's --workers (all cores)")
     parser.add_argument("--sun-elevation", type=float, help="batch's --sun-elevation: heights read from the image")
+    parser.add_argument("--ndsm", action="store_true", help="batch's --ndsm with a drawn nDSM of the block: heights "
+                                                             "and roofs from a surface model")
     args = parser.parse_args()
     extra = ["--workers", str(args.workers)] + (["--sun-elevation", str(args.sun_elevation)] if args.sun_elevation
                                                  else [])
@@ -91,6 +128,8 @@ def main() -> int:
 
     scratch = Path(tempfile.mkdtemp(prefix="aim2pc_block_bench_"))
     block = make_block(scratch / "block", count=args.count)
+    if args.ndsm:
+        extra += ["--ndsm", str(drawn_ndsm(block, scratch / "ndsm.tif"))]
     print(f"network only, 1 thread, batches of 8 at {args.points} points: "
           f"{network_only(block, args.points):.2f} buildings/s")
     one = batch(block, scratch / "one", args.points, torchrun=False, extra=extra)

@@ -149,12 +149,16 @@ def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: 
     from ..heights.neighbours import KnownBuilding, neighbour_heights
     from ..heights.rule import (DEFAULT_STOREYS, STOREY_HEIGHT, Fallback, building_heights, default_roof_rise,
                                 footprint_default, roof_half_span)
-    from .plan import crop_mask
+    from ..geo.footprints import clean_polygon
+    from .plan import EDGE_SHARE, crop_mask
 
     known, unknown = [], []
-    spans = {}
+    spans, areas = {}, {}
     for plan in plans:
         spans[plan.id] = roof_half_span(crop_mask(plan.polygon, photo, plan.crop), photo.gsd)
+        # a footprint the image's edge cuts does not tell the building's size: None
+        whole = clean_polygon(found[plan.index].geometry)[0]
+        areas[plan.id] = plan.polygon.area if plan.polygon.area >= EDGE_SHARE * whole.area else None
         eave, ridge = known_file.get(plan.id, (settings.eave_height, settings.ridge_height))
         storeys = settings.storeys if plan.id not in known_file else None
         decided = building_heights(spans[plan.id], eave, ridge, storeys, plan.attributes, settings.fields,
@@ -170,7 +174,7 @@ def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: 
         return cues
     polygons = [plan.polygon for plan in plans]
     tree = STRtree(polygons)
-    known_buildings = [KnownBuilding(plan.id, plan.centroid, plan.polygon.area, heights.eave, heights.ridge)
+    known_buildings = [KnownBuilding(plan.id, plan.centroid, areas[plan.id], heights.eave, heights.ridge)
                        for plan, heights, _ in known]
 
     def fallback(plan, among):
@@ -178,9 +182,13 @@ def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: 
         touching = [polygons[int(at)] for at in tree.query(plan.polygon.buffer(ATTACHED_M))
                     if polygons[int(at)] is not plan.polygon]
         largest = max((polygon.area for polygon in touching), default=None)
-        area, span = plan.polygon.area, spans[plan.id]
-        default = footprint_default(span, area, largest)
+        area, span = areas[plan.id], spans[plan.id]
         fixed = DEFAULT_STOREYS * STOREY_HEIGHT
+        if area is None:
+            default = Fallback(fixed, fixed + default_roof_rise(span), reason="cut by the image's edge, its "
+                               "footprint does not tell its size: two storeys")
+        else:
+            default = footprint_default(span, area, largest)
         return neighbour_heights(plan.centroid, area, among,
                                  default or Fallback(fixed, fixed + default_roof_rise(span))) or default
 

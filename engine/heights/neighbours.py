@@ -26,23 +26,27 @@ MIN_SIGMA_M = 0.5  # the spread of a few alike neighbours understates what this 
 @dataclass(frozen=True)
 class KnownBuilding:
     """A building whose heights are known: its id, centroid (x, y metres in the block's CRS), footprint area
-    (m²), eave and top (metres above the ground)."""
+    (m²; None where the image's edge cuts it, so that its size is unknown), eave and top (metres above the
+    ground)."""
 
     id: str
     centroid: tuple
-    area: float
+    area: float | None
     eave: float
     top: float
 
 
-def neighbour_heights(centroid, area: float, known: list, default: Fallback) -> Fallback | None:
+def neighbour_heights(centroid, area: float | None, known: list, default: Fallback) -> Fallback | None:
     """The fallback of a building at ``centroid`` with footprint ``area`` from the ``known`` buildings (a list of
-    :class:`KnownBuilding`) and the ``default`` it would get without them; None without known buildings."""
+    :class:`KnownBuilding`) and the ``default`` it would get without them; None without known buildings.
+    Where either size is unknown (None), only nearness weighs."""
     if not known:
         return None
     where = np.array([building.centroid for building in known], dtype=float)
     distance = np.hypot(*(where - np.asarray(centroid, dtype=float)).T)
-    size = np.abs(np.log(max(area, 1.0) / np.maximum([building.area for building in known], 1.0)))
+    size = np.array([0.0 if area is None or building.area is None else abs(math.log(max(area, 1.0) /
+                                                                                   max(building.area, 1.0)))
+                     for building in known])
     weight = np.exp(-distance / NEAR_M - size / SIZE_SCALE)
     weights = np.append(weight, PRIOR_WEIGHT)
     eaves = np.append([building.eave for building in known], default.eave)
@@ -54,7 +58,8 @@ def neighbour_heights(centroid, area: float, known: list, default: Fallback) -> 
         return max(math.sqrt(float(share @ (values - mean) ** 2)), MIN_SIGMA_M)
 
     nearest = int(np.argmax(weight))
+    size_told = "" if known[nearest].area is None else f", {known[nearest].area:.0f} m²"
     reason = (f"from {len(known)} known buildings, weighted by nearness and size (the most alike: "
-              f"{known[nearest].id}, {distance[nearest]:.0f} m away, {known[nearest].area:.0f} m²), "
+              f"{known[nearest].id}, {distance[nearest]:.0f} m away{size_told}), "
               f"{1.0 - share[-1]:.0%} of the weight against the default's")
     return Fallback(eave, max(top, eave), "neighbours", sigma(eaves, eave), sigma(tops, top), reason)
