@@ -73,3 +73,34 @@ def test_a_real_house_keeps_the_better_of_its_two_reads(roofnet, folder, name, f
     found = centre_buildings(roofnet, [image], strict=False)[0].mask
     score = (found & truth).sum() / (found | truth).sum()
     assert score >= max(first_read, second_read) - 0.02
+
+
+def test_training_houses_are_cut_as_users_cut_them():
+    """engine.training.user_crops (train-roof --real-user-crops): per house of a training source four crops, its
+    centred and off-centre windows in colour and as a 16-bit band, each truth the one house (whole in the centred)."""
+    import cv2
+
+    from engine.training.user_crops import OFF_CENTRE, WINDOW_FACTORS, user_crops
+
+    root = REPO.parent / "shared" / "realworld-train"
+    if not (root / "index.csv").is_file():
+        pytest.skip("../shared/realworld-train is not beside this checkout")
+    crops = user_crops(root, ["massachusetts-1m-nrcan"], seed=0)
+    assert crops and len(crops) % 4 == 0
+    for house in range(0, len(crops), 4):
+        (_, centred, truth), (_, centred_band, same_truth), (_, off, off_truth), (_, off_band, _) = crops[house:house + 4]
+        assert np.array_equal(truth, same_truth) and centred.shape[:2] == truth.shape
+        assert cv2.connectedComponents(truth.astype(np.uint8), connectivity=8)[0] == 2  # one house, neighbours out
+        rows, cols = np.nonzero(truth)
+        side = truth.shape[0]
+        assert abs((rows.min() + rows.max() + 1) / 2 - side / 2) <= 1 and abs((cols.min() + cols.max() + 1) / 2
+                                                                            - side / 2) <= 1
+        extent = max(np.ptp(rows), np.ptp(cols)) + 1
+        assert WINDOW_FACTORS[0] * extent - 1 <= side <= WINDOW_FACTORS[1] * extent + 1
+        rows, cols = np.nonzero(off_truth)
+        assert 0 < off_truth.sum() <= truth.sum()  # the window may cut the house: its truth is what it shows
+        shift = np.hypot((rows.min() + rows.max() + 1) / 2 - side / 2, (cols.min() + cols.max() + 1) / 2 - side / 2)
+        assert shift <= OFF_CENTRE * side + 1
+        for band in (centred_band, off_band):  # one band stretched back to grey, not the colour photo
+            assert np.array_equal(band[..., 0], band[..., 1]) and np.array_equal(band[..., 0], band[..., 2])
+        assert not np.array_equal(centred_band, centred) and centred.std(axis=2).mean() > 1

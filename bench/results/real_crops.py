@@ -7,7 +7,7 @@ rasterised as the truth) and of the held-out sources of ``../shared/realworld-tr
 (engine.data.realworld.HELD_OUT_SOURCES; a labelled component of a tile, whole, of house size) is cut out in two
 ways, with fixed draws (SEED) so that two runs compare house by house:
 
-- centred: a square window WINDOW_FACTORS times the house's larger side, the house at its centre, RGB as the
+- centred: a square window (engine.training.user_crops, which cuts the training sources' houses alike) WINDOW_FACTORS times the house's larger side, the house at its centre, RGB as the
   source has it; read with the source's GSD given and with none;
 - off-centre: the same kind of window, its centre moved by up to OFF_CENTRE of its side, stored as one 16-bit
   band (a random grey mix, gain and offset: a satellite product's panchromatic band) and read back as a file
@@ -33,26 +33,16 @@ import cv2
 import numpy as np
 
 from engine.core.files import atomic_path
-from engine.core.imaging import read_image, to_rgb8
+from engine.core.imaging import read_image
 from engine.data.realworld import HELD_OUT_SOURCES, tiles
 from engine.nets.checkpoints import load_roofnet
 from engine.roof.reading import centre_buildings
+from engine.training.user_crops import house_labels, house_windows, single_band_16bit
 
 REPO = Path(__file__).resolve().parents[2]
 SHARED = REPO.parent / "shared"
 SEED = 0
 REALWORLD_SETS = ("ign_bresse", "ign_montpellier")
-# A window's side over the house's larger side, drawn uniformly: a house with a yard or a street around it.
-WINDOW_FACTORS = (1.6, 2.6)
-# The off-centre window's centre moves by up to this share of its side from the house's centre.
-OFF_CENTRE = 0.2
-# 16-bit storage of the off-centre crops: the grey value times a gain from GAINS plus an offset from OFFSETS.
-GAINS, OFFSETS = (4.0, 200.0), (0.0, 5000.0)
-# A labelled component of a tile is a house where its larger side is within HOUSE_SIDES_M (metres; where the
-# source states no GSD, HOUSE_SIDES_PX pixels): smaller is a shed or a label's sliver, larger a block or merged
-# neighbours.
-HOUSE_SIDES_M = (6.0, 40.0)
-HOUSE_SIDES_PX = (12, 120)
 # The no-look baseline: a disc at the window's centre covering this share of it.
 BASELINE_SHARE = 0.25
 DEFAULT_LIMIT = 25  # houses per held-out source (in tile order, every n-th), so a run takes minutes
@@ -69,36 +59,10 @@ def centred_disc(shape, share: float = BASELINE_SHARE) -> np.ndarray:
     return np.hypot((rows - height / 2) / height, (cols - width / 2) / width) <= np.sqrt(share / np.pi)
 
 
-def single_band_16bit(image: np.ndarray, rng) -> np.ndarray:
-    """An RGB uint8 crop stored as one 16-bit band and read back as a file is (grey RGB uint8)."""
-    grey = image.astype(np.float64) @ rng.dirichlet((1.0, 1.0, 1.0))
-    wide = grey * rng.uniform(*GAINS) + rng.uniform(*OFFSETS)
-    return to_rgb8(np.clip(wide.round(), 0, 65535).astype(np.uint16)[None])
-
-
-def house_windows(image, labels, numbers, rng, allow_outside=False):
-    """(number, centred, off-centre) windows per house (label ``number`` of ``labels``), each a (image, truth)
-    pair; a house whose windows leave the image is skipped unless ``allow_outside``."""
-    height, width = labels.shape
-    for number in numbers:
-        rows, cols = np.nonzero(labels == number)
-        extent = max(np.ptp(rows), np.ptp(cols)) + 1
-        side = int(round(extent * rng.uniform(*WINDOW_FACTORS)))
-        angle, shift = rng.uniform(0, 2 * np.pi), rng.uniform(0, OFF_CENTRE) * side
-        centre = ((rows.min() + rows.max() + 1) / 2, (cols.min() + cols.max() + 1) / 2)
-        windows = []
-        for dy, dx in ((0.0, 0.0), (shift * np.sin(angle), shift * np.cos(angle))):
-            top, left = int(round(centre[0] + dy - side / 2)), int(round(centre[1] + dx - side / 2))
-            inside = top >= 0 and left >= 0 and top + side <= height and left + side <= width
-            if inside or allow_outside:  # a window that leaves the image is cut by its edge, as a user's would be
-                rows_in = slice(max(0, top), min(height, top + side))
-                cols_in = slice(max(0, left), min(width, left + side))
-                windows.append((image[rows_in, cols_in], labels[rows_in, cols_in] == number))
-        stored = int(rng.integers(2 ** 32))  # the 16-bit draws' seed, drawn for every house: a skip moves no other
-        if len(windows) < 2:
-            continue
-        off_image, off_truth = windows[1]
-        yield number, windows[0], (single_band_16bit(off_image, np.random.default_rng(stored)), off_truth)
+def windows_as_read(windows):
+    """(number, centred, off-centre) of house_windows' houses, the off-centre window stored as a 16-bit band."""
+    for number, centred, (off_image, off_truth), band_seed in windows:
+        yield number, centred, (single_band_16bit(off_image, np.random.default_rng(band_seed)), off_truth)
 
 
 def realworld_houses(folder: Path):
@@ -109,8 +73,8 @@ def realworld_houses(folder: Path):
     instances = cv2.imread(str(folder / "footprint_instances.png"), cv2.IMREAD_UNCHANGED)
     names = [building["name"] for building in facts["buildings"]]
     rng = np.random.default_rng([SEED, len(names)])
-    for number, centred, off in house_windows(image, instances, range(1, len(names) + 1), rng,
-                                              allow_outside=True):
+    for number, centred, off in windows_as_read(house_windows(image, instances, range(1, len(names) + 1), rng,
+                                                              allow_outside=True)):
         yield folder.name, names[number - 1], gsd, centred, off
 
 
@@ -120,13 +84,10 @@ def held_out_houses(root: Path, limit: int | None):
     for source in HELD_OUT_SOURCES:
         houses = []
         for tile, (_, image, mask, gsd) in enumerate(tiles(root, [source])):
-            count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-            low, high = (side / gsd for side in HOUSE_SIDES_M) if gsd else HOUSE_SIDES_PX
-            numbers = [label for label in range(1, count)
-                       if low <= max(stats[label, cv2.CC_STAT_WIDTH], stats[label, cv2.CC_STAT_HEIGHT]) <= high]
+            labels, numbers = house_labels(mask, gsd)
             rng = np.random.default_rng([SEED, tile])
             houses += [(source, f"{tile}:{number}", gsd, centred, off)
-                       for number, centred, off in house_windows(image, labels, numbers, rng)]
+                       for number, centred, off in windows_as_read(house_windows(image, labels, numbers, rng))]
         step = max(1, len(houses) // limit) if limit else 1
         yield from houses[::step][:limit]
 

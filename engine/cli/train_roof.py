@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "its held-out sources are never trained on and join the learning curve")
     parser.add_argument("--real-share", type=float, metavar="FRACTION",
                         help="the fraction of each batch that is building crops of --real-data's tiles (default 0)")
+    parser.add_argument("--real-user-crops", action="store_true", default=None,
+                        help="add --real-data's houses cut as users cut them (centred and off-centre windows 1.6 to "
+                             "2.6 times the house, RGB and 16-bit single band) to its building crops")
     parser.add_argument("--negative-share", type=float, metavar="FRACTION",
                         help="the fraction of each batch that is crops with no building at the centre, of "
                              "--real-data's tiles and drawn (noise, grass, road, water); their target is an empty "
@@ -60,7 +63,7 @@ def settings(args) -> dict:
     named = {"data": args.data, "extra_data": args.extra_data, "extra_share": args.extra_share,
              "extra_until": args.extra_until, "extra_height_weight": args.extra_height_weight,
              "extra_gradient_cap": args.extra_gradient_cap, "real_data": args.real_data,
-             "real_share": args.real_share, "negative_share": args.negative_share, "degrade": args.degrade,
+             "real_share": args.real_share, "real_user_crops": args.real_user_crops, "negative_share": args.negative_share, "degrade": args.degrade,
              "init": args.init, "steps": args.steps,
              "batch_size": args.batch, "lr": args.lr, "seed": args.seed, "validate_minutes": args.validate_minutes,
              "validate_buildings": args.validate_buildings}

@@ -188,10 +188,11 @@ def degraded(images: torch.Tensor, generator: torch.Generator, probability: floa
     return images
 
 
-def load_real_set(root, validation_count: int, seed: int = 0) -> tuple[dict, dict]:
+def load_real_set(root, validation_count: int, seed: int = 0, user_crops: bool = False) -> tuple[dict, dict]:
     """The real tiles of ``root`` (laid out as ../shared/realworld-train) as letterboxed rows: training
-    rows of every source but the held-out ones (their building crops, then no-building crops of their
-    tiles and drawn ones), and up to ``validation_count`` building crops of the held-out sources with as
+    rows of every source but the held-out ones (their building crops, with ``user_crops`` also their houses
+    cut as users cut them (engine.training.user_crops), then no-building crops of their tiles and drawn
+    ones), and up to ``validation_count`` building crops of the held-out sources with as
     many no-building crops. Each: image uint8 (N, 3, S, S), mask bool (N, 1, S, S), and the indices of
     its ``positive`` and ``negative`` rows."""
     from ..data.realworld import HELD_OUT_SOURCES, building_crops, negative_crops, source_names, synthetic_negatives
@@ -216,6 +217,10 @@ def load_real_set(root, validation_count: int, seed: int = 0) -> tuple[dict, dic
 
     # framed as the dataset frames its buildings, and again with the wider context users' crops have
     buildings = building_crops(root, training_sources) + building_crops(root, training_sources, WIDE_MARGIN)
+    if user_crops:
+        from .user_crops import user_crops as cut_as_users
+
+        buildings += cut_as_users(root, training_sources, seed)
     negatives = (negative_crops(root, training_sources, len(buildings) // 3, seed)
                  + synthetic_negatives(len(buildings) // 10, seed))
     held_out = building_crops(root, held_out_sources)
@@ -369,7 +374,8 @@ def train_roofnet(out, training: RoofNetTraining | Mapping | None = None, *, res
                           f"resolution {start.config.resolution}; leave --resolution out to fine-tune it")
     train_set, base_count = load_training_set(settings.data, settings.extra_data)
     val = load_split(settings.data, "val", settings.validate_buildings) if settings.validate_buildings else None
-    real, real_val = (load_real_set(settings.real_data, settings.validate_real, settings.seed)
+    real, real_val = (load_real_set(settings.real_data, settings.validate_real, settings.seed,
+                                    settings.real_user_crops)
                       if settings.real_data else (None, None))
     torch.manual_seed(settings.seed)
     model = RoofNet(config).to(device)

@@ -152,7 +152,9 @@ class RoofNetTraining(Training):
     other sensors: ``real_share`` of each batch are building-centred crops of its tiles and
     ``negative_share`` crops with no building at the centre (of its tiles and drawn), whose target is an
     empty mask; they teach only the mask. Its held-out sources (engine.data.realworld.HELD_OUT_SOURCES)
-    are never trained on; ``validate_real`` of their crops join the learning curve. ``degrade``: the
+    are never trained on; ``validate_real`` of their crops join the learning curve; ``real_user_crops``
+    adds their houses cut as users cut them (centred and off-centre windows, RGB and 16-bit single band:
+    engine.training.user_crops) to the building crops. ``degrade``: the
     probability that a row passes through engine.data.degrade's sensor chain."""
     steps: int = 3600
     batch_size: int = 16
@@ -171,6 +173,7 @@ class RoofNetTraining(Training):
     negative_share: float = 0.0
     degrade: float = 0.0
     validate_real: int = 96
+    real_user_crops: bool = False
 
     @classmethod
     def from_dict(cls, data: dict) -> "RoofNetTraining":
