@@ -213,18 +213,18 @@ def test_the_shipped_pipeline_loads_whole_from_the_installed_extension(scenario)
 
 
 def test_reconstruct_with_a_sun_elevation_reads_and_corrects_the_heights(scenario):
-    """The installed extension holds the height correction: a Sun Elevation at true size reads the example's
-    heights from its shadow and moves them by the correction (it once failed: "cannot read the height
-    correction")."""
+    """The installed extension holds the height correction: a Sun Elevation at true size with the Height
+    Correction "learned" reads the example's heights from its shadow and moves them by the correction (it once
+    failed: "cannot read the height correction")."""
     case = scenario["sun_heights"]
     assert case["raised"] is None and case["result"] == ["FINISHED"], case
     assert case["source"] == "image" and "correction" in case["cues"], case
 
 
 def test_import_city_block_with_a_sun_elevation_reads_heights_from_the_installed_extension(scenario):
-    """Import City Block with a Sun Elevation from the installed extension: the azimuth solved from the block's
-    shadows, most buildings' heights read from the image and corrected (it once failed: "cannot read the height
-    correction")."""
+    """Import City Block with a Sun Elevation and the Height Correction "learned" from the installed extension:
+    the azimuth solved from the block's shadows, most buildings' heights read from the image and corrected (it
+    once failed: "cannot read the height correction")."""
     case = scenario["block_sun_heights"]
     assert case["raised"] is None and case["result"] == ["FINISHED"], case
     assert case["sun"]["azimuth_from"] == "image" and abs(case["sun"]["azimuth_deg"] - 137.0) < 5.0, case
@@ -748,27 +748,29 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
         automatic[case] = row
     report["automatic"] = automatic
 
-    # At true size with the sun's elevation: the example's heights are read from its shadow and moved by the
-    # shipped pipeline's height correction, which the installed extension holds.
+    # At true size with the sun's elevation and the Height Correction "learned" (its default is "none"): the
+    # example's heights are read from its shadow and moved by the shipped pipeline's height correction, which
+    # the installed extension holds.
     configure(image=inputs["example"], mask=inputs["example_mask"], gsd=0.1)
     settings = bpy.context.scene.aim2pc
-    settings.sun_elevation = 40.0
+    settings.sun_elevation, settings.height_correction = 40.0, "learned"
     names = set(bpy.data.collections.keys())
     returned, raised = call(bpy.ops.aim2pc.reconstruct)
-    settings.sun_elevation = 0.0
+    settings.sun_elevation, settings.height_correction = 0.0, "none"
     made = [bpy.data.collections[n] for n in set(bpy.data.collections.keys()) - names]
     cloud = next((o for c in made for o in c.objects if o.name.endswith(" cloud")), None)
     report["sun_heights"] = {"result": returned, "raised": raised, "status": status(),
                              "source": cloud.get("aim2pc_height_source") if cloud else None,
                              "cues": cloud.get("aim2pc_height_cues") if cloud else None}
 
-    # Import City Block with a Sun Elevation from the installed extension: the block's azimuth is solved from
-    # its shadows and its buildings' heights read from the image, corrected by the shipped pipeline.
+    # Import City Block with a Sun Elevation and the Height Correction "learned" from the installed extension:
+    # the block's azimuth is solved from its shadows and its buildings' heights read from the image, corrected
+    # by the shipped pipeline.
     block_scene = bpy.data.scenes.new("Sunny block")
     with bpy.context.temp_override(scene=block_scene):
         returned, raised = call(lambda: bpy.ops.aim2pc.import_block(
             "EXEC_DEFAULT", True, image=inputs["shadow_block"], footprints=inputs["shadow_footprints"], points=200,
-            sun_elevation=35.0, directory=str(work / "sunny_block")))
+            sun_elevation=35.0, height_correction="learned", directory=str(work / "sunny_block")))
     manifest_path = work / "sunny_block" / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
     report["block_sun_heights"] = {"result": returned, "raised": raised, "status": status(),

@@ -79,3 +79,34 @@ def test_the_engines_surface_model_and_sun_errors_read_in_the_panels_words():
     with pytest.raises(EngineError) as late:
         BatchSettings(sun_time="2021-06-14T25:00")
     assert error_text(late.value).startswith("Sun Time '2021-06-14T25:00' is not an ISO date and time")
+
+
+def test_the_height_correction_is_the_engines_and_as_read_by_default():
+    """Reconstruct's and City Block's Height Correction: the engine's choices, "none" (As read) by default, passed
+    on as the engine's ``height_correction``; a block request stored before the field loads (the learned
+    correction its block was built with)."""
+    import json
+    from dataclasses import asdict, fields
+    from types import SimpleNamespace
+
+    import aim2pc_addon.block.operators as block
+    import aim2pc_addon.reconstruct.operators as reconstruct
+    import aim2pc_addon.reconstruct.properties as properties
+    from engine.settings import HEIGHT_CORRECTIONS, BatchSettings, ReconstructSettings
+
+    for group, module in ((properties.AIM2PCSettings, properties), (block.BlockInputs, block)):
+        prop = eval(group.__annotations__["height_correction"], vars(module))  # as Blender reads the annotation
+        assert prop.keywords["default"] == "none" and prop.keywords["name"] == "Height Correction"
+        assert sorted(item[0] for item in prop.keywords["items"]) == sorted(HEIGHT_CORRECTIONS)
+    panel = SimpleNamespace(use_gsd=True, eave_height=0.0, ridge_height=0.0, storeys=0, sun_elevation=40.0,
+                            sun_azimuth=-1.0, height_correction="learned")
+    passed = reconstruct.metric_heights(panel)
+    assert passed["height_correction"] == "learned"
+    assert ReconstructSettings(gsd=0.1, **passed).height_correction == "learned"
+    assert {field.name for field in fields(reconstruct.Request)} >= {"height_correction"}
+    assert "height_correction" in {field.name for field in fields(BatchSettings)}
+    request = block.BlockRequest("Scene", "o.tif", "f.geojson", "out", None, "height", "building:levels", None,
+                                 100, None, "AUTO", None, height_correction="none")
+    assert block.BlockRequest(**json.loads(json.dumps(asdict(request)))) == request
+    stored = {key: value for key, value in asdict(request).items() if key != "height_correction"}
+    assert block.BlockRequest(**json.loads(json.dumps(stored))).height_correction == "learned"

@@ -24,8 +24,8 @@ from ..common.errors import error_text
 from ..common.heights import SOURCE_WORDS
 from ..common.operators import JobOperator, announce, start_job
 from ..common.paths import OUTPUT_FOLDER_RULE, output_folder
-from ..common.sun import (given_sun_values, sun_azimuth_property, sun_date_property, sun_elevation_property,
-                          sun_time_property, sun_when)
+from ..common.sun import (given_sun_values, height_correction_property, sun_azimuth_property, sun_date_property,
+                          sun_elevation_property, sun_time_property, sun_when)
 from ..common.surface import SurfaceInputs, absolute, surface_settings
 from . import scene as scene_builder
 from .scene import MERGE_ABOVE
@@ -63,6 +63,9 @@ class BlockRequest:
     at_altitude: bool = False  # each building at its ground's altitude (else on a flat ground)
     sun_when: dict = field(default_factory=dict)  # the engine's sun_date or sun_time (common.sun.sun_when)
     known_heights: str | None = None  # a JSON file of the heights the user set (Heights From Selected)
+    # the engine's: the shadows' heights as read ("none") or "learned"; a block stored before this field was
+    # built with the learned correction (the engine's default then), so Heights From Selected keeps it
+    height_correction: str = "learned"
 
     @property
     def solids(self) -> bool:
@@ -94,7 +97,7 @@ def run_block(request: BlockRequest, job: jobs.Job):
                               fields={"height": request.height_field, "levels": request.levels_field},
                               mesh=request.solids, sun_elevation=request.sun_elevation,
                               sun_azimuth=request.sun_azimuth, skip_edge=request.skip_edge, **request.surface,
-                              **request.sun_when,
+                              **request.sun_when, height_correction=request.height_correction,
                               **({"known_heights": request.known_heights} if request.known_heights else {}))
     job.detail("Reading the orthophoto and footprints")
     try:
@@ -199,6 +202,7 @@ class BlockInputs(SurfaceInputs):
     sun_azimuth: sun_azimuth_property("", "the buildings' shadows")
     sun_date: sun_date_property("orthophoto")
     sun_time: sun_time_property()
+    height_correction: height_correction_property()
     skip_edge: BoolProperty(name="Skip Edge Footprints", default=False,
                             description="Leave out the footprints the orthophoto's edge cuts (off: build the part "
                                         "inside, with an 'image edge' warning on its object)")
@@ -230,7 +234,8 @@ size and place (on a background thread)"""
                             self.height_field.strip() or "height", self.levels_field.strip() or "building:levels",
                             self.eave_height or None, int(self.points), int(self.limit) or None, self.merge,
                             checkpoint, self.geometry, *given_sun_values(self.sun_elevation, self.sun_azimuth),
-                            self.skip_edge, surface, self.at_altitude, when), ""
+                            self.skip_edge, surface, self.at_altitude, when,
+                            height_correction=self.height_correction), ""
 
     def execute(self, context):
         return start_job(self, IMPORT_LABEL, lambda: self.request(context), run_block, finish_block,

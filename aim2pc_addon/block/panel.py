@@ -11,7 +11,7 @@ from .operators import BlockInputs
 # The operator's inputs, in the panel's order; the button passes each on.
 FIELDS = ("image", "footprints", "directory", "geometry", "merge", "id_field", "height_field", "levels_field",
           "eave_height", "surface_model", "surface_kind", "terrain", "at_altitude", "sun_elevation", "sun_azimuth",
-          "sun_date", "sun_time", "skip_edge", "points", "limit", "checkpoint")
+          "sun_date", "sun_time", "height_correction", "skip_edge", "points", "limit", "checkpoint")
 SURFACE_FIELDS = ("surface_model", "surface_kind", "terrain", "at_altitude")
 
 

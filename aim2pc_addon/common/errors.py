@@ -23,6 +23,7 @@ FIELD_LABELS = {
     "sun_azimuth": "Sun Azimuth",
     "sun_date": "Sun Date",
     "sun_time": "Sun Time",
+    "height_correction": "Height Correction",
     "ndsm": "Surface Model",
     "dsm": "Surface Model",
     "lidar": "Surface Model",
@@ -32,7 +33,7 @@ FIELD_LABELS = {
 FLAG_WORDS = {
     "--eave-height": "Eave Height", "--ridge-height": "Ridge Height", "--storeys": "Storeys",
     "--sun-elevation": "Sun Elevation", "--sun-azimuth": "Sun Azimuth", "--sun-date": "Sun Date",
-    "--sun-time": "Sun Date and Sun Time", "--ndsm": "the Surface Model", "--dsm": "the Surface Model",
+    "--sun-time": "Sun Date and Sun Time", "--height-correction": "Height Correction", "--ndsm": "the Surface Model", "--dsm": "the Surface Model",
     "--lidar": "the Surface Model", "--dtm": "the Terrain", "--known-heights": "the selected buildings' heights",
     "--view-azimuth": "the view's azimuth", "--view-off-nadir": "the view's off-nadir angle",
     "--latitude": "the place", "--longitude": "the place", "--checkpoint": "Checkpoint",

@@ -3,7 +3,15 @@ read from the shadows (engine.heights.shadows). 0 and -1 stand for "not known" b
 no None; ``given_sun_values`` turns them into the engine's None."""
 from __future__ import annotations
 
-from bpy.props import FloatProperty, StringProperty
+from bpy.props import EnumProperty, FloatProperty, StringProperty
+
+# The engine's height_correction (engine.settings.HEIGHT_CORRECTIONS; the engine is not imported when Blender
+# starts): "none" by default, as the engine's, since the learned correction made real orthophotos' heights worse.
+HEIGHT_CORRECTIONS = (
+    ("none", "As read", "The shadow's heights as read"),
+    ("learned", "Learned correction", "The shadow's heights moved by the correction of the reader's error trained "
+                                      "on generated buildings (worse on real orthophotos so far)"),
+)
 
 
 def sun_elevation_property(image: str, heights_read: str):
@@ -35,6 +43,12 @@ def sun_time_property():
                           description="The time of day on the Sun Date, HH:MM in UTC (or with its offset, "
                                       "10:30+02:00; empty: not known): the sun's azimuth and elevation from it and "
                                       "the place")
+
+
+def height_correction_property():
+    return EnumProperty(name="Height Correction", items=HEIGHT_CORRECTIONS, default="none",
+                        description="The heights read from the shadows: as read, or moved by the learned "
+                                    "correction")
 
 
 def sun_when(date: str, time: str, elevation: float) -> "tuple[dict | None, str]":

@@ -47,6 +47,7 @@ class Request:
     surface: dict = field(default_factory=dict)  # the engine's ndsm, dsm + dtm or lidar (common.surface)
     at_altitude: bool = False  # the building at its ground's altitude (else on a flat ground)
     sun_when: dict = field(default_factory=dict)  # the engine's sun_date or sun_time (common.sun.sun_when)
+    height_correction: str = "none"  # the engine's: the shadow's heights as read, or "learned"
 
     @classmethod
     def from_scene(cls, scene) -> "tuple[Request | None, str]":
@@ -100,12 +101,14 @@ class Request:
 
 
 def metric_heights(settings) -> dict:
-    """The panel's heights in metres and the sun; 0 (or no True Size) leaves each to the engine's rule."""
+    """The panel's heights in metres, the sun and the Height Correction; 0 (or no True Size) leaves each to the
+    engine's rule."""
     if not settings.use_gsd:
         return {}
     heights = {name: float(getattr(settings, name)) or None for name in ("eave_height", "ridge_height", "storeys")}
     elevation, azimuth = given_sun_values(settings.sun_elevation, settings.sun_azimuth)
-    return {**heights, "sun_elevation": elevation, "sun_azimuth": azimuth}
+    return {**heights, "sun_elevation": elevation, "sun_azimuth": azimuth,
+            "height_correction": settings.height_correction}
 
 
 def image_mask(image) -> np.ndarray:
@@ -170,7 +173,8 @@ def run_engine(request: Request, job: jobs.Job):
                                       device=request.device, gsd=request.gsd, progress=job.progress,
                                       cancel=job.cancel_event, eave_height=request.eave_height,
                                       ridge_height=request.ridge_height, storeys=request.storeys,
-                                      sun=given_sun(request, photo), surface=surface, photo=photo)
+                                      sun=given_sun(request, photo), height_correction=request.height_correction,
+                                      surface=surface, photo=photo)
     except cancelled:
         raise jobs.Cancelled() from None
     finally:

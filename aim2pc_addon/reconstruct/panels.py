@@ -59,7 +59,7 @@ class AIM2PC_PT_reconstruct(SidebarPanel, bpy.types.Panel):
             sub.prop(settings, "gsd", text="m/px")
         if settings.use_gsd:
             draw_props(inputs.column(align=True), settings, "eave_height", "ridge_height", "storeys",
-                       "sun_elevation", "sun_azimuth", "sun_date", "sun_time")
+                       "sun_elevation", "sun_azimuth", "sun_date", "sun_time", "height_correction")
             draw_surface_model(inputs, settings)
         inputs.prop(settings, "points")
         draw_steps(inputs, settings, ready)

@@ -6,7 +6,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from ..common.paths import OUTPUT_FOLDER_RULE
-from ..common.sun import sun_azimuth_property, sun_date_property, sun_elevation_property, sun_time_property
+from ..common.sun import (height_correction_property, sun_azimuth_property, sun_date_property,
+                          sun_elevation_property, sun_time_property)
 from ..common.surface import SurfaceInputs
 from .steps import OWN_STEPS, checkpoint_steps, step_label
 
@@ -99,6 +100,7 @@ class AIM2PCSettings(SurfaceInputs, bpy.types.PropertyGroup):
     sun_azimuth: sun_azimuth_property(", image up", "the shadow")
     sun_date: sun_date_property("photo")
     sun_time: sun_time_property()
+    height_correction: height_correction_property()
     points: IntProperty(name="Points", default=10000, min=16, soft_min=1000, max=200000, soft_max=50000,
                         description="Number of points in the reconstructed cloud")
     steps: IntProperty(name="Sampler Steps", default=OWN_STEPS, min=OWN_STEPS, soft_max=1000,
