@@ -293,7 +293,7 @@ def reconstruct(image, *, mask=None, gsd: float | None = None, pipeline: Reconst
                 roof: str = "network",
                 eave_height: float | None = None, ridge_height: float | None = None, storeys: float | None = None,
                 force_gsd: bool = False, heights: str | None = None, sun: dict | None = None,
-                height_correction: str = "learned", surface=None, photo=None, progress=None,
+                height_correction: str = "none", surface=None, photo=None, progress=None,
                 cancel=None) -> Reconstruction:
     """Reconstruct the building in an image file (or RGB array) with its mask (a file, a boolean array, or
     None to find it).

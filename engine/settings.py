@@ -219,8 +219,11 @@ HEIGHT_CORRECTIONS = ("learned", "none")
 
 
 def height_correction():
-    return setting("learned", "--height-correction", "the shadow's heights as read (none) or moved by the learned "
-                   "correction of the reader's error, trained on generated buildings (learned)",
+    # none by default: on the real IGN sets the learned correction made the image's heights worse (under the
+    # sun solved from their LiDAR, top RMSE 2.07 m against 1.04 m as read: bench.results.real_sun)
+    return setting("none", "--height-correction", "the shadow's heights as read (none) or moved by the learned "
+                   "correction of the reader's error, trained on generated buildings (learned; worse on real "
+                   "orthophotos so far)",
                    one_of(HEIGHT_CORRECTIONS), choices=HEIGHT_CORRECTIONS)
 
 

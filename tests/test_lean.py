@@ -96,7 +96,8 @@ def test_bad_lean_inputs_are_one_clear_error():
 def test_batch_solves_one_view_for_the_block_and_records_the_cues_per_building(tmp_path):
     image, footprints = compose_block(FIXTURE, tmp_path, outline="footprint")
     done = run_engine_cli("batch", "--image", image, "--footprints", footprints, "--out", tmp_path / "out",
-                          "--points", 200, "--workers", 1, "--sun-azimuth", 137, "--sun-elevation", 35, "--quiet")
+                          "--points", 200, "--workers", 1, "--sun-azimuth", 137, "--sun-elevation", 35,
+                          "--height-correction", "learned", "--quiet")
     assert done.returncode == 0, done.stderr
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
     view = manifest["view"]

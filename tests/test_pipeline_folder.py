@@ -16,7 +16,11 @@ from engine.nets import checkpoints
 from engine.nets.checkpoints import COMPONENTS, INDEX, SHIPPED, read_index, record_file
 from engine.pipeline import ReconstructionPipeline, reconstruct
 
-SUN = {"elevation_deg": 40.0, "elevation_from": "given", "azimuth_deg": None, "azimuth_from": None}
+SUN = {"elevation_deg": 35.0, "elevation_from": "given", "azimuth_deg": None, "azimuth_from": None}
+# A generated house whose shadow the reader takes (tests/data/shadow_block; the bundled example's shadow says
+# walls of 1 m, which the reader refuses as implausible for its footprint).
+SHADOW_HOUSE = REPO / "tests" / "data" / "shadow_block" / "syn44_000000"
+SHADOW_GSD = json.loads((SHADOW_HOUSE.parent / "truth.json").read_text())[SHADOW_HOUSE.name]["gsd_m"]
 FOLDER = REPO / "engine" / "models" / "aim2pc"
 
 
@@ -31,9 +35,10 @@ def copied(tmp_path):
 
 
 def heights_reading(pipeline):
-    """The example at true size with a sun elevation: every component works (the roof network's field and
+    """A generated house at true size with a sun elevation: every component works (the roof network's field and
     shading, the refinement's step, the scheduler's settings, the height correction)."""
-    return reconstruct(EXAMPLE_IMAGE, mask=EXAMPLE_MASK, pipeline=pipeline, points=1000, gsd=0.1, sun=SUN)
+    return reconstruct(f"{SHADOW_HOUSE}.jpg", mask=f"{SHADOW_HOUSE}_mask.png", pipeline=pipeline, points=1000,
+                       gsd=SHADOW_GSD, sun=SUN, height_correction="learned")
 
 
 def test_the_shipped_pipeline_is_one_folder_whose_index_names_every_component(shipped):
@@ -177,8 +182,9 @@ def test_save_pretrained_is_atomic_and_refuses_another_folder(shipped, tmp_path,
 def test_reconstruct_takes_a_pipeline_folder(shipped, tmp_path):
     saved = shipped.save_pretrained(tmp_path / "saved")
     out = tmp_path / "house.ply"
-    done = run_engine_cli("reconstruct", EXAMPLE_IMAGE, "--mask", EXAMPLE_MASK, "--pipeline", saved, "--points",
-                          1000, "--gsd", 0.1, "--sun-elevation", 40, "--out", out)
+    done = run_engine_cli("reconstruct", f"{SHADOW_HOUSE}.jpg", "--mask", f"{SHADOW_HOUSE}_mask.png", "--pipeline",
+                          saved, "--points", 1000, "--gsd", SHADOW_GSD, "--sun-elevation", 35, "--height-correction",
+                          "learned", "--out", out)
     assert done.returncode == 0, done.stderr
     points, _ = read_ply(out)
     np.testing.assert_array_equal(points, heights_reading(shipped).points)

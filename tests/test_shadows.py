@@ -211,15 +211,15 @@ def test_reconstruct_takes_its_heights_from_the_shadow_and_says_so(tmp_path):
     out = tmp_path / "house.ply"
     command = ("reconstruct", FIXTURE / f"{name}.jpg", "--mask", FIXTURE / f"{name}_mask.png", "--gsd",
                TRUTH[name]["gsd_m"], "--sun-elevation", 35, "--points", 500, "--steps", 0, "--out", out)
-    done = run_engine_cli(*command, "--height-correction", "none")
+    done = run_engine_cli(*command)  # the default: the reading as the shadow gives it
     assert done.returncode == 0, done.stderr
     assert "from image (shadow)" in done.stdout and "±" in done.stdout
     from engine.core.files import read_ply
 
     points, _ = read_ply(out)
     assert points[:, 2].max() == pytest.approx(TRUTH[name]["top_m"], rel=0.10)
-    # by default the learned correction moves the reading, with the roof's shading, and says so
-    corrected = run_engine_cli(*command)
+    # the learned correction moves the reading, with the roof's shading, and says so
+    corrected = run_engine_cli(*command, "--height-correction", "learned")
     assert corrected.returncode == 0 and "from image (shadow+shading+correction)" in corrected.stdout
 
 
@@ -243,7 +243,7 @@ def test_batch_solves_one_sun_for_the_block_and_records_each_buildings_source(tm
 
 
 @pytest.mark.slow
-def test_batch_records_attributes_before_the_image_and_the_default_with_its_reason_where_no_shadow_shows(tmp_path):
+def test_batch_records_attributes_before_the_image_and_the_fallback_with_its_reason_where_no_shadow_shows(tmp_path):
     import sys
 
     sys.path.insert(0, str(REPO / "examples"))
@@ -262,7 +262,8 @@ def test_batch_records_attributes_before_the_image_and_the_default_with_its_reas
         if attributes.get("height") or attributes.get("building:levels"):
             assert (entry["height_source"], entry["height_reason"]) == ("attributes", None)
         else:
-            assert entry["height_source"] == "default" and "no dark band" in entry["height_reason"]
+            # the image read no shadow, so the fallback decides: the buildings known by their attributes
+            assert entry["height_source"] == "neighbours" and "no dark band" in entry["height_reason"], entry
 
 
 def test_the_generators_whole_shadow_crop_holds_every_shadow_and_changes_nothing_else():
