@@ -130,6 +130,19 @@ def test_sun_date_and_time_reach_the_engine(report):
     assert sun["timed"]["sun"]["elevation_deg"] == pytest.approx(60, abs=6)
 
 
+def test_the_solved_sun_reads_most_of_bresse_from_the_image(report):
+    """Import City Block on Bresse under the sun its LiDAR solves (124 deg, 48 deg): at least 3 of its 5 buildings
+    read from the image, their tops within 1.5 m RMSE of the LiDAR's (bench.results.real_sun: 0.44 m, 5 of 5)."""
+    solved = report["solved_sun"]
+    assert solved["returned"] == ["FINISHED"], solved["status"]
+    assert solved["sun"]["azimuth_deg"] == pytest.approx(124.0) and solved["sun"]["elevation_deg"] == pytest.approx(48.0)
+    known = truth()
+    read = {name: obj for name, obj in solved["objects"].items() if obj["source"] == "image"}
+    assert len(read) >= 3, {name: (obj["source"], obj["reason"]) for name, obj in solved["objects"].items()}
+    errors = [obj["top"] - known[name]["roof_height_p95_m"] for name, obj in read.items()]
+    assert float(np.sqrt(np.mean(np.square(errors)))) < 1.5, errors
+
+
 def test_reconstruct_reads_its_house_from_the_surface_model_at_its_altitude(report):
     one = report["reconstruct"]
     assert one["returned"] == ["FINISHED"], one["status"]
@@ -189,7 +202,7 @@ def driver(zip_path, work, out) -> int:  # noqa: C901 - one linear script of sce
 
     # Blender keeps an operator's last values for those a call leaves out: every call gives these.
     unset = {"surface_model": "", "terrain": "", "surface_kind": "AUTO", "at_altitude": False, "sun_date": "",
-             "sun_time": "", "sun_elevation": 0.0, "limit": 0}
+             "sun_time": "", "sun_elevation": 0.0, "sun_azimuth": -1.0, "limit": 0}
 
     def call(folder, **kwargs):
         try:
@@ -281,6 +294,9 @@ def driver(zip_path, work, out) -> int:  # noqa: C901 - one linear script of sce
         returned = call(f"refused_{key}", **kwargs)
         refused[key] = {"message": returned[0], "unchanged": snapshot() == before}
     result["refused"] = refused
+
+    # The sun solved from the set's LiDAR (../shared/realworld/README.md), given as the panel's Sun fields.
+    result["solved_sun"] = imported("solved_sun", sun_azimuth=124.0, sun_elevation=48.0)
 
     # Sun Date alone, and with its Time.
     result["sun"] = {"dated": imported("dated", sun_date="2021-06-14", limit=1),
