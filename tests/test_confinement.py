@@ -332,3 +332,23 @@ def test_a_building_whose_file_cannot_be_written_fails_alone(block, tmp_path):
     assert entries["H0000"]["status"] == "failed" and "could not be written" in entries["H0000"]["reason"]
     assert entries["H0001"]["status"] == "done" and (out / "buildings/H0001.ply").is_file()
     assert not (out / "buildings/H0000.ply").exists()
+
+
+DAMAGED = {"deep object": '{"a":' * 200_000 + "1" + "}" * 200_000, "deep list": "[" * 200_000 + "]" * 200_000,
+           "a list": "[]", "a number": "5", "done NaN": '{"done": NaN}', "done infinite": '{"done": Infinity}',
+           "done text": '{"done": "2"}', "done true": '{"done": true}', "not UTF-8": '\udcff{"done": 2}'}
+
+
+@pytest.mark.parametrize("kind", sorted(DAMAGED))
+def test_a_damaged_manifest_in_out_is_replaced_never_a_traceback(block, finished, tmp_path, kind):
+    """json.loads of a manifest nested past the parser's depth raises RecursionError (not a ValueError), and
+    int(inf) OverflowError: the commit's count of the earlier run's buildings reads such a manifest as none."""
+    from engine.batch.store import earlier_done
+
+    out = copy_of(finished, tmp_path)
+    assert earlier_done(out) == 2
+    (out / "manifest.json").write_bytes(DAMAGED[kind].encode("utf-8", "surrogateescape"))
+    assert earlier_done(out) == 0
+    manifest = run(block, out)  # the buildings' records are intact: resumed, and the manifest written anew
+    assert (manifest["done"], manifest["resumed"]) == (2, 2)
+    assert json.loads((out / "manifest.json").read_text())["done"] == 2

@@ -301,14 +301,23 @@ def check_commit(out: Path, footprints, buildings: list[dict]) -> None:
     if not done:
         raise EngineError(f"no building of {footprints} was reconstructed: {len(failed)} failed, "
                           f"{len(buildings) - len(failed)} skipped{why}; nothing written to {out}")
-    try:
-        earlier = int(json.loads((out / "manifest.json").read_text())["done"])
-    except (OSError, ValueError, TypeError, KeyError):
-        earlier = 0
+    earlier = earlier_done(out)
     if failed and earlier > done:
         raise EngineError(f"kept the earlier run in {out} ({earlier} buildings done): this run did {done} and "
                           f"{len(failed)} failed{why}; fix that, or remove {out / 'manifest.json'} to write this "
                           f"run's block instead (a re-run resumes its buildings)")
+
+
+def earlier_done(out: Path) -> int:
+    """How many buildings OUT's manifest says were done; 0 where it is none of ours: missing, unreadable, not
+    JSON, nested past the parser's depth (a RecursionError, not a ValueError), not an object, or its ``done`` not
+    a whole number (NaN, infinite, text): a damaged manifest is replaced, never followed."""
+    try:
+        manifest = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError, RecursionError):
+        return 0
+    done = manifest.get("done") if isinstance(manifest, dict) else None
+    return done if isinstance(done, int) and not isinstance(done, bool) and done >= 0 else 0
 
 
 def commit(out: Path, stage: Path, buildings: list[dict], roots: dict, pruned=()) -> None:
