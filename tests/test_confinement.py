@@ -334,6 +334,27 @@ def test_a_building_whose_file_cannot_be_written_fails_alone(block, tmp_path):
     assert not (out / "buildings/H0000.ply").exists()
 
 
+@pytest.mark.parametrize("name", ["block.ply", "manifest.json", "orthophoto.png", "block.city.json"])
+def test_a_link_in_place_of_a_block_file_is_refused_before_any_write(block, finished, tmp_path, name):
+    """Refused up front, not at the commit: by then the run would have rewritten the staged record a stopped run
+    left (here a damaged one, which a run redoes) and removed its leftovers."""
+    out = copy_of(finished, tmp_path)
+    victim = decoy(tmp_path / "elsewhere")
+    (out / name).unlink(missing_ok=True)
+    (out / name).symlink_to(victim)
+    staged = json.loads((out / "buildings/H0000.json").read_text())
+    (out / ".staging/buildings").mkdir(parents=True)
+    (out / ".staging/buildings/H0000.json").write_text(json.dumps({**staged, "files": {
+        path: "x" for path in staged["files"]}}))
+    (out / ".staging/block.las").write_bytes(b"a stopped run's staged block file")
+    before = snapshot(out)
+    with pytest.raises(EngineError, match="symbolic link") as refused:
+        run(block, out)
+    assert "\n" not in str(refused.value) and name in str(refused.value)
+    assert snapshot(out) == before and os.readlink(out / name) == str(victim)
+    assert sorted(victim.parent.iterdir()) == [victim] and victim.read_bytes() == b"the user's own file\n"
+
+
 DAMAGED = {"deep object": '{"a":' * 200_000 + "1" + "}" * 200_000, "deep list": "[" * 200_000 + "]" * 200_000,
            "a list": "[]", "a number": "5", "done NaN": '{"done": NaN}', "done infinite": '{"done": Infinity}',
            "done text": '{"done": "2"}', "done true": '{"done": true}', "not UTF-8": '\udcff{"done": 2}'}

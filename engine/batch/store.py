@@ -29,6 +29,7 @@ RUN_FIELDS = ("version", "settings", "batch", "inputs")
 OLDER_RELEASE = "made by an older release"  # the reason a record without inputs is redone
 INPUT_CHANGES = {"footprint": "footprint moved", "attributes": "attributes changed", "pixels": "image changed"}
 OPTIONAL_BLOCK_FILES = ("block.glb", "block.obj", "block.mtl", "block.solid.ply", "block.city.json", "block.city.jsonl")  # what a building's record holds beyond its manifest entry
+BLOCK_FILES = ("block.ply", "block.las", "orthophoto.png", "manifest.json", *OPTIONAL_BLOCK_FILES)  # a commit's in OUT
 
 
 BUILDING_SUFFIXES = (".json", ".ply", ".solid.ply", ".solid.npz", ".glb", ".obj", ".mtl", ".city.json")  # ID + these: a building's files
@@ -66,10 +67,13 @@ def refuse_link(path: Path) -> None:
 
 
 def check_folders(out: Path, stage: Path, building_ids) -> None:
-    """Refuse links in place of the folders a run writes in, and of the files of ``building_ids`` it may
-    replace or remove, before any work."""
+    """Refuse links in place of the folders a run writes in, of the block files its commit replaces or removes
+    (BLOCK_FILES), and of the files of ``building_ids`` it may replace or remove, before any work: a run refused
+    at its commit would have rewritten staged records and removed leftovers in OUT already."""
     for folder in (out / "buildings", stage, stage / "buildings"):
         refuse_link(folder)
+    for name in BLOCK_FILES:
+        refuse_link(out / name)
     for folder in (out / "buildings", stage / "buildings"):
         if folder.is_dir():
             for path in building_files(folder, building_ids):
