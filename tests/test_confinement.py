@@ -373,3 +373,33 @@ def test_a_damaged_manifest_in_out_is_replaced_never_a_traceback(block, finished
     manifest = run(block, out)  # the buildings' records are intact: resumed, and the manifest written anew
     assert (manifest["done"], manifest["resumed"]) == (2, 2)
     assert json.loads((out / "manifest.json").read_text())["done"] == 2
+
+
+def test_a_lock_holds_its_run_from_its_first_instant(block, finished, tmp_path, monkeypatch):
+    """Made exclusively and empty, then written, a lock read by a run starting at the same moment was refused
+    as "not a lock this project wrote": it is written beside, then linked in place whole."""
+    out = copy_of(finished, tmp_path)
+    seen, link = [], os.link
+
+    def linked(source, target):
+        link(source, target)
+        seen.append(Path(target).read_text())
+
+    monkeypatch.setattr(os, "link", linked)
+    run(block, out)
+    assert json.loads(seen[0])["pid"] == os.getpid() and not (out / ".run.lock").exists()
+    assert not list(out.glob(".run.lock*"))
+
+
+def test_two_runs_taking_over_a_killed_runs_lock_at_once_leave_it_to_one(tmp_path):
+    from engine.batch.store import make_lock, take_over
+
+    path = tmp_path / ".run.lock"
+    stale = json.dumps({"pid": 999999, "host": socket.gethostname(), "started": "2026-01-01T00:00:00+0000"})
+    first, second = (json.dumps({"pid": pid, "host": "h", "started": "s"}) for pid in (1, 2))
+    path.write_text(stale)
+    assert take_over(path, stale) and not path.exists()  # both read the stale lock; the first takes it over
+    assert make_lock(path, first)
+    assert not take_over(path, stale)  # the second finds the first's lock in its place and leaves it
+    assert not make_lock(path, second)
+    assert path.read_text() == first and sorted(tmp_path.iterdir()) == [path]

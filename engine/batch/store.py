@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import socket
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict
@@ -142,35 +143,86 @@ def running(pid) -> bool:
 
 @contextmanager
 def run_lock(out: Path):
-    """Hold OUT for this run: a lock file naming this process, made exclusively, removed at the end. Another
-    run's lock is refused with one line naming it; one whose process is gone from this host (a killed run) is
-    taken over. Yields the note to report when it was (else None)."""
+    """Hold OUT for this run: a lock file naming this process, made exclusively (:func:`make_lock`), removed at
+    the end. Another run's lock is refused with one line naming it; one whose process is gone from this host (a
+    killed run) is taken over (:func:`take_over`). Yields the note to report when it was (else None)."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / LOCK_NAME
     refuse_link(path)
-    mine = {"pid": os.getpid(), "host": socket.gethostname(),
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     note = None
-    try:
-        handle = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
-    except FileExistsError:
+    for _ in range(3):  # two runs starting together may each see the other's lock come and go
+        if make_lock(path, mine):
+            break
         try:
-            other = json.loads(path.read_text())
+            text = path.read_text()
+            other = json.loads(text)
             pid, host, started = int(other["pid"]), str(other["host"]), str(other["started"])
+        except FileNotFoundError:  # its run ended (or took it over) since: try again
+            continue
         except (OSError, ValueError, TypeError, KeyError, RecursionError):
             raise EngineError(f"{path} is not a lock this project wrote: if no run is writing {out}, remove "
                               f"it") from None
-        if host != mine["host"] or running(pid):
+        if host != socket.gethostname() or running(pid):
             raise EngineError(f"another run is writing {out} (pid {pid} on {host}, started {started}): wait for "
                               f"it, or give another --out; if it is gone, remove {path}")
-        note = f"took over the lock of a run that stopped without finishing (pid {pid} on {host}, started {started})"
-        handle = os.open(path, os.O_WRONLY | os.O_TRUNC)
-    with os.fdopen(handle, "w") as written:
-        json.dump(mine, written)
+        if take_over(path, text):
+            note = f"took over the lock of a run that stopped without finishing (pid {pid} on {host}, started " \
+                   f"{started})"
+    else:
+        raise EngineError(f"another run is writing {out}: its lock changed while this run started: wait for it, or "
+                          f"give another --out")
     try:
         yield note
     finally:
         path.unlink(missing_ok=True)
+
+
+def make_lock(path: Path, text: str) -> bool:
+    """Make the lock file ``path`` holding ``text``, whole from its first instant: written beside it, then
+    hard-linked in place, which fails where a lock exists (a run starting at the same moment must never read
+    it empty and refuse it as not ours); False where one exists."""
+    handle, temporary = tempfile.mkstemp(prefix=f"{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(handle, "w") as written:
+            written.write(text)
+        os.chmod(temporary, FILE_MODE)
+        try:
+            os.link(temporary, path)
+        except FileExistsError:
+            return False
+        except OSError:  # a filesystem without hard links: made exclusively, then written
+            try:
+                handle = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
+            except FileExistsError:
+                return False
+            with os.fdopen(handle, "w") as written:
+                written.write(text)
+        return True
+    finally:
+        os.unlink(temporary)
+
+
+def take_over(path: Path, text: str) -> bool:
+    """Remove the lock ``path`` of a run found gone, whose lock held ``text``: moved aside first (one run of two
+    taking it over at once can), and put back if what was moved is not that lock (another run's, made since);
+    whether it was removed."""
+    aside = path.with_name(f"{path.name}.{os.getpid()}.stale")
+    try:
+        os.rename(path, aside)
+    except FileNotFoundError:
+        return False
+    try:
+        if aside.read_text() == text:
+            return True
+        try:
+            os.link(aside, path)
+        except FileExistsError:
+            pass
+        return False
+    finally:
+        aside.unlink()
 
 
 def record(building_id, status, reason=None, ply=None, centroid=None, heights=None, warnings=(),
