@@ -118,7 +118,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
                 dist.barrier()  # no rank writes before the leftovers are gone
             context = BlockContext(settings, cues, str(stage), photo.transform, photo.crs, origin)
             image_identity = file_identity(image)
-            inputs = {item.id: building_inputs(found[item.index], item.window, photo, image_identity)
+            inputs = {item.id: building_inputs(found[item.index], item, photo, image_identity, origin, cues)
                       for item in plans}
             jobs, batches, roots, redone = batch_jobs(plans, inputs, context, out, entries, rank, world)
             resumed = len(roots)

@@ -19,16 +19,18 @@ import socket
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, is_dataclass
 from pathlib import Path, PurePosixPath
 
 from ..core.files import FILE_MODE, STAGING_PREFIX, atomic_path, matches, move_file, move_files
 from ..errors import EngineError
 
 MANIFEST_VERSION = 3  # 2: a record has its files' sizes and sha256 and its batch; 3: its inputs. Older: redone
+# (a record of 3 whose inputs lack some of INPUT_CHANGES, "surface" and "block" added later, is older too)
 RUN_FIELDS = ("version", "settings", "batch", "inputs")
 OLDER_RELEASE = "made by an older release"  # the reason a record without inputs is redone
-INPUT_CHANGES = {"footprint": "footprint moved", "attributes": "attributes changed", "pixels": "image changed"}
+INPUT_CHANGES = {"footprint": "footprint moved", "attributes": "attributes changed", "pixels": "image changed",
+                 "surface": "surface model changed", "block": "the block changed (its origin, sun, view or neighbours)"}
 OPTIONAL_BLOCK_FILES = ("block.glb", "block.obj", "block.mtl", "block.solid.ply", "block.city.json", "block.city.jsonl")  # what a building's record holds beyond its manifest entry
 BLOCK_FILES = ("block.ply", "block.las", "orthophoto.png", "manifest.json", *OPTIONAL_BLOCK_FILES)  # a commit's in OUT
 
@@ -250,17 +252,36 @@ def digest(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def building_inputs(footprint, window: tuple, photo, image_identity: dict) -> dict:
+def building_inputs(footprint, plan, photo, image_identity: dict, origin, cues) -> dict:
     """What a building is made from, as its record keeps it: digests of its footprint's geometry (as read, in
-    the image's CRS) and of its attributes, the image's file identity, and a digest of the pixels it is read
-    from (its plan's ``window``: col0, row0, col1, row1) with the image's georeference. The pixels decide for
-    the image: an image re-saved, or changed away from the building, keeps it."""
-    col0, row0, col1, row1 = window
+    the image's CRS) and of its attributes, the image's file identity, a digest of the pixels it is read
+    from (its ``plan``'s window: col0, row0, col1, row1) with the image's georeference, a digest of what the
+    surface model gave it (its reading and roof: the cells read, so a model rewritten with its size and time
+    kept is seen, at no cost beyond the read), and a digest of what the block gave it (``origin``, which its
+    files' x, y are relative to and which moves with any footprint at the block's edge; the sun and the view
+    of ``cues``, its known heights and fallback (from its neighbours'); the footprints in its shadow's window).
+    The pixels decide for the image: an image re-saved, or changed away from the building, keeps it."""
+    col0, row0, col1, row1 = window = plan.window
     pixels = hashlib.sha256(json.dumps([list(photo.transform), photo.crs, list(window)]).encode())
     pixels.update(photo.rgb[row0:row1, col0:col1].tobytes())
+    surface = hashlib.sha256(json.dumps(asdict(plan.surface) if plan.surface is not None else None,
+                                           default=plain).encode())
+    if plan.surface_roof is not None:
+        surface.update(json.dumps([plan.surface_roof.shape, str(plan.surface_roof.dtype)]).encode())
+        surface.update(plan.surface_roof.tobytes())
+    # Not cues.image_reason: only the reason text of a building on the default says it, and it moves with any of
+    # the sampled footprints (a block whose image gives no heights would be redone whole for a word).
+    block = [list(origin), cues.sun, cues.view, cues.known.get(plan.id), cues.fallbacks.get(plan.id),
+             [neighbour.wkb_hex for neighbour in plan.neighbours]]
     return {"footprint": digest(footprint.geometry.wkb),
             "attributes": digest(json.dumps(footprint.attributes, sort_keys=True, default=str).encode()),
-            "image": image_identity, "pixels": pixels.hexdigest()}
+            "image": image_identity, "pixels": pixels.hexdigest(), "surface": surface.hexdigest(),
+            "block": digest(json.dumps(block, sort_keys=True, default=plain).encode())}
+
+
+def plain(value):
+    """``value`` (a dataclass such as engine.heights.rule.Fallback, or another object) as JSON can hold it."""
+    return asdict(value) if is_dataclass(value) else str(value)
 
 
 def split_batch(plan: dict, building_id: str) -> tuple[dict, dict | None]:
@@ -290,10 +311,11 @@ def read_record(root: Path, building_id: str) -> dict | None:
 
 def redo_reason(entry: dict, settings, plan: dict) -> str | None:
     """Why a stored record cannot stand for its building in this run (its batch's ``plan``), or None if it can:
-    made by an older release (no inputs), with other settings (the surface model's identity is one), in
-    another batch, or from other inputs (INPUT_CHANGES)."""
+    made by an older release (no inputs, or not all of INPUT_CHANGES), with other settings (the surface model's
+    identity is one), in another batch, or from other inputs (INPUT_CHANGES)."""
     batch, inputs = split_batch(plan, entry["id"])
-    if entry.get("version") != MANIFEST_VERSION or not isinstance(entry.get("inputs"), dict):
+    if entry.get("version") != MANIFEST_VERSION or not isinstance(entry.get("inputs"), dict) \
+            or not all(key in entry["inputs"] for key in INPUT_CHANGES):  # without "surface" and "block": older
         return OLDER_RELEASE
     stored = entry.get("settings")
     if stored != asdict(settings):
@@ -303,8 +325,12 @@ def redo_reason(entry: dict, settings, plan: dict) -> str | None:
     if entry.get("batch") != batch:
         return "its batch changed"
     changed = [key for key in INPUT_CHANGES if entry["inputs"].get(key) != (inputs or {}).get(key)]
-    if "footprint" in changed and "pixels" in changed:  # a moved footprint is read from other pixels
-        changed.remove("pixels")
+    # What follows from the building's own change is not told again: a moved footprint is read from other pixels
+    # and cells of the surface model, and its own footprint or attributes change what the block gives it.
+    if "footprint" in changed:
+        changed = [key for key in changed if key not in ("pixels", "surface", "block")]
+    if "attributes" in changed and "block" in changed:
+        changed.remove("block")
     return " and ".join(INPUT_CHANGES[key] for key in changed) or None
 
 
