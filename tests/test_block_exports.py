@@ -194,7 +194,8 @@ def test_the_cityjson_has_lod_1_2_beside_2_2_and_says_where_heights_came_from(ed
         assert shell_volume(vertices, block["boundaries"][0]) == pytest.approx(
             ground_area(vertices, lod2) * (entry["top_height"] - entry["base_height"]), rel=1e-3)
         assert shell_volume(vertices, block["boundaries"][0]) > solid.volume
-    assert {"default", "attributes"} <= sources  # both kinds, so the flag is tested both ways
+    # the attributes' and a fallback (the known neighbours', here): the flag says default only for the default
+    assert "attributes" in sources and sources & {"default", "neighbours"}, sources
 
 
 def test_height_attributes_carry_the_sigmas_and_the_default_flag():

@@ -104,8 +104,10 @@ def test_geopackage_shapefile_and_osm_footprints_give_the_block_geojson_gives(fo
         run = runs[kind]
         assert run["origin"] == reference["origin"] and run["crs"] == reference["crs"], kind
         for ours, theirs in zip(run["buildings"], reference["buildings"]):
-            assert {k: v for k, v in ours.items() if k != "centroid"} == \
-                {k: v for k, v in theirs.items() if k != "centroid"}, kind
+            # the neighbours' fallback weighs centroid distances, which each format's rings round apart in the
+            # last digits: floats to 1e-9
+            assert {k: pytest.approx(v, rel=1e-9) if isinstance(v, float) else v for k, v in ours.items()
+                    if k != "centroid"} == {k: v for k, v in theirs.items() if k != "centroid"}, kind
             np.testing.assert_allclose(ours["centroid"], theirs["centroid"], atol=1e-6)
         for ours, theirs in zip(run["clouds"], reference["clouds"]):
             np.testing.assert_allclose(ours, theirs, atol=1e-4)
