@@ -328,16 +328,21 @@ def test_an_output_folder_that_cannot_be_written_is_one_line_before_any_work(blo
 
 
 @pytest.mark.slow
-def test_a_truncated_building_is_redone_and_a_shorter_run_leaves_the_other_buildings(block, tif_run, earlier_run):
+def test_a_truncated_building_is_redone_and_a_shorter_run_leaves_the_other_buildings(block, tif_run, earlier_run,
+                                                                                     tmp_path):
     settings = Settings(points=POINTS, batch_size=4, fields=CLI_FIELDS)  # tif_run's
     ply = earlier_run / "buildings/H0005.ply"
     ply.write_bytes(ply.read_bytes()[:2000])
     manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1)
     assert (manifest["done"], manifest["resumed"]) == (6, 5)
     np.testing.assert_allclose(read_ply(ply)[0], read_ply(tif_run[0] / "buildings/H0005.ply")[0], atol=1e-4)
-    # --limit 4: the first batch of 4, all resumed; the other buildings' files stay (a subset never prunes).
+    # --limit 4: a block of the first 4, whose origin and neighbours are not the 6's: all 4 redone, as a fresh
+    # run of 4 makes them; the other buildings' files stay (a subset never prunes).
     manifest = run_batch(block["tif"], block["geojson"], earlier_run, settings=settings, workers=1, limit=4)
-    assert (manifest["done"], manifest["resumed"], len(manifest["buildings"])) == (4, 4, 4)
+    assert (manifest["done"], manifest["resumed"], len(manifest["buildings"])) == (4, 0, 4)
+    fresh = run_batch(block["tif"], block["geojson"], tmp_path / "fresh", settings=settings, workers=1, limit=4)
+    for ours, theirs in zip(manifest["buildings"], fresh["buildings"]):
+        assert (earlier_run / ours["ply"]).read_bytes() == (tmp_path / "fresh" / theirs["ply"]).read_bytes()
     assert sorted(path.name for path in (earlier_run / "buildings").iterdir()) == [
         f"H000{number}.{kind}" for number in range(6) for kind in ("json", "ply")]
     assert sorted(path.name for path in earlier_run.iterdir()) == ["block.las", "block.ply", "buildings",
