@@ -49,6 +49,9 @@ LIT_GAP_M = 0.6  # a shadow ends where this much lit ground follows (shorter gap
 # that is plausible but not the image's, a street canyon or a neighbour's shadow read as the building's own put
 # its tops 9-12 m off where the default is 3.6 m (#38).
 SHADED_SURROUNDINGS = 0.85  # the sun side's ground at most this bright against the shadow side's: all is shade
+# The sun side's brightness is this percentile of its ground: a neighbour that shades part of it leaves the rest
+# lit, where a street canyon shades all of it
+SUN_SIDE_PERCENTILE = 75
 SHED_AREA_M2 = 30.0  # footprints larger than a garden shed have walls a person stands under ...
 MIN_WALL_M = 2.0  # ... this tall: a lower eave read on one is a shadow cut short
 EDGE_PX = 1.0  # a shadow's end is placed to about a pixel (the threshold, the mixed pixel), whatever the rays say
@@ -234,7 +237,7 @@ def read_shadow(rgb, mask, gsd: float, sun: Sun, others=None, lean_m=None) -> Im
     # Lit ground: the sun side's (never in the building's own shadow), or, where something else shades it (a
     # neighbour, a tree), the brighter quarter of the ground around the building or in the whole crop
     sun_side = (rows < first) & (rows >= first - ring) & np.isfinite(lum) & ~elsewhere
-    sun_lit = float(np.median(lum[sun_side])) if sun_side.sum() >= 10 else None
+    sun_lit = float(np.percentile(lum[sun_side], SUN_SIDE_PERCENTILE)) if sun_side.sum() >= 10 else None
     lit = max(sun_lit or 0.0,
               float(np.percentile(blurred[ground], 75)), float(np.percentile(blurred[~seen & ~others], 75)))
 
