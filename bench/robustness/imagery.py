@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from bench.results.mask_robustness import EXAMPLE, EXAMPLE_MASK, variants
-from bench.results.real_crops import DEFAULT_LIMIT, WAYS, centred_disc, iou, real_houses
+from bench.results.real_crops import DEFAULT_LIMIT, WAYS, cases, centred_disc, iou, real_houses
 from engine.core.files import atomic_path
 from engine.core.imaging import read_image, square_crop, to_rgb8
 from engine.core.masks import read_mask
@@ -237,14 +237,14 @@ def main(argv=None) -> int:
         sets["realworld_held_out"] = {source: read(roofnet, ((crop, mask, None) for s, crop, mask in crops
                                                              if s == source)) for source in HELD_OUT_SOURCES}
     with tempfile.TemporaryDirectory() as folder:
-        truth, cases = read_mask(EXAMPLE_MASK), []
+        truth, variant_cases = read_mask(EXAMPLE_MASK), []
         for index, (name, pixels) in enumerate(variants(cv2.imread(str(EXAMPLE))).items()):
             path = Path(folder) / f"{index}.png"
             cv2.imwrite(str(path), pixels)  # read back as reconstruct reads a file (the 16-bit stretch)
             image = read_image(path)
             sized = cv2.resize(truth.astype(np.uint8), image.shape[1::-1], interpolation=cv2.INTER_NEAREST) > 0
-            cases.append((name, image, sized))
-        sets["example"] = {name: read(roofnet, [(image, sized, None)]) for name, image, sized in cases}
+            variant_cases.append((name, image, sized))
+        sets["example"] = {name: read(roofnet, [(image, sized, None)]) for name, image, sized in variant_cases}
     if (ign / "buildings.json").is_file():
         houses = list(ign_cases(ign))
         sets["ign_bresse"] = {"crops": read(roofnet, ((crop, mask, None) for _, crop, mask, _, _, _ in houses)),
