@@ -35,6 +35,7 @@ import numpy as np
 from engine.core.files import atomic_path
 from engine.core.imaging import read_image
 from engine.data.realworld import HELD_OUT_SOURCES, tiles
+from engine.errors import EngineError
 from engine.nets.checkpoints import load_roofnet
 from engine.roof.reading import centre_buildings
 from engine.training.user_crops import house_labels, house_windows, single_band_16bit
@@ -118,7 +119,10 @@ def read_houses(roofnet, houses) -> list[dict]:
         source, name = house[:2]
         row = {"source": source, "name": name}
         for way, image, truth, gsd in cases(house):
-            found = centre_buildings(roofnet, [image], [gsd], strict=False)[0].mask
+            try:
+                found = centre_buildings(roofnet, [image], [gsd], strict=False)[0].mask
+            except EngineError:  # no building found at the centre: the house is missed, IoU 0
+                found = np.zeros(truth.shape, bool)
             row[way] = round(iou(found, truth), 4)
             row[f"{way}: baseline"] = round(iou(centred_disc(truth.shape), truth), 4)
         rows.append(row)
