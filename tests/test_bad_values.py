@@ -5,7 +5,6 @@ import json
 import os
 import shutil
 import sys
-import zlib
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ import rasterio
 from affine import Affine
 
 from helpers import EXAMPLE_IMAGE, REPO
+from test_resource_limits import png_header, world
 from engine.batch import Settings, run_batch
 from engine.core.imaging import MAX_PIXELS_VARIABLE
 from engine.data.dataset import LAYOUT_VERSION, PreparedDataset
@@ -40,22 +40,12 @@ def block(tmp_path_factory):
     return make_block(tmp_path_factory.mktemp("block"), count=4)
 
 
-def png_header(path, width: int, height: int) -> None:
-    """A PNG whose header states width x height, with one tiny (too short) image data chunk after it."""
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(kind + data).to_bytes(4, "big")
-
-    ihdr = width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 2, 0, 0, 0])
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16))
-                     + chunk(b"IEND", b""))
-    path.with_suffix(".pgw").write_text("0.1\n0\n0\n-0.1\n500000.05\n5539999.95\n")
-
-
 def test_the_pixel_budget_is_a_flag_named_by_the_refusal(block, tmp_path, capsys, monkeypatch):
     from engine.cli import main
 
     monkeypatch.delenv(MAX_PIXELS_VARIABLE, raising=False)
     png_header(tmp_path / "big.png", 30_000, 30_000)
+    world(tmp_path / "big.png", (0.1, 0, 0, -0.1, 500000.05, 5539999.95))  # over the block
     command = ["batch", "--image", str(tmp_path / "big.png"), "--footprints", block["geojson"], "--out",
                str(tmp_path / "out"), "--quiet"]
     assert main(command) == 2

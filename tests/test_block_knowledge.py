@@ -10,9 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import run_engine_cli
-from engine.batch.cues import block_cues, block_knowledge, building_heights_read
-from engine.batch.plan import Footprints, cut
-from engine.batch.run import plan_block
+from bench.results.known_heights import block_heights as known_block_heights
 from engine.errors import EngineError
 from engine.geo.footprints import read_footprints
 from engine.geo.orthophoto import read_orthophoto, write_geotiff
@@ -69,15 +67,8 @@ def block_heights(image, footprints, settings, known):
     """What batch gives each building's heights (its planning, the block's cues and knowledge, each building's
     reading; not the networks, which the heights do not depend on): (heights by id, the block's cues)."""
     photo = read_orthophoto(image)
-    found = read_footprints(footprints, photo.crs, None)
-    around = Footprints(found)
-    cues = block_cues(photo, found, settings, around)
-    plans, _, _ = plan_block(found, photo, settings, cues, around, {})
-    informed = block_knowledge(cues, plans, photo, found, settings, known, around)
-    if informed.sun != cues.sun:
-        plans, _, _ = plan_block(found, photo, settings, informed, around, {})
-    return {plan.id: building_heights_read(plan, cut(plan, photo), photo.gsd, settings, informed)
-            for plan in plans}, informed
+    return known_block_heights({"photo": photo, "found": read_footprints(footprints, photo.crs, None)}, settings,
+                               known)
 
 
 def angle_apart(a, b):

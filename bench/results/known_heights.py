@@ -30,6 +30,8 @@ import json
 import math
 from pathlib import Path
 
+from bench.results.real_heights import real_sets
+
 SETS = ("../shared/realworld/ign_bresse", "../shared/realworld/ign_montpellier")
 
 
@@ -134,10 +136,7 @@ def main(argv=None) -> int:
     parser.add_argument("--sets", nargs="+", default=list(SETS))
     parser.add_argument("--json", help="write the rows here")
     args = parser.parse_args(argv)
-    folders = [Path(folder) for folder in args.sets if (Path(folder) / "buildings.json").exists()]
-    if not folders:
-        print(f"none of {args.sets} holds a buildings.json")
-        return 1
+    folders = real_sets(args.sets)
     rows = [item for folder in folders for item in set_rows(block(folder))]
     print_rows(rows)
     if args.json:

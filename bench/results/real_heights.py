@@ -147,15 +147,20 @@ def print_summary(found: list[dict]) -> None:
               f"{item['eave_rmse']:.2f} | {ground} | {sigma} |")
 
 
+def real_sets(paths) -> list[Path]:
+    """The folders of ``paths`` that hold a real set (its ``buildings.json``); none of them ends the bench."""
+    folders = [Path(folder) for folder in paths if (Path(folder) / "buildings.json").exists()]
+    if not folders:
+        raise SystemExit(f"none of {list(paths)} holds a buildings.json")
+    return folders
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", nargs="+", default=list(SETS))
     parser.add_argument("--json", help="write the summaries here")
     args = parser.parse_args(argv)
-    folders = [Path(folder) for folder in args.sets if (Path(folder) / "buildings.json").exists()]
-    if not folders:
-        print(f"none of {args.sets} holds a buildings.json")
-        return 1
+    folders = real_sets(args.sets)
     with tempfile.TemporaryDirectory() as scratch:
         rows = [row for folder in folders for row in read_set(folder, Path(scratch))]
         print_rows(rows)

@@ -26,6 +26,8 @@ import math
 import tempfile
 from pathlib import Path
 
+from bench.results.real_heights import real_sets
+
 SETS = ("../shared/realworld/ign_bresse", "../shared/realworld/ign_montpellier")
 SOLVED_SUNS = {"ign_bresse": (124.0, 48.0), "ign_montpellier": (132.0, 52.0)}  # the README's, from the LiDAR
 TOP_TARGET_M = 2.0
@@ -169,10 +171,7 @@ def main(argv=None) -> int:
     parser.add_argument("--height-correction", nargs="+", default=["learned", "none"], choices=["learned", "none"])
     parser.add_argument("--json", help="write every run here")
     args = parser.parse_args(argv)
-    folders = [Path(folder) for folder in args.sets if (Path(folder) / "buildings.json").exists()]
-    if not folders:
-        print(f"none of {args.sets} holds a buildings.json")
-        return 1
+    folders = real_sets(args.sets)
     with tempfile.TemporaryDirectory() as scratch:
         runs = [run for folder in folders
                 for run in sweep(folder, Path(scratch) / folder.name, args.elevations, args.azimuth_offsets,

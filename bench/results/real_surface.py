@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.results.real_heights import SETS, THIN_DENSITY, laz_of, thinned_laz
+from bench.results.real_heights import SETS, THIN_DENSITY, laz_of, real_sets, thinned_laz
 
 THINNER_DENSITY = 1.0  # points per square metre: below the issue's, to see where the model's roof stops paying
 FORCED = {"ndsm": ("image",), "lidar": ("image",), "lidar 3/m2": ("image", "surface"),
@@ -147,10 +147,7 @@ def main(argv=None) -> int:
     parser.add_argument("--sets", nargs="+", default=list(SETS))
     parser.add_argument("--json", help="write the per-rule figures here")
     args = parser.parse_args(argv)
-    folders = [Path(folder) for folder in args.sets if (Path(folder) / "buildings.json").exists()]
-    if not folders:
-        print(f"none of {args.sets} holds a buildings.json")
-        return 1
+    folders = real_sets(args.sets)
     per_rule, coverages = {}, {}
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
