@@ -30,9 +30,8 @@ import json
 import math
 from pathlib import Path
 
-from bench.results.real_heights import real_sets
+from bench.results.real_heights import SETS, real_sets
 
-SETS = ("../shared/realworld/ign_bresse", "../shared/realworld/ign_montpellier")
 
 
 def block(folder: Path) -> dict:

@@ -26,9 +26,8 @@ import math
 import tempfile
 from pathlib import Path
 
-from bench.results.real_heights import real_sets
+from bench.results.real_heights import SETS, real_sets
 
-SETS = ("../shared/realworld/ign_bresse", "../shared/realworld/ign_montpellier")
 SOLVED_SUNS = {"ign_bresse": (124.0, 48.0), "ign_montpellier": (132.0, 52.0)}  # the README's, from the LiDAR
 TOP_TARGET_M = 2.0
 TROPIC_DEG = 23.44  # the sun's declination at the June solstice
