@@ -82,6 +82,24 @@ def test_a_dsm_covering_part_of_the_orthophoto_solves_its_sun_within_a_few_degre
     assert found["surface_sun_score"] >= MIN_SCORE and "surface_sun_why" not in found
 
 
+def test_no_sun_is_solved_where_the_model_gives_every_building_its_heights(tmp_path):
+    """The sun would serve the image's reading only; where the model decides every footprint it is not solved
+    (it cost a third of batch's time on 100 buildings), and the sun's record says why."""
+    from shapely.geometry import box
+
+    files = drawn_block(tmp_path)
+    photo = read_orthophoto(files["photo"])
+    settings = BatchSettings(dsm=str(files["dsm"]), dtm=str(files["dtm"]))
+    covered = [box(ORIGIN[0] + west, ORIGIN[1] - north - depth, ORIGIN[0] + west + width, ORIGIN[1] - north)
+               for west, north, width, depth, _ in HOUSES if west + width < COVERED_WEST_OF_M]
+    found = given_surface_sun(unknown_sun(), photo, settings, covered)
+    assert found["azimuth_deg"] is None and found["elevation_deg"] is None
+    assert found["surface_sun_why"].startswith("the surface model gives every building its heights")
+    # one footprint beyond the model: the sun is solved for it
+    east = [box(ORIGIN[0] + 46, ORIGIN[1] - 17, ORIGIN[0] + 56, ORIGIN[1] - 8)]
+    assert given_surface_sun(unknown_sun(), photo, settings, covered + east)["azimuth_from"] == "surface model"
+
+
 def test_a_photo_without_the_models_shadows_is_refused_with_the_reason(tmp_path):
     files = drawn_block(tmp_path, shadows=False)
     settings = BatchSettings(dsm=str(files["dsm"]), dtm=str(files["dtm"]))

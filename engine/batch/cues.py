@@ -52,9 +52,11 @@ def batch_sun(photo, found, settings) -> tuple:
     left, bottom, right, top = photo.bounds
     given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
     if given["azimuth_deg"] is None and given["elevation_deg"] is None:  # a surface model's shadows may tell it
+        from ..geo.footprints import clean_polygon
         from ..heights.surface_sun import given_surface_sun
 
-        given = given_surface_sun(given, photo, settings)
+        polygons = [polygon for polygon in (clean_polygon(item.geometry)[0] for item in found) if polygon is not None]
+        given = given_surface_sun(given, photo, settings, polygons)
     if given.get("date") is not None and given["elevation_deg"] is None:  # the date's elevation needs the azimuth
         given = solved_azimuth(given, photo, found)
     solving = given["elevation_deg"] is not None and given["azimuth_deg"] is None

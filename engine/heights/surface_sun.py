@@ -148,10 +148,13 @@ def model_sun(model, photo) -> SurfaceSun:
     return solve_surface_sun(heights, tuple(transform)[:6], photo)
 
 
-def given_surface_sun(given: dict, photo, settings) -> dict:
+def given_surface_sun(given: dict, photo, settings, footprints=()) -> dict:
     """``given`` (``engine.heights.sun.given_sun``'s, neither angle known) with both from the surface model of
     ``settings`` (``ndsm``, ``dsm`` + ``dtm``, ``lidar``) where one is given: "from" "surface model" and the match's
-    ``surface_sun_score``; where the match is refused, its reason as ``surface_sun_why``. As it is without a model."""
+    ``surface_sun_score``; where the match is refused, its reason as ``surface_sun_why``. As it is without a model.
+    Where the model gives every one of ``footprints`` (polygons in the photo's CRS) its heights, the image is
+    read for none of them: the sun is not solved (it costs more than the block's reconstruction up to a hundred
+    buildings), and ``surface_sun_why`` says so."""
     from .surface import open_surface_model, surface_files
 
     files = surface_files(getattr(settings, "ndsm", None), getattr(settings, "dsm", None),
@@ -160,6 +163,9 @@ def given_surface_sun(given: dict, photo, settings) -> dict:
         return given
     model = open_surface_model(files, photo.crs, photo.bounds)
     try:
+        if footprints and all(model.read(polygon, photo).reason is None for polygon in footprints):
+            return {**given, "surface_sun_why": "the surface model gives every building its heights: no sun is "
+                                                "needed"}
         fit = model_sun(model, photo)
     finally:
         model.close()
