@@ -173,14 +173,20 @@ def parse_time(text: str) -> datetime:
     return when.replace(tzinfo=timezone.utc) if when.tzinfo is None else when.astimezone(timezone.utc)
 
 
-def check_sun_time(value):
-    if value is None:
+def parsed_by(parse, problem: str):
+    """A setting's check: None where the value is unset or ``parse`` reads it, else the value and ``problem``."""
+    def check(value):
+        if value is None:
+            return None
+        try:
+            parse(value)
+        except EngineError:
+            return f"{value!r} {problem}"
         return None
-    try:
-        parse_time(value)
-    except EngineError:
-        return f"{value!r} is not an ISO date and time: give it as 2021-06-14T10:32:00Z (UTC)"
-    return None
+    return check
+
+
+check_sun_time = parsed_by(parse_time, "is not an ISO date and time: give it as 2021-06-14T10:32:00Z (UTC)")
 
 
 def sun_time():
@@ -199,14 +205,7 @@ def parse_date(text: str):
         raise EngineError(f"sun date {text!r} is not an ISO date: give it as 2021-06-14") from None
 
 
-def check_sun_date(value):
-    if value is None:
-        return None
-    try:
-        parse_date(value)
-    except EngineError:
-        return f"{value!r} is not an ISO date: give it as 2021-06-14"
-    return None
+check_sun_date = parsed_by(parse_date, "is not an ISO date: give it as 2021-06-14")
 
 
 def sun_date():
