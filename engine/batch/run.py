@@ -108,6 +108,7 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
             informed = block_knowledge(cues, plans, photo, found, settings, known, footprints_around)
             if informed.sun != cues.sun:  # the known buildings gave the sun: the shadows' windows follow it
                 plans, entries, surface_facts = plan_block(found, photo, settings, informed, footprints_around, files)
+                plans = on_data(plans, photo, entries)  # the new entries hold the nodata failures again
             cues = informed
             stage = out / STAGING_PREFIX
             if rank == 0:
