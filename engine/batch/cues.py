@@ -34,12 +34,12 @@ class BlockCues:
 
 def block_cues(photo, found, settings, footprints: Footprints | None = None) -> BlockCues:
     """The sun (:func:`batch_sun`) and, under it, the view (:func:`batch_view`) of a block."""
-    sun, sun_facts, image_reason = batch_sun(photo, found, settings)
+    sun, sun_facts, image_reason = batch_sun(photo, found, settings, footprints)
     view, view_facts = batch_view(photo, found, settings, sun, footprints)
     return BlockCues(sun, image_reason, view, sun_facts, view_facts)
 
 
-def batch_sun(photo, found, settings) -> tuple:
+def batch_sun(photo, found, settings, footprints: Footprints | None = None) -> tuple:
     """The sun for the image's heights and the rule's record: (Sun or None, the manifest's ``sun``, why
     the image gives no heights or None). The elevation from the user, the time or the image's metadata
     (``engine.heights.sun.given_sun``); the azimuth too, or solved from the shadows of the first footprints in the
@@ -52,10 +52,9 @@ def batch_sun(photo, found, settings) -> tuple:
     left, bottom, right, top = photo.bounds
     given = given_sun(settings, photo.crs, ((left + right) / 2.0, (bottom + top) / 2.0), photo.metadata)
     if given["azimuth_deg"] is None and given["elevation_deg"] is None:  # a surface model's shadows may tell it
-        from ..geo.footprints import clean_polygon
         from ..heights.surface_sun import given_surface_sun
 
-        polygons = [polygon for polygon in (clean_polygon(item.geometry)[0] for item in found) if polygon is not None]
+        polygons = list((footprints or Footprints(found)).polygons.values())
         given = given_surface_sun(given, photo, settings, polygons)
     if given.get("date") is not None and given["elevation_deg"] is None:  # the date's elevation needs the azimuth
         given = solved_azimuth(given, photo, found)
@@ -186,13 +185,13 @@ def block_knowledge(cues: BlockCues, plans, photo, found, settings, known_file: 
         largest = max((polygon.area for polygon in touching), default=None)
         area, span = areas[plan.id], spans[plan.id]
         fixed = DEFAULT_STOREYS * STOREY_HEIGHT
+        storeys = Fallback(fixed, fixed + default_roof_rise(span))
         if area is None:
-            default = Fallback(fixed, fixed + default_roof_rise(span), reason="cut by the image's edge, its "
-                               "footprint does not tell its size: two storeys")
+            default = replace(storeys, reason="cut by the image's edge, its footprint does not tell its size: two "
+                                              "storeys")
         else:
             default = footprint_default(span, area, largest)
-        return neighbour_heights(plan.centroid, area, among,
-                                 default or Fallback(fixed, fixed + default_roof_rise(span))) or default
+        return neighbour_heights(plan.centroid, area, among, default or storeys) or default
 
     if known and settings.heights != "default" and (cues.sun_facts or {}).get("elevation_from") in CALIBRATED_FROM:
         # what each known building would get from the others, were it unknown: what the image must beat

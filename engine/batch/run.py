@@ -81,8 +81,9 @@ def run_batch(image, footprints, out, *, id_field: str | None = None, settings: 
     check_folders(out, out / STAGING_PREFIX, [footprint.id for footprint in found])
     check_ours(out)
     settings = replace(settings, surface_identity={role: file_identity(path) for role, path in files.items()})
-    known = read_known_heights(settings.known_heights) if settings.known_heights is not None else {}
+    known = {}
     if settings.known_heights is not None:
+        known = read_known_heights(settings.known_heights)
         settings = replace(settings, known_heights_identity=file_identity(settings.known_heights))
         strangers = sorted(set(known) - every_id)
         if strangers:

@@ -324,8 +324,11 @@ class RasterModel(SurfaceModel):
 
     def window_heights(self, polygon) -> tuple:
         """(window bounds, the footprint's cells, heights above the ground there with NaN, the ground's
-        altitude under the footprint or None) on the surface's grid."""
+        altitude under the footprint or None) on the surface's grid; a footprint on no cell reads nothing (heights
+        None)."""
         bounds, inside = self.cells(polygon)
+        if not inside.any():
+            return bounds, inside, None, None
         values = self.read_band(self.surface, bounds)
         base_altitude = None
         if self.ground is not None:
