@@ -113,6 +113,13 @@ def vegetation_at(photo, xy: np.ndarray) -> np.ndarray:
     return found
 
 
+def trees_over_roof(photo, xy: np.ndarray) -> np.ndarray:
+    """Which of a roof's samples at ``xy`` are a tree over it (vegetation in the orthophoto), none where most
+    are (over VEGETATION_MAX_SHARE: a green roof, kept)."""
+    green = vegetation_at(photo, xy)
+    return green if green.sum() <= VEGETATION_MAX_SHARE * len(green) else np.zeros(len(green), bool)
+
+
 def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, base_altitude, name: str,
                  top_percentile: float = TOP_PERCENTILE, eave_percentile: float = EAVE_PERCENTILE, photo=None):
     """The reading of a footprint from its model's samples inside it (cell centres or points, ``xy`` in the
@@ -126,9 +133,7 @@ def roof_summary(polygon, xy: np.ndarray, heights: np.ndarray, coverage: float, 
                                      f"{MIN_COVERAGE:.0%} needed)")
     roof = heights >= ROOF_FLOOR_M
     if photo is not None and roof.any():
-        green = roof & vegetation_at(photo, xy)
-        if green.sum() <= VEGETATION_MAX_SHARE * roof.sum():
-            roof &= ~green
+        roof[np.flatnonzero(roof)[trees_over_roof(photo, xy[roof])]] = False
     if not roof.any():
         return SurfaceReading(None, None, base_altitude=base_altitude, coverage=coverage,
                               reason=f"the {name} shows no roof {ROOF_FLOOR_M:g} m or more above the ground in the "
@@ -200,9 +205,8 @@ class SurfaceModel:
         if roof.any():
             rows, cols = np.nonzero(roof)
             x, y = apply(transform, cols + 0.5, rows + 0.5)
-            green = vegetation_at(photo, np.column_stack([x, y]))
-            if green.sum() <= VEGETATION_MAX_SHARE * len(green):
-                roof[rows[green], cols[green]] = False
+            trees = trees_over_roof(photo, np.column_stack([x, y]))
+            roof[rows[trees], cols[trees]] = False
         if coverage < MIN_ROOF_COVERAGE or not roof.any():
             return None, coverage
         _, (near_rows, near_cols) = ndimage.distance_transform_edt(~roof, return_indices=True)
