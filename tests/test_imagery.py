@@ -16,10 +16,6 @@ from engine.data.realworld import synthetic_negatives
 from engine.nets.checkpoints import load_roofnet
 from engine.roof.reading import centre_buildings
 
-# A roof network trained with no-building crops (engine.data.realworld's negatives). The shipped one, a
-# quarter of whose weights come from such a network, still takes most noise, grass or roads for a building
-# (bench.robustness.imagery: it refuses 16 of 50), and its presence threshold is 0.
-REFUSING_CHECKPOINT = os.environ.get("AIM2PC_REFUSING_ROOF_CHECKPOINT")
 # Another roof network for the segmentation tests below (a candidate, before step 8 ships it:
 # bench/experiments/weight_average_gates.sh); the shipped one by default.
 ROOF_CHECKPOINT = os.environ.get("AIM2PC_ROOF_CHECKPOINT")
@@ -98,8 +94,6 @@ def test_a_given_mask_is_never_refused(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(REFUSING_CHECKPOINT is None, reason="needs a roof network trained with no-building crops "
-                    "(AIM2PC_REFUSING_ROOF_CHECKPOINT): the shipped one finds a building in noise, grass and roads")
 @pytest.mark.parametrize("kind", ["noise", "grass", "road", "water"])
 def test_a_generated_no_building_image_is_refused_and_nothing_is_written(tmp_path, kind):
     (image,) = [pixels for name, pixels in synthetic_negatives(5, seed=0) if name == kind]
@@ -108,9 +102,8 @@ def test_a_generated_no_building_image_is_refused_and_nothing_is_written(tmp_pat
     earlier = tmp_path / "earlier.ply"
     earlier.write_text("an earlier output")
     before = earlier.stat()
-    for command in (("reconstruct", path, "--roof-checkpoint", REFUSING_CHECKPOINT, "--points", 500,
-                     "--mesh-out", tmp_path / "out.glb", "--out", earlier),
-                    ("segment", path, "--checkpoint", REFUSING_CHECKPOINT, "--out", tmp_path / "mask.png")):
+    for command in (("reconstruct", path, "--points", 500, "--mesh-out", tmp_path / "out.glb", "--out", earlier),
+                    ("segment", path, "--out", tmp_path / "mask.png")):  # the shipped network's presence head
         done = run_cli(*command)
         assert done.returncode == 2, done.stdout
         assert len(done.stderr.strip().splitlines()) == 1 and "no building found" in done.stderr

@@ -9,7 +9,8 @@ every network (fixed seeds), so two runs compare row by row. An image is refused
 its centre, or where the found one's presence is under a threshold; every figure is given at two: the network's
 own (``config.presence_threshold``, what ``reconstruct`` does with it) and the one this bench's rule picks from
 its presences on the clean validation split (the highest 0.01 step refusing at most VALIDATION_REFUSALS of
-it: what to write into a new checkpoint). A refused building's IoU counts 0. The sets:
+it; a network's own comes from engine.training.presence). A refused building's IoU counts 0.
+``python -m bench.robustness.presence_sweep OUT/imagery.json`` gives the refusals at other thresholds. The sets:
 
 - the validation split of a prepared RoofGraphDataset under each of DEGRADATIONS (made of the prepared
   224-pixel square; the target is its label mask, turned with the image for the rotated sun): the mask IoU's

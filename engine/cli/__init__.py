@@ -12,11 +12,11 @@ import sys
 
 from ..errors import EngineError
 from ..settings import SettingError
-from . import batch, evaluate, prepare, reconstruct, segment, train, train_roof
+from . import batch, evaluate, prepare, reconstruct, segment, train, train_presence, train_roof
 from .common import add_pixel_budget, flag_for, pixel_budget_of
 
 COMMANDS = {"reconstruct": reconstruct, "prepare": prepare, "train": train, "evaluate": evaluate,
-            "train-roof": train_roof, "segment": segment, "batch": batch}
+            "train-roof": train_roof, "train-presence": train_presence, "segment": segment, "batch": batch}
 
 
 class Parser(argparse.ArgumentParser):

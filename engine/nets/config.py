@@ -168,11 +168,13 @@ class RoofNetConfig:
     widths: tuple = (24, 48, 96, 192)
     groups: int = 8
     output_size: int = 224
-    # The least presence (engine.roof.reading.presence: the 10th percentile of the network's probability over
-    # the building it found) at which its reading is taken for a building; under it the image is refused. Each
-    # network has its own, chosen on the validation split by bench.robustness.imagery's rule. 0: no check, for
-    # a network never shown images without a building (the shipped one), whose presence does not separate them
-    # from real imagery of other sources (ign_bresse's houses score 0.68 to 0.95, grass and roads 0.68 to 0.83).
+    # A presence head (engine.nets.roofnet.PresenceHead): whether a building stands at the centre at all.
+    presence_head: bool = False
+    # The least presence (engine.roof.reading: the presence head's probability, or without a head the 10th
+    # percentile of the mask's probability over the building found) at which a reading is taken for a building;
+    # under it the image is refused. Chosen on the validation split (engine.training.presence). 0: no check, for
+    # a network without a head, whose mask alone does not separate images with no building from real imagery of
+    # other sources (ign_bresse's houses score 0.68 to 0.95, grass and roads 0.68 to 0.83).
     presence_threshold: float = 0.0
 
     def __post_init__(self):

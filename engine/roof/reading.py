@@ -5,10 +5,11 @@ the first on the whole photo letterboxed (or, with a known GSD, on a CONTEXT_WIN
 centre) finds the component under the centre, or the nearest one close to it; where that component
 fills less than REFRAME_BELOW of the network's square, the photo is cropped again around it in the
 training framing (settings.MARGIN_SHARE) and read a second time, so that a house 15 px across is read
-at the network's full resolution. The second read replaces the first only where the network is at least as
-sure of it (its ``presence``): zoomed onto a part of a house, it takes the part for the whole. The mask comes
-back at the photo's pixels, with its ``presence`` (how sure the network is: a network's
-``config.presence_threshold`` refuses an unsure one). Every read averages the building probability over the
+at the network's full resolution. The second read replaces the first only where the mask is at least as
+sure of it (``mask_presence``): zoomed onto a part of a house, it takes the part for the whole. The mask comes
+back at the photo's pixels, with its ``presence``: how sure the network is that a building stands at the
+centre of the first read, from its presence head where it has one (engine.nets.roofnet.PresenceHead), else
+``mask_presence``; under the network's ``config.presence_threshold`` the photo is refused. Every read averages the building probability over the
 square's eight symmetries (AVERAGED_SYMMETRIES). ``read_roofs`` reads the
 roof with each mask given (finding the missing ones on the letterboxed squares).
 ``python -m engine segment IMAGE --out mask.png`` writes the automatic mask.
@@ -64,11 +65,11 @@ def shows_nothing(square: np.ndarray) -> bool:
 @dataclass
 class FoundBuilding:
     mask: np.ndarray  # (H, W) bool at the photo's own pixels
-    presence: float  # how sure the network is of it (``presence``)
+    presence: float  # how sure the network is that a building stands there (the module's docstring)
 
 
-def presence(probability: np.ndarray, component: np.ndarray) -> float:
-    """How sure the network is of a found component: its probability's 10th percentile over it."""
+def mask_presence(probability: np.ndarray, component: np.ndarray) -> float:
+    """How sure the network's mask is of a found component: its probability's 10th percentile over it."""
     return float(np.percentile(probability[component], 10))
 
 
@@ -126,6 +127,13 @@ def building_probabilities(roofnet, squares: list[np.ndarray], device="cpu",
     """The network's building probability (B, S, S) for letterboxed photos, no mask given, averaged over
     ``symmetries`` of the square (each photo turned, read, and its probability turned back). Only the mask is
     averaged: the roof's downhill field would have to turn with it."""
+    return averaged_reads(roofnet, squares, device, symmetries)[0]
+
+
+def averaged_reads(roofnet, squares: list[np.ndarray], device="cpu",
+                   symmetries: tuple[tuple[int, bool], ...] = AVERAGED_SYMMETRIES):
+    """``building_probabilities`` and, for a network with a presence head, its probability that a building
+    stands at the centre of each square (B,), averaged over the same symmetries (None without a head)."""
     images = image_batch(squares).to(device)
     batch = torch.cat([turned(images, symmetry) for symmetry in symmetries])
     with torch.no_grad():
@@ -133,7 +141,10 @@ def building_probabilities(roofnet, squares: list[np.ndarray], device="cpu",
     probabilities = torch.sigmoid(outputs["mask"])[:, 0].reshape(len(symmetries), len(squares),
                                                                  *outputs["mask"].shape[-2:])
     averaged = sum(turned_back(probability, symmetry) for probability, symmetry in zip(probabilities, symmetries))
-    return (averaged / len(symmetries)).cpu().numpy()
+    present = outputs.get("presence")
+    if present is not None:
+        present = torch.sigmoid(present).reshape(len(symmetries), len(squares)).mean(0).cpu().numpy()
+    return (averaged / len(symmetries)).cpu().numpy(), present
 
 
 def context_window(image: np.ndarray, gsd: float | None) -> tuple[int, int, int, int]:
@@ -171,6 +182,8 @@ def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None]
     network is unsure of (presence under ``min_presence``, default the network's own
     ``config.presence_threshold``), is refused (no_building) naming it; ``strict=False`` (evaluation, where every
     photo has one) takes the nearest building however far and however unsure."""
+    if not images:
+        return []
     gsds = list(gsds) if gsds is not None else [None] * len(images)
     names = names or ["the image"] * len(images)
     min_presence = roofnet.config.presence_threshold if min_presence is None else min_presence
@@ -180,13 +193,14 @@ def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None]
     for (square, _), name in zip(first, names):
         if shows_nothing(square):
             raise no_building(name, " (the image is blank or a single colour)")
-    found, again = [], []  # again: (index, top, left, side) of the photos read a second time
-    for index, ((square, letterbox), probability) in enumerate(
-            zip(first, building_probabilities(roofnet, [square for square, _ in first], device) if first else [])):
+    found, sureness, again = [], [], []  # again: (index, top, left, side) of the photos read a second time
+    probabilities, presences = averaged_reads(roofnet, [square for square, _ in first], device)
+    for index, ((square, letterbox), probability) in enumerate(zip(first, probabilities)):
         component = centre_component(probability, names[index], strict)
         top, left = windows[index][:2]
         mask = placed(soft_mask(component, probability, letterbox), top, left, images[index].shape[:2])
-        found.append(FoundBuilding(mask, presence(probability, component)))
+        sureness.append(mask_presence(probability, component))
+        found.append(FoundBuilding(mask, sureness[-1] if presences is None else float(presences[index])))
         rows, cols = np.nonzero(component)
         if max(np.ptp(rows), np.ptp(cols)) + 1 < REFRAME_BELOW * letterbox.size and mask.any():
             rows, cols = np.nonzero(mask)
@@ -202,14 +216,13 @@ def centre_buildings(roofnet, images: list[np.ndarray], gsds: list[float | None]
                 if strict:
                     raise
                 continue  # the nearest building however far: the first read's stands
-            second_read = FoundBuilding(placed(soft_mask(component, probability, letterbox), top, left,
-                                               images[index].shape[:2]), presence(probability, component))
-            if second_read.presence >= found[index].presence:  # else the zoomed read locked onto a part
-                found[index] = second_read
+            if mask_presence(probability, component) >= sureness[index]:  # else the zoomed read locked onto a part
+                found[index].mask = placed(soft_mask(component, probability, letterbox), top, left,
+                                           images[index].shape[:2])
     for building, name in zip(found, names):
         if strict and building.presence < min_presence:
-            raise no_building(name, f" (the roof network is unsure of what it sees there: {building.presence:.2f}, "
-                                    f"under {min_presence:g})")
+            raise no_building(name, f" (the roof network's presence score there is {building.presence:.2f}, under "
+                                    f"its threshold {min_presence:g})")
     return found
 
 
