@@ -65,6 +65,12 @@ def write_inputs(folder: Path) -> dict:
     cv2.imwrite(str(paths["image"]), image)
     cv2.imwrite(str(paths["mask"]), mask)
     cv2.imwrite(str(paths["empty"]), np.zeros_like(mask))
+    # Ground with no building: the roof network's presence head refuses it when no mask is given
+    from engine.data.realworld import synthetic_negatives
+
+    (grass,) = [pixels for kind, pixels in synthetic_negatives(5, seed=0) if kind == "grass"]
+    paths["grass"] = folder / "grass.png"
+    cv2.imwrite(str(paths["grass"]), grass[..., ::-1])
     paths["wheels"] = folder / "wheels"
     write_probe_wheel(paths["wheels"])
     paths["example"] = REPO / "examples" / "l_house.jpg"  # a photo the roof network reads (automatic mask)
@@ -315,8 +321,9 @@ def test_cancel_mid_run_leaves_the_scene_unchanged(scenario):
     assert cancelled["status"][0] == "WARNING" and "cancelled at step 1" in cancelled["status"][1]
 
 
-def test_missing_image_and_empty_mask_are_reported(scenario):
-    for key, words in (("missing_image", "not found"), ("empty_mask", "empty")):
+def test_missing_image_empty_mask_and_a_photo_with_no_building_are_reported(scenario):
+    for key, words in (("missing_image", "not found"), ("empty_mask", "empty"),
+                       ("no_building", "no building found at the centre")):
         case = scenario[key]
         assert case["unchanged"], key
         assert case["raised"] and words in case["raised"], case
@@ -612,6 +619,12 @@ def driver(argv) -> int:  # noqa: C901 - one linear script of scenarios
     returned, raised = call(bpy.ops.aim2pc.reconstruct)
     report["missing_image"] = {"returned": returned, "raised": raised, "status": status(),
                                "unchanged": snapshot() == before}
+
+    # A photo with no building and no mask: refused with the engine's line, nothing changes.
+    configure(image=inputs["grass"], mask=None)
+    returned, raised = call(bpy.ops.aim2pc.reconstruct)
+    report["no_building"] = {"returned": returned, "raised": raised, "status": status(),
+                             "unchanged": snapshot() == before}
 
     # Sampler Steps the bundled checkpoint cannot take: refused before anything runs, naming the field;
     # its menu offers the start alone and the one refinement step.
