@@ -68,6 +68,8 @@ JPEG_QUALITY = 30
 # Haze: the photo mixed with a bright, bluish airlight by this share.
 HAZE, AIRLIGHT = 0.4, (205.0, 212.0, 225.0)
 NEGATIVES = 50  # of each family: generated, and real-tile crops with no building near the centre
+REAL_NEGATIVES = "real tiles, no building near the centre"  # the no-building set of real crops, by name
+NO_LOOK = "the centred disc, no look"  # the real crops' no-look baseline rows end so
 IGN_WINDOW_M = 60.0
 VALIDATION_REFUSALS = 0.005  # the share of the clean validation split a presence threshold may refuse
 
@@ -260,15 +262,14 @@ def main(argv=None) -> int:
                 sets["real_crops"][f"{source}, {way}"] = read(roofnet, (case[1:] for case, house in
                                                                         zip(chosen, single_houses)
                                                                         if house[0] == source))
-            sets["real_crops"][f"all, {way}: the centred disc, no look"] = {
+            sets["real_crops"][f"all, {way}: {NO_LOOK}"] = {
                 "ious": [round(iou(centred_disc(truth.shape), truth), 4) for _, _, truth, _ in chosen],
                 "presences": [1.0] * len(chosen)}
     negatives = {}
     for kind, image in synthetic_negatives(NEGATIVES, SEED):
         negatives.setdefault(kind, []).append(image)
     if (realworld / "index.csv").is_file():
-        negatives["real tiles, no building near the centre"] = [crop for _, crop in
-                                                                negative_crops(realworld, None, NEGATIVES, SEED)]
+        negatives[REAL_NEGATIVES] = [crop for _, crop in negative_crops(realworld, None, NEGATIVES, SEED)]
     sets["no_building"] = {kind: read(roofnet, ((image, np.zeros(image.shape[:2], bool), None) for image in images))
                            for kind, images in negatives.items()}
 

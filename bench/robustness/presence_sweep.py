@@ -16,19 +16,19 @@ import sys
 
 import numpy as np
 
-REALWORLD_SETS = ("ign_bresse", "ign_montpellier")
-REAL_EMPTY = "real tiles, no building near the centre"
+from bench.results.real_crops import REALWORLD_SETS
+from bench.robustness.imagery import NO_LOOK, REAL_NEGATIVES, refused
 
 
-def presences(sets) -> np.ndarray:
-    """The presences of ``sets``' readings, a reading that found nothing as -1 (refused at any threshold)."""
-    return np.array([-1.0 if value is None else value for readings in sets for value in readings["presences"]])
+def presences(sets) -> list[float | None]:
+    """The presences of ``sets``' readings (None: no building found at the centre)."""
+    return [value for readings in sets for value in readings["presences"]]
 
 
-def groups(readings: dict) -> dict[str, np.ndarray]:
-    crops = {name: value for name, value in readings["real_crops"].items() if "no look" not in name}
+def groups(readings: dict) -> dict[str, list[float | None]]:
+    crops = {name: value for name, value in readings["real_crops"].items() if not name.endswith(NO_LOOK)}
 
-    def real_crops(way: str, realworld_only: bool = False) -> np.ndarray:
+    def real_crops(way: str, realworld_only: bool = False) -> list[float | None]:
         return presences(value for name, value in crops.items() if way in name
                          and (not realworld_only or name.startswith(REALWORLD_SETS)))
 
@@ -37,10 +37,10 @@ def groups(readings: dict) -> dict[str, np.ndarray]:
             "held-out tiles' buildings": presences(readings["realworld_held_out"].values()),
             "real house crops, centred": real_crops("centred, GSD given"),
             "real house crops, off-centre": real_crops("off-centre"),
-            "../shared/realworld crops, both ways": np.concatenate([real_crops("centred, GSD given", True),
-                                                                    real_crops("off-centre", True)]),
-            "generated, no building": presences(value for name, value in empty.items() if name != REAL_EMPTY),
-            "real tiles, no building": presences([empty[REAL_EMPTY]])}
+            "../shared/realworld crops, both ways": (real_crops("centred, GSD given", True)
+                                                     + real_crops("off-centre", True)),
+            "generated, no building": presences(value for name, value in empty.items() if name != REAL_NEGATIVES),
+            "real tiles, no building": presences([empty[REAL_NEGATIVES]])}
 
 
 def main(argv=None) -> int:
@@ -51,15 +51,16 @@ def main(argv=None) -> int:
     try:
         with open(args.imagery_json, encoding="utf-8") as file:
             sets = groups(json.load(file)["readings"])
+        shares = [[np.mean([refused(p, threshold) for p in values]) for values in sets.values()]
+                  for threshold in args.thresholds]
     except (OSError, ValueError, KeyError, TypeError) as error:
         print(f"{args.imagery_json}: not an imagery bench's JSON ({error}); run python -m bench.robustness.imagery",
               file=sys.stderr)
         return 2
     print("| refused at | " + " | ".join(f"{name} ({len(values)})" for name, values in sets.items()) + " |")
     print("| --- |" + " --- |" * len(sets))
-    for threshold in args.thresholds:
-        print(f"| {threshold:g} | " + " | ".join(f"{np.mean(values < threshold):.1%}" for values in sets.values())
-              + " |")
+    for threshold, row in zip(args.thresholds, shares):
+        print(f"| {threshold:g} | " + " | ".join(f"{share:.1%}" for share in row) + " |")
     return 0
 
 

@@ -24,9 +24,11 @@ def run(args) -> int:
     from ..core.files import check_output_folder, refuse_inputs_as_output
     from ..errors import EngineError
     from ..training.presence import train_presence
+    from ..training.settings import RANGES
 
-    if not 0 <= args.seed < 2**32:
-        raise EngineError(f"--seed {args.seed} is out of range: give a whole number from 0 to {2**32 - 1}")
+    lowest, highest, _ = RANGES["seed"]  # the trainers' bound
+    if not lowest <= args.seed <= highest:
+        raise EngineError(f"--seed {args.seed} is out of range: give a whole number from {lowest} to {highest}")
     check_output_folder(args.out, f"--out {args.out}")
     refuse_inputs_as_output(args.out, {"roof network": args.roof_checkpoint}, "--out", folder=True)
     figures = train_presence(args.out, args.data, args.real_data, args.roof_checkpoint, args.seed)

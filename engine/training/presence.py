@@ -131,5 +131,5 @@ def train_presence(out, data, real_data, roof_checkpoint=None, seed: int = 0, pr
                "held_out_no_building_refused": float(np.mean(held_out_empty < threshold)),
                "training_photos": len(images) // TRAINING_SYMMETRIES}
     out.mkdir(parents=True, exist_ok=True)
-    save_roofnet(out / "roofnet.pt", network.eval(), {**(payload.get("extra") or {}), "presence": figures})
+    save_roofnet(out / "roofnet.pt", network, {**(payload.get("extra") or {}), "presence": figures})
     return figures
