@@ -224,6 +224,7 @@ def test_a_checkpoint_whose_config_is_no_configuration_is_refused(tmp_path, conf
     ({"groups": 0}, "groups must lie in 1..1024, not 0"),
     ({"widths": [24, 44]}, "widths [24, 44] must each be a multiple of groups 8"),
     ({"resolution": 1.5}, "resolution must be a whole number, not 1.5"),
+    ({"presence_head": "yes"}, "presence_head must be true or false, not 'yes'"),
 ])
 def test_a_roof_network_config_is_checked_field_by_field_in_one_line(tmp_path, change, refusal):
     path = tmp_path / "crafted.pt"

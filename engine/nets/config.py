@@ -38,14 +38,16 @@ ROOFNET_LIMITS = {"resolution": (8, 1024), "widths": (1, 1024), "groups": (1, 10
 
 
 def check_config_fields(config, limits: dict, what: str) -> None:
-    """One EngineError naming the first field of ``config`` that is not of its default's kind (a whole number,
-    a number, text, a list of them) or outside its ``limits``; a list's items are checked each."""
+    """One EngineError naming the first field of ``config`` that is not of its default's kind (true or false, a
+    whole number, a number, text, a list of them) or outside its ``limits``; a list's items are checked each."""
     for item in fields(config):
         value, default = getattr(config, item.name), item.default
         kind = str if default is MISSING else type(default)
         values, items = (value, type(default[0])) if kind is tuple else ((value,), kind)
         if kind is tuple and not isinstance(value, tuple):
             problem = f"must be a list of {'names' if items is str else 'numbers'}"
+        elif items is bool and not all(isinstance(v, bool) for v in values):
+            problem = "must be true or false"
         elif items is int and not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
             problem = "must be a whole number" + ("s" if kind is tuple else "")
         elif items is float and not all(isinstance(v, (int, float)) and not isinstance(v, bool) and
